@@ -1,0 +1,60 @@
+"""Errors that opticap raises for bad input.
+
+Every error a user can cause is an :class:`OpticapError` (or a subclass). Its
+message is one line that names the file and what is wrong, so that the command
+line can print it as is and exit non-zero, without a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class OpticapError(Exception):
+    """A user-facing error: bad input, a missing file, an impossible setting.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, in one line.
+    path : str or Path, optional
+        The file the problem is in; it is put in front of the message.
+    """
+
+    def __init__(self, message: str, path: str | Path | None = None) -> None:
+        self.path = None if path is None else Path(path)
+        self.reason = message
+        super().__init__(message if path is None else f"{path}: {message}")
+
+
+class RigFileError(OpticapError):
+    """A rig (calibration) file that cannot be read, with the camera and field at fault."""
+
+    def __init__(
+        self,
+        message: str,
+        path: str | Path | None = None,
+        camera: str | None = None,
+        field: str | None = None,
+    ) -> None:
+        self.camera = camera
+        self.field = field
+        where = []
+        if camera is not None:
+            where.append(f"camera {camera!r}")
+        if field is not None:
+            where.append(f"field {field!r}")
+        prefix = ", ".join(where)
+        super().__init__(f"{prefix}: {message}" if prefix else message, path)
+
+
+class DataFileError(OpticapError):
+    """A data file (blobs, points, trajectories, C3D, video) that cannot be read."""
+
+
+class FrameSourceError(OpticapError):
+    """Videos or image folders that cannot be read together as one synchronized take."""
+
+
+class SceneError(OpticapError):
+    """A synthetic scene description that is invalid."""
