@@ -1,0 +1,676 @@
+"""Rendering of camera images of spherical markers, with body occluders, noise and blur.
+
+Markers are ray cast through each camera's real lens model: every pixel of a
+marker's bounding box is split into ``supersample x supersample`` sub-pixels,
+each sub-pixel's ray (normalised coordinates from the undistortion of the pixel
+centre plus the local inverse Jacobian of the distortion) is intersected with
+the marker sphere, with every other marker and with the body's capsules whose
+screen boxes overlap; the sub-pixel belongs to the marker when the marker's
+surface is the nearest hit. So markers hide each other and disappear behind the
+body in depth order, and the truth of which marker is visible comes from the
+same depth test.
+
+Two looks:
+
+``colour``
+    the seed's orange balls, Lambert-shaded (headlight), on a grey room with a
+    floor; the body is dark clothing with skin-coloured head and hands
+    (distractors of similar colour); static orange-ish room objects.
+``ir``
+    retroreflective markers under infrared light: uniformly bright discs on a
+    dark background, a few static reflections; the body is invisible but
+    still hides markers.
+
+Per-camera lighting differences (gain, tint, vignetting), sensor noise, motion
+blur (several time samples over the exposure; the truth is the position at
+mid-exposure) and interlacing (even rows from one field time, odd rows from the
+next) are settings.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap.camera import Camera
+from opticap.synth.centroid import outline_norm, sphere_image_centroid
+
+__all__ = [
+    "CameraRenderer",
+    "CameraStyle",
+    "FrameTruth",
+    "RenderSettings",
+    "camera_style",
+    "capsule_hit_depth",
+    "sphere_hit_depth",
+]
+
+RenderMode = Literal["colour", "ir"]
+
+#: Linear RGB-ish colours in 0..1, BGR order (OpenCV's).
+ORANGE_BGR = (0.12, 0.47, 0.96)
+SKIN_BGR = (0.55, 0.67, 0.87)
+CLOTH_BGR = (0.16, 0.14, 0.13)
+ROOM_ORANGE_BGR = (0.20, 0.45, 0.80)
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """How images are rendered.
+
+    Attributes
+    ----------
+    mode : {"colour", "ir"}
+    marker_diameter_m : float
+        Marker diameter (the seed's orange balls: 40 mm; IR markers 10-25 mm).
+    supersample : int
+        Sub-pixels per pixel side for anti-aliasing and coverage.
+    exposure_s : float
+        Shutter time; 0 renders a sharp instant. With motion blur the truth is
+        the marker position at mid-exposure.
+    blur_samples : int
+        Time samples over the exposure when ``exposure_s > 0``.
+    interlaced : bool
+        Even rows from the first field, odd rows from the second, half a frame later.
+    noise_sigma : float
+        Standard deviation of the sensor noise, grey levels (0..255).
+    occluders : bool
+        Whether the body hides markers (and is drawn).
+    distractors : int
+        Colour mode: static orange-ish room objects per camera. IR mode: static reflections.
+    skin : bool
+        Colour mode: draw head and hands in skin colour.
+    """
+
+    mode: RenderMode = "colour"
+    marker_diameter_m: float = 0.04
+    supersample: int = 4
+    exposure_s: float = 0.0
+    blur_samples: int = 5
+    interlaced: bool = False
+    noise_sigma: float = 2.0
+    occluders: bool = True
+    distractors: int = 3
+    skin: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("colour", "ir"):
+            raise ValueError(f"mode must be 'colour' or 'ir', got {self.mode!r}")
+        if not 1 <= self.supersample <= 16:
+            raise ValueError(f"supersample must be 1..16, got {self.supersample}")
+        if self.marker_diameter_m <= 0:
+            raise ValueError("marker_diameter_m must be positive")
+        if self.exposure_s < 0 or self.blur_samples < 1 or self.noise_sigma < 0:
+            raise ValueError("exposure_s, noise_sigma must be >= 0 and blur_samples >= 1")
+
+
+@dataclass(frozen=True)
+class CameraStyle:
+    """Per-camera look: lighting and static distractors (image space).
+
+    Attributes
+    ----------
+    gain : float
+        Overall brightness factor.
+    tint_bgr : (3,) float
+        Per-channel factor (white balance differences).
+    vignetting : float
+        Relative darkening at the image corners.
+    patches : (P, 6) float
+        Static ellipses ``(cx, cy, ax, ay, angle_deg, intensity)`` px: room objects
+        (colour) or reflections (IR).
+    """
+
+    gain: float = 1.0
+    tint_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    vignetting: float = 0.15
+    patches: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 6)))
+
+
+def camera_style(camera: Camera, settings: RenderSettings, seed: int) -> CameraStyle:
+    """A random but seeded per-camera style."""
+    rng = np.random.default_rng(seed)
+    w, h = camera.size
+    n = settings.distractors
+    if settings.mode == "ir":
+        radius = rng.uniform(1.5, 3.5, n)
+        patches = np.column_stack(
+            [
+                rng.uniform(0.05 * w, 0.95 * w, n),
+                rng.uniform(0.05 * h, 0.95 * h, n),
+                radius,
+                radius * rng.uniform(0.7, 1.0, n),
+                rng.uniform(0, 180, n),
+                rng.uniform(0.75, 1.0, n),
+            ]
+        )
+    else:
+        # Room objects: larger than a marker, near the image border (furniture, a poster).
+        side = rng.integers(0, 4, n)
+        cx = np.where(side % 2 == 0, rng.uniform(0.05, 0.2, n), rng.uniform(0.8, 0.95, n)) * w
+        cy = np.where(side < 2, rng.uniform(0.1, 0.3, n), rng.uniform(0.7, 0.9, n)) * h
+        ax = rng.uniform(0.02, 0.05, n) * w
+        patches = np.column_stack(
+            [cx, cy, ax, ax * rng.uniform(0.4, 1.0, n), rng.uniform(0, 180, n), np.ones(n)]
+        )
+    return CameraStyle(
+        gain=float(rng.uniform(0.85, 1.15)),
+        tint_bgr=tuple(float(v) for v in rng.uniform(0.95, 1.05, 3)),  # type: ignore[arg-type]
+        vignetting=float(rng.uniform(0.05, 0.25)),
+        patches=patches,
+    )
+
+
+@dataclass(frozen=True)
+class FrameTruth:
+    """What one camera saw of the markers in one frame (at the truth time).
+
+    Attributes
+    ----------
+    xy_px : (M, 2) float64
+        Analytic centroid of each marker's image (distorted px), NaN when the
+        sphere is not in front of the camera or its position is unknown.
+    area_px : (M,) float64
+        Analytic image area of each marker, px^2.
+    visible_fraction : (M,) float64
+        Share of the marker's image area that is drawn: inside the image and
+        not hidden by another marker or the body (0 to 1).
+    """
+
+    xy_px: NDArray[np.float64]
+    area_px: NDArray[np.float64]
+    visible_fraction: NDArray[np.float64]
+
+
+# ---------------------------------------------------------------------------- ray casting
+def sphere_hit_depth(
+    d: NDArray[np.float64], centres: NDArray[np.float64], radius: float | NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Depth (camera z) of the first hit of rays with spheres; inf on a miss.
+
+    Parameters
+    ----------
+    d : (N, 3) float64
+        Ray directions ``(x_norm, y_norm, 1)`` from the camera centre, camera frame.
+    centres : (N, 3) float64
+        Sphere centre for each ray, camera frame, metres.
+    radius : float or (N,) float64
+    """
+    a = np.einsum("ij,ij->i", d, d)
+    b = np.einsum("ij,ij->i", d, centres)
+    c = np.einsum("ij,ij->i", centres, centres) - np.asarray(radius) ** 2
+    disc = b * b - a * c
+    with np.errstate(invalid="ignore"):
+        t = (b - np.sqrt(disc)) / a
+    return np.where((disc >= 0) & (t > 0), t, np.inf)
+
+
+def capsule_hit_depth(
+    d: NDArray[np.float64],
+    pa: NDArray[np.float64],
+    pb: NDArray[np.float64],
+    radius: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Depth (camera z) of the first hit of rays with capsules; inf on a miss.
+
+    Rays start at the camera centre with direction ``d`` ``(N, 3)`` (z = 1);
+    capsule ``n`` runs from ``pa[n]`` to ``pb[n]`` with radius ``radius[n]``,
+    camera frame, metres. (The closed-form ray-capsule intersection: the
+    cylinder's side, then the nearer end cap.)
+    """
+    norm = np.linalg.norm(d, axis=1)
+    rd = d / norm[:, None]
+    ba = pb - pa
+    oa = -pa
+    baba = np.einsum("ij,ij->i", ba, ba)
+    bard = np.einsum("ij,ij->i", ba, rd)
+    baoa = np.einsum("ij,ij->i", ba, oa)
+    rdoa = np.einsum("ij,ij->i", rd, oa)
+    oaoa = np.einsum("ij,ij->i", oa, oa)
+    r2 = radius * radius
+    a = baba - bard * bard
+    b = baba * rdoa - baoa * bard
+    c = baba * oaoa - baoa * baoa - r2 * baba
+    h = b * b - a * c
+    t = np.full(len(d), np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_side = (-b - np.sqrt(h)) / a
+        y = baoa + t_side * bard
+        side = (h >= 0) & (y > 0) & (y < baba) & (t_side > 0)
+        t = np.where(side, t_side, t)
+        # End caps: the sphere at the nearer end along the axis.
+        oc = np.where((y <= 0)[:, None], oa, -pb)
+        bc = np.einsum("ij,ij->i", rd, oc)
+        cc = np.einsum("ij,ij->i", oc, oc) - r2
+        hc = bc * bc - cc
+        t_cap = -bc - np.sqrt(hc)
+        cap = ~side & (h >= 0) & (hc > 0) & (t_cap > 0)
+        t = np.where(cap, t_cap, t)
+    # t is along the unit ray; depth is its z component.
+    return np.asarray(t * rd[:, 2])
+
+
+def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Concatenation of ``arange(s, s + c)`` for each pair, vectorised."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.empty(0, dtype=np.int64)
+    offsets = np.repeat(np.cumsum(counts) - counts, counts)
+    return np.asarray(np.arange(total) - offsets + np.repeat(starts, counts))
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_grid(camera: Camera) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Normalised coordinates of every pixel centre and the inverse pixel Jacobian.
+
+    Returns ``(H, W, 2)`` normalised coordinates and ``(H, W, 2, 2)``
+    d(normalised) / d(pixel), cached per camera (read-only).
+    """
+    w, h = camera.size
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    norm = camera.undistort(np.column_stack([gx.ravel(), gy.ravel()]))
+    # Pixels the lens model cannot invert (far corners of strong fisheyes) show background.
+    valid = np.all(np.isfinite(norm), axis=1)
+    norm[~valid] = 1e6
+    J = camera.distortion_jacobian(norm)
+    a, b = J[:, 0, 0] * camera.K[0, 0], J[:, 0, 1] * camera.K[0, 0]
+    c, d = J[:, 1, 0] * camera.K[1, 1], J[:, 1, 1] * camera.K[1, 1]
+    det = a * d - b * c
+    det[~valid | (det == 0)] = np.inf
+    jinv = np.stack([d / det, -b / det, -c / det, a / det], axis=1).reshape(h, w, 2, 2)
+    norm = norm.reshape(h, w, 2)
+    norm.setflags(write=False)
+    jinv.setflags(write=False)
+    return norm, jinv
+
+
+# ---------------------------------------------------------------------------- renderer
+class CameraRenderer:
+    """Renders one camera's frames.
+
+    Parameters
+    ----------
+    camera : Camera
+    settings : RenderSettings
+    style : CameraStyle
+    seed : int
+        Seeds the sensor noise.
+    """
+
+    def __init__(
+        self, camera: Camera, settings: RenderSettings, style: CameraStyle, seed: int = 0
+    ) -> None:
+        self.camera = camera
+        self.settings = settings
+        self.style = style
+        self.radius = 0.5 * settings.marker_diameter_m
+        self._rng = np.random.default_rng(seed)
+        self._norm, self._jinv = _pixel_grid(camera)
+        w, h = camera.size
+        ss = settings.supersample
+        off = (np.arange(ss) + 0.5) / ss - 0.5
+        ox, oy = np.meshgrid(off, off)
+        self._offsets = np.column_stack([ox.ravel(), oy.ravel()])
+        self._background = self._make_background()
+        self._vignette = self._make_vignette()
+        bank = 4
+        self._noise = (
+            self._rng.standard_normal((bank, h, w, self.channels)).astype(np.float32)
+            * settings.noise_sigma
+        )
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.settings.mode == "ir" else 3
+
+    # ---------------------------------------------------------------- static layers
+    def _make_background(self) -> NDArray[np.float32]:
+        cam = self.camera
+        w, h = cam.size
+        origins, dirs = cam.rays_from_norm(self._norm.reshape(-1, 2))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_floor = -origins[:, 2] / dirs[:, 2]
+        hits = np.isfinite(t_floor) & (t_floor > 0) & (t_floor < 12.0)
+        floor_xy = origins[:, :2] + t_floor[:, None] * dirs[:, :2]
+        if self.settings.mode == "ir":
+            value = np.where(hits, 0.07, 0.04).astype(np.float32)
+            img = value.reshape(h, w, 1)
+        else:
+            wall = 0.62 + 0.08 * np.clip(dirs[:, 2], -1, 1)
+            # Faint floor tiles, 0.5 m: texture without colour.
+            tiles = 0.015 * np.sign(
+                np.sin(np.pi * floor_xy[:, 0] / 0.5) * np.sin(np.pi * floor_xy[:, 1] / 0.5)
+            )
+            floor = 0.45 + np.where(hits, tiles, 0.0)
+            grey = np.where(hits, floor, wall).astype(np.float32)
+            img = np.repeat(grey.reshape(h, w, 1), 3, axis=2)
+            for cx, cy, ax, ay, ang, _ in self.style.patches:
+                mask = np.zeros((h, w), np.uint8)
+                cv2.ellipse(
+                    mask,
+                    ((float(cx), float(cy)), (2 * float(ax), 2 * float(ay)), float(ang)),
+                    255,
+                    -1,
+                    cv2.LINE_AA,
+                )
+                a = (mask.astype(np.float32) / 255.0)[..., None]
+                img = img * (1 - a) + np.array(ROOM_ORANGE_BGR, np.float32) * a
+        if self.settings.mode == "ir":
+            for cx, cy, ax, ay, ang, value_ in self.style.patches:
+                mask = np.zeros((h, w), np.uint8)
+                cv2.ellipse(
+                    mask,
+                    ((float(cx), float(cy)), (2 * float(ax), 2 * float(ay)), float(ang)),
+                    255,
+                    -1,
+                    cv2.LINE_AA,
+                )
+                a = (mask.astype(np.float32) / 255.0)[..., None]
+                img = img * (1 - a) + np.float32(value_) * a
+        return np.ascontiguousarray(img, dtype=np.float32)
+
+    def _make_vignette(self) -> NDArray[np.float32]:
+        w, h = self.camera.size
+        gx, gy = np.meshgrid(np.linspace(-1, 1, w), np.linspace(-1, 1, h))
+        r2 = (gx**2 + gy**2) / 2.0
+        v = 1.0 - self.style.vignetting * r2
+        gain = self.style.gain * np.array(self.style.tint_bgr[: self.channels])
+        return (v[..., None] * gain).astype(np.float32)
+
+    # ---------------------------------------------------------------- body
+    def _draw_body(
+        self,
+        img: NDArray[np.float32],
+        capsules_world: NDArray[np.float64],
+        radii: NDArray[np.float64],
+        skin: NDArray[np.bool_],
+    ) -> None:
+        """Paint capsules (dark cloth, or skin) onto the image, in place."""
+        cam = self.camera
+        h, w = img.shape[:2]
+        fx = cam.K[0, 0]
+        masks = {False: np.zeros((h, w), np.uint8), True: np.zeros((h, w), np.uint8)}
+        steps = np.linspace(0.0, 1.0, 7)
+        for (pa, pb), r, is_skin in zip(capsules_world, radii, skin, strict=True):
+            if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+                continue
+            axis = pa[None, :] + steps[:, None] * (pb - pa)[None, :]
+            z = cam.world_to_cam(axis)[:, 2]
+            if np.any(z <= r + 0.05):
+                continue
+            xy = cam.project(axis)
+            rad = fx * r / z
+            mask = masks[bool(is_skin) and self.settings.skin]
+            for k in range(len(steps)):
+                cv2.circle(
+                    mask,
+                    (int(round(xy[k, 0] * 16)), int(round(xy[k, 1] * 16))),
+                    int(round(rad[k] * 16)),
+                    255,
+                    -1,
+                    cv2.LINE_AA,
+                    4,
+                )
+            for k in range(len(steps) - 1):
+                dvec = xy[k + 1] - xy[k]
+                length = float(np.hypot(*dvec))
+                if length < 1e-6:
+                    continue
+                n = np.array([-dvec[1], dvec[0]]) / length
+                quad = np.array(
+                    [
+                        xy[k] + n * rad[k],
+                        xy[k + 1] + n * rad[k + 1],
+                        xy[k + 1] - n * rad[k + 1],
+                        xy[k] - n * rad[k],
+                    ]
+                )
+                cv2.fillConvexPoly(mask, np.round(quad * 16).astype(np.int32), 255, cv2.LINE_AA, 4)
+        colours = {False: CLOTH_BGR, True: SKIN_BGR}
+        for key, mask in masks.items():
+            if not mask.any():
+                continue
+            a = (mask.astype(np.float32) / 255.0)[..., None]
+            if self.settings.mode == "ir":
+                colour = np.array([0.03], np.float32)
+            else:
+                colour = np.array(colours[key], np.float32)
+            np.multiply(img, 1 - a, out=img)
+            img += colour * a
+
+    # ---------------------------------------------------------------- markers
+    def _marker_layer(
+        self,
+        markers_world: NDArray[np.float64],
+        capsules_world: NDArray[np.float64],
+        radii: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float64]]:
+        """Coverage and shaded intensity of all markers at one instant.
+
+        Returns
+        -------
+        alpha : (H, W) float32 coverage
+        shade : (H, W) float32 premultiplied brightness (0..1)
+        drawn_area : (M,) float64 drawn area per marker, px^2
+        """
+        cam = self.camera
+        w, h = cam.size
+        r = self.radius
+        m = len(markers_world)
+        alpha = np.zeros(h * w, np.float32)
+        shade = np.zeros(h * w, np.float32)
+        drawn = np.zeros(m, np.float64)
+        centres = cam.world_to_cam(markers_world)
+        ok = np.all(np.isfinite(centres), axis=1) & (centres[:, 2] > r + 1e-3)
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return alpha.reshape(h, w), shade.reshape(h, w), drawn
+        outline = cam.distort(outline_norm(centres[idx], r * 1.02, 24).reshape(-1, 2))
+        outline = outline.reshape(idx.size, 24, 2)
+        lo = np.floor(np.nanmin(outline, axis=1) - 1.0)
+        hi = np.ceil(np.nanmax(outline, axis=1) + 1.0)
+        x0 = np.clip(lo[:, 0], 0, w - 1).astype(np.int64)
+        y0 = np.clip(lo[:, 1], 0, h - 1).astype(np.int64)
+        x1 = np.clip(hi[:, 0], 0, w - 1).astype(np.int64)
+        y1 = np.clip(hi[:, 1], 0, h - 1).astype(np.int64)
+        inside = (
+            np.all(np.isfinite(outline), axis=(1, 2))
+            & (hi[:, 0] >= 0)
+            & (lo[:, 0] <= w - 1)
+            & (hi[:, 1] >= 0)
+            & (lo[:, 1] <= h - 1)
+        )
+        idx, x0, y0, x1, y1 = idx[inside], x0[inside], y0[inside], x1[inside], y1[inside]
+        if idx.size == 0:
+            return alpha.reshape(h, w), shade.reshape(h, w), drawn
+        bw, bh = x1 - x0 + 1, y1 - y0 + 1
+        npx = bw * bh
+        # Pixels of every marker's box, concatenated.
+        owner = np.repeat(np.arange(idx.size), npx)
+        local = np.arange(int(npx.sum())) - np.repeat(np.cumsum(npx) - npx, npx)
+        px = x0[owner] + local % bw[owner]
+        py = y0[owner] + local // bw[owner]
+        ss2 = len(self._offsets)
+        base = self._norm[py, px]
+        jinv = self._jinv[py, px]
+        # Sub-pixel rays.
+        sub_norm = base[:, None, :] + np.einsum("nij,sj->nsi", jinv, self._offsets)
+        sub_norm = sub_norm.reshape(-1, 2)
+        sub_owner = np.repeat(owner, ss2)
+        d = np.column_stack([sub_norm, np.ones(len(sub_norm))])
+        c_own = centres[idx[sub_owner]]
+        t_own = sphere_hit_depth(d, c_own, r)
+        hit = np.isfinite(t_own)
+        hit_idx = np.flatnonzero(hit)
+        nearest = t_own.copy()
+        # Other markers whose boxes overlap and that might be in front.
+        ox = (x0[:, None] <= x1[None, :]) & (x0[None, :] <= x1[:, None])
+        oy = (y0[:, None] <= y1[None, :]) & (y0[None, :] <= y1[:, None])
+        zc = centres[idx, 2]
+        front = zc[None, :] < zc[:, None] + 2 * r
+        pairs_i, pairs_j = np.nonzero(ox & oy & front & ~np.eye(idx.size, dtype=bool))
+        sub_start = np.cumsum(npx * ss2) - npx * ss2
+        if pairs_i.size:
+            rows = _ranges(sub_start[pairs_i], (npx * ss2)[pairs_i])
+            other = np.repeat(pairs_j, (npx * ss2)[pairs_i])
+            keep = hit[rows]
+            rows, other = rows[keep], other[keep]
+            t_other = sphere_hit_depth(d[rows], centres[idx[other]], r)
+            np.minimum.at(nearest, rows, t_other)
+        if self.settings.occluders and len(capsules_world):
+            self._occlude_by_capsules(
+                d, hit, nearest, sub_start, npx * ss2, x0, y0, x1, y1, capsules_world, radii
+            )
+        drawn_sub = hit & (t_own <= nearest)
+        # Shading: headlight Lambert, n . v.
+        if self.settings.mode == "ir":
+            value = np.ones(len(d))
+        else:
+            pts = d[hit_idx] * t_own[hit_idx, None]
+            normal = (pts - c_own[hit_idx]) / r
+            view = -d[hit_idx] / np.linalg.norm(d[hit_idx], axis=1, keepdims=True)
+            cos = np.clip(np.einsum("ij,ij->i", normal, view), 0.0, 1.0)
+            value = np.zeros(len(d))
+            value[hit_idx] = 0.7 + 0.3 * cos
+        cover = drawn_sub.reshape(-1, ss2).mean(axis=1)
+        bright = (value * drawn_sub).reshape(-1, ss2).mean(axis=1)
+        flat = py * w + px
+        np.add.at(alpha, flat, cover.astype(np.float32))
+        np.add.at(shade, flat, bright.astype(np.float32))
+        np.add.at(drawn, idx[owner], cover)
+        return alpha.reshape(h, w), shade.reshape(h, w), drawn
+
+    def _occlude_by_capsules(
+        self,
+        d: NDArray[np.float64],
+        hit: NDArray[np.bool_],
+        nearest: NDArray[np.float64],
+        sub_start: NDArray[np.int64],
+        sub_count: NDArray[np.int64],
+        x0: NDArray[np.int64],
+        y0: NDArray[np.int64],
+        x1: NDArray[np.int64],
+        y1: NDArray[np.int64],
+        capsules_world: NDArray[np.float64],
+        radii: NDArray[np.float64],
+    ) -> None:
+        cam = self.camera
+        valid = np.all(np.isfinite(capsules_world), axis=(1, 2))
+        caps = capsules_world[valid]
+        rad = radii[valid]
+        if len(caps) == 0:
+            return
+        ends_cam = cam.world_to_cam(caps.reshape(-1, 3)).reshape(-1, 2, 3)
+        zmin = ends_cam[:, :, 2].min(axis=1) - rad
+        # Screen boxes of capsules; a capsule reaching behind the camera covers everything.
+        proj = cam.project(caps.reshape(-1, 3)).reshape(-1, 2, 2)
+        pad = cam.K[0, 0] * rad / np.maximum(zmin, 1e-3) * 1.5 + 2
+        cx0 = np.nanmin(proj[:, :, 0], axis=1) - pad
+        cx1 = np.nanmax(proj[:, :, 0], axis=1) + pad
+        cy0 = np.nanmin(proj[:, :, 1], axis=1) - pad
+        cy1 = np.nanmax(proj[:, :, 1], axis=1) + pad
+        everywhere = (zmin <= 0.05) | ~np.all(np.isfinite(proj), axis=(1, 2))
+        cx0[everywhere], cy0[everywhere] = -np.inf, -np.inf
+        cx1[everywhere], cy1[everywhere] = np.inf, np.inf
+        ox = (x0[:, None] <= cx1[None, :]) & (cx0[None, :] <= x1[:, None])
+        oy = (y0[:, None] <= cy1[None, :]) & (cy0[None, :] <= y1[:, None])
+        pi, pk = np.nonzero(ox & oy)
+        if pi.size == 0:
+            return
+        rows = _ranges(sub_start[pi], sub_count[pi])
+        cap = np.repeat(pk, sub_count[pi])
+        keep = hit[rows]
+        rows, cap = rows[keep], cap[keep]
+        t_cap = capsule_hit_depth(d[rows], ends_cam[cap, 0], ends_cam[cap, 1], rad[cap])
+        np.minimum.at(nearest, rows, t_cap)
+
+    # ---------------------------------------------------------------- frames
+    def render(
+        self,
+        markers_world: NDArray[np.float64],
+        capsules_world: NDArray[np.float64] | None = None,
+        capsule_radii: NDArray[np.float64] | None = None,
+        capsule_skin: NDArray[np.bool_] | None = None,
+        truth_world: NDArray[np.float64] | None = None,
+    ) -> tuple[NDArray[np.uint8], FrameTruth]:
+        """Render one frame.
+
+        Parameters
+        ----------
+        markers_world : (S, M, 3) float64
+            Marker centres at S time samples (the exposure's samples; for an
+            interlaced frame the first half are field one's, the second half
+            field two's), metres, NaN for unknown markers (not drawn).
+        capsules_world : (S, K, 2, 3) float64, optional
+            Body capsule end points at the same samples.
+        capsule_radii : (K,) float64
+        capsule_skin : (K,) bool
+            Which capsules are skin (head, hands) rather than cloth.
+        truth_world : (M, 3) float64, optional
+            Marker centres at the truth time (mid-exposure); default the
+            middle sample.
+
+        Returns
+        -------
+        image : (H, W, 3) uint8 BGR (colour) or (H, W) uint8 (IR)
+        truth : FrameTruth
+        """
+        markers_world = np.asarray(markers_world, dtype=np.float64)
+        if markers_world.ndim == 2:
+            markers_world = markers_world[None]
+        s, m = markers_world.shape[:2]
+        if capsules_world is None or capsule_radii is None:
+            capsules_world = np.empty((s, 0, 2, 3))
+            capsule_radii = np.empty(0)
+        if capsule_skin is None:
+            capsule_skin = np.zeros(len(capsule_radii), bool)
+        cam = self.camera
+        w, h = cam.size
+        fields = 2 if self.settings.interlaced else 1
+        per_field = s // fields
+        out = np.empty((h, w, self.channels), np.float32)
+        drawn_total = np.zeros(m)
+        for f in range(fields):
+            samples = range(f * per_field, (f + 1) * per_field)
+            img = self._background.copy()
+            mid = samples[len(samples) // 2]
+            if self.settings.occluders and capsules_world.shape[1]:
+                self._draw_body(img, capsules_world[mid], capsule_radii, capsule_skin)
+            alpha = np.zeros((h, w), np.float32)
+            shade = np.zeros((h, w), np.float32)
+            for k in samples:
+                a, sh, drawn = self._marker_layer(
+                    markers_world[k], capsules_world[k], capsule_radii
+                )
+                alpha += a
+                shade += sh
+                drawn_total += drawn
+            alpha /= len(samples)
+            shade /= len(samples)
+            if self.settings.mode == "ir":
+                colour = np.ones(1, np.float32)
+            else:
+                colour = np.array(ORANGE_BGR, np.float32)
+            img = img * (1 - alpha[..., None]) + shade[..., None] * colour
+            if fields == 1:
+                out = img
+            else:
+                out[f::2] = img[f::2]
+        drawn_total /= s
+        img = out * self._vignette * 255.0
+        img += self._noise[int(self._rng.integers(len(self._noise)))]
+        image = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        if self.channels == 1:
+            image = image[..., 0]
+        if truth_world is None:
+            truth_world = markers_world[s // 2]
+        xy, area = sphere_image_centroid(cam, truth_world, self.settings.marker_diameter_m, 256)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fraction = np.where(area > 0, np.clip(drawn_total / area, 0.0, 1.0), 0.0)
+        fraction = np.nan_to_num(fraction, nan=0.0)
+        return image, FrameTruth(xy_px=xy, area_px=area, visible_fraction=fraction)
