@@ -101,17 +101,16 @@ def _numbers(
 
 
 def _rotation(value: Any, path: Path, camera: str) -> np.ndarray:
-    shape = np.shape(value) if isinstance(value, list) else ()
-    if shape == (3, 3):
+    if isinstance(value, list) and value and all(isinstance(row, list) for row in value):
         return _numbers(value, (3, 3), path, camera, "rotation")
     rvec = _numbers(value, (3,), path, camera, "rotation")
     return rotation_from_rodrigues(rvec)
 
 
 def _camera_from_table(table: Mapping[str, Any], key: str, path: Path, scale: float) -> Camera:
-    label = str(table.get("name", key))
     if not isinstance(table, Mapping):
         raise RigFileError("expected a table", path, key)
+    label = str(table.get("name", key))
     for required in ("size", "matrix", "distortions", "rotation", "translation"):
         if required not in table:
             raise RigFileError("missing", path, label, required)
@@ -122,7 +121,13 @@ def _camera_from_table(table: Mapping[str, Any], key: str, path: Path, scale: fl
     if (
         not isinstance(size, list)
         or len(size) != 2
-        or not all(isinstance(v, int | float) and float(v).is_integer() and v > 0 for v in size)
+        or not all(
+            isinstance(v, int | float)
+            and not isinstance(v, bool)
+            and 0 < v < 2**31
+            and float(v).is_integer()
+            for v in size
+        )
     ):
         raise RigFileError(f"expected [width, height] in pixels, got {size!r}", path, name, "size")
     fisheye = table.get("fisheye", False)
@@ -204,9 +209,7 @@ def load_rig(path: str | Path, units: str | None = None) -> Rig:
     if not isinstance(meta, Mapping):
         raise RigFileError("expected a table", path, None, "metadata")
     version = meta.get("version", RIG_FORMAT_VERSION)
-    if meta.get("format") == "opticap-rig" and (
-        not isinstance(version, int) or version > RIG_FORMAT_VERSION
-    ):
+    if not isinstance(version, int) or isinstance(version, bool) or version > RIG_FORMAT_VERSION:
         raise RigFileError(
             f"rig format version {version!r} is newer than this opticap reads "
             f"({RIG_FORMAT_VERSION}); upgrade opticap",
@@ -215,7 +218,7 @@ def load_rig(path: str | Path, units: str | None = None) -> Rig:
             "metadata.version",
         )
     unit = units or meta.get("units", "m")
-    if unit not in _UNIT_SCALE:
+    if not isinstance(unit, str) or unit not in _UNIT_SCALE:
         raise RigFileError(
             f"expected one of {list(_UNIT_SCALE)}, got {unit!r}", path, None, "metadata.units"
         )
@@ -241,7 +244,8 @@ def load_rig(path: str | Path, units: str | None = None) -> Rig:
     if order is not None:
         if (
             not isinstance(order, list)
-            or sorted(map(str, order)) != sorted(cameras)
+            or not all(isinstance(name, str) for name in order)
+            or sorted(order) != sorted(cameras)
             or len(set(order)) != len(order)
         ):
             raise RigFileError(
