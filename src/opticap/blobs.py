@@ -1,0 +1,1000 @@
+"""The Blobs table: every 2D detection of a take, one row per blob.
+
+A :class:`Blobs` table is columnar (one NumPy array per column) and sorted by
+``(frame, camera index, detection order)``. Camera identity travels with the
+table as ``camera_names``; the ``camera`` column indexes into it. Rows are
+addressed by their position in the take's table: :class:`opticap.points.Points`
+refers to the blobs that made each 3D point by these row numbers.
+
+Columns
+-------
+========  ==========  =====================================================
+name      dtype       meaning
+========  ==========  =====================================================
+frame     int64       take frame number, >= 0
+camera    int16       index into ``camera_names``
+x, y      float64     centroid, distorted pixels (centre of the top-left
+                      pixel is (0, 0)), finite
+xu, yu    float64     the same point in *ideal* pixels (undistorted pinhole
+                      with the same K); NaN until :meth:`Blobs.with_undistortion`
+area      float32     px^2; NaN if unknown
+count     uint8       estimated number of markers in the blob (1 normally)
+flags     uint8       :class:`BlobFlag` bit mask
+========  ==========  =====================================================
+
+The table is immutable: its arrays are read-only, and every operation returns
+a new table. Files: NPZ (:meth:`Blobs.save`, :meth:`Blobs.load`) and CSV
+(:meth:`Blobs.from_csv`, :meth:`Blobs.to_csv`); layouts in ``docs/formats.md``.
+
+This module also holds the pieces that :mod:`opticap.points` and
+:mod:`opticap.trajectories` share: :class:`FrameIndex`, :func:`natural_sort_key`
+and the NPZ reading and writing with a format version.
+"""
+
+from __future__ import annotations
+
+import csv
+import enum
+import itertools
+import json
+import logging
+import re
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
+
+import numpy as np
+from numpy.typing import ArrayLike, DTypeLike, NDArray
+
+from opticap.errors import DataFileError, OpticapError
+from opticap.fileio import (
+    csv_text,
+    format_floats,
+    json_default,
+    load_npz,
+    npz_column,
+    npz_names,
+    open_text,
+    save_npz,
+    write_text,
+)
+
+if TYPE_CHECKING:
+    from opticap.rig import Rig
+
+__all__ = [
+    "BLOBS_FORMAT_VERSION",
+    "CSV_COLUMNS",
+    "BlobFlag",
+    "Blobs",
+    "FrameIndex",
+    "natural_sort_key",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Version of the NPZ layout that :meth:`Blobs.save` writes and the newest that
+#: :meth:`Blobs.load` reads.
+BLOBS_FORMAT_VERSION = 1
+
+#: Columns that :meth:`Blobs.from_csv` reads and :meth:`Blobs.to_csv` can write.
+CSV_COLUMNS = ("frame", "camera", "x", "y", "area", "xu", "yu", "count", "flags")
+_CSV_REQUIRED = ("frame", "camera", "x", "y")
+_CSV_DEFAULT = ("frame", "camera", "x", "y", "area")
+
+
+class BlobFlag(enum.IntFlag):
+    """Bits of the ``flags`` column of :class:`Blobs`.
+
+    ``MERGED``
+        The blob is probably two or more markers seen as one (``count > 1``).
+    ``SPLIT_JOINED``
+        The blob was joined from pieces of one marker split apart (motion blur,
+        interlacing).
+    ``AT_BORDER``
+        The blob touches the image border, so its centroid is biased.
+    ``MASKED``
+        Reserved: the blob lies in a masked image region (a known reflection).
+    """
+
+    MERGED = 1
+    SPLIT_JOINED = 2
+    AT_BORDER = 4
+    MASKED = 8
+
+
+_KNOWN_BLOB_FLAGS = int(
+    BlobFlag.MERGED | BlobFlag.SPLIT_JOINED | BlobFlag.AT_BORDER | BlobFlag.MASKED
+)
+
+
+class _CameraLike(Protocol):
+    def undistort_px(self, xy_px: NDArray[np.float64]) -> NDArray[np.float64]: ...
+
+
+# ---------------------------------------------------------------------------- shared helpers
+
+
+def natural_sort_key(name: str) -> tuple[tuple[Any, ...], str]:
+    """Sort key that orders digit runs by value: ``cam2`` before ``cam10``.
+
+    Examples
+    --------
+    >>> sorted(["cam10", "cam2", "cam1"], key=natural_sort_key)
+    ['cam1', 'cam2', 'cam10']
+    """
+    parts = re.split(r"(\d+)", name)
+    key = tuple(int(p) if i % 2 else p.casefold() for i, p in enumerate(parts))
+    return key, name
+
+
+class FrameIndex:
+    """Row ranges of each frame in a table sorted by frame.
+
+    Built once in O(rows); looking up a frame is a binary search and iterating
+    all frames is O(frames).
+
+    Parameters
+    ----------
+    frame : (N,) int64
+        The frame column, sorted ascending.
+
+    Attributes
+    ----------
+    frames : (K,) int64
+        The frame numbers that have rows, ascending.
+    starts, stops : (K,) int64
+        Rows ``starts[k]:stops[k]`` belong to ``frames[k]``.
+    """
+
+    def __init__(self, frame: NDArray[np.int64]) -> None:
+        frame = np.asarray(frame, dtype=np.int64)
+        if frame.ndim != 1:
+            raise ValueError(f"frame: expected a 1-D array, got shape {frame.shape}")
+        if len(frame) > 1 and np.any(frame[1:] < frame[:-1]):
+            raise ValueError("frame: must be sorted ascending")
+        change = np.flatnonzero(frame[1:] != frame[:-1]) + 1
+        starts = (
+            np.concatenate([[0], change]).astype(np.int64) if len(frame) else np.zeros(0, np.int64)
+        )
+        stops = np.concatenate([change, [len(frame)]]).astype(np.int64) if len(frame) else starts
+        self._frame = frame
+        self.frames: NDArray[np.int64] = frame[starts]
+        self.starts: NDArray[np.int64] = starts
+        self.stops: NDArray[np.int64] = stops
+        for a in (self.frames, self.starts, self.stops):
+            a.setflags(write=False)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __contains__(self, frame: object) -> bool:
+        if not isinstance(frame, int | np.integer):
+            return False
+        i = int(np.searchsorted(self.frames, frame))
+        return i < len(self.frames) and int(self.frames[i]) == int(frame)
+
+    def rows(self, frame: int) -> slice:
+        """The rows of one frame (an empty slice at the right place if it has none)."""
+        lo = int(np.searchsorted(self._frame, frame, side="left"))
+        hi = int(np.searchsorted(self._frame, frame, side="right"))
+        return slice(lo, hi)
+
+    def rows_between(self, start: int, stop: int) -> slice:
+        """The rows of frames ``start <= frame < stop``."""
+        lo = int(np.searchsorted(self._frame, start, side="left"))
+        hi = int(np.searchsorted(self._frame, stop, side="left"))
+        return slice(lo, max(lo, hi))
+
+    def __iter__(self) -> Iterator[tuple[int, slice]]:
+        """Yield ``(frame, rows)`` for every frame that has rows, ascending."""
+        for f, a, b in zip(
+            self.frames.tolist(), self.starts.tolist(), self.stops.tolist(), strict=True
+        ):
+            yield f, slice(a, b)
+
+
+def _check_metadata(metadata: Mapping[str, Any] | None) -> dict[str, Any]:
+    """A plain-JSON copy of a metadata mapping (NumPy scalars and arrays become numbers, lists)."""
+    if metadata is None:
+        return {}
+    if not isinstance(metadata, Mapping):
+        raise TypeError(f"metadata: expected a mapping, got {type(metadata).__name__}")
+    for key in metadata:
+        if not isinstance(key, str):
+            raise TypeError(f"metadata: keys must be strings, got {key!r}")
+    try:
+        out: dict[str, Any] = json.loads(json.dumps(dict(metadata), default=json_default))
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"metadata: must be JSON-serialisable: {exc}") from None
+    return out
+
+
+def _check_names(names: Iterable[str], what: str) -> tuple[str, ...]:
+    if isinstance(names, str):
+        raise TypeError(f"{what}: expected a sequence of names, got the string {names!r}")
+    out = tuple(names)
+    for name in out:
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{what}: names must be non-empty strings, got {name!r}")
+    if len(set(out)) != len(out):
+        dup = sorted({n for n in out if out.count(n) > 1})
+        raise ValueError(f"{what}: names must be unique, repeated: {dup}")
+    return out
+
+
+def _as_int_column(
+    name: str, value: ArrayLike, dtype: DTypeLike, n: int | None, ndim: int = 1
+) -> NDArray[Any]:
+    """Validate and copy an integer column; floats are accepted if they hold whole numbers."""
+    arr = np.asarray(value)
+    if arr.ndim != ndim:
+        raise ValueError(f"column {name!r}: expected {ndim} dimension(s), got shape {arr.shape}")
+    if n is not None and len(arr) != n:
+        raise ValueError(f"column {name!r}: has {len(arr)} rows, expected {n}")
+    info = np.iinfo(dtype)
+    if arr.size:
+        if arr.dtype.kind == "f":
+            if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+                raise ValueError(
+                    f"column {name!r}: expected whole numbers, got non-integral values"
+                )
+        elif arr.dtype.kind not in "iu":
+            raise ValueError(f"column {name!r}: expected integers, got dtype {arr.dtype}")
+        lo, hi = arr.min(), arr.max()
+        if lo < info.min or hi > info.max:
+            raise ValueError(
+                f"column {name!r}: values {lo}..{hi} do not fit {np.dtype(dtype).name}"
+            )
+    out = np.array(arr, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+def _as_float_column(
+    name: str,
+    value: ArrayLike,
+    dtype: DTypeLike,
+    n: int | None,
+    shape_tail: tuple[int, ...] = (),
+    *,
+    finite: bool = False,
+) -> NDArray[Any]:
+    """Validate and copy a float column; NaN allowed (unless ``finite``), infinity never."""
+    arr = np.asarray(value)
+    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
+        want = ("N", *shape_tail)
+        raise ValueError(f"column {name!r}: expected shape {want}, got {arr.shape}")
+    if n is not None and len(arr) != n:
+        raise ValueError(f"column {name!r}: has {len(arr)} rows, expected {n}")
+    if arr.size and arr.dtype.kind not in "iuf":
+        raise ValueError(f"column {name!r}: expected numbers, got dtype {arr.dtype}")
+    out = np.array(arr, dtype=dtype, copy=True)
+    if out.size:
+        if finite and not np.all(np.isfinite(out)):
+            bad = int(np.flatnonzero(~np.isfinite(out.reshape(len(out), -1)).all(axis=1))[0])
+            raise ValueError(f"column {name!r}: row {bad} is not finite (NaN or infinite)")
+        if np.any(np.isinf(out)):
+            bad = int(np.flatnonzero(np.isinf(out.reshape(len(out), -1)).any(axis=1))[0])
+            raise ValueError(f"column {name!r}: row {bad} is infinite")
+    out.setflags(write=False)
+    return out
+
+
+def _readonly(a: NDArray[Any]) -> NDArray[Any]:
+    a.setflags(write=False)
+    return a
+
+
+def _frame_camera_sorted(frame: NDArray[np.int64], camera: NDArray[Any]) -> bool:
+    if len(frame) < 2:
+        return True
+    df = np.diff(frame)
+    dc = np.diff(camera.astype(np.int64))
+    return bool(np.all((df > 0) | ((df == 0) & (dc >= 0))))
+
+
+class _FrameTable:
+    """Shared behaviour of columnar tables sorted by a ``frame`` column.
+
+    Subclasses list their row-aligned arrays in ``_COLUMNS`` (first axis = rows)
+    and their other attributes in ``_ATTRIBUTES``.
+    """
+
+    _COLUMNS: ClassVar[tuple[str, ...]] = ()
+    _ATTRIBUTES: ClassVar[tuple[str, ...]] = ("camera_names", "metadata")
+    frame: NDArray[np.int64]
+
+    @classmethod
+    def _trusted(cls, **values: Any) -> Self:
+        """Build without validation from read-only arrays that already satisfy the invariants."""
+        obj = cls.__new__(cls)
+        for key in (*cls._COLUMNS, *cls._ATTRIBUTES):
+            object.__setattr__(obj, key, values[key])
+        return obj
+
+    def _values(self) -> dict[str, Any]:
+        return {key: getattr(self, key) for key in (*self._COLUMNS, *self._ATTRIBUTES)}
+
+    def _take(self, index: slice | NDArray[Any]) -> Self:
+        values = self._values()
+        for key in self._COLUMNS:
+            values[key] = _readonly(np.asarray(values[key][index]))
+        return self._trusted(**values)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"{type(self).__name__} is immutable; use replace() or select()")
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows."""
+        return len(self.frame)
+
+    @cached_property
+    def frame_index(self) -> FrameIndex:
+        """Row ranges per frame, built once (O(rows))."""
+        return FrameIndex(self.frame)
+
+    @property
+    def frames(self) -> NDArray[np.int64]:
+        """(K,) int64: the frame numbers that have rows, ascending."""
+        return self.frame_index.frames
+
+    def frame_rows(self, frame: int) -> slice:
+        """The row range of one frame (empty if the frame has no rows)."""
+        return self.frame_index.rows(int(frame))
+
+    def frame_slices(self) -> Iterator[tuple[int, slice]]:
+        """Yield ``(frame, rows)`` for every frame with rows; O(rows) for the whole take."""
+        return iter(self.frame_index)
+
+    def for_frame(self, frame: int) -> Self:
+        """The rows of one frame, as a table (views, no copy)."""
+        return self._take(self.frame_rows(frame))
+
+    def for_frames(self, start: int, stop: int) -> Self:
+        """The rows of frames ``start <= frame < stop``."""
+        return self._take(self.frame_index.rows_between(int(start), int(stop)))
+
+    def iter_frames(self) -> Iterator[tuple[int, Self]]:
+        """Yield ``(frame, table of that frame)`` for every frame with rows."""
+        for f, rows in self.frame_index:
+            yield f, self._take(rows)
+
+    def select(self, mask: ArrayLike) -> Self:
+        """The rows where ``mask`` is true.
+
+        Parameters
+        ----------
+        mask : (N,) bool, or integer row numbers
+            Row numbers are turned into a mask, so the result keeps the table's
+            order and holds each row once.
+        """
+        m = np.asarray(mask)
+        n = len(self)
+        if m.dtype == np.bool_:
+            if m.shape != (n,):
+                raise ValueError(f"mask: expected shape ({n},), got {m.shape}")
+            return self._take(m)
+        if m.size == 0:
+            return self._take(np.zeros(n, dtype=bool))
+        if m.dtype.kind not in "iu" or m.ndim != 1:
+            raise TypeError(
+                f"mask: expected a boolean mask or 1-D row numbers, got {m.dtype} {m.shape}"
+            )
+        if m.min() < -n or m.max() >= n:
+            raise IndexError(f"mask: row numbers must lie in [0, {n}), got {m.min()}..{m.max()}")
+        keep = np.zeros(n, dtype=bool)
+        keep[m] = True
+        return self._take(keep)
+
+    def __repr__(self) -> str:
+        names = getattr(self, "camera_names", ())
+        frames = self.frames
+        span = f"frames {frames[0]}..{frames[-1]}" if len(frames) else "no frames"
+        return (
+            f"{type(self).__name__}({len(self)} rows, {len(frames)} frames, {span}, "
+            f"cameras {list(names)})"
+        )
+
+
+# ---------------------------------------------------------------------------- Blobs
+
+
+class Blobs(_FrameTable):
+    """2D detections of a take: one row per blob, sorted by (frame, camera, detection order).
+
+    Parameters
+    ----------
+    frame : (N,) int
+        Take frame number of each blob, >= 0.
+    camera : (N,) int
+        Index into ``camera_names``.
+    x, y : (N,) float
+        Centroid in distorted pixels, finite.
+    camera_names : sequence of str
+        Unique camera names; identity of the ``camera`` indices.
+    xu, yu : (N,) float, optional
+        Centroid in ideal pixels; default NaN (not computed).
+    area : (N,) float, optional
+        px^2, NaN if unknown (the default).
+    count : (N,) int, optional
+        Estimated markers per blob, 0..255; default 1.
+    flags : (N,) int, optional
+        :class:`BlobFlag` bits; default 0.
+    metadata : mapping, optional
+        JSON-serialisable facts about the table (source file, detector settings).
+
+    Rows that are not in (frame, camera) order are sorted stably, so rows of
+    one camera in one frame keep the order given (the detection order).
+
+    Raises
+    ------
+    ValueError, TypeError
+        Naming the column at fault: unequal lengths, non-finite ``x``/``y``,
+        a camera index out of range, unknown flag bits.
+
+    Examples
+    --------
+    >>> b = Blobs(frame=[0, 0, 1], camera=[1, 0, 0], x=[10.0, 20.0, 30.0],
+    ...           y=[5.0, 6.0, 7.0], camera_names=("cam1", "cam2"))
+    >>> b.camera.tolist(), b.x.tolist()
+    ([0, 1, 0], [20.0, 10.0, 30.0])
+    >>> b.for_camera("cam2").x.tolist()
+    [10.0]
+    >>> [(f, len(rows)) for f, rows in b.iter_frames()]
+    [(0, 2), (1, 1)]
+    """
+
+    _COLUMNS: ClassVar[tuple[str, ...]] = (
+        "frame",
+        "camera",
+        "x",
+        "y",
+        "xu",
+        "yu",
+        "area",
+        "count",
+        "flags",
+    )
+
+    frame: NDArray[np.int64]
+    camera: NDArray[np.int16]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    xu: NDArray[np.float64]
+    yu: NDArray[np.float64]
+    area: NDArray[np.float32]
+    count: NDArray[np.uint8]
+    flags: NDArray[np.uint8]
+    camera_names: tuple[str, ...]
+    metadata: dict[str, Any]
+
+    def __init__(
+        self,
+        *,
+        frame: ArrayLike,
+        camera: ArrayLike,
+        x: ArrayLike,
+        y: ArrayLike,
+        camera_names: Sequence[str],
+        xu: ArrayLike | None = None,
+        yu: ArrayLike | None = None,
+        area: ArrayLike | None = None,
+        count: ArrayLike | None = None,
+        flags: ArrayLike | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        names = _check_names(camera_names, "camera_names")
+        if len(names) > np.iinfo(np.int16).max:
+            raise ValueError(f"camera_names: at most {np.iinfo(np.int16).max} cameras")
+        frame_a = _as_int_column("frame", frame, np.int64, None)
+        n = len(frame_a)
+        if n and frame_a.min() < 0:
+            bad = int(np.flatnonzero(frame_a < 0)[0])
+            raise ValueError(f"column 'frame': row {bad} is negative ({frame_a[bad]})")
+        camera_a = _as_int_column("camera", camera, np.int16, n)
+        if n and (camera_a.min() < 0 or camera_a.max() >= len(names)):
+            bad = int(np.flatnonzero((camera_a < 0) | (camera_a >= len(names)))[0])
+            raise ValueError(
+                f"column 'camera': row {bad} has index {camera_a[bad]}, but there are "
+                f"{len(names)} camera_names"
+            )
+        nan = np.full(n, np.nan)
+        values: dict[str, Any] = {
+            "frame": frame_a,
+            "camera": camera_a,
+            "x": _as_float_column("x", x, np.float64, n, finite=True),
+            "y": _as_float_column("y", y, np.float64, n, finite=True),
+            "xu": _as_float_column("xu", nan if xu is None else xu, np.float64, n),
+            "yu": _as_float_column("yu", nan if yu is None else yu, np.float64, n),
+            "area": _as_float_column("area", nan if area is None else area, np.float32, n),
+            "count": _as_int_column(
+                "count", np.ones(n, np.uint8) if count is None else count, np.uint8, n
+            ),
+            "flags": _as_int_column(
+                "flags", np.zeros(n, np.uint8) if flags is None else flags, np.uint8, n
+            ),
+            "camera_names": names,
+            "metadata": _check_metadata(metadata),
+        }
+        if np.any(np.isnan(values["xu"]) != np.isnan(values["yu"])):
+            bad = int(np.flatnonzero(np.isnan(values["xu"]) != np.isnan(values["yu"]))[0])
+            raise ValueError(f"column 'yu': row {bad} is NaN where 'xu' is not (or the reverse)")
+        if np.any(values["area"] < 0):
+            bad = int(np.flatnonzero(values["area"] < 0)[0])
+            raise ValueError(f"column 'area': row {bad} is negative")
+        unknown = int(np.bitwise_or.reduce(values["flags"])) & ~_KNOWN_BLOB_FLAGS if n else 0
+        if unknown:
+            raise ValueError(
+                f"column 'flags': unknown bits 0x{int(unknown):02x} (BlobFlag has 1, 2, 4, 8)"
+            )
+        if not _frame_camera_sorted(frame_a, camera_a):
+            order = np.lexsort((camera_a, frame_a))  # stable: keeps detection order
+            for key in self._COLUMNS:
+                values[key] = _readonly(values[key][order])
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def empty(cls, camera_names: Sequence[str], metadata: Mapping[str, Any] | None = None) -> Blobs:
+        """A table with no rows (every column of length 0, dtypes kept)."""
+        return cls(
+            frame=np.zeros(0, np.int64),
+            camera=np.zeros(0, np.int16),
+            x=np.zeros(0),
+            y=np.zeros(0),
+            camera_names=camera_names,
+            metadata=metadata,
+        )
+
+    @classmethod
+    def from_camera_names(
+        cls,
+        *,
+        frame: ArrayLike,
+        camera: Sequence[str] | NDArray[np.str_],
+        x: ArrayLike,
+        y: ArrayLike,
+        camera_names: Sequence[str] | None = None,
+        **columns: Any,
+    ) -> Blobs:
+        """Build from a per-row array of camera *names* instead of indices.
+
+        ``camera_names`` fixes the order (a row naming another camera is an
+        error); by default the names seen, in natural sort order. Other columns
+        as in :class:`Blobs`.
+        """
+        names_row = np.asarray(camera, dtype=str)
+        seen, inverse = np.unique(names_row, return_inverse=True)
+        if camera_names is None:
+            order = _check_names(sorted(seen.tolist(), key=natural_sort_key), "camera_names")
+        else:
+            order = _check_names(camera_names, "camera_names")
+        lut = {name: i for i, name in enumerate(order)}
+        missing = [s for s in seen.tolist() if s not in lut]
+        if missing:
+            row = int(np.flatnonzero(names_row == missing[0])[0])
+            raise ValueError(
+                f"column 'camera': row {row} names {missing[0]!r}, "
+                f"not in camera_names {list(order)}"
+            )
+        index = np.array([lut[s] for s in seen.tolist()], dtype=np.int16)
+        return cls(frame=frame, camera=index[inverse], x=x, y=y, camera_names=order, **columns)
+
+    @classmethod
+    def concat(cls, tables: Iterable[Blobs], camera_names: Sequence[str] | None = None) -> Blobs:
+        """Join tables into one, matching cameras by name.
+
+        Parameters
+        ----------
+        tables : iterable of Blobs
+            At least one table (or give ``camera_names``).
+        camera_names : sequence of str, optional
+            Camera order of the result; must hold every camera of the tables.
+            Default: the names in order of first appearance.
+
+        The result is sorted by (frame, camera); rows of one camera and frame
+        keep their order across the tables. Metadata is the first table's.
+        """
+        tables = list(tables)
+        for t in tables:
+            if not isinstance(t, Blobs):
+                raise TypeError(f"concat takes Blobs tables, got {type(t).__name__}")
+        if camera_names is None:
+            if not tables:
+                raise ValueError("concat: no tables and no camera_names")
+            seen: dict[str, None] = {}
+            for t in tables:
+                seen.update(dict.fromkeys(t.camera_names))
+            names = tuple(seen)
+        else:
+            names = _check_names(camera_names, "camera_names")
+        lut = {name: i for i, name in enumerate(names)}
+        if not tables:
+            return cls.empty(names)
+        cams = []
+        for t in tables:
+            missing = [n for n in t.camera_names if n not in lut]
+            if missing:
+                raise ValueError(f"camera_names: lacks {missing[0]!r} of a table being joined")
+            remap = np.array([lut[n] for n in t.camera_names], dtype=np.int16)
+            cams.append(remap[t.camera] if len(t) else t.camera)
+        values: dict[str, Any] = {
+            key: np.concatenate([getattr(t, key) for t in tables])
+            for key in cls._COLUMNS
+            if key != "camera"
+        }
+        values["camera"] = np.concatenate(cams).astype(np.int16)
+        if not _frame_camera_sorted(values["frame"], values["camera"]):
+            order = np.lexsort((values["camera"], values["frame"]))
+            values = {key: v[order] for key, v in values.items()}
+        for v in values.values():
+            v.setflags(write=False)
+        return cls._trusted(**values, camera_names=names, metadata=dict(tables[0].metadata))
+
+    def replace(self, **changes: Any) -> Blobs:
+        """A copy with some columns or attributes replaced (validated again)."""
+        values = self._values()
+        unknown = set(changes) - set(values)
+        if unknown:
+            raise TypeError(f"replace: unknown field(s) {sorted(unknown)}")
+        values.update(changes)
+        return Blobs(**values)
+
+    # ------------------------------------------------------------------ access
+
+    def camera_index(self, name: str) -> int:
+        """Index of a camera name in ``camera_names``."""
+        try:
+            return self.camera_names.index(name)
+        except ValueError:
+            raise ValueError(
+                f"no camera {name!r} in the blobs (cameras: {list(self.camera_names)})"
+            ) from None
+
+    def for_camera(self, name: str) -> Blobs:
+        """The rows of one camera; ``camera_names`` is kept whole, so indices stay valid."""
+        return self._take(self.camera == self.camera_index(name))
+
+    def rows_for(self, frame: int, name: str) -> slice:
+        """The row range of one camera in one frame (empty slice if it has no blobs)."""
+        rows = self.frame_rows(frame)
+        ci = self.camera_index(name)
+        cams = self.camera[rows]
+        lo = rows.start + int(np.searchsorted(cams, ci, side="left"))
+        hi = rows.start + int(np.searchsorted(cams, ci, side="right"))
+        return slice(lo, hi)
+
+    @property
+    def xy_px(self) -> NDArray[np.float64]:
+        """(N, 2) float64: distorted pixel centroids (a new array)."""
+        return np.column_stack([self.x, self.y])
+
+    @property
+    def xy_ideal_px(self) -> NDArray[np.float64]:
+        """(N, 2) float64: ideal (undistorted) pixel centroids, NaN where not computed."""
+        return np.column_stack([self.xu, self.yu])
+
+    @property
+    def camera_of_rows(self) -> NDArray[np.str_]:
+        """(N,) str: the camera name of each row."""
+        return (
+            np.asarray(self.camera_names, dtype=str)[self.camera]
+            if len(self)
+            else np.zeros(0, dtype=str)
+        )
+
+    def counts_per_camera(self) -> dict[str, int]:
+        """Number of blobs per camera name (every name, zero included)."""
+        counts = np.bincount(self.camera, minlength=len(self.camera_names))
+        return {name: int(c) for name, c in zip(self.camera_names, counts, strict=True)}
+
+    # ------------------------------------------------------------------ undistortion
+
+    def with_undistortion(self, rig: Rig | Mapping[str, _CameraLike]) -> Blobs:
+        """A new table with ``xu, yu`` filled by each camera's ``undistort_px``.
+
+        Parameters
+        ----------
+        rig : Rig
+            Cameras are matched by name (``rig[name]``), never by position.
+            Only cameras that have rows need to be in the rig.
+
+        Returns
+        -------
+        Blobs with ``xu, yu`` in ideal pixels (NaN where the camera model
+        cannot invert the distortion).
+
+        Raises
+        ------
+        OpticapError
+            If a camera with blobs is not in the rig (the message names it).
+        """
+        present = np.flatnonzero(np.bincount(self.camera, minlength=len(self.camera_names)))
+        missing = [self.camera_names[i] for i in present if self.camera_names[i] not in rig]
+        if missing:
+            rig_names = list(getattr(rig, "names", ())) or list(rig)
+            raise OpticapError(
+                f"camera {missing[0]!r} of the blobs is not in the rig "
+                f"(blob cameras missing: {missing}; rig cameras: {rig_names})"
+            )
+        xu = np.full(len(self), np.nan)
+        yu = np.full(len(self), np.nan)
+        for ci in present.tolist():
+            name = self.camera_names[ci]
+            rows = np.flatnonzero(self.camera == ci)
+            xy = np.column_stack([self.x[rows], self.y[rows]])
+            out = np.asarray(rig[name].undistort_px(xy), dtype=np.float64)
+            if out.shape != xy.shape:
+                raise ValueError(
+                    f"camera {name!r}: undistort_px returned shape {out.shape}, expected {xy.shape}"
+                )
+            xu[rows], yu[rows] = out[:, 0], out[:, 1]
+            bad = int(np.count_nonzero(~np.isfinite(out).all(axis=1)))
+            if bad:
+                logger.warning(
+                    "camera %s: %d of %d blobs could not be undistorted (NaN)", name, bad, len(rows)
+                )
+        nan = ~np.isfinite(xu) | ~np.isfinite(yu)
+        xu[nan] = np.nan
+        yu[nan] = np.nan
+        values = self._values()
+        values["xu"] = _readonly(xu)
+        values["yu"] = _readonly(yu)
+        return self._trusted(**values)
+
+    # ------------------------------------------------------------------ NPZ
+
+    def save(self, path: str | Path, *, compress: bool = True) -> Path:
+        """Write the table to an NPZ file (atomically); returns the path.
+
+        Layout (format version :data:`BLOBS_FORMAT_VERSION`): ``opticap_format =
+        "blobs"``, ``format_version``, ``metadata`` (JSON string),
+        ``camera_names`` (C,) str, and one array per column.
+        """
+        arrays = {key: getattr(self, key) for key in self._COLUMNS}
+        arrays["camera_names"] = np.asarray(self.camera_names, dtype=str)
+        return save_npz(
+            path, "blobs", BLOBS_FORMAT_VERSION, arrays, self.metadata, compress=compress
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> Blobs:
+        """Read a table written by :meth:`save`.
+
+        Raises
+        ------
+        DataFileError
+            Naming the file and, where one is at fault, the column.
+        """
+        arrays, _version, metadata = load_npz(path, "blobs", BLOBS_FORMAT_VERSION)
+        names = npz_names(arrays, "camera_names", path)
+        cols = {key: npz_column(arrays, key, path) for key in cls._COLUMNS}
+        try:
+            return cls(**cols, camera_names=names, metadata=metadata)
+        except (ValueError, TypeError) as exc:
+            raise DataFileError(str(exc), path) from None
+
+    # ------------------------------------------------------------------ CSV
+
+    @classmethod
+    def from_csv(cls, path: str | Path, camera_names: Sequence[str] | None = None) -> Blobs:
+        """Read 2D centroids from a CSV file ``frame,camera,x,y[,area,xu,yu,count,flags]``.
+
+        Parameters
+        ----------
+        path : str or Path
+            Plain or gzip-compressed (``.csv.gz``) UTF-8 CSV with a header row.
+            ``camera`` holds camera *names*; ``x, y`` distorted pixels. Columns
+            may come in any order; unknown columns are ignored (with a warning).
+            Empty ``area``, ``xu``, ``yu`` fields are NaN.
+        camera_names : sequence of str, optional
+            Camera order of the table; a row naming another camera is an error.
+            Default: the names seen, in natural sort order (``cam2`` before ``cam10``).
+
+        Returns
+        -------
+        Blobs sorted by (frame, camera); rows of one camera in one frame keep
+        the file's order. ``metadata["source"]`` is the file name.
+
+        Raises
+        ------
+        DataFileError
+            With the file, line number and column of the first bad field: a
+            missing or extra field, a non-number, a negative or non-integer
+            frame, NaN or infinite coordinates, an unknown camera.
+        """
+        path = Path(path)
+        text = open_text(path)
+        lines = text.splitlines()
+        if not lines or not lines[0].strip():
+            raise DataFileError("empty file (expected a header line frame,camera,x,y)", path)
+        header = [h.strip() for h in next(csv.reader([lines[0]]))]
+        for name in _CSV_REQUIRED:
+            if name not in header:
+                raise DataFileError(
+                    f"line 1: header lacks column {name!r} (header: {','.join(header)})", path
+                )
+        dup = sorted({h for h in header if header.count(h) > 1})
+        if dup:
+            raise DataFileError(f"line 1: repeated column(s) {dup} in the header", path)
+        unknown = [h for h in header if h not in CSV_COLUMNS]
+        if unknown:
+            logger.warning("%s: ignoring unknown column(s) %s", path, unknown)
+        columns, line_of = _split_csv(lines, len(header), path)
+        col = {name: columns[i] for i, name in enumerate(header)}
+        n = len(columns[0]) if columns else 0
+
+        def parse(
+            name: str,
+            conv: Callable[[str], Any],
+            dtype: DTypeLike,
+            kind: str,
+            empty_is_nan: bool = False,
+        ) -> NDArray[Any]:
+            values = col[name]
+            if empty_is_nan and "" in values:
+                values = ["nan" if not v else v for v in values]
+            try:
+                return np.fromiter(map(conv, values), dtype=dtype, count=n)
+            except (ValueError, OverflowError, TypeError):
+                pass
+            for i, v in enumerate(values):
+                try:
+                    np.array(conv(v), dtype=dtype)
+                except (ValueError, OverflowError, TypeError):
+                    what = "empty" if not v.strip() else f"{v!r} is not {kind}"
+                    raise DataFileError(
+                        f"line {line_of(i)}, column {name!r}: {what}", path
+                    ) from None
+            raise DataFileError(f"column {name!r}: cannot be read", path)  # pragma: no cover
+
+        frame = parse("frame", int, np.int64, "an integer")
+        if n and frame.min() < 0:
+            i = int(np.flatnonzero(frame < 0)[0])
+            raise DataFileError(
+                f"line {line_of(i)}, column 'frame': negative frame {frame[i]}", path
+            )
+        data: dict[str, Any] = {"frame": frame}
+        for name in ("x", "y"):
+            v = parse(name, float, np.float64, "a number")
+            if not np.all(np.isfinite(v)):
+                i = int(np.flatnonzero(~np.isfinite(v))[0])
+                raise DataFileError(
+                    f"line {line_of(i)}, column {name!r}: {col[name][i]!r} is not finite", path
+                )
+            data[name] = v
+        for name in ("area", "xu", "yu"):
+            if name in col:
+                v = parse(name, float, np.float64, "a number", empty_is_nan=True)
+                if np.any(np.isinf(v)):
+                    i = int(np.flatnonzero(np.isinf(v))[0])
+                    raise DataFileError(f"line {line_of(i)}, column {name!r}: infinite", path)
+                data[name] = v
+        if "area" in data and np.any(data["area"] < 0):
+            i = int(np.flatnonzero(data["area"] < 0)[0])
+            raise DataFileError(f"line {line_of(i)}, column 'area': negative area", path)
+        for name, top in (("count", 255), ("flags", _KNOWN_BLOB_FLAGS)):
+            if name in col:
+                v = parse(name, int, np.int64, "an integer")
+                bad = (v < 0) | (v > top) if name == "count" else (v < 0) | ((v & ~top) != 0)
+                if np.any(bad):
+                    i = int(np.flatnonzero(bad)[0])
+                    raise DataFileError(
+                        f"line {line_of(i)}, column {name!r}: invalid value {v[i]}", path
+                    )
+                data[name] = v
+        if "xu" in data or "yu" in data:
+            xu = data.setdefault("xu", np.full(n, np.nan))
+            yu = data.setdefault("yu", np.full(n, np.nan))
+            if np.any(np.isnan(xu) != np.isnan(yu)):
+                i = int(np.flatnonzero(np.isnan(xu) != np.isnan(yu))[0])
+                raise DataFileError(
+                    f"line {line_of(i)}, column 'yu': xu and yu must both be given or both empty",
+                    path,
+                )
+
+        # Cameras: map the (few) distinct raw strings, then the rows through them.
+        raw = col["camera"]
+        distinct = list(dict.fromkeys(raw))
+        stripped = {s: s.strip() for s in distinct}
+        for s, name in stripped.items():
+            if not name:
+                i = raw.index(s)
+                raise DataFileError(f"line {line_of(i)}, column 'camera': empty camera name", path)
+        seen = sorted(set(stripped.values()), key=natural_sort_key)
+        if camera_names is None:
+            order = tuple(seen)
+        else:
+            order = _check_names(camera_names, "camera_names")
+            allowed = set(order)
+            for s, name in stripped.items():
+                if name not in allowed:
+                    i = raw.index(s)
+                    raise DataFileError(
+                        f"line {line_of(i)}, column 'camera': camera {name!r} is not in "
+                        f"camera_names {list(order)}",
+                        path,
+                    )
+        index = {name: i for i, name in enumerate(order)}
+        lut = {s: index[name] for s, name in stripped.items()}
+        camera = np.fromiter(map(lut.__getitem__, raw), dtype=np.int16, count=n)
+        meta = {"source": path.name}
+        try:
+            return cls(camera=camera, camera_names=order, metadata=meta, **data)
+        except (ValueError, TypeError) as exc:  # pragma: no cover - checked above
+            raise DataFileError(str(exc), path) from None
+
+    def to_csv(self, path: str | Path, columns: Sequence[str] = _CSV_DEFAULT) -> Path:
+        """Write the table as CSV (gzip-compressed if the name ends in ``.gz``), atomically.
+
+        Parameters
+        ----------
+        columns : sequence of str
+            Any of :data:`CSV_COLUMNS`; must include ``frame, camera, x, y``.
+            Default ``frame, camera, x, y, area``. ``camera`` is written as the
+            camera name; NaN floats as empty fields; floats with the shortest
+            text that reads back to the same value.
+        """
+        columns = tuple(columns)
+        bad = [c for c in columns if c not in CSV_COLUMNS]
+        if bad:
+            raise ValueError(f"columns: unknown {bad}; choose from {list(CSV_COLUMNS)}")
+        lacking = [c for c in _CSV_REQUIRED if c not in columns]
+        if lacking:
+            raise ValueError(f"columns: must include {list(_CSV_REQUIRED)}, lacks {lacking}")
+        out: list[list[str]] = []
+        for c in columns:
+            if c == "camera":
+                out.append(self.camera_of_rows.tolist())
+            elif c in ("frame", "count", "flags"):
+                out.append(getattr(self, c).astype(str).tolist())
+            else:
+                out.append(format_floats(getattr(self, c)))
+        return write_text(path, csv_text(columns, out))
+
+
+def _split_csv(
+    lines: list[str], n_cols: int, path: Path
+) -> tuple[list[list[str]], Callable[[int], int]]:
+    """Split the data lines (after the header) into columns of strings.
+
+    Returns the columns and a function from data row number to file line number.
+    Blank lines are skipped. Fast path: plain ``str.split`` when no field is quoted.
+    """
+    body = lines[1:]
+    line_numbers: list[int] | None = None
+    if "" in body:
+        keep = [i for i, s in enumerate(body) if s]
+        line_numbers = [i + 2 for i in keep]
+        body = [body[i] for i in keep]
+
+    def line_of(i: int) -> int:
+        return line_numbers[i] if line_numbers is not None else i + 2
+
+    if not body:
+        return [[] for _ in range(n_cols)], line_of
+    joined = ",".join(body)
+    if '"' not in joined:
+        fields = joined.split(",")
+        if len(fields) == n_cols * len(body):
+            # An equal total does not prove that every line has n_cols fields: count per line.
+            counts = list(map(str.count, body, itertools.repeat(",", len(body))))
+            if counts.count(n_cols - 1) == len(counts):
+                return [fields[k::n_cols] for k in range(n_cols)], line_of
+        for i, s in enumerate(body):
+            got = s.count(",") + 1
+            if got != n_cols:
+                raise DataFileError(f"line {line_of(i)}: expected {n_cols} fields, got {got}", path)
+    rows = list(csv.reader(body))
+    for i, r in enumerate(rows):
+        if len(r) != n_cols:
+            raise DataFileError(f"line {line_of(i)}: expected {n_cols} fields, got {len(r)}", path)
+    return [list(c) for c in zip(*rows, strict=True)], line_of

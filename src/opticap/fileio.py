@@ -1,0 +1,270 @@
+"""Files written safely and read with clear errors: atomic writes, opticap NPZ, text and CSV.
+
+Every file opticap writes goes through :func:`write_atomic`: a temporary name
+in the same folder, then a rename, so an interrupted run never leaves a
+half-written file. NPZ files carry their kind (``opticap_format``), a format
+version and JSON metadata, and are read back with errors that name the file
+and the column.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import gzip
+import io
+import json
+import os
+import secrets
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap.errors import DataFileError
+
+__all__ = [
+    "csv_text",
+    "format_floats",
+    "load_npz",
+    "npz_column",
+    "npz_names",
+    "open_text",
+    "save_npz",
+    "write_atomic",
+    "write_bytes",
+    "write_text",
+]
+
+
+def json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """Write a file through a temporary name in the same folder and a rename.
+
+    ``write`` gets the open binary file. An interrupted write leaves the old file
+    (or none), never a half-written one.
+
+    Raises
+    ------
+    DataFileError
+        If the folder does not exist or is not writable.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "xb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise DataFileError(f"cannot write: {exc.strerror or exc}", path) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return path
+
+
+def save_npz(
+    path: str | Path,
+    kind: str,
+    version: int,
+    arrays: Mapping[str, NDArray[Any]],
+    metadata: Mapping[str, Any],
+    *,
+    compress: bool = True,
+) -> Path:
+    """Write an opticap NPZ file: ``arrays`` plus its kind, format version and metadata.
+
+    ``metadata`` is stored as a JSON string. Written atomically (:func:`write_atomic`).
+    """
+    payload: dict[str, Any] = {
+        "opticap_format": np.array(kind),
+        "format_version": np.array(version, dtype=np.int64),
+        "metadata": np.array(json.dumps(dict(metadata), default=json_default)),
+    }
+    payload.update(arrays)
+    saver = np.savez_compressed if compress else np.savez
+
+    def _write(f: IO[bytes]) -> None:
+        saver(f, **payload)  # every entry is numeric or str: nothing is pickled
+
+    return write_atomic(path, _write)
+
+
+def load_npz(
+    path: str | Path, kind: str, max_version: int
+) -> tuple[dict[str, NDArray[Any]], int, dict[str, Any]]:
+    """Read an opticap NPZ file of the given ``kind``; returns ``(arrays, version, metadata)``.
+
+    Raises
+    ------
+    DataFileError
+        If the file is missing, not an NPZ archive, not an opticap file of this
+        kind, of a newer format version, or its metadata is not JSON.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFileError("file not found" if not path.exists() else "not a file", path)
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except Exception as exc:  # ValueError, OSError, EOFError, zipfile.BadZipFile, ...
+        raise DataFileError(
+            f"not an opticap {kind} file (not an NPZ archive: {exc})", path
+        ) from None
+    if not isinstance(npz, np.lib.npyio.NpzFile):
+        raise DataFileError(f"not an opticap {kind} file (a single .npy array)", path)
+    arrays: dict[str, NDArray[Any]] = {}
+    with npz:
+        for key in npz.files:
+            try:
+                arrays[key] = npz[key]
+            except Exception as exc:  # object arrays, truncated members
+                raise DataFileError(f"column {key!r}: cannot be read ({exc})", path) from None
+    fmt = arrays.pop("opticap_format", None)
+    if fmt is None or fmt.shape != () or fmt.dtype.kind != "U":
+        raise DataFileError(f"not an opticap {kind} file (no 'opticap_format' entry)", path)
+    if str(fmt[()]) != kind:
+        raise DataFileError(f"is an opticap {str(fmt[()])!r} file, not a {kind} file", path)
+    ver = arrays.pop("format_version", None)
+    if ver is None or ver.shape != () or ver.dtype.kind not in "iu":
+        raise DataFileError("column 'format_version': missing or not an integer", path)
+    version = int(ver[()])
+    if version > max_version:
+        raise DataFileError(
+            f"{kind} format version {version} is newer than this opticap reads "
+            f"({max_version}); upgrade opticap",
+            path,
+        )
+    if version < 1:
+        raise DataFileError(f"column 'format_version': invalid version {version}", path)
+    meta_arr = arrays.pop("metadata", None)
+    metadata: dict[str, Any] = {}
+    if meta_arr is not None:
+        try:
+            loaded = json.loads(str(meta_arr[()]))
+        except (ValueError, IndexError):
+            raise DataFileError("column 'metadata': not a JSON string", path) from None
+        if not isinstance(loaded, dict):
+            raise DataFileError("column 'metadata': not a JSON object", path)
+        metadata = loaded
+    return arrays, version, metadata
+
+
+def npz_column(arrays: Mapping[str, NDArray[Any]], name: str, path: str | Path) -> NDArray[Any]:
+    """One entry of a loaded NPZ file; a missing one is a :class:`DataFileError`."""
+    try:
+        return arrays[name]
+    except KeyError:
+        raise DataFileError(f"column {name!r}: missing", path) from None
+
+
+def npz_names(arrays: Mapping[str, NDArray[Any]], name: str, path: str | Path) -> tuple[str, ...]:
+    """A 1-D string entry of a loaded NPZ file as a tuple of names."""
+    arr = npz_column(arrays, name, path)
+    if arr.ndim != 1 or (arr.size and arr.dtype.kind != "U"):
+        raise DataFileError(f"column {name!r}: expected a 1-D array of strings", path)
+    return tuple(str(s) for s in arr.tolist())
+
+
+def open_text(path: str | Path) -> str:
+    """Read a text file, gunzipping it if it is gzip-compressed (by content, not name)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise DataFileError("file not found", path) from None
+    except OSError as exc:
+        raise DataFileError(f"cannot read: {exc.strerror or exc}", path) from None
+    if raw[:2] == b"\x1f\x8b":
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError) as exc:
+            raise DataFileError(f"broken gzip file: {exc}", path) from None
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DataFileError(f"not UTF-8 text (byte {exc.start})", path) from None
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write text atomically; gzip-compressed when the name ends in ``.gz``."""
+    path = Path(path)
+    data = text.encode("utf-8")
+    if path.suffix == ".gz":
+        data = gzip.compress(data, compresslevel=1, mtime=0)  # fast; files are for interchange
+
+    def _write(f: IO[bytes]) -> None:
+        f.write(data)
+
+    return write_atomic(path, _write)
+
+
+def format_floats(values: NDArray[Any], nan_as: str = "") -> list[str]:
+    """Shortest text of each float that reads back to the same value; NaN written as ``nan_as``.
+
+    float32 values get float32's shortest text (``0.1``, not ``0.10000000149011612``).
+    """
+    values = np.asarray(values)
+    text: list[str] = (
+        list(map(repr, values.tolist()))
+        if values.dtype == np.float64
+        else values.astype(str).tolist()
+    )
+    nan = np.isnan(values)
+    if np.any(nan):
+        for i in np.flatnonzero(nan).tolist():
+            text[i] = nan_as
+    return text
+
+
+def csv_text(header: Sequence[str], columns: Sequence[Sequence[str]]) -> str:
+    """CSV text (``\\n`` line ends, minimal quoting) of a header and columns of strings."""
+    special = (",", '"', "\n", "\r")
+    needs_quotes = any(c in field for field in header for c in special) or any(
+        c in field
+        for col in columns
+        if col and not _numeric_text(col)
+        for field in set(col)
+        for c in special
+    )
+    if not needs_quotes:
+        body = "\n".join(map(",".join, zip(*columns, strict=True)))
+        return ",".join(header) + "\n" + (body + "\n" if body else "")
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(zip(*columns, strict=True))
+    return buf.getvalue()
+
+
+def _numeric_text(col: Sequence[str]) -> bool:
+    """Whether a column's first field looks like a number (such columns are never quoted)."""
+    first = col[0]
+    return bool(first) and (first[0].isdigit() or first[0] in "+-." or first in ("nan", "inf"))
+
+
+# ---------------------------------------------------------------------------- the table base
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write bytes atomically (see :func:`write_atomic`)."""
+
+    def _write(f: IO[bytes]) -> None:
+        f.write(data)
+
+    return write_atomic(path, _write)

@@ -1,0 +1,404 @@
+"""The Points table: per-frame 3D points that correspondence and triangulation found.
+
+One row per point, sorted by frame (stable: points of one frame keep the order
+they were given). Identity of the cameras travels with the table as
+``camera_names``; ``blob_rows[:, c]`` is the row in the take's
+:class:`opticap.blobs.Blobs` table of the blob that camera ``camera_names[c]``
+contributed, or -1.
+
+Columns
+-------
+============  ==========  =====================================================
+name          dtype       meaning
+============  ==========  =====================================================
+frame         int64       take frame number, >= 0
+points_world  (N, 3) f8   position in the world frame, metres, finite
+residual_px   float64     RMS reprojection residual over the contributing
+                          cameras, px; NaN if unknown
+residual_mm   float64     3D consistency, e.g. mean distance of the rays from
+                          the point, mm; NaN if unknown
+n_cameras     int16       number of contributing cameras
+blob_rows     (N, C) i8   per camera of ``camera_names``: Blobs row, -1 if none
+flags         uint8       :class:`PointFlag` bit mask
+============  ==========  =====================================================
+
+The table is immutable (read-only arrays); operations return new tables.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from opticap.blobs import (
+    _as_float_column,
+    _as_int_column,
+    _check_metadata,
+    _check_names,
+    _FrameTable,
+    _readonly,
+)
+from opticap.errors import DataFileError
+from opticap.fileio import (
+    csv_text,
+    format_floats,
+    load_npz,
+    npz_column,
+    npz_names,
+    save_npz,
+    write_text,
+)
+
+if TYPE_CHECKING:
+    from opticap.blobs import Blobs
+
+__all__ = ["POINTS_CSV_COLUMNS", "POINTS_FORMAT_VERSION", "PointFlag", "Points"]
+
+logger = logging.getLogger(__name__)
+
+#: Version of the NPZ layout that :meth:`Points.save` writes and :meth:`Points.load` reads.
+POINTS_FORMAT_VERSION = 1
+
+#: Columns :meth:`Points.to_csv` can write (x, y, z in metres).
+POINTS_CSV_COLUMNS = ("frame", "x", "y", "z", "residual_px", "residual_mm", "n_cameras", "flags")
+_CSV_DEFAULT = ("frame", "x", "y", "z", "residual_px", "n_cameras")
+
+
+class PointFlag(enum.IntFlag):
+    """Bits of the ``flags`` column of :class:`Points`.
+
+    ``NEAR_BASELINE``
+        The rays were almost parallel (the point lies near a camera baseline),
+        so its depth is poorly determined.
+    ``FROM_MERGED``
+        At least one contributing blob was a merged blob (shared with another point).
+    ``PREDICTED_AID``
+        Reserved: the tracker's prediction helped to choose the blobs.
+    """
+
+    NEAR_BASELINE = 1
+    FROM_MERGED = 2
+    PREDICTED_AID = 4
+
+
+_KNOWN_POINT_FLAGS = int(PointFlag.NEAR_BASELINE | PointFlag.FROM_MERGED | PointFlag.PREDICTED_AID)
+
+
+class Points(_FrameTable):
+    """3D points of a take, one row per point, sorted by frame.
+
+    Parameters
+    ----------
+    frame : (N,) int
+        Take frame number, >= 0.
+    points_world : (N, 3) float
+        World position, metres, finite.
+    camera_names : sequence of str
+        Unique names; the columns of ``blob_rows``.
+    residual_px, residual_mm : (N,) float, optional
+        Default NaN (unknown). Never negative.
+    n_cameras : (N,) int, optional
+        Default: the number of cameras with ``blob_rows >= 0``. Where a row
+        records blob rows, ``n_cameras`` must equal their number.
+    blob_rows : (N, C) int, optional
+        Rows of the take's Blobs table, -1 where a camera did not contribute;
+        default all -1.
+    flags : (N,) int, optional
+        :class:`PointFlag` bits; default 0.
+    metadata : mapping, optional
+        JSON-serialisable facts (source, settings of the stage that made them).
+
+    Examples
+    --------
+    >>> p = Points(frame=[3, 1], points_world=[[0, 0, 1], [0, 0, 2]],
+    ...            camera_names=("a", "b"), blob_rows=[[4, 5], [0, -1]])
+    >>> p.frame.tolist(), p.n_cameras.tolist()
+    ([1, 3], [1, 2])
+    >>> p.for_frame(3).points_world.tolist()
+    [[0.0, 0.0, 1.0]]
+    """
+
+    _COLUMNS: ClassVar[tuple[str, ...]] = (
+        "frame",
+        "points_world",
+        "residual_px",
+        "residual_mm",
+        "n_cameras",
+        "blob_rows",
+        "flags",
+    )
+
+    frame: NDArray[np.int64]
+    points_world: NDArray[np.float64]
+    residual_px: NDArray[np.float64]
+    residual_mm: NDArray[np.float64]
+    n_cameras: NDArray[np.int16]
+    blob_rows: NDArray[np.int64]
+    flags: NDArray[np.uint8]
+    camera_names: tuple[str, ...]
+    metadata: dict[str, Any]
+
+    def __init__(
+        self,
+        *,
+        frame: ArrayLike,
+        points_world: ArrayLike,
+        camera_names: Sequence[str],
+        residual_px: ArrayLike | None = None,
+        residual_mm: ArrayLike | None = None,
+        n_cameras: ArrayLike | None = None,
+        blob_rows: ArrayLike | None = None,
+        flags: ArrayLike | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        names = _check_names(camera_names, "camera_names")
+        frame_a = _as_int_column("frame", frame, np.int64, None)
+        n = len(frame_a)
+        if n and frame_a.min() < 0:
+            bad = int(np.flatnonzero(frame_a < 0)[0])
+            raise ValueError(f"column 'frame': row {bad} is negative ({frame_a[bad]})")
+        pts = np.asarray(points_world)
+        if pts.size == 0 and n == 0:
+            pts = np.zeros((0, 3))
+        points = _as_float_column("points_world", pts, np.float64, n, (3,), finite=True)
+        nan = np.full(n, np.nan)
+        res_px = _as_float_column(
+            "residual_px", nan if residual_px is None else residual_px, np.float64, n
+        )
+        res_mm = _as_float_column(
+            "residual_mm", nan if residual_mm is None else residual_mm, np.float64, n
+        )
+        for col_name, col in (("residual_px", res_px), ("residual_mm", res_mm)):
+            if np.any(col < 0):
+                bad = int(np.flatnonzero(col < 0)[0])
+                raise ValueError(f"column {col_name!r}: row {bad} is negative")
+        if blob_rows is None:
+            rows = _readonly(np.full((n, len(names)), -1, dtype=np.int64))
+        else:
+            br = np.asarray(blob_rows)
+            if br.size == 0 and n == 0:
+                br = np.zeros((0, len(names)), dtype=np.int64)
+            if br.ndim != 2 or br.shape != (n, len(names)):
+                raise ValueError(
+                    f"column 'blob_rows': expected shape ({n}, {len(names)}) (rows, cameras), "
+                    f"got {br.shape}"
+                )
+            rows = _as_int_column("blob_rows", br, np.int64, n, ndim=2)
+            if np.any(rows < -1):
+                bad = int(np.flatnonzero((rows < -1).any(axis=1))[0])
+                raise ValueError(f"column 'blob_rows': row {bad} holds a value below -1")
+        recorded = np.count_nonzero(rows >= 0, axis=1)
+        if n_cameras is None:
+            ncam = _readonly(recorded.astype(np.int16))
+        else:
+            ncam = _as_int_column("n_cameras", n_cameras, np.int16, n)
+            if np.any(ncam < 0):
+                bad = int(np.flatnonzero(ncam < 0)[0])
+                raise ValueError(f"column 'n_cameras': row {bad} is negative")
+            wrong = (recorded > 0) & (ncam != recorded)
+            if np.any(wrong):
+                bad = int(np.flatnonzero(wrong)[0])
+                raise ValueError(
+                    f"column 'n_cameras': row {bad} says {ncam[bad]} cameras but "
+                    f"'blob_rows' records {recorded[bad]}"
+                )
+        flags_a = _as_int_column(
+            "flags", np.zeros(n, np.uint8) if flags is None else flags, np.uint8, n
+        )
+        unknown = int(np.bitwise_or.reduce(flags_a)) & ~_KNOWN_POINT_FLAGS if n else 0
+        if unknown:
+            raise ValueError(
+                f"column 'flags': unknown bits 0x{unknown:02x} (PointFlag has 1, 2, 4)"
+            )
+        values: dict[str, Any] = {
+            "frame": frame_a,
+            "points_world": points,
+            "residual_px": res_px,
+            "residual_mm": res_mm,
+            "n_cameras": ncam,
+            "blob_rows": rows,
+            "flags": flags_a,
+        }
+        if n > 1 and np.any(frame_a[1:] < frame_a[:-1]):
+            order = np.argsort(frame_a, kind="stable")
+            values = {key: _readonly(v[order]) for key, v in values.items()}
+        values["camera_names"] = names
+        values["metadata"] = _check_metadata(metadata)
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def empty(
+        cls, camera_names: Sequence[str], metadata: Mapping[str, Any] | None = None
+    ) -> Points:
+        """A table with no rows (``points_world`` of shape (0, 3), ``blob_rows`` (0, C))."""
+        return cls(
+            frame=np.zeros(0, np.int64),
+            points_world=np.zeros((0, 3)),
+            camera_names=camera_names,
+            metadata=metadata,
+        )
+
+    @classmethod
+    def concat(cls, tables: Iterable[Points], camera_names: Sequence[str] | None = None) -> Points:
+        """Join tables, matching ``blob_rows`` columns by camera name.
+
+        ``blob_rows`` values are kept as they are: join only points that refer to
+        the same Blobs table (for example chunks of one take). Cameras a table
+        lacks get -1. Default camera order: names in order of first appearance.
+        Metadata is the first table's. The result is sorted by frame (stable).
+        """
+        tables = list(tables)
+        for t in tables:
+            if not isinstance(t, Points):
+                raise TypeError(f"concat takes Points tables, got {type(t).__name__}")
+        if camera_names is None:
+            if not tables:
+                raise ValueError("concat: no tables and no camera_names")
+            seen: dict[str, None] = {}
+            for t in tables:
+                seen.update(dict.fromkeys(t.camera_names))
+            names = tuple(seen)
+        else:
+            names = _check_names(camera_names, "camera_names")
+        if not tables:
+            return cls.empty(names)
+        lut = {name: i for i, name in enumerate(names)}
+        blob_rows = []
+        for t in tables:
+            missing = [nm for nm in t.camera_names if nm not in lut]
+            if missing:
+                raise ValueError(f"camera_names: lacks {missing[0]!r} of a table being joined")
+            br = np.full((len(t), len(names)), -1, dtype=np.int64)
+            br[:, [lut[nm] for nm in t.camera_names]] = t.blob_rows
+            blob_rows.append(br)
+        values: dict[str, Any] = {
+            key: np.concatenate([getattr(t, key) for t in tables])
+            for key in cls._COLUMNS
+            if key != "blob_rows"
+        }
+        values["blob_rows"] = np.concatenate(blob_rows)
+        frame = values["frame"]
+        if len(frame) > 1 and np.any(frame[1:] < frame[:-1]):
+            order = np.argsort(frame, kind="stable")
+            values = {key: v[order] for key, v in values.items()}
+        for v in values.values():
+            v.setflags(write=False)
+        return cls._trusted(**values, camera_names=names, metadata=dict(tables[0].metadata))
+
+    def replace(self, **changes: Any) -> Points:
+        """A copy with some columns or attributes replaced (validated again)."""
+        values = self._values()
+        unknown = set(changes) - set(values)
+        if unknown:
+            raise TypeError(f"replace: unknown field(s) {sorted(unknown)}")
+        values.update(changes)
+        if "blob_rows" in changes and "n_cameras" not in changes:
+            values["n_cameras"] = None
+        return Points(**values)
+
+    # ------------------------------------------------------------------ access
+
+    def camera_index(self, name: str) -> int:
+        """Index of a camera name in ``camera_names`` (the ``blob_rows`` column)."""
+        try:
+            return self.camera_names.index(name)
+        except ValueError:
+            raise ValueError(
+                f"no camera {name!r} in the points (cameras: {list(self.camera_names)})"
+            ) from None
+
+    def blob_rows_of(self, name: str) -> NDArray[np.int64]:
+        """(N,) int64: the Blobs row each point took from camera ``name``, -1 where none."""
+        return self.blob_rows[:, self.camera_index(name)]
+
+    def check_blob_rows(self, blobs: Blobs) -> None:
+        """Check that ``blob_rows`` point at blobs of the same frame and camera in ``blobs``.
+
+        Raises
+        ------
+        ValueError
+            Naming the first point and camera at fault.
+        """
+        for c, name in enumerate(self.camera_names):
+            rows = self.blob_rows[:, c]
+            used = np.flatnonzero(rows >= 0)
+            if not len(used):
+                continue
+            if name not in blobs.camera_names:
+                raise ValueError(f"camera {name!r} of the points is not in the blobs")
+            r = rows[used]
+            if r.max() >= len(blobs):
+                i = int(used[np.argmax(r)])
+                raise ValueError(
+                    f"point {i}, camera {name!r}: blob row {rows[i]} beyond the {len(blobs)} blobs"
+                )
+            wrong_frame = blobs.frame[r] != self.frame[used]
+            wrong_cam = blobs.camera[r] != blobs.camera_names.index(name)
+            bad = wrong_frame | wrong_cam
+            if np.any(bad):
+                i = int(used[np.flatnonzero(bad)[0]])
+                what = "frame" if wrong_frame[np.flatnonzero(bad)[0]] else "camera"
+                raise ValueError(
+                    f"point {i}, camera {name!r}: blob row {rows[i]} belongs to another {what}"
+                )
+
+    # ------------------------------------------------------------------ files
+
+    def save(self, path: str | Path, *, compress: bool = True) -> Path:
+        """Write the table to an NPZ file (atomically); returns the path.
+
+        Layout (format version :data:`POINTS_FORMAT_VERSION`): ``opticap_format =
+        "points"``, ``format_version``, ``metadata`` (JSON string),
+        ``camera_names`` (C,) str, and one array per column.
+        """
+        arrays = {key: getattr(self, key) for key in self._COLUMNS}
+        arrays["camera_names"] = np.asarray(self.camera_names, dtype=str)
+        return save_npz(
+            path, "points", POINTS_FORMAT_VERSION, arrays, self.metadata, compress=compress
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> Points:
+        """Read a table written by :meth:`save`.
+
+        Raises
+        ------
+        DataFileError
+            Naming the file and, where one is at fault, the column.
+        """
+        arrays, _version, metadata = load_npz(path, "points", POINTS_FORMAT_VERSION)
+        names = npz_names(arrays, "camera_names", path)
+        cols = {key: npz_column(arrays, key, path) for key in cls._COLUMNS}
+        try:
+            return cls(**cols, camera_names=names, metadata=metadata)
+        except (ValueError, TypeError) as exc:
+            raise DataFileError(str(exc), path) from None
+
+    def to_csv(self, path: str | Path, columns: Sequence[str] = _CSV_DEFAULT) -> Path:
+        """Write ``frame,x,y,z,residual_px,n_cameras`` (x, y, z in metres) as CSV, atomically.
+
+        ``columns`` may be any of :data:`POINTS_CSV_COLUMNS`; gzip-compressed
+        when the name ends in ``.gz``; NaN written as an empty field.
+        """
+        columns = tuple(columns)
+        bad = [c for c in columns if c not in POINTS_CSV_COLUMNS]
+        if bad:
+            raise ValueError(f"columns: unknown {bad}; choose from {list(POINTS_CSV_COLUMNS)}")
+        out: list[list[str]] = []
+        for c in columns:
+            if c in ("x", "y", "z"):
+                out.append(format_floats(self.points_world[:, "xyz".index(c)]))
+            elif c in ("frame", "n_cameras", "flags"):
+                out.append(getattr(self, c).astype(str).tolist())
+            else:
+                out.append(format_floats(getattr(self, c)))
+        return write_text(path, csv_text(columns, out))
