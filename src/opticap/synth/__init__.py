@@ -1,0 +1,1 @@
+"""Synthetic world with ground truth."""
