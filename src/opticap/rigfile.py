@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import tempfile
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -42,30 +40,16 @@ import tomli_w
 
 from opticap.camera import Camera, CameraModelError, rotation_from_rodrigues
 from opticap.errors import RigFileError
+from opticap.fileio import write_bytes
 from opticap.rig import Rig, WorldFrame
 
-__all__ = ["RIG_FORMAT_VERSION", "import_caliscope", "load_rig", "save_rig", "write_atomic"]
+__all__ = ["RIG_FORMAT_VERSION", "import_caliscope", "load_rig", "rig_to_toml", "save_rig"]
 
 logger = logging.getLogger(__name__)
 
 RIG_FORMAT_VERSION = 1
 _UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
 _WORLD_DEFINITIONS = ("floor", "upright-board", "wand", "vendor", "synthetic", "unknown")
-
-
-def write_atomic(path: str | Path, data: bytes) -> Path:
-    """Write bytes to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
@@ -327,7 +311,8 @@ def save_rig(rig: Rig, path: str | Path) -> Path:
     The file is written to a temporary name and renamed, so an interrupted
     write never leaves a half-written rig.
     """
-    return write_atomic(path, rig_to_toml(rig).encode())
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return write_bytes(path, rig_to_toml(rig).encode())
 
 
 def import_caliscope(path: str | Path) -> Rig:

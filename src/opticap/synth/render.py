@@ -210,6 +210,24 @@ def sphere_hit_depth(
     return np.where((disc >= 0) & (t > 0), t, np.inf)
 
 
+def _sphere_depth_xy(
+    sx: NDArray[np.float64],
+    sy: NDArray[np.float64],
+    a: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    cc: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """:func:`sphere_hit_depth` for rays ``(sx, sy, 1)``.
+
+    ``a = |d|^2`` per ray and ``cc = |c|^2 - r^2`` per sphere are precomputed.
+    """
+    b = sx * centres[:, 0] + sy * centres[:, 1] + centres[:, 2]
+    disc = b * b - a * cc
+    with np.errstate(invalid="ignore"):
+        t = (b - np.sqrt(disc)) / a
+    return np.where((disc >= 0) & (t > 0), t, np.inf)
+
+
 def capsule_hit_depth(
     d: NDArray[np.float64],
     pa: NDArray[np.float64],
@@ -223,36 +241,80 @@ def capsule_hit_depth(
     camera frame, metres. (The closed-form ray-capsule intersection: the
     cylinder's side, then the nearer end cap.)
     """
-    norm = np.linalg.norm(d, axis=1)
-    rd = d / norm[:, None]
-    ba = pb - pa
-    oa = -pa
-    baba = np.einsum("ij,ij->i", ba, ba)
-    bard = np.einsum("ij,ij->i", ba, rd)
-    baoa = np.einsum("ij,ij->i", ba, oa)
-    rdoa = np.einsum("ij,ij->i", rd, oa)
-    oaoa = np.einsum("ij,ij->i", oa, oa)
+    norm = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
+    rx, ry, rz = d[:, 0] / norm, d[:, 1] / norm, d[:, 2] / norm
+    ax, ay, az = pa[:, 0], pa[:, 1], pa[:, 2]
+    bax, bay, baz = pb[:, 0] - ax, pb[:, 1] - ay, pb[:, 2] - az
+    # oa = origin - pa = -pa
+    baba = bax * bax + bay * bay + baz * baz
+    bard = bax * rx + bay * ry + baz * rz
+    baoa = -(bax * ax + bay * ay + baz * az)
+    rdoa = -(rx * ax + ry * ay + rz * az)
+    oaoa = ax * ax + ay * ay + az * az
     r2 = radius * radius
     a = baba - bard * bard
     b = baba * rdoa - baoa * bard
     c = baba * oaoa - baoa * baoa - r2 * baba
     h = b * b - a * c
-    t = np.full(len(d), np.inf)
     with np.errstate(invalid="ignore", divide="ignore"):
         t_side = (-b - np.sqrt(h)) / a
         y = baoa + t_side * bard
         side = (h >= 0) & (y > 0) & (y < baba) & (t_side > 0)
-        t = np.where(side, t_side, t)
-        # End caps: the sphere at the nearer end along the axis.
-        oc = np.where((y <= 0)[:, None], oa, -pb)
-        bc = np.einsum("ij,ij->i", rd, oc)
-        cc = np.einsum("ij,ij->i", oc, oc) - r2
+        # End caps: the sphere at the nearer end along the axis (oc = origin - end).
+        first = y <= 0
+        ex = np.where(first, ax, pb[:, 0])
+        ey = np.where(first, ay, pb[:, 1])
+        ez = np.where(first, az, pb[:, 2])
+        bc = -(rx * ex + ry * ey + rz * ez)
+        cc = ex * ex + ey * ey + ez * ez - r2
         hc = bc * bc - cc
         t_cap = -bc - np.sqrt(hc)
         cap = ~side & (h >= 0) & (hc > 0) & (t_cap > 0)
-        t = np.where(cap, t_cap, t)
+    t = np.where(side, t_side, np.where(cap, t_cap, np.inf))
     # t is along the unit ray; depth is its z component.
-    return np.asarray(t * rd[:, 2])
+    return np.asarray(t * rz)
+
+
+def _capsule_may_hide(
+    centres: NDArray[np.float64],
+    radius: float,
+    pa: NDArray[np.float64],
+    pb: NDArray[np.float64],
+    rc: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Whether capsules ``(pa, pb, rc)`` can hide any part of spheres at ``centres`` (camera frame).
+
+    Conservative: False only when no ray through the sphere can meet the
+    capsule before the sphere. Uses the closest approach of the segment to the
+    sphere's centre ray and the widest the cone of rays through the sphere gets.
+    """
+    dist = np.linalg.norm(centres, axis=1)
+    u = centres / dist[:, None]
+    # Closest points between the ray t*u (t >= 0) and the segment pa + s (pb - pa).
+    e = pb - pa
+    ee = np.einsum("ij,ij->i", e, e)
+    ue = np.einsum("ij,ij->i", u, e)
+    up = np.einsum("ij,ij->i", u, pa)
+    ep = np.einsum("ij,ij->i", e, pa)
+    denom = ee - ue * ue
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(denom > 1e-12, (ue * up - ep) / denom, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    for _ in range(2):
+        q = pa + s[:, None] * e
+        t = np.maximum(np.einsum("ij,ij->i", u, q), 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.clip(
+                np.where(ee > 0, (np.einsum("ij,ij->i", e, t[:, None] * u - pa)) / ee, 0), 0, 1
+            )
+    q = pa + s[:, None] * e
+    t = np.maximum(np.einsum("ij,ij->i", u, q), 0.0)
+    gap = np.linalg.norm(q - t[:, None] * u, axis=1)
+    # Cone half-width at distance t (sin a = r / dist), generously rounded up.
+    spread = t * radius / np.sqrt(np.maximum(dist**2 - radius**2, 1e-12)) * 1.05 + 1e-4
+    near_enough = gap <= rc + spread
+    in_front = np.minimum(pa[:, 2], pb[:, 2]) - rc < centres[:, 2] + radius
+    return np.asarray(near_enough & in_front)
 
 
 def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -380,7 +442,7 @@ class CameraRenderer:
         r2 = (gx**2 + gy**2) / 2.0
         v = 1.0 - self.style.vignetting * r2
         gain = self.style.gain * np.array(self.style.tint_bgr[: self.channels])
-        return (v[..., None] * gain).astype(np.float32)
+        return (v[..., None] * gain * 255.0).astype(np.float32)
 
     # ---------------------------------------------------------------- body
     def _draw_body(
@@ -397,7 +459,7 @@ class CameraRenderer:
         masks = {False: np.zeros((h, w), np.uint8), True: np.zeros((h, w), np.uint8)}
         steps = np.linspace(0.0, 1.0, 7)
         for (pa, pb), r, is_skin in zip(capsules_world, radii, skin, strict=True):
-            if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+            if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))) or not r > 0:
                 continue
             axis = pa[None, :] + steps[:, None] * (pb - pa)[None, :]
             z = cam.world_to_cam(axis)[:, 2]
@@ -433,15 +495,17 @@ class CameraRenderer:
                 cv2.fillConvexPoly(mask, np.round(quad * 16).astype(np.int32), 255, cv2.LINE_AA, 4)
         colours = {False: CLOTH_BGR, True: SKIN_BGR}
         for key, mask in masks.items():
-            if not mask.any():
+            x, y, bw, bh = cv2.boundingRect(mask)
+            if bw == 0 or bh == 0:
                 continue
-            a = (mask.astype(np.float32) / 255.0)[..., None]
+            a = (mask[y : y + bh, x : x + bw].astype(np.float32) / 255.0)[..., None]
             if self.settings.mode == "ir":
                 colour = np.array([0.03], np.float32)
             else:
                 colour = np.array(colours[key], np.float32)
-            np.multiply(img, 1 - a, out=img)
-            img += colour * a
+            region = img[y : y + bh, x : x + bw]
+            region *= 1 - a
+            region += colour * a
 
     # ---------------------------------------------------------------- markers
     def _marker_layer(
@@ -449,145 +513,218 @@ class CameraRenderer:
         markers_world: NDArray[np.float64],
         capsules_world: NDArray[np.float64],
         radii: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float64]]:
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Coverage and shaded intensity of all markers at one instant.
+
+        Pixels of a marker's box are classified by their centre ray's angle to
+        the marker: wholly outside its silhouette (skipped), wholly inside
+        (coverage 1, one shading ray) or on the edge (supersampled). Markers
+        that another marker or a capsule may hide are supersampled everywhere,
+        with every sub-pixel ray depth-tested against those occluders.
 
         Returns
         -------
-        alpha : (H, W) float32 coverage
-        shade : (H, W) float32 premultiplied brightness (0..1)
+        flat : (P,) int64 flat pixel indices touched (may repeat)
+        cover : (P,) float64 coverage of those pixels (0..1)
+        bright : (P,) float64 premultiplied brightness (0..1)
         drawn_area : (M,) float64 drawn area per marker, px^2
         """
         cam = self.camera
         w, h = cam.size
         r = self.radius
         m = len(markers_world)
-        alpha = np.zeros(h * w, np.float32)
-        shade = np.zeros(h * w, np.float32)
         drawn = np.zeros(m, np.float64)
+        empty = (np.empty(0, np.int64), np.empty(0), np.empty(0), drawn)
         centres = cam.world_to_cam(markers_world)
         ok = np.all(np.isfinite(centres), axis=1) & (centres[:, 2] > r + 1e-3)
         idx = np.flatnonzero(ok)
         if idx.size == 0:
-            return alpha.reshape(h, w), shade.reshape(h, w), drawn
+            return empty
         outline = cam.distort(outline_norm(centres[idx], r * 1.02, 24).reshape(-1, 2))
         outline = outline.reshape(idx.size, 24, 2)
-        lo = np.floor(np.nanmin(outline, axis=1) - 1.0)
-        hi = np.ceil(np.nanmax(outline, axis=1) + 1.0)
+        with np.errstate(invalid="ignore"):
+            lo = np.floor(np.min(outline, axis=1) - 1.0)
+            hi = np.ceil(np.max(outline, axis=1) + 1.0)
+            inside = (
+                np.all(np.isfinite(outline), axis=(1, 2))
+                & (hi[:, 0] >= 0)
+                & (lo[:, 0] <= w - 1)
+                & (hi[:, 1] >= 0)
+                & (lo[:, 1] <= h - 1)
+            )
+        idx, lo, hi = idx[inside], lo[inside], hi[inside]
+        if idx.size == 0:
+            return empty
         x0 = np.clip(lo[:, 0], 0, w - 1).astype(np.int64)
         y0 = np.clip(lo[:, 1], 0, h - 1).astype(np.int64)
         x1 = np.clip(hi[:, 0], 0, w - 1).astype(np.int64)
         y1 = np.clip(hi[:, 1], 0, h - 1).astype(np.int64)
-        inside = (
-            np.all(np.isfinite(outline), axis=(1, 2))
-            & (hi[:, 0] >= 0)
-            & (lo[:, 0] <= w - 1)
-            & (hi[:, 1] >= 0)
-            & (lo[:, 1] <= h - 1)
+        c = centres[idx]
+        dist2 = np.sum(c * c, axis=1)
+        cc = dist2 - r * r
+
+        # Occluder candidates: other markers whose boxes overlap and may be in front,
+        # and body capsules that may come between the marker and the camera.
+        overlap = (
+            (x0[:, None] <= x1[None, :])
+            & (x0[None, :] <= x1[:, None])
+            & (y0[:, None] <= y1[None, :])
+            & (y0[None, :] <= y1[:, None])
+            & (c[None, :, 2] < c[:, None, 2] + 2 * r)
         )
-        idx, x0, y0, x1, y1 = idx[inside], x0[inside], y0[inside], x1[inside], y1[inside]
-        if idx.size == 0:
-            return alpha.reshape(h, w), shade.reshape(h, w), drawn
+        np.fill_diagonal(overlap, False)
+        pi, pj = np.nonzero(overlap)
+        ci, ck, ends_cam, rad = self._capsule_pairs(x0, y0, x1, y1, c, capsules_world, radii)
+        full = np.zeros(idx.size, bool)
+        full[pi] = True
+        full[ci] = True
+
+        # Pixels of every marker's box, concatenated, classified by their centre ray.
         bw, bh = x1 - x0 + 1, y1 - y0 + 1
         npx = bw * bh
-        # Pixels of every marker's box, concatenated.
         owner = np.repeat(np.arange(idx.size), npx)
         local = np.arange(int(npx.sum())) - np.repeat(np.cumsum(npx) - npx, npx)
         px = x0[owner] + local % bw[owner]
         py = y0[owner] + local // bw[owner]
-        ss2 = len(self._offsets)
         base = self._norm[py, px]
         jinv = self._jinv[py, px]
-        # Sub-pixel rays.
-        sub_norm = base[:, None, :] + np.einsum("nij,sj->nsi", jinv, self._offsets)
-        sub_norm = sub_norm.reshape(-1, 2)
-        sub_owner = np.repeat(owner, ss2)
-        d = np.column_stack([sub_norm, np.ones(len(sub_norm))])
-        c_own = centres[idx[sub_owner]]
-        t_own = sphere_hit_depth(d, c_own, r)
-        hit = np.isfinite(t_own)
-        hit_idx = np.flatnonzero(hit)
-        nearest = t_own.copy()
-        # Other markers whose boxes overlap and that might be in front.
-        ox = (x0[:, None] <= x1[None, :]) & (x0[None, :] <= x1[:, None])
-        oy = (y0[:, None] <= y1[None, :]) & (y0[None, :] <= y1[:, None])
-        zc = centres[idx, 2]
-        front = zc[None, :] < zc[:, None] + 2 * r
-        pairs_i, pairs_j = np.nonzero(ox & oy & front & ~np.eye(idx.size, dtype=bool))
-        sub_start = np.cumsum(npx * ss2) - npx * ss2
-        if pairs_i.size:
-            rows = _ranges(sub_start[pairs_i], (npx * ss2)[pairs_i])
-            other = np.repeat(pairs_j, (npx * ss2)[pairs_i])
-            keep = hit[rows]
-            rows, other = rows[keep], other[keep]
-            t_other = sphere_hit_depth(d[rows], centres[idx[other]], r)
-            np.minimum.at(nearest, rows, t_other)
-        if self.settings.occluders and len(capsules_world):
-            self._occlude_by_capsules(
-                d, hit, nearest, sub_start, npx * ss2, x0, y0, x1, y1, capsules_world, radii
-            )
-        drawn_sub = hit & (t_own <= nearest)
-        # Shading: headlight Lambert, n . v.
-        if self.settings.mode == "ir":
-            value = np.ones(len(d))
-        else:
-            pts = d[hit_idx] * t_own[hit_idx, None]
-            normal = (pts - c_own[hit_idx]) / r
-            view = -d[hit_idx] / np.linalg.norm(d[hit_idx], axis=1, keepdims=True)
-            cos = np.clip(np.einsum("ij,ij->i", normal, view), 0.0, 1.0)
-            value = np.zeros(len(d))
-            value[hit_idx] = 0.7 + 0.3 * cos
-        cover = drawn_sub.reshape(-1, ss2).mean(axis=1)
-        bright = (value * drawn_sub).reshape(-1, ss2).mean(axis=1)
-        flat = py * w + px
-        np.add.at(alpha, flat, cover.astype(np.float32))
-        np.add.at(shade, flat, bright.astype(np.float32))
-        np.add.at(drawn, idx[owner], cover)
-        return alpha.reshape(h, w), shade.reshape(h, w), drawn
+        bx, by = base[:, 0], base[:, 1]
+        co = c[owner]
+        dd = bx * bx + by * by + 1.0
+        with np.errstate(invalid="ignore"):
+            cos_t = (bx * co[:, 0] + by * co[:, 1] + co[:, 2]) / np.sqrt(dd * dist2[owner])
+        theta = np.arccos(np.clip(cos_t, -1.0, 1.0))
+        alpha = np.arcsin(r / np.sqrt(dist2))[owner]
+        # A pixel spans at most this angle from its centre (the norm step bounds the angle).
+        half = 0.75 * np.sum(np.abs(jinv), axis=(1, 2)) + 1e-9
+        out = ~(theta <= alpha + half)
+        interior = (theta < alpha - half) & ~full[owner]
+        edge = np.flatnonzero(~out & ~interior)
+        core = np.flatnonzero(interior)
 
-    def _occlude_by_capsules(
+        # Interior pixels: covered wholly, one shading ray each.
+        if self.settings.mode == "ir":
+            core_value = np.ones(core.size)
+        else:
+            core_value = self._shade(bx[core], by[core], dd[core], co[core], cc[owner[core]], r)
+
+        # Edge pixels (and every pixel of markers that may be hidden): sub-pixel rays.
+        ox, oy = self._offsets[:, 0], self._offsets[:, 1]
+        ss2 = len(ox)
+        j = jinv[edge]
+        sx = (bx[edge, None] + j[:, 0, 0:1] * ox + j[:, 0, 1:2] * oy).ravel()
+        sy = (by[edge, None] + j[:, 1, 0:1] * ox + j[:, 1, 1:2] * oy).ravel()
+        sub_owner = np.repeat(owner[edge], ss2)
+        a = sx * sx + sy * sy + 1.0
+        b = sx * c[sub_owner, 0] + sy * c[sub_owner, 1] + c[sub_owner, 2]
+        disc = b * b - a * cc[sub_owner]
+        keep = np.flatnonzero(disc >= 0)
+        sx, sy, a, b, disc = sx[keep], sy[keep], a[keep], b[keep], disc[keep]
+        sub_owner = sub_owner[keep]
+        sub_pixel = keep // ss2
+        t_own = (b - np.sqrt(disc)) / a
+        nearest = t_own.copy()
+        # Hit sub-pixels are grouped by marker: where each marker's run starts.
+        counts = np.bincount(sub_owner, minlength=idx.size)
+        starts = np.cumsum(counts) - counts
+        if pi.size:
+            rows = _ranges(starts[pi], counts[pi])
+            other = np.repeat(pj, counts[pi])
+            t_other = _sphere_depth_xy(sx[rows], sy[rows], a[rows], c[other], cc[other])
+            np.minimum.at(nearest, rows, t_other)
+        if ci.size:
+            rows = _ranges(starts[ci], counts[ci])
+            cap = np.repeat(ck, counts[ci])
+            d = np.column_stack([sx[rows], sy[rows], np.ones(len(rows))])
+            t_cap = capsule_hit_depth(d, ends_cam[cap, 0], ends_cam[cap, 1], rad[cap])
+            np.minimum.at(nearest, rows, t_cap)
+        visible = t_own <= nearest
+        if self.settings.mode == "ir":
+            value = visible.astype(np.float64)
+        else:
+            value = self._shade(sx, sy, a, c[sub_owner], cc[sub_owner], r) * visible
+        cover = np.bincount(sub_pixel, weights=visible, minlength=edge.size) / ss2
+        bright = np.bincount(sub_pixel, weights=value, minlength=edge.size) / ss2
+        flat_all = py * w + px
+        flat = np.concatenate([flat_all[core], flat_all[edge]])
+        cover = np.concatenate([np.ones(core.size), cover])
+        bright = np.concatenate([core_value, bright])
+        pixel_owner = np.concatenate([owner[core], owner[edge]])
+        drawn[idx] = np.bincount(pixel_owner, weights=cover, minlength=idx.size)
+        touched = cover > 0
+        return flat[touched], cover[touched], bright[touched], drawn
+
+    @staticmethod
+    def _shade(
+        sx: NDArray[np.float64],
+        sy: NDArray[np.float64],
+        a: NDArray[np.float64],
+        centres: NDArray[np.float64],
+        cc: NDArray[np.float64],
+        r: float,
+    ) -> NDArray[np.float64]:
+        """Headlight Lambert shading ``0.7 + 0.3 n.v`` of rays ``(sx, sy, 1)`` hitting spheres."""
+        b = sx * centres[:, 0] + sy * centres[:, 1] + centres[:, 2]
+        t = (b - np.sqrt(np.maximum(b * b - a * cc, 0.0))) / a
+        nx = (t * sx - centres[:, 0]) / r
+        ny = (t * sy - centres[:, 1]) / r
+        nz = (t - centres[:, 2]) / r
+        cos = np.clip(-(nx * sx + ny * sy + nz) / np.sqrt(a), 0.0, 1.0)
+        return np.asarray(0.7 + 0.3 * cos)
+
+    def _capsule_pairs(
         self,
-        d: NDArray[np.float64],
-        hit: NDArray[np.bool_],
-        nearest: NDArray[np.float64],
-        sub_start: NDArray[np.int64],
-        sub_count: NDArray[np.int64],
         x0: NDArray[np.int64],
         y0: NDArray[np.int64],
         x1: NDArray[np.int64],
         y1: NDArray[np.int64],
+        centres: NDArray[np.float64],
         capsules_world: NDArray[np.float64],
         radii: NDArray[np.float64],
-    ) -> None:
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """(marker, capsule) pairs where the capsule may hide part of the marker.
+
+        Returns marker indices, capsule indices, the capsules' end points in the
+        camera frame ``(K, 2, 3)`` and their radii ``(K,)``.
+        """
+        none = np.empty(0, np.int64)
+        if not self.settings.occluders or len(capsules_world) == 0:
+            return none, none, np.empty((0, 2, 3)), np.empty(0)
         cam = self.camera
-        valid = np.all(np.isfinite(capsules_world), axis=(1, 2))
+        with np.errstate(invalid="ignore"):
+            valid = np.all(np.isfinite(capsules_world), axis=(1, 2)) & (radii > 0)
         caps = capsules_world[valid]
         rad = radii[valid]
         if len(caps) == 0:
-            return
+            return none, none, np.empty((0, 2, 3)), np.empty(0)
         ends_cam = cam.world_to_cam(caps.reshape(-1, 3)).reshape(-1, 2, 3)
         zmin = ends_cam[:, :, 2].min(axis=1) - rad
         # Screen boxes of capsules; a capsule reaching behind the camera covers everything.
         proj = cam.project(caps.reshape(-1, 3)).reshape(-1, 2, 2)
         pad = cam.K[0, 0] * rad / np.maximum(zmin, 1e-3) * 1.5 + 2
-        cx0 = np.nanmin(proj[:, :, 0], axis=1) - pad
-        cx1 = np.nanmax(proj[:, :, 0], axis=1) + pad
-        cy0 = np.nanmin(proj[:, :, 1], axis=1) - pad
-        cy1 = np.nanmax(proj[:, :, 1], axis=1) + pad
+        with np.errstate(invalid="ignore"):
+            cx0 = np.min(proj[:, :, 0], axis=1) - pad
+            cx1 = np.max(proj[:, :, 0], axis=1) + pad
+            cy0 = np.min(proj[:, :, 1], axis=1) - pad
+            cy1 = np.max(proj[:, :, 1], axis=1) + pad
         everywhere = (zmin <= 0.05) | ~np.all(np.isfinite(proj), axis=(1, 2))
         cx0[everywhere], cy0[everywhere] = -np.inf, -np.inf
         cx1[everywhere], cy1[everywhere] = np.inf, np.inf
-        ox = (x0[:, None] <= cx1[None, :]) & (cx0[None, :] <= x1[:, None])
-        oy = (y0[:, None] <= cy1[None, :]) & (cy0[None, :] <= y1[:, None])
-        pi, pk = np.nonzero(ox & oy)
-        if pi.size == 0:
-            return
-        rows = _ranges(sub_start[pi], sub_count[pi])
-        cap = np.repeat(pk, sub_count[pi])
-        keep = hit[rows]
-        rows, cap = rows[keep], cap[keep]
-        t_cap = capsule_hit_depth(d[rows], ends_cam[cap, 0], ends_cam[cap, 1], rad[cap])
-        np.minimum.at(nearest, rows, t_cap)
+        overlap = (
+            (x0[:, None] <= cx1[None, :])
+            & (cx0[None, :] <= x1[:, None])
+            & (y0[:, None] <= cy1[None, :])
+            & (cy0[None, :] <= y1[:, None])
+        )
+        pi, pk = np.nonzero(overlap)
+        if pi.size:
+            # Exact cull: the capsule must come within reach of the marker's cone of
+            # rays, nearer than the marker.
+            keep = _capsule_may_hide(
+                centres[pi], self.radius, ends_cam[pk, 0], ends_cam[pk, 1], rad[pk]
+            )
+            pi, pk = pi[keep], pk[keep]
+        return pi, pk, ends_cam, rad
 
     # ---------------------------------------------------------------- frames
     def render(
@@ -608,7 +745,8 @@ class CameraRenderer:
             field two's), metres, NaN for unknown markers (not drawn).
         capsules_world : (S, K, 2, 3) float64, optional
             Body capsule end points at the same samples.
-        capsule_radii : (K,) float64
+        capsule_radii : (K,) or (S, K) float64
+            Radii, fixed or per time sample; NaN or 0 capsules are skipped.
         capsule_skin : (K,) bool
             Which capsules are skin (head, hands) rather than cloth.
         truth_world : (M, 3) float64, optional
@@ -627,8 +765,11 @@ class CameraRenderer:
         if capsules_world is None or capsule_radii is None:
             capsules_world = np.empty((s, 0, 2, 3))
             capsule_radii = np.empty(0)
+        radii = np.asarray(capsule_radii, dtype=np.float64)
+        if radii.ndim == 1:
+            radii = np.broadcast_to(radii, (s, len(radii)))
         if capsule_skin is None:
-            capsule_skin = np.zeros(len(capsule_radii), bool)
+            capsule_skin = np.zeros(radii.shape[1], bool)
         cam = self.camera
         w, h = cam.size
         fields = 2 if self.settings.interlaced else 1
@@ -640,31 +781,36 @@ class CameraRenderer:
             img = self._background.copy()
             mid = samples[len(samples) // 2]
             if self.settings.occluders and capsules_world.shape[1]:
-                self._draw_body(img, capsules_world[mid], capsule_radii, capsule_skin)
-            alpha = np.zeros((h, w), np.float32)
-            shade = np.zeros((h, w), np.float32)
+                self._draw_body(img, capsules_world[mid], radii[mid], capsule_skin)
+            alpha = np.zeros(h * w)
+            shade = np.zeros(h * w)
             for k in samples:
-                a, sh, drawn = self._marker_layer(
-                    markers_world[k], capsules_world[k], capsule_radii
+                flat, cover, bright, drawn = self._marker_layer(
+                    markers_world[k], capsules_world[k], radii[k]
                 )
-                alpha += a
-                shade += sh
+                np.add.at(alpha, flat, cover)
+                np.add.at(shade, flat, bright)
                 drawn_total += drawn
-            alpha /= len(samples)
-            shade /= len(samples)
-            if self.settings.mode == "ir":
-                colour = np.ones(1, np.float32)
-            else:
-                colour = np.array(ORANGE_BGR, np.float32)
-            img = img * (1 - alpha[..., None]) + shade[..., None] * colour
+            touched = np.flatnonzero(alpha)
+            a = (alpha[touched] / len(samples)).astype(np.float32)[:, None]
+            sh = (shade[touched] / len(samples)).astype(np.float32)[:, None]
+            colour = (
+                np.ones(1, np.float32)
+                if self.settings.mode == "ir"
+                else np.array(ORANGE_BGR, np.float32)
+            )
+            pixels = img.reshape(h * w, -1)
+            pixels[touched] = pixels[touched] * (1 - a) + sh * colour
             if fields == 1:
                 out = img
             else:
                 out[f::2] = img[f::2]
         drawn_total /= s
-        img = out * self._vignette * 255.0
+        img = out
+        img *= self._vignette
         img += self._noise[int(self._rng.integers(len(self._noise)))]
-        image = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        np.clip(img, 0.0, 255.0, out=img)
+        image = np.rint(img).astype(np.uint8)
         if self.channels == 1:
             image = image[..., 0]
         if truth_world is None:

@@ -1,0 +1,224 @@
+"""The ``opticap`` command line.
+
+Only this module prints, sets up logging handlers and draws progress bars; the
+library logs through ``logging`` and reports progress through callbacks. A
+user error (:class:`opticap.errors.OpticapError`) is printed as one line and
+the command exits with status 2, never with a traceback.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.logging import RichHandler
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from opticap import __version__
+from opticap.errors import OpticapError
+
+app = typer.Typer(
+    name="opticap",
+    help="Passive optical motion capture with identical markers.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+rig_app = typer.Typer(help="Inspect and convert rig (calibration) files.", no_args_is_help=True)
+blobs_app = typer.Typer(help="Import and export 2D blob tables.", no_args_is_help=True)
+app.add_typer(rig_app, name="rig")
+app.add_typer(blobs_app, name="blobs")
+
+console = Console(stderr=True)
+out = Console()
+
+
+def _setup_logging(verbose: bool, quiet: bool) -> None:
+    level = logging.DEBUG if verbose else logging.ERROR if quiet else logging.WARNING
+    logging.basicConfig(
+        level=level,
+        format="%(message)s",
+        handlers=[RichHandler(console=console, show_path=False, show_time=False)],
+        force=True,
+    )
+
+
+def _progress(quiet: bool) -> Progress:
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        disable=quiet,
+    )
+
+
+@app.callback()
+def _main(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log more.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only errors.")] = False,
+) -> None:
+    _setup_logging(verbose, quiet)
+
+
+@app.command()
+def version() -> None:
+    """Print the version."""
+    out.print(f"opticap {__version__}")
+
+
+@app.command()
+def synth(
+    scene: Annotated[
+        Path | None, typer.Argument(help="Scene description (TOML); defaults when left out.")
+    ] = None,
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Take folder to write.")] = Path(
+        "synthetic-take"
+    ),
+    workers: Annotated[int, typer.Option(help="Processes (0: one per core).")] = 0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Render a synthetic take with ground truth from a scene description."""
+    from opticap.synth.scene import Scene, load_scene
+
+    description = load_scene(scene) if scene is not None else Scene().validate()
+    manifest = _write_take_with_progress(description, out_dir, workers, quiet)
+    if not quiet:
+        _print_manifest(manifest, out_dir)
+
+
+def _write_take_with_progress(scene: Any, out_dir: Path, workers: int, quiet: bool) -> Any:
+    from opticap.synth.take import write_take
+
+    with _progress(quiet) as progress:
+        task = progress.add_task("rendering cameras", total=None)
+
+        def report(stage: str, done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total, description=f"{stage} cameras")
+
+        return write_take(scene, out_dir, workers=workers or None, progress=report)
+
+
+def _print_manifest(manifest: dict[str, Any], out_dir: Path) -> None:
+    table = Table(title=f"synthetic take in {out_dir}")
+    table.add_column("what")
+    table.add_column("value")
+    table.add_row("cameras", ", ".join(manifest["cameras"]))
+    table.add_row("image size", ", ".join(f"{w}x{h}" for w, h in manifest["size"]))
+    table.add_row("frames", f"{manifest['frames']} at {manifest['fps']:g} fps")
+    table.add_row("markers", f"{len(manifest['markers'])}")
+    table.add_row("motion", manifest["motion"])
+    table.add_row("videos", ", ".join(f"{k}: {v}/" for k, v in manifest["videos"].items()))
+    if manifest["calibration"]:
+        table.add_row("calibration", ", ".join(manifest["calibration"]))
+    table.add_row("rendered in", f"{manifest['seconds']:.1f} s ({manifest['workers']} processes)")
+    out.print(table)
+
+
+@app.command()
+def demo(
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Folder for everything.")] = Path(
+        "opticap-demo"
+    ),
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Render the built-in example take (real CMU motion, 4 cameras) and report what it made."""
+    from opticap.demo import run_demo
+
+    with _progress(quiet) as progress:
+        task = progress.add_task("demo", total=None)
+
+        def report(stage: str, done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total, description=stage)
+
+        summary = run_demo(out_dir, progress=report)
+    _print_manifest(summary["manifest"], out_dir / "take")
+    out.print(summary["text"])
+
+
+@rig_app.command("show")
+def rig_show(path: Annotated[Path, typer.Argument(help="Rig file (calibration.toml).")]) -> None:
+    """List a rig's cameras: size, focal length, distortion, position."""
+    from opticap.rigfile import load_rig
+
+    rig = load_rig(path)
+    table = Table(title=f"{path}: {len(rig)} cameras, world: {rig.world.definition}")
+    for col in ("camera", "size", "fx, fy (px)", "k1, k2", "centre (m)"):
+        table.add_column(col)
+    for cam in rig:
+        c = cam.center_world
+        table.add_row(
+            cam.name,
+            f"{cam.width}x{cam.height}",
+            f"{cam.K[0, 0]:.1f}, {cam.K[1, 1]:.1f}",
+            f"{cam.dist[0]:+.4f}, {cam.dist[1]:+.4f}",
+            f"{c[0]:+.3f}, {c[1]:+.3f}, {c[2]:+.3f}",
+        )
+    out.print(table)
+
+
+@rig_app.command("import-caliscope")
+def rig_import_caliscope(
+    path: Annotated[Path, typer.Argument(help="caliscope camera_array.toml")],
+    output: Annotated[Path, typer.Argument(help="Rig file to write.")],
+) -> None:
+    """Convert caliscope's camera_array.toml into an opticap rig file."""
+    from opticap.rigfile import import_caliscope, save_rig
+
+    rig = import_caliscope(path)
+    save_rig(rig, output)
+    out.print(f"wrote {output} ({len(rig)} cameras)")
+
+
+@blobs_app.command("import")
+def blobs_import(
+    csv_path: Annotated[Path, typer.Argument(help="CSV with frame,camera,x,y[,area].")],
+    output: Annotated[Path, typer.Argument(help="Blobs file to write (.npz).")],
+    rig: Annotated[Path | None, typer.Option(help="Rig file: also undistort the centres.")] = None,
+) -> None:
+    """Import 2D centroids from another system into a Blobs table."""
+    from opticap.blobs import Blobs
+    from opticap.rigfile import load_rig
+
+    the_rig = load_rig(rig) if rig is not None else None
+    blobs = Blobs.from_csv(csv_path, camera_names=the_rig.names if the_rig else None)
+    if the_rig is not None:
+        blobs = blobs.with_undistortion(the_rig)
+    blobs.save(output)
+    out.print(
+        f"wrote {output}: {len(blobs)} blobs, {len(blobs.camera_names)} cameras, "
+        f"{len(blobs.frames)} frames"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``opticap`` console script."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except OpticapError as exc:
+        console.print(f"[bold red]opticap: error:[/] {exc}", highlight=False, soft_wrap=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        console.print("opticap: interrupted")
+        sys.exit(130)
+    except (typer.Exit, SystemExit) as exc:
+        code = exc.exit_code if isinstance(exc, typer.Exit) else exc.code
+        sys.exit(code)
+    except Exception as exc:  # click's usage errors
+        import click
+
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        raise
+
+
+if __name__ == "__main__":
+    main()

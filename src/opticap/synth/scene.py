@@ -1,0 +1,217 @@
+"""The scene description of a synthetic take: a small TOML file, every default written down.
+
+Example (every key optional; these are the defaults)::
+
+    seed = 0
+
+    [rig]
+    preset = "ring-4"        # seed-2cam, ring-4, ring-8, ring-4-hd, ring-8-hd
+    # file = "rig.toml"      # or a rig file of your own (relative to the scene file)
+    fps = 25.0
+
+    [motion]
+    source = "cmu"           # cmu (packaged excerpt), a .c3d path, random, grid, spin
+    start_s = 0.0
+    duration_s = 4.0
+    rigid_segments = false   # refit body segments as rigid bodies (exact rigid truth)
+    n_markers = 10           # for random and grid
+
+    [markers]
+    diameter_mm = 40.0
+
+    [render]
+    mode = "colour"          # colour or ir
+    supersample = 4
+    exposure_ms = 0.0        # motion blur; 0 = sharp
+    blur_samples = 5
+    interlaced = false
+    noise_sigma = 2.0
+    occluders = true
+    distractors = 3
+    skin = true
+
+    [video]
+    kinds = ["lossless"]     # lossless (FFV1), lossy (H.264 4:2:0)
+    crf = 20
+
+    [calibration]
+    boards = false           # chessboard and ChArUco views per camera, floor board
+    views = 12
+    wand = false             # a wand waved through the volume
+    wand_duration_s = 6.0
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from opticap.errors import SceneError
+
+__all__ = ["CalibrationScene", "MotionScene", "RenderScene", "RigScene", "Scene", "load_scene"]
+
+
+@dataclass(frozen=True)
+class RigScene:
+    preset: str = "ring-4"
+    file: str = ""
+    fps: float = 25.0
+
+
+@dataclass(frozen=True)
+class MotionScene:
+    source: str = "cmu"
+    start_s: float = 0.0
+    duration_s: float = 4.0
+    rigid_segments: bool = False
+    n_markers: int = 10
+
+
+@dataclass(frozen=True)
+class MarkerScene:
+    diameter_mm: float = 40.0
+
+
+@dataclass(frozen=True)
+class RenderScene:
+    mode: str = "colour"
+    supersample: int = 4
+    exposure_ms: float = 0.0
+    blur_samples: int = 5
+    interlaced: bool = False
+    noise_sigma: float = 2.0
+    occluders: bool = True
+    distractors: int = 3
+    skin: bool = True
+
+
+@dataclass(frozen=True)
+class VideoScene:
+    kinds: tuple[str, ...] = ("lossless",)
+    crf: int = 20
+
+
+@dataclass(frozen=True)
+class CalibrationScene:
+    boards: bool = False
+    views: int = 12
+    wand: bool = False
+    wand_duration_s: float = 6.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A whole synthetic take's description."""
+
+    seed: int = 0
+    rig: RigScene = field(default_factory=RigScene)
+    motion: MotionScene = field(default_factory=MotionScene)
+    markers: MarkerScene = field(default_factory=MarkerScene)
+    render: RenderScene = field(default_factory=RenderScene)
+    video: VideoScene = field(default_factory=VideoScene)
+    calibration: CalibrationScene = field(default_factory=CalibrationScene)
+    base_dir: str = "."
+
+    def to_dict(self) -> dict[str, Any]:
+        """The description as TOML-ready tables (without ``base_dir``)."""
+        out = asdict(self)
+        out.pop("base_dir")
+        out["video"]["kinds"] = list(self.video.kinds)
+        return out
+
+    def validate(self, where: str | Path = "scene") -> Scene:
+        """Check values; raise :class:`SceneError` naming the table and key."""
+
+        def bad(key: str, message: str) -> SceneError:
+            return SceneError(f"[{key}]: {message}", where)
+
+        if self.rig.fps <= 0:
+            raise bad("rig.fps", f"must be positive, got {self.rig.fps}")
+        if self.motion.duration_s <= 0:
+            raise bad("motion.duration_s", f"must be positive, got {self.motion.duration_s}")
+        if self.motion.start_s < 0:
+            raise bad("motion.start_s", f"must be >= 0, got {self.motion.start_s}")
+        if self.markers.diameter_mm <= 0:
+            raise bad("markers.diameter_mm", f"must be positive, got {self.markers.diameter_mm}")
+        if self.render.mode not in ("colour", "ir"):
+            raise bad("render.mode", f"must be 'colour' or 'ir', got {self.render.mode!r}")
+        if not 1 <= self.render.supersample <= 16:
+            raise bad("render.supersample", "must be 1..16")
+        if self.render.exposure_ms < 0 or self.render.exposure_ms * 1e-3 > 1 / self.rig.fps:
+            raise bad("render.exposure_ms", "must be between 0 and one frame time")
+        kinds = set(self.video.kinds)
+        if not kinds or not kinds <= {"lossless", "lossy"}:
+            raise bad(
+                "video.kinds",
+                f"must be a list of 'lossless' and/or 'lossy', got {self.video.kinds!r}",
+            )
+        if not 0 <= self.video.crf <= 51:
+            raise bad("video.crf", "must be 0..51")
+        if self.motion.n_markers < 1:
+            raise bad("motion.n_markers", "must be at least 1")
+        if self.calibration.views < 6 and self.calibration.boards:
+            raise bad("calibration.views", "need at least 6 board views per camera")
+        return self
+
+
+_TABLES: dict[str, type] = {
+    "rig": RigScene,
+    "motion": MotionScene,
+    "markers": MarkerScene,
+    "render": RenderScene,
+    "video": VideoScene,
+    "calibration": CalibrationScene,
+}
+
+
+def _table(cls: type, values: Any, name: str, path: Path) -> Any:
+    if not isinstance(values, Mapping):
+        raise SceneError(f"[{name}] must be a table", path)
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise SceneError(f"[{name}]: unknown key(s) {unknown}; known: {sorted(known)}", path)
+    default = cls()
+    kwargs = {}
+    for key, value in values.items():
+        want = type(getattr(default, key))
+        if want is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if want is tuple and isinstance(value, list):
+            value = tuple(value)
+        if not isinstance(value, want) or (want is int and isinstance(value, bool)):
+            raise SceneError(f"[{name}] {key}: expected {want.__name__}, got {value!r}", path)
+        kwargs[key] = value
+    return replace(default, **kwargs)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene description."""
+    path = Path(path)
+    if not path.is_file():
+        raise SceneError("scene file not found", path)
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"not valid TOML: {exc}", path) from None
+    return scene_from_dict(data, path)
+
+
+def scene_from_dict(data: Mapping[str, Any], path: str | Path = "scene") -> Scene:
+    """A scene from parsed TOML tables (what :func:`load_scene` reads)."""
+    path = Path(path)
+    unknown = sorted(set(data) - set(_TABLES) - {"seed"})
+    if unknown:
+        raise SceneError(f"unknown table(s) {unknown}; known: ['seed', *{sorted(_TABLES)}]", path)
+    seed = data.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise SceneError(f"seed: expected an integer, got {seed!r}", path)
+    kwargs: dict[str, Any] = {"seed": seed, "base_dir": str(path.parent)}
+    for name, cls in _TABLES.items():
+        if name in data:
+            kwargs[name] = _table(cls, data[name], name, path)
+    return Scene(**kwargs).validate(path)
