@@ -1,0 +1,5 @@
+"""``python -m opticap``: the same as the ``opticap`` command."""
+
+from opticap.cli import main
+
+main()
