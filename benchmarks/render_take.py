@@ -44,16 +44,24 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--workers", type=int, default=0)
     args = parser.parse_args()
+    # The packaged CMU excerpt is 7.97 s; for 10 s take the same stretch of the full
+    # recording from ../shared when it is there (the performer then leaves the 2 x 2 m
+    # square a little, which does not change what rendering costs).
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "c3d" / "cmu" / "01_01.c3d"
+    if shared.is_file():
+        motion = MotionScene(source=str(shared), start_s=5.0, duration_s=args.seconds)
+    else:
+        motion = MotionScene(source="cmu", duration_s=min(args.seconds, 7.9))
     scene = Scene(
         seed=1,
         rig=RigScene(preset="ring-4", fps=25.0),
-        motion=MotionScene(source="cmu", duration_s=args.seconds),
+        motion=motion,
         render=RenderScene(mode="colour", exposure_ms=8.0, blur_samples=3),
         video=VideoScene(kinds=("lossless",)),
     )
     totals, per_frame = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        n_frames = int(round(args.seconds * scene.rig.fps))
+        n_frames = int(round(scene.motion.duration_s * scene.rig.fps))
         baseline = encode_baseline(n_frames, (720, 480), Path(tmp))
         for k in range(args.repeats):
             manifest = write_take(
@@ -64,7 +72,8 @@ def main() -> None:
                 s / n_frames * 1e3 for s in manifest["render_seconds_per_camera"].values()
             )
     result = {
-        "take": f"{args.seconds:g} s, 4 cameras 720x480, {n_frames} frames, CMU motion, blur",
+        "take": f"{scene.motion.duration_s:g} s, 4 cameras 720x480, {n_frames} frames, "
+        "CMU motion, 8 ms blur (3 samples), lossless video",
         "wall_s_median": round(statistics.median(totals), 2),
         "render_ms_per_frame_camera_median": round(statistics.median(per_frame), 2),
         "baseline_encode_only_s": round(baseline, 2),
