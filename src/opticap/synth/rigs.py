@@ -2,10 +2,10 @@
 
 The default volume keeps a performer within about 2 x 2 m on the floor (world
 z up, floor z = 0, volume centred on the origin). Cameras stand on a ring of
-3.2 m radius, mounted high (2.5 and 2.0 m, alternately) as mocap cameras are,
-and look at a point 0.9 m above the floor, so that each sees the floor at the
-centre of the volume (where the board that defines the world lies) and the
-head of a standing performer. The focal length is
+3.5 m radius, mounted high (2.5 and 2.0 m, alternately) as mocap cameras are,
+and look at a point 0.8 m above the floor, so that each sees the whole floor
+board at the centre of the volume (a 1.2 x 1.4 m ChArUco sheet, which defines
+the world) and the head of a standing performer. The focal length is
 chosen so that a 40 mm marker 4 m away is at least 7 px across at 720x480,
 and scales with the image width for other sizes.
 """
@@ -61,9 +61,9 @@ def realistic_distortion(rng: np.random.Generator) -> NDArray[np.float64]:
 def ring_rig(
     n_cameras: int = 4,
     size: tuple[int, int] = (720, 480),
-    radius_m: float = 3.2,
+    radius_m: float = 3.5,
     heights_m: tuple[float, ...] = (2.5, 2.0),
-    target: ArrayLike = (0.0, 0.0, 0.9),
+    target: ArrayLike = (0.0, 0.0, 0.8),
     focal_px: float | None = None,
     distortion: bool = True,
     seed: int = 0,
