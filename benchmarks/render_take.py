@@ -32,7 +32,9 @@ def encode_baseline(n_frames: int, size: tuple[int, int], folder: Path) -> float
     image = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
     start = time.perf_counter()
     for cam in range(4):
-        with VideoWriter(folder / f"base{cam}.mkv", fps=25, size=size) as writer:
+        with VideoWriter(
+            folder / f"base{cam}.mkv", fps=25, size=size, lossless_codec="h264"
+        ) as writer:
             for _ in range(n_frames):
                 writer.write(image)
     return time.perf_counter() - start
@@ -73,7 +75,7 @@ def main() -> None:
             )
     result = {
         "take": f"{scene.motion.duration_s:g} s, 4 cameras 720x480, {n_frames} frames, "
-        "CMU motion, 8 ms blur (3 samples), lossless video",
+        "CMU motion, 8 ms blur (3 samples), lossless H.264 (qp 0)",
         "wall_s_median": round(statistics.median(totals), 2),
         "render_ms_per_frame_camera_median": round(statistics.median(per_frame), 2),
         "baseline_encode_only_s": round(baseline, 2),

@@ -258,3 +258,28 @@ def test_replaces_existing_video(tmp_path: Path) -> None:
     write_video(path, random_bgr(3), fps=25)
     write_video(path, random_bgr(5), fps=25)
     assert VideoSource(path).frame_count == 5
+
+
+def test_lossless_h264_decodes_to_the_same_planes_as_ffv1(tmp_path: Path) -> None:
+    from opticap.frames import open_source
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(4)]
+    for name, codec in (("x264.mkv", "h264"), ("ffv1.mkv", "ffv1")):
+        with VideoWriter(tmp_path / name, 25, (64, 48), lossless_codec=codec) as writer:
+            for frame in frames:
+                writer.write(frame)
+    x264 = [f.yuv() for f in open_source(tmp_path / "x264.mkv")]
+    ffv1 = [f.yuv() for f in open_source(tmp_path / "ffv1.mkv")]
+    assert len(x264) == len(ffv1) == 4
+    for a, b in zip(x264, ffv1, strict=True):
+        for plane_a, plane_b in zip(a, b, strict=True):
+            assert np.array_equal(plane_a, plane_b)
+    grey = [rng.integers(0, 255, (48, 64), dtype=np.uint8) for _ in range(3)]
+    with VideoWriter(tmp_path / "g.mkv", 25, (64, 48), grey=True, lossless_codec="h264") as w:
+        for frame in grey:
+            w.write(frame)
+    back = [f.grey() for f in open_source(tmp_path / "g.mkv")]
+    assert all(np.array_equal(a, b) for a, b in zip(back, grey, strict=True))
+    with pytest.raises(OpticapError):
+        VideoWriter(tmp_path / "b.mkv", 25, (64, 48), pixel_format="bgr0", lossless_codec="h264")

@@ -326,6 +326,16 @@ def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.
     return np.asarray(np.arange(total) - offsets + np.repeat(starts, counts))
 
 
+@functools.cache
+def _subpixel_offsets(per_side: int) -> NDArray[np.float64]:
+    """(per_side^2, 2) sub-pixel centres relative to the pixel centre, pixels."""
+    off = (np.arange(per_side) + 0.5) / per_side - 0.5
+    ox, oy = np.meshgrid(off, off)
+    grid = np.column_stack([ox.ravel(), oy.ravel()])
+    grid.setflags(write=False)
+    return grid
+
+
 @functools.lru_cache(maxsize=8)
 def _pixel_grid(camera: Camera) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Normalised coordinates of every pixel centre and the inverse pixel Jacobian.
@@ -374,10 +384,7 @@ class CameraRenderer:
         self._rng = np.random.default_rng(seed)
         self._norm, self._jinv = _pixel_grid(camera)
         w, h = camera.size
-        ss = settings.supersample
-        off = (np.arange(ss) + 0.5) / ss - 0.5
-        ox, oy = np.meshgrid(off, off)
-        self._offsets = np.column_stack([ox.ravel(), oy.ravel()])
+        self._offsets = _subpixel_offsets(settings.supersample)
         self._background = self._make_background()
         self._vignette = self._make_vignette()
         bank = 4
@@ -513,6 +520,7 @@ class CameraRenderer:
         markers_world: NDArray[np.float64],
         capsules_world: NDArray[np.float64],
         radii: NDArray[np.float64],
+        offsets: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Coverage and shaded intensity of all markers at one instant.
 
@@ -609,7 +617,8 @@ class CameraRenderer:
             core_value = self._shade(bx[core], by[core], dd[core], co[core], cc[owner[core]], r)
 
         # Edge pixels (and every pixel of markers that may be hidden): sub-pixel rays.
-        ox, oy = self._offsets[:, 0], self._offsets[:, 1]
+        offsets = self._offsets if offsets is None else offsets
+        ox, oy = offsets[:, 0], offsets[:, 1]
         ss2 = len(ox)
         j = jinv[edge]
         sx = (bx[edge, None] + j[:, 0, 0:1] * ox + j[:, 0, 1:2] * oy).ravel()
@@ -784,9 +793,15 @@ class CameraRenderer:
                 self._draw_body(img, capsules_world[mid], radii[mid], capsule_skin)
             alpha = np.zeros(h * w)
             shade = np.zeros(h * w)
+            # Time samples anti-alias too: with n of them, n times fewer sub-pixels each
+            # keep the same number of samples per pixel (at least 2 x 2).
+            per_side = self.settings.supersample
+            if len(samples) > 1:
+                per_side = max(2, int(np.ceil(per_side / np.sqrt(len(samples)))))
+            offsets = _subpixel_offsets(per_side)
             for k in samples:
                 flat, cover, bright, drawn = self._marker_layer(
-                    markers_world[k], capsules_world[k], radii[k]
+                    markers_world[k], capsules_world[k], radii[k], offsets
                 )
                 np.add.at(alpha, flat, cover)
                 np.add.at(shade, flat, bright)

@@ -31,8 +31,9 @@ Example (every key optional; these are the defaults)::
     skin = true
 
     [video]
-    kinds = ["lossless"]     # lossless (FFV1), lossy (H.264 4:2:0)
+    kinds = ["lossless"]     # lossless (.mkv), lossy (H.264 4:2:0, .mp4)
     crf = 20
+    lossless_codec = "h264"  # h264 (qp 0, lossless, fast) or ffv1
 
     [calibration]
     boards = false           # chessboard and ChArUco views per camera, floor board
@@ -92,6 +93,7 @@ class RenderScene:
 class VideoScene:
     kinds: tuple[str, ...] = ("lossless",)
     crf: int = 20
+    lossless_codec: str = "h264"
 
 
 @dataclass(frozen=True)
@@ -148,6 +150,8 @@ class Scene:
                 "video.kinds",
                 f"must be a list of 'lossless' and/or 'lossy', got {self.video.kinds!r}",
             )
+        if self.video.lossless_codec not in ("h264", "ffv1"):
+            raise bad("video.lossless_codec", "must be 'h264' or 'ffv1'")
         if not 0 <= self.video.crf <= 51:
             raise bad("video.crf", "must be 0..51")
         if self.motion.n_markers < 1:

@@ -5,7 +5,7 @@ Layout (``docs/formats.md``, "Synthetic take folder")::
     take/
       scene.toml                 the scene description, every default written down
       rig.toml                   the true rig (rig file layout)
-      videos/<camera>.mkv        lossless (FFV1) videos, when "lossless" is asked for
+      videos/<camera>.mkv        lossless videos (H.264 qp 0 or FFV1), when "lossless" is asked for
       videos-lossy/<camera>.mp4  H.264 4:2:0 videos, when "lossy" is asked for
       truth/trajectories.npz     true 3D marker positions per frame (Trajectories)
       truth/image_truth.npz      per camera, frame, marker: true centroid, area, visibility
@@ -183,7 +183,13 @@ def _render_camera(job: dict[str, Any]) -> dict[str, Any]:
     try:
         for kind, path in job["videos"]:
             writer = VideoWriter(
-                path, fps=job["fps"], size=camera.size, kind=kind, crf=job["crf"], grey=grey
+                path,
+                fps=job["fps"],
+                size=camera.size,
+                kind=kind,
+                crf=job["crf"],
+                grey=grey,
+                lossless_codec=job.get("lossless_codec", "h264"),
             )
             writers.append(writer)
         chunk = 50
@@ -310,6 +316,7 @@ def write_take(
                 "videos": videos,
                 "fps": fps,
                 "crf": scene.video.crf,
+                "lossless_codec": scene.video.lossless_codec,
                 "seed": scene.seed * 1000 + 17 * i,
             }
         )

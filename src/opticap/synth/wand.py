@@ -121,6 +121,7 @@ def write_wand_take(
             "videos": [("lossless", folder / "videos" / f"{camera.name}.mkv")],
             "fps": fps,
             "crf": scene.video.crf,
+            "lossless_codec": scene.video.lossless_codec,
             "seed": scene.seed * 1000 + 31 * i + 5,
         }
         for i, camera in enumerate(rig.cameras)
