@@ -18,6 +18,7 @@ from opticap.synth.render import (
     CameraRenderer,
     CameraStyle,
     RenderSettings,
+    camera_style,
     capsule_hit_depth,
     sphere_hit_depth,
 )
@@ -239,3 +240,57 @@ def test_motion_blur_stretches_and_truth_is_mid_exposure():
     ys, xs = np.nonzero(mask)
     # The streak is much longer than wide.
     assert (xs.max() - xs.min()) > 1.8 * (ys.max() - ys.min())
+
+
+def test_interlaced_frame_shows_two_field_positions():
+    cam = camera()
+    renderer = CameraRenderer(
+        cam,
+        RenderSettings(mode="ir", noise_sigma=0.0, distractors=0, interlaced=True),
+        CameraStyle(vignetting=0.0),
+    )
+    start = np.array([0.0, 0.0, 1.0])
+    step = np.array([0.08, 0.0, 0.0])  # moves 8 cm between the fields
+    image, truth = renderer.render(
+        np.stack([start - step / 2, start + step / 2])[:, None, :], truth_world=start[None]
+    )
+    even = np.nonzero(image[0::2] > 128)
+    odd = np.nonzero(image[1::2] > 128)
+    shift = abs(np.mean(odd[1]) - np.mean(even[1]))
+    expected = abs(np.diff(cam.project(np.stack([start - step / 2, start + step / 2]))[:, 0]))
+    assert shift == pytest.approx(float(expected[0]), rel=0.1)
+    # The truth is the frame time, between the fields.
+    assert np.allclose(truth.xy_px[0], cam.project(start[None])[0], atol=0.05)
+
+
+def test_ir_reflections_are_static_bright_blobs():
+    import cv2
+
+    cam = camera()
+    settings = RenderSettings(mode="ir", noise_sigma=1.0, distractors=4)
+    style = camera_style(cam, settings, seed=3)
+    renderer = CameraRenderer(cam, settings, style)
+    empty = np.full((1, 1, 3), np.nan)
+    first, _ = renderer.render(empty)
+    second, _ = renderer.render(empty)
+    n, _ = cv2.connectedComponents((first > 128).astype(np.uint8))
+    assert n - 1 == 4  # four reflections, nothing else bright
+    assert np.array_equal(first > 128, second > 128)  # static
+    assert first.ndim == 2 and np.median(first) < 30  # dark background
+
+
+def test_colour_distractors_and_per_camera_lighting():
+    cam = camera()
+    settings = RenderSettings(mode="colour", noise_sigma=0.0, distractors=3)
+    a = camera_style(cam, settings, seed=1)
+    b = camera_style(cam, settings, seed=2)
+    assert a.gain != b.gain and a.tint_bgr != b.tint_bgr
+    image, _ = CameraRenderer(cam, settings, a).render(np.full((1, 1, 3), np.nan))
+    # Orange-ish room objects pass a loose orange test (red well above blue) and are
+    # much bigger than a marker.
+    orange = (image[..., 2].astype(int) - image[..., 0]) > 60
+    import cv2
+
+    n, _, stats, _ = cv2.connectedComponentsWithStats(orange.astype(np.uint8))
+    areas = sorted(stats[1:, cv2.CC_STAT_AREA])
+    assert len(areas) >= 2 and areas[-1] > 200

@@ -69,14 +69,15 @@ def test_truth_is_consistent_with_the_rig(ir_take: Path) -> None:
     assert len(blobs) == int(visible.sum())
 
 
-def test_lossless_video_decodes_to_the_true_centroids(ir_take: Path) -> None:
-    image = np.load(ir_take / "truth" / "image_truth.npz")
-    take = SyncedTake.from_folder(ir_take / "videos")
+def centroid_errors(take_folder: Path, videos: str) -> np.ndarray:
+    """Distances of thresholded intensity centroids in the decoded video from the truth, px."""
+    image = np.load(take_folder / "truth" / "image_truth.npz")
+    take = SyncedTake.from_folder(take_folder / videos)
     errors = []
     for k, frames in take:
         for c, name in enumerate(take.camera_names):
             grey = frames[name].grey().astype(float)
-            for m in range(6):
+            for m in range(image["xy_px"].shape[2]):
                 if image["visible_fraction"][c, k, m] < 0.999:
                     continue
                 x, y = image["xy_px"][c, k, m]
@@ -90,8 +91,37 @@ def test_lossless_video_decodes_to_the_true_centroids(ir_take: Path) -> None:
                 w[w < 20] = 0
                 yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
                 errors.append(np.hypot((w * xx).sum() / w.sum() - x, (w * yy).sum() / w.sum() - y))
-    assert len(errors) > 40
-    assert np.median(errors) < 0.05, f"median {np.median(errors):.3f} px"
+    return np.array(errors)
+
+
+def test_videos_decode_to_the_true_centroids(ir_take: Path) -> None:
+    """Accuracy of the rendered takes, lossless and lossy (a plain centroid, not the detector)."""
+    lossless = centroid_errors(ir_take, "videos")
+    lossy = centroid_errors(ir_take, "videos-lossy")
+    assert len(lossless) > 40 and len(lossy) == len(lossless)
+    assert np.median(lossless) < 0.05, f"lossless median {np.median(lossless):.3f} px"
+    assert np.median(lossy) < 0.15, f"lossy median {np.median(lossy):.3f} px"
+
+
+def test_wand_take(tmp_path: Path) -> None:
+    scene = scene_from_dict(
+        {
+            "rig": {"preset": "ring-4"},
+            "motion": {"source": "random", "duration_s": 0.2, "n_markers": 2},
+            "calibration": {"wand": True, "wand_duration_s": 1.0},
+        }
+    )
+    manifest = write_take(scene, tmp_path / "t", workers=1)
+    assert manifest["calibration"]["wand"]["frames"] == 25
+    wand = np.load(tmp_path / "t" / "calibration" / "wand" / "truth.npz")
+    points = wand["points_world"]
+    offsets = wand["offsets_m"]
+    lengths = np.linalg.norm(points[:, 1:] - points[:, :1], axis=-1)
+    assert np.allclose(lengths, offsets[1:] - offsets[0], atol=1e-12)
+    # It sweeps the volume and every camera sees it most of the time.
+    assert np.ptp(points[..., :2]) > 0.3
+    assert (wand["visible_fraction"] >= 0.5).mean() > 0.8
+    assert (tmp_path / "t" / "calibration" / "wand" / "videos" / "cam1.mkv").is_file()
 
 
 def test_same_scene_same_take(ir_take: Path, tmp_path: Path) -> None:
