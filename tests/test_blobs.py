@@ -10,8 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from opticap.blobs import BLOBS_FORMAT_VERSION, BlobFlag, Blobs, FrameIndex, natural_sort_key
+from opticap.blobs import BLOBS_FORMAT_VERSION, BlobFlag, Blobs, FrameIndex
 from opticap.errors import DataFileError, OpticapError
+from opticap.fileio import natural_key
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 BTS = SHARED / "bts-gait9-7cam-ir"
@@ -124,9 +125,9 @@ def test_empty_keeps_shapes_and_dtypes(tmp_path: Path) -> None:
     assert_same(Blobs.from_csv(tmp_path / "e.csv", camera_names=("cam1", "cam2")), e)
 
 
-def test_natural_sort_key() -> None:
+def test_natural_key() -> None:
     names = ["cam10", "cam2", "Cam1", "cam1", "side", "cam02"]
-    assert sorted(names, key=natural_sort_key) == ["Cam1", "cam1", "cam02", "cam2", "cam10", "side"]
+    assert sorted(names, key=natural_key) == ["Cam1", "cam1", "cam02", "cam2", "cam10", "side"]
 
 
 # ---------------------------------------------------------------------------- access

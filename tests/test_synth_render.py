@@ -291,6 +291,6 @@ def test_colour_distractors_and_per_camera_lighting():
     orange = (image[..., 2].astype(int) - image[..., 0]) > 60
     import cv2
 
-    n, _, stats, _ = cv2.connectedComponentsWithStats(orange.astype(np.uint8))
+    _, _, stats, _ = cv2.connectedComponentsWithStats(orange.astype(np.uint8))
     areas = sorted(stats[1:, cv2.CC_STAT_AREA])
     assert len(areas) >= 2 and areas[-1] > 200

@@ -27,7 +27,7 @@ a new table. Files: NPZ (:meth:`Blobs.save`, :meth:`Blobs.load`) and CSV
 (:meth:`Blobs.from_csv`, :meth:`Blobs.to_csv`); layouts in ``docs/formats.md``.
 
 This module also holds the pieces that :mod:`opticap.points` and
-:mod:`opticap.trajectories` share: :class:`FrameIndex`, :func:`natural_sort_key`
+:mod:`opticap.trajectories` share: :class:`FrameIndex`, :func:`opticap.fileio.natural_key`
 and the NPZ reading and writing with a format version.
 """
 
@@ -38,7 +38,6 @@ import enum
 import itertools
 import json
 import logging
-import re
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
@@ -53,6 +52,7 @@ from opticap.fileio import (
     format_floats,
     json_default,
     load_npz,
+    natural_key,
     npz_column,
     npz_names,
     open_text,
@@ -69,7 +69,6 @@ __all__ = [
     "BlobFlag",
     "Blobs",
     "FrameIndex",
-    "natural_sort_key",
 ]
 
 logger = logging.getLogger(__name__)
@@ -114,19 +113,6 @@ class _CameraLike(Protocol):
 
 
 # ---------------------------------------------------------------------------- shared helpers
-
-
-def natural_sort_key(name: str) -> tuple[tuple[Any, ...], str]:
-    """Sort key that orders digit runs by value: ``cam2`` before ``cam10``.
-
-    Examples
-    --------
-    >>> sorted(["cam10", "cam2", "cam1"], key=natural_sort_key)
-    ['cam1', 'cam2', 'cam10']
-    """
-    parts = re.split(r"(\d+)", name)
-    key = tuple(int(p) if i % 2 else p.casefold() for i, p in enumerate(parts))
-    return key, name
 
 
 class FrameIndex:
@@ -574,7 +560,7 @@ class Blobs(_FrameTable):
         names_row = np.asarray(camera, dtype=str)
         seen, inverse = np.unique(names_row, return_inverse=True)
         if camera_names is None:
-            order = _check_names(sorted(seen.tolist(), key=natural_sort_key), "camera_names")
+            order = _check_names(sorted(seen.tolist(), key=natural_key), "camera_names")
         else:
             order = _check_names(camera_names, "camera_names")
         lut = {name: i for i, name in enumerate(order)}
@@ -909,7 +895,7 @@ class Blobs(_FrameTable):
             if not name:
                 i = raw.index(s)
                 raise DataFileError(f"line {line_of(i)}, column 'camera': empty camera name", path)
-        seen = sorted(set(stripped.values()), key=natural_sort_key)
+        seen = sorted(set(stripped.values()), key=natural_key)
         if camera_names is None:
             order = tuple(seen)
         else:

@@ -15,6 +15,7 @@ import gzip
 import io
 import json
 import os
+import re
 import secrets
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -29,6 +30,7 @@ __all__ = [
     "csv_text",
     "format_floats",
     "load_npz",
+    "natural_key",
     "npz_column",
     "npz_names",
     "open_text",
@@ -268,3 +270,19 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
         f.write(data)
 
     return write_atomic(path, _write)
+
+
+def natural_key(name: str) -> tuple[tuple[int, int | str], ...]:
+    """Sort key that orders numbers in names by value: ``cam_2`` before ``cam_10``.
+
+    Examples
+    --------
+    >>> sorted(["frame_10.png", "frame_2.png", "Frame_1.png"], key=natural_key)
+    ['Frame_1.png', 'frame_2.png', 'frame_10.png']
+    """
+    parts = re.split(r"(\d+)", name)
+    key: list[tuple[int, int | str]] = []
+    for i, part in enumerate(parts):
+        key.append((1, int(part)) if i % 2 else (0, part.casefold()))
+    key.append((0, name))  # break ties (case, leading zeros) deterministically
+    return tuple(key)

@@ -29,7 +29,6 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-import re
 from collections.abc import Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
@@ -45,6 +44,7 @@ from av.video.reformatter import ColorRange, Interpolation
 from numpy.typing import NDArray
 
 from opticap.errors import FrameSourceError
+from opticap.fileio import natural_key
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -151,22 +151,6 @@ def as_rate(
     if rate <= 0:
         raise FrameSourceError(f"{name} must be > 0 frames per second, got {value!r}", path)
     return rate
-
-
-def natural_key(name: str) -> tuple[tuple[int, int | str], ...]:
-    """Sort key that orders numbers in names by value: ``cam_2`` before ``cam_10``.
-
-    Examples
-    --------
-    >>> sorted(["frame_10.png", "frame_2.png", "Frame_1.png"], key=natural_key)
-    ['Frame_1.png', 'frame_2.png', 'frame_10.png']
-    """
-    parts = re.split(r"(\d+)", name)
-    key: list[tuple[int, int | str]] = []
-    for i, part in enumerate(parts):
-        key.append((1, int(part)) if i % 2 else (0, part.casefold()))
-    key.append((0, name))  # break ties (case, leading zeros) deterministically
-    return tuple(key)
 
 
 def _plane_array(plane: av.video.plane.VideoPlane) -> NDArray[np.uint8]:

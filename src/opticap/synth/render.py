@@ -201,13 +201,10 @@ def sphere_hit_depth(
         Sphere centre for each ray, camera frame, metres.
     radius : float or (N,) float64
     """
-    a = np.einsum("ij,ij->i", d, d)
-    b = np.einsum("ij,ij->i", d, centres)
-    c = np.einsum("ij,ij->i", centres, centres) - np.asarray(radius) ** 2
-    disc = b * b - a * c
-    with np.errstate(invalid="ignore"):
-        t = (b - np.sqrt(disc)) / a
-    return np.where((disc >= 0) & (t > 0), t, np.inf)
+    sx, sy = d[:, 0] / d[:, 2], d[:, 1] / d[:, 2]
+    a = sx * sx + sy * sy + 1.0
+    cc = np.einsum("ij,ij->i", centres, centres) - np.asarray(radius) ** 2
+    return _sphere_depth_xy(sx, sy, a, centres, cc)
 
 
 def _sphere_depth_xy(
