@@ -31,8 +31,13 @@ app = typer.Typer(
 )
 rig_app = typer.Typer(help="Inspect and convert rig (calibration) files.", no_args_is_help=True)
 blobs_app = typer.Typer(help="Import and export 2D blob tables.", no_args_is_help=True)
+calibrate_app = typer.Typer(
+    help="Calibrate cameras: intrinsics from boards, then extrinsics, wand and floor.",
+    no_args_is_help=True,
+)
 app.add_typer(rig_app, name="rig")
 app.add_typer(blobs_app, name="blobs")
+app.add_typer(calibrate_app, name="calibrate")
 
 console = Console(stderr=True)
 out = Console()
@@ -56,7 +61,7 @@ def _progress(quiet: bool) -> Progress:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         console=console,
-        disable=quiet,
+        disable=quiet or not console.is_terminal,
     )
 
 
@@ -196,6 +201,156 @@ def blobs_import(
         f"wrote {output}: {len(blobs)} blobs, {len(blobs.camera_names)} cameras, "
         f"{len(blobs.frames)} frames"
     )
+
+
+BoardKind = Annotated[str, typer.Option("--board", help="chessboard or charuco.")]
+
+
+def _board_spec(
+    board: str,
+    size: str,
+    square_mm: float,
+    marker_mm: float | None,
+    dictionary: str,
+    inverted: bool,
+) -> Any:
+    """A board description from command-line options (sizes like ``9x6``)."""
+    from opticap.synth.boards import CharucoSpec, ChessboardSpec
+
+    try:
+        cols, rows = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise OpticapError(f"--size: expected COLSxROWS such as 9x6, got {size!r}") from None
+    try:
+        if board == "chessboard":
+            return ChessboardSpec(inner_corners=(cols, rows), square_m=square_mm * 1e-3)
+        if board == "charuco":
+            marker = marker_mm if marker_mm is not None else 0.75 * square_mm
+            return CharucoSpec(
+                squares=(cols, rows),
+                square_m=square_mm * 1e-3,
+                marker_m=marker * 1e-3,
+                dictionary=dictionary,
+                inverted=inverted,
+            )
+    except (ValueError, TypeError) as exc:
+        raise OpticapError(f"board: {exc}") from None
+    raise OpticapError(f"--board: expected chessboard or charuco, got {board!r}")
+
+
+def _camera_sources(sources: list[str], pattern: str) -> dict[str, Any]:
+    """``NAME=PATH`` pairs, or one folder holding a sub-folder per camera."""
+    from opticap.fileio import natural_key
+
+    out: dict[str, Any] = {}
+    for item in sources:
+        if "=" in item:
+            name, _, where = item.partition("=")
+            path = Path(where)
+            if not path.exists():
+                raise OpticapError("not found", path)
+            out[name] = (
+                sorted(path.glob(pattern), key=lambda p: natural_key(p.name))
+                if (path.is_dir() and pattern != "*")
+                else path
+            )
+            continue
+        folder = Path(item)
+        if not folder.is_dir():
+            raise OpticapError("expected NAME=PATH or a folder of camera folders", folder)
+        subfolders = sorted(
+            (p for p in folder.iterdir() if p.is_dir()), key=lambda p: natural_key(p.name)
+        )
+        if not subfolders:
+            raise OpticapError("has no camera sub-folders", folder)
+        for sub in subfolders:
+            out[sub.name] = (
+                sorted(sub.glob(pattern), key=lambda p: natural_key(p.name))
+                if pattern != "*"
+                else sub
+            )
+    for name, files in out.items():
+        if isinstance(files, list) and not files:
+            raise OpticapError(f"camera {name!r}: no file matches {pattern!r}")
+    return out
+
+
+@calibrate_app.command("intrinsics")
+def calibrate_intrinsics_command(
+    sources: Annotated[
+        list[str],
+        typer.Argument(help="NAME=FOLDER_OR_VIDEO per camera, or a folder of camera folders."),
+    ],
+    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
+    board: BoardKind = "chessboard",
+    size: Annotated[
+        str, typer.Option(help="Inner corners (chessboard) or squares (ChArUco).")
+    ] = "9x6",
+    square_mm: Annotated[float, typer.Option(help="Square side, mm.")] = 40.0,
+    marker_mm: Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")] = None,
+    dictionary: Annotated[str, typer.Option(help="ChArUco dictionary.")] = "DICT_4X4_50",
+    inverted: Annotated[bool, typer.Option(help="ChArUco board printed inverted.")] = False,
+    pattern: Annotated[str, typer.Option(help="Which files of each folder (glob).")] = "*",
+    model: Annotated[str, typer.Option(help="opencv5, k1k2 or fisheye.")] = "opencv5",
+    step: Annotated[int, typer.Option(help="Use every n-th image or video frame.")] = 1,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Intrinsics of every camera from board images (Zhang's method), with a coverage PNG each."""
+    from opticap.calibrate.detect import detect_folder
+    from opticap.calibrate.intrinsics import calibrate_intrinsics, write_coverage_png
+    from opticap.camera import Camera
+    from opticap.rig import Rig, WorldFrame
+    from opticap.rigfile import save_rig
+
+    if model not in ("opencv5", "k1k2", "fisheye"):
+        raise OpticapError(f"--model: expected opencv5, k1k2 or fisheye, got {model!r}")
+    spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
+    cameras = _camera_sources(sources, pattern)
+    results = {}
+    with _progress(quiet) as progress:
+        for name, where in cameras.items():
+            task = progress.add_task(f"{name}: finding the board", total=None)
+
+            def report(done: int, total: int, task: Any = task) -> None:
+                progress.update(task, completed=done, total=total)
+
+            found = detect_folder(where, spec, camera=name, step=step, progress=report)
+            results[name] = calibrate_intrinsics(found, model=model, camera=name)  # type: ignore[arg-type]
+    report_dir = out_path.with_name(out_path.stem + "-coverage")
+    report_dir.mkdir(parents=True, exist_ok=True)
+    rig_cameras = []
+    for name, result in results.items():
+        write_coverage_png(result, report_dir / f"{name}.png")
+        cam = result.to_camera(name)
+        rig_cameras.append(Camera(name, cam.size, cam.K, cam.dist, model=cam.model))
+    rig = Rig(
+        rig_cameras,
+        WorldFrame(definition="unknown", origin="not posed: intrinsics only"),
+        {
+            "calibration": {
+                "stage": "intrinsics",
+                "posed": False,
+                "cameras": {name: r.to_metadata() for name, r in results.items()},
+            }
+        },
+    )
+    save_rig(rig, out_path)
+    table = Table(title=f"intrinsics written to {out_path}")
+    for col in ("camera", "views", "dropped", "RMS px", "fx ± std", "cx, cy", "k1", "coverage"):
+        table.add_column(col)
+    for name, r in results.items():
+        table.add_row(
+            name,
+            str(len(r.sources)),
+            str(len(r.dropped)),
+            f"{r.rms_px:.3f}",
+            f"{r.K[0, 0]:.1f} ± {r.std.get('fx', float('nan')):.2f}",
+            f"{r.K[0, 2]:.1f}, {r.K[1, 2]:.1f}",
+            f"{r.dist[0]:+.4f}",
+            f"{100 * r.coverage.fraction:.0f} %, corners {int(r.coverage.corners.sum())}/4",
+        )
+    out.print(table)
+    out.print(f"corner coverage images: {report_dir}/")
 
 
 def main(argv: list[str] | None = None) -> None:
