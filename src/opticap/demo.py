@@ -1,8 +1,10 @@
 """The built-in example: a synthetic 4-camera take of real human motion (CMU 01_01).
 
-For now the demo renders the take (videos, calibration imagery, wand, ground
-truth) and reports what it made; the reconstruction stages plug in here as
-they land. A second run reuses the rendered take when its scene is unchanged.
+The demo renders the take (videos, calibration imagery, wand, ground truth),
+calibrates every camera's intrinsics from the rendered chessboard images (never
+from the true rig) and reports the result against the truth; the later stages
+plug in here as they land. A second run reuses the rendered take when its
+scene is unchanged.
 """
 
 from __future__ import annotations
@@ -48,6 +50,44 @@ def _same_scene(take: Path, scene: Scene) -> bool:
     return bool(stored == expected and manifest.get("opticap_synthetic_take") == 1)
 
 
+def _calibrate_intrinsics(take: Path, progress: ProgressCallback | None) -> list[str]:
+    """Intrinsics from the rendered chessboards, compared with the true rig."""
+    from opticap.calibrate.detect import detect_folder
+    from opticap.calibrate.intrinsics import calibrate_intrinsics
+    from opticap.fileio import natural_key
+    from opticap.rigfile import load_rig, save_rig
+    from opticap.synth.boards import ChessboardSpec
+
+    true_rig = load_rig(take / "rig.toml")
+    spec = ChessboardSpec()  # what write_calibration_images renders: 9x6 inner corners, 40 mm
+    lines = [
+        "intrinsics from the rendered chessboards (truth: the rig the take was rendered with):"
+    ]
+    cameras = []
+    for k, cam in enumerate(true_rig):
+        if progress:
+            progress("calibrating intrinsics", k, len(true_rig))
+        folder = take / "calibration" / "intrinsics" / cam.name
+        files = sorted(folder.glob("chessboard_*.png"), key=lambda p: natural_key(p.name))
+        result = calibrate_intrinsics(detect_folder(files, spec, camera=cam.name), camera=cam.name)
+        found = result.to_camera(cam.name)
+        cameras.append(found.replace(R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3)))
+        focal = 100 * (found.K[0, 0] / cam.K[0, 0] - 1)
+        centre = float(np.hypot(*(found.K[:2, 2] - cam.K[:2, 2])))
+        lines.append(
+            f"  {cam.name}: RMS {result.rms_px:.3f} px over {len(result.sources)} views, "
+            f"focal {focal:+.3f} %, principal point off by {centre:.2f} px, "
+            f"k1 {found.dist[0]:+.4f} (true {cam.dist[0]:+.4f})"
+        )
+    from opticap.rig import Rig, WorldFrame
+
+    save_rig(
+        Rig(cameras, WorldFrame(origin="not posed: intrinsics only")),
+        take.parent / "intrinsics.toml",
+    )
+    return lines
+
+
 def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> dict[str, Any]:
     """Render (or reuse) the demo take in ``out_dir/take`` and summarise it.
 
@@ -63,6 +103,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
         manifest = json.loads((take / "manifest.json").read_text())
     else:
         manifest = write_take(DEMO_SCENE, take, progress=progress)
+    calibration_lines = _calibrate_intrinsics(take, progress)
     truth = np.load(take / "truth" / "image_truth.npz")
     visible = truth["visible_fraction"] >= 0.5
     in_two = (visible.sum(axis=0) >= 2).mean()
@@ -74,6 +115,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
         + ", ".join(
             f"{name} {n:.1f}" for name, n in zip(manifest["cameras"], per_camera, strict=True)
         ),
+        *calibration_lines,
         f"open first: {take / 'videos-lossy' / (manifest['cameras'][0] + '.mp4')}",
     ]
     return {"manifest": manifest, "reused": reused, "text": "\n".join(lines)}
