@@ -73,3 +73,81 @@ def test_square_count_mistake_is_one_clear_line(boards: Path, tmp_path: Path) ->
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "inner corners" in lines[0], result.stderr
     assert not (tmp_path / "x.toml").exists()
+
+
+def test_wand_then_floor_board(tmp_path: Path) -> None:
+    """The commercial route: wand for the poses, then a board on the floor for the world."""
+    import cv2
+
+    from opticap.blobs import Blobs
+    from opticap.rig import Rig
+    from opticap.rigfile import save_rig
+    from opticap.synth.boards import (
+        CharucoSpec,
+        board_pose_in_camera,
+        floor_board_pose,
+        render_board,
+    )
+    from opticap.synth.rigs import preset_rig
+    from opticap.synth.wand import WandMotion
+
+    truth = preset_rig("ring-4", seed=2)
+    rng = np.random.default_rng(0)
+    points = WandMotion(seed=4).at(np.arange(150) / 25.0)  # (F, 3, 3)
+    rows = []
+    for c, cam in enumerate(truth):
+        xy = cam.project(points.reshape(-1, 3)).reshape(len(points), 3, 2)
+        xy += rng.normal(0, 0.05, xy.shape)
+        for f in range(len(points)):
+            if np.all(cam.in_image(xy[f], margin=-2)):
+                rows.extend((f, c, x, y) for x, y in xy[f])
+    frame, camera, x, y = (np.array(v) for v in zip(*rows, strict=True))
+    Blobs(frame=frame, camera=camera, x=x, y=y, camera_names=truth.names).save(
+        tmp_path / "wand.npz"
+    )
+    posed_not = Rig(
+        [cam.replace(R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3)) for cam in truth]
+    )
+    save_rig(posed_not, tmp_path / "intrinsics.toml")
+    result = opticap(
+        "calibrate",
+        "wand",
+        "--intrinsics",
+        str(tmp_path / "intrinsics.toml"),
+        "--blobs",
+        str(tmp_path / "wand.npz"),
+        "--out",
+        str(tmp_path / "wand.toml"),
+    )
+    assert result.returncode == 0, result.stderr
+    assert "wand length error" in result.stdout
+    spec = CharucoSpec(squares=(4, 5), square_m=0.2, marker_m=0.15)
+    R_wb, t_wb = floor_board_pose(truth, spec)
+    (tmp_path / "floor").mkdir()
+    for cam in truth:
+        image, _ = render_board(cam, spec, *board_pose_in_camera(cam, R_wb, t_wb), 1.0, 0)
+        cv2.imwrite(str(tmp_path / "floor" / f"{cam.name}.png"), image)
+    result = opticap(
+        "calibrate",
+        "floor",
+        "--rig",
+        str(tmp_path / "wand.toml"),
+        str(tmp_path / "floor"),
+        "--board",
+        "charuco",
+        "--size",
+        "4x5",
+        "--square-mm",
+        "200",
+        "--marker-mm",
+        "150",
+        "--out",
+        str(tmp_path / "rig.toml"),
+    )
+    assert result.returncode == 0, result.stderr
+    rig = load_rig(tmp_path / "rig.toml")
+    assert rig.world.definition == "floor" and rig.world.up == (0.0, 0.0, 1.0)
+    # The world's origin is the board's origin corner: the true centres shifted by it.
+    for cam in truth:
+        expected = cam.center_world - t_wb
+        assert np.linalg.norm(rig[cam.name].center_world - expected) < 0.003

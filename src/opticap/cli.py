@@ -353,6 +353,155 @@ def calibrate_intrinsics_command(
     out.print(f"corner coverage images: {report_dir}/")
 
 
+def _load_blobs(path: Path, camera_names: tuple[str, ...] | None = None) -> Any:
+    from opticap.blobs import Blobs
+
+    if path.suffix.lower() == ".npz":
+        return Blobs.load(path)
+    return Blobs.from_csv(path, camera_names=camera_names)
+
+
+def _print_rig_summary(title: str, rig: Any, rms: dict[str, float]) -> None:
+    table = Table(title=title)
+    for col in ("camera", "centre (m)", "reprojection RMS px"):
+        table.add_column(col)
+    for cam in rig:
+        c = cam.center_world
+        table.add_row(
+            cam.name,
+            f"{c[0]:+.4f}, {c[1]:+.4f}, {c[2]:+.4f}",
+            f"{rms.get(cam.name, float('nan')):.3f}",
+        )
+    out.print(table)
+
+
+@calibrate_app.command("wand")
+def calibrate_wand_command(
+    intrinsics: Annotated[Path, typer.Option(help="Rig file with every camera's intrinsics.")],
+    blobs: Annotated[
+        Path, typer.Option(help="Blobs of the wand take (.npz, or CSV frame,camera,x,y).")
+    ],
+    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
+    offsets_mm: Annotated[
+        str, typer.Option(help="Marker positions along the wand, mm, from one end.")
+    ] = "0,180,500",
+    refine_intrinsics: Annotated[
+        bool, typer.Option(help="Also refine fx, fy, cx, cy in the bundle adjustment.")
+    ] = False,
+) -> None:
+    """Camera poses from a wand waved through the volume; scale from the wand length."""
+    from dataclasses import replace
+
+    from opticap.calibrate.wand import WandSettings, calibrate_wand
+    from opticap.rigfile import load_rig, save_rig
+
+    try:
+        offsets = tuple(float(v) * 1e-3 for v in offsets_mm.split(","))
+    except ValueError:
+        raise OpticapError(
+            f"--offsets-mm: expected numbers like 0,180,500, got {offsets_mm!r}"
+        ) from None
+    if len(offsets) != 3:
+        raise OpticapError("--offsets-mm: a wand of three markers is needed (ends told apart)")
+    rig = load_rig(intrinsics)
+    table = _load_blobs(blobs, rig.names)
+    settings = replace(
+        WandSettings(),
+        offsets_m=offsets,
+        refine_intrinsics=("fx", "fy", "cx", "cy") if refine_intrinsics else (),
+    )
+    result = calibrate_wand(table, rig, settings, progress=lambda line: console.log(line))
+    save_rig(result.rig, out_path)
+    _print_rig_summary(
+        f"wand calibration written to {out_path}", result.rig, result.reprojection_rms_px
+    )
+    out.print(
+        f"wand length error: mean {result.wand_length_error_mean_mm:.3f} mm, "
+        f"RMS {result.wand_length_error_rms_mm:.3f} mm over {len(result.frames_used)} frames"
+    )
+    if result.weak_cameras:
+        out.print(f"weakly connected cameras: {', '.join(result.weak_cameras)}")
+    out.print("the world is the first camera's frame until `opticap calibrate floor` sets it")
+
+
+@calibrate_app.command("floor")
+def calibrate_floor_command(
+    rig_path: Annotated[Path, typer.Option("--rig", help="Calibrated rig (e.g. from the wand).")],
+    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
+    images: Annotated[
+        list[str] | None,
+        typer.Argument(help="Board images: NAME=IMAGE per camera, or a folder of <camera>.png."),
+    ] = None,
+    markers: Annotated[
+        Path | None, typer.Option(help="Blobs of markers lying on the floor (an L-frame).")
+    ] = None,
+    layout: Annotated[
+        str | None, typer.Option(help="Floor marker layout, m: 'x,y,z;x,y,z;...' (with --markers).")
+    ] = None,
+    board: BoardKind = "charuco",
+    size: Annotated[
+        str, typer.Option(help="Inner corners (chessboard) or squares (ChArUco).")
+    ] = "4x5",
+    square_mm: Annotated[float, typer.Option(help="Square side, mm.")] = 200.0,
+    marker_mm: Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")] = None,
+    dictionary: Annotated[str, typer.Option(help="ChArUco dictionary.")] = "DICT_4X4_50",
+    inverted: Annotated[bool, typer.Option(help="ChArUco board printed inverted.")] = False,
+) -> None:
+    """Set the world (z up, floor z = 0) from a board on the floor or floor markers."""
+    import cv2
+    import numpy as np
+
+    from opticap.calibrate.detect import detect_board
+    from opticap.calibrate.floor import floor_from_board, floor_from_markers
+    from opticap.rigfile import load_rig, save_rig
+
+    rig = load_rig(rig_path)
+    if markers is not None:
+        if layout is None:
+            raise OpticapError("--markers needs --layout 'x,y,z;x,y,z;...' (metres)")
+        try:
+            layout_m = np.array([[float(v) for v in p.split(",")] for p in layout.split(";")])
+        except ValueError:
+            raise OpticapError(f"--layout: expected 'x,y,z;x,y,z;...', got {layout!r}") from None
+        result = floor_from_markers(rig, _load_blobs(markers, rig.names), layout_m)
+    else:
+        if not images:
+            raise OpticapError("give board images (NAME=IMAGE or a folder) or --markers")
+        spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
+        files: dict[str, Path] = {}
+        for item in images:
+            if "=" in item:
+                name, _, where = item.partition("=")
+                files[name] = Path(where)
+            else:
+                folder = Path(item)
+                for cam in rig:
+                    hits = sorted(folder.glob(f"{cam.name}.*"))
+                    if hits:
+                        files[cam.name] = hits[0]
+        detections = {}
+        for name, path in files.items():
+            image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise OpticapError("cannot read the image", path)
+            found = detect_board(np.asarray(image, dtype=np.uint8), spec, source=str(path))
+            if found is None:
+                console.print(f"{path}: no board found (camera {name!r} left out)")
+                continue
+            detections[name] = (found.ids, found.xy_px)
+        if len(detections) < 2:
+            raise OpticapError("the floor board was found in fewer than two cameras")
+        result = floor_from_board(rig, detections, spec.object_points())
+    save_rig(result.rig, out_path)
+    _print_rig_summary(
+        f"world set from the floor, written to {out_path}", result.rig, result.reprojection_rms_px
+    )
+    out.print(
+        f"floor fit RMS {result.fit_rms_mm:.2f} mm over {result.n_points} points; "
+        f"scale check {result.scale_ratio:.5f}; origin: {result.rig.world.origin}"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``opticap`` console script."""
     try:
