@@ -151,3 +151,38 @@ def test_wand_then_floor_board(tmp_path: Path) -> None:
     for cam in truth:
         expected = cam.center_world - t_wb
         assert np.linalg.norm(rig[cam.name].center_world - expected) < 0.003
+
+
+def test_extrinsics_from_the_floor_board(boards: Path, tmp_path: Path) -> None:
+    from opticap.rig import Rig
+    from opticap.rigfile import save_rig
+
+    truth = seed_rig(seed=5)
+    unposed = Rig(
+        [c.replace(R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3)) for c in truth]
+    )
+    save_rig(unposed, tmp_path / "intrinsics.toml")
+    world = boards / "world"
+    result = opticap(
+        "calibrate",
+        "extrinsics",
+        f"left={world / 'left.png'}",
+        f"right={world / 'right.png'}",
+        "--intrinsics",
+        str(tmp_path / "intrinsics.toml"),
+        "--board",
+        "charuco",
+        "--size",
+        "4x5",
+        "--square-mm",
+        "200",
+        "--marker-mm",
+        "150",
+        "--out",
+        str(tmp_path / "rig.toml"),
+    )
+    assert result.returncode == 0, result.stderr
+    rig = load_rig(tmp_path / "rig.toml")
+    assert rig.world.definition == "floor"
+    for name in rig.names:  # heights above the floor do not depend on where the board's origin is
+        assert abs(rig[name].center_world[2] - truth[name].center_world[2]) < 0.03

@@ -203,6 +203,8 @@ def blobs_import(
     )
 
 
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
 BoardKind = Annotated[str, typer.Option("--board", help="chessboard or charuco.")]
 
 
@@ -373,6 +375,79 @@ def _print_rig_summary(title: str, rig: Any, rms: dict[str, float]) -> None:
             f"{rms.get(cam.name, float('nan')):.3f}",
         )
     out.print(table)
+
+
+@calibrate_app.command("extrinsics")
+def calibrate_extrinsics_command(
+    sources: Annotated[
+        list[str],
+        typer.Argument(
+            help="NAME=FOLDER_OR_VIDEO per camera, or a folder of camera folders; images "
+            "with the same name (or video frames with the same number) are the same instant."
+        ),
+    ],
+    intrinsics: Annotated[Path, typer.Option(help="Rig file with every camera's intrinsics.")],
+    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
+    board: BoardKind = "charuco",
+    size: Annotated[
+        str, typer.Option(help="Inner corners (chessboard) or squares (ChArUco).")
+    ] = "4x5",
+    square_mm: Annotated[float, typer.Option(help="Square side, mm.")] = 200.0,
+    marker_mm: Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")] = None,
+    dictionary: Annotated[str, typer.Option(help="ChArUco dictionary.")] = "DICT_4X4_50",
+    inverted: Annotated[bool, typer.Option(help="ChArUco board printed inverted.")] = False,
+    pattern: Annotated[str, typer.Option(help="Which files of each folder (glob).")] = "*",
+    upright: Annotated[
+        bool,
+        typer.Option(help="The world board stands upright (the seed's): z towards the cameras."),
+    ] = False,
+    world_view: Annotated[
+        str | None,
+        typer.Option(help="The image name (or frame number) whose board defines the world."),
+    ] = None,
+    step: Annotated[int, typer.Option(help="Use every n-th image or video frame.")] = 1,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Camera poses and the world from boards seen by the cameras (the board method)."""
+    from opticap.calibrate.detect import detect_folder
+    from opticap.calibrate.extrinsics import BoardObservation, calibrate_extrinsics
+    from opticap.rigfile import load_rig, save_rig
+
+    rig = load_rig(intrinsics)
+    spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
+    observations = []
+    with _progress(quiet) as progress:
+        for name, where in _camera_sources(sources, pattern).items():
+            if name not in rig:
+                raise OpticapError(f"camera {name!r} is not in the intrinsics", intrinsics)
+            task = progress.add_task(f"{name}: finding the board", total=None)
+
+            def report(done: int, total: int, task: Any = task) -> None:
+                progress.update(task, completed=done, total=total)
+
+            single = isinstance(where, Path) and where.suffix.lower() in _IMAGE_SUFFIXES
+            found = detect_folder(
+                [where] if single else where, spec, camera=name, step=step, progress=report
+            )
+            for detection in found.detections:
+                source = detection.source
+                if single:
+                    view = "image"  # one image per camera: all taken at the same instant
+                elif "#" in source:
+                    view = source.rpartition("#")[2]
+                else:
+                    view = Path(source).stem
+                observations.append(BoardObservation.from_detection(name, view, detection))
+    result = calibrate_extrinsics(
+        rig, observations, world="upright" if upright else "floor", world_view=world_view
+    )
+    save_rig(result.rig, out_path)
+    _print_rig_summary(f"extrinsics written to {out_path}", result.rig, dict(result.rms_px))
+    out.print(f"world from view {result.world_view!r}: {result.rig.world.origin}")
+    if result.weak_cameras:
+        out.print(f"weakly connected cameras: {', '.join(result.weak_cameras)}")
+    if result.rejected:
+        out.print(f"{len(result.rejected)} board views left out (see the rig file's metadata)")
 
 
 @calibrate_app.command("wand")

@@ -81,10 +81,43 @@ def _calibrate_intrinsics(take: Path, progress: ProgressCallback | None) -> list
         )
     from opticap.rig import Rig, WorldFrame
 
-    save_rig(
-        Rig(cameras, WorldFrame(origin="not posed: intrinsics only")),
-        take.parent / "intrinsics.toml",
-    )
+    intrinsics = Rig(cameras, WorldFrame(origin="not posed: intrinsics only"))
+    save_rig(intrinsics, take.parent / "intrinsics.toml")
+    return lines + _calibrate_extrinsics(take, intrinsics, true_rig)
+
+
+def _calibrate_extrinsics(take: Path, intrinsics: Any, true_rig: Any) -> list[str]:
+    """Poses and the world from the floor board seen by every camera, against the truth."""
+    import cv2
+
+    from opticap.calibrate.detect import detect_board
+    from opticap.calibrate.extrinsics import BoardObservation, calibrate_extrinsics
+    from opticap.rigfile import save_rig
+    from opticap.synth.boards import load_calibration_truth
+
+    specs, _, meta = load_calibration_truth(take / "calibration")
+    spec = specs["world"]
+    observations = []
+    for cam in intrinsics:
+        image = cv2.imread(str(take / "calibration" / "world" / f"{cam.name}.png"), 0)
+        found = detect_board(np.asarray(image, dtype=np.uint8), spec, source=cam.name)
+        if found is not None:
+            observations.append(BoardObservation.from_detection(cam.name, "floor", found))
+    result = calibrate_extrinsics(intrinsics, observations, world="floor")
+    save_rig(result.rig, take.parent / "rig-board.toml")
+    # The world's origin is the board's origin corner; the true rig's is the volume
+    # centre: shift the truth by where the board lay (the axes are the same).
+    t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
+    lines = ["extrinsics from the floor board alone (one view per camera), against the truth:"]
+    for cam in true_rig:
+        found_cam = result.rig[cam.name]
+        centre_mm = 1e3 * np.linalg.norm(found_cam.center_world - (cam.center_world - t_board))
+        dR = found_cam.R_cam_from_world @ cam.R_cam_from_world.T
+        angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)))
+        lines.append(
+            f"  {cam.name}: centre off by {centre_mm:.1f} mm, rotation by {angle:.3f} deg, "
+            f"reprojection {result.rms_px[cam.name]:.2f} px"
+        )
     return lines
 
 
