@@ -456,3 +456,32 @@ def test_rendered_wand_take_and_floor_board(tmp_path: Path):
     centre3, angle3 = pose_errors(in_true_world(floor3.rig), truth)
     assert centre3.max() < 2.0, centre3
     assert angle3.max() < 0.02, angle3
+
+
+@pytest.mark.slow
+def test_rendered_two_camera_wand_take(tmp_path: Path):
+    """Two cameras (a quarter turn apart) from rendered, lossless video: the acceptance figures."""
+    from opticap.synth.scene import scene_from_dict
+    from opticap.synth.take import render_settings
+    from opticap.synth.wand import write_wand_take
+
+    truth = preset_rig("ring-4").subset(["cam1", "cam2"])
+    save_rig(truth, tmp_path / "rig.toml")
+    scene = scene_from_dict(
+        {
+            "rig": {"file": str(tmp_path / "rig.toml")},
+            "render": {"supersample": 2},
+            "calibration": {"wand": True, "wand_duration_s": 6.0},
+        }
+    )
+    folder = tmp_path / "wand"
+    write_wand_take(folder, truth, scene, render_settings(scene), workers=2)
+    result = calibrate_wand(_measure_blobs(folder / "videos", truth.names), truth)
+    # Measured: wand length RMS 0.187 mm (mean 0.006 mm), reprojection 0.025-0.028 px,
+    # centres 0.71 mm, rotations 0.0093 degrees. The rendered blobs' centroid noise is
+    # about 0.02 px, not the 0.05 px of the simulated tests (0.33 mm there).
+    assert result.wand_length_error_rms_mm < 0.3, result.wand_length_error_rms_mm
+    floor = floor_from_markers(result.rig, simulate_lframe(truth), LAYOUT_M)
+    centre_mm, angle_deg = pose_errors(in_true_world(floor.rig), truth)
+    assert centre_mm.max() < 2.0, centre_mm
+    assert angle_deg.max() < 0.02, angle_deg
