@@ -459,13 +459,18 @@ def test_rendered_wand_take_and_floor_board(tmp_path: Path):
 
 
 @pytest.mark.slow
-def test_rendered_two_camera_wand_take(tmp_path: Path):
-    """Two cameras (a quarter turn apart) from rendered, lossless video: the acceptance figures."""
+@pytest.mark.parametrize(
+    ("preset", "cameras"), [("ring-4", ("cam1", "cam2")), ("ring-8", None)], ids=["2cam", "8cam"]
+)
+def test_rendered_wand_take_2_and_8_cameras(tmp_path: Path, preset, cameras):
+    """Two cameras (a quarter turn apart) and eight, from rendered lossless video."""
     from opticap.synth.scene import scene_from_dict
     from opticap.synth.take import render_settings
     from opticap.synth.wand import write_wand_take
 
-    truth = preset_rig("ring-4").subset(["cam1", "cam2"])
+    truth = preset_rig(preset)
+    if cameras:
+        truth = truth.subset(cameras)
     save_rig(truth, tmp_path / "rig.toml")
     scene = scene_from_dict(
         {
@@ -477,9 +482,10 @@ def test_rendered_two_camera_wand_take(tmp_path: Path):
     folder = tmp_path / "wand"
     write_wand_take(folder, truth, scene, render_settings(scene), workers=2)
     result = calibrate_wand(_measure_blobs(folder / "videos", truth.names), truth)
-    # Measured: wand length RMS 0.187 mm (mean 0.006 mm), reprojection 0.025-0.028 px,
-    # centres 0.71 mm, rotations 0.0093 degrees. The rendered blobs' centroid noise is
-    # about 0.02 px, not the 0.05 px of the simulated tests (0.33 mm there).
+    # Measured, 2 cameras: wand length RMS 0.187 mm (mean 0.006 mm), reprojection
+    # 0.025-0.028 px, centres 0.71 mm, rotations 0.0093 degrees; 8 cameras: 0.083 mm,
+    # 0.29 mm, 0.0045 degrees. The rendered blobs' centroid noise is about 0.02 px, not
+    # the 0.05 px of the simulated tests (two cameras: 0.33 mm there).
     assert result.wand_length_error_rms_mm < 0.3, result.wand_length_error_rms_mm
     floor = floor_from_markers(result.rig, simulate_lframe(truth), LAYOUT_M)
     centre_mm, angle_deg = pose_errors(in_true_world(floor.rig), truth)
