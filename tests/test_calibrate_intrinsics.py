@@ -321,3 +321,12 @@ def test_written_calibration_images_of_a_rig(tmp_path: Path) -> None:
             # The errors agree with the reported standard deviations.
             for i, name in enumerate(("cx", "cy")):
                 assert abs(result.K[i, 2] - camera.K[i, 2]) < 3 * result.std[name] + 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["seed-2cam", "ring-4", "ring-8"])
+def test_every_camera_of_2_4_8_camera_rigs(preset: str) -> None:
+    """The acceptance figures for every camera of rendered 2-, 4- and 8-camera rigs."""
+    for i, camera in enumerate(preset_rig(preset, seed=11)):
+        _, detections = _rendered(f"all-{preset}-{camera.name}", camera, CHESS, 10, 20 + i)
+        _check_truth(calibrate_intrinsics(detections, camera=camera.name), camera)
