@@ -61,7 +61,7 @@ def _calibrate_intrinsics(take: Path, progress: ProgressCallback | None) -> list
     true_rig = load_rig(take / "rig.toml")
     spec = ChessboardSpec()  # what write_calibration_images renders: 9x6 inner corners, 40 mm
     lines = [
-        "intrinsics from the rendered chessboards (truth: the rig the take was rendered with):"
+        "intrinsics from the rendered chessboards, against the rig the take was rendered with:"
     ]
     cameras = []
     for k, cam in enumerate(true_rig):
