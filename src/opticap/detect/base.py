@@ -1,0 +1,66 @@
+"""The detector interface and the blobs of one frame.
+
+A detector turns one decoded frame of one camera into :class:`FrameBlobs`:
+columnar arrays of blob centres (distorted pixels, sub-pixel), areas, the
+estimated number of markers in each blob and :class:`opticap.blobs.BlobFlag`
+flags. Which detector a camera uses is a setting (:class:`DetectorSettings`),
+so colour and infrared cameras can share a take. Whole takes are assembled into
+a :class:`opticap.blobs.Blobs` table by :mod:`opticap.detect.run`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap.frames import Frame
+
+__all__ = ["Detector", "FrameBlobs"]
+
+
+@dataclass(frozen=True)
+class FrameBlobs:
+    """Blobs found in one frame of one camera.
+
+    Attributes
+    ----------
+    x, y : (N,) float64
+        Sub-pixel centres, distorted pixels (centre of the top-left pixel is (0, 0)).
+    area : (N,) float32
+        Blob area, px^2 (pixels above threshold, after joining split pieces).
+    count : (N,) uint8
+        Estimated number of markers in the blob (1, or more for merged blobs).
+    flags : (N,) uint8
+        :class:`opticap.blobs.BlobFlag` bits (MERGED, SPLIT_JOINED, AT_BORDER, MASKED).
+    """
+
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    area: NDArray[np.float32]
+    count: NDArray[np.uint8]
+    flags: NDArray[np.uint8]
+
+    @staticmethod
+    def empty() -> FrameBlobs:
+        return FrameBlobs(
+            np.empty(0),
+            np.empty(0),
+            np.empty(0, np.float32),
+            np.empty(0, np.uint8),
+            np.empty(0, np.uint8),
+        )
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """Anything that finds marker blobs in a frame."""
+
+    def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
+        """Blobs of one frame; ``mask`` (H, W) True where detections are ignored (static mask)."""
+        ...
