@@ -26,7 +26,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from opticap.camera import Camera
 
-__all__ = ["Rig", "WorldFrame", "load_rig", "save_rig", "skew"]
+__all__ = ["R_WORLD_FROM_FLOOR_BOARD", "Rig", "WorldFrame", "load_rig", "save_rig", "skew"]
+
+#: Orientation of a calibration board lying face up on the floor: board x along world
+#: +x, board y along world -y, board z (into the printed face) down into the floor.
+#: (OpenCV's board frame has y down the pattern; see docs/conventions.md.)
+R_WORLD_FROM_FLOOR_BOARD: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
+R_WORLD_FROM_FLOOR_BOARD.setflags(write=False)
 
 WorldDefinition = Literal["floor", "upright-board", "wand", "vendor", "synthetic", "unknown"]
 

@@ -50,6 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 from opticap.calibrate.bundle import rotations_from_rodrigues
 from opticap.calibrate.errors import CalibrationError
 from opticap.camera import Camera, rodrigues, rotation_from_rodrigues
+from opticap.rig import R_WORLD_FROM_FLOOR_BOARD as R_WORLD_FROM_BOARD
 from opticap.rig import Rig, WorldFrame
 
 __all__ = [
@@ -68,11 +69,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: ``R_world_from_board`` of the board that defines the world, for both world
-#: definitions: board x along world +x, board y along world -y, board z along
-#: world -z (into the floor for ``"floor"``, away from the cameras for
-#: ``"upright"``). Equal to ``opticap.synth.boards.R_WORLD_FROM_FLOOR_BOARD``.
-R_WORLD_FROM_BOARD: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
 
 #: Central-difference step of the Jacobian (radians and metres).
 _JAC_STEP = 1e-7

@@ -35,7 +35,7 @@ from opticap.blobs import Blobs
 from opticap.calibrate.bundle import CameraBlock, Observations, RigidBodyPoints, adjust
 from opticap.calibrate.errors import CalibrationError
 from opticap.calibrate.wand import triangulate_norm
-from opticap.rig import Rig, WorldFrame
+from opticap.rig import R_WORLD_FROM_FLOOR_BOARD, Rig, WorldFrame
 
 __all__ = [
     "R_WORLD_FROM_FLOOR_BOARD",
@@ -48,11 +48,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: The floor board's rotation in the world (board face up: board x along world
-#: +x, board y along world -y, board z into the floor); the same constant as
-#: :data:`opticap.synth.boards.R_WORLD_FROM_FLOOR_BOARD`.
-R_WORLD_FROM_FLOOR_BOARD: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
-R_WORLD_FROM_FLOOR_BOARD.setflags(write=False)
 
 _MAX_LAYOUT_MARKERS = 6
 

@@ -71,7 +71,7 @@ from numpy.typing import ArrayLike, NDArray
 from opticap.camera import Camera
 from opticap.errors import DataFileError, SceneError
 from opticap.fileio import load_npz, save_npz, write_bytes
-from opticap.rig import Rig
+from opticap.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
 from opticap.rigfile import save_rig
 
 __all__ = [
@@ -98,12 +98,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: Rotation of the floor board in the world: board x along world +x, board y
-#: along world -y, board z along world -z (into the floor), so that the printed
-#: face looks up. Because OpenCV's board frame has y down the pattern and z into
-#: it, a face-up board cannot have its y axis along world +y.
-R_WORLD_FROM_FLOOR_BOARD: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
-R_WORLD_FROM_FLOOR_BOARD.setflags(write=False)
 
 #: The image sets that :func:`write_calibration_images` writes, in order.
 BOARD_SETS = ("chessboard", "charuco", "world", "upright")
