@@ -415,29 +415,18 @@ class CameraRenderer:
             floor = 0.45 + np.where(hits, tiles, 0.0)
             grey = np.where(hits, floor, wall).astype(np.float32)
             img = np.repeat(grey.reshape(h, w, 1), 3, axis=2)
-            for cx, cy, ax, ay, ang, _ in self.style.patches:
-                mask = np.zeros((h, w), np.uint8)
-                cv2.ellipse(
-                    mask,
-                    ((float(cx), float(cy)), (2 * float(ax), 2 * float(ay)), float(ang)),
-                    255,
-                    -1,
-                    cv2.LINE_AA,
-                )
-                a = (mask.astype(np.float32) / 255.0)[..., None]
-                img = img * (1 - a) + np.array(ROOM_ORANGE_BGR, np.float32) * a
-        if self.settings.mode == "ir":
-            for cx, cy, ax, ay, ang, value_ in self.style.patches:
-                mask = np.zeros((h, w), np.uint8)
-                cv2.ellipse(
-                    mask,
-                    ((float(cx), float(cy)), (2 * float(ax), 2 * float(ay)), float(ang)),
-                    255,
-                    -1,
-                    cv2.LINE_AA,
-                )
-                a = (mask.astype(np.float32) / 255.0)[..., None]
-                img = img * (1 - a) + np.float32(value_) * a
+        # Static distractors: orange-ish room objects (colour) or reflections (IR).
+        for cx, cy, ax, ay, ang, value in self.style.patches:
+            mask = np.zeros((h, w), np.uint8)
+            box = ((float(cx), float(cy)), (2 * float(ax), 2 * float(ay)), float(ang))
+            cv2.ellipse(mask, box, 255, -1, cv2.LINE_AA)
+            a = (mask.astype(np.float32) / 255.0)[..., None]
+            colour = (
+                np.float32(value)
+                if self.settings.mode == "ir"
+                else np.array(ROOM_ORANGE_BGR, np.float32)
+            )
+            img = img * (1 - a) + colour * a
         return np.ascontiguousarray(img, dtype=np.float32)
 
     def _make_vignette(self) -> NDArray[np.float32]:
