@@ -1,0 +1,219 @@
+"""The bright-blob detector for infrared cameras, and the choice of detector per camera.
+
+Retroreflective markers under infrared light are bright discs on a dark
+image. The grey (luma) plane is thresholded at a fixed level, or at an
+automatic one (``background + auto_fraction * (255 - background)``, the
+background the median of a sparse sample of the frame), its components found
+(:func:`opticap.detect.filters.collect_candidates`), and each one's centre is the
+centroid of the intensity above the local background (median of the ROI's
+outer ring): linear in each pixel's marker coverage, so edge pixels count by
+how much of them is marker (a sensor-saturated core stays flat and symmetric).
+
+:data:`DetectorSettings` is either detector's settings; :func:`make_detector`
+builds the detector a camera's settings ask for, and
+:func:`detector_settings_from_dict` reads them from a TOML table (``kind =
+"colour"`` or ``"bright"``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap.detect.base import FrameBlobs
+from opticap.detect.colour import ColourDetector, ColourSettings
+from opticap.detect.filters import (
+    AreaHistory,
+    FilterSettings,
+    border_median,
+    collect_candidates,
+    filter_candidates,
+    largest_area_px,
+)
+from opticap.frames import Frame
+
+__all__ = [
+    "BrightDetector",
+    "BrightSettings",
+    "DetectorSettings",
+    "detector_settings_from_dict",
+    "make_detector",
+]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BrightSettings:
+    """Threshold and centre settings of the bright-blob detector (one camera's).
+
+    Attributes
+    ----------
+    threshold : int or None
+        Grey level (0..255) a pixel must exceed; None for the automatic level.
+    auto_fraction : float
+        Automatic level: ``background + auto_fraction * (255 - background)``.
+    pad_px : int
+        ROI growth around a component's box, px.
+    saturate : float
+        Fraction of the blob's peak (above background) where the weight is
+        clipped; 1 (no clipping) measured best (0.019 px RMS against 0.024 px at 0.85).
+    interlaced : bool
+        Close one-row gaps vertically before labelling (interlace combs).
+    filters : FilterSettings
+    """
+
+    kind: ClassVar[str] = "bright"
+
+    threshold: int | None = 128
+    auto_fraction: float = 0.4
+    pad_px: int = 2
+    saturate: float = 1.0
+    interlaced: bool = False
+    filters: FilterSettings = field(default_factory=FilterSettings)
+
+    def __post_init__(self) -> None:
+        if self.threshold is not None and not 0 <= self.threshold < 255:
+            raise ValueError(f"threshold must be 0..254 or None, got {self.threshold}")
+        if not 0 < self.auto_fraction < 1:
+            raise ValueError(f"auto_fraction must be in (0, 1), got {self.auto_fraction}")
+        if self.pad_px < 0:
+            raise ValueError(f"pad_px must be >= 0, got {self.pad_px}")
+        if not 0 < self.saturate <= 1:
+            raise ValueError(f"saturate must be in (0, 1], got {self.saturate}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for a TOML table, with ``kind = "bright"``; no threshold means auto."""
+        out: dict[str, Any] = {"kind": self.kind}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, FilterSettings):
+                out[f.name] = value.to_dict()
+            elif value is not None:
+                out[f.name] = value
+        if self.threshold is None:
+            out["threshold"] = "auto"
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> BrightSettings:
+        """Settings from :meth:`to_dict`'s layout; unknown keys are an error."""
+        values = dict(values)
+        kind = values.pop("kind", cls.kind)
+        if kind != cls.kind:
+            raise ValueError(f"kind must be {cls.kind!r}, got {kind!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown bright detector settings {unknown}; known: {sorted(known)}")
+        if values.get("threshold") == "auto":
+            values["threshold"] = None
+        if "filters" in values:
+            values["filters"] = FilterSettings.from_dict(values["filters"])
+        return cls(**values)
+
+
+class BrightDetector:
+    """Finds bright blobs (IR markers) on the grey plane.
+
+    Parameters
+    ----------
+    settings : BrightSettings
+
+    Notes
+    -----
+    One detector per camera (it keeps the camera's running area median).
+    """
+
+    def __init__(self, settings: BrightSettings | None = None) -> None:
+        self.settings = BrightSettings() if settings is None else settings
+        self.history = AreaHistory(self.settings.filters.history)
+
+    def reset(self) -> None:
+        """Forget the area history (a new take)."""
+        self.history.reset()
+
+    def level(self, grey: NDArray[np.uint8]) -> int:
+        """The grey level a pixel must exceed in this frame."""
+        s = self.settings
+        if s.threshold is not None:
+            return s.threshold
+        background = float(np.median(grey[::8, ::8]))
+        return int(min(background + s.auto_fraction * (255.0 - background), 254))
+
+    def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
+        """Blobs of one decoded frame (its luma plane)."""
+        return self.detect_grey(frame.grey(), mask)
+
+    def detect_grey(
+        self, grey: NDArray[np.uint8], mask: NDArray[np.bool_] | None = None
+    ) -> FrameBlobs:
+        """Blobs of a grey image.
+
+        Parameters
+        ----------
+        grey : (H, W) uint8
+        mask : (H, W) bool, optional
+            True where detections are ignored.
+
+        Returns
+        -------
+        FrameBlobs
+            Centres in distorted pixels.
+        """
+        if not isinstance(grey, np.ndarray) or grey.ndim != 2 or grey.dtype != np.uint8:
+            raise ValueError(f"grey must be a 2D uint8 image, got {getattr(grey, 'shape', grey)}")
+        if mask is not None and mask.shape != grey.shape:
+            raise ValueError(f"mask must be {grey.shape} like the image, got {mask.shape}")
+        s = self.settings
+        _, binary = cv2.threshold(grey, self.level(grey), 255, cv2.THRESH_BINARY)
+        if s.interlaced:
+            binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
+
+        def weight(
+            x0: int, y0: int, x1: int, y1: int, inside: NDArray[np.uint8]
+        ) -> NDArray[np.float32]:
+            roi = grey[y0:y1, x0:x1]
+            out: NDArray[np.float32] = roi.astype(np.float32)
+            out -= np.float32(border_median(roi)[0])
+            return out
+
+        f = s.filters
+        cands = collect_candidates(
+            np.asarray(binary, dtype=np.uint8),
+            weight,
+            pad=s.pad_px,
+            saturate=s.saturate,
+            min_plane_area=max(1, int(f.min_area_px)),
+            max_plane_area=int(largest_area_px(f, self.history)) + 1,
+        )
+        height, width = grey.shape
+        return filter_candidates(cands, (width, height), f, self.history, mask)
+
+
+#: One camera's detector settings: colour (the seed's YUV rule) or bright (IR).
+DetectorSettings = ColourSettings | BrightSettings
+
+
+def make_detector(settings: DetectorSettings) -> ColourDetector | BrightDetector:
+    """The detector for one camera's settings (a new one per camera: it keeps state)."""
+    if isinstance(settings, ColourSettings):
+        return ColourDetector(settings)
+    if isinstance(settings, BrightSettings):
+        return BrightDetector(settings)
+    raise TypeError(f"expected ColourSettings or BrightSettings, got {type(settings).__name__}")
+
+
+def detector_settings_from_dict(values: dict[str, Any]) -> DetectorSettings:
+    """Settings from a TOML table: ``kind = "colour"`` (the default) or ``"bright"``."""
+    kind = values.get("kind", ColourSettings.kind)
+    if kind == ColourSettings.kind:
+        return ColourSettings.from_dict(values)
+    if kind == BrightSettings.kind:
+        return BrightSettings.from_dict(values)
+    raise ValueError(f"detector kind must be 'colour' or 'bright', got {kind!r}")

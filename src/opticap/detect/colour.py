@@ -1,0 +1,297 @@
+"""The colour detector: the seed's YUV rule for orange balls, on the decoder's own planes.
+
+The seed classified a pixel as orange when ``-0.436 < U < -0.150`` and
+``0.150 < V < 0.436`` in analog YUV (``U = 0.436 (B - Y) / (1 - 0.114)``,
+``V = 0.615 (R - Y) / (1 - 0.299)``, R, G, B in 0..1). Decoded video gives
+BT.601 Cb/Cr planes instead, limited range (16..240, neutral 128) for video
+and full range (0..255) for image files; the thresholds are converted once
+into plane values (:func:`uv_to_plane`) and frames are never converted.
+
+The binary image is ``inRange(Cb) & inRange(Cr)`` (and a Y range when one is
+set) on the chroma planes at their own resolution: for 4:2:0 video the
+detection runs on the half-size chroma planes (four times fewer pixels) and the
+centre is computed there and mapped to full-resolution pixels with the chroma
+siting (:attr:`ColourSettings.chroma_siting`). The centre's weight is the
+chroma vector, background-subtracted (median of the ROI's outer ring),
+projected on the blob's own mean chroma direction: linear in the marker's
+coverage of each pixel, so edge pixels count by how much of them is marker.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap.detect.base import FrameBlobs
+from opticap.detect.filters import (
+    AreaHistory,
+    FilterSettings,
+    border_median,
+    collect_candidates,
+    filter_candidates,
+    largest_area_px,
+)
+from opticap.frames import Frame
+
+__all__ = ["ColourDetector", "ColourSettings", "plane_range_of", "uv_to_plane"]
+
+logger = logging.getLogger(__name__)
+
+ChromaSiting = Literal["center", "left"]
+
+#: ``(luma offset, luma span, Cb per unit U, Cr per unit V)`` of BT.601 limited and full range.
+_LIMITED = (16.0, 219.0, 112.0 / 0.436, 112.0 / 0.615)
+_FULL = (0.0, 255.0, 127.5 / 0.436, 127.5 / 0.615)
+
+
+def uv_to_plane(value: float, component: Literal["y", "u", "v"], full_range: bool = False) -> float:
+    """A value of the seed's analog Y (0..1), U or V scale as a BT.601 plane value.
+
+    Limited range: ``Y = 16 + 219 Y'``, ``Cb = 128 + 112 U / 0.436``,
+    ``Cr = 128 + 112 V / 0.615``; full range uses 255 and 127.5 instead.
+
+    >>> round(uv_to_plane(-0.150, "u"), 2), round(uv_to_plane(0.150, "v"), 2)
+    (89.47, 155.32)
+    """
+    offset, span, per_u, per_v = _FULL if full_range else _LIMITED
+    if component == "y":
+        return offset + span * value
+    return 128.0 + (per_u if component == "u" else per_v) * value
+
+
+def plane_range_of(
+    analog: tuple[float, float], component: Literal["y", "u", "v"], full_range: bool = False
+) -> tuple[int, int]:
+    """Inclusive integer plane bounds for ``lo < value < hi`` in the analog scale (for inRange)."""
+    lo = uv_to_plane(analog[0], component, full_range)
+    hi = uv_to_plane(analog[1], component, full_range)
+    return max(math.floor(lo) + 1, 0), min(math.ceil(hi) - 1, 255)
+
+
+def _pair(value: Any, name: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be two numbers (low, high), got {value!r}") from None
+    if not lo < hi:
+        raise ValueError(f"{name} must have low < high, got {value!r}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class ColourSettings:
+    """Thresholds and centre settings of the colour detector (one camera's).
+
+    Attributes
+    ----------
+    u_range, v_range : (low, high)
+        Open ranges of analog U and V (the seed's scale, -0.436..0.436 and
+        -0.615..0.615). Defaults: the seed's orange.
+    y_range : (low, high)
+        Open range of analog luma, 0..1; the default lets every luma through
+        (the lighting sets a narrower one).
+    pad_px : int
+        ROI growth around a component's box, detection-plane pixels.
+    saturate : float
+        Fraction of the blob's peak weight where the weight is clipped; 1 (no
+        clipping) measured best: the Lambert shading (0.7..1) biases less than
+        clipping does (0.023 px RMS against 0.029 px at 0.7).
+    interlaced : bool
+        Close one-row gaps vertically before labelling (interlace combs).
+    chroma_siting : {"center", "left"}
+        Where 4:2:0 chroma samples sit: ``"center"`` between the four luma
+        samples (what FFmpeg's swscale produces when opticap writes lossy video),
+        ``"left"`` co-sited with the even luma column (MPEG-2 / H.264 cameras).
+    filters : FilterSettings
+    """
+
+    kind: ClassVar[str] = "colour"
+
+    u_range: tuple[float, float] = (-0.436, -0.150)
+    v_range: tuple[float, float] = (0.150, 0.436)
+    y_range: tuple[float, float] = (0.0, 1.0)
+    pad_px: int = 2
+    saturate: float = 1.0
+    interlaced: bool = False
+    chroma_siting: ChromaSiting = "center"
+    filters: FilterSettings = field(default_factory=FilterSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("u_range", "v_range", "y_range"):
+            object.__setattr__(self, name, _pair(getattr(self, name), name))
+        if self.pad_px < 0:
+            raise ValueError(f"pad_px must be >= 0, got {self.pad_px}")
+        if not 0 < self.saturate <= 1:
+            raise ValueError(f"saturate must be in (0, 1], got {self.saturate}")
+        if self.chroma_siting not in ("center", "left"):
+            raise ValueError(
+                f"chroma_siting must be 'center' or 'left', got {self.chroma_siting!r}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for a TOML table, with ``kind = "colour"``."""
+        out: dict[str, Any] = {"kind": self.kind}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, FilterSettings):
+                out[f.name] = value.to_dict()
+            elif isinstance(value, tuple):
+                out[f.name] = list(value)
+            else:
+                out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> ColourSettings:
+        """Settings from :meth:`to_dict`'s layout; unknown keys are an error."""
+        values = dict(values)
+        kind = values.pop("kind", cls.kind)
+        if kind != cls.kind:
+            raise ValueError(f"kind must be {cls.kind!r}, got {kind!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown colour detector settings {unknown}; known: {sorted(known)}")
+        if "filters" in values:
+            values["filters"] = FilterSettings.from_dict(values["filters"])
+        return cls(**values)
+
+
+def _is_full_range(frame: Frame) -> bool:
+    """Whether a frame's YUV planes are full range (image files, JPEG-range video)."""
+    fmt = frame.pixel_format
+    return fmt in ("bgr24", "gray") or fmt.startswith("yuvj")
+
+
+class ColourDetector:
+    """Finds orange markers by the seed's YUV rule on Y, Cb, Cr planes.
+
+    Parameters
+    ----------
+    settings : ColourSettings
+
+    Notes
+    -----
+    A detector keeps one camera's running median of blob areas; use one
+    detector per camera and :meth:`reset` between takes.
+    """
+
+    def __init__(self, settings: ColourSettings | None = None) -> None:
+        self.settings = ColourSettings() if settings is None else settings
+        self.history = AreaHistory(self.settings.filters.history)
+        self._bounds: dict[bool, tuple[tuple[int, int], ...]] = {}
+        default = np.array([uv_to_plane(-0.293, "u") - 128, uv_to_plane(0.293, "v") - 128])
+        self._direction = default / np.hypot(*default)
+
+    def reset(self) -> None:
+        """Forget the area history (a new take)."""
+        self.history.reset()
+
+    def plane_bounds(self, full_range: bool = False) -> tuple[tuple[int, int], ...]:
+        """Inclusive ``(Y, Cb, Cr)`` plane bounds used by ``cv2.inRange``."""
+        if full_range not in self._bounds:
+            s = self.settings
+            self._bounds[full_range] = (
+                plane_range_of(s.y_range, "y", full_range),
+                plane_range_of(s.u_range, "u", full_range),
+                plane_range_of(s.v_range, "v", full_range),
+            )
+        return self._bounds[full_range]
+
+    def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
+        """Blobs of one decoded frame (its own YUV planes; no BGR conversion)."""
+        y, u, v = frame.yuv()
+        return self.detect_planes(y, u, v, mask, full_range=_is_full_range(frame))
+
+    def detect_planes(
+        self,
+        y: NDArray[np.uint8],
+        u: NDArray[np.uint8],
+        v: NDArray[np.uint8],
+        mask: NDArray[np.bool_] | None = None,
+        *,
+        full_range: bool = False,
+    ) -> FrameBlobs:
+        """Blobs from Y, Cb, Cr planes.
+
+        Parameters
+        ----------
+        y : (H, W) uint8
+            Luma plane.
+        u, v : (Hc, Wc) uint8
+            Cb and Cr planes, full size (4:4:4) or subsampled (4:2:0, 4:2:2).
+        mask : (H, W) bool, optional
+            True where detections are ignored.
+        full_range : bool
+            Planes in full range (0..255, as ``cv2.COLOR_BGR2YCrCb``) rather
+            than limited range (16..240).
+
+        Returns
+        -------
+        FrameBlobs
+            Centres in full-resolution distorted pixels.
+        """
+        for name, plane in (("y", y), ("u", u), ("v", v)):
+            if not isinstance(plane, np.ndarray) or plane.ndim != 2 or plane.dtype != np.uint8:
+                raise ValueError(
+                    f"{name} must be a 2D uint8 plane, got {getattr(plane, 'shape', plane)}"
+                )
+        if u.shape != v.shape:
+            raise ValueError(f"u and v planes differ in shape: {u.shape} and {v.shape}")
+        height, width = y.shape
+        sx = round(width / u.shape[1])
+        sy = round(height / u.shape[0])
+        if sx not in (1, 2) or sy not in (1, 2):
+            raise ValueError(f"chroma planes {u.shape} do not match a luma plane {y.shape}")
+        if mask is not None and mask.shape != y.shape:
+            raise ValueError(f"mask must be {y.shape} like the luma plane, got {mask.shape}")
+        s = self.settings
+        (ylo, yhi), (ulo, uhi), (vlo, vhi) = self.plane_bounds(full_range)
+        binary = cv2.inRange(u, ulo, uhi)
+        cv2.bitwise_and(binary, cv2.inRange(v, vlo, vhi), dst=binary)
+        if s.y_range != (0.0, 1.0):
+            y_small = y if (sx, sy) == (1, 1) else np.ascontiguousarray(y[::sy, ::sx])
+            cv2.bitwise_and(binary, cv2.inRange(y_small, ylo, yhi), dst=binary)
+        if s.interlaced:
+            binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
+        direction = self._direction
+
+        def weight(
+            x0: int, y0: int, x1: int, y1: int, inside: NDArray[np.uint8]
+        ) -> NDArray[np.float32]:
+            u_roi = u[y0:y1, x0:x1]
+            v_roi = v[y0:y1, x0:x1]
+            bu, bv = border_median(u_roi, v_roi)
+            du = cv2.mean(u_roi, inside)[0] - bu
+            dv = cv2.mean(v_roi, inside)[0] - bv
+            norm = math.hypot(du, dv)
+            if norm > 1e-6:
+                du, dv = du / norm, dv / norm
+            else:
+                du, dv = float(direction[0]), float(direction[1])
+            out = cv2.addWeighted(u_roi, du, v_roi, dv, -(du * bu + dv * bv), dtype=cv2.CV_32F)
+            return np.asarray(out, dtype=np.float32)
+
+        if sx == 1:
+            ox = 0.0
+        else:
+            ox = 0.5 if s.chroma_siting == "center" else 0.0
+        oy = 0.5 if sy == 2 else 0.0
+        f = s.filters
+        cands = collect_candidates(
+            np.asarray(binary, dtype=np.uint8),
+            weight,
+            scale=(sx, sy),
+            offset=(ox, oy),
+            pad=s.pad_px,
+            saturate=s.saturate,
+            min_plane_area=max(1, int(f.min_area_px // (sx * sy))),
+            max_plane_area=int(largest_area_px(f, self.history) / (sx * sy)) + 1,
+        )
+        return filter_candidates(cands, (width, height), f, self.history, mask)
