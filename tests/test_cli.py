@@ -86,3 +86,19 @@ def test_rig_show_and_blobs_import_on_real_bts_data(tmp_path: Path) -> None:
     )
     assert result.returncode == 0, result.stderr
     assert "203944 blobs, 7 cameras, 1686 frames" in result.stdout
+
+
+def test_errors_survive_pickling_with_their_attributes() -> None:
+    import pickle
+
+    from opticap.errors import RigFileError
+
+    error = RigFileError("expected shape [3, 3]", "rig.toml", "cam1", "matrix")
+    back = pickle.loads(pickle.dumps(error))
+    assert type(back) is RigFileError and str(back) == str(error)
+    assert (back.path, back.camera, back.field, back.reason) == (
+        error.path,
+        error.camera,
+        error.field,
+        error.reason,
+    )

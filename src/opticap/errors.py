@@ -8,6 +8,7 @@ line can print it as is and exit non-zero, without a traceback.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 
 class OpticapError(Exception):
@@ -25,6 +26,17 @@ class OpticapError(Exception):
         self.path = None if path is None else Path(path)
         self.reason = message
         super().__init__(message if path is None else f"{path}: {message}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Errors raised in worker processes keep their attributes when pickled back.
+        return (_rebuild, (type(self), str(self), self.__dict__.copy()))
+
+
+def _rebuild(cls: type[OpticapError], text: str, state: dict[str, Any]) -> OpticapError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, text)
+    error.__dict__.update(state)
+    return error
 
 
 class RigFileError(OpticapError):
