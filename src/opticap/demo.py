@@ -121,6 +121,45 @@ def _calibrate_extrinsics(take: Path, intrinsics: Any, true_rig: Any) -> list[st
     return lines
 
 
+def _detect(take: Path, out: Path, progress: ProgressCallback | None) -> list[str]:
+    """Detect the markers in the lossless videos and score the blobs against the truth."""
+    from scipy.spatial import cKDTree
+
+    from opticap.detect.colour import ColourSettings
+    from opticap.detect.run import detect_take
+    from opticap.rigfile import load_rig
+
+    rig = load_rig(out / "intrinsics.toml")
+    blobs = detect_take(
+        take / "videos", dict.fromkeys(rig.names, ColourSettings()), rig=rig, progress=progress
+    )
+    blobs.save(out / "blobs.npz")
+    truth = np.load(take / "truth" / "image_truth.npz")
+    found = expected = stray = 0
+    errors: list[float] = []
+    for c, name in enumerate(blobs.camera_names):
+        for f in range(truth["xy_px"].shape[1]):
+            rows = blobs.rows_for(f, name)
+            xy = np.column_stack([blobs.x[rows], blobs.y[rows]])
+            seen = truth["visible_fraction"][c, f] >= 0.95
+            markers = truth["xy_px"][c, f][seen]
+            expected += len(markers)
+            if len(xy) == 0 or len(markers) == 0:
+                continue
+            distance, _ = cKDTree(xy).query(markers)
+            errors.extend(distance[distance < 1.0])
+            found += int(np.sum(distance < 1.0))
+            near = truth["xy_px"][c, f][truth["visible_fraction"][c, f] > 0.05]
+            gap, _ = cKDTree(near).query(xy)
+            stray += int(np.sum(gap > 3.0))
+    rms = float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
+    return [
+        f"detection (colour, seed's thresholds) of {len(blobs)} blobs: "
+        f"{100 * found / max(expected, 1):.1f} % of fully visible markers found within 1 px, "
+        f"centre RMS {rms:.3f} px (8 ms motion blur), {stray} blobs far from any marker",
+    ]
+
+
 def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> dict[str, Any]:
     """Render (or reuse) the demo take in ``out_dir/take`` and summarise it.
 
@@ -137,6 +176,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
     else:
         manifest = write_take(DEMO_SCENE, take, progress=progress)
     calibration_lines = _calibrate_intrinsics(take, progress)
+    detection_lines = _detect(take, out, progress)
     truth = np.load(take / "truth" / "image_truth.npz")
     visible = truth["visible_fraction"] >= 0.5
     in_two = (visible.sum(axis=0) >= 2).mean()
@@ -149,6 +189,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
             f"{name} {n:.1f}" for name, n in zip(manifest["cameras"], per_camera, strict=True)
         ),
         *calibration_lines,
+        *detection_lines,
         f"open first: {take / 'videos-lossy' / (manifest['cameras'][0] + '.mp4')}",
     ]
     return {"manifest": manifest, "reused": reused, "text": "\n".join(lines)}
