@@ -30,10 +30,10 @@ from opticap.detect.colour import ColourDetector, ColourSettings
 from opticap.detect.filters import (
     AreaHistory,
     FilterSettings,
-    border_median,
     collect_candidates,
     filter_candidates,
     largest_area_px,
+    plane_border_median,
 )
 from opticap.frames import Frame
 
@@ -178,11 +178,13 @@ class BrightDetector:
         def weight(
             x0: int, y0: int, x1: int, y1: int, inside: NDArray[np.uint8]
         ) -> NDArray[np.float32]:
-            roi = grey[y0:y1, x0:x1]
-            out: NDArray[np.float32] = roi.astype(np.float32)
-            out -= np.float32(border_median(roi)[0])
+            background = np.float32(plane_border_median(x0, y0, x1, y1, grey_c)[0])
+            out: NDArray[np.float32] = np.subtract(
+                grey_c[y0:y1, x0:x1], background, dtype=np.float32
+            )
             return out
 
+        grey_c = np.ascontiguousarray(grey)
         f = s.filters
         cands = collect_candidates(
             np.asarray(binary, dtype=np.uint8),

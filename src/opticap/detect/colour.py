@@ -32,10 +32,10 @@ from opticap.detect.base import FrameBlobs
 from opticap.detect.filters import (
     AreaHistory,
     FilterSettings,
-    border_median,
     collect_candidates,
     filter_candidates,
     largest_area_px,
+    plane_border_median,
 )
 from opticap.frames import Frame
 
@@ -261,13 +261,15 @@ class ColourDetector:
         if s.interlaced:
             binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
         direction = self._direction
+        u_c = np.ascontiguousarray(u)
+        v_c = np.ascontiguousarray(v)
 
         def weight(
             x0: int, y0: int, x1: int, y1: int, inside: NDArray[np.uint8]
         ) -> NDArray[np.float32]:
             u_roi = u[y0:y1, x0:x1]
             v_roi = v[y0:y1, x0:x1]
-            bu, bv = border_median(u_roi, v_roi)
+            bu, bv = plane_border_median(x0, y0, x1, y1, u_c, v_c)
             du = cv2.mean(u_roi, inside)[0] - bu
             dv = cv2.mean(v_roi, inside)[0] - bv
             norm = math.hypot(du, dv)

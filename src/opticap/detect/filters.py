@@ -24,9 +24,11 @@ mean. The resulting :class:`Candidates` go through :func:`filter_candidates`:
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
 from typing import Any
 
 import cv2
@@ -43,6 +45,7 @@ __all__ = [
     "collect_candidates",
     "filter_candidates",
     "largest_area_px",
+    "plane_border_median",
     "weighted_centre",
 ]
 
@@ -216,6 +219,44 @@ def border_median(*rois: NDArray[Any]) -> tuple[float, ...]:
     return tuple(out)
 
 
+@lru_cache(maxsize=512)
+def _ring_index(h: int, w: int, stride: int) -> NDArray[np.intp]:
+    """Flat offsets (row stride ``stride``) of an h x w ROI's ring, as in :func:`border_median`."""
+    rows, cols = np.mgrid[0:h, 0:w]
+    flat = rows * stride + cols
+    if h < 3 or w < 3:
+        ring = flat.ravel()
+    else:
+        ring = np.concatenate((flat[0], flat[-1], flat[1:-1, 0], flat[1:-1, -1]))
+    out = np.ascontiguousarray(ring, dtype=np.intp)
+    out.flags.writeable = False
+    return out
+
+
+def plane_border_median(
+    x0: int, y0: int, x1: int, y1: int, *planes: NDArray[Any]
+) -> tuple[float, ...]:
+    """:func:`border_median` of the ROI ``[y0:y1, x0:x1]`` of each of same-shaped planes.
+
+    Parameters
+    ----------
+    x0, y0, x1, y1 : int
+        ROI bounds, plane pixels (inside the planes).
+    *planes : (H, W) C-contiguous arrays of one dtype
+        Gathered by cached flat offsets: cheaper than slicing and sorting per ROI.
+    """
+    width = planes[0].shape[1]
+    index = _ring_index(y1 - y0, x1 - x0, width)
+    start = y0 * width + x0
+    k = len(index) // 2
+    out = []
+    for plane in planes:
+        ring = plane.reshape(-1)[start:].take(index)
+        ring.sort()  # cheaper than partition on these few dozen values
+        out.append(float(ring[k]))
+    return tuple(out)
+
+
 def _median(values: NDArray[Any]) -> float:
     """Median of a small 1D array (``np.median`` costs ~50 us of overhead here)."""
     ordered = np.sort(values)
@@ -234,20 +275,23 @@ class AreaHistory:
 
     def __init__(self, length: int = 25) -> None:
         self._medians: deque[float] = deque(maxlen=length)
+        self._reference: float | None = None  # cached until the next update or reset
 
     def reference(self) -> float | None:
         """Median area of recent frames, px^2, or None before the first frame with blobs."""
-        if not self._medians:
-            return None
-        return _median(np.fromiter(self._medians, float, len(self._medians)))
+        if self._reference is None and self._medians:
+            self._reference = _median(np.fromiter(self._medians, float, len(self._medians)))
+        return self._reference
 
     def update(self, single_areas: NDArray[np.float64]) -> None:
         """Remember one frame's single-marker areas (frames without blobs are skipped)."""
         if len(single_areas):
             self._medians.append(_median(single_areas))
+            self._reference = None
 
     def reset(self) -> None:
         self._medians.clear()
+        self._reference = None
 
 
 def largest_area_px(settings: FilterSettings, history: AreaHistory | None) -> float:
@@ -360,13 +404,14 @@ def filter_candidates(
     width, height = image_size
     keep = np.isfinite(c.x) & np.isfinite(c.y)
     keep &= (c.area >= settings.min_area_px) & (c.area <= settings.max_area_px)
-    c = c.take(np.flatnonzero(keep))
+    if not keep.all():
+        c = c.take(np.flatnonzero(keep))
     masked = np.zeros(len(c), bool)
     if mask is not None and len(c):
         col = np.clip(np.rint(c.x).astype(np.int64), 0, width - 1)
         row = np.clip(np.rint(c.y).astype(np.int64), 0, height - 1)
         masked = mask[row, col]
-        if not settings.keep_masked:
+        if not settings.keep_masked and masked.any():
             c = c.take(np.flatnonzero(~masked))
             masked = masked[~masked]
     if not len(c):
@@ -432,8 +477,10 @@ def roi_bounds(
 
 
 #: ``weight(x0, y0, x1, y1, inside) -> (h, w) float32``: background-subtracted weight of
-#: the ROI ``[y0:y1, x0:x1]`` of the detection plane; ``inside`` (h, w) uint8 is 1 on
-#: this blob's thresholded pixels, 0 elsewhere. A new array: it is modified.
+#: the ROI ``[y0:y1, x0:x1]`` of the detection plane; ``inside`` (h, w) uint8 is nonzero
+#: (1, or the binary's 255 when the blob is alone in its ROI) on this blob's thresholded
+#: pixels, 0 elsewhere, read-only (a mask for ``cv2.mean``). The weight must be a new
+#: array: it is modified.
 WeightFn = Callable[[int, int, int, int, NDArray[np.uint8]], NDArray[np.float32]]
 
 
@@ -469,37 +516,63 @@ def collect_candidates(
     """
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     sx, sy = scale
+    ox, oy = offset
+    plane_h, plane_w = binary.shape[:2]
+    clip = saturate < 1
+    bounding_rect = cv2.boundingRect
+    contour_area = cv2.contourArea
+    connected = cv2.connectedComponents
+    count_nonzero = cv2.countNonZero
+    moments = cv2.moments
     rows: list[tuple[float, ...]] = []
     for contour in contours:
-        bx, by, bw, bh = cv2.boundingRect(contour)
-        box = (int(bx), int(by), int(bw), int(bh))
-        if box[2] * box[3] < min_plane_area:
+        bx, by, bw, bh = bounding_rect(contour)
+        if bw * bh < min_plane_area:
             continue
-        if max_plane_area is not None and cv2.contourArea(contour) > max_plane_area:
+        if max_plane_area is not None and contour_area(contour) > max_plane_area:
             continue
-        x0, y0, x1, y1 = roi_bounds(box, pad, binary.shape)
+        x0 = bx - pad if bx > pad else 0
+        y0 = by - pad if by > pad else 0
+        x1 = min(bx + bw + pad, plane_w)
+        y1 = min(by + bh + pad, plane_h)
         # Label the small ROI only: separates this component from neighbours in the ROI.
-        n_labels, labels = cv2.connectedComponents(binary[y0:y1, x0:x1], connectivity=8)
-        lab: NDArray[np.int32] = np.asarray(labels, dtype=np.int32)
-        px, py = contour[0, 0]
-        k = int(lab[py - y0, px - x0])
-        inside = lab == k
-        area = int(np.count_nonzero(inside))
+        binary_roi = binary[y0:y1, x0:x1]
+        n_labels, labels = connected(binary_roi, connectivity=8)
+        if n_labels == 2:  # this component alone in the ROI
+            inside = binary_roi
+            area = count_nonzero(binary_roi)
+        else:
+            px, py = contour[0, 0]
+            inside_b = labels == labels[py - y0, px - x0]
+            inside = inside_b.view(np.uint8)
+            area = count_nonzero(inside)
         if area < min_plane_area:
             continue
-        w = weight(x0, y0, x1, y1, inside.view(np.uint8))
+        w = weight(x0, y0, x1, y1, inside)
         if n_labels > 2:  # other components reach into the ROI
-            w[~inside & (lab != 0)] = 0.0
-        cx, cy, m00, m20, m11, m02 = weighted_centre(w, saturate)
+            w[~inside_b & (labels != 0)] = 0.0
+        if clip:
+            peak = cv2.minMaxLoc(w)[1]
+            if peak > 0:
+                cv2.threshold(w, saturate * peak, 0, cv2.THRESH_TRUNC, dst=w)
+        m = moments(w)
+        m00 = m["m00"]
+        if m00 > 0:
+            cx = m["m10"] / m00
+            cy = m["m01"] / m00
+            m20, m11, m02 = m["mu20"] / m00, m["mu11"] / m00, m["mu02"] / m00
+        else:
+            cx = cy = math.nan
+            m00 = m20 = m11 = m02 = 0.0
         rows.append(
             (
-                (x0 + cx) * sx + offset[0],
-                (y0 + cy) * sy + offset[1],
+                (x0 + cx) * sx + ox,
+                (y0 + cy) * sy + oy,
                 area * sx * sy,
-                box[0] * sx,
-                box[1] * sy,
-                box[2] * sx,
-                box[3] * sy,
+                bx * sx,
+                by * sy,
+                bw * sx,
+                bh * sy,
                 m00,
                 m20 * sx * sx,
                 m11 * sx * sy,
