@@ -135,7 +135,10 @@ def _detect(take: Path, out: Path, progress: ProgressCallback | None) -> list[st
     )
     blobs.save(out / "blobs.npz")
     truth = np.load(take / "truth" / "image_truth.npz")
+    from opticap.blobs import BlobFlag
+
     found = expected = stray = 0
+    merged = int(np.count_nonzero(blobs.flags & BlobFlag.MERGED))
     errors: list[float] = []
     for c, name in enumerate(blobs.camera_names):
         for f in range(truth["xy_px"].shape[1]):
@@ -151,12 +154,14 @@ def _detect(take: Path, out: Path, progress: ProgressCallback | None) -> list[st
             found += int(np.sum(distance < 1.0))
             near = truth["xy_px"][c, f][truth["visible_fraction"][c, f] > 0.05]
             gap, _ = cKDTree(near).query(xy)
-            stray += int(np.sum(gap > 3.0))
+            single = (blobs.flags[rows] & BlobFlag.MERGED) == 0
+            stray += int(np.sum((gap > 3.0) & single))
     rms = float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
     return [
         f"detection (colour, seed's thresholds) of {len(blobs)} blobs: "
         f"{100 * found / max(expected, 1):.1f} % of fully visible markers found within 1 px, "
-        f"centre RMS {rms:.3f} px (8 ms motion blur), {stray} blobs far from any marker",
+        f"centre RMS {rms:.3f} px (8 ms motion blur); {merged} blobs flagged as merged "
+        f"markers, {stray} other blobs more than 3 px from any marker",
     ]
 
 
