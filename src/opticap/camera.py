@@ -36,6 +36,11 @@ N_DIST: dict[str, int] = {"opencv": 5, "fisheye": 4}
 
 _NEWTON_ITERATIONS = 40
 _NEWTON_TOL = 1e-15
+#: Points undistorted at once by the OpenCV-model path (temporaries stay in cache).
+_UNDISTORT_BLOCK = 8192
+#: The OpenCV-model path stops when every point, distorted again, is this close to its
+#: pixel (or the Newton step is below _NEWTON_TOL).
+_RESIDUAL_TOL_PX = 1e-10
 
 
 class CameraModelError(ValueError):
@@ -311,6 +316,8 @@ class Camera:
         target = np.stack([(px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy], axis=1)
         if not np.any(self.dist):
             return target
+        if self.model == "opencv":
+            return self._undistort_opencv(target)
         xy = target.copy()
         for _ in range(_NEWTON_ITERATIONS):
             xd, yd = self._distort_norm(xy[:, 0], xy[:, 1])
@@ -335,6 +342,66 @@ class Camera:
             bad = ~(error_px < 1e-7) | ~(det > 0)
         xy[bad] = np.nan
         return xy
+
+    def _undistort_opencv(self, target: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`undistort` for the OpenCV model: the same Newton iteration and checks,
+        on contiguous coordinates in blocks, with the (symmetric) Jacobian inlined.
+
+        Stops as soon as distorting the estimate reproduces every pixel of the block
+        to ``_RESIDUAL_TOL_PX`` (Newton's last step is then far below a pixel's 1e-10),
+        which saves the steps that only polished rounding noise.
+        """
+        k1, k2, p1, p2, k3 = (float(v) for v in self.dist)
+        fx, fy = float(self.K[0, 0]), float(self.K[1, 1])
+
+        def evaluate(
+            x: NDArray[np.float64], y: NDArray[np.float64]
+        ) -> tuple[NDArray[np.float64], ...]:
+            # Distorted minus target (ex, ey), the Jacobian (j00, j01 = j10, j11), its determinant.
+            xx, yy, xy = x * x, y * y, x * y
+            r2 = xx + yy
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dradial2 = 2 * (k1 + r2 * (2 * k2 + r2 * 3 * k3))
+            ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - tx
+            ey = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - ty
+            j00 = radial + xx * dradial2 + 2 * p1 * y + 6 * p2 * x
+            j01 = xy * dradial2 + 2 * p1 * x + 2 * p2 * y
+            j11 = radial + yy * dradial2 + 6 * p1 * y + 2 * p2 * x
+            return ex, ey, j00, j01, j11, j00 * j11 - j01 * j01
+
+        out = np.empty_like(target)
+        for start in range(0, len(target), _UNDISTORT_BLOCK):
+            block = slice(start, start + _UNDISTORT_BLOCK)
+            tx = np.ascontiguousarray(target[block, 0])
+            ty = np.ascontiguousarray(target[block, 1])
+            x, y = tx.copy(), ty.copy()
+            for iteration in range(_NEWTON_ITERATIONS + 1):
+                ex, ey, j00, j01, j11, det = evaluate(x, y)
+                error_px = np.hypot(ex * fx, ey * fy)
+                # Converged when every point reproduces its pixel to _RESIDUAL_TOL_PX (NaN
+                # points aside); the checks below use this last evaluation.
+                worst = np.fmax.reduce(error_px)
+                if iteration == _NEWTON_ITERATIONS or not worst >= _RESIDUAL_TOL_PX:
+                    break
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    inv = 1.0 / np.where(np.abs(det) < 1e-12, np.nan, det)
+                step_x = (j11 * ex - j01 * ey) * inv
+                step_y = (j00 * ey - j01 * ex) * inv
+                x -= step_x
+                y -= step_y
+                largest = np.fmax.reduce(np.fmax(np.abs(step_x), np.abs(step_y)))
+                if not np.isfinite(largest) or largest < _NEWTON_TOL:
+                    ex, ey, _, _, _, det = evaluate(x, y)
+                    error_px = np.hypot(ex * fx, ey * fy)
+                    break
+            # Reject points where Newton converged to a fold of the model or not at all.
+            with np.errstate(invalid="ignore"):
+                bad = ~(error_px < 1e-7) | ~(det > 0)
+            x[bad] = np.nan
+            y[bad] = np.nan
+            out[block, 0] = x
+            out[block, 1] = y
+        return out
 
     # ------------------------------------------------------------------ pixels and points
     def ideal_px(self, xy_norm: ArrayLike) -> NDArray[np.float64]:
