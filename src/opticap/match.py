@@ -1,0 +1,990 @@
+"""Correspondence: which blobs of one frame are one marker, and where that marker is.
+
+All markers look alike, so a blob carries nothing but its position. The only
+evidence that blobs of different cameras are one marker is geometry: their
+rays meet. :func:`match` takes one frame's blobs and returns groups of blobs,
+one group per 3D point, each with its triangulated position and residuals.
+
+The method, per frame:
+
+1. **Predictions first** (when the tracker gives them): each predicted 3D
+   position is projected into every camera and takes the nearest blob inside
+   a gate that grows with the prediction's uncertainty. The group is
+   triangulated, cameras that disagree are dropped, and the group is kept only
+   if its point lies near the prediction.
+2. **Epipolar candidates**: for every camera pair, every blob of one camera
+   against every blob of the other; a pair is a candidate when each blob lies
+   within ``epipolar_px`` of the other's epipolar line (symmetric distance,
+   ideal pixels).
+3. **Grown into groups**: each candidate pair is triangulated (mid-point),
+   projected into every other camera, and the nearest blob there within
+   ``reproject_px`` joins the group. The group is triangulated from all its
+   rays (DLT, then Gauss-Newton on reprojection error) and a camera whose
+   residual exceeds ``reject_px`` is left out rather than bending the point.
+4. **Global assignment**: groups are taken greedily, predicted ones first,
+   then by the number of cameras (more first) and by residual (lower first);
+   each blob explains at most one point, except blobs known to be merged
+   markers, which explain up to their marker count. A group that conflicts
+   with one already taken loses the conflicting cameras and, if enough remain,
+   goes back in the queue.
+5. **Two-camera leftovers** (the seed's rules): pairs seen by two cameras only
+   are accepted when unambiguous. Where several blobs lie near one epipolar
+   line, forced pairs are taken first (a blob with a single candidate), then
+   for two-camera rigs the k-th blob along the line in one image is matched to
+   the k-th along the line in the other (the seed's ordering rule, applied to
+   the angles of the rays from the baseline); with three or more cameras such
+   an ambiguity is left unmatched by default, since a ghost point does more
+   harm than a gap the tracker can bridge.
+6. **Merged blobs**: leftover blobs are tried against blobs already used once
+   that are larger than usual (flagged ``MERGED`` by the detector, or with an
+   area well above the camera's median) on their epipolar line.
+
+Points whose rays are nearly parallel (near a camera baseline, blobs at the
+epipoles) carry :attr:`PointFlag.NEAR_BASELINE` and are taken last.
+
+The per-frame cost is dominated by the epipolar test, which is quadratic in the
+blobs of a camera pair but vectorised; everything after it is linear in the
+number of candidate groups.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from opticap.blobs import BlobFlag, Blobs
+from opticap.points import PointFlag, Points
+from opticap.rig import Rig
+from opticap.triangulate import RigGeometry, Triangulation, triangulate
+
+__all__ = [
+    "FrameMatch",
+    "MatchSettings",
+    "Matcher",
+    "Predictions",
+    "match",
+    "match_take",
+]
+
+logger = logging.getLogger(__name__)
+
+Ambiguity = Literal["auto", "order", "residual", "skip"]
+
+
+@dataclass(frozen=True)
+class MatchSettings:
+    """Parameters of :func:`match`. Pixels are ideal (undistorted) pixels.
+
+    Attributes
+    ----------
+    epipolar_px : float
+        A blob pair is a candidate when each lies this close to the other's
+        epipolar line.
+    reproject_px : float
+        A camera joins a group when its nearest blob lies this close to the
+        group's projected point.
+    reject_px : float
+        A camera whose reprojection residual exceeds this leaves the group;
+        the upper bound of the gates that follow the noise.
+    reject_sigma : float
+        A camera whose residual exceeds this many times the median residual
+        of the frame's cameras (in groups of three or more) leaves its group.
+    min_cameras : int
+        Fewest cameras for a point (2 or more).
+    min_angle_deg : float
+        Groups whose rays meet at a smaller angle are flagged ``NEAR_BASELINE``.
+    predict_px : float
+        Gate radius around a projected prediction, added to three times the
+        prediction's projected uncertainty.
+    ambiguous : {"auto", "order", "residual", "skip"}
+        Two-camera ambiguities (several blobs along one epipolar line): the
+        seed's ordering rule (``"order"``), the lowest residuals first
+        (``"residual"``), left unmatched (``"skip"``), or ``"auto"``: order for
+        a two-camera rig, residual otherwise.
+    pair_px : float or None
+        Largest residual of a point seen by two cameras only. None: 3.5 times
+        the median residual of the frame's points seen by three or more
+        cameras (at most ``reject_px``), so that the gate follows the rig's
+        noise; ``reject_px`` where there are too few such points.
+    merged_area_ratio : float
+        Without a ``MERGED`` flag, a blob with an area this many times the
+        camera's median in the frame may hold two markers.
+    iterations : int
+        Gauss-Newton steps after the linear triangulation.
+    """
+
+    epipolar_px: float = 1.5
+    reproject_px: float = 2.0
+    reject_px: float = 1.5
+    reject_sigma: float = 4.0
+    min_cameras: int = 2
+    min_angle_deg: float = 2.0
+    predict_px: float = 3.0
+    ambiguous: Ambiguity = "auto"
+    pair_px: float | None = None
+    merged_area_ratio: float = 1.6
+    iterations: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("epipolar_px", "reproject_px", "reject_px", "predict_px"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a positive number of pixels, got {value!r}")
+        if self.min_cameras < 2:
+            raise ValueError(f"min_cameras: expected 2 or more, got {self.min_cameras!r}")
+        if not 0 <= self.min_angle_deg < 90:
+            raise ValueError(f"min_angle_deg: expected 0 to 90, got {self.min_angle_deg!r}")
+        if self.ambiguous not in ("auto", "order", "residual", "skip"):
+            raise ValueError(
+                f"ambiguous: expected 'auto', 'order', 'residual' or 'skip', got {self.ambiguous!r}"
+            )
+        if self.pair_px is not None and not (np.isfinite(self.pair_px) and self.pair_px > 0):
+            raise ValueError(f"pair_px: expected a positive number or None, got {self.pair_px!r}")
+        if self.merged_area_ratio <= 1:
+            raise ValueError(f"merged_area_ratio: expected > 1, got {self.merged_area_ratio!r}")
+        if self.iterations < 0:
+            raise ValueError(f"iterations: expected >= 0, got {self.iterations!r}")
+
+
+@dataclass(frozen=True)
+class Predictions:
+    """Where the tracker expects markers in the frame being matched.
+
+    Parameters
+    ----------
+    positions_world : (M, 3) float, metres
+        Predicted positions; rows with NaN are ignored.
+    sigma_m : (M,) float or float, metres
+        One-sigma radius of each prediction's uncertainty (0 for none).
+    """
+
+    positions_world: NDArray[np.float64]
+    sigma_m: NDArray[np.float64]
+
+    def __init__(self, positions_world: ArrayLike, sigma_m: ArrayLike = 0.0) -> None:
+        pos = np.asarray(positions_world, dtype=np.float64).reshape(-1, 3)
+        sigma = np.broadcast_to(np.asarray(sigma_m, dtype=np.float64), (len(pos),)).copy()
+        if np.any(~np.isfinite(sigma)) or np.any(sigma < 0):
+            raise ValueError("sigma_m: expected finite values >= 0")
+        object.__setattr__(self, "positions_world", pos)
+        object.__setattr__(self, "sigma_m", sigma)
+
+    def __len__(self) -> int:
+        return len(self.positions_world)
+
+
+@dataclass(frozen=True)
+class FrameMatch:
+    """The points one frame's blobs make.
+
+    Attributes
+    ----------
+    frame : int
+    camera_names : tuple of str
+        Columns of ``blob_rows`` and ``per_camera_px``.
+    points_world : (K, 3) float64, metres
+    residual_px : (K,) float64, RMS reprojection residual over the used cameras, ideal px
+    residual_mm : (K,) float64, RMS distance of the used rays from the point, mm
+    per_camera_px : (K, C) float64, each used camera's residual, NaN where unused
+    blob_rows : (K, C) int64, rows of the Blobs table given to :func:`match`, -1 where unused
+    n_cameras : (K,) int16
+    flags : (K,) uint8, :class:`PointFlag` bits
+    prediction : (K,) int64, row of the :class:`Predictions` that found the point, -1 if none
+    unused_rows : (U,) int64, blob rows that explain no point
+    """
+
+    frame: int
+    camera_names: tuple[str, ...]
+    points_world: NDArray[np.float64]
+    residual_px: NDArray[np.float64]
+    residual_mm: NDArray[np.float64]
+    per_camera_px: NDArray[np.float64]
+    blob_rows: NDArray[np.int64]
+    n_cameras: NDArray[np.int16]
+    flags: NDArray[np.uint8]
+    prediction: NDArray[np.int64]
+    unused_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def __len__(self) -> int:
+        return len(self.points_world)
+
+    def to_points(self) -> Points:
+        """The frame's points as a :class:`Points` table."""
+        return Points(
+            frame=np.full(len(self), self.frame, dtype=np.int64),
+            points_world=self.points_world,
+            camera_names=self.camera_names,
+            residual_px=self.residual_px,
+            residual_mm=self.residual_mm,
+            blob_rows=self.blob_rows,
+            flags=self.flags,
+        )
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _midpoints(
+    c_a: NDArray[np.float64],
+    d_a: NDArray[np.float64],
+    c_b: NDArray[np.float64],
+    d_b: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mid-points of the shortest segments between rays ``c + s d`` (unit ``d``).
+
+    Returns the points (N, 3), the ray parameters ``s_a``, ``s_b`` (N,) (depth
+    along each ray, metres) and the sine of the angle between the rays.
+    """
+    w = c_a - c_b
+    b = np.einsum("ij,ij->i", d_a, d_b)
+    d = np.einsum("ij,ij->i", d_a, w)
+    e = np.einsum("ij,ij->i", d_b, w)
+    denom = 1.0 - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_a = (b * e - d) / denom
+        s_b = (e - b * d) / denom
+    points = 0.5 * (c_a + s_a[:, None] * d_a + c_b + s_b[:, None] * d_b)
+    return points, s_a, s_b, np.sqrt(np.clip(denom, 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One frame's usable blobs, in local indices 0..N-1 sorted by camera."""
+
+    rows: NDArray[np.int64]  # (N,) rows of the caller's Blobs table
+    camera: NDArray[np.int64]  # (N,) camera index in rig order
+    xy: NDArray[np.float64]  # (N, 2) ideal px
+    rays: NDArray[np.float64]  # (N, 3) unit world directions
+    capacity: NDArray[np.int64]  # (N,) markers the blob may explain
+    merged_like: NDArray[np.bool_]  # (N,) may hold more than one marker
+    starts: NDArray[np.int64]  # (C + 1,) camera c's blobs are starts[c]:starts[c+1]
+    given: NDArray[np.int64]  # (N0,) every row given, usable or not
+
+
+class Matcher:
+    """Correspondence for one rig: the geometry computed once, :meth:`match_frame` per frame.
+
+    Parameters
+    ----------
+    rig : Rig
+    settings : MatchSettings, optional
+    """
+
+    def __init__(self, rig: Rig, settings: MatchSettings | None = None) -> None:
+        if not isinstance(rig, Rig):
+            raise TypeError(f"rig: expected Rig, got {type(rig).__name__}")
+        if len(rig) < 2:
+            raise ValueError(f"rig: correspondence needs two or more cameras, got {len(rig)}")
+        self.rig = rig
+        self.settings = MatchSettings() if settings is None else settings
+        self.geometry = RigGeometry.from_rig(rig)
+        n = len(rig)
+        self.pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
+        names = rig.names
+        self.F = {(a, b): rig.fundamental(names[a], names[b]) for a, b in self.pairs}
+        self.sizes = np.array([cam.size for cam in rig.cameras], dtype=np.float64)
+        mode = self.settings.ambiguous
+        self.order_ambiguous = mode == "order" or (mode == "auto" and n == 2)
+        self.skip_ambiguous = mode == "skip"
+
+    # ------------------------------------------------------------------ frame set-up
+    def _frame(self, blobs: Blobs, rows: NDArray[np.int64]) -> _Frame:
+        names = self.rig.names
+        cam_of_blob = np.array([names.index(n) for n in blobs.camera_names], dtype=np.int64)
+        given = rows
+        camera = cam_of_blob[blobs.camera[rows]]
+        xy = np.column_stack([blobs.xu[rows], blobs.yu[rows]])
+        keep = np.isfinite(xy).all(axis=1)
+        order = np.argsort(camera[keep], kind="stable")
+        rows = rows[keep][order]
+        camera = camera[keep][order]
+        xy = xy[keep][order]
+        rays = np.empty((len(rows), 3))
+        geo = self.geometry
+        for c in np.unique(camera):
+            sel = camera == c
+            h = np.column_stack([xy[sel], np.ones(int(sel.sum()))])
+            d_cam = h @ geo.K_inv[c].T
+            d = d_cam @ geo.R[c]
+            rays[sel] = d / np.linalg.norm(d, axis=1, keepdims=True)
+        count = np.maximum(blobs.count[rows].astype(np.int64), 1)
+        merged = (blobs.flags[rows] & int(BlobFlag.MERGED)) != 0
+        area = blobs.area[rows].astype(np.float64)
+        merged_like = merged | (count > 1)
+        if np.isfinite(area).any():
+            for c in np.unique(camera):
+                sel = (camera == c) & np.isfinite(area)
+                if np.count_nonzero(sel) >= 3:
+                    big = area[sel] > self.settings.merged_area_ratio * np.median(area[sel])
+                    idx = np.flatnonzero(sel)
+                    merged_like[idx[big]] = True
+        capacity = np.where(merged | (count > 1), np.maximum(count, 2), 1)
+        starts = np.searchsorted(camera, np.arange(len(self.rig) + 1)).astype(np.int64)
+        return _Frame(rows, camera, xy, rays, capacity, merged_like, starts, given)
+
+    # ------------------------------------------------------------------ candidates
+    def _epipolar_pairs(self, fr: _Frame) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Candidate pairs (local indices, camera of ``u`` < camera of ``v``)."""
+        eps = self.settings.epipolar_px
+        us: list[NDArray[np.int64]] = []
+        vs: list[NDArray[np.int64]] = []
+        st = fr.starts
+        for a, b in self.pairs:
+            if st[a] == st[a + 1] or st[b] == st[b + 1]:
+                continue
+            qa = fr.xy[st[a] : st[a + 1]]
+            qb = fr.xy[st[b] : st[b + 1]]
+            F = self.F[(a, b)]
+            ha = np.column_stack([qa, np.ones(len(qa))])
+            hb = np.column_stack([qb, np.ones(len(qb))])
+            lines_b = ha @ F.T  # epipolar lines in b of a's blobs
+            lines_a = hb @ F  # epipolar lines in a of b's blobs
+            alg = lines_b @ hb.T  # (na, nb): x_b^T F x_a
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d_b = np.abs(alg) / np.hypot(lines_b[:, 0], lines_b[:, 1])[:, None]
+                d_a = np.abs(alg) / np.hypot(lines_a[:, 0], lines_a[:, 1])[None, :]
+            i, j = np.nonzero((d_b < eps) & (d_a < eps))
+            us.append(i + st[a])
+            vs.append(j + st[b])
+        if not us:
+            empty = np.zeros(0, np.int64)
+            return empty, empty.copy()
+        return np.concatenate(us).astype(np.int64), np.concatenate(vs).astype(np.int64)
+
+    def _nearest(
+        self, fr: _Frame, points_world: NDArray[np.float64], radius_px: NDArray[np.float64]
+    ) -> NDArray[np.int64]:
+        """(P, C) nearest blob (local index) of each camera to each projected point, or -1."""
+        n_cam = len(self.rig)
+        out = np.full((len(points_world), n_cam), -1, dtype=np.int64)
+        if not len(points_world):
+            return out
+        xy, depth = self.geometry.project(points_world)
+        radius = np.broadcast_to(radius_px, (len(points_world), n_cam))
+        st = fr.starts
+        for c in range(n_cam):
+            if st[c] == st[c + 1]:
+                continue
+            ok = (depth[c] > 0) & np.isfinite(xy[c]).all(axis=1)
+            if not ok.any():
+                continue
+            tree = cKDTree(fr.xy[st[c] : st[c + 1]])
+            r = radius[:, c]
+            dist, idx = tree.query(xy[c][ok], k=1, distance_upper_bound=float(np.max(r[ok])))
+            hit = np.isfinite(dist) & (dist <= r[ok])
+            rows = np.flatnonzero(ok)
+            out[rows[hit], c] = idx[hit] + st[c]
+        return out
+
+    def _triangulate(self, fr: _Frame, groups: NDArray[np.int64]) -> Triangulation:
+        xy = np.full((*groups.shape, 2), np.nan)
+        used = groups >= 0
+        xy[used] = fr.xy[groups[used]]
+        return triangulate(
+            self.geometry,
+            xy,
+            iterations=self.settings.iterations,
+            min_angle_deg=self.settings.min_angle_deg,
+        )
+
+    def _gates(self, groups: NDArray[np.int64], tri: Triangulation) -> tuple[float, float]:
+        """The frame's residual gates: (per camera, two-camera point), ideal px.
+
+        Both follow the noise: from the median residual of the frame's
+        candidate groups of three or more cameras (robust to the few wrong
+        ones), capped by ``reject_px``; ``pair_px`` overrides the second.
+        """
+        s = self.settings
+        many = np.count_nonzero(groups >= 0, axis=1) >= 3
+        per = tri.per_camera_px[many]
+        per = per[np.isfinite(per)]
+        if len(per) < 10:
+            camera_px = s.reject_px
+            pair_px = s.reject_px
+        else:
+            camera_px = min(s.reject_px, s.reject_sigma * float(np.median(per)))
+            pair_px = min(s.reject_px, 3.5 * float(np.median(tri.residual_px[many])))
+        if s.pair_px is not None:
+            pair_px = s.pair_px
+        return camera_px, pair_px
+
+    def _refine(
+        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, reject: float
+    ) -> tuple[NDArray[np.int64], Triangulation]:
+        """Drop each group's worst camera while its residual exceeds ``reject`` (px)."""
+        groups = groups.copy()
+        for _ in range(len(self.rig) - 2):
+            per = np.where(np.isfinite(tri.per_camera_px), tri.per_camera_px, -1.0)
+            worst = np.argmax(per, axis=1)
+            worst_px = per[np.arange(len(per)), worst]
+            n = np.count_nonzero(groups >= 0, axis=1)
+            redo = (worst_px > reject) & (n > 2)
+            if not redo.any():
+                break
+            idx = np.flatnonzero(redo)
+            groups[idx, worst[idx]] = -1
+            sub = self._triangulate(fr, groups[idx])
+            tri = _put(tri, idx, sub)
+        return groups, tri
+
+    # ------------------------------------------------------------------ the frame
+    def match_frame(
+        self,
+        blobs: Blobs,
+        rows: ArrayLike | None = None,
+        predictions: Predictions | None = None,
+        frame: int | None = None,
+    ) -> FrameMatch:
+        """Match one frame's blobs (see :func:`match`); ``rows`` selects them from ``blobs``."""
+        rows_a = (
+            np.arange(len(blobs), dtype=np.int64)
+            if rows is None
+            else np.asarray(rows, dtype=np.int64).reshape(-1)
+        )
+        if frame is None:
+            frame = int(blobs.frame[rows_a[0]]) if len(rows_a) else 0
+        fr = self._frame(blobs, rows_a)
+        s = self.settings
+        n_cam = len(self.rig)
+
+        # 1. predictions
+        p_groups = np.zeros((0, n_cam), dtype=np.int64)
+        p_index = np.zeros(0, dtype=np.int64)
+        if predictions is not None and len(predictions) and len(fr.rows):
+            p_groups, p_index = self._predicted_groups(fr, predictions)
+
+        # 2-3. epipolar candidates grown into groups
+        grown = np.zeros((0, n_cam), dtype=np.int64)
+        u, v = self._epipolar_pairs(fr)
+        if len(u):
+            seeds, s_a, s_b, _ = _midpoints(
+                self.geometry.centres[fr.camera[u]],
+                fr.rays[u],
+                self.geometry.centres[fr.camera[v]],
+                fr.rays[v],
+            )
+            front = (s_a > 0) & (s_b > 0) & np.isfinite(seeds).all(axis=1)
+            u, v, seeds = u[front], v[front], seeds[front]
+            grown = self._nearest(fr, seeds, np.full(n_cam, s.reproject_px))
+            grown[np.arange(len(u)), fr.camera[u]] = u
+            grown[np.arange(len(v)), fr.camera[v]] = v
+            grown = np.unique(grown, axis=0)
+
+        groups = np.concatenate([p_groups, grown])
+        pred = np.concatenate([p_index, np.full(len(grown), -1, dtype=np.int64)])
+        tri = self._triangulate(fr, groups)
+        camera_px, pair_px = self._gates(groups, tri)
+        groups, tri = self._refine(fr, groups, tri, camera_px)
+        ok = tri.valid & (tri.n_cameras >= s.min_cameras)
+        ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
+        if len(p_index):
+            ok[: len(p_index)] &= self._near_predictions(tri, predictions, p_index)
+        groups, pred, tri = groups[ok], pred[ok], _take(tri, np.flatnonzero(ok))
+
+        remaining = fr.capacity.copy()
+        taken, taken_pred = self._assign(fr, groups, pred, tri, remaining)
+        self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px)
+        self._merged_pairs(fr, taken, taken_pred, remaining, pair_px)
+        return self._result(fr, frame, taken, taken_pred, camera_px)
+
+    def _predicted_groups(
+        self, fr: _Frame, predictions: Predictions
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Groups of the blobs nearest to each projected prediction (two cameras or more)."""
+        s = self.settings
+        keep = np.flatnonzero(np.isfinite(predictions.positions_world).all(axis=1))
+        pos = predictions.positions_world[keep]
+        _, depth = self.geometry.project(pos)
+        focal = self.geometry.K[:, 0, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sigma_px = (predictions.sigma_m[keep][None, :] * focal[:, None]) / depth  # (C, M)
+        radius = s.predict_px + 3.0 * np.nan_to_num(sigma_px.T, nan=0.0, posinf=0.0)
+        groups = self._nearest(fr, pos, radius)
+        sel = np.count_nonzero(groups >= 0, axis=1) >= 2
+        return groups[sel], keep[sel]
+
+    def _near_predictions(
+        self, tri: Triangulation, predictions: Predictions | None, index: NDArray[np.int64]
+    ) -> NDArray[np.bool_]:
+        """Whether each predicted group's point lies near its prediction (else wrong blobs)."""
+        assert predictions is not None
+        n = len(index)
+        pos = predictions.positions_world[index]
+        sigma = predictions.sigma_m[index]
+        _, depth = self.geometry.project(pos)
+        with np.errstate(invalid="ignore"):
+            mean_depth = np.nanmean(np.where(depth > 0, depth, np.nan), axis=0)
+        focal = float(np.mean(self.geometry.K[:, 0, 0]))
+        gate_m = 3.0 * sigma + self.settings.predict_px * np.nan_to_num(mean_depth) / focal
+        dist_m = np.linalg.norm(tri.points_world[:n] - pos, axis=1)
+        return np.asarray(tri.valid[:n] & (np.nan_to_num(dist_m, nan=np.inf) <= gate_m))
+
+    def _assign(
+        self,
+        fr: _Frame,
+        groups: NDArray[np.int64],
+        pred: NDArray[np.int64],
+        tri: Triangulation,
+        remaining: NDArray[np.int64],
+    ) -> tuple[list[NDArray[np.int64]], list[int]]:
+        """Greedy global assignment of groups of three or more cameras (and predicted ones).
+
+        ``remaining`` (per blob, how many more points it may explain) is updated in place.
+        """
+        s = self.settings
+        n = np.count_nonzero(groups >= 0, axis=1)
+        near = (tri.flags & int(PointFlag.NEAR_BASELINE)) != 0
+        per = np.nan_to_num(tri.per_camera_px, nan=0.0)
+        heap: list[tuple[int, int, int, float, int]] = []
+        for i in range(len(groups)):
+            if pred[i] >= 0 or n[i] >= 3:
+                tier = 0 if pred[i] >= 0 else 1
+                heap.append((tier, int(near[i]), -int(n[i]), float(tri.residual_px[i]), i))
+        heapq.heapify(heap)
+        current = groups.copy()
+        taken: list[NDArray[np.int64]] = []
+        taken_pred: list[int] = []
+        claimed = np.zeros(len(pred), dtype=bool)
+        used_pred: set[int] = set()
+        while heap:
+            tier, nb, _neg_n, _res, i = heapq.heappop(heap)
+            if claimed[i]:
+                continue
+            g = current[i]
+            cams = np.flatnonzero(g >= 0)
+            free = remaining[g[cams]] > 0
+            p = int(pred[i])
+            if p >= 0 and p in used_pred:
+                continue
+            if free.all():
+                remaining[g[cams]] -= 1
+                claimed[i] = True
+                taken.append(g.copy())
+                taken_pred.append(p)
+                if p >= 0:
+                    used_pred.add(p)
+                continue
+            keep_cams = cams[free]
+            floor = 2 if p >= 0 else 3
+            if len(keep_cams) < max(floor, s.min_cameras):
+                continue
+            g = np.full_like(g, -1)
+            g[keep_cams] = current[i][keep_cams]
+            current[i] = g
+            rms = float(np.sqrt(np.mean(per[i, keep_cams] ** 2)))
+            heapq.heappush(heap, (tier, nb, -len(keep_cams), rms, i))
+        return taken, taken_pred
+
+    def _leftover_pairs(
+        self,
+        fr: _Frame,
+        taken: list[NDArray[np.int64]],
+        taken_pred: list[int],
+        groups: NDArray[np.int64],
+        remaining: NDArray[np.int64],
+        gate: float,
+    ) -> None:
+        """Two-camera points among the blobs no larger group explains (the seed's rules).
+
+        Appends to ``taken`` and ``taken_pred``; updates ``remaining`` in place.
+        Pairs whose rays are nearly parallel come last, flagged, where their
+        blobs are still free.
+        """
+        fresh = remaining == fr.capacity  # never used
+        # Candidate pairs: two-camera groups, and larger groups cut down to their free blobs.
+        pairs: dict[tuple[int, int], None] = {}
+        for g in groups:
+            idx = g[g >= 0]
+            idx = idx[fresh[idx]]
+            if len(idx) == 2:
+                pairs[(int(idx[0]), int(idx[1]))] = None
+        if not pairs:
+            return
+        uv = np.array(list(pairs), dtype=np.int64)
+        cand = np.full((len(uv), len(self.rig)), -1, dtype=np.int64)
+        cand[np.arange(len(uv)), fr.camera[uv[:, 0]]] = uv[:, 0]
+        cand[np.arange(len(uv)), fr.camera[uv[:, 1]]] = uv[:, 1]
+        ctri = self._triangulate(fr, cand)
+        ok = ctri.valid & (np.nan_to_num(ctri.residual_px, nan=np.inf) <= gate)
+        near = (ctri.flags & int(PointFlag.NEAR_BASELINE)) != 0
+        for sel in (ok & ~near, ok & near):
+            idx = np.flatnonzero(sel)
+            if len(idx) and len(idx) < len(uv):
+                idx = idx[(remaining[uv[idx]] > 0).all(axis=1)]
+            for a, b in self._resolve_pairs(fr, uv[idx], _take(ctri, idx)):
+                g = np.full(len(self.rig), -1, dtype=np.int64)
+                g[fr.camera[a]] = a
+                g[fr.camera[b]] = b
+                remaining[[a, b]] -= 1
+                taken.append(g)
+                taken_pred.append(-1)
+
+    def _resolve_pairs(
+        self, fr: _Frame, uv: NDArray[np.int64], tri: Triangulation
+    ) -> Iterator[tuple[int, int]]:
+        """Unambiguous pairs, forced pairs, then the seed's ordering rule per component."""
+        if not len(uv):
+            return
+        n = len(fr.rows)
+        graph = coo_matrix((np.ones(len(uv)), (uv[:, 0], uv[:, 1])), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        comp = label[uv[:, 0]]
+        for c in np.unique(comp):
+            edges = uv[comp == c]
+            res = tri.residual_px[comp == c]
+            if len(edges) == 1:
+                yield int(edges[0, 0]), int(edges[0, 1])
+                continue
+            yield from self._resolve_component(fr, edges, res)
+
+    def _resolve_component(
+        self, fr: _Frame, edges: NDArray[np.int64], res: NDArray[np.float64]
+    ) -> Iterator[tuple[int, int]]:
+        """Pairs of one ambiguous component (blobs sharing candidates)."""
+        if self.skip_ambiguous:
+            # Only pairs whose blobs have no other candidate.
+            _, inverse, counts = np.unique(edges.ravel(), return_inverse=True, return_counts=True)
+            single = (counts[inverse] == 1).reshape(-1, 2).all(axis=1)
+            for k in np.flatnonzero(single):
+                yield int(edges[k, 0]), int(edges[k, 1])
+            return
+        if not self.order_ambiguous:
+            yield from _best_matching(edges, res)
+            return
+        # The seed's rules: a blob with a single candidate takes it, then the ordering rule.
+        alive = np.ones(len(edges), dtype=bool)
+        while alive.any():
+            idx = np.flatnonzero(alive)
+            _, inverse, counts = np.unique(
+                edges[idx].ravel(), return_inverse=True, return_counts=True
+            )
+            single = (counts[inverse] == 1).reshape(-1, 2).any(axis=1)
+            if not single.any():
+                break
+            k = idx[single][np.argmin(res[idx[single]])]
+            a, b = int(edges[k, 0]), int(edges[k, 1])
+            yield a, b
+            alive &= ~np.isin(edges, [a, b]).any(axis=1)
+        rest, rest_res = edges[alive], res[alive]
+        if not len(rest):
+            return
+        best = list(_best_matching(rest, rest_res))
+        cams = {(int(fr.camera[a]), int(fr.camera[b])) for a, b in rest}
+        ordered = list(self._ordered(fr, rest, *cams.pop())) if len(cams) == 1 else []
+        # The ordering rule decides where the residuals cannot: when its pairs fit
+        # about as well as the best-fitting ones (blobs on one epipolar line).
+        cost = {(int(a), int(b)): float(r) ** 2 for (a, b), r in zip(rest, rest_res, strict=True)}
+        best_cost = sum(cost[e] for e in best)
+        tol = len(best) * _ORDER_FLOOR_PX**2 + 9.0 * best_cost  # 3 sigma of the best fit
+        if len(ordered) == len(best) and sum(cost[e] for e in ordered) <= best_cost + tol:
+            yield from ordered
+        else:
+            yield from best
+
+    def _ordered(
+        self, fr: _Frame, rest: NDArray[np.int64], ca: int, cb: int
+    ) -> Iterator[tuple[int, int]]:
+        """Seed's ordering rule: k-th along the epipolar line of one image to k-th of the other."""
+        a_nodes = np.unique(rest[:, 0])
+        b_nodes = np.unique(rest[:, 1])
+        base = self.geometry.centres[cb] - self.geometry.centres[ca]
+        base /= np.linalg.norm(base)
+        alpha = np.arccos(np.clip(fr.rays[a_nodes] @ base, -1.0, 1.0))
+        beta = np.arccos(np.clip(fr.rays[b_nodes] @ base, -1.0, 1.0))
+        a_sorted = a_nodes[np.argsort(alpha)]
+        b_sorted = b_nodes[np.argsort(beta)]
+        if len(a_sorted) != len(b_sorted):
+            return  # unequal counts: left to the merged-blob step and the tracker
+        allowed = {(int(a), int(b)) for a, b in rest}
+        for a, b in zip(a_sorted.tolist(), b_sorted.tolist(), strict=True):
+            if (a, b) in allowed:
+                yield a, b
+
+    def _merged_pairs(
+        self,
+        fr: _Frame,
+        taken: list[NDArray[np.int64]],
+        taken_pred: list[int],
+        remaining: NDArray[np.int64],
+        gate: float,
+    ) -> None:
+        """Leftover blobs against used, larger-than-usual blobs on their epipolar line."""
+        fresh = np.flatnonzero(remaining == fr.capacity)
+        used_merged = np.flatnonzero((remaining < fr.capacity) & fr.merged_like)
+        used_merged = used_merged[remaining[used_merged] >= 0]
+        if not len(fresh) or not len(used_merged):
+            return
+        eps = self.settings.epipolar_px
+        names = self.rig.names
+        found: list[tuple[int, int]] = []
+        for a in fresh.tolist():
+            ca = int(fr.camera[a])
+            hits: list[int] = []
+            for b in used_merged.tolist():
+                cb = int(fr.camera[b])
+                if cb == ca:
+                    continue
+                lo, hi = (a, b) if ca < cb else (b, a)
+                F = self.F[(int(fr.camera[lo]), int(fr.camera[hi]))]
+                x_lo = np.append(fr.xy[lo], 1.0)
+                x_hi = np.append(fr.xy[hi], 1.0)
+                line = F @ x_lo
+                if abs(x_hi @ line) / np.hypot(line[0], line[1]) < eps:
+                    hits.append(b)
+            if len(hits) == 1:
+                found.append((a, hits[0]))
+        del names
+        for a, b in found:
+            g = np.full(len(self.rig), -1, dtype=np.int64)
+            g[fr.camera[a]] = a
+            g[fr.camera[b]] = b
+            tri = self._triangulate(fr, g[None, :])
+            if not tri.valid[0] or tri.residual_px[0] > gate:
+                continue
+            remaining[a] -= 1
+            taken.append(g)
+            taken_pred.append(-1)
+
+    def _polish(
+        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, gate: float
+    ) -> NDArray[np.int64]:
+        """Give each blob to the point that predicts it best, camera by camera.
+
+        A blob taken by one point may be nearer another point's projection (two
+        markers in line in one camera, one hiding the other), and a blob left
+        over may fit a point that missed it. Per camera, an assignment of blobs
+        to the accepted points' projections (within ``gate`` px, merged blobs
+        as often as their capacity) settles both.
+        """
+        if not len(groups):
+            return groups
+        out = groups.copy()
+        xy, depth = self.geometry.project(np.nan_to_num(tri.points_world))
+        st = fr.starts
+        for c in range(len(self.rig)):
+            lo, hi = int(st[c]), int(st[c + 1])
+            ok = tri.valid & (depth[c] > 0)
+            if hi == lo or not ok.any():
+                out[:, c] = np.where(out[:, c] >= 0, out[:, c], -1)
+                continue
+            blob = np.repeat(np.arange(lo, hi), fr.capacity[lo:hi])
+            d = np.linalg.norm(fr.xy[blob][:, None, :] - xy[c][None, :, :], axis=2)
+            current = out[:, c][None, :] == blob[:, None]
+            allowed = ok[None, :] & ((d <= gate) | (current & (d <= 1.5 * gate)))
+            if not allowed.any():
+                out[:, c] = -1
+                continue
+            rows_, cols_ = np.nonzero(allowed.any(axis=1)[:, None] & allowed.any(axis=0)[None, :])
+            del rows_, cols_
+            r_keep = np.flatnonzero(allowed.any(axis=1))
+            k_keep = np.flatnonzero(allowed.any(axis=0))
+            sub = np.where(allowed[np.ix_(r_keep, k_keep)], d[np.ix_(r_keep, k_keep)], 1e6)
+            r, k = linear_sum_assignment(sub)
+            good = sub[r, k] < 1e6
+            out[:, c] = -1
+            out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
+        return out
+
+    def _result(
+        self,
+        fr: _Frame,
+        frame: int,
+        taken: list[NDArray[np.int64]],
+        taken_pred: list[int],
+        camera_px: float,
+    ) -> FrameMatch:
+        n_cam = len(self.rig)
+        groups = np.array(taken, dtype=np.int64).reshape(-1, n_cam)
+        pred_all = np.array(taken_pred, dtype=np.int64).reshape(-1)
+        tri = self._triangulate(fr, groups)
+        groups = self._polish(fr, groups, tri, camera_px)
+        tri = self._triangulate(fr, groups)
+        ok = np.flatnonzero(tri.valid & (tri.n_cameras >= 2))
+        groups, tri = groups[ok], _take(tri, ok)
+        pred = pred_all[ok]
+        blob_rows = np.where(groups >= 0, fr.rows[np.maximum(groups, 0)], -1)
+        flags = tri.flags.astype(np.uint8)
+        merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
+        flags |= np.where(merged.any(axis=1), int(PointFlag.FROM_MERGED), 0).astype(np.uint8)
+        flags |= np.where(pred >= 0, int(PointFlag.PREDICTED_AID), 0).astype(np.uint8)
+        used = np.isin(fr.given, fr.rows[groups[groups >= 0]])
+        return FrameMatch(
+            frame=frame,
+            camera_names=self.rig.names,
+            points_world=tri.points_world,
+            residual_px=tri.residual_px,
+            residual_mm=tri.residual_mm,
+            per_camera_px=tri.per_camera_px,
+            blob_rows=blob_rows,
+            n_cameras=tri.n_cameras.astype(np.int16),
+            flags=flags,
+            prediction=pred,
+            unused_rows=fr.given[~used],
+        )
+
+
+#: Residual (px) below which two pairings fit equally well, for the ordering rule.
+_ORDER_FLOOR_PX = 0.1
+
+#: Components with more candidate pairs than this are matched greedily, not exhaustively.
+_EXHAUSTIVE_EDGES = 12
+
+
+def _best_matching(
+    edges: NDArray[np.int64], cost: NDArray[np.float64]
+) -> Iterator[tuple[int, int]]:
+    """The most pairs with no blob twice, then the lowest total residual.
+
+    Exhaustive for small components (the usual case: a few blobs sharing
+    candidates); greedy, lowest residual first, for larger ones.
+    """
+    order = np.argsort(cost, kind="stable")
+    e = [(int(edges[k, 0]), int(edges[k, 1])) for k in order]
+    c = [float(cost[k]) for k in order]
+    if len(e) > _EXHAUSTIVE_EDGES:
+        used: set[int] = set()
+        for a, b in e:
+            if a not in used and b not in used:
+                used |= {a, b}
+                yield a, b
+        return
+    best: tuple[int, float, tuple[int, ...]] = (0, 0.0, ())
+
+    def search(k: int, used: frozenset[int], chosen: tuple[int, ...], total: float) -> None:
+        nonlocal best
+        if len(chosen) + (len(e) - k) < best[0]:
+            return  # cannot beat the best count
+        if k == len(e):
+            if len(chosen) > best[0] or (len(chosen) == best[0] and total < best[1]):
+                best = (len(chosen), total, chosen)
+            return
+        a, b = e[k]
+        if a not in used and b not in used:
+            search(k + 1, used | {a, b}, (*chosen, k), total + c[k])
+        search(k + 1, used, chosen, total)
+
+    search(0, frozenset(), (), 0.0)
+    for k in best[2]:
+        yield e[k]
+
+
+def _take(tri: Triangulation, idx: NDArray[np.int64]) -> Triangulation:
+    return Triangulation(**{k: getattr(tri, k)[idx] for k in tri.__dataclass_fields__})
+
+
+def _put(tri: Triangulation, idx: NDArray[np.int64], sub: Triangulation) -> Triangulation:
+    values = {}
+    for k in tri.__dataclass_fields__:
+        a = getattr(tri, k).copy()
+        a[idx] = getattr(sub, k)
+        values[k] = a
+    return Triangulation(**values)
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def match(
+    blobs: Blobs,
+    rig: Rig | Matcher,
+    predictions: Predictions | ArrayLike | None = None,
+    settings: MatchSettings | None = None,
+) -> FrameMatch:
+    """Group one frame's blobs into 3D points.
+
+    Parameters
+    ----------
+    blobs : Blobs
+        One frame's blobs, undistorted (``xu``, ``yu``; see
+        :meth:`Blobs.with_undistortion`). Blobs with NaN ideal pixels are ignored.
+    rig : Rig or Matcher
+        The calibrated rig, or a :class:`Matcher` built for it once (faster per frame).
+    predictions : Predictions or (M, 3) array, optional
+        The tracker's predicted positions (and uncertainties) for this frame.
+    settings : MatchSettings, optional
+        Ignored when ``rig`` is a Matcher (it has its own).
+
+    Returns
+    -------
+    FrameMatch
+        One row per point; ``blob_rows`` index ``blobs``.
+
+    Raises
+    ------
+    ValueError
+        If ``blobs`` holds more than one frame or lacks undistorted positions.
+    """
+    if not isinstance(blobs, Blobs):
+        raise TypeError(f"blobs: expected Blobs, got {type(blobs).__name__}")
+    frames = blobs.frames
+    if len(frames) > 1:
+        raise ValueError(
+            f"blobs: expected one frame, got {len(frames)} ({frames[0]}..{frames[-1]})"
+        )
+    matcher = rig if isinstance(rig, Matcher) else Matcher(rig, settings)
+    _check_cameras(blobs, matcher.rig)
+    if predictions is not None and not isinstance(predictions, Predictions):
+        predictions = Predictions(predictions)
+    frame = int(frames[0]) if len(frames) else 0
+    return matcher.match_frame(blobs, predictions=predictions, frame=frame)
+
+
+def _check_cameras(blobs: Blobs, rig: Rig) -> None:
+    missing = [n for n in blobs.camera_names if n not in rig]
+    if missing:
+        raise ValueError(
+            f"blobs: cameras {', '.join(missing)} are not in the rig ({', '.join(rig.names)})"
+        )
+    if len(blobs) and not np.isfinite(blobs.xu).any():
+        raise ValueError("blobs: no undistorted positions (use Blobs.with_undistortion(rig))")
+
+
+def match_take(
+    blobs: Blobs,
+    rig: Rig,
+    settings: MatchSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Points:
+    """Match every frame of a take from geometry alone (no tracking).
+
+    Parameters
+    ----------
+    blobs : Blobs
+        The take's blobs; undistorted with ``rig`` here if they are not yet.
+    rig : Rig
+    settings : MatchSettings, optional
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    Points
+        ``blob_rows`` index ``blobs`` (after undistortion, rows are unchanged).
+    """
+    if not np.isfinite(blobs.xu).any() and len(blobs):
+        blobs = blobs.with_undistortion(rig)
+    matcher = Matcher(rig, settings)
+    _check_cameras(blobs, rig)
+    out: list[Points] = []
+    frames = blobs.frames
+    all_rows = np.arange(len(blobs), dtype=np.int64)
+    for k, (frame, rows) in enumerate(blobs.frame_slices()):
+        m = matcher.match_frame(blobs, all_rows[rows], frame=frame)
+        out.append(m.to_points())
+        if progress is not None:
+            progress(k + 1, len(frames))
+    points = Points.concat(out, camera_names=rig.names) if out else Points.empty(rig.names)
+    return points.replace(metadata={"stage": "match", "settings": _settings_dict(matcher.settings)})
+
+
+def _settings_dict(settings: MatchSettings) -> dict[str, object]:
+    return {k: getattr(settings, k) for k in settings.__dataclass_fields__}

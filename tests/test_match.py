@@ -1,0 +1,361 @@
+"""Correspondence and triangulation of identical markers (opticap.match).
+
+Every test runs on true centroids corrupted by a documented model (Gaussian
+centroid noise, false blobs, merged blobs, drops: :mod:`opticap.synth.observe`
+or the small frame builder below), or on real data, never on clean centres alone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from opticap.blobs import BlobFlag, Blobs
+from opticap.camera import Camera
+from opticap.match import Matcher, MatchSettings, Predictions, match, match_take
+from opticap.points import PointFlag
+from opticap.rig import Rig
+from opticap.synth.rigs import look_at, seed_rig
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+BTS = SHARED / "bts-gait9-7cam-ir"
+NOISE_PX = 0.15
+
+
+def frame_blobs(
+    rig: Rig,
+    points_world: NDArray[np.float64],
+    rng: np.random.Generator,
+    *,
+    noise_px: float = NOISE_PX,
+    extra: dict[str, list[tuple[float, float]]] | None = None,
+    merge: dict[str, tuple[int, int]] | None = None,
+    hide: dict[str, list[int]] | None = None,
+) -> tuple[Blobs, NDArray[np.int64]]:
+    """One frame's blobs of ``points_world`` in every camera, rows shuffled per camera.
+
+    ``extra`` adds false blobs (distorted px) per camera, ``merge`` joins two
+    markers into one MERGED blob (count 2) in a camera, ``hide`` drops markers
+    in a camera. Returns the blobs (undistorted with ``rig``) and, per row, the
+    true marker (-1 false, -2 merged).
+    """
+    cam_names: list[str] = []
+    xs: list[float] = []
+    ys: list[float] = []
+    marker: list[int] = []
+    counts: list[int] = []
+    flags: list[int] = []
+    for cam in rig.cameras:
+        xy = cam.project(points_world) + rng.normal(0.0, noise_px, (len(points_world), 2))
+        rows = [(float(x), float(y), m, 1, 0) for m, (x, y) in enumerate(xy)]
+        hidden = set((hide or {}).get(cam.name, []))
+        if merge and cam.name in merge:
+            a, b = merge[cam.name]
+            hidden |= {a, b}
+            mx, my = (xy[a] + xy[b]) / 2
+            rows.append((float(mx), float(my), -2, 2, int(BlobFlag.MERGED)))
+        rows = [r for r in rows if r[2] not in hidden]
+        rows += [(x, y, -1, 1, 0) for x, y in (extra or {}).get(cam.name, [])]
+        for k in rng.permutation(len(rows)):
+            x, y, m, count, flag = rows[k]
+            cam_names.append(cam.name)
+            xs.append(x)
+            ys.append(y)
+            marker.append(m)
+            counts.append(count)
+            flags.append(flag)
+    blobs = Blobs.from_camera_names(
+        frame=np.zeros(len(xs), dtype=np.int64),
+        camera=cam_names,
+        x=xs,
+        y=ys,
+        camera_names=rig.names,
+        count=counts,
+        flags=flags,
+    ).with_undistortion(rig)
+    return blobs, np.array(marker, dtype=np.int64)
+
+
+def markers_of_points(m, marker: NDArray[np.int64]) -> list[set[int]]:  # type: ignore[no-untyped-def]
+    """The true markers behind each point's blobs."""
+    return [set(marker[r[r >= 0]].tolist()) for r in m.blob_rows]
+
+
+def seed_markers(rng: np.random.Generator, n: int = 10) -> NDArray[np.float64]:
+    """Markers on a performer in the seed's volume (around (0, 0, 1), within 0.5 m)."""
+    return np.array([0.0, 0.0, 1.0]) + rng.uniform(-0.4, 0.4, (n, 3))
+
+
+# --------------------------------------------------------------------------- the seed's tests
+
+
+def test_seed_two_cameras_all_markers_visible() -> None:
+    rig = seed_rig()
+    rng = np.random.default_rng(1)
+    points = seed_markers(rng)
+    blobs, marker = frame_blobs(rig, points, rng)
+    m = match(blobs, rig)
+    assert len(m) == 10
+    assert all(len(s) == 1 and -1 not in s for s in markers_of_points(m, marker))
+    truth = points[[next(iter(s)) for s in markers_of_points(m, marker)]]
+    err_mm = np.linalg.norm(m.points_world - truth, axis=1) * 1000
+    assert err_mm.max() < 5.0
+    assert np.all(m.n_cameras == 2) and np.all(m.prediction == -1)
+
+
+def test_seed_two_cameras_one_false_blob() -> None:
+    rig = seed_rig()
+    rng = np.random.default_rng(2)
+    points = seed_markers(rng)
+    blobs, marker = frame_blobs(rig, points, rng, extra={"right": [(150.0, 300.0)]})
+    m = match(blobs, rig)
+    sets = markers_of_points(m, marker)
+    assert len(m) == 10 and all(len(s) == 1 and -1 not in s for s in sets)
+    assert sorted(next(iter(s)) for s in sets) == list(range(10))
+    false_row = int(np.flatnonzero(marker == -1)[0])
+    assert false_row in m.unused_rows
+
+
+def epipolar_plane_markers(rig: Rig, n: int = 6) -> NDArray[np.float64]:
+    """``n`` markers in one epipolar plane of the two cameras, spread across the volume."""
+    c1, c2 = (cam.center_world for cam in rig.cameras)
+    x0 = np.array([0.0, 0.0, 1.0])
+    base = (c2 - c1) / np.linalg.norm(c2 - c1)
+    towards = x0 - c1 - base * ((x0 - c1) @ base)
+    towards /= np.linalg.norm(towards)
+    mid = (c1 + c2) / 2
+    lateral = np.linspace(-0.5, 0.5, n)
+    depth = np.linalg.norm(x0 - mid) + np.array([0.0, 0.12, -0.08, 0.05, -0.1, 0.09])[:n]
+    return np.asarray(mid + lateral[:, None] * base + depth[:, None] * towards)
+
+
+def test_seed_two_cameras_several_blobs_on_one_epipolar_line() -> None:
+    rig = seed_rig()
+    rng = np.random.default_rng(3)
+    points = epipolar_plane_markers(rig)
+    blobs, marker = frame_blobs(rig, points, rng)
+    # Every pair passes the epipolar gate: geometry alone cannot tell them apart.
+    lines = rig.epipolar_lines("left", "right", blobs.for_camera("left").xy_ideal_px)
+    right = blobs.for_camera("right").xy_ideal_px
+    dist = np.abs(lines[:, :2] @ right.T + lines[:, 2:])
+    assert np.all(dist < MatchSettings().epipolar_px)
+    m = match(blobs, rig)
+    sets = markers_of_points(m, marker)
+    assert len(m) == 6 and all(len(s) == 1 for s in sets), sets  # 6/6, as the seed
+    # Without the ordering rule the ambiguity is left unmatched.
+    assert len(match(blobs, rig, settings=MatchSettings(ambiguous="skip"))) == 0
+
+
+def test_seed_two_cameras_merged_blob_is_matched_twice() -> None:
+    rig = seed_rig()
+    rng = np.random.default_rng(4)
+    points = seed_markers(rng, 8)
+    points[1] = points[0] + [0.012, 0.0, 0.004]  # two markers close together
+    blobs, marker = frame_blobs(rig, points, rng, merge={"right": (0, 1)}, noise_px=0.05)
+    m = match(blobs, rig, settings=MatchSettings(epipolar_px=4.0, reject_px=3.0))
+    merged_row = int(np.flatnonzero(marker == -2)[0])
+    users = [k for k in range(len(m)) if merged_row in m.blob_rows[k]]
+    assert len(users) == 2
+    assert np.all(m.flags[users] & PointFlag.FROM_MERGED)
+    left_markers = {
+        int(marker[r]) for k in users for r in m.blob_rows[k] if r >= 0 and r != merged_row
+    }
+    assert left_markers == {0, 1}
+    assert len(m) == 8
+
+
+# --------------------------------------------------------------------------- degenerate input
+
+
+def test_zero_blobs_and_one_camera_only() -> None:
+    rig = seed_rig()
+    empty = Blobs.empty(rig.names)
+    m = match(empty, rig)
+    assert len(m) == 0 and m.blob_rows.shape == (0, 2) and m.points_world.shape == (0, 3)
+    rng = np.random.default_rng(5)
+    blobs, _ = frame_blobs(rig, seed_markers(rng), rng, hide={"right": list(range(10))})
+    m = match(blobs, rig)
+    assert len(m) == 0 and len(m.unused_rows) == 10
+
+
+def test_camera_with_nan_detections_is_ignored() -> None:
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, seed=0)
+    rng = np.random.default_rng(6)
+    points = seed_markers(rng)
+    blobs, marker = frame_blobs(rig, points, rng)
+    bad = blobs.camera_of_rows == rig.names[0]
+    xu, yu = blobs.xu.copy(), blobs.yu.copy()
+    xu[bad] = yu[bad] = np.nan
+    m = match(blobs.replace(xu=xu, yu=yu), rig)
+    sets = markers_of_points(m, marker)
+    assert len(m) == 10 and all(len(s) == 1 for s in sets)
+    assert np.all(m.blob_rows[:, 0] == -1) and np.all(m.n_cameras == 3)
+    assert set(np.flatnonzero(bad)) <= set(m.unused_rows.tolist())
+
+
+def parallel_rig() -> Rig:
+    """Two cameras, one 1 m behind the other on the same line of sight."""
+    K = np.array([[700.0, 0, 359.5], [0, 700.0, 239.5], [0, 0, 1]])
+    cams = []
+    for name, y in (("front", -2.0), ("back", -3.0)):
+        R, t = look_at([0.0, y, 1.0], [0.0, 0.0, 1.0])
+        cams.append(Camera(name, (720, 480), K, np.zeros(5), R, t))
+    return Rig(cams)
+
+
+def test_blobs_at_the_epipole_give_no_unflagged_point() -> None:
+    rig = parallel_rig()
+    rng = np.random.default_rng(7)
+    # A marker on the common optical axis (at both epipoles) and two off it.
+    points = np.array([[0.0, 0.5, 1.0], [0.3, 0.4, 1.2], [-0.25, 0.6, 0.8]])
+    blobs, marker = frame_blobs(rig, points, rng, noise_px=0.05)
+    m = match(blobs, rig)
+    sets = markers_of_points(m, marker)
+    for k, s in enumerate(sets):
+        if s == {0}:
+            assert m.flags[k] & PointFlag.NEAR_BASELINE
+        else:
+            err = np.linalg.norm(m.points_world[k] - points[next(iter(s))]) * 1000
+            assert len(s) == 1 and err < 20.0
+    assert {1, 2} <= set().union(*sets)
+
+
+def test_match_refuses_several_frames_and_foreign_cameras() -> None:
+    rig = seed_rig()
+    rng = np.random.default_rng(8)
+    blobs, _ = frame_blobs(rig, seed_markers(rng), rng)
+    two = Blobs.concat([blobs, blobs.replace(frame=np.ones(len(blobs), dtype=np.int64))])
+    with pytest.raises(ValueError, match="one frame"):
+        match(two, rig)
+    with pytest.raises(ValueError, match="not in the rig"):
+        match(blobs, Rig([rig["left"], rig["right"].replace(name="other")]))
+    with pytest.raises(ValueError, match="epipolar_px"):
+        MatchSettings(epipolar_px=0.0)
+
+
+# --------------------------------------------------------------------------- N cameras
+
+
+@pytest.fixture(scope="module", params=[4, 8], ids=["4cams", "8cams"])
+def real_motion(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
+    from opticap.synth.observe import real_motion_take
+
+    rig, obs = real_motion_take(request.param, 150, seed=1)
+    return rig, obs, match_take(obs.blobs, rig)
+
+
+def grouping_score(points, obs):  # type: ignore[no-untyped-def]
+    """Share of marker-frames seen by >= 2 cameras that a point groups; points mixing markers."""
+    mob = obs.markers_of_blob
+    good = np.zeros(obs.n_views.shape, dtype=bool)
+    mixed = from_false = 0
+    for k in range(len(points)):
+        rows = points.blob_rows[k][points.blob_rows[k] >= 0]
+        sets = [set(mob[r][mob[r] >= 0].tolist()) for r in rows]
+        common = set.intersection(*sets)
+        if not common:
+            if any(not s for s in sets):
+                from_false += 1
+            else:
+                mixed += 1
+        for marker in common:
+            good[points.frame[k], marker] = True
+    need = obs.n_views >= 2
+    return float(good[need].mean()), mixed, from_false
+
+
+def test_real_motion_groups_markers(real_motion) -> None:  # type: ignore[no-untyped-def]
+    rig, obs, points = real_motion
+    share, mixed, from_false = grouping_score(points, obs)
+    print(f"{len(rig)} cameras: {100 * share:.3f} % grouped, {mixed} mixed, {from_false} false")
+    if len(rig) == 8:
+        assert share >= 0.999 and mixed == 0
+        assert from_false <= 0.003 * len(points)
+    else:
+        # Four cameras and a body hiding a quarter of the markers: many markers are seen
+        # by two cameras only, where geometry alone is ambiguous (the tracker's part).
+        assert share >= 0.997 and mixed <= 0.002 * len(points)
+    # Accuracy of the grouped points.
+    truth = obs.truth.positions
+    err = []
+    for k in range(0, len(points), 7):
+        rows = points.blob_rows[k][points.blob_rows[k] >= 0]
+        m = obs.marker[rows[0]]
+        if m >= 0 and np.all(obs.marker[rows] == m):
+            err.append(np.linalg.norm(points.points_world[k] - truth[points.frame[k], m]))
+    assert np.median(err) * 1000 < 1.0
+    assert np.all(points.residual_px < MatchSettings().reject_px + 1e-9)
+
+
+def test_predictions_lead_and_are_reported() -> None:
+    from opticap.synth.observe import real_motion_take
+
+    rig, obs = real_motion_take(4, 3, seed=2)
+    matcher = Matcher(rig)
+    rng = np.random.default_rng(9)
+    f = 2
+    truth = obs.truth.positions[f]
+    seen = obs.n_views[f] >= 2
+    pred = truth[seen] + rng.normal(0, 0.003, (int(seen.sum()), 3))
+    rows = np.arange(len(obs.blobs))[obs.blobs.frame_rows(f)]
+    m = matcher.match_frame(obs.blobs, rows, predictions=Predictions(pred, 0.005), frame=f)
+    marker_ids = np.flatnonzero(seen)
+    predicted = m.prediction >= 0
+    assert predicted.mean() > 0.9
+    assert np.all(m.flags[predicted] & PointFlag.PREDICTED_AID)
+    for k in np.flatnonzero(predicted):
+        rows_k = m.blob_rows[k][m.blob_rows[k] >= 0]
+        assert set(obs.marker[rows_k].tolist()) == {marker_ids[m.prediction[k]]}
+    # A prediction far from any marker finds nothing.
+    far = matcher.match_frame(obs.blobs, rows, predictions=Predictions([[5.0, 5.0, 5.0]]), frame=f)
+    assert np.all(far.prediction == -1)
+
+
+def test_match_is_deterministic() -> None:
+    from opticap.synth.observe import real_motion_take
+
+    rig, obs = real_motion_take(4, 10, seed=3)
+    a = match_take(obs.blobs, rig)
+    b = match_take(obs.blobs, rig)
+    np.testing.assert_array_equal(a.blob_rows, b.blob_rows)
+    np.testing.assert_array_equal(a.points_world, b.points_world)
+
+
+# --------------------------------------------------------------------------- real data
+
+
+@pytest.mark.skipif(not (BTS / "detections.csv.gz").is_file(), reason=f"no BTS data in {BTS}")
+def test_bts_real_take_geometry_alone() -> None:
+    """The vendor's own 2D centroids, its calibration and its labelled 3D (every 8th frame)."""
+    from opticap.evaluate import evaluate_points
+    from opticap.rig import load_rig
+    from opticap.trajectories import Trajectories
+
+    rig = load_rig(BTS / "calibration.toml")
+    blobs = Blobs.from_csv(BTS / "detections.csv.gz")
+    frames = np.arange(0, 1686, 8)
+    blobs = blobs.select(np.isin(blobs.frame, frames)).with_undistortion(rig)
+    with np.load(BTS / "vendor3d.npz") as npz:
+        pos = np.transpose(npz["xyz_m"], (1, 0, 2))
+        labels = [str(s) for s in npz["labels"]]
+    truth = Trajectories.from_positions(pos, labels, 250.0)
+    expected = np.zeros(pos.shape[:2], dtype=bool)
+    expected[frames] = ~np.isnan(pos[frames, :, 0])
+    points = match_take(blobs, rig)
+    score = evaluate_points(points, truth, expected=expected)
+    print(score.summary())
+    assert score.completeness >= 0.98
+    assert np.median(points.residual_px) <= 0.131  # the vendor's own median
+    # Ghosts: where the vendor reconstructed every one of its 30 markers, any point of
+    # ours that is not one of them is a ghost.
+    full = frames[(~np.isnan(pos[frames, :, 0])).sum(axis=1) == 30]
+    sub = points.select(np.isin(points.frame, full))
+    in_full = evaluate_points(
+        sub, truth, expected=np.isin(np.arange(1686), full)[:, None] & expected
+    )
+    assert in_full.false_rate < 0.01, in_full.summary()
