@@ -204,3 +204,27 @@ def test_true_rig_in_world_is_a_rig(take: SeedBoardTake) -> None:
             cam.project(take.markers_true_world),
             atol=1e-9,
         )
+
+
+def test_correspondence_and_triangulation_beat_the_seed(take: SeedBoardTake) -> None:
+    """The seed's test through our own stages: calibrated rig, detector, match, triangulate."""
+    from opticap.evaluate import match_frame
+    from opticap.match import match_take
+
+    points = match_take(take.blobs, take.rig)
+    errors = []
+    for f in range(take.n_frames):
+        rows = points.frame_rows(f)
+        found = points.points_world[rows]
+        assert len(found) == 12, f"frame {f}: {len(found)} points"
+        i, j, d = match_frame(found, take.markers_world, 15.0)
+        assert len(i) == 12 and sorted(j.tolist()) == list(range(12))
+        assert np.all(points.n_cameras[rows] == 2)
+        errors.append(d)
+        if f == 0:
+            ordered = np.full((12, 3), np.nan)
+            ordered[j] = found[i]
+            print("\n" + seed_table(ordered, take.markers_world, take.marker_names))
+    err = np.concatenate(errors)
+    print(f"match + triangulate: mean {err.mean():.3f} mm, max {err.max():.3f} mm over {len(err)}")
+    assert err.mean() < 0.5  # the seed: 2.165 mm mean, 3.37 mm max
