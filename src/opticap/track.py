@@ -1,0 +1,605 @@
+"""Tracking: markers over time, with the matcher in the loop.
+
+Per frame: every track predicts where its marker is; :meth:`Matcher.match_frame`
+takes those predictions and picks the blobs near their projections first
+(confirmed by triangulation), then finds the rest from geometry; the points
+update their tracks. Points no track explains start new tracks, which count only
+once they have been measured in ``confirm_frames`` frames in a row, so that a
+ghost (a false 3D point that lives a frame or two) never becomes a trajectory.
+
+The motion model is Kalman's, per axis and identical on the three axes: constant
+velocity (default) or the seed's constant acceleration (state ``(x, v, a)``,
+transition ``[[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]]``), driven by white noise
+whose discrete covariance follows from the frame rate. Because the model and the
+(isotropic) measurement noise are the same on every axis, one covariance matrix
+per track serves all three axes.
+
+A track that finds nothing coasts on its prediction (samples marked
+``PREDICTED``) and is lost after ``coast_s`` seconds; its coasted samples after
+the last measurement are dropped. A marker seen by one camera only still updates
+its track along that camera's ray.
+
+Re-identification: a point that appears where no measured track is claims the
+coasting track whose prediction explains it best (Mahalanobis distance within
+the gate). When two coasting tracks explain it nearly equally well, the choice
+is undecidable: the point starts a new track and the ambiguity is recorded in
+``metadata["ambiguities"]``. Identities never change silently.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from opticap.blobs import Blobs
+from opticap.match import FrameMatch, Matcher, MatchSettings, Predictions
+from opticap.rig import Rig
+from opticap.trajectories import Status, Trajectories, track_id
+
+__all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
+
+logger = logging.getLogger(__name__)
+
+MotionModel = Literal["velocity", "acceleration"]
+
+
+@dataclass(frozen=True)
+class TrackSettings:
+    """Parameters of the tracker.
+
+    Attributes
+    ----------
+    model : {"velocity", "acceleration"}
+        Constant velocity, or the seed's constant acceleration.
+    noise_m_s2 : float
+        Velocity model: spectral density of the white acceleration, as a
+        standard deviation over one second, m/s^2.
+    noise_m_s3 : float
+        Acceleration model: the same for the white jerk, m/s^3.
+    measurement_m : float
+        Standard deviation of a triangulated position, metres.
+    initial_speed_m_s : float
+        Standard deviation of a new track's unknown velocity, m/s.
+    gate_sigma : float
+        A point may update a track when its Mahalanobis distance from the
+        prediction is under this.
+    max_gate_m : float
+        ... and it lies within this many metres of the prediction.
+    coast_s : float
+        A track unmeasured for longer than this is lost, seconds.
+    confirm_frames : int
+        Measured frames in a row before a new track counts.
+    reid_margin : float
+        A reappearing point is undecidable between two coasting tracks when
+        their squared Mahalanobis distances differ by less than this.
+    single_camera : bool
+        Update tracks from a blob seen by one camera only, along its ray.
+    """
+
+    model: MotionModel = "velocity"
+    noise_m_s2: float = 30.0
+    noise_m_s3: float = 1500.0
+    measurement_m: float = 0.001
+    initial_speed_m_s: float = 2.0
+    gate_sigma: float = 4.0
+    max_gate_m: float = 0.25
+    coast_s: float = 1.5
+    confirm_frames: int = 3
+    reid_margin: float = 4.0
+    single_camera: bool = True
+
+    def __post_init__(self) -> None:
+        if self.model not in ("velocity", "acceleration"):
+            raise ValueError(f"model: expected 'velocity' or 'acceleration', got {self.model!r}")
+        for name in (
+            "noise_m_s2",
+            "noise_m_s3",
+            "measurement_m",
+            "initial_speed_m_s",
+            "gate_sigma",
+            "max_gate_m",
+            "coast_s",
+        ):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        if self.confirm_frames < 1:
+            raise ValueError(f"confirm_frames: expected 1 or more, got {self.confirm_frames!r}")
+        if self.reid_margin < 0:
+            raise ValueError(f"reid_margin: expected >= 0, got {self.reid_margin!r}")
+
+
+@dataclass(frozen=True)
+class Ambiguity:
+    """A re-identification the tracker could not decide: a new track started instead."""
+
+    frame: int
+    new_track: str
+    candidates: tuple[str, ...]
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "frame": self.frame,
+            "new_track": self.new_track,
+            "candidates": list(self.candidates),
+        }
+
+
+def motion_matrices(
+    model: MotionModel, dt: float, noise: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Transition ``F`` and process covariance ``Q`` (per axis) for a frame interval ``dt``.
+
+    Continuous white noise on the highest derivative with spectral density ``noise**2``.
+    """
+    q = noise**2
+    if model == "velocity":
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    else:
+        F = np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        Q = q * np.array(
+            [
+                [dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                [dt**3 / 6, dt**2 / 2, dt],
+            ]
+        )
+    return F, Q
+
+
+@dataclass
+class _Tracks:
+    """The active tracks, as arrays (one row per track)."""
+
+    k: int
+    ids: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    X: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2, 3)))
+    P: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2, 2)))
+    last: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    run: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    confirmed: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+
+    def __post_init__(self) -> None:
+        self.X = np.zeros((0, self.k, 3))
+        self.P = np.zeros((0, self.k, self.k))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def keep(self, mask: NDArray[np.bool_]) -> None:
+        self.ids, self.X, self.P = self.ids[mask], self.X[mask], self.P[mask]
+        self.last, self.run, self.confirmed = self.last[mask], self.run[mask], self.confirmed[mask]
+
+    def add(
+        self, ids: NDArray[np.int64], X: NDArray[np.float64], P: NDArray[np.float64], frame: int
+    ) -> None:
+        n = len(ids)
+        self.ids = np.concatenate([self.ids, ids])
+        self.X = np.concatenate([self.X, X])
+        self.P = np.concatenate([self.P, P])
+        self.last = np.concatenate([self.last, np.full(n, frame, np.int64)])
+        self.run = np.concatenate([self.run, np.ones(n, np.int64)])
+        self.confirmed = np.concatenate([self.confirmed, np.zeros(n, bool)])
+
+
+class Tracker:
+    """The per-frame loop: predict, match with the predictions, update.
+
+    Parameters
+    ----------
+    rig : Rig
+    frame_rate : float, Hz
+    settings : TrackSettings, optional
+    match_settings : MatchSettings, optional
+    """
+
+    def __init__(
+        self,
+        rig: Rig,
+        frame_rate: float,
+        settings: TrackSettings | None = None,
+        match_settings: MatchSettings | None = None,
+    ) -> None:
+        if not (np.isfinite(frame_rate) and frame_rate > 0):
+            raise ValueError(f"frame_rate: expected a positive number of Hz, got {frame_rate!r}")
+        self.settings = TrackSettings() if settings is None else settings
+        self.matcher = Matcher(rig, match_settings)
+        self.rig = rig
+        self.frame_rate = float(frame_rate)
+        s = self.settings
+        noise = s.noise_m_s2 if s.model == "velocity" else s.noise_m_s3
+        self.F, self.Q = motion_matrices(s.model, 1.0 / frame_rate, noise)
+        self.k = self.F.shape[0]
+        self.R = s.measurement_m**2
+        self.max_coast = max(1, int(round(s.coast_s * frame_rate)))
+        self.tracks = _Tracks(self.k)
+        self.next_id = 1
+        # Samples, appended per frame: (frame, track id, x, y, z, status, residual_px, n_cameras)
+        self._rows: list[NDArray[np.float64]] = []
+        self.ambiguities: list[Ambiguity] = []
+        self._geo = self.matcher.geometry
+
+    # ------------------------------------------------------------------ Kalman steps
+    def _predict(self) -> None:
+        t = self.tracks
+        if not len(t):
+            return
+        t.X = np.einsum("ij,tjc->tic", self.F, t.X)
+        t.P = self.F @ t.P @ self.F.T + self.Q
+
+    def _update(
+        self, idx: NDArray[np.int64], z: NDArray[np.float64], r: NDArray[np.float64]
+    ) -> None:
+        """Kalman update of tracks ``idx`` with positions ``z`` (K, 3) of variance ``r`` (K,)."""
+        t = self.tracks
+        P = t.P[idx]
+        S = P[:, 0, 0] + r
+        K = P[:, :, 0] / S[:, None]  # (K, k)
+        innov = z - t.X[idx, 0, :]
+        t.X[idx] += K[:, :, None] * innov[:, None, :]
+        t.P[idx] = P - K[:, :, None] * K[:, None, :] * S[:, None, None]
+
+    def _new_state(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        n = len(z)
+        X = np.zeros((n, self.k, 3))
+        X[:, 0, :] = z
+        P0 = np.zeros((self.k, self.k))
+        P0[0, 0] = self.R
+        P0[1, 1] = self.settings.initial_speed_m_s**2
+        if self.k == 3:
+            P0[2, 2] = (self.settings.initial_speed_m_s * self.frame_rate / 4) ** 2
+        return X, np.broadcast_to(P0, (n, self.k, self.k)).copy()
+
+    # ------------------------------------------------------------------ the frame
+    def step(self, blobs: Blobs, rows: NDArray[np.int64], frame: int) -> FrameMatch:
+        """Process one frame's blobs (``rows`` of ``blobs``); returns the frame's match."""
+        s = self.settings
+        t = self.tracks
+        self._predict()
+        confirmed = np.flatnonzero(t.confirmed)
+        pred = t.X[confirmed, 0, :]
+        sigma = np.sqrt(t.P[confirmed, 0, 0])
+        m = self.matcher.match_frame(
+            blobs,
+            rows,
+            predictions=Predictions(pred, sigma) if len(confirmed) else None,
+            frame=frame,
+        )
+        n_pts = len(m)
+        point_track = np.full(n_pts, -1, dtype=np.int64)  # row in self.tracks
+        has = m.prediction >= 0
+        point_track[has] = confirmed[m.prediction[has]]
+        # A prediction's point must still pass the tracker's own gate.
+        if has.any():
+            ok = self._in_gate(point_track[has], m.points_world[has])
+            bad = np.flatnonzero(has)[~ok]
+            point_track[bad] = -1
+
+        # Gated global assignment of the remaining points to the remaining tracks.
+        free_tracks = np.setdiff1d(np.arange(len(t)), point_track[point_track >= 0])
+        free_points = np.flatnonzero(point_track < 0)
+        new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
+        if len(free_tracks) and len(free_points):
+            pt, ambiguous = self._assign(free_tracks, m.points_world[free_points], frame)
+            point_track[free_points] = pt
+            new_ambiguous = [(int(free_points[i]), c) for i, c in ambiguous]
+
+        # Updates.
+        idx = np.flatnonzero(point_track >= 0)
+        tr = point_track[idx]
+        r = np.maximum(self.R, (m.residual_mm[idx] / 1000.0) ** 2)
+        self._update(tr, m.points_world[idx], r)
+        measured = np.zeros(len(t), dtype=bool)
+        measured[tr] = True
+
+        # Single-camera updates along rays for the confirmed tracks still unmeasured. They
+        # refine the state but do not reset the loss clock: a track cannot live on one
+        # camera's blobs alone for longer than it could coast.
+        single_rows: list[tuple[int, int]] = []
+        if s.single_camera:
+            single_rows = self._ray_updates(blobs, m, measured)
+
+        # Record samples of existing tracks (measured and coasting).
+        rec: list[NDArray[np.float64]] = []
+        if len(idx):
+            rec.append(
+                _samples(
+                    frame,
+                    t.ids[tr],
+                    m.points_world[idx],
+                    Status.MEASURED,
+                    m.residual_px[idx],
+                    m.n_cameras[idx],
+                )
+            )
+        if single_rows:
+            ti = np.array([a for a, _ in single_rows], dtype=np.int64)
+            rec.append(
+                _samples(
+                    frame, t.ids[ti], t.X[ti, 0, :], Status.MEASURED, np.full(len(ti), np.nan), 1
+                )
+            )
+        t.last[measured] = frame
+        t.run[measured] += 1
+        t.run[~measured] = 0
+        t.confirmed |= t.run >= s.confirm_frames
+        single = np.zeros(len(t), dtype=bool)
+        single[[a for a, _ in single_rows]] = True
+        coasting = np.flatnonzero(~measured & ~single & t.confirmed)
+        if len(coasting):
+            rec.append(
+                _samples(
+                    frame,
+                    t.ids[coasting],
+                    t.X[coasting, 0, :],
+                    Status.PREDICTED,
+                    np.full(len(coasting), np.nan),
+                    0,
+                )
+            )
+        # Tentative tracks that missed a frame die; confirmed ones are lost after coasting too long.
+        alive = (measured | t.confirmed) & (frame - t.last <= self.max_coast)
+        t.keep(alive)
+
+        # New tracks from the points nobody claimed.
+        new = np.flatnonzero(point_track < 0)
+        if len(new):
+            ids = np.arange(self.next_id, self.next_id + len(new), dtype=np.int64)
+            self.next_id += len(new)
+            X, P = self._new_state(m.points_world[new])
+            t.add(ids, X, P, frame)
+            t.confirmed[-len(new) :] = s.confirm_frames <= 1
+            rec.append(
+                _samples(
+                    frame,
+                    ids,
+                    m.points_world[new],
+                    Status.MEASURED,
+                    m.residual_px[new],
+                    m.n_cameras[new],
+                )
+            )
+            for point, cands in new_ambiguous:
+                k = int(np.flatnonzero(new == point)[0])
+                self.ambiguities.append(
+                    Ambiguity(frame, track_id(int(ids[k])), tuple(track_id(c) for c in cands))
+                )
+        if rec:
+            self._rows.append(np.concatenate(rec))
+        return m
+
+    def _in_gate(self, track_rows: NDArray[np.int64], z: NDArray[np.float64]) -> NDArray[np.bool_]:
+        t = self.tracks
+        d = z - t.X[track_rows, 0, :]
+        S = t.P[track_rows, 0, 0] + self.R
+        d2 = np.einsum("ij,ij->i", d, d)
+        return np.asarray(
+            (d2 / S <= self.settings.gate_sigma**2) & (d2 <= self.settings.max_gate_m**2)
+        )
+
+    def _assign(
+        self, tracks: NDArray[np.int64], z: NDArray[np.float64], frame: int
+    ) -> tuple[NDArray[np.int64], list[tuple[int, tuple[int, ...]]]]:
+        """Points ``z`` (n, 3) to rows of ``tracks``; -1 for none. Also the undecidable ones."""
+        s = self.settings
+        t = self.tracks
+        pred = t.X[tracks, 0, :]
+        S = t.P[tracks, 0, 0] + self.R
+        diff = z[:, None, :] - pred[None, :, :]
+        d2_m = np.einsum("ijk,ijk->ij", diff, diff)
+        maha = d2_m / S[None, :]
+        allowed = (maha <= s.gate_sigma**2) & (d2_m <= s.max_gate_m**2)
+        out = np.full(len(z), -1, dtype=np.int64)
+        ambiguous: list[tuple[int, tuple[int, ...]]] = []
+        if not allowed.any():
+            return out, ambiguous
+        big = 1e6
+        cost = np.where(allowed, maha, big)
+        rows, cols = linear_sum_assignment(cost)
+        for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
+            if not allowed[i, j]:
+                continue
+            # Undecidable: another candidate track, unmeasured for a while too, nearly as good.
+            others = np.flatnonzero(allowed[i] & (np.arange(len(tracks)) != j))
+            gap = frame - t.last[tracks[j]]
+            if gap > 1 and len(others):
+                close = others[maha[i, others] - maha[i, j] < s.reid_margin]
+                close = close[frame - t.last[tracks[close]] > 1]
+                if len(close):
+                    ambiguous.append((i, tuple(int(t.ids[tracks[c]]) for c in [j, *close])))
+                    continue
+            out[i] = tracks[j]
+        return out, ambiguous
+
+    def _ray_updates(
+        self, blobs: Blobs, m: FrameMatch, measured: NDArray[np.bool_]
+    ) -> list[tuple[int, int]]:
+        """Update unmeasured confirmed tracks from single blobs near their projections."""
+        t = self.tracks
+        cand = np.flatnonzero(~measured & t.confirmed)
+        unused = m.unused_rows
+        if not len(cand) or not len(unused):
+            return []
+        xu, yu = blobs.xu[unused], blobs.yu[unused]
+        finite = np.isfinite(xu)
+        unused, xu, yu = unused[finite], xu[finite], yu[finite]
+        cam_names = blobs.camera_names
+        rig_index = np.array([self.rig.index(n) for n in cam_names])
+        cam = rig_index[blobs.camera[unused]]
+        geo = self._geo
+        pred = t.X[cand, 0, :]
+        xy, depth = geo.project(pred)  # (C, T, 2)
+        sigma_m = np.sqrt(t.P[cand, 0, 0] + self.R)
+        focal = geo.K[:, 0, 0]
+        best: dict[int, tuple[float, int, int]] = {}  # blob row -> (score, track k, camera)
+        gate_px = self.matcher.settings.predict_px
+        for c in np.unique(cam):
+            sel = np.flatnonzero(cam == c)
+            q = np.column_stack([xu[sel], yu[sel]])
+            ok = depth[c] > 0
+            if not ok.any():
+                continue
+            radius = gate_px + self.settings.gate_sigma * sigma_m * focal[c] / np.where(
+                ok, depth[c], 1.0
+            )
+            d = np.linalg.norm(q[:, None, :] - xy[c][None, :, :], axis=2)  # (n_blobs, T)
+            d[:, ~ok] = np.inf
+            score = d / radius[None, :]
+            for k in range(len(cand)):
+                j = int(np.argmin(score[:, k]))
+                if score[j, k] <= 1.0:
+                    row = int(unused[sel[j]])
+                    if row not in best or score[j, k] < best[row][0]:
+                        best[row] = (float(score[j, k]), k, int(c))
+        chosen: dict[int, tuple[float, int, int]] = {}
+        for row, (score_, k, c) in best.items():
+            if k not in chosen or score_ < chosen[k][0]:
+                chosen[k] = (score_, row, c)
+        out: list[tuple[int, int]] = []
+        for k, (_, row, c) in chosen.items():
+            ti = int(cand[k])
+            origin = geo.centres[c]
+            ray = geo.rays(c, np.array([[blobs.xu[row], blobs.yu[row]]]))[0]
+            x = t.X[ti, 0, :]
+            z = origin + ray * float((x - origin) @ ray)
+            lateral = (
+                0.5 * float(np.linalg.norm(x - origin)) / float(focal[c])
+            )  # 0.5 px at that depth
+            self._update(np.array([ti]), z[None, :], np.array([max(self.R, lateral**2)]))
+            out.append((ti, row))
+        return out
+
+    # ------------------------------------------------------------------ the result
+    def result(self, first_frame: int, n_frames: int) -> Trajectories:
+        """The trajectories of every confirmed track, frames ``first_frame .. + n_frames``."""
+        rows = np.concatenate(self._rows) if self._rows else np.zeros((0, 8))
+        frame = rows[:, 0].astype(np.int64)
+        tid = rows[:, 1].astype(np.int64)
+        status = rows[:, 5].astype(np.uint8)
+        measured = (status == Status.MEASURED) & (rows[:, 7] >= 2)
+        # Tracks that were ever confirmed: measured in confirm_frames frames in a row.
+        keep_ids = _confirmed_ids(frame[measured], tid[measured], self.settings.confirm_frames)
+        sel = np.isin(tid, keep_ids)
+        frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
+        # Samples after a track's last measurement by two cameras or more are
+        # extrapolations (coasted, or along one camera's ray) into nothing.
+        last: dict[int, int] = {}
+        multi = (status == Status.MEASURED) & (rows[:, 7] >= 2)
+        for f, i in zip(frame[multi].tolist(), tid[multi].tolist(), strict=True):
+            last[i] = max(last.get(i, -1), f)
+        last_a = np.array([last.get(i, -1) for i in tid.tolist()], dtype=np.int64)
+        sel = frame <= last_a
+        frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
+        ids_sorted = np.unique(tid)
+        col = np.searchsorted(ids_sorted, tid)
+        F, M = n_frames, len(ids_sorted)
+        pos = np.full((F, M, 3), np.nan)
+        st = np.zeros((F, M), dtype=np.uint8)
+        res = np.full((F, M), np.nan)
+        ncam = np.zeros((F, M), dtype=np.int16)
+        r = frame - first_frame
+        inside = (r >= 0) & (r < F)
+        r, c = r[inside], col[inside]
+        pos[r, c] = rows[inside, 2:5]
+        st[r, c] = status[inside]
+        res[r, c] = rows[inside, 6]
+        ncam[r, c] = rows[inside, 7].astype(np.int16)
+        names = [track_id(int(i)) for i in ids_sorted]
+        return Trajectories(
+            positions=pos,
+            marker_ids=names,
+            status=st,
+            frame_rate=self.frame_rate,
+            first_frame=first_frame,
+            residual_px=res,
+            n_cameras=ncam,
+            metadata={
+                "stage": "track",
+                "settings": asdict(self.settings),
+                "match_settings": asdict(self.matcher.settings),
+                "ambiguities": [a.as_dict() for a in self.ambiguities],
+            },
+        )
+
+
+def _samples(
+    frame: int,
+    ids: NDArray[np.int64],
+    xyz: NDArray[np.float64],
+    status: Status,
+    residual: NDArray[np.float64],
+    ncam: NDArray[np.int16] | int,
+) -> NDArray[np.float64]:
+    n = len(ids)
+    out = np.empty((n, 8))
+    out[:, 0] = frame
+    out[:, 1] = ids
+    out[:, 2:5] = xyz
+    out[:, 5] = int(status)
+    out[:, 6] = residual
+    out[:, 7] = ncam
+    return out
+
+
+def _confirmed_ids(frame: NDArray[np.int64], tid: NDArray[np.int64], run: int) -> NDArray[np.int64]:
+    """Track ids measured in ``run`` consecutive frames at least once."""
+    if not len(tid):
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort((frame, tid))
+    f, i = frame[order], tid[order]
+    same = np.r_[False, (i[1:] == i[:-1]) & (f[1:] == f[:-1] + 1)]
+    # Length of the consecutive run ending at each sample.
+    length = np.ones(len(f), dtype=np.int64)
+    for k in np.flatnonzero(same):
+        length[k] = length[k - 1] + 1
+    return np.unique(i[length >= run])
+
+
+def track_take(
+    blobs: Blobs,
+    rig: Rig,
+    frame_rate: float,
+    settings: TrackSettings | None = None,
+    match_settings: MatchSettings | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Trajectories:
+    """Track every marker of a take: blobs in, unlabelled trajectories out.
+
+    Parameters
+    ----------
+    blobs : Blobs
+        The take's blobs (undistorted here with ``rig`` when they are not yet).
+    rig : Rig
+    frame_rate : float, Hz
+    settings, match_settings : optional
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    Trajectories
+        One column per confirmed track (ids ``T0001``...), frames from the
+        first to the last frame of ``blobs``; MEASURED and PREDICTED samples.
+    """
+    if len(blobs) and not np.isfinite(blobs.xu).any():
+        blobs = blobs.with_undistortion(rig)
+    tracker = Tracker(rig, frame_rate, settings, match_settings)
+    frames = blobs.frames
+    if not len(frames):
+        return tracker.result(0, 0)
+    all_rows = np.arange(len(blobs), dtype=np.int64)
+    slices = dict(blobs.frame_slices())
+    first, last = int(frames[0]), int(frames[-1])
+    empty = np.zeros(0, dtype=np.int64)
+    for k, f in enumerate(range(first, last + 1)):
+        sl = slices.get(f)
+        tracker.step(blobs, all_rows[sl] if sl is not None else empty, f)
+        if progress is not None:
+            progress(k + 1, last - first + 1)
+    return tracker.result(first, last - first + 1)
