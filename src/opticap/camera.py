@@ -347,61 +347,77 @@ class Camera:
         """:meth:`undistort` for the OpenCV model: the same Newton iteration and checks,
         on contiguous coordinates in blocks, with the (symmetric) Jacobian inlined.
 
-        Stops as soon as distorting the estimate reproduces every pixel of the block
-        to ``_RESIDUAL_TOL_PX`` (Newton's last step is then far below a pixel's 1e-10),
-        which saves the steps that only polished rounding noise.
+        A point has converged when distorting its estimate reproduces its pixel to
+        ``_RESIDUAL_TOL_PX`` (Newton's next step would then be far below that), or
+        when Newton's step falls below ``_NEWTON_TOL``; once most points of a block
+        have converged, the rest go on alone.
         """
-        k1, k2, p1, p2, k3 = (float(v) for v in self.dist)
-        fx, fy = float(self.K[0, 0]), float(self.K[1, 1])
-
-        def evaluate(
-            x: NDArray[np.float64], y: NDArray[np.float64]
-        ) -> tuple[NDArray[np.float64], ...]:
-            # Distorted minus target (ex, ey), the Jacobian (j00, j01 = j10, j11), its determinant.
-            xx, yy, xy = x * x, y * y, x * y
-            r2 = xx + yy
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            dradial2 = 2 * (k1 + r2 * (2 * k2 + r2 * 3 * k3))
-            ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - tx
-            ey = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - ty
-            j00 = radial + xx * dradial2 + 2 * p1 * y + 6 * p2 * x
-            j01 = xy * dradial2 + 2 * p1 * x + 2 * p2 * y
-            j11 = radial + yy * dradial2 + 6 * p1 * y + 2 * p2 * x
-            return ex, ey, j00, j01, j11, j00 * j11 - j01 * j01
-
         out = np.empty_like(target)
         for start in range(0, len(target), _UNDISTORT_BLOCK):
             block = slice(start, start + _UNDISTORT_BLOCK)
             tx = np.ascontiguousarray(target[block, 0])
             ty = np.ascontiguousarray(target[block, 1])
-            x, y = tx.copy(), ty.copy()
-            for iteration in range(_NEWTON_ITERATIONS + 1):
-                ex, ey, j00, j01, j11, det = evaluate(x, y)
-                error_px = np.hypot(ex * fx, ey * fy)
-                # Converged when every point reproduces its pixel to _RESIDUAL_TOL_PX (NaN
-                # points aside); the checks below use this last evaluation.
-                worst = np.fmax.reduce(error_px)
-                if iteration == _NEWTON_ITERATIONS or not worst >= _RESIDUAL_TOL_PX:
-                    break
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    inv = 1.0 / np.where(np.abs(det) < 1e-12, np.nan, det)
-                step_x = (j11 * ex - j01 * ey) * inv
-                step_y = (j00 * ey - j01 * ex) * inv
-                x -= step_x
-                y -= step_y
-                largest = np.fmax.reduce(np.fmax(np.abs(step_x), np.abs(step_y)))
-                if not np.isfinite(largest) or largest < _NEWTON_TOL:
-                    ex, ey, _, _, _, det = evaluate(x, y)
-                    error_px = np.hypot(ex * fx, ey * fy)
-                    break
+            x, y, error2_px, det = self._newton_opencv(tx, ty, tx.copy(), ty.copy(), 0)
             # Reject points where Newton converged to a fold of the model or not at all.
             with np.errstate(invalid="ignore"):
-                bad = ~(error_px < 1e-7) | ~(det > 0)
+                bad = ~(error2_px < 1e-14) | ~(det > 0)
             x[bad] = np.nan
             y[bad] = np.nan
             out[block, 0] = x
             out[block, 1] = y
         return out
+
+    def _newton_opencv(
+        self,
+        tx: NDArray[np.float64],
+        ty: NDArray[np.float64],
+        x: NDArray[np.float64],
+        y: NDArray[np.float64],
+        done: int,
+    ) -> tuple[NDArray[np.float64], ...]:
+        """Newton's method from ``(x, y)`` towards the normalised targets ``(tx, ty)``.
+
+        Returns ``x, y`` (updated in place), the squared residual in pixels and the
+        Jacobian's determinant at the result; ``done`` iterations were spent already.
+        """
+        k1, k2, p1, p2, k3 = (float(v) for v in self.dist)
+        fx2, fy2 = float(self.K[0, 0]) ** 2, float(self.K[1, 1]) ** 2
+        tol2 = _RESIDUAL_TOL_PX**2
+        final = False
+        for iteration in range(done, _NEWTON_ITERATIONS + 1):
+            xx, yy, xy = x * x, y * y, x * y
+            r2 = xx + yy
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - tx
+            ey = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - ty
+            dradial2 = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3)
+            j00 = radial + xx * dradial2 + 2 * p1 * y + 6 * p2 * x
+            j01 = xy * dradial2 + 2 * p1 * x + 2 * p2 * y
+            j11 = radial + yy * dradial2 + 6 * p1 * y + 2 * p2 * x
+            det = j00 * j11 - j01 * j01
+            error2 = ex * ex * fx2 + ey * ey * fy2
+            with np.errstate(invalid="ignore"):
+                active = error2 >= tol2  # NaN: given up
+            n_active = int(np.count_nonzero(active))
+            if final or n_active == 0 or iteration == _NEWTON_ITERATIONS:
+                break
+            if 2 * n_active < len(x) and len(x) > 64:
+                # Most have converged: go on with the others alone.
+                idx = np.flatnonzero(active)
+                sub = self._newton_opencv(tx[idx], ty[idx], x[idx], y[idx], iteration)
+                for full, part in zip((x, y, error2, det), sub, strict=True):
+                    full[idx] = part
+                break
+            with np.errstate(invalid="ignore", divide="ignore"):
+                inv = 1.0 / np.where(np.abs(det) < 1e-12, np.nan, det)
+            step_x = (j11 * ex - j01 * ey) * inv
+            step_y = (j00 * ey - j01 * ex) * inv
+            x -= step_x
+            y -= step_y
+            largest = np.fmax.reduce(np.fmax(np.abs(step_x), np.abs(step_y)))
+            if not np.isfinite(largest) or largest < _NEWTON_TOL:
+                final = True  # evaluate once more at the result, then stop
+        return x, y, error2, det
 
     # ------------------------------------------------------------------ pixels and points
     def ideal_px(self, xy_norm: ArrayLike) -> NDArray[np.float64]:

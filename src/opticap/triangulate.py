@@ -29,12 +29,19 @@ raises :class:`TriangulationError`.
 
 :func:`triangulate_midpoint` is the seed system's two-camera method: the middle
 of the shortest segment between the two rays.
+
+Speed: both sets of normal equations are linear in a few per-camera features
+(``w, u, v, u^2 + v^2`` for the DLT), so they are one small matrix product over
+all groups, and the 3 x 3 systems are solved in closed form; groups go through
+in blocks of a few thousand so that the temporaries stay in cache. The camera
+matrices must have no skew (as :class:`opticap.camera.Camera` guarantees).
+``benchmarks/triangulate_peers.py`` measures it against aniposelib and OpenCV.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -254,23 +261,36 @@ def _solve_sym3(N: _F8) -> _F8:
     """Solve ``H x = g`` for ``N = (H00, H01, H02, H11, H12, H22, g0, g1, g2)``, each ``(n,)``.
 
     Closed-form (adjugate), ``(3, n)``; NaN where ``H`` is singular or not
-    positive definite.
+    positive definite. Call inside ``np.errstate(divide="ignore", invalid="ignore")``.
     """
     a, b, c, d, e, f, g0, g1, g2 = N
-    A11 = d * f - e * e
-    A12 = c * e - b * f
-    A13 = b * e - c * d
-    A22 = a * f - c * c
-    A23 = b * c - a * e
-    A33 = a * d - b * b
-    det = a * A11 + b * A12 + c * A13
-    scale = (a + d + f) * (1.0 / 3.0)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        inv = np.where(det > _SINGULAR * scale * scale * scale, 1.0 / det, np.nan)
-        out = np.empty((3, len(a)))
-        out[0] = (A11 * g0 + A12 * g1 + A13 * g2) * inv
-        out[1] = (A12 * g0 + A22 * g1 + A23 * g2) * inv
-        out[2] = (A13 * g0 + A23 * g1 + A33 * g2) * inv
+    A11 = d * f
+    A11 -= e * e
+    A12 = c * e
+    A12 -= b * f
+    A13 = b * e
+    A13 -= c * d
+    A22 = a * f
+    A22 -= c * c
+    A23 = b * c
+    A23 -= a * e
+    A33 = a * d
+    A33 -= b * b
+    det = a * A11
+    det += b * A12
+    det += c * A13
+    scale = a + d
+    scale += f
+    scale *= 1.0 / 3.0
+    inv = 1.0 / det
+    inv[~(det > _SINGULAR * scale * scale * scale)] = np.nan
+    out = np.empty((3, len(a)))
+    for row, (p, q, r) in enumerate(((A11, A12, A13), (A12, A22, A23), (A13, A23, A33))):
+        x = out[row]
+        np.multiply(p, g0, out=x)
+        x += q * g1
+        x += r * g2
+        x *= inv
     return out
 
 
@@ -282,8 +302,12 @@ class _Prepared:
     P_col: _F8  # (3C, 1) P[:, :, 3]
     Q: _F8  # (9, 4C): normal equations from features (w, u, v, u^2 + v^2) per camera
     G: _F8  # (3, 3C): gradient from features (ru / z, rv / z, (u ru + v rv) / z)
-    intr: _F8  # (4, C, 1): fx, fy, cx, cy
-    R: _F8  # (C, 3, 3)
+    ifx: _F8  # (C, 1) 1 / fx
+    ify: _F8  # (C, 1) 1 / fy
+    ncx: _F8  # (C, 1) -cx / fx
+    ncy: _F8  # (C, 1) -cy / fy
+    Rt: _F8  # (3, 3, C, 1): Rt[k, j, c] = R[c, j, k], world direction from camera axes
+    pairs: tuple[tuple[int, NDArray[np.intp]], ...]  # (i, all j > i)
 
 
 def _prepare(g: RigGeometry) -> _Prepared:
@@ -304,14 +328,18 @@ def _prepare(g: RigGeometry) -> _Prepared:
     ]
     Q = np.concatenate([blk[:, _II, _JJ].T for blk in blocks], axis=1)  # (9, 4C)
     G = np.concatenate([P0[:, :3].T, P1[:, :3].T, -P2[:, :3].T], axis=1)  # (3, 3C)
-    intr = np.stack([g.K[:, 0, 0], g.K[:, 1, 1], g.K[:, 0, 2], g.K[:, 1, 2]])[:, :, None]
+    fx, fy, cx, cy = g.K[:, 0, 0], g.K[:, 1, 1], g.K[:, 0, 2], g.K[:, 1, 2]
     return _Prepared(
         P_rows=np.ascontiguousarray(P[:, :, :3].reshape(3 * C, 3)),
         P_col=np.ascontiguousarray(P[:, :, 3].reshape(3 * C, 1)),
         Q=np.ascontiguousarray(Q),
         G=np.ascontiguousarray(G),
-        intr=intr,
-        R=g.R,
+        ifx=(1.0 / fx)[:, None],
+        ify=(1.0 / fy)[:, None],
+        ncx=(-cx / fx)[:, None],
+        ncy=(-cy / fy)[:, None],
+        Rt=np.ascontiguousarray(g.R.transpose(2, 1, 0))[:, :, :, None],
+        pairs=tuple((i, np.arange(i + 1, C)) for i in range(C - 1)),
     )
 
 
@@ -324,107 +352,126 @@ def _solve_chunk(
     out: dict[str, NDArray[np.generic]],
     sl: slice,
 ) -> None:
-    C = pre.R.shape[0]
+    C = pre.ifx.shape[0]
     n = xy.shape[0]
     u = np.ascontiguousarray(xy[:, :, 0].T)  # (C, n)
     v = np.ascontiguousarray(xy[:, :, 1].T)
     used = np.isfinite(u)
     used &= np.isfinite(v)
+    unused = ~used
     n_cam = used.sum(axis=0)
     w = used.astype(np.float64)
-    u[~used] = 0.0
-    v[~used] = 0.0
+    np.copyto(u, 0.0, where=unused)
+    np.copyto(v, 0.0, where=unused)
 
     F = np.empty((7 * C, n))
+    N = np.empty((9, n))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # Linear (DLT) from the normal equations, one GEMM over per-camera features.
         F[:C] = w
         F[C : 2 * C] = u
         F[2 * C : 3 * C] = v
-        np.multiply(u, u, out=F[3 * C : 4 * C])
-        F[3 * C : 4 * C] += v * v
-        X = -_solve_sym3(pre.Q @ F[: 4 * C])
+        s = F[3 * C : 4 * C]
+        np.multiply(u, u, out=s)
+        s += v * v
+        np.matmul(pre.Q, F[: 4 * C], out=N)
+        X = _solve_sym3(N)
+        X *= -1.0
 
         # Gauss-Newton on the reprojection error in ideal pixels.
         for _ in range(iterations):
             h = (pre.P_rows @ X + pre.P_col).reshape(C, 3, n)
-            rz = 1.0 / h[:, 2]
-            uh = h[:, 0] * rz
-            vh = h[:, 1] * rz
-            iz = w * rz
+            iz = np.divide(w, h[:, 2])
+            uh = h[:, 0] * iz  # zero for unused cameras, as are u, v
+            vh = h[:, 1] * iz
             a = F[:C]
             np.multiply(iz, iz, out=a)
             np.multiply(a, uh, out=F[C : 2 * C])
             np.multiply(a, vh, out=F[2 * C : 3 * C])
-            np.multiply(uh * uh + vh * vh, a, out=F[3 * C : 4 * C])
+            s = F[3 * C : 4 * C]
+            np.multiply(uh, uh, out=s)
+            s += vh * vh
+            s *= a
             ru = F[4 * C : 5 * C]
             rv = F[5 * C : 6 * C]
             np.subtract(uh, u, out=ru)
-            ru *= iz
             np.subtract(vh, v, out=rv)
+            t = F[6 * C :]
+            np.multiply(uh, ru, out=t)
+            t += vh * rv
+            ru *= iz
             rv *= iz
-            np.multiply(uh, ru, out=F[6 * C :])
-            F[6 * C :] += vh * rv
-            N = np.empty((9, n))
+            t *= iz
             np.matmul(pre.Q[:6], F[: 4 * C], out=N[:6])
             np.matmul(pre.G, F[4 * C :], out=N[6:])
             step = _solve_sym3(N)
-            X -= np.where(np.isfinite(step), step, 0.0)
+            np.copyto(step, 0.0, where=np.isnan(step))
+            X -= step
 
         # Reprojection residuals and depth.
         h = (pre.P_rows @ X + pre.P_col).reshape(C, 3, n)
         z = h[:, 2]
         rz = 1.0 / z
-        du = h[:, 0] * rz - u
-        dv = h[:, 1] * rz - v
-        err2 = du * du + dv * dv
-        err2[~used] = 0.0
-        in_front = np.all((z > 0) | ~used, axis=0)
-        n_safe = np.maximum(n_cam, 1)
-        res_px = np.sqrt(err2.sum(axis=0) / n_safe)
+        du = h[:, 0] * rz
+        du -= u
+        dv = h[:, 1] * rz
+        dv -= v
+        err2 = du * du
+        err2 += dv * dv
+        err2 *= w
+        in_front = ~np.any((z <= 0) & used, axis=0)
+        inv_n = 1.0 / np.maximum(n_cam, 1)
+        res_px = np.sqrt(err2.sum(axis=0) * inv_n)
 
         # Distance of each used ray from the point: with m = (xn, yn, 1) the
         # observed direction and Y = z (xn + dxn, yn + dyn, 1) the point, both
         # in the camera frame, |Y x m| / |m|.
-        fx, fy, cx, cy = pre.intr
-        xn = (u - cx) / fx
-        yn = (v - cy) / fy
-        dxn = du / fx
-        dyn = dv / fy
-        m2 = 1.0 + xn * xn + yn * yn
-        cross = dxn * yn - dyn * xn
-        dist2 = (dxn * dxn + dyn * dyn + cross * cross) * (z * z) / m2
-        dist2[~used] = 0.0
-        res_mm = 1000.0 * np.sqrt(dist2.sum(axis=0) / n_safe)
+        xn = u * pre.ifx
+        xn += pre.ncx
+        yn = v * pre.ify
+        yn += pre.ncy
+        du *= pre.ifx  # dxn
+        dv *= pre.ify  # dyn
+        im2 = xn * xn
+        im2 += yn * yn
+        im2 += 1.0
+        np.divide(w, im2, out=im2)  # w / |m|^2
+        cross = du * yn
+        cross -= dv * xn
+        dist2 = du * du
+        dist2 += dv * dv
+        dist2 += cross * cross
+        dist2 *= z * z
+        dist2 *= im2
+        res_mm = 1000.0 * np.sqrt(dist2.sum(axis=0) * inv_n)
 
-        # Largest angle between the lines of two used rays.
-        if C > 1:
-            inv_m = 1.0 / np.sqrt(m2)
-            xn *= inv_m
-            yn *= inv_m
-            R = pre.R  # world direction d = R^T m / |m|
-            d = R[:, 0, :].T[:, :, None] * xn + R[:, 1, :].T[:, :, None] * yn
-            d += R[:, 2, :].T[:, :, None] * inv_m  # (3, C, n)
-            ia, ib = np.triu_indices(C, 1)
-            cos = d[0, ia] * d[0, ib]
-            cos += d[1, ia] * d[1, ib]
-            cos += d[2, ia] * d[2, ib]
-            np.abs(cos, out=cos)
-            cos[~(used[ia] & used[ib])] = 1.0
-            min_cos = cos.min(axis=0)
-            angle = np.degrees(np.arccos(np.minimum(min_cos, 1.0)))
-        else:
-            angle = np.zeros(n)
+        # Largest angle between the lines of two used rays: the largest
+        # |d_i x d_j|^2 = w_i w_j - (d_i . d_j)^2 of unit directions (zero if unused).
+        inv_m = np.sqrt(im2)
+        xn *= inv_m
+        yn *= inv_m
+        Rt = pre.Rt
+        d = [Rt[k, 0] * xn + Rt[k, 1] * yn + Rt[k, 2] * inv_m for k in range(3)]  # (C, n)
+        best = np.zeros(n)
+        for i, js in pre.pairs:
+            dot = d[0][js] * d[0][i]
+            dot += d[1][js] * d[1][i]
+            dot += d[2][js] * d[2][i]
+            dot *= dot
+            np.subtract(w[js] * w[i], dot, out=dot)
+            np.maximum(best, dot.max(axis=0), out=best)
+        angle = np.degrees(np.arcsin(np.sqrt(np.minimum(best, 1.0))))
 
     enough = n_cam >= 2
     angle[~enough] = np.nan
-    valid = enough & np.isfinite(X).all(axis=0) & in_front
+    valid = enough & in_front
+    valid &= np.isfinite(X).all(axis=0)
+    invalid = ~valid
     out["n_cameras"][sl] = n_cam
     out["ray_angle_deg"][sl] = angle
     with np.errstate(invalid="ignore"):
         out["flags"][sl] = (angle < min_angle_deg) * np.uint8(PointFlag.NEAR_BASELINE)
     out["valid"][sl] = valid
-    invalid = ~valid
     X[:, invalid] = np.nan
     res_px[invalid] = np.nan
     res_mm[invalid] = np.nan
@@ -432,7 +479,8 @@ def _solve_chunk(
     out["residual_px"][sl] = res_px
     out["residual_mm"][sl] = res_mm
     err = np.sqrt(err2)
-    err[~used | invalid] = np.nan
+    unused |= invalid
+    err[unused] = np.nan
     out["per_camera_px"][sl] = err.T
 
 
@@ -501,9 +549,9 @@ def triangulate(
     return _result(out)
 
 
-def triangulate_rig(rig: Rig, xy_ideal_px: ArrayLike, **kw: float) -> Triangulation:
+def triangulate_rig(rig: Rig, xy_ideal_px: ArrayLike, **kw: Any) -> Triangulation:
     """:func:`triangulate` with the geometry of a :class:`opticap.rig.Rig`."""
-    return triangulate(RigGeometry.from_rig(rig), xy_ideal_px, **kw)  # type: ignore[arg-type]
+    return triangulate(RigGeometry.from_rig(rig), xy_ideal_px, **kw)
 
 
 def triangulate_midpoint(
