@@ -360,3 +360,56 @@ def test_bad_motion_shape(rig4: Rig) -> None:
     motion = MarkerMotion(("a",), np.zeros((2, 1, 3)), 10.0)
     with pytest.raises(SceneError, match="capsules"):
         observe(motion, rig4, capsules=BodyCapsules(("x",), np.zeros((5, 1, 2, 3)), np.ones(5)))
+
+
+# ----------------------------------------------------------------------------- deliberate hiding
+
+
+def test_hidden_markers_are_seen_by_no_camera(take4: tuple[Rig, Observation]) -> None:
+    rig, full = take4
+    points = full.truth.positions[:40]
+    names = full.truth.marker_ids
+    plain = observe(points, rig, CLEAN, fps=100.0, names=names)
+    none = observe(points, rig, CLEAN, fps=100.0, names=names, hidden=None)
+    nothing = observe(
+        points, rig, CLEAN, fps=100.0, names=names, hidden=np.zeros((40, 41), dtype=bool)
+    )
+    for other in (none, nothing):  # no mask, or an empty one: the very same observation
+        np.testing.assert_array_equal(other.blobs.x, plain.blobs.x)
+        np.testing.assert_array_equal(other.markers_of_blob, plain.markers_of_blob)
+    hidden = np.zeros((40, 41), dtype=bool)
+    m = names.index("RWRA")
+    hidden[10:25, m] = True
+    hidden[30, :5] = True
+    obs = observe(points, rig, CLEAN, fps=100.0, names=names, hidden=hidden)
+    assert not obs.visible[hidden.nonzero()[0], :, hidden.nonzero()[1]].any()
+    in_hidden = hidden[obs.blobs.frame[:, None], np.maximum(obs.markers_of_blob, 0)]
+    assert not (in_hidden & (obs.markers_of_blob >= 0)).any()  # in no blob, merged or not
+    # Elsewhere nothing changes (the clean model draws no random numbers that matter).
+    keep = ~hidden
+    np.testing.assert_array_equal(
+        obs.visible.transpose(0, 2, 1)[keep], plain.visible.transpose(0, 2, 1)[keep]
+    )
+    assert plain.visible[10:25, :, m].sum() > 30  # RWRA was seen there before it was covered
+    np.testing.assert_array_equal(obs.true_xy_px, plain.true_xy_px)  # the truth is kept
+    with pytest.raises(SceneError, match="hidden"):
+        observe(points, rig, CLEAN, fps=100.0, names=names, hidden=np.zeros((40, 40), bool))
+    with pytest.raises(SceneError, match="hidden"):
+        observe(points, rig, CLEAN, fps=100.0, names=names, hidden=np.zeros((40, 41)))
+
+
+def test_a_hidden_marker_hides_nothing(rig4: Rig) -> None:
+    pts = _pair_along_ray(rig4, lateral=0.002, behind=0.06)
+    assert observe(_still(pts), rig4, CLEAN).visible[0, 0].tolist() == [True, False]
+    hidden = np.zeros((3, 2), dtype=bool)
+    hidden[:, 0] = True  # cover the front marker: the one behind it shows, unmerged
+    obs = observe(_still(pts), rig4, CLEAN, hidden=hidden)
+    assert obs.visible[:, :, 0].sum() == 0 and obs.visible[:, 0, 1].all()
+    rows = _blobs_of(obs, 0, 0)
+    assert len(rows) == 1 and obs.marker[rows[0]] == 1 and obs.blobs.count[rows[0]] == 1
+    np.testing.assert_allclose(
+        [obs.blobs.x[rows[0]], obs.blobs.y[rows[0]]], obs.true_xy_px[0, 0, 1], atol=1e-9
+    )
+    # Hiding does not depend on the occlusion switch.
+    free = observe(_still(pts), rig4, dataclasses.replace(CLEAN, occlusion=False), hidden=hidden)
+    assert free.visible[:, :, 0].sum() == 0

@@ -11,7 +11,10 @@ as a real infrared detector would, in this order, per camera and frame:
    :func:`opticap.synth.centroid.sphere_image_centroid`).
    A marker behind the camera, unknown (NaN) or whose centroid lies outside the
    image is not observed.
-2. **Body occlusion** (``occlusion=True``). A marker whose centre ray meets one
+2. **Hiding and body occlusion.** A marker that the caller hides
+   (``observe(..., hidden=)``, as if covered by a hand) is seen by no camera
+   in those frames: it gives no blob, merges with nothing and hides nothing,
+   whatever ``occlusion`` says. With ``occlusion=True``, a marker whose centre ray meets one
    of the body's occluder capsules (:func:`opticap.synth.motion.body_capsules`,
    intersected by :func:`opticap.synth.render.capsule_hit_depth`, the renderer's
    geometry) before the marker is hidden, wholly (a partly hidden marker whose
@@ -399,6 +402,7 @@ def _observe_camera(
     caps: tuple[FloatArray, FloatArray] | None,
     model: ObservationModel,
     rng: np.random.Generator,
+    hidden: NDArray[np.bool_] | None = None,
 ) -> _CameraBlobs:
     n_frames, n_markers = points.shape[:2]
     w, h = camera.size
@@ -419,7 +423,9 @@ def _observe_camera(
     xy, area = _sphere_images(camera, centres_cam[f_idx, m_idx], r_m)
     true_xy[f_idx, m_idx] = xy
     keep = camera.in_image(xy) & np.isfinite(xy).all(axis=1) & (area > 0)
-    # 2. Body occlusion by the centre ray.
+    # 2. Deliberate hiding, then body occlusion by the centre ray.
+    if hidden is not None:
+        keep &= ~hidden[f_idx, m_idx]
     if caps is not None and keep.any():
         candidate = np.zeros((n_frames, n_markers), dtype=bool)
         candidate[f_idx[keep], m_idx[keep]] = True
@@ -527,6 +533,7 @@ def observe(
     *,
     fps: float | None = None,
     names: Sequence[str] | None = None,
+    hidden: ArrayLike | None = None,
 ) -> Observation:
     """Blobs that the rig's cameras would detect of a motion, corrupted by ``model``.
 
@@ -547,6 +554,11 @@ def observe(
         Frame rate of the truth; default the motion's (100 Hz for an array).
     names : sequence of str, optional
         Marker names; default the motion's (``m0, m1, ...`` for an array).
+    hidden : (F, M) bool array, optional
+        Markers hidden from every camera in those frames (covered), applied
+        with occlusion (step 2): no blob, no merging, no hiding of others;
+        ``true_xy_px`` still holds their true centroids. ``None`` (default)
+        or all False: nothing changes.
 
     Returns
     -------
@@ -555,15 +567,24 @@ def observe(
     Raises
     ------
     SceneError
-        For a motion of the wrong shape, names that do not match, bad capsules.
+        For a motion of the wrong shape, names that do not match, bad capsules,
+        a ``hidden`` mask of the wrong shape.
     """
     if not isinstance(model, ObservationModel):
         raise SceneError(f"model: expected an ObservationModel, got {type(model).__name__}")
     points, marker_names, rate = _motion_arrays(motion, fps, names)
     caps = _capsule_arrays(points, marker_names, capsules, model)
+    mask = None
+    if hidden is not None:
+        mask = np.asarray(hidden)
+        if mask.shape != points.shape[:2] or mask.dtype != np.bool_:
+            raise SceneError(
+                f"hidden: expected a bool array of shape {points.shape[:2]}, "
+                f"got {mask.dtype} {mask.shape}"
+            )
     seeds = np.random.SeedSequence(int(model.seed)).spawn(len(rig))
     parts = [
-        _observe_camera(cam, points, caps, model, np.random.default_rng(s))
+        _observe_camera(cam, points, caps, model, np.random.default_rng(s), mask)
         for cam, s in zip(rig.cameras, seeds, strict=True)
     ]
     width = max(len(p.members) for p in parts) if parts else 1

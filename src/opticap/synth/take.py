@@ -159,15 +159,23 @@ def frame_sample_times(
 
 
 def _render_camera(job: dict[str, Any]) -> dict[str, Any]:
-    """Render one camera's whole take and write its videos (runs in a worker process)."""
+    """Render one camera's whole take and write its videos (runs in a worker process).
+
+    A job may give its own ``motion`` (``names``, ``at`` and optionally
+    ``capsules``, as :class:`TakeMotion`) and a ``hidden`` (F, M) bool mask of
+    markers not drawn (and not in the truth) in those frames.
+    """
     from opticap.video import VideoWriter
 
     scene: Scene = job["scene"]
     camera: Camera = job["camera"]
     given = job.get("motion")
     motion = (
-        build_motion(scene) if given is None else TakeMotion(given.names, given.at, None, "wand")
+        build_motion(scene)
+        if given is None
+        else TakeMotion(given.names, given.at, getattr(given, "capsules", None), "given")
     )
+    hidden: NDArray[np.bool_] | None = job.get("hidden")
     settings: RenderSettings = job["settings"]
     truth_times: NDArray[np.float64] = job["truth_times"]
     sample_times: NDArray[np.float64] = job["sample_times"]
@@ -203,6 +211,9 @@ def _render_camera(job: dict[str, Any]) -> dict[str, Any]:
                 ends, radii, skin = motion.capsules(points.reshape(-1, m, 3))
                 caps = np.asarray(ends).reshape(c1 - c0, n_samples, -1, 2, 3)
                 radii = np.asarray(radii).reshape(c1 - c0, n_samples, -1)
+            if hidden is not None:  # after the capsules: a covered marker still shapes the body
+                points = np.where(hidden[c0:c1, None, :, None], np.nan, points)
+                truth_points = np.where(hidden[c0:c1, :, None], np.nan, truth_points)
             for i in range(c1 - c0):
                 image, truth = renderer.render(
                     points[i],
