@@ -487,12 +487,14 @@ class Matcher:
         groups, tri = self._refine(fr, groups, tri, camera_px)
         ok = tri.valid & (tri.n_cameras >= s.min_cameras)
         ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
+        fit = np.zeros(len(groups))
         if len(p_index):
-            ok[: len(p_index)] &= self._near_predictions(tri, predictions, p_index)
-        groups, pred, tri = groups[ok], pred[ok], _take(tri, np.flatnonzero(ok))
+            near, fit[: len(p_index)] = self._near_predictions(tri, predictions, p_index)
+            ok[: len(p_index)] &= near
+        groups, pred, tri, fit = groups[ok], pred[ok], _take(tri, np.flatnonzero(ok)), fit[ok]
 
         remaining = fr.capacity.copy()
-        taken, taken_pred = self._assign(fr, groups, pred, tri, remaining)
+        taken, taken_pred = self._assign(fr, groups, pred, tri, remaining, fit)
         self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px)
         self._merged_pairs(fr, taken, taken_pred, remaining, pair_px)
         return self._result(fr, frame, taken, taken_pred, camera_px)
@@ -515,8 +517,12 @@ class Matcher:
 
     def _near_predictions(
         self, tri: Triangulation, predictions: Predictions | None, index: NDArray[np.int64]
-    ) -> NDArray[np.bool_]:
-        """Whether each predicted group's point lies near its prediction (else wrong blobs)."""
+    ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        """Whether each predicted group's point lies near its prediction (else wrong blobs).
+
+        Also how well: the squared distance over the gate's variance, so that of
+        several predictions that found the same blobs the nearest wins.
+        """
         assert predictions is not None
         n = len(index)
         pos = predictions.positions_world[index]
@@ -525,9 +531,13 @@ class Matcher:
         with np.errstate(invalid="ignore"):
             mean_depth = np.nanmean(np.where(depth > 0, depth, np.nan), axis=0)
         focal = float(np.mean(self.geometry.K[:, 0, 0]))
-        gate_m = 3.0 * sigma + self.settings.predict_px * np.nan_to_num(mean_depth) / focal
-        dist_m = np.linalg.norm(tri.points_world[:n] - pos, axis=1)
-        return np.asarray(tri.valid[:n] & (np.nan_to_num(dist_m, nan=np.inf) <= gate_m))
+        floor_m = self.settings.predict_px * np.nan_to_num(mean_depth) / focal
+        gate_m = 3.0 * sigma + floor_m
+        dist_m = np.nan_to_num(np.linalg.norm(tri.points_world[:n] - pos, axis=1), nan=np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fit = dist_m**2 / (sigma**2 + (floor_m / 3.0) ** 2)
+        near = np.asarray(tri.valid[:n] & (dist_m <= gate_m))
+        return near, np.where(near, fit, np.inf)
 
     def _assign(
         self,
@@ -536,20 +546,24 @@ class Matcher:
         pred: NDArray[np.int64],
         tri: Triangulation,
         remaining: NDArray[np.int64],
+        fit: NDArray[np.float64],
     ) -> tuple[list[NDArray[np.int64]], list[int]]:
         """Greedy global assignment of groups of three or more cameras (and predicted ones).
 
-        ``remaining`` (per blob, how many more points it may explain) is updated in place.
+        Predicted groups come first, the best-fitting prediction first; then by
+        cameras (more first) and residual. ``remaining`` (per blob, how many
+        more points it may explain) is updated in place.
         """
         s = self.settings
         n = np.count_nonzero(groups >= 0, axis=1)
         near = (tri.flags & int(PointFlag.NEAR_BASELINE)) != 0
         per = np.nan_to_num(tri.per_camera_px, nan=0.0)
-        heap: list[tuple[int, int, int, float, int]] = []
+        heap: list[tuple[int, int, float, int, float, int]] = []
         for i in range(len(groups)):
             if pred[i] >= 0 or n[i] >= 3:
                 tier = 0 if pred[i] >= 0 else 1
-                heap.append((tier, int(near[i]), -int(n[i]), float(tri.residual_px[i]), i))
+                key = (tier, int(near[i]), float(fit[i]), -int(n[i]), float(tri.residual_px[i]), i)
+                heap.append(key)
         heapq.heapify(heap)
         current = groups.copy()
         taken: list[NDArray[np.int64]] = []
@@ -557,7 +571,7 @@ class Matcher:
         claimed = np.zeros(len(pred), dtype=bool)
         used_pred: set[int] = set()
         while heap:
-            tier, nb, _neg_n, _res, i = heapq.heappop(heap)
+            tier, nb, f_i, _neg_n, _res, i = heapq.heappop(heap)
             if claimed[i]:
                 continue
             g = current[i]
@@ -582,7 +596,7 @@ class Matcher:
             g[keep_cams] = current[i][keep_cams]
             current[i] = g
             rms = float(np.sqrt(np.mean(per[i, keep_cams] ** 2)))
-            heapq.heappush(heap, (tier, nb, -len(keep_cams), rms, i))
+            heapq.heappush(heap, (tier, nb, f_i, -len(keep_cams), rms, i))
         return taken, taken_pred
 
     def _leftover_pairs(

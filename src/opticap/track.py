@@ -73,8 +73,9 @@ class TrackSettings:
         ... and it lies within this many metres of the prediction.
     coast_s : float
         A track unmeasured for longer than this is lost, seconds.
-    confirm_frames : int
-        Measured frames in a row before a new track counts.
+    confirm_s : float
+        A new track counts once measured (by two cameras or more) in every
+        frame for this long, seconds; at least three frames.
     reid_margin : float
         A reappearing point is undecidable between two coasting tracks when
         their squared Mahalanobis distances differ by less than this.
@@ -90,7 +91,7 @@ class TrackSettings:
     gate_sigma: float = 4.0
     max_gate_m: float = 0.25
     coast_s: float = 1.5
-    confirm_frames: int = 3
+    confirm_s: float = 0.04
     reid_margin: float = 4.0
     single_camera: bool = True
 
@@ -109,8 +110,8 @@ class TrackSettings:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        if self.confirm_frames < 1:
-            raise ValueError(f"confirm_frames: expected 1 or more, got {self.confirm_frames!r}")
+        if not np.isfinite(self.confirm_s) or self.confirm_s < 0:
+            raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
         if self.reid_margin < 0:
             raise ValueError(f"reid_margin: expected >= 0, got {self.reid_margin!r}")
 
@@ -219,6 +220,7 @@ class Tracker:
         self.k = self.F.shape[0]
         self.R = s.measurement_m**2
         self.max_coast = max(1, int(round(s.coast_s * frame_rate)))
+        self.confirm_frames = max(3, int(round(s.confirm_s * frame_rate)))
         self.tracks = _Tracks(self.k)
         self.next_id = 1
         # Samples, appended per frame: (frame, track id, x, y, z, status, residual_px, n_cameras)
@@ -273,23 +275,12 @@ class Tracker:
             frame=frame,
         )
         n_pts = len(m)
+        # Gated global assignment of the points to the tracks (Mahalanobis distance from
+        # each prediction); the matcher's predictions picked the blobs, this picks identities.
         point_track = np.full(n_pts, -1, dtype=np.int64)  # row in self.tracks
-        has = m.prediction >= 0
-        point_track[has] = confirmed[m.prediction[has]]
-        # A prediction's point must still pass the tracker's own gate.
-        if has.any():
-            ok = self._in_gate(point_track[has], m.points_world[has])
-            bad = np.flatnonzero(has)[~ok]
-            point_track[bad] = -1
-
-        # Gated global assignment of the remaining points to the remaining tracks.
-        free_tracks = np.setdiff1d(np.arange(len(t)), point_track[point_track >= 0])
-        free_points = np.flatnonzero(point_track < 0)
         new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
-        if len(free_tracks) and len(free_points):
-            pt, ambiguous = self._assign(free_tracks, m.points_world[free_points], frame)
-            point_track[free_points] = pt
-            new_ambiguous = [(int(free_points[i]), c) for i, c in ambiguous]
+        if len(t) and n_pts:
+            point_track, new_ambiguous = self._assign(np.arange(len(t)), m.points_world, frame)
 
         # Updates.
         idx = np.flatnonzero(point_track >= 0)
@@ -329,7 +320,7 @@ class Tracker:
         t.last[measured] = frame
         t.run[measured] += 1
         t.run[~measured] = 0
-        t.confirmed |= t.run >= s.confirm_frames
+        t.confirmed |= t.run >= self.confirm_frames
         single = np.zeros(len(t), dtype=bool)
         single[[a for a, _ in single_rows]] = True
         coasting = np.flatnonzero(~measured & ~single & t.confirmed)
@@ -355,7 +346,7 @@ class Tracker:
             self.next_id += len(new)
             X, P = self._new_state(m.points_world[new])
             t.add(ids, X, P, frame)
-            t.confirmed[-len(new) :] = s.confirm_frames <= 1
+            t.confirmed[-len(new) :] = self.confirm_frames <= 1
             rec.append(
                 _samples(
                     frame,
@@ -485,7 +476,7 @@ class Tracker:
         status = rows[:, 5].astype(np.uint8)
         measured = (status == Status.MEASURED) & (rows[:, 7] >= 2)
         # Tracks that were ever confirmed: measured in confirm_frames frames in a row.
-        keep_ids = _confirmed_ids(frame[measured], tid[measured], self.settings.confirm_frames)
+        keep_ids = _confirmed_ids(frame[measured], tid[measured], self.confirm_frames)
         sel = np.isin(tid, keep_ids)
         frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
         # Samples after a track's last measurement by two cameras or more are
