@@ -201,6 +201,7 @@ class FrameMatch:
     flags : (K,) uint8, :class:`PointFlag` bits
     prediction : (K,) int64, row of the :class:`Predictions` that found the point, -1 if none
     unused_rows : (U,) int64, blob rows that explain no point
+    ray_angle_deg : (K,) float64, the largest angle between the point's rays, degrees
     """
 
     frame: int
@@ -214,6 +215,7 @@ class FrameMatch:
     flags: NDArray[np.uint8]
     prediction: NDArray[np.int64]
     unused_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    ray_angle_deg: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     def __len__(self) -> int:
         return len(self.points_world)
@@ -333,38 +335,46 @@ class Matcher:
         return _Frame(rows, camera, xy, rays, capacity, merged_like, starts, given)
 
     # ------------------------------------------------------------------ candidates
-    def _epipolar_pairs(self, fr: _Frame) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Candidate pairs (local indices, camera of ``u`` < camera of ``v``)."""
+    def _epipolar_pairs(
+        self, fr: _Frame, avail: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Candidate pairs among ``avail`` blobs (local indices, camera of ``u`` < of ``v``)."""
         eps = self.settings.epipolar_px
         us: list[NDArray[np.int64]] = []
         vs: list[NDArray[np.int64]] = []
-        st = fr.starts
+        per_cam = [
+            np.flatnonzero(avail[fr.starts[c] : fr.starts[c + 1]]) + fr.starts[c]
+            for c in range(len(self.rig))
+        ]
         for a, b in self.pairs:
-            if st[a] == st[a + 1] or st[b] == st[b + 1]:
+            ia, ib = per_cam[a], per_cam[b]
+            if not len(ia) or not len(ib):
                 continue
-            qa = fr.xy[st[a] : st[a + 1]]
-            qb = fr.xy[st[b] : st[b + 1]]
             F = self.F[(a, b)]
-            ha = np.column_stack([qa, np.ones(len(qa))])
-            hb = np.column_stack([qb, np.ones(len(qb))])
+            ha = np.column_stack([fr.xy[ia], np.ones(len(ia))])
+            hb = np.column_stack([fr.xy[ib], np.ones(len(ib))])
             lines_b = ha @ F.T  # epipolar lines in b of a's blobs
             lines_a = hb @ F  # epipolar lines in a of b's blobs
-            alg = lines_b @ hb.T  # (na, nb): x_b^T F x_a
+            alg = np.abs(lines_b @ hb.T)  # (na, nb): |x_b^T F x_a|
             with np.errstate(divide="ignore", invalid="ignore"):
-                d_b = np.abs(alg) / np.hypot(lines_b[:, 0], lines_b[:, 1])[:, None]
-                d_a = np.abs(alg) / np.hypot(lines_a[:, 0], lines_a[:, 1])[None, :]
-            i, j = np.nonzero((d_b < eps) & (d_a < eps))
-            us.append(i + st[a])
-            vs.append(j + st[b])
+                ok = alg < eps * np.hypot(lines_b[:, 0], lines_b[:, 1])[:, None]
+                ok &= alg < eps * np.hypot(lines_a[:, 0], lines_a[:, 1])[None, :]
+            i, j = np.nonzero(ok)
+            us.append(ia[i])
+            vs.append(ib[j])
         if not us:
             empty = np.zeros(0, np.int64)
             return empty, empty.copy()
         return np.concatenate(us).astype(np.int64), np.concatenate(vs).astype(np.int64)
 
     def _nearest(
-        self, fr: _Frame, points_world: NDArray[np.float64], radius_px: NDArray[np.float64]
+        self,
+        fr: _Frame,
+        points_world: NDArray[np.float64],
+        radius_px: NDArray[np.float64],
+        avail: NDArray[np.bool_] | None = None,
     ) -> NDArray[np.int64]:
-        """(P, C) nearest blob (local index) of each camera to each projected point, or -1."""
+        """(P, C) nearest ``avail`` blob (local index) per camera to each projected point, or -1."""
         n_cam = len(self.rig)
         out = np.full((len(points_world), n_cam), -1, dtype=np.int64)
         if not len(points_world):
@@ -373,17 +383,24 @@ class Matcher:
         radius = np.broadcast_to(radius_px, (len(points_world), n_cam))
         st = fr.starts
         for c in range(n_cam):
-            if st[c] == st[c + 1]:
+            idx_c = np.arange(st[c], st[c + 1])
+            if avail is not None:
+                idx_c = idx_c[avail[idx_c]]
+            if not len(idx_c):
                 continue
-            ok = (depth[c] > 0) & np.isfinite(xy[c]).all(axis=1)
-            if not ok.any():
+            ok = np.flatnonzero((depth[c] > 0) & np.isfinite(xy[c]).all(axis=1))
+            if not len(ok):
                 continue
-            tree = cKDTree(fr.xy[st[c] : st[c + 1]])
-            r = radius[:, c]
-            dist, idx = tree.query(xy[c][ok], k=1, distance_upper_bound=float(np.max(r[ok])))
-            hit = np.isfinite(dist) & (dist <= r[ok])
-            rows = np.flatnonzero(ok)
-            out[rows[hit], c] = idx[hit] + st[c]
+            r = radius[ok, c]
+            if len(idx_c) <= _BRUTE_FORCE_BLOBS:
+                d2 = ((xy[c][ok][:, None, :] - fr.xy[idx_c][None, :, :]) ** 2).sum(axis=2)
+                j = np.argmin(d2, axis=1)
+                dist = np.sqrt(d2[np.arange(len(ok)), j])
+            else:
+                tree = cKDTree(fr.xy[idx_c])
+                dist, j = tree.query(xy[c][ok], k=1, distance_upper_bound=float(np.max(r)))
+            hit = np.isfinite(dist) & (dist <= r)
+            out[ok[hit], c] = idx_c[j[hit]]
         return out
 
     def _triangulate(self, fr: _Frame, groups: NDArray[np.int64]) -> Triangulation:
@@ -397,18 +414,23 @@ class Matcher:
             min_angle_deg=self.settings.min_angle_deg,
         )
 
-    def _gates(self, groups: NDArray[np.int64], tri: Triangulation) -> tuple[float, float]:
+    def _gates(
+        self, groups: NDArray[np.int64], tri: Triangulation, fallback: bool
+    ) -> tuple[float, float] | None:
         """The frame's residual gates: (per camera, two-camera point), ideal px.
 
         Both follow the noise: from the median residual of the frame's
         candidate groups of three or more cameras (robust to the few wrong
         ones), capped by ``reject_px``; ``pair_px`` overrides the second.
+        With too few such groups: ``reject_px`` if ``fallback``, else None.
         """
         s = self.settings
         many = np.count_nonzero(groups >= 0, axis=1) >= 3
         per = tri.per_camera_px[many]
         per = per[np.isfinite(per)]
         if len(per) < 10:
+            if not fallback:
+                return None
             camera_px = s.reject_px
             pair_px = s.reject_px
         else:
@@ -457,15 +479,31 @@ class Matcher:
         s = self.settings
         n_cam = len(self.rig)
 
-        # 1. predictions
-        p_groups = np.zeros((0, n_cam), dtype=np.int64)
-        p_index = np.zeros(0, dtype=np.int64)
+        remaining = fr.capacity.copy()
+        taken: list[NDArray[np.int64]] = []
+        taken_pred: list[int] = []
+        gates: tuple[float, float] | None = None
+
+        # 1. predictions: their groups are settled first, and their blobs leave the search.
         if predictions is not None and len(predictions) and len(fr.rows):
             p_groups, p_index = self._predicted_groups(fr, predictions)
+            tri = self._triangulate(fr, p_groups)
+            gates = self._gates(p_groups, tri, fallback=False)
+            camera_px = gates[0] if gates is not None else s.reject_px
+            p_groups, tri = self._refine(fr, p_groups, tri, camera_px)
+            ok = tri.valid & (tri.n_cameras >= s.min_cameras)
+            ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
+            near, fit = self._near_predictions(tri, predictions, p_index)
+            ok &= near
+            sel = np.flatnonzero(ok)
+            taken, taken_pred = self._assign(
+                fr, p_groups[sel], p_index[sel], _take(tri, sel), remaining, fit[sel]
+            )
 
-        # 2-3. epipolar candidates grown into groups
+        # 2-3. epipolar candidates among the blobs left, grown into groups
+        avail = remaining > 0
         grown = np.zeros((0, n_cam), dtype=np.int64)
-        u, v = self._epipolar_pairs(fr)
+        u, v = self._epipolar_pairs(fr, avail)
         if len(u):
             seeds, s_a, s_b, _ = _midpoints(
                 self.geometry.centres[fr.camera[u]],
@@ -475,26 +513,24 @@ class Matcher:
             )
             front = (s_a > 0) & (s_b > 0) & np.isfinite(seeds).all(axis=1)
             u, v, seeds = u[front], v[front], seeds[front]
-            grown = self._nearest(fr, seeds, np.full(n_cam, s.reproject_px))
+            grown = self._nearest(fr, seeds, np.full(n_cam, s.reproject_px), avail)
             grown[np.arange(len(u)), fr.camera[u]] = u
             grown[np.arange(len(v)), fr.camera[v]] = v
             grown = np.unique(grown, axis=0)
-
-        groups = np.concatenate([p_groups, grown])
-        pred = np.concatenate([p_index, np.full(len(grown), -1, dtype=np.int64)])
-        tri = self._triangulate(fr, groups)
-        camera_px, pair_px = self._gates(groups, tri)
-        groups, tri = self._refine(fr, groups, tri, camera_px)
+        tri = self._triangulate(fr, grown)
+        if gates is None:
+            gates = self._gates(grown, tri, fallback=True)
+        assert gates is not None
+        camera_px, pair_px = gates
+        groups, tri = self._refine(fr, grown, tri, camera_px)
         ok = tri.valid & (tri.n_cameras >= s.min_cameras)
         ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
-        fit = np.zeros(len(groups))
-        if len(p_index):
-            near, fit[: len(p_index)] = self._near_predictions(tri, predictions, p_index)
-            ok[: len(p_index)] &= near
-        groups, pred, tri, fit = groups[ok], pred[ok], _take(tri, np.flatnonzero(ok)), fit[ok]
-
-        remaining = fr.capacity.copy()
-        taken, taken_pred = self._assign(fr, groups, pred, tri, remaining, fit)
+        sel = np.flatnonzero(ok)
+        groups, tri = groups[sel], _take(tri, sel)
+        pred = np.full(len(groups), -1, dtype=np.int64)
+        more, more_pred = self._assign(fr, groups, pred, tri, remaining, np.zeros(len(groups)))
+        taken += more
+        taken_pred += more_pred
         self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px)
         self._merged_pairs(fr, taken, taken_pred, remaining, pair_px)
         return self._result(fr, frame, taken, taken_pred, camera_px)
@@ -839,6 +875,7 @@ class Matcher:
             residual_px=tri.residual_px,
             residual_mm=tri.residual_mm,
             per_camera_px=tri.per_camera_px,
+            ray_angle_deg=tri.ray_angle_deg,
             blob_rows=blob_rows,
             n_cameras=tri.n_cameras.astype(np.int16),
             flags=flags,
@@ -846,6 +883,9 @@ class Matcher:
             unused_rows=fr.given[~used],
         )
 
+
+#: Cameras with up to this many blobs are searched by brute force, not a k-d tree.
+_BRUTE_FORCE_BLOBS = 64
 
 #: Residual (px) below which two pairings fit equally well, for the ordering rule.
 _ORDER_FLOOR_PX = 0.1

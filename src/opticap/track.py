@@ -63,7 +63,11 @@ class TrackSettings:
     noise_m_s3 : float
         Acceleration model: the same for the white jerk, m/s^3.
     measurement_m : float
-        Standard deviation of a triangulated position, metres.
+        Standard deviation of a triangulated position beyond what its rays
+        say (calibration, marker shape), metres.
+    centroid_px : float
+        Standard deviation of a blob centre, px: with the rays' angle and the
+        distance to the cameras it sets each point's uncertainty.
     initial_speed_m_s : float
         Standard deviation of a new track's unknown velocity, m/s.
     gate_sigma : float
@@ -76,24 +80,30 @@ class TrackSettings:
     confirm_s : float
         A new track counts once measured (by two cameras or more) in every
         frame for this long, seconds; at least three frames.
-    reid_margin : float
+    reid_ratio : float
         A reappearing point is undecidable between two coasting tracks when
-        their squared Mahalanobis distances differ by less than this.
+        the second's prediction lies less than this many times as far from it
+        as the first's.
     single_camera : bool
         Update tracks from a blob seen by one camera only, along its ray.
+    ray_gate_px : float
+        ... when the blob lies within this many pixels of the projected
+        prediction (and within the prediction's own gate).
     """
 
     model: MotionModel = "velocity"
-    noise_m_s2: float = 30.0
-    noise_m_s3: float = 1500.0
-    measurement_m: float = 0.001
+    noise_m_s2: float = 20.0
+    noise_m_s3: float = 50.0
+    measurement_m: float = 0.0005
+    centroid_px: float = 0.2
     initial_speed_m_s: float = 2.0
     gate_sigma: float = 4.0
     max_gate_m: float = 0.25
     coast_s: float = 1.5
     confirm_s: float = 0.04
-    reid_margin: float = 4.0
+    reid_ratio: float = 1.5
     single_camera: bool = True
+    ray_gate_px: float = 5.0
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -102,18 +112,20 @@ class TrackSettings:
             "noise_m_s2",
             "noise_m_s3",
             "measurement_m",
+            "centroid_px",
             "initial_speed_m_s",
             "gate_sigma",
             "max_gate_m",
             "coast_s",
+            "ray_gate_px",
         ):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
         if not np.isfinite(self.confirm_s) or self.confirm_s < 0:
             raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
-        if self.reid_margin < 0:
-            raise ValueError(f"reid_margin: expected >= 0, got {self.reid_margin!r}")
+        if not self.reid_ratio >= 1:
+            raise ValueError(f"reid_ratio: expected >= 1, got {self.reid_ratio!r}")
 
 
 @dataclass(frozen=True)
@@ -277,15 +289,24 @@ class Tracker:
         n_pts = len(m)
         # Gated global assignment of the points to the tracks (Mahalanobis distance from
         # each prediction); the matcher's predictions picked the blobs, this picks identities.
+        # Tracks measured in the previous frame go first; coasting tracks may then claim
+        # what is left (re-identification), where the choice is decidable.
         point_track = np.full(n_pts, -1, dtype=np.int64)  # row in self.tracks
         new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
         if len(t) and n_pts:
-            point_track, new_ambiguous = self._assign(np.arange(len(t)), m.points_world, frame)
+            fresh = frame - t.last <= 1
+            for group in (np.flatnonzero(fresh), np.flatnonzero(~fresh)):
+                free = np.flatnonzero(point_track < 0)
+                if not len(group) or not len(free):
+                    continue
+                pt, ambiguous = self._assign(group, m.points_world[free], frame)
+                point_track[free] = pt
+                new_ambiguous += [(int(free[i]), c) for i, c in ambiguous]
 
         # Updates.
         idx = np.flatnonzero(point_track >= 0)
         tr = point_track[idx]
-        r = np.maximum(self.R, (m.residual_mm[idx] / 1000.0) ** 2)
+        r = self._measurement_variance(m, idx)
         self._update(tr, m.points_world[idx], r)
         measured = np.zeros(len(t), dtype=bool)
         measured[tr] = True
@@ -366,6 +387,23 @@ class Tracker:
             self._rows.append(np.concatenate(rec))
         return m
 
+    def _measurement_variance(self, m: FrameMatch, idx: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Variance (m^2) of triangulated points: lateral noise over the rays' angle.
+
+        A point from two nearly parallel rays is poorly known in depth; from many
+        well-spread rays it is known to about the lateral noise.
+        """
+        if not len(idx):
+            return np.zeros(0)
+        geo = self._geo
+        X = m.points_world[idx]
+        depth = np.linalg.norm(X[:, None, :] - geo.centres[None, :, :], axis=2).mean(axis=1)
+        lateral = self.settings.centroid_px * depth / float(np.mean(geo.K[:, 0, 0]))
+        sin = np.maximum(np.sin(np.radians(m.ray_angle_deg[idx])), 0.05)
+        n = np.maximum(m.n_cameras[idx].astype(np.float64) - 1.0, 1.0)
+        spread = (lateral / sin) ** 2 / n
+        return np.asarray(self.R + spread + (m.residual_mm[idx] / 1000.0) ** 2)
+
     def _in_gate(self, track_rows: NDArray[np.int64], z: NDArray[np.float64]) -> NDArray[np.bool_]:
         t = self.tracks
         d = z - t.X[track_rows, 0, :]
@@ -401,7 +439,8 @@ class Tracker:
             others = np.flatnonzero(allowed[i] & (np.arange(len(tracks)) != j))
             gap = frame - t.last[tracks[j]]
             if gap > 1 and len(others):
-                close = others[maha[i, others] - maha[i, j] < s.reid_margin]
+                dist = np.sqrt(d2_m[i])
+                close = others[dist[others] < s.reid_ratio * dist[j]]
                 close = close[frame - t.last[tracks[close]] > 1]
                 if len(close):
                     ambiguous.append((i, tuple(int(t.ids[tracks[c]]) for c in [j, *close])))
@@ -440,6 +479,7 @@ class Tracker:
             radius = gate_px + self.settings.gate_sigma * sigma_m * focal[c] / np.where(
                 ok, depth[c], 1.0
             )
+            radius = np.minimum(radius, self.settings.ray_gate_px)
             d = np.linalg.norm(q[:, None, :] - xy[c][None, :, :], axis=2)  # (n_blobs, T)
             d[:, ~ok] = np.inf
             score = d / radius[None, :]
