@@ -102,3 +102,39 @@ def test_errors_survive_pickling_with_their_attributes() -> None:
         error.field,
         error.reason,
     )
+
+
+def test_match_and_track_commands(tmp_path: Path) -> None:
+    from opticap.rig import Rig, save_rig
+    from opticap.synth.observe import real_motion_take
+    from opticap.trajectories import Trajectories
+
+    rig, obs = real_motion_take(4, 30, seed=0)
+    blobs = tmp_path / "blobs.npz"
+    obs.blobs.save(blobs)
+    save_rig(rig, tmp_path / "rig.toml")
+    matched = opticap(
+        "match", str(blobs), "--rig", str(tmp_path / "rig.toml"), "--out", str(tmp_path / "p.npz")
+    )
+    assert matched.returncode == 0, matched.stderr
+    assert "points in 30 frames" in matched.stdout and (tmp_path / "p.npz").is_file()
+    tracked = opticap(
+        "track", str(blobs), "--rig", str(tmp_path / "rig.toml"), "--rate", "100",
+        "--out", str(tmp_path / "t.npz"), "--csv",
+    )  # fmt: skip
+    assert tracked.returncode == 0, tracked.stderr
+    tracks = Trajectories.load(tmp_path / "t.npz")
+    assert 38 <= tracks.n_markers <= 45 and (tmp_path / "t.csv").is_file()
+    # Bad input: one clear line, exit 2, nothing written.
+    save_rig(Rig(list(rig.cameras[:3])), tmp_path / "three.toml")
+    bad = opticap(
+        "track", str(blobs), "--rig", str(tmp_path / "three.toml"), "--rate", "100",
+        "--out", str(tmp_path / "bad.npz"),
+    )  # fmt: skip
+    assert bad.returncode == 2 and "not in the rig" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad.npz").exists()
+    rate = opticap(
+        "track", str(blobs), "--rig", str(tmp_path / "rig.toml"), "--rate", "0",
+        "--out", str(tmp_path / "bad.npz"),
+    )  # fmt: skip
+    assert rate.returncode == 2 and "--rate" in rate.stderr

@@ -768,6 +768,87 @@ def detect_suggest(
     out.print(tomli_w.dumps(found.to_dict()), highlight=False, markup=False)
 
 
+def _blobs_for_rig(blobs_path: Path, rig_path: Path) -> tuple[Any, Any]:
+    """The take's blobs, undistorted with the rig; cameras checked against it."""
+    from opticap.rigfile import load_rig
+
+    the_rig = load_rig(rig_path)
+    blobs = _load_blobs(blobs_path, the_rig.names)
+    missing = [n for n in blobs.camera_names if n not in the_rig]
+    if missing:
+        raise OpticapError(
+            f"cameras {', '.join(missing)} are not in the rig {rig_path} "
+            f"({', '.join(the_rig.names)})",
+            blobs_path,
+        )
+    if len(the_rig) < 2:
+        raise OpticapError("correspondence needs two or more cameras", rig_path)
+    return blobs.with_undistortion(the_rig), the_rig
+
+
+@app.command("match")
+def match_command(
+    blobs_path: Annotated[Path, typer.Argument(help="Blobs of a take (.npz, or CSV).")],
+    rig: Annotated[Path, typer.Option(help="Rig file (calibration.toml).")],
+    output: Annotated[Path, typer.Option("--out", help="Points file to write (.npz).")],
+    csv: Annotated[bool, typer.Option(help="Also write the points as CSV beside it.")] = False,
+) -> None:
+    """Find the 3D points of every frame from geometry alone (no tracking)."""
+    import numpy as np
+
+    from opticap.match import match_take
+
+    blobs, the_rig = _blobs_for_rig(blobs_path, rig)
+    points = match_take(blobs, the_rig)
+    points.save(output)
+    if csv:
+        points.to_csv(output.with_suffix(".csv"))
+    res = np.nanmedian(points.residual_px) if len(points) else float("nan")
+    out.print(
+        f"wrote {output}: {len(points)} points in {len(blobs.frames)} frames, "
+        f"median residual {res:.3f} px"
+    )
+
+
+@app.command("track")
+def track_command(
+    blobs_path: Annotated[Path, typer.Argument(help="Blobs of a take (.npz, or CSV).")],
+    rig: Annotated[Path, typer.Option(help="Rig file (calibration.toml).")],
+    rate: Annotated[float, typer.Option(help="Frame rate of the take, Hz.")],
+    output: Annotated[Path, typer.Option("--out", help="Trajectories file to write (.npz).")],
+    fill_gaps_s: Annotated[
+        float, typer.Option(help="Fill gaps up to this long by cubic spline, s (0: none).")
+    ] = 0.0,
+    csv: Annotated[
+        bool, typer.Option(help="Also write the trajectories as CSV beside it.")
+    ] = False,
+) -> None:
+    """Track every marker of a take: blobs in, unlabelled trajectories out."""
+    import numpy as np
+
+    from opticap.gapfill import GapFillSettings, fill_gaps
+    from opticap.track import track_take
+
+    if not (np.isfinite(rate) and rate > 0):
+        raise OpticapError(f"--rate: expected a positive number of Hz, got {rate!r}")
+    if not (np.isfinite(fill_gaps_s) and fill_gaps_s >= 0):
+        raise OpticapError(f"--fill-gaps-s: expected >= 0 seconds, got {fill_gaps_s!r}")
+    blobs, the_rig = _blobs_for_rig(blobs_path, rig)
+    tracks = track_take(blobs, the_rig, rate)
+    if fill_gaps_s > 0:
+        tracks = fill_gaps(tracks, GapFillSettings(max_gap_s=fill_gaps_s))
+    tracks.save(output)
+    if csv:
+        tracks.to_csv(output.with_suffix(".csv"))
+    counts = tracks.count_by_status()
+    n_amb = len(tracks.metadata.get("ambiguities", []))
+    out.print(
+        f"wrote {output}: {tracks.n_markers} tracks over {tracks.n_frames} frames; "
+        + ", ".join(f"{k.lower()} {v}" for k, v in counts.items() if v and k != "MISSING")
+        + f"; {n_amb} undecidable re-identifications"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``opticap`` console script."""
     try:
