@@ -392,7 +392,7 @@ class Matcher:
             if not len(ok):
                 continue
             r = radius[ok, c]
-            if len(idx_c) <= _BRUTE_FORCE_BLOBS:
+            if len(idx_c) * len(ok) <= _BRUTE_FORCE_PAIRS:
                 d2 = ((xy[c][ok][:, None, :] - fr.xy[idx_c][None, :, :]) ** 2).sum(axis=2)
                 j = np.argmin(d2, axis=1)
                 dist = np.sqrt(d2[np.arange(len(ok)), j])
@@ -503,6 +503,7 @@ class Matcher:
         # 2-3. epipolar candidates among the blobs left, grown into groups
         avail = remaining > 0
         grown = np.zeros((0, n_cam), dtype=np.int64)
+        all_pairs = np.zeros((0, 2), dtype=np.int64)
         u, v = self._epipolar_pairs(fr, avail)
         if len(u):
             seeds, s_a, s_b, _ = _midpoints(
@@ -513,6 +514,9 @@ class Matcher:
             )
             front = (s_a > 0) & (s_b > 0) & np.isfinite(seeds).all(axis=1)
             u, v, seeds = u[front], v[front], seeds[front]
+            all_pairs = np.column_stack([u, v])
+            keep = _best_seeds(u, v, _ray_gap(self.geometry, fr, u, v, seeds), len(fr.rows))
+            u, v, seeds = u[keep], v[keep], seeds[keep]
             grown = self._nearest(fr, seeds, np.full(n_cam, s.reproject_px), avail)
             grown[np.arange(len(u)), fr.camera[u]] = u
             grown[np.arange(len(v)), fr.camera[v]] = v
@@ -531,7 +535,7 @@ class Matcher:
         more, more_pred = self._assign(fr, groups, pred, tri, remaining, np.zeros(len(groups)))
         taken += more
         taken_pred += more_pred
-        self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px)
+        self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs)
         self._merged_pairs(fr, taken, taken_pred, remaining, pair_px)
         return self._result(fr, frame, taken, taken_pred, camera_px)
 
@@ -643,6 +647,7 @@ class Matcher:
         groups: NDArray[np.int64],
         remaining: NDArray[np.int64],
         gate: float,
+        seed_pairs: NDArray[np.int64],
     ) -> None:
         """Two-camera points among the blobs no larger group explains (the seed's rules).
 
@@ -651,8 +656,12 @@ class Matcher:
         blobs are still free.
         """
         fresh = remaining == fr.capacity  # never used
-        # Candidate pairs: two-camera groups, and larger groups cut down to their free blobs.
+        # Candidate pairs: every epipolar pair of free blobs, two-camera groups, and
+        # larger groups cut down to their free blobs.
         pairs: dict[tuple[int, int], None] = {}
+        both = fresh[seed_pairs].all(axis=1) if len(seed_pairs) else np.zeros(0, dtype=bool)
+        for a, b in seed_pairs[both].tolist():
+            pairs[(a, b)] = None
         for g in groups:
             idx = g[g >= 0]
             idx = idx[fresh[idx]]
@@ -884,8 +893,11 @@ class Matcher:
         )
 
 
-#: Cameras with up to this many blobs are searched by brute force, not a k-d tree.
-_BRUTE_FORCE_BLOBS = 64
+#: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.
+_BRUTE_FORCE_PAIRS = 20_000
+
+#: Each blob seeds groups from at most this many of its best epipolar candidates.
+_SEEDS_PER_BLOB = 3
 
 #: Residual (px) below which two pairings fit equally well, for the ordering rule.
 _ORDER_FLOOR_PX = 0.1
@@ -930,6 +942,42 @@ def _best_matching(
     search(0, frozenset(), (), 0.0)
     for k in best[2]:
         yield e[k]
+
+
+def _ray_gap(
+    geometry: RigGeometry,
+    fr: _Frame,
+    u: NDArray[np.int64],
+    v: NDArray[np.int64],
+    seeds: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """How far apart (metres) the two rays of each seed pass at their mid-point."""
+    a = seeds - geometry.centres[fr.camera[u]]
+    b = seeds - geometry.centres[fr.camera[v]]
+    da = a - (a * fr.rays[u]).sum(axis=1, keepdims=True) * fr.rays[u]
+    db = b - (b * fr.rays[v]).sum(axis=1, keepdims=True) * fr.rays[v]
+    return np.asarray(np.linalg.norm(da, axis=1) + np.linalg.norm(db, axis=1))
+
+
+def _best_seeds(
+    u: NDArray[np.int64], v: NDArray[np.int64], gap: NDArray[np.float64], n_blobs: int
+) -> NDArray[np.int64]:
+    """Seeds among the ``_SEEDS_PER_BLOB`` closest-meeting ones of either of their blobs.
+
+    A marker seen by C cameras yields C(C-1)/2 seed pairs that all grow into the same
+    group; a few per blob find it, and the cost stops growing with the square of C.
+    """
+    if len(u) <= _SEEDS_PER_BLOB * 2:
+        return np.arange(len(u))
+    keep = np.zeros(len(u), dtype=bool)
+    for end in (u, v):
+        order = np.lexsort((gap, end))
+        e = end[order]
+        first = np.r_[0, np.flatnonzero(e[1:] != e[:-1]) + 1]
+        rank = np.arange(len(e)) - np.repeat(first, np.diff(np.r_[first, len(e)]))
+        keep[order[rank < _SEEDS_PER_BLOB]] = True
+    del n_blobs
+    return np.flatnonzero(keep)
 
 
 def _take(tri: Triangulation, idx: NDArray[np.int64]) -> Triangulation:
