@@ -1,9 +1,10 @@
 """The built-in example: a synthetic 4-camera take of real human motion (CMU 01_01).
 
 The demo renders the take (videos, calibration imagery, wand, ground truth),
-calibrates every camera's intrinsics from the rendered chessboard images (never
-from the true rig) and reports the result against the truth; the later stages
-plug in here as they land. A second run reuses the rendered take when its
+calibrates every camera's intrinsics from the rendered chessboard images and
+the poses from the floor board (never from the true rig), detects the markers,
+tracks them with the matcher in the loop, and reports each step against the
+truth; the later stages plug in here as they land. A second run reuses the rendered take when its
 scene is unchanged.
 """
 
@@ -165,6 +166,39 @@ def _detect(take: Path, out: Path, progress: ProgressCallback | None) -> list[st
     ]
 
 
+def _track(take: Path, out: Path, fps: float) -> list[str]:
+    """Track the detected markers with the calibrated rig; score against the true trajectories."""
+    from opticap.blobs import Blobs
+    from opticap.evaluate import evaluate_trajectories
+    from opticap.rigfile import load_rig
+    from opticap.synth.boards import load_calibration_truth
+    from opticap.track import track_take
+    from opticap.trajectories import Trajectories
+
+    rig = load_rig(out / "rig-board.toml")
+    blobs = Blobs.load(out / "blobs.npz").with_undistortion(rig)
+    tracks = track_take(blobs, rig, fps)
+    tracks.save(out / "tracks.npz")
+    # The calibrated world is the floor board's: the truth shifted by where the board lay.
+    _, _, meta = load_calibration_truth(take / "calibration")
+    t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
+    truth = Trajectories.load(take / "truth" / "trajectories.npz")
+    truth = truth.replace(positions=truth.positions - t_board)
+    image = np.load(take / "truth" / "image_truth.npz")
+    seen_twice = (image["visible_fraction"] >= 0.5).sum(axis=0) >= 2  # (F, M)
+    score = evaluate_trajectories(tracks, truth, expected=seen_twice[: truth.n_frames])
+    n_amb = len(tracks.metadata["ambiguities"])
+    return [
+        f"tracking ({len(rig)} cameras, {fps:g} fps): {tracks.n_markers} tracks for "
+        f"{truth.n_markers} markers; {100 * score.completeness:.2f} % of the marker-frames "
+        f"seen by >= 2 cameras found within 15 mm; {score.n_swaps} identity swaps, "
+        f"{score.n_fragments} fragments, {n_amb} undecidable re-identifications",
+        f"  error {score.error_world.rms_mm:.2f} mm RMS in the calibrated world "
+        f"({score.error_aligned.rms_mm:.2f} mm after rigid alignment to the truth; "
+        "the floor board alone poses the cameras to about 15 mm)",
+    ]
+
+
 def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> dict[str, Any]:
     """Render (or reuse) the demo take in ``out_dir/take`` and summarise it.
 
@@ -182,6 +216,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
         manifest = write_take(DEMO_SCENE, take, progress=progress)
     calibration_lines = _calibrate_intrinsics(take, progress)
     detection_lines = _detect(take, out, progress)
+    tracking_lines = _track(take, out, float(DEMO_SCENE.rig.fps))
     truth = np.load(take / "truth" / "image_truth.npz")
     visible = truth["visible_fraction"] >= 0.5
     in_two = (visible.sum(axis=0) >= 2).mean()
@@ -195,6 +230,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
         ),
         *calibration_lines,
         *detection_lines,
+        *tracking_lines,
         f"open first: {take / 'videos-lossy' / (manifest['cameras'][0] + '.mp4')}",
     ]
     return {"manifest": manifest, "reused": reused, "text": "\n".join(lines)}
