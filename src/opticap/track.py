@@ -293,21 +293,21 @@ class Tracker:
         # what is left (re-identification), where the choice is decidable.
         point_track = np.full(n_pts, -1, dtype=np.int64)  # row in self.tracks
         new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
+        r_all = self._measurement_variance(m, np.arange(n_pts))
         if len(t) and n_pts:
             fresh = frame - t.last <= 1
             for group in (np.flatnonzero(fresh), np.flatnonzero(~fresh)):
                 free = np.flatnonzero(point_track < 0)
                 if not len(group) or not len(free):
                     continue
-                pt, ambiguous = self._assign(group, m.points_world[free], frame)
+                pt, ambiguous = self._assign(group, m.points_world[free], r_all[free], frame)
                 point_track[free] = pt
                 new_ambiguous += [(int(free[i]), c) for i, c in ambiguous]
 
         # Updates.
         idx = np.flatnonzero(point_track >= 0)
         tr = point_track[idx]
-        r = self._measurement_variance(m, idx)
-        self._update(tr, m.points_world[idx], r)
+        self._update(tr, m.points_world[idx], r_all[idx])
         measured = np.zeros(len(t), dtype=bool)
         measured[tr] = True
 
@@ -404,26 +404,24 @@ class Tracker:
         spread = (lateral / sin) ** 2 / n
         return np.asarray(self.R + spread + (m.residual_mm[idx] / 1000.0) ** 2)
 
-    def _in_gate(self, track_rows: NDArray[np.int64], z: NDArray[np.float64]) -> NDArray[np.bool_]:
-        t = self.tracks
-        d = z - t.X[track_rows, 0, :]
-        S = t.P[track_rows, 0, 0] + self.R
-        d2 = np.einsum("ij,ij->i", d, d)
-        return np.asarray(
-            (d2 / S <= self.settings.gate_sigma**2) & (d2 <= self.settings.max_gate_m**2)
-        )
-
     def _assign(
-        self, tracks: NDArray[np.int64], z: NDArray[np.float64], frame: int
+        self,
+        tracks: NDArray[np.int64],
+        z: NDArray[np.float64],
+        r: NDArray[np.float64],
+        frame: int,
     ) -> tuple[NDArray[np.int64], list[tuple[int, tuple[int, ...]]]]:
-        """Points ``z`` (n, 3) to rows of ``tracks``; -1 for none. Also the undecidable ones."""
+        """Points ``z`` (n, 3) of variance ``r`` (n,) to rows of ``tracks``; -1 for none.
+
+        Also the undecidable ones. The gate's variance is the prediction's plus the point's.
+        """
         s = self.settings
         t = self.tracks
         pred = t.X[tracks, 0, :]
-        S = t.P[tracks, 0, 0] + self.R
+        S = t.P[tracks, 0, 0][None, :] + r[:, None]
         diff = z[:, None, :] - pred[None, :, :]
         d2_m = np.einsum("ijk,ijk->ij", diff, diff)
-        maha = d2_m / S[None, :]
+        maha = d2_m / S
         allowed = (maha <= s.gate_sigma**2) & (d2_m <= s.max_gate_m**2)
         out = np.full(len(z), -1, dtype=np.int64)
         ambiguous: list[tuple[int, tuple[int, ...]]] = []
