@@ -106,6 +106,10 @@ class MatchSettings:
     predict_px : float
         Gate radius around a projected prediction, added to three times the
         prediction's projected uncertainty.
+    predict_max_px : float
+        The prediction gate never exceeds this: an uncertain prediction (a
+        fast marker at a low frame rate, a long occlusion) leaves the blobs to
+        geometry and its track to the tracker's own association.
     ambiguous : {"auto", "order", "residual", "skip"}
         Two-camera ambiguities (several blobs along one epipolar line): the
         seed's ordering rule (``"order"``), the lowest residuals first
@@ -121,6 +125,9 @@ class MatchSettings:
         camera's median in the frame may hold two markers.
     iterations : int
         Gauss-Newton steps after the linear triangulation.
+    duplicate_m : float
+        Two points closer than this (metres), from different cameras, are one
+        marker whose blobs were split; they are joined.
     """
 
     epipolar_px: float = 1.5
@@ -130,13 +137,15 @@ class MatchSettings:
     min_cameras: int = 2
     min_angle_deg: float = 2.0
     predict_px: float = 3.0
+    predict_max_px: float = 8.0
     ambiguous: Ambiguity = "auto"
     pair_px: float | None = None
     merged_area_ratio: float = 1.6
     iterations: int = 2
+    duplicate_m: float = 0.006
 
     def __post_init__(self) -> None:
-        for name in ("epipolar_px", "reproject_px", "reject_px", "predict_px"):
+        for name in ("epipolar_px", "reproject_px", "reject_px", "predict_px", "predict_max_px"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive number of pixels, got {value!r}")
@@ -551,6 +560,7 @@ class Matcher:
         with np.errstate(divide="ignore", invalid="ignore"):
             sigma_px = (predictions.sigma_m[keep][None, :] * focal[:, None]) / depth  # (C, M)
         radius = s.predict_px + 3.0 * np.nan_to_num(sigma_px.T, nan=0.0, posinf=0.0)
+        radius = np.minimum(radius, s.predict_max_px)
         groups = self._nearest(fr, pos, radius)
         sel = np.count_nonzero(groups >= 0, axis=1) >= 2
         return groups[sel], keep[sel]
@@ -814,6 +824,46 @@ class Matcher:
             taken.append(g)
             taken_pred.append(-1)
 
+    def _merge_duplicates(
+        self,
+        fr: _Frame,
+        groups: NDArray[np.int64],
+        pred: NDArray[np.int64],
+        tri: Triangulation,
+        gate: float,
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], Triangulation]:
+        """Join points closer than ``duplicate_m`` seen by different cameras: one marker.
+
+        A marker whose blobs split between a group and a leftover pair would
+        otherwise give two points a few millimetres apart. Joined when the
+        union still fits (residual within ``gate``).
+        """
+        n = len(groups)
+        if n < 2:
+            return groups, pred, tri
+        X = np.nan_to_num(tri.points_world, nan=1e9)
+        d = np.linalg.norm(X[:, None, :] - X[None, :, :], axis=2)
+        used = groups >= 0
+        disjoint = ~(used[:, None, :] & used[None, :, :]).any(axis=2)
+        i_s, j_s = np.nonzero(np.triu((d < self.settings.duplicate_m) & disjoint, 1))
+        if not len(i_s):
+            return groups, pred, tri
+        groups = groups.copy()
+        alive = np.ones(n, dtype=bool)
+        for i, j in sorted(zip(i_s.tolist(), j_s.tolist(), strict=True), key=lambda p: d[p]):
+            if not (alive[i] and alive[j]) or (groups[i] >= 0)[groups[j] >= 0].any():
+                continue
+            union = np.where(groups[i] >= 0, groups[i], groups[j])
+            t = self._triangulate(fr, union[None, :])
+            if not t.valid[0] or t.residual_px[0] > gate:
+                continue
+            keep, drop = (i, j) if pred[i] >= 0 or pred[j] < 0 else (j, i)
+            groups[keep] = union
+            alive[drop] = False
+        idx = np.flatnonzero(alive)
+        groups, pred = groups[idx], pred[idx]
+        return groups, pred, self._triangulate(fr, groups)
+
     def _polish(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, gate: float
     ) -> NDArray[np.int64]:
@@ -866,6 +916,7 @@ class Matcher:
         groups = np.array(taken, dtype=np.int64).reshape(-1, n_cam)
         pred_all = np.array(taken_pred, dtype=np.int64).reshape(-1)
         tri = self._triangulate(fr, groups)
+        groups, pred_all, tri = self._merge_duplicates(fr, groups, pred_all, tri, camera_px)
         groups = self._polish(fr, groups, tri, camera_px)
         tri = self._triangulate(fr, groups)
         ok = np.flatnonzero(tri.valid & (tri.n_cameras >= 2))
