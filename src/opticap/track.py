@@ -74,7 +74,10 @@ class TrackSettings:
         A point may update a track when its Mahalanobis distance from the
         prediction is under this.
     max_gate_m : float
-        ... and it lies within this many metres of the prediction.
+        ... and it lies within this many metres of the prediction (a track
+        measured in the previous frame).
+    reid_gate_m : float
+        The same for a coasting track claiming a reappearing marker.
     coast_s : float
         A track unmeasured for longer than this is lost, seconds.
     confirm_s : float
@@ -98,7 +101,8 @@ class TrackSettings:
     centroid_px: float = 0.2
     initial_speed_m_s: float = 2.0
     gate_sigma: float = 4.0
-    max_gate_m: float = 0.25
+    max_gate_m: float = 0.1
+    reid_gate_m: float = 0.25
     coast_s: float = 1.5
     confirm_s: float = 0.04
     reid_ratio: float = 1.5
@@ -116,6 +120,7 @@ class TrackSettings:
             "initial_speed_m_s",
             "gate_sigma",
             "max_gate_m",
+            "reid_gate_m",
             "coast_s",
             "ray_gate_px",
         ):
@@ -422,7 +427,9 @@ class Tracker:
         diff = z[:, None, :] - pred[None, :, :]
         d2_m = np.einsum("ijk,ijk->ij", diff, diff)
         maha = d2_m / S
-        allowed = (maha <= s.gate_sigma**2) & (d2_m <= s.max_gate_m**2)
+        coasting = frame - t.last[tracks] > 1
+        limit = np.where(coasting, s.reid_gate_m, s.max_gate_m)
+        allowed = (maha <= s.gate_sigma**2) & (d2_m <= limit[None, :] ** 2)
         out = np.full(len(z), -1, dtype=np.int64)
         ambiguous: list[tuple[int, tuple[int, ...]]] = []
         if not allowed.any():
