@@ -51,6 +51,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from opticap.evaluate import evaluate_grouping  # noqa: E402
 from opticap.match import FrameMatch, Matcher  # noqa: E402
 from opticap.rig import Rig  # noqa: E402
 from opticap.synth.observe import Observation, ObservationModel, observe  # noqa: E402
@@ -86,26 +87,11 @@ def score(matches: list[FrameMatch], obs: Observation) -> tuple[float, int, int,
 
     Only the frames of ``matches`` count (the warm-up frame is left out).
     """
-    mob = obs.markers_of_blob
-    good = np.zeros(obs.n_views.shape, dtype=bool)
-    mixed = from_false = duplicate = 0
-    for m in matches:
-        for rows_all in m.blob_rows:
-            rows = rows_all[rows_all >= 0]
-            sets = [set(mob[r][mob[r] >= 0].tolist()) for r in rows]
-            common = set.intersection(*sets)
-            if not common:
-                if any(not s for s in sets):
-                    from_false += 1
-                else:
-                    mixed += 1
-            elif good[m.frame, list(common)].all():
-                duplicate += 1
-            for marker in common:
-                good[m.frame, marker] = True
+    frame = np.concatenate([np.full(len(m), m.frame, dtype=np.int64) for m in matches])
+    rows = np.concatenate([m.blob_rows for m in matches])
     timed = np.array([m.frame for m in matches], dtype=np.int64)
-    need = obs.n_views[timed] >= 2
-    return float(good[timed][need].mean()), mixed, from_false, duplicate
+    g = evaluate_grouping(frame, rows, obs.markers_of_blob, obs.n_views, frames=timed)
+    return g.share, g.n_mixed, g.n_false, g.n_duplicate
 
 
 def build_cases(rig: Rig, markers: list[int], n_frames: int, seed: int) -> list[Case]:

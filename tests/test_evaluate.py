@@ -409,3 +409,25 @@ def test_real_vendor_tracks_with_a_swap() -> None:
         (swap_at, "sacrum", "c7"),
         (swap_at, "c7", "sacrum"),
     }
+
+
+def test_evaluate_grouping_counts_each_kind() -> None:
+    from opticap.evaluate import evaluate_grouping
+
+    # Blobs: 0, 1 of marker 0; 2 of marker 1; 3 merged (markers 0 and 1); 4 false.
+    mob = np.array([[0, -1], [0, -1], [1, -1], [0, 1], [-1, -1]])
+    n_views = np.array([[2, 2]])  # one frame, both markers seen twice
+    rows = np.array(
+        [
+            [0, 1],  # marker 0
+            [2, 3],  # marker 1 (through the merged blob)
+            [0, 2],  # mixed
+            [4, 2],  # with a false blob
+            [1, 3],  # marker 0 again: a duplicate
+        ]
+    )
+    g = evaluate_grouping(np.zeros(5, dtype=np.int64), rows, mob, n_views)
+    assert (g.share, g.n_expected, g.n_grouped, g.n_points) == (1.0, 2, 2, 5)
+    assert (g.n_mixed, g.n_false, g.n_duplicate) == (1, 1, 1)
+    none = evaluate_grouping(np.zeros(1, dtype=np.int64), rows[2:3], mob, n_views)
+    assert none.share == 0.0 and none.n_mixed == 1

@@ -251,22 +251,10 @@ def real_motion(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
 
 def grouping_score(points, obs):  # type: ignore[no-untyped-def]
     """Share of marker-frames seen by >= 2 cameras that a point groups; points mixing markers."""
-    mob = obs.markers_of_blob
-    good = np.zeros(obs.n_views.shape, dtype=bool)
-    mixed = from_false = 0
-    for k in range(len(points)):
-        rows = points.blob_rows[k][points.blob_rows[k] >= 0]
-        sets = [set(mob[r][mob[r] >= 0].tolist()) for r in rows]
-        common = set.intersection(*sets)
-        if not common:
-            if any(not s for s in sets):
-                from_false += 1
-            else:
-                mixed += 1
-        for marker in common:
-            good[points.frame[k], marker] = True
-    need = obs.n_views >= 2
-    return float(good[need].mean()), mixed, from_false
+    from opticap.evaluate import evaluate_grouping
+
+    g = evaluate_grouping(points.frame, points.blob_rows, obs.markers_of_blob, obs.n_views)
+    return g.share, g.n_mixed, g.n_false
 
 
 def test_real_motion_groups_markers(real_motion) -> None:  # type: ignore[no-untyped-def]
