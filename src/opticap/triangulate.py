@@ -542,7 +542,10 @@ def triangulate(
         raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
     G, C = xy.shape[:2]
     out = _empty(G, C)
-    pre = _prepare(geometry)
+    pre = geometry.__dict__.get("_prepared")
+    if pre is None:  # the solver's constants, computed once per geometry
+        pre = _prepare(geometry)
+        object.__setattr__(geometry, "_prepared", pre)
     for start in range(0, G, _CHUNK):
         sl = slice(start, min(G, start + _CHUNK))
         _solve_chunk(pre, xy[sl], int(iterations), float(min_angle_deg), out, sl)
