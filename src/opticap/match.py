@@ -52,7 +52,7 @@ from __future__ import annotations
 import heapq
 import logging
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -78,7 +78,7 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-Ambiguity = Literal["auto", "order", "residual", "skip"]
+AmbiguityRule = Literal["auto", "order", "residual", "skip"]
 
 
 @dataclass(frozen=True)
@@ -138,7 +138,7 @@ class MatchSettings:
     min_angle_deg: float = 2.0
     predict_px: float = 3.0
     predict_max_px: float = 8.0
-    ambiguous: Ambiguity = "auto"
+    ambiguous: AmbiguityRule = "auto"
     pair_px: float | None = None
     merged_area_ratio: float = 1.6
     iterations: int = 2
@@ -303,7 +303,6 @@ class Matcher:
         self.pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
         names = rig.names
         self.F = {(a, b): rig.fundamental(names[a], names[b]) for a, b in self.pairs}
-        self.sizes = np.array([cam.size for cam in rig.cameras], dtype=np.float64)
         mode = self.settings.ambiguous
         self.order_ambiguous = mode == "order" or (mode == "auto" and n == 2)
         self.skip_ambiguous = mode == "skip"
@@ -321,13 +320,9 @@ class Matcher:
         camera = camera[keep][order]
         xy = xy[keep][order]
         rays = np.empty((len(rows), 3))
-        geo = self.geometry
         for c in np.unique(camera):
             sel = camera == c
-            h = np.column_stack([xy[sel], np.ones(int(sel.sum()))])
-            d_cam = h @ geo.K_inv[c].T
-            d = d_cam @ geo.R[c]
-            rays[sel] = d / np.linalg.norm(d, axis=1, keepdims=True)
+            rays[sel] = self.geometry.rays(int(c), xy[sel])
         count = np.maximum(blobs.count[rows].astype(np.int64), 1)
         merged = (blobs.flags[rows] & int(BlobFlag.MERGED)) != 0
         area = blobs.area[rows].astype(np.float64)
@@ -524,7 +519,7 @@ class Matcher:
             front = (s_a > 0) & (s_b > 0) & np.isfinite(seeds).all(axis=1)
             u, v, seeds = u[front], v[front], seeds[front]
             all_pairs = np.column_stack([u, v])
-            keep = _best_seeds(u, v, _ray_gap(self.geometry, fr, u, v, seeds), len(fr.rows))
+            keep = _best_seeds(u, v, _ray_gap(self.geometry, fr, u, v, seeds))
             u, v, seeds = u[keep], v[keep], seeds[keep]
             grown = self._nearest(fr, seeds, np.full(n_cam, s.reproject_px), avail)
             grown[np.arange(len(u)), fr.camera[u]] = u
@@ -793,35 +788,27 @@ class Matcher:
         used_merged = used_merged[remaining[used_merged] >= 0]
         if not len(fresh) or not len(used_merged):
             return
-        eps = self.settings.epipolar_px
-        names = self.rig.names
-        found: list[tuple[int, int]] = []
-        for a in fresh.tolist():
-            ca = int(fr.camera[a])
-            hits: list[int] = []
-            for b in used_merged.tolist():
-                cb = int(fr.camera[b])
-                if cb == ca:
-                    continue
-                lo, hi = (a, b) if ca < cb else (b, a)
-                F = self.F[(int(fr.camera[lo]), int(fr.camera[hi]))]
-                x_lo = np.append(fr.xy[lo], 1.0)
-                x_hi = np.append(fr.xy[hi], 1.0)
-                line = F @ x_lo
-                if abs(x_hi @ line) / np.hypot(line[0], line[1]) < eps:
-                    hits.append(b)
-            if len(hits) == 1:
-                found.append((a, hits[0]))
-        del names
-        for a, b in found:
-            g = np.full(len(self.rig), -1, dtype=np.int64)
-            g[fr.camera[a]] = a
-            g[fr.camera[b]] = b
-            tri = self._triangulate(fr, g[None, :])
-            if not tri.valid[0] or tri.residual_px[0] > gate:
-                continue
-            remaining[a] -= 1
-            taken.append(g)
+        # Epipolar candidates between a fresh blob and a used merged one.
+        mask = np.zeros(len(fr.rows), dtype=bool)
+        mask[fresh] = mask[used_merged] = True
+        u, v = self._epipolar_pairs(fr, mask)
+        is_fresh = remaining == fr.capacity
+        cross = is_fresh[u] != is_fresh[v]
+        a_side = np.where(is_fresh[u], u, v)[cross]  # the fresh blob
+        b_side = np.where(is_fresh[u], v, u)[cross]
+        # A fresh blob with exactly one such candidate takes it.
+        blob, count = np.unique(a_side, return_counts=True)
+        single = np.isin(a_side, blob[count == 1])
+        a_side, b_side = a_side[single], b_side[single]
+        if not len(a_side):
+            return
+        groups = np.full((len(a_side), len(self.rig)), -1, dtype=np.int64)
+        groups[np.arange(len(a_side)), fr.camera[a_side]] = a_side
+        groups[np.arange(len(b_side)), fr.camera[b_side]] = b_side
+        tri = self._triangulate(fr, groups)
+        for k in np.flatnonzero(tri.valid & (np.nan_to_num(tri.residual_px, nan=np.inf) <= gate)):
+            remaining[a_side[k]] -= 1
+            taken.append(groups[k])
             taken_pred.append(-1)
 
     def _merge_duplicates(
@@ -884,7 +871,6 @@ class Matcher:
             lo, hi = int(st[c]), int(st[c + 1])
             ok = tri.valid & (depth[c] > 0)
             if hi == lo or not ok.any():
-                out[:, c] = np.where(out[:, c] >= 0, out[:, c], -1)
                 continue
             blob = np.repeat(np.arange(lo, hi), fr.capacity[lo:hi])
             d = np.linalg.norm(fr.xy[blob][:, None, :] - xy[c][None, :, :], axis=2)
@@ -893,8 +879,6 @@ class Matcher:
             if not allowed.any():
                 out[:, c] = -1
                 continue
-            rows_, cols_ = np.nonzero(allowed.any(axis=1)[:, None] & allowed.any(axis=0)[None, :])
-            del rows_, cols_
             r_keep = np.flatnonzero(allowed.any(axis=1))
             k_keep = np.flatnonzero(allowed.any(axis=0))
             sub = np.where(allowed[np.ix_(r_keep, k_keep)], d[np.ix_(r_keep, k_keep)], 1e6)
@@ -1011,7 +995,7 @@ def _ray_gap(
 
 
 def _best_seeds(
-    u: NDArray[np.int64], v: NDArray[np.int64], gap: NDArray[np.float64], n_blobs: int
+    u: NDArray[np.int64], v: NDArray[np.int64], gap: NDArray[np.float64]
 ) -> NDArray[np.int64]:
     """Seeds among the ``_SEEDS_PER_BLOB`` closest-meeting ones of either of their blobs.
 
@@ -1027,7 +1011,6 @@ def _best_seeds(
         first = np.r_[0, np.flatnonzero(e[1:] != e[:-1]) + 1]
         rank = np.arange(len(e)) - np.repeat(first, np.diff(np.r_[first, len(e)]))
         keep[order[rank < _SEEDS_PER_BLOB]] = True
-    del n_blobs
     return np.flatnonzero(keep)
 
 
@@ -1136,8 +1119,4 @@ def match_take(
         if progress is not None:
             progress(k + 1, len(frames))
     points = Points.concat(out, camera_names=rig.names) if out else Points.empty(rig.names)
-    return points.replace(metadata={"stage": "match", "settings": _settings_dict(matcher.settings)})
-
-
-def _settings_dict(settings: MatchSettings) -> dict[str, object]:
-    return {k: getattr(settings, k) for k in settings.__dataclass_fields__}
+    return points.replace(metadata={"stage": "match", "settings": asdict(matcher.settings)})

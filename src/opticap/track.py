@@ -372,7 +372,6 @@ class Tracker:
             self.next_id += len(new)
             X, P = self._new_state(m.points_world[new])
             t.add(ids, X, P, frame)
-            t.confirmed[-len(new) :] = self.confirm_frames <= 1
             rec.append(
                 _samples(
                     frame,

@@ -41,6 +41,7 @@ matrices must have no skew (as :class:`opticap.camera.Camera` guarantees).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -128,6 +129,11 @@ class RigGeometry:
             t=_readonly(t),
             centres=_readonly(-np.einsum("cji,cj->ci", R, t)),
         )
+
+    @cached_property
+    def prepared(self) -> _Prepared:
+        """The solver's constants for this rig, computed once."""
+        return _prepare(self)
 
     @property
     def n_cameras(self) -> int:
@@ -542,10 +548,7 @@ def triangulate(
         raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
     G, C = xy.shape[:2]
     out = _empty(G, C)
-    pre = geometry.__dict__.get("_prepared")
-    if pre is None:  # the solver's constants, computed once per geometry
-        pre = _prepare(geometry)
-        object.__setattr__(geometry, "_prepared", pre)
+    pre = geometry.prepared
     for start in range(0, G, _CHUNK):
         sl = slice(start, min(G, start + _CHUNK))
         _solve_chunk(pre, xy[sl], int(iterations), float(min_angle_deg), out, sl)
