@@ -70,3 +70,7 @@ class FrameSourceError(OpticapError):
 
 class SceneError(OpticapError):
     """A synthetic scene description that is invalid."""
+
+
+class MarkerSetError(OpticapError):
+    """A marker-set file that cannot be read, with the marker or segment at fault."""
