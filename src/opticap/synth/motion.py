@@ -34,6 +34,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
 from opticap.io.c3d import MarkerMotion
+from opticap.rigid import kabsch
 
 __all__ = [
     "CMU_CAPSULE_RADII_M",
@@ -415,34 +416,6 @@ class SegmentFit:
     n_unposed_frames: int
 
 
-def _kabsch(
-    shape_local: FloatArray, points: FloatArray, weights: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Rigid poses (no scale) that best map ``shape_local`` onto ``points`` per frame.
-
-    shape_local (K, 3); points (F, K, 3), NaN allowed where weight is 0;
-    weights (F, K) 0/1 with >= 3 ones per frame where the pose is wanted.
-    Returns R (F, 3, 3) and t (F, 3) with points ~ R @ shape + t.
-    """
-    x = np.where(weights[..., None] > 0, points, 0.0)
-    n = weights.sum(axis=1)[:, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        c_x = (weights[..., None] * x).sum(axis=1) / n
-        c_r = (weights[..., None] * shape_local[None]).sum(axis=1) / n
-    r0 = shape_local[None] - c_r[:, None]
-    x0 = x - c_x[:, None]
-    h = np.einsum("fk,fki,fkj->fij", weights, r0, x0)
-    h = np.nan_to_num(h)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("fji,fkj->fik", vt, u)))
-    d[d == 0] = 1.0
-    correction = np.ones((len(h), 3))
-    correction[:, 2] = d
-    rotation = np.einsum("fji,fj,fkj->fik", vt, correction, u)
-    translation = c_x - np.einsum("fij,fj->fi", rotation, c_r)
-    return rotation, translation
-
-
 def _fit_segment(
     points: FloatArray, n_iterations: int
 ) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]] | str:
@@ -454,12 +427,12 @@ def _fit_segment(
     weights = (valid & posed[:, None]).astype(np.float64)
     shape = points[complete[0]] - points[complete[0]].mean(axis=0)
     for _ in range(n_iterations):
-        rotation, translation = _kabsch(shape, points, weights)
+        rotation, translation, _ = kabsch(shape, points, weights)
         local = np.einsum("fji,fkj->fki", rotation, points - translation[:, None])
         local[weights == 0] = np.nan
         shape = np.nanmean(local, axis=0)
         shape = shape - shape.mean(axis=0)
-    rotation, translation = _kabsch(shape, points, weights)
+    rotation, translation, _ = kabsch(shape, points, weights)
     rotation[~posed] = np.nan
     translation[~posed] = np.nan
     return shape, rotation, translation, posed

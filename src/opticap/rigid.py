@@ -1,0 +1,745 @@
+"""Rigid bodies: batched Kabsch fits, 6-DoF poses and rigid-body gap filling.
+
+A :class:`RigidBody` is a named set of markers with a fixed shape in its own
+frame (metres). Its pose in a frame is the rigid transform that maps the shape
+onto the measured markers::
+
+    x_world = R_world_from_body @ x_body + t_world_from_body
+
+so ``t_world_from_body`` is where the body frame's origin is (the centroid of
+the learned shape, unless a shape is given with another origin).
+
+- :func:`kabsch` fits ``R`` (proper, det +1), ``t`` and optionally a scale
+  (Umeyama) per frame, vectorised over frames.
+- :meth:`RigidBody.from_trajectories` learns a shape from the samples where at
+  least three of its markers are MEASURED (pose, bring into the body frame,
+  average; as :func:`opticap.synth.motion.rigidify`).
+- :func:`rigid_poses` poses a body in every frame (:class:`RigidPoses`).
+- :func:`fill_rigid` puts a segment's missing markers where the segment's pose,
+  fitted to its other markers, says (status FILLED_RIGID); run it before
+  :func:`opticap.gapfill.fill_gaps`, which leaves FILLED_RIGID samples alone
+  and uses them as anchors.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from opticap.errors import OpticapError
+from opticap.fileio import csv_text, format_floats, write_text
+from opticap.trajectories import Status, Trajectories
+
+__all__ = [
+    "RigidBody",
+    "RigidBodyError",
+    "RigidPoses",
+    "fill_rigid",
+    "kabsch",
+    "rigid_poses",
+]
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+#: Shape refinements (pose every frame, average in the body frame) of
+#: :meth:`RigidBody.from_trajectories` after the shape covers all its markers.
+_SHAPE_ITERATIONS = 3
+
+
+class RigidBodyError(OpticapError, ValueError):
+    """A rigid body that cannot be built or used with the given trajectories."""
+
+
+# --------------------------------------------------------------------------- Kabsch / Umeyama
+
+
+def kabsch(
+    shape_local: ArrayLike,
+    points: ArrayLike,
+    weights: ArrayLike | None = None,
+    *,
+    scale: bool = False,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Least-squares similarity (or rigid) transforms from a shape onto points, per frame.
+
+    Minimises ``sum_k w_k |s R @ shape_k + t - points_k|^2`` in every frame
+    (Kabsch; with ``scale`` Umeyama 1991), over proper rotations only
+    (``det R = +1``; a mirrored fit is never returned).
+
+    Parameters
+    ----------
+    shape_local : (K, 3) float
+        The shape in its own frame.
+    points : (F, K, 3) or (K, 3) float
+        The measured points, same units; NaN allowed (such a point is unused).
+    weights : (F, K) or (K,) float >= 0, optional
+        Per point; default 1 for every finite point. A point counts as usable
+        where its weight is > 0 and it is finite.
+    scale : bool
+        Fit a scale ``s`` too (Umeyama); default False, ``s = 1``.
+
+    Returns
+    -------
+    R : (F, 3, 3) float64
+        ``R_world_from_shape``; NaN in frames with fewer than 3 usable points.
+    t : (F, 3) float64
+        ``t_world_from_shape``; NaN likewise.
+    s : (F,) float64
+        Scale (1 without ``scale``); NaN likewise.
+        With (K, 3) points, the frame axis is dropped: (3, 3), (3,), ().
+
+    Notes
+    -----
+    Three collinear points leave the rotation about their line undetermined;
+    no check is made.
+
+    Examples
+    --------
+    >>> shape = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    >>> R = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    >>> r, t, s = kabsch(shape, 2.0 * shape @ R.T + [1, 2, 3], scale=True)
+    >>> bool(np.allclose(r, R)), np.round(t, 6).tolist(), round(float(s), 6)
+    (True, [1.0, 2.0, 3.0], 2.0)
+    """
+    shape = np.asarray(shape_local, dtype=np.float64)
+    if shape.ndim != 2 or shape.shape[1] != 3:
+        raise ValueError(f"shape_local: expected shape (K, 3), got {shape.shape}")
+    k = shape.shape[0]
+    pts = np.asarray(points, dtype=np.float64)
+    single = pts.ndim == 2
+    if single:
+        pts = pts[None]
+    if pts.ndim != 3 or pts.shape[1:] != (k, 3):
+        raise ValueError(f"points: expected shape (F, {k}, 3) or ({k}, 3), got {pts.shape}")
+    f = pts.shape[0]
+    if weights is None:
+        w = np.ones((f, k))
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape == (k,):
+            w = np.broadcast_to(w, (f, k))
+        if w.shape != (f, k):
+            raise ValueError(f"weights: expected shape ({f}, {k}) or ({k},), got {w.shape}")
+        if np.any(w < 0) or not np.all(np.isfinite(w)):
+            raise ValueError("weights: expected finite values >= 0")
+    usable = (
+        (w > 0) & np.isfinite(pts).all(axis=-1) & np.asarray(np.isfinite(shape).all(axis=-1))[None]
+    )
+    w = np.where(usable, w, 0.0)
+    x = np.where(usable[..., None], pts, 0.0)
+    r = np.where(np.isfinite(shape), shape, 0.0)
+    posed = np.count_nonzero(usable, axis=1) >= 3
+    total = np.where(posed, w.sum(axis=1), 1.0)[:, None]  # (F, 1)
+    c_x = np.einsum("fk,fki->fi", w, x) / total
+    c_r = np.einsum("fk,ki->fi", w, r) / total
+    r0 = r[None] - c_r[:, None]  # (F, K, 3)
+    x0 = x - c_x[:, None]
+    h = np.einsum("fk,fki,fkj->fij", w, r0, x0)  # cross-covariance, shape to points
+    u, sv, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.einsum("fji,fkj->fik", vt, u)))
+    d[d == 0] = 1.0
+    correction = np.ones((f, 3))
+    correction[:, 2] = d
+    rotation = np.einsum("fji,fj,fkj->fik", vt, correction, u)
+    if scale:
+        var = np.einsum("fk,fki,fki->f", w, r0, r0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.sum(sv * correction, axis=1) / var
+    else:
+        s = np.ones(f)
+    translation = c_x - s[:, None] * np.einsum("fij,fj->fi", rotation, c_r)
+    rotation[~posed] = np.nan
+    translation[~posed] = np.nan
+    s = np.where(posed, s, np.nan)
+    if single:
+        return rotation[0], translation[0], s[0]
+    return rotation, translation, s
+
+
+# --------------------------------------------------------------------------- bodies and poses
+
+
+def _frame_rows(traj: Trajectories, frames: Iterable[int] | None) -> NDArray[np.bool_]:
+    """(F,) bool of the rows of ``frames`` (take frame numbers); all rows for None."""
+    rows = np.ones(traj.n_frames, dtype=bool)
+    if frames is None:
+        return rows
+    wanted = np.asarray(list(frames), dtype=np.int64) - traj.first_frame
+    rows[:] = False
+    rows[wanted[(wanted >= 0) & (wanted < traj.n_frames)]] = True
+    return rows
+
+
+@dataclass(frozen=True, eq=False)
+class RigidBody:
+    """A named set of markers with a fixed shape.
+
+    Attributes
+    ----------
+    name : str
+    markers : tuple of str, length K
+        Marker ids (as in the trajectories), unique.
+    shape_m : (K, 3) float64, metres, body frame
+        Each marker's position in the body frame (read-only); the learned
+        shape has its centroid at the origin and the axes of the first frame
+        used (a body frame defined by the data, not by anatomy).
+    """
+
+    name: str
+    markers: tuple[str, ...]
+    shape_m: FloatArray
+
+    def __post_init__(self) -> None:
+        markers = tuple(str(m) for m in self.markers)
+        if len(set(markers)) != len(markers) or len(markers) < 3:
+            raise RigidBodyError(
+                f"rigid body {self.name!r}: expected at least 3 unique markers, got {list(markers)}"
+            )
+        shape = np.array(self.shape_m, dtype=np.float64)
+        if shape.shape != (len(markers), 3) or not np.all(np.isfinite(shape)):
+            raise RigidBodyError(
+                f"rigid body {self.name!r}: shape_m: expected finite ({len(markers)}, 3), "
+                f"got {shape.shape}"
+            )
+        shape.setflags(write=False)
+        object.__setattr__(self, "markers", markers)
+        object.__setattr__(self, "shape_m", shape)
+
+    @classmethod
+    def from_trajectories(
+        cls,
+        traj: Trajectories,
+        markers: Sequence[str],
+        name: str | None = None,
+        *,
+        frames: Iterable[int] | None = None,
+    ) -> RigidBody:
+        """Learn a body's shape from the frames where at least 3 of its markers are MEASURED.
+
+        Start from the first frame that measures the most markers; pose every
+        frame that measures at least 3 markers of the shape so far (Kabsch),
+        bring all its measured markers into the body frame and average them
+        (NaN-mean over frames); repeat until every marker is placed, then 3
+        more times. Markers measured only in frames with fewer than 3 others
+        cannot be placed.
+
+        Parameters
+        ----------
+        traj : Trajectories
+        markers : sequence of str
+            At least 3 marker ids of ``traj``.
+        name : str, optional
+            Default ``"+".join(markers)``.
+        frames : iterable of int, optional
+            Take frame numbers to learn from (default all).
+
+        Raises
+        ------
+        RigidBodyError
+            If a marker is not in ``traj``, or the markers cannot all be placed
+            (no frame measures 3 of them, or a marker is never measured with
+            3 placed others).
+        """
+        names = tuple(str(m) for m in markers)
+        label = "+".join(names) if name is None else str(name)
+        if len(names) < 3 or len(set(names)) != len(names):
+            raise RigidBodyError(
+                f"rigid body {label!r}: expected at least 3 unique markers, got {list(names)}"
+            )
+        absent = [m for m in names if m not in traj.marker_ids]
+        if absent:
+            raise RigidBodyError(
+                f"rigid body {label!r}: markers {absent} are not in the trajectories"
+            )
+        cols = [traj.index(m) for m in names]
+        points = traj.positions[:, cols]
+        measured = (traj.status[:, cols] == Status.MEASURED) & _frame_rows(traj, frames)[:, None]
+        shape = _learn_shape(points, measured)
+        if isinstance(shape, str):
+            raise RigidBodyError(f"rigid body {label!r}: {shape}")
+        return cls(label, names, shape)
+
+
+def _learn_shape(points: FloatArray, measured: NDArray[np.bool_]) -> FloatArray | str:
+    """The shape (K, 3), centroid at 0, from points (F, K, 3) where measured; or why not."""
+    count = measured.sum(axis=1)
+    if count.size == 0 or count.max() < 3:
+        return "no frame measures 3 of its markers"
+    first = int(np.argmax(count))
+    shape = np.where(measured[first][:, None], points[first], np.nan)
+    shape = shape - np.nanmean(shape, axis=0)
+    refinements = 0
+    for _ in range(points.shape[1] + _SHAPE_ITERATIONS):
+        known = np.asarray(np.isfinite(shape).all(axis=1), dtype=bool)
+        weights = (measured & known[None]).astype(np.float64)
+        rotation, translation, _ = kabsch(np.where(known[:, None], shape, 0.0), points, weights)
+        posed = np.isfinite(translation).all(axis=1)
+        use = measured[posed]
+        local = np.einsum("fji,fkj->fki", rotation[posed], points[posed] - translation[posed, None])
+        n = use.sum(axis=0)
+        total = np.einsum(
+            "fk,fki->ki", use.astype(np.float64), np.where(use[..., None], local, 0.0)
+        )
+        placed = n > 0
+        new = np.full(shape.shape, np.nan)
+        new[placed] = total[placed] / n[placed, None]
+        new[placed] -= new[placed].mean(axis=0)
+        progress = not np.array_equal(placed, known)
+        shape = new
+        if placed.all():
+            refinements += 1
+            if refinements > _SHAPE_ITERATIONS:
+                break
+        elif not progress:
+            break
+    if not np.isfinite(shape).all():
+        return "some markers are never measured together with 3 others"
+    return np.asarray(shape)
+
+
+@dataclass(frozen=True, eq=False)
+class RigidPoses:
+    """The pose of a rigid body in every frame.
+
+    Attributes
+    ----------
+    body : RigidBody
+    frames : (F,) int64
+        Take frame numbers.
+    R_world_from_body : (F, 3, 3) float64
+        NaN where fewer than 3 markers were used.
+    t_world_from_body : (F, 3) float64, metres, world frame
+        Position of the body frame's origin; NaN likewise.
+    rms_residual_m : (F,) float64, metres
+        RMS distance between the used markers and the posed shape; NaN likewise.
+    n_markers : (F,) int64
+        Markers used in each frame.
+    """
+
+    body: RigidBody
+    frames: NDArray[np.int64]
+    R_world_from_body: FloatArray
+    t_world_from_body: FloatArray
+    rms_residual_m: FloatArray
+    n_markers: NDArray[np.int64]
+
+    @property
+    def valid(self) -> NDArray[np.bool_]:
+        """(F,) bool: frames with a pose."""
+        return np.asarray(np.isfinite(self.t_world_from_body).all(axis=1))
+
+    def euler_deg(self, seq: str = "xyz") -> FloatArray:
+        """(F, 3) float64 Euler angles of ``R_world_from_body``, degrees (scipy's ``seq``); NaN
+        where there is no pose. Lower case: extrinsic axes; upper case: intrinsic."""
+        out = np.full((len(self.frames), 3), np.nan)
+        ok = self.valid
+        if ok.any():
+            out[ok] = Rotation.from_matrix(self.R_world_from_body[ok]).as_euler(seq, degrees=True)
+        return out
+
+    def quaternions_xyzw(self) -> FloatArray:
+        """(F, 4) unit quaternions ``(x, y, z, w)`` of ``R_world_from_body``, NaN if none."""
+        out = np.full((len(self.frames), 4), np.nan)
+        ok = self.valid
+        if ok.any():
+            out[ok] = Rotation.from_matrix(self.R_world_from_body[ok]).as_quat()
+        return out
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write ``frame,x,y,z,qx,qy,qz,qw,rms_residual_mm,n_markers`` atomically.
+
+        One line per frame; ``x, y, z`` is ``t_world_from_body`` in metres,
+        ``q*`` the rotation ``R_world_from_body`` as a unit quaternion (scalar
+        last); a frame without a pose has empty fields. Gzip when the name
+        ends in ``.gz``.
+        """
+        q = self.quaternions_xyzw()
+        columns = [
+            self.frames.astype(str).tolist(),
+            *(format_floats(self.t_world_from_body[:, i]) for i in range(3)),
+            *(format_floats(q[:, i]) for i in range(4)),
+            format_floats(1e3 * self.rms_residual_m),
+            self.n_markers.astype(str).tolist(),
+        ]
+        header = ("frame", "x", "y", "z", "qx", "qy", "qz", "qw", "rms_residual_mm", "n_markers")
+        return write_text(path, csv_text(header, columns))
+
+
+def _residuals(
+    shape: FloatArray,
+    points: FloatArray,
+    used: NDArray[np.bool_],
+    rotation: FloatArray,
+    t: FloatArray,
+) -> FloatArray:
+    """(F,) RMS distance of the used points from the posed shape."""
+    posed = np.einsum("fij,kj->fki", rotation, shape) + t[:, None]
+    d2 = np.where(used, np.sum((posed - np.where(used[..., None], points, 0.0)) ** 2, axis=-1), 0.0)
+    n = used.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(np.sqrt(d2.sum(axis=1) / n))
+
+
+def _check_status_list(use: Iterable[Status | int]) -> NDArray[np.uint8]:
+    values = np.asarray([int(s) for s in use], dtype=np.int64)
+    if values.size == 0 or np.any((values < 0) | (values >= len(Status))):
+        raise RigidBodyError(f"use: expected Status values, got {list(use)}")
+    return values.astype(np.uint8)
+
+
+def rigid_poses(
+    traj: Trajectories, body: RigidBody, *, use: Iterable[Status | int] = (Status.MEASURED,)
+) -> RigidPoses:
+    """The body's pose in every frame of ``traj``, fitted (Kabsch) to its markers.
+
+    Parameters
+    ----------
+    traj : Trajectories
+        Contains every marker of ``body``.
+    body : RigidBody
+    use : statuses
+        Samples used for the fit (default MEASURED only).
+
+    Returns
+    -------
+    RigidPoses
+        NaN pose in frames with fewer than 3 usable markers.
+
+    Raises
+    ------
+    RigidBodyError
+        If a marker of the body is not in ``traj``.
+    """
+    absent = [m for m in body.markers if m not in traj.marker_ids]
+    if absent:
+        raise RigidBodyError(
+            f"rigid body {body.name!r}: markers {absent} are not in the trajectories"
+        )
+    statuses = _check_status_list(use)
+    cols = [traj.index(m) for m in body.markers]
+    points = traj.positions[:, cols]
+    used = np.isin(traj.status[:, cols], statuses) & np.isfinite(points).all(axis=-1)
+    rotation, translation, _ = kabsch(body.shape_m, points, used.astype(np.float64))
+    residual = _residuals(body.shape_m, points, used, rotation, translation)
+    n = used.sum(axis=1).astype(np.int64)
+    residual[n < 3] = np.nan
+    for arr in (rotation, translation, residual, n):
+        arr.setflags(write=False)
+    frames = traj.frames
+    frames.setflags(write=False)
+    return RigidPoses(body, frames, rotation, translation, residual, n)
+
+
+# --------------------------------------------------------------------------- rigid-body fill
+
+
+def _run_lengths(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """(F, M) int64: for each True sample, the length of its column's run of True; 0 elsewhere."""
+    f = mask.shape[0]
+    rows = np.arange(f)[:, None]
+    before = np.maximum.accumulate(np.where(mask, -1, rows), axis=0)  # last False row at or before
+    after = np.minimum.accumulate(np.where(mask, f, rows)[::-1], axis=0)[::-1]  # first at or after
+    return np.asarray(np.where(mask, after - before - 1, 0), dtype=np.int64)
+
+
+def _min_rotation(u: FloatArray, v: FloatArray) -> FloatArray:
+    """(N, 3, 3) the smallest rotations taking unit vectors u (N, 3) onto unit vectors v."""
+    cross = np.cross(u, v)
+    sin = np.linalg.norm(cross, axis=1)
+    angle = np.arctan2(sin, np.sum(u * v, axis=1))
+    axis = cross / np.maximum(sin, 1e-15)[:, None]
+    return np.asarray(Rotation.from_rotvec(axis * angle[:, None]).as_matrix())
+
+
+def _reference_rotations(
+    frames: NDArray[np.intp],
+    prev: NDArray[np.intp],
+    nxt: NDArray[np.intp],
+    rotation_full: FloatArray,
+) -> FloatArray:
+    """(N, 3, 3) rotations at ``frames``, slerped between the full poses at ``prev`` and ``nxt``.
+
+    (A cubic rotation spline through more poses was tried: with noisy poses one
+    frame apart its derivatives overshoot, and it was worse on the CMU walk.)
+    """
+    r0, r1 = rotation_full[prev], rotation_full[nxt]
+    alpha = ((frames - prev) / (nxt - prev))[:, None]
+    rel = Rotation.from_matrix(np.einsum("nji,njk->nik", r0, r1)).as_rotvec()
+    return np.asarray(np.einsum("nij,njk->nik", r0, Rotation.from_rotvec(alpha * rel).as_matrix()))
+
+
+def _two_marker_poses(
+    shape: FloatArray,
+    points: FloatArray,
+    measured: NDArray[np.bool_],
+    frames: NDArray[np.intp],
+    ref: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Poses in ``frames`` where exactly two markers are measured.
+
+    The reference rotation ``ref`` (interpolated through the full poses around
+    the gap) is turned by the smallest rotation that aligns the shape's line
+    between the two markers with the measured one; the two markers' midpoint
+    fixes the translation. Returns R (N, 3, 3), t (N, 3) and the RMS residual
+    (N,) of the two markers.
+    """
+    donors = np.argsort(~measured[frames], axis=1, kind="stable")[:, :2]  # (N, 2)
+    xa = points[frames, donors[:, 0]]
+    xb = points[frames, donors[:, 1]]
+    sa, sb = shape[donors[:, 0]], shape[donors[:, 1]]
+    d_world, d_shape = xb - xa, sb - sa
+    len_world = np.linalg.norm(d_world, axis=1)
+    len_shape = np.linalg.norm(d_shape, axis=1)
+    u = np.einsum("nij,nj->ni", ref, d_shape) / len_shape[:, None]
+    v = d_world / len_world[:, None]
+    rotation = np.einsum("nij,njk->nik", _min_rotation(u, v), ref)
+    t = 0.5 * (xa + xb) - np.einsum("nij,nj->ni", rotation, 0.5 * (sa + sb))
+    return rotation, t, 0.5 * np.abs(len_world - len_shape)
+
+
+@dataclass(frozen=True, eq=False)
+class _SegmentFill:
+    values: FloatArray  # (F, K, 3) NaN where not filled
+    write: NDArray[np.bool_]  # (F, K)
+    two_marker: NDArray[np.bool_]  # (F, K) filled from two markers
+
+
+def _fill_segment(
+    points: FloatArray,
+    status: NDArray[np.uint8],
+    shape: FloatArray,
+    limit: int | None,
+    min_markers: int,
+    max_residual_m: float,
+) -> _SegmentFill:
+    f, k = status.shape
+    measured = (status == Status.MEASURED) & np.isfinite(points).all(axis=-1)
+    writable = (status == Status.MISSING) | (status == Status.FILLED_SPLINE)
+    gap_length = _run_lengths(~measured)
+    if limit is not None:
+        writable &= gap_length <= limit
+    n = measured.sum(axis=1)
+    # Where a sample is filled it is not measured, so the donors are all measured markers.
+    rotation, translation, _ = kabsch(shape, points, measured.astype(np.float64))
+    residual = _residuals(shape, points, measured, rotation, translation)
+    full = (n >= 3) & (residual <= max_residual_m)
+    use_full = full & (n >= min_markers)
+    values = np.full((f, k, 3), np.nan)
+    if use_full.any():
+        values[use_full] = (
+            np.einsum("fij,kj->fki", rotation[use_full], shape) + translation[use_full, None]
+        )
+    two = np.zeros(f, dtype=bool)
+    if min_markers <= 2:
+        rows = np.arange(f)
+        prev = np.maximum.accumulate(np.where(full, rows, -1))
+        nxt = np.minimum.accumulate(np.where(full, rows, f)[::-1])[::-1]
+        candidate = (n == 2) & (prev >= 0) & (nxt < f) & (writable & ~measured).any(axis=1)
+        if limit is not None:
+            candidate &= nxt - prev - 1 <= limit
+        frames = np.flatnonzero(candidate)
+        if frames.size:
+            ref = _reference_rotations(frames, prev[frames], nxt[frames], rotation)
+            r2, t2, res2 = _two_marker_poses(shape, points, measured, frames, ref)
+            ok = res2 <= max_residual_m
+            frames, r2, t2 = frames[ok], r2[ok], t2[ok]
+            values[frames] = np.einsum("fij,kj->fki", r2, shape) + t2[:, None]
+            two[frames] = True
+    write = writable & ~measured & np.isfinite(values).all(axis=-1)
+    return _SegmentFill(values, write, write & two[:, None])
+
+
+def fill_rigid(
+    traj: Trajectories,
+    segments: Mapping[str, Sequence[str]],
+    *,
+    max_gap_frames: int | None = None,
+    min_markers: int = 3,
+    max_residual_m: float = 0.005,
+    shapes: Mapping[str, RigidBody] | None = None,
+) -> Trajectories:
+    """Fill markers of rigid segments from the segment's other markers (rigid-body fill).
+
+    For each segment, its shape is learned from the trajectories
+    (:meth:`RigidBody.from_trajectories`, MEASURED samples) or taken from
+    ``shapes``. In every frame the segment is posed (:func:`kabsch`) on its
+    MEASURED markers; a sample of a segment marker that is MISSING or
+    FILLED_SPLINE (never MEASURED or PREDICTED), in a gap (run of non-MEASURED
+    samples of that marker) of at most ``max_gap_frames``, is put where the
+    posed shape says when at least ``min_markers`` other markers (and at
+    least 3) are MEASURED in that frame and their RMS fit residual is at most
+    ``max_residual_m``.
+
+    With ``min_markers=2``, a frame with exactly two measured markers is also
+    filled (for segments of three markers, which then lose their pose when one
+    is hidden): the line through the two markers fixes two rotational degrees
+    of freedom and their midpoint the position; the turn about the line is
+    interpolated (slerp) between the full poses (3 or more markers, residual
+    within ``max_residual_m``) at the nearest frames before and after; frames
+    without a full pose on both sides (within ``max_gap_frames``) are not
+    filled this way. The residual check is then half the difference between
+    the measured and the shape's distance of the two markers. This is much
+    less accurate than a fill from 3 markers (centimetres on a walking
+    subject's limbs over 0.5 s gaps, see the docs), but far better than a
+    spline.
+
+    Parameters
+    ----------
+    traj : Trajectories
+        Labelled trajectories, metres.
+    segments : mapping of segment name to marker ids
+        Markers absent from ``traj`` are ignored; a segment with fewer than 3
+        markers in ``traj`` (or whose shape cannot be learned) is skipped (said
+        in the metadata).
+    max_gap_frames : int or None
+        Longest gap filled, frames (>= 1); None (default): any.
+    min_markers : int
+        Fewest MEASURED other markers to fill from, >= 2 (default 3).
+    max_residual_m : float, metres
+        Largest RMS fit residual of those markers (default 5 mm).
+    shapes : mapping of segment name to RigidBody, optional
+        Shapes to use instead of learning them; a body's markers must be in
+        ``traj`` (its name need not match the key).
+
+    Returns
+    -------
+    Trajectories
+        A copy in which filled samples have status FILLED_RIGID, the posed
+        shape's position, ``residual_px`` NaN and ``n_cameras`` 0.
+        ``metadata["rigid_fill"]`` (replacing any earlier one) holds
+        ``method`` ("rigid"), ``max_gap_frames``, ``min_markers``,
+        ``max_residual_m``, ``segments`` (per segment: ``markers`` used,
+        ``shape`` "learned" or "given", ``skipped`` reason or None,
+        ``samples_filled``, ``two_marker_samples``), ``samples_filled``
+        (total), ``samples_filled_per_marker``, ``spline_replaced`` (of the
+        filled samples, those that were FILLED_SPLINE) and
+        ``two_marker_samples``.
+
+    Raises
+    ------
+    RigidBodyError
+        For bad settings, a marker in two segments, or a given shape whose
+        markers are not in ``traj``.
+    """
+    if max_gap_frames is not None and (
+        isinstance(max_gap_frames, bool)
+        or not isinstance(max_gap_frames, int | np.integer)
+        or max_gap_frames < 1
+    ):
+        raise RigidBodyError(
+            f"max_gap_frames: expected an integer >= 1 or None, got {max_gap_frames!r}"
+        )
+    if (
+        isinstance(min_markers, bool)
+        or not isinstance(min_markers, int | np.integer)
+        or min_markers < 2
+    ):
+        raise RigidBodyError(f"min_markers: expected an integer >= 2, got {min_markers!r}")
+    if isinstance(max_residual_m, bool) or not (
+        isinstance(max_residual_m, int | float | np.integer | np.floating)
+        and math.isfinite(max_residual_m)
+        and max_residual_m >= 0
+    ):
+        raise RigidBodyError(
+            f"max_residual_m: expected a finite distance >= 0 m, got {max_residual_m!r}"
+        )
+    shapes = {} if shapes is None else dict(shapes)
+    seen: dict[str, str] = {}
+    for segment, markers in segments.items():
+        for marker in markers:
+            if marker in seen and marker in traj.marker_ids:
+                raise RigidBodyError(
+                    f"segments: marker {marker!r} is in both {seen[marker]!r} and {segment!r}"
+                )
+            seen[marker] = segment
+
+    positions = traj.positions.copy()
+    status = traj.status.copy()
+    residual_px = traj.residual_px.copy()
+    n_cameras = traj.n_cameras.copy()
+    per_segment: dict[str, Any] = {}
+    per_marker: dict[str, int] = {}
+    total = replaced = total_two = 0
+    for segment, markers in segments.items():
+        given = shapes.get(segment)
+        if given is not None:
+            absent = [m for m in given.markers if m not in traj.marker_ids]
+            if absent:
+                raise RigidBodyError(
+                    f"shapes[{segment!r}]: markers {absent} are not in the trajectories"
+                )
+            body: RigidBody | None = given
+            skipped = None
+        else:
+            names = [m for m in markers if m in traj.marker_ids]
+            body, skipped = None, None
+            if len(names) < 3:
+                skipped = f"fewer than 3 markers in the trajectories ({len(names)})"
+            else:
+                try:
+                    body = RigidBody.from_trajectories(traj, names, segment)
+                except RigidBodyError as exc:
+                    skipped = exc.reason.split(": ", 1)[-1]
+        record: dict[str, Any] = {
+            "markers": list(body.markers) if body is not None else [],
+            "shape": "given" if given is not None else "learned",
+            "skipped": skipped,
+            "samples_filled": 0,
+            "two_marker_samples": 0,
+        }
+        per_segment[segment] = record
+        if body is None:
+            logger.info("rigid fill: segment %s skipped: %s", segment, skipped)
+            continue
+        cols = np.asarray([traj.index(m) for m in body.markers], dtype=np.intp)
+        result = _fill_segment(
+            traj.positions[:, cols],
+            traj.status[:, cols],
+            body.shape_m,
+            None if max_gap_frames is None else int(max_gap_frames),
+            int(min_markers),
+            float(max_residual_m),
+        )
+        rows, sub = np.nonzero(result.write)
+        cc = cols[sub]
+        replaced += int(np.count_nonzero(status[rows, cc] == Status.FILLED_SPLINE))
+        positions[rows, cc] = result.values[rows, sub]
+        status[rows, cc] = Status.FILLED_RIGID
+        residual_px[rows, cc] = np.nan
+        n_cameras[rows, cc] = 0
+        counts = result.write.sum(axis=0)
+        for name, count in zip(body.markers, counts.tolist(), strict=True):
+            per_marker[name] = per_marker.get(name, 0) + int(count)
+        record["samples_filled"] = int(counts.sum())
+        record["two_marker_samples"] = int(np.count_nonzero(result.two_marker))
+        total += record["samples_filled"]
+        total_two += record["two_marker_samples"]
+    meta: dict[str, Any] = {
+        "method": "rigid",
+        "max_gap_frames": None if max_gap_frames is None else int(max_gap_frames),
+        "min_markers": int(min_markers),
+        "max_residual_m": float(max_residual_m),
+        "segments": per_segment,
+        "samples_filled": total,
+        "samples_filled_per_marker": per_marker,
+        "spline_replaced": replaced,
+        "two_marker_samples": total_two,
+    }
+    logger.info("rigid fill: %d samples filled in %d segments", total, len(per_segment))
+    return traj.replace(
+        positions=positions,
+        status=status,
+        residual_px=residual_px,
+        n_cameras=n_cameras,
+        metadata={**traj.metadata, "rigid_fill": meta},
+    )
