@@ -849,6 +849,70 @@ def track_command(
     )
 
 
+_UP_AXES = {
+    "x": (1.0, 0.0, 0.0),
+    "-x": (-1.0, 0.0, 0.0),
+    "y": (0.0, 1.0, 0.0),
+    "-y": (0.0, -1.0, 0.0),
+    "z": (0.0, 0.0, 1.0),
+    "-z": (0.0, 0.0, -1.0),
+}
+
+
+@app.command("label")
+def label_command(
+    tracks_path: Annotated[Path, typer.Argument(help="Tracked trajectories (.npz from track).")],
+    markerset: Annotated[
+        str, typer.Option(help="Marker set: a shipped name (cmu41, davis, ...) or a TOML file.")
+    ],
+    output: Annotated[Path, typer.Option("--out", help="Labelled trajectories to write (.npz).")],
+    up: Annotated[
+        str, typer.Option(help="World up axis (x, -x, y, -y, z, -z) or 'auto' to find it.")
+    ] = "z",
+    model: Annotated[
+        Path | None,
+        typer.Option(help="Subject model to use (TOML written by --save-model), else learned."),
+    ] = None,
+    save_model: Annotated[
+        Path | None, typer.Option(help="Write the subject model learned from this take here.")
+    ] = None,
+    rigid_fill: Annotated[
+        bool, typer.Option(help="Fill gaps from the markers of the same rigid segment.")
+    ] = False,
+    csv: Annotated[
+        bool, typer.Option(help="Also write the trajectories as CSV beside it.")
+    ] = False,
+) -> None:
+    """Name the tracks of a take from a marker set (automatic, no labelled data needed)."""
+    from opticap.label import LabelSettings, SubjectModel, label
+    from opticap.markerset import markerset as load_set
+    from opticap.trajectories import Trajectories
+
+    if up not in _UP_AXES and up != "auto":
+        raise OpticapError(f"--up: expected one of {', '.join(_UP_AXES)} or auto, got {up!r}")
+    the_set = load_set(markerset)
+    tracks = Trajectories.load(tracks_path)
+    subject = SubjectModel.load(model, the_set) if model is not None else None
+    settings = LabelSettings(up=None if up == "auto" else _UP_AXES[up])
+    labelled, learned = label(tracks, the_set, settings, model=subject)
+    if rigid_fill:
+        from opticap.rigid import fill_rigid
+
+        segments = {s.name: s.markers for s in the_set.segments if len(s.markers) >= 4}
+        labelled = fill_rigid(labelled, segments)
+    labelled.save(output)
+    if csv:
+        labelled.to_csv(output.with_suffix(".csv"))
+    if save_model is not None:
+        learned.save(save_model)
+    record = labelled.metadata["labelling"]
+    named = sum(1 for c in record["confidence"].values() if c is not None)
+    out.print(
+        f"wrote {output}: {named} of {len(the_set.markers)} markers of {the_set.name!r} named; "
+        f"{len(record['unlabelled'])} tracks left unlabelled; {len(record['splits'])} splits"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``opticap`` console script."""
     try:

@@ -53,6 +53,7 @@ __all__ = [
     "EvalSettings",
     "FrameCounts",
     "GroupingScore",
+    "LabelScore",
     "PointScore",
     "RigidAlignment",
     "StatusScore",
@@ -60,6 +61,7 @@ __all__ = [
     "TrackIdentity",
     "TrackScore",
     "evaluate_grouping",
+    "evaluate_labels",
     "evaluate_points",
     "evaluate_trajectories",
     "match_frame",
@@ -928,4 +930,100 @@ def evaluate_grouping(
         n_mixed=mixed,
         n_false=false,
         n_duplicate=duplicate,
+    )
+
+
+@dataclass(frozen=True)
+class LabelScore:
+    """Named samples against named truth (labelling).
+
+    Attributes
+    ----------
+    agreement : agreeing / both (NaN when no name is in both): of the samples
+        where the found and the true trajectories both have a marker of that
+        name, the share within the gate of each other.
+    n_both : such samples.
+    n_agree : of those, within ``gate_mm``.
+    n_named : found samples with a name of the truth (the samples scored below).
+    n_wrong : named samples nearer (within the gate) to another true marker
+        than to their own name's: a wrong label.
+    n_unmatched : named samples within the gate of no true marker.
+    wrong_by_marker : name -> wrong samples, for names with any.
+    n_unlabelled : samples of unlabelled columns that sit on a true marker
+        (within the gate): markers left without a name.
+    """
+
+    agreement: float
+    n_both: int
+    n_agree: int
+    n_named: int
+    n_wrong: int
+    n_unmatched: int
+    wrong_by_marker: dict[str, int]
+    n_unlabelled: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return _dataclass_dict(self)
+
+
+def evaluate_labels(
+    found: Trajectories,
+    truth: Trajectories,
+    *,
+    gate_mm: float = 15.0,
+    statuses: tuple[Status, ...] = (Status.MEASURED,),
+) -> LabelScore:
+    """Score the names of labelled trajectories against the truth, name by name.
+
+    Only found samples whose status is in ``statuses`` count (by default the
+    measured ones: the labels, not the gap filling, are judged). Rows are
+    aligned by take frame; names absent from the truth are ignored.
+    """
+    if not (math.isfinite(gate_mm) and gate_mm > 0):
+        raise ValueError(f"gate_mm: expected > 0, got {gate_mm}")
+    lo = max(found.first_frame, truth.first_frame)
+    hi = min(found.first_frame + found.n_frames, truth.first_frame + truth.n_frames)
+    gate = gate_mm / 1000.0
+    empty = LabelScore(math.nan, 0, 0, 0, 0, 0, {}, 0)
+    if hi <= lo:
+        return empty
+    fr = slice(lo - found.first_frame, hi - found.first_frame)
+    tr = slice(lo - truth.first_frame, hi - truth.first_frame)
+    use = np.isin(found.status[fr], [int(s) for s in statuses])
+    fpos = np.where(use[..., None], found.positions[fr], np.nan)
+    tpos = truth.positions[tr]
+    tindex = {m: j for j, m in enumerate(truth.marker_ids)}
+    n_both = n_agree = n_named = n_wrong = n_unmatched = n_loose = 0
+    wrong: dict[str, int] = {}
+    for c, name in enumerate(found.marker_ids):
+        present = np.isfinite(fpos[:, c, 0])
+        if not present.any():
+            continue
+        # Distance of each found sample to every true marker of its frame.
+        d = np.linalg.norm(fpos[present, c][:, None, :] - tpos[present], axis=-1)
+        near = np.nanmin(np.where(np.isfinite(d), d, np.inf), axis=1) < gate
+        if not found.labelled[c] or name not in tindex:
+            n_loose += int(near.sum())
+            continue
+        j = tindex[name]
+        own = d[:, j]
+        both = np.isfinite(own)
+        n_both += int(both.sum())
+        n_agree += int((own[both] < gate).sum())
+        n_named += int(present.sum())
+        nearest = np.argmin(np.where(np.isfinite(d), d, np.inf), axis=1)
+        bad = near & (nearest != j) & ~(own < gate)
+        n_wrong += int(bad.sum())
+        n_unmatched += int((~near).sum())
+        if bad.any():
+            wrong[name] = int(bad.sum())
+    return LabelScore(
+        agreement=n_agree / n_both if n_both else math.nan,
+        n_both=n_both,
+        n_agree=n_agree,
+        n_named=n_named,
+        n_wrong=n_wrong,
+        n_unmatched=n_unmatched,
+        wrong_by_marker=wrong,
+        n_unlabelled=n_loose,
     )

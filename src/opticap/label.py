@@ -1,0 +1,1246 @@
+"""Labelling: names for tracked markers, from a marker set and a learned subject model.
+
+The tracker (:mod:`opticap.track`) gives anonymous tracks that break at long
+occlusions; this module names them. Three steps, all on MEASURED samples only
+(never on the tracker's coasted predictions):
+
+1. **Initialisation** (:func:`initialise`), without any labelled data. In a
+   few frames of the first stretch of the take where most markers are seen,
+   the marker set's reference pose is fitted to the tracked points: every up
+   axis (or the one given) and 24 headings are tried, each refined by
+   alternating an optimal assignment (``linear_sum_assignment``, with a
+   distance cap so that extra points and hidden markers cost a constant) and
+   a similarity fit (Umeyama: rotation, translation, one scale; proper
+   rotations only, so a mirrored body does not fit its labels), then the fit
+   is made articulated: every segment of three or more assigned markers is
+   posed on its own and the assignment redone. The distances from each track
+   to each posed reference marker, averaged over the fitted frames, are
+   assigned once more, globally, with the option of leaving a track
+   unlabelled. Finally the labels are polished by exchanging pairs of names
+   whenever that makes the intra-segment distances more constant over the
+   window.
+
+2. A **subject model** (:class:`SubjectModel`, :func:`learn_model`): the mean
+   and spread of the distance between every two markers of a segment, and of
+   any other two markers whose distance barely changes, learned from the
+   initialised tracks over the first seconds (or from a static trial), as
+   Qualisys AIM learns its model. Saved beside the take as TOML.
+
+3. **Labelling through the take** (:func:`label`): names follow tracks. A
+   labelled track whose distances to its labelled neighbours break the model
+   for a while is split there (so a swap the tracker made is cut out instead
+   of carried), and every unlabelled track or piece, in turn, is named from its
+   distances to the labelled neighbours that are seen with it, among the names
+   that are free while it is seen. A name is given only when it fits the model
+   and clearly better than any other free name; otherwise the track stays
+   unlabelled and is reported with the reason. Never forced.
+
+The result is a :class:`~opticap.trajectories.Trajectories` with one column per
+marker of the set (in the set's order, ``labelled`` True) followed by the
+tracks that stayed unlabelled (their track ids, ``labelled`` False), and
+``metadata["labelling"]``: the marker set, the initial fit, every named piece
+(track, frames, how it was named, its cost and margin), every split, every
+unlabelled track and why, and per marker the share of its measured samples
+that agree with the model (``confidence``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import logging
+import math
+import tomllib
+import warnings
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from opticap.errors import OpticapError
+from opticap.fileio import write_text
+from opticap.markerset import MarkerSet
+from opticap.trajectories import Status, Trajectories
+
+__all__ = [
+    "InitialFit",
+    "LabelSettings",
+    "LabellingError",
+    "SubjectModel",
+    "initialise",
+    "label",
+    "learn_model",
+]
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+#: Version of the subject-model TOML layout.
+SUBJECT_MODEL_VERSION = 1
+
+
+class LabellingError(OpticapError):
+    """Labelling that cannot start: no frames where the marker set is seen, a bad model file."""
+
+
+# --------------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True)
+class LabelSettings:
+    """How tracks are named.
+
+    Attributes
+    ----------
+    up : (3,) float or None, default None
+        World up direction; None tries the six axis directions (the body's
+        up is then found by the fit).
+    init_window_s : float, default 2.0
+        Length of the stretch of the take the initial fit uses: the first
+        stretch in which the most markers are measured.
+    init_frames : int, default 10
+        Frames of that stretch that are fitted (evenly spread).
+    headings : int, default 24
+        Headings tried about the up axis in each fitted frame.
+    fit_cap_m : float, default 0.15
+        Assignment cap of the reference fit: a reference marker farther than
+        this from every point counts as unseen.
+    unlabelled_cost_m : float, default 0.08
+        Mean distance above which a track is left unlabelled by the initial fit.
+    model_s : float, default 3.0
+        Seconds from the start of the initial labels over which the subject
+        model is learned.
+    model_max_std_m : float, default 0.012
+        Pairs of markers outside a common segment join the model when their
+        distance varies less than this.
+    model_max_distance_m : float, default 0.6
+        ... and when they are closer than this.
+    std_floor_m : float, default 0.003
+        Smallest spread the model uses (measurement noise).
+    std_scale : float, default 1.5
+        Spreads are multiplied by this (a learned spread is an estimate from
+        a few seconds).
+    reference_pairs_m : float, default 0.35
+        Two markers closer than this in the (scaled) reference pose that the
+        model has not learned together are judged by their reference distance ...
+    reference_std : float, default 0.12
+        ... with a spread of this share of it plus 1 cm.
+    relabel_frames : int, default 30
+        Measured frames at the start of an unlabelled track that name it.
+    min_evidence : int, default 4
+        Fewest (frame, neighbour) distances a name must be judged on.
+    accept_z : float, default 3.0
+        RMS normalised distance error a name must stay under.
+    margin : float, default 4.0
+        Mean squared normalised error by which the best name must beat the
+        second best.
+    split_z : float, default 6.0
+        Median normalised distance error to the neighbours above which a
+        labelled track's sample is inconsistent ...
+    split_frames : int, default 5
+        ... and this many inconsistent measured samples in a row split the track.
+    z_cap : float, default 10.0
+        Normalised errors are capped at this (one bad neighbour does not
+        dominate).
+    """
+
+    up: tuple[float, float, float] | None = None
+    init_window_s: float = 2.0
+    init_frames: int = 10
+    headings: int = 24
+    fit_cap_m: float = 0.15
+    unlabelled_cost_m: float = 0.08
+    model_s: float = 3.0
+    model_max_std_m: float = 0.012
+    model_max_distance_m: float = 0.6
+    std_floor_m: float = 0.003
+    std_scale: float = 1.5
+    reference_pairs_m: float = 0.35
+    reference_std: float = 0.12
+    relabel_frames: int = 30
+    min_evidence: int = 4
+    accept_z: float = 3.0
+    margin: float = 4.0
+    split_z: float = 6.0
+    split_frames: int = 5
+    z_cap: float = 10.0
+
+    def __post_init__(self) -> None:
+        positive = {
+            "init_window_s": self.init_window_s,
+            "fit_cap_m": self.fit_cap_m,
+            "unlabelled_cost_m": self.unlabelled_cost_m,
+            "model_s": self.model_s,
+            "model_max_std_m": self.model_max_std_m,
+            "model_max_distance_m": self.model_max_distance_m,
+            "std_floor_m": self.std_floor_m,
+            "std_scale": self.std_scale,
+            "accept_z": self.accept_z,
+            "split_z": self.split_z,
+            "z_cap": self.z_cap,
+        }
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: expected a number > 0, got {value}")
+        if self.margin < 0:
+            raise ValueError(f"margin: expected >= 0, got {self.margin}")
+        for name, count in {
+            "init_frames": self.init_frames,
+            "headings": self.headings,
+            "relabel_frames": self.relabel_frames,
+            "min_evidence": self.min_evidence,
+            "split_frames": self.split_frames,
+        }.items():
+            if count < 1:
+                raise ValueError(f"{name}: expected >= 1, got {count}")
+        if self.up is not None:
+            up = np.asarray(self.up, dtype=np.float64)
+            if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) == 0:
+                raise ValueError(f"up: expected a non-zero 3-vector, got {self.up}")
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _similarity(
+    source: FloatArray, target: FloatArray, scale_range: tuple[float, float]
+) -> tuple[FloatArray, FloatArray, float]:
+    """Umeyama: R, t, s with target ~ s R source + t; proper rotation; scale clipped."""
+    mu_s = source.mean(axis=0)
+    mu_t = target.mean(axis=0)
+    a = source - mu_s
+    b = target - mu_t
+    h = b.T @ a / len(source)
+    u, sv, vt = np.linalg.svd(h)
+    d = np.ones(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        d[2] = -1.0
+    rotation = u @ np.diag(d) @ vt
+    var_s = float((a**2).sum() / len(source))
+    scale = float((sv * d).sum() / var_s) if var_s > 0 else 1.0
+    scale = float(np.clip(scale, *scale_range))
+    translation = mu_t - scale * rotation @ mu_s
+    return rotation, translation, scale
+
+
+def _rotation_between(a: FloatArray, b: FloatArray) -> FloatArray:
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1 + 1e-12:
+        # Opposite: half a turn about any axis perpendicular to a.
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def _about(axis: FloatArray, angle: float) -> FloatArray:
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def _capped_assignment(
+    points: FloatArray, predicted: FloatArray, cap: float
+) -> tuple[IntArray, IntArray, float]:
+    """Assign points to predicted markers; pairs beyond ``cap`` are not pairs.
+
+    Returns point rows, marker columns (pairs within the cap) and the cost:
+    sum over markers of the matched distance, ``cap`` for an unmatched one.
+    """
+    d = np.linalg.norm(points[:, None, :] - predicted[None, :, :], axis=-1)
+    capped = np.minimum(d, cap)
+    rows, cols = linear_sum_assignment(capped)
+    keep = d[rows, cols] < cap
+    cost = float(capped[rows, cols].sum() + cap * (predicted.shape[0] - len(rows)))
+    return rows[keep], cols[keep], cost
+
+
+@dataclass(frozen=True, eq=False)
+class _FramePose:
+    predicted: FloatArray  # (M, 3) reference markers posed in the world
+    cost: float
+    rotation: FloatArray
+    scale: float
+
+
+class _Fitter:
+    """Fits a marker set's reference pose to one frame's points."""
+
+    def __init__(self, markerset: MarkerSet, settings: LabelSettings) -> None:
+        self.reference = np.asarray(markerset.reference_m, dtype=np.float64)
+        self.settings = settings
+        members = {
+            s.name: np.asarray([markerset.index(m) for m in s.markers], dtype=np.intp)
+            for s in markerset.segments
+        }
+        self.segments = [idx for idx in members.values() if len(idx) >= 3]
+        # Kinematic chains, parents first: (parent markers, child markers).
+        self.chains = [(members[j.parent], members[j.child]) for j in markerset.joints]
+        if settings.up is not None:
+            up = np.asarray(settings.up, dtype=np.float64)
+            self.ups = [up / np.linalg.norm(up)]
+        else:
+            self.ups = [s * e for e in np.eye(3) for s in (1.0, -1.0)]
+        ref = self.reference
+        self.centre = ref.mean(axis=0)
+        self.height = float(np.ptp(ref[:, 2])) or 1.0
+
+    def _refine(
+        self,
+        points: FloatArray,
+        rotation: FloatArray,
+        translation: FloatArray,
+        scale: float,
+        iterations: int,
+    ) -> tuple[FloatArray, FloatArray, float, float, IntArray, IntArray]:
+        cap = self.settings.fit_cap_m
+        ref = self.reference
+        rows = cols = np.zeros(0, dtype=np.intp)
+        cost = math.inf
+        for _ in range(iterations):
+            predicted = scale * ref @ rotation.T + translation
+            rows, cols, cost = _capped_assignment(points, predicted, cap)
+            if len(rows) < 4:
+                break
+            rotation, translation, scale = _similarity(ref[cols], points[rows], (0.75, 1.35))
+        predicted = scale * ref @ rotation.T + translation
+        rows, cols, cost = _capped_assignment(points, predicted, cap)
+        return rotation, translation, scale, cost, rows, cols
+
+    def fit(self, points: FloatArray) -> _FramePose:
+        """The best articulated pose of the reference on ``points`` (n, 3)."""
+        ref = self.reference
+        best: tuple[float, FloatArray, FloatArray, float] | None = None
+        centroid = points.mean(axis=0)
+        for up in self.ups:
+            to_up = _rotation_between(np.array([0.0, 0.0, 1.0]), up)
+            extent = float(np.ptp(points @ up))
+            scale0 = float(np.clip(extent / self.height, 0.75, 1.35))
+            for h in range(self.settings.headings):
+                rotation = _about(up, 2 * math.pi * h / self.settings.headings) @ to_up
+                translation = centroid - scale0 * rotation @ self.centre
+                r, t, s, cost, _, _ = self._refine(points, rotation, translation, scale0, 4)
+                if best is None or cost < best[0]:
+                    best = (cost, r, t, s)
+        assert best is not None
+        _, rotation, translation, scale = best
+        rotation, translation, scale, cost, rows, cols = self._refine(
+            points, rotation, translation, scale, 10
+        )
+        predicted = scale * ref @ rotation.T + translation
+        # Articulated: each segment of >= 3 assigned markers posed on its own.
+        for _ in range(3):
+            marker_row = np.full(len(ref), -1, dtype=np.intp)
+            marker_row[cols] = rows
+            updated = predicted.copy()
+            for seg in self.segments:
+                seen = seg[marker_row[seg] >= 0]
+                if len(seen) < 3:
+                    continue
+                r, t, _ = _similarity(ref[seen], points[marker_row[seen]], (scale, scale))
+                updated[seg] = scale * ref[seg] @ r.T + t
+            predicted = updated
+            rows, cols, cost = _capped_assignment(points, predicted, self.settings.fit_cap_m)
+        predicted, rows, cols = self._complete_chains(
+            points, predicted, rows, cols, scale, rotation
+        )
+        cap = self.settings.fit_cap_m
+        d = np.linalg.norm(points[rows] - predicted[cols], axis=1)
+        cost = float(np.minimum(d, cap).sum() + cap * (len(ref) - len(rows)))
+        return _FramePose(predicted=predicted, cost=cost, rotation=rotation, scale=scale)
+
+    def _complete_chains(
+        self,
+        points: FloatArray,
+        predicted: FloatArray,
+        rows: IntArray,
+        cols: IntArray,
+        scale: float,
+        body: FloatArray,
+        tolerance_m: float = 0.03,
+        n_candidates: int = 7,
+        max_turn_deg: float = 110.0,
+    ) -> tuple[FloatArray, IntArray, IntArray]:
+        """Settle the markers of segments the fit left incomplete, along the chains.
+
+        For each joint, parents first, a child segment with unassigned markers
+        is posed from the parent's marker nearest to it (and the markers it
+        shares with the parent): every way of giving its other markers the
+        points they had or the free points nearby (or leaving them unseen) is
+        fitted rigidly (proper rotation, the fit's scale), and the best one is
+        kept when its RMS
+        residual is under ``tolerance_m``. A missing marker costs as much as a
+        residual of ``tolerance_m``. A segment turned more than ``max_turn_deg``
+        from the body's fitted orientation is not a candidate: markers of a
+        nearly flat segment (a forearm's, in the plane of the arm) fit their
+        mirror image by half a turn about the segment, which no joint allows.
+        """
+        min_cos = math.cos(math.radians(max_turn_deg))
+        ref = self.reference
+        assigned = np.full(len(ref), -1, dtype=np.intp)
+        assigned[cols] = rows
+        used = np.zeros(len(points), dtype=bool)
+        used[rows] = True
+        predicted = predicted.copy()
+        for parent, child in self.chains:
+            if (assigned[child] >= 0).all():
+                continue
+            # Markers shared with the parent stay; the others are settled again
+            # (the points they were given, free points nearby, or unseen).
+            shared = child[np.isin(child, parent) & (assigned[child] >= 0)]
+            missing = child[~np.isin(child, shared)]
+            if len(missing) > 4:
+                missing = missing[assigned[missing] < 0]
+            have = shared if len(missing) <= 4 else child[assigned[child] >= 0]
+            given = assigned[missing]
+            given = given[given >= 0]
+            used[given] = False
+            pool = parent[assigned[parent] >= 0]
+            pool = pool[~np.isin(pool, child)]
+            if pool.size:
+                centre = ref[child].mean(axis=0)
+                anchor = pool[np.argmin(np.linalg.norm(ref[pool] - centre, axis=1))]
+                fixed = np.concatenate([have, [anchor]])
+            else:
+                fixed = have
+            if not fixed.size:
+                used[given] = True
+                continue
+            reach = (
+                1.3
+                * scale
+                * float(np.linalg.norm(ref[missing][:, None] - ref[fixed][None], axis=-1).max())
+            )
+            fixed_points = points[assigned[fixed]]
+            dist = np.linalg.norm(points[:, None] - fixed_points[None], axis=-1).min(axis=1)
+            near = np.flatnonzero(~used & (dist < reach + 0.05))
+            limit = n_candidates if len(missing) <= 3 else 5
+            near = near[np.argsort(dist[near])][:limit]
+            near = np.unique(np.concatenate([given, near]))
+            if not near.size:
+                continue
+            best: tuple[float, list[int], list[int], FloatArray, FloatArray] | None = None
+            for choice in itertools.product(range(-1, len(near)), repeat=len(missing)):
+                picked = [c for c in choice if c >= 0]
+                if not picked or len(set(picked)) < len(picked):
+                    continue
+                chosen = [int(missing[i]) for i, c in enumerate(choice) if c >= 0]
+                markers = np.concatenate([fixed, chosen])
+                if len(markers) < 3:
+                    continue
+                obs = np.concatenate([fixed_points, points[near[picked]]])
+                r, t, _ = _similarity(ref[markers], obs, (scale, scale))
+                if (np.trace(body.T @ r) - 1) / 2 < min_cos:
+                    continue
+                res = scale * ref[markers] @ r.T + t - obs
+                cost = float((res**2).sum()) + tolerance_m**2 * (len(missing) - len(chosen))
+                if best is None or cost < best[0]:
+                    best = (cost, chosen, [int(near[c]) for c in picked], r, t)
+            if best is None:
+                used[given] = True
+                continue
+            cost, chosen, picked_rows, r, t = best
+            if cost > tolerance_m**2 * (len(fixed) + len(missing)):
+                used[given] = True
+                continue
+            assigned[missing] = -1
+            assigned[chosen] = picked_rows
+            used[picked_rows] = True
+            predicted[child] = scale * ref[child] @ r.T + t
+        cols = np.flatnonzero(assigned >= 0)
+        return predicted, assigned[cols], cols
+
+
+# --------------------------------------------------------------------------- measured samples
+
+
+def _measured(traj: Trajectories) -> FloatArray:
+    """(F, K, 3) positions of MEASURED samples, NaN elsewhere."""
+    return np.where((traj.status == Status.MEASURED)[..., None], traj.positions, np.nan)
+
+
+def _window(seen: NDArray[np.bool_], frames: int) -> tuple[int, int]:
+    """The first window of ``frames`` rows where the mean count of seen tracks is highest
+    (within 5 % of the best)."""
+    counts = seen.sum(axis=1).astype(np.float64)
+    n = len(counts)
+    frames = max(1, min(frames, n))
+    csum = np.concatenate([[0.0], np.cumsum(counts)])
+    means = (csum[frames:] - csum[:-frames]) / frames
+    target = 0.95 * means.max()
+    start = int(np.flatnonzero(means >= target)[0])
+    return start, start + frames
+
+
+# --------------------------------------------------------------------------- initialisation
+
+
+@dataclass(frozen=True, eq=False)
+class InitialFit:
+    """What :func:`initialise` found.
+
+    Attributes
+    ----------
+    names : dict of str to str
+        Track id to marker name, for the tracks it named.
+    frames : tuple of int
+        Take frames that were fitted.
+    cost_m : dict of str to float
+        Per named track, its mean distance to its posed reference marker.
+    fit_rms_m : float
+        RMS distance of the named tracks to their posed reference markers.
+    unlabelled : tuple of str
+        Tracks seen in the window that got no name.
+    scale : float
+        Size of the subject against the reference pose (median over the frames).
+    """
+
+    names: dict[str, str]
+    frames: tuple[int, ...]
+    cost_m: dict[str, float]
+    fit_rms_m: float
+    unlabelled: tuple[str, ...]
+    scale: float = 1.0
+
+
+def _rigidity_polish(
+    names_of: NDArray[np.intp],
+    x: FloatArray,
+    pairs: IntArray,
+    std_floor: float,
+    fit: FloatArray,
+    max_passes: int = 5,
+) -> NDArray[np.intp]:
+    """Exchange names between tracks while that makes segment distances more constant.
+
+    ``names_of`` (K,) marker index per track, -1 unlabelled; ``x`` (W, K, 3)
+    measured positions over the window; ``pairs`` (P, 2) marker-index pairs in
+    a common segment; ``fit`` (K, M) each track's mean distance to each posed
+    reference marker. The objective is, over every segment pair whose two
+    names are held, the variance of the distance over the window. Two named
+    tracks may exchange names, or an unnamed track seen in the window may take
+    a track's name (which leaves that one unnamed); either must halve the
+    objective's terms it changes and cost the reference fit less than 5 cm.
+    """
+    names_of = names_of.copy()
+    n_markers = int(pairs.max()) + 1 if len(pairs) else 0
+    if not len(pairs):
+        return names_of
+    partners: list[list[int]] = [[] for _ in range(n_markers)]
+    for a, b in pairs.tolist():
+        partners[a].append(b)
+        partners[b].append(a)
+    k_count = x.shape[1]
+    # Distance series between every two tracks, and their spread.
+    d = np.linalg.norm(x[:, :, None, :] - x[:, None, :, :], axis=-1)  # (W, K, K)
+    with np.errstate(invalid="ignore"), _quiet():
+        both = np.isfinite(d).sum(axis=0)
+        spread = np.where(both >= 5, np.nanstd(d, axis=0), 0.05)
+    spread = np.maximum(np.nan_to_num(spread, nan=0.05), std_floor)
+    cost = (spread / std_floor) ** 2
+
+    def track_of() -> NDArray[np.intp]:
+        t = np.full(n_markers, -1, dtype=np.intp)
+        held = names_of >= 0
+        t[names_of[held]] = np.flatnonzero(held)
+        return t
+
+    def local(marker: int, track: int, holder: NDArray[np.intp]) -> float:
+        total = 0.0
+        for p in partners[marker]:
+            other = holder[p]
+            if other >= 0 and other != track:
+                total += float(cost[track, other])
+        return total
+
+    window_seen = np.isfinite(x[..., 0]).sum(axis=0) >= 5
+    for _ in range(max_passes):
+        changed = False
+        for i in range(k_count):
+            for j in range(k_count):
+                a, b = int(names_of[i]), int(names_of[j])
+                if i == j or a < 0 or (b >= 0 and j < i) or (b < 0 and not window_seen[j]):
+                    continue
+                holder = track_of()
+                if b >= 0:
+                    # Two named tracks exchange names.
+                    before = local(a, i, holder) + local(b, j, holder)
+                    holder[a], holder[b] = j, i
+                    after = local(a, j, holder) + local(b, i, holder)
+                    worse_fit = fit[i, b] + fit[j, a] - fit[i, a] - fit[j, b]
+                else:
+                    # An unnamed track takes the name.
+                    before = local(a, i, holder)
+                    holder[a] = j
+                    after = local(a, j, holder)
+                    worse_fit = fit[j, a] - fit[i, a]
+                if after < 0.5 * before and worse_fit < 0.05:
+                    logger.debug("polish: track %d takes name %d from track %d", j, a, i)
+                    names_of[i], names_of[j] = b, a
+                    changed = True
+        if not changed:
+            break
+    return names_of
+
+
+def initialise(
+    traj: Trajectories, markerset: MarkerSet, settings: LabelSettings | None = None
+) -> InitialFit:
+    """Name tracks from the marker set's reference pose alone (no labelled data).
+
+    Parameters
+    ----------
+    traj : Trajectories
+        Unlabelled tracks (:func:`opticap.track.track_take`).
+    markerset : MarkerSet
+    settings : LabelSettings, optional
+
+    Returns
+    -------
+    InitialFit
+
+    Raises
+    ------
+    LabellingError
+        When no frame sees at least four tracks.
+    """
+    settings = settings or LabelSettings()
+    x = _measured(traj)
+    seen = np.isfinite(x[..., 0])
+    n_markers = len(markerset.markers)
+    w0, w1 = _window(seen, round(settings.init_window_s * traj.frame_rate))
+    counts = seen[w0:w1].sum(axis=1)
+    if counts.size == 0 or counts.max() < 4:
+        raise LabellingError(
+            f"no frame sees four tracks or more; the marker set {markerset.name!r} cannot be fitted"
+        )
+    # The fitted frames: evenly spread over the window, among its well-seen frames.
+    good = np.flatnonzero(counts >= min(0.9 * counts.max(), 0.8 * n_markers)) + w0
+    spread = np.linspace(0, len(good) - 1, min(settings.init_frames, len(good)))
+    pick = np.unique(good[spread.round().astype(np.intp)])
+    fitter = _Fitter(markerset, settings)
+    cap = settings.fit_cap_m
+    k_count = x.shape[1]
+    poses = []
+    for f in pick.tolist():
+        cols = np.flatnonzero(seen[f])
+        poses.append((fitter.fit(x[f, cols]), f, cols))
+    # The frames the reference fits best (an odd pose, a jump, is left out).
+    frame_costs = np.array([p.cost for p, _, _ in poses])
+    keep = frame_costs <= np.median(frame_costs)
+    total = np.zeros((k_count, n_markers))
+    for (pose, f, cols), k in zip(poses, keep, strict=True):
+        if not k:
+            continue
+        d = np.full((k_count, n_markers), cap)
+        d[cols] = np.minimum(
+            np.linalg.norm(x[f, cols, None, :] - pose.predicted[None], axis=-1), cap
+        )
+        total += d
+    pick = pick[keep]
+    mean = total / len(pick)
+    # Globally: tracks to names, or to "unlabelled" at a fixed cost.
+    dummy = np.full((k_count, k_count), settings.unlabelled_cost_m)
+    rows, cols = linear_sum_assignment(np.hstack([mean, dummy]))
+    names_of = np.full(k_count, -1, dtype=np.intp)
+    named = cols < n_markers
+    names_of[rows[named]] = cols[named]
+    names_of = _rigidity_polish(
+        names_of, x[w0:w1], markerset.segment_pairs(), settings.std_floor_m, mean
+    )
+    ids = traj.marker_ids
+    names = {ids[k]: markerset.markers[int(j)] for k, j in enumerate(names_of) if j >= 0}
+    costs = {ids[k]: float(mean[k, j]) for k, j in enumerate(names_of) if j >= 0}
+    window_seen = np.flatnonzero(seen[w0:w1].any(axis=0))
+    unlabelled = tuple(ids[k] for k in window_seen if names_of[k] < 0)
+    rms = float(np.sqrt(np.mean(np.square(list(costs.values()))))) if costs else math.nan
+    frames = tuple(int(f) + traj.first_frame for f in pick)
+    logger.info(
+        "initial fit: %d of %d markers named in %d frames, RMS %.1f mm",
+        len(names),
+        n_markers,
+        len(frames),
+        1000 * rms,
+    )
+    scale = float(np.median([p.scale for (p, _, _), k in zip(poses, keep, strict=True) if k]))
+    return InitialFit(
+        names=names,
+        frames=frames,
+        cost_m=costs,
+        fit_rms_m=rms,
+        unlabelled=unlabelled,
+        scale=scale,
+    )
+
+
+# --------------------------------------------------------------------------- subject model
+
+
+@dataclass(frozen=True, eq=False)
+class SubjectModel:
+    """Distances between markers of one subject: mean and spread, learned.
+
+    Attributes
+    ----------
+    markerset : str
+        Name of the marker set.
+    markers : tuple of str, length M
+    pairs : (P, 2) int
+        Marker-index pairs of the model (i < j).
+    mean_m, std_m : (P,) float
+        Mean and standard deviation of each pair's distance, metres.
+    n_samples : (P,) int
+        Frames each pair was learned from.
+    source : str
+        Where it was learned ("take frames a-b", "static trial ...").
+    """
+
+    markerset: str
+    markers: tuple[str, ...]
+    pairs: IntArray
+    mean_m: FloatArray
+    std_m: FloatArray
+    n_samples: NDArray[np.int64]
+    source: str = ""
+
+    def matrices(self, settings: LabelSettings) -> tuple[FloatArray, FloatArray]:
+        """(M, M) mean and effective spread (NaN off the model), symmetric."""
+        m = len(self.markers)
+        mean = np.full((m, m), np.nan)
+        std = np.full((m, m), np.nan)
+        eff = np.maximum(self.std_m, settings.std_floor_m) * settings.std_scale
+        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        mean[i, j] = mean[j, i] = self.mean_m
+        std[i, j] = std[j, i] = eff
+        return mean, std
+
+    def save(self, path: str | Path) -> Path:
+        """Write the model as TOML (atomically)."""
+        lines = [
+            f"version = {SUBJECT_MODEL_VERSION}",
+            f"markerset = {_toml_str(self.markerset)}",
+            f"source = {_toml_str(self.source)}",
+            "",
+        ]
+        for (i, j), mu, sd, n in zip(
+            self.pairs.tolist(), self.mean_m, self.std_m, self.n_samples, strict=True
+        ):
+            lines += [
+                "[[pair]]",
+                f"a = {_toml_str(self.markers[i])}",
+                f"b = {_toml_str(self.markers[j])}",
+                f"mean_mm = {1000 * mu:.3f}",
+                f"std_mm = {1000 * sd:.3f}",
+                f"n = {int(n)}",
+                "",
+            ]
+        return write_text(path, "\n".join(lines))
+
+    @classmethod
+    def load(cls, path: str | Path, markerset: MarkerSet) -> SubjectModel:
+        """Read a model saved by :meth:`save` for ``markerset``."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise LabellingError(f"cannot read the subject model: {exc}", path) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise LabellingError(f"not TOML: {exc}", path) from None
+        if data.get("version") != SUBJECT_MODEL_VERSION:
+            raise LabellingError(f"expected version = {SUBJECT_MODEL_VERSION}", path)
+        if data.get("markerset") != markerset.name:
+            raise LabellingError(
+                f"model is for marker set {data.get('markerset')!r}, not {markerset.name!r}", path
+            )
+        index = {m: k for k, m in enumerate(markerset.markers)}
+        pairs, mean, std, count = [], [], [], []
+        for k, p in enumerate(data.get("pair", [])):
+            try:
+                a, b = index[p["a"]], index[p["b"]]
+                mu, sd, n = float(p["mean_mm"]), float(p["std_mm"]), int(p["n"])
+            except KeyError as exc:
+                raise LabellingError(f"pair {k + 1}: unknown or missing {exc}", path) from None
+            except (TypeError, ValueError):
+                raise LabellingError(
+                    f"pair {k + 1}: mean_mm, std_mm, n must be numbers", path
+                ) from None
+            if not (math.isfinite(mu) and mu > 0 and math.isfinite(sd) and sd >= 0):
+                raise LabellingError(f"pair {k + 1}: needs mean_mm > 0 and std_mm >= 0", path)
+            pairs.append(sorted((a, b)))
+            mean.append(mu / 1000)
+            std.append(sd / 1000)
+            count.append(n)
+        return cls(
+            markerset=markerset.name,
+            markers=markerset.markers,
+            pairs=np.asarray(pairs, dtype=np.intp).reshape(-1, 2),
+            mean_m=np.asarray(mean),
+            std_m=np.asarray(std),
+            n_samples=np.asarray(count, dtype=np.int64),
+            source=str(data.get("source", "")),
+        )
+
+
+def _toml_str(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def learn_model(
+    positions: FloatArray,
+    markerset: MarkerSet,
+    settings: LabelSettings | None = None,
+    source: str = "",
+) -> SubjectModel:
+    """Learn a subject model from labelled positions ``(F, M, 3)`` in the set's order.
+
+    Every pair of markers in a common segment enters the model (at least 5
+    frames with both seen); so does any other pair whose distance varies less
+    than ``settings.model_max_std_m`` and is shorter than
+    ``settings.model_max_distance_m``.
+    """
+    settings = settings or LabelSettings()
+    x = np.asarray(positions, dtype=np.float64)
+    m = len(markerset.markers)
+    if x.ndim != 3 or x.shape[1:] != (m, 3):
+        raise ValueError(f"positions: expected shape (F, {m}, 3), got {x.shape}")
+    d = np.linalg.norm(x[:, :, None, :] - x[:, None, :, :], axis=-1)
+    n = np.isfinite(d).sum(axis=0)
+    with np.errstate(invalid="ignore"), _quiet():
+        mean = np.nanmean(np.where(n >= 5, d, np.nan), axis=0)
+        std = np.nanstd(np.where(n >= 5, d, np.nan), axis=0)
+    in_segment = np.zeros((m, m), dtype=bool)
+    seg = markerset.segment_pairs()
+    if len(seg):
+        in_segment[seg[:, 0], seg[:, 1]] = True
+    steady = (std < settings.model_max_std_m) & (mean < settings.model_max_distance_m)
+    use = (in_segment | in_segment.T | steady) & (n >= 5) & np.isfinite(mean)
+    i, j = np.nonzero(np.triu(use, 1))
+    return SubjectModel(
+        markerset=markerset.name,
+        markers=markerset.markers,
+        pairs=np.stack([i, j], axis=1).astype(np.intp),
+        mean_m=mean[i, j],
+        std_m=std[i, j],
+        n_samples=n[i, j].astype(np.int64),
+        source=source,
+    )
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence numpy's 'mean of empty slice' warnings inside a block."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
+# --------------------------------------------------------------------------- labelling
+
+
+@dataclass
+class _Piece:
+    """A track, or part of one after a split: measured rows of one column."""
+
+    track: str
+    column: int
+    start: int  # row, inclusive
+    stop: int  # row, exclusive
+    name: int = -1
+    how: str = ""
+    cost: float = math.nan
+    margin: float = math.nan
+    reason: str = ""
+
+
+@dataclass
+class _State:
+    x: FloatArray  # (F, K, 3) measured positions
+    pieces: list[_Piece] = field(default_factory=list)
+    named: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 3)))  # (F, M, 3)
+    owner: NDArray[np.intp] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.intp))
+
+    def piece_rows(self, p: _Piece) -> IntArray:
+        rows = np.arange(p.start, p.stop)
+        return rows[np.isfinite(self.x[rows, p.column, 0])]
+
+    def give(self, idx: int, name: int) -> None:
+        p = self.pieces[idx]
+        rows = self.piece_rows(p)
+        p.name = name
+        self.named[rows, name] = self.x[rows, p.column]
+        self.owner[rows, name] = idx
+
+    def take_back(self, idx: int) -> None:
+        p = self.pieces[idx]
+        rows = self.piece_rows(p)
+        mine = self.owner[rows, p.name] == idx
+        self.named[rows[mine], p.name] = np.nan
+        self.owner[rows[mine], p.name] = -1
+        p.name = -1
+
+
+def _z(
+    points: FloatArray,
+    named: FloatArray,
+    mean: FloatArray,
+    std: FloatArray,
+    z_cap: float,
+) -> FloatArray:
+    """Normalised distance errors: (n, M candidate names, M neighbours); NaN where no evidence.
+
+    ``points`` (n, 3): one track over n frames; ``named`` (n, M, 3) the named
+    markers in those frames; ``mean``/``std`` (M, M) the model.
+    """
+    d = np.linalg.norm(points[:, None, :] - named, axis=-1)  # (n, M)
+    z = np.abs(d[:, None, :] - mean[None]) / std[None]
+    return np.minimum(z, z_cap)
+
+
+def label(
+    traj: Trajectories,
+    markerset: MarkerSet,
+    settings: LabelSettings | None = None,
+    *,
+    model: SubjectModel | None = None,
+    initial: InitialFit | None = None,
+) -> tuple[Trajectories, SubjectModel]:
+    """Name the tracks of a take.
+
+    Parameters
+    ----------
+    traj : Trajectories
+        Unlabelled tracks (track ids), as :func:`opticap.track.track_take` gives.
+    markerset : MarkerSet
+    settings : LabelSettings, optional
+    model : SubjectModel, optional
+        A model learned before (a static trial, an earlier take of the same
+        subject); by default it is learned from the initialised tracks.
+    initial : InitialFit, optional
+        By default :func:`initialise` runs.
+
+    Returns
+    -------
+    trajectories : Trajectories
+        One column per marker of the set, then the unlabelled tracks; see the
+        module documentation for ``metadata["labelling"]``.
+    model : SubjectModel
+        The model used (learned here unless given).
+    """
+    settings = settings or LabelSettings()
+    if initial is None:
+        initial = initialise(traj, markerset, settings)
+    x = _measured(traj)
+    n_frames, k_count = x.shape[:2]
+    n_markers = len(markerset.markers)
+    column = {t: k for k, t in enumerate(traj.marker_ids)}
+    name_index = {m: j for j, m in enumerate(markerset.markers)}
+
+    state = _State(
+        x=x,
+        named=np.full((n_frames, n_markers, 3), np.nan),
+        owner=np.full((n_frames, n_markers), -1, dtype=np.intp),
+    )
+    seen = np.isfinite(x[..., 0])
+    for k in range(k_count):
+        rows = np.flatnonzero(seen[:, k])
+        if rows.size:
+            state.pieces.append(_Piece(traj.marker_ids[k], k, int(rows[0]), int(rows[-1]) + 1))
+    piece_of_column = {p.column: i for i, p in enumerate(state.pieces)}
+    for track, name in initial.names.items():
+        idx = piece_of_column.get(column[track])
+        if idx is None:
+            continue
+        state.give(idx, name_index[name])
+        state.pieces[idx].how = "initial fit"
+        state.pieces[idx].cost = initial.cost_m.get(track, math.nan)
+
+    reference = markerset.reference_distances_m() * initial.scale
+    first = min((p.start for p in state.pieces), default=0)
+    learn_rows = slice(
+        first, min(first + max(1, round(settings.model_s * traj.frame_rate)), n_frames)
+    )
+    source = (
+        f"take frames {traj.first_frame + learn_rows.start}-"
+        f"{traj.first_frame + learn_rows.stop - 1}"
+    )
+    given = model is not None
+    if model is None:
+        # A first model from the initial names alone, to name the rest of the window.
+        model = learn_model(state.named[learn_rows], markerset, settings, source=source)
+    mean, std = _model_matrices(model, reference, settings)
+    _relabel(state, mean, std, settings, markerset.markers)
+    if not given:
+        model = learn_model(state.named[learn_rows], markerset, settings, source=source)
+        mean, std = _model_matrices(model, reference, settings)
+
+    splits: list[dict[str, Any]] = []
+    for _ in range(4):
+        _relabel(state, mean, std, settings, markerset.markers)
+        new_splits = _split_breaks(state, mean, std, settings, traj.first_frame)
+        splits += new_splits
+        if not new_splits:
+            break
+    _relabel(state, mean, std, settings, markerset.markers)
+    out = _assemble(traj, state, markerset, mean, std, settings, initial, model, splits)
+    return out, model
+
+
+def _evidence(
+    state: _State, idx: int, mean: FloatArray, std: FloatArray, settings: LabelSettings
+) -> FloatArray:
+    """Per candidate name, its mean squared normalised error; inf where the name is not
+    free or has too little evidence."""
+    p = state.pieces[idx]
+    rows = state.piece_rows(p)[: settings.relabel_frames]
+    points = state.x[rows, p.column]
+    named = state.named[rows]
+    z = _z(points, named, mean, std, settings.z_cap)  # (n, M, M)
+    ok = np.isfinite(z)
+    count = ok.sum(axis=(0, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        score = np.where(ok, z**2, 0.0).sum(axis=(0, 2)) / count
+    # A name is free when no other piece holds it in any of this piece's frames.
+    all_rows = state.piece_rows(p)
+    held = (state.owner[all_rows] >= 0) & (state.owner[all_rows] != idx)
+    free = ~held.any(axis=0)
+    score = np.where(free & (count >= settings.min_evidence), score, np.inf)
+    return score
+
+
+def _model_matrices(
+    model: SubjectModel, reference: FloatArray, settings: LabelSettings
+) -> tuple[FloatArray, FloatArray]:
+    """The model's (M, M) mean and spread, with near pairs it lacks from the reference."""
+    mean, std = model.matrices(settings)
+    near = (reference < settings.reference_pairs_m) & np.isnan(mean)
+    np.fill_diagonal(near, False)
+    mean = np.where(near, reference, mean)
+    std = np.where(near, settings.reference_std * reference + 0.01, std)
+    return mean, std
+
+
+def _relabel(
+    state: _State,
+    mean: FloatArray,
+    std: FloatArray,
+    settings: LabelSettings,
+    names: Sequence[str],
+) -> None:
+    """Name unlabelled pieces from their neighbours, longest first, until nothing changes."""
+    accept = settings.accept_z**2
+    for _ in range(20):
+        changed = False
+        order = sorted(
+            (i for i, p in enumerate(state.pieces) if p.name < 0),
+            key=lambda i: -len(state.piece_rows(state.pieces[i])),
+        )
+        for idx in order:
+            p = state.pieces[idx]
+            score = _evidence(state, idx, mean, std, settings)
+            finite = np.isfinite(score)
+            if not finite.any():
+                p.reason = "no free name with neighbours seen"
+                continue
+            ranked = np.argsort(score)
+            best = int(ranked[0])
+            second = float(score[ranked[1]]) if len(ranked) > 1 else math.inf
+            # A name fits, or fits loosely while no other free name comes near.
+            clear = second - score[best] >= 3 * settings.margin + 3 * score[best]
+            if score[best] > accept and not (score[best] <= 4 * accept and clear):
+                p.reason = f"fits no free name (best {names[best]}, z {math.sqrt(score[best]):.1f})"
+                p.cost = float(math.sqrt(score[best]))
+                continue
+            if second - score[best] < settings.margin:
+                p.reason = "ambiguous"
+                p.cost = float(math.sqrt(score[best]))
+                p.margin = second - float(score[best])
+                continue
+            state.give(idx, best)
+            p.how = "neighbours"
+            p.cost = float(math.sqrt(score[best]))
+            p.margin = second - float(score[best])
+            p.reason = ""
+            changed = True
+        if not changed:
+            break
+
+
+def _split_breaks(
+    state: _State,
+    mean: FloatArray,
+    std: FloatArray,
+    settings: LabelSettings,
+    first_frame: int,
+) -> list[dict[str, Any]]:
+    """Split labelled pieces where their distances break the model; returns the splits."""
+    splits = []
+    for idx in range(len(state.pieces)):
+        p = state.pieces[idx]
+        if p.name < 0:
+            continue
+        rows = state.piece_rows(p)
+        if rows.size < settings.split_frames:
+            continue
+        points = state.x[rows, p.column]
+        named = state.named[rows].copy()
+        named[:, p.name] = np.nan
+        d = np.linalg.norm(points[:, None, :] - named, axis=-1)  # (n, M)
+        z = np.abs(d - mean[p.name][None]) / std[p.name][None]
+        ok = np.isfinite(z)
+        enough = ok.sum(axis=1) >= 2
+        with _quiet():
+            med = np.nanmedian(np.where(ok, z, np.nan), axis=1)
+        bad = enough & (med > settings.split_z)
+        # First run of split_frames inconsistent samples in a row (among judged samples).
+        judged = np.flatnonzero(enough)
+        if judged.size < settings.split_frames:
+            continue
+        b = bad[judged].astype(np.int64)
+        run = np.convolve(b, np.ones(settings.split_frames, dtype=np.int64), mode="valid")
+        hits = np.flatnonzero(run == settings.split_frames)
+        if not hits.size:
+            continue
+        at = int(rows[judged[hits[0]]])
+        if at <= p.start:
+            # Broken from its first sample: the name itself is wrong.
+            name = p.name
+            state.take_back(idx)
+            p.how = ""
+            p.reason = "broke the model from its start"
+            splits.append(
+                {"track": p.track, "frame": first_frame + at, "name": name, "whole": True}
+            )
+            continue
+        name = p.name
+        state.take_back(idx)
+        tail = _Piece(p.track, p.column, at, p.stop)
+        p.stop = at
+        state.give(idx, name)
+        state.pieces.append(tail)
+        splits.append({"track": p.track, "frame": first_frame + at, "name": name, "whole": False})
+    return splits
+
+
+def _assemble(
+    traj: Trajectories,
+    state: _State,
+    markerset: MarkerSet,
+    mean: FloatArray,
+    std: FloatArray,
+    settings: LabelSettings,
+    initial: InitialFit,
+    model: SubjectModel,
+    splits: list[dict[str, Any]],
+) -> Trajectories:
+    n_frames = traj.n_frames
+    n_markers = len(markerset.markers)
+    names = markerset.markers
+    # Unlabelled pieces, grouped back by track: a column each.
+    loose: dict[str, list[_Piece]] = {}
+    for p in state.pieces:
+        if p.name < 0:
+            loose.setdefault(p.track, []).append(p)
+    loose_ids = sorted(loose)
+    width = n_markers + len(loose_ids)
+    pos = np.full((n_frames, width, 3), np.nan)
+    status = np.zeros((n_frames, width), dtype=np.uint8)
+    residual = np.full((n_frames, width), np.nan)
+    cams = np.zeros((n_frames, width), dtype=np.int16)
+
+    def put(rows: IntArray, dst: int, src: int, only_missing: bool) -> None:
+        if only_missing:
+            rows = rows[status[rows, dst] == Status.MISSING]
+        pos[rows, dst] = traj.positions[rows, src]
+        status[rows, dst] = traj.status[rows, src]
+        residual[rows, dst] = traj.residual_px[rows, src]
+        cams[rows, dst] = traj.n_cameras[rows, src]
+
+    # Measured samples first, then the tracker's coasted predictions where nothing measured.
+    for p in state.pieces:
+        if p.name >= 0:
+            put(state.piece_rows(p), p.name, p.column, only_missing=False)
+    for p in state.pieces:
+        if p.name >= 0:
+            rows = np.arange(p.start, p.stop)
+            predicted = rows[traj.status[rows, p.column] == Status.PREDICTED]
+            put(predicted, p.name, p.column, only_missing=True)
+    for c, track in enumerate(loose_ids, start=n_markers):
+        for p in loose[track]:
+            put(np.arange(p.start, p.stop), c, p.column, only_missing=True)
+    # Per marker: share of its measured samples consistent with the model.
+    confidence: dict[str, float | None] = {}
+    named = np.where(
+        (status[:, :n_markers] == Status.MEASURED)[..., None], pos[:, :n_markers], np.nan
+    )
+    for j, name in enumerate(names):
+        rows = np.flatnonzero(np.isfinite(named[:, j, 0]))
+        if not rows.size:
+            confidence[name] = None
+            continue
+        others = named[rows].copy()
+        others[:, j] = np.nan
+        d = np.linalg.norm(named[rows, j][:, None, :] - others, axis=-1)
+        z = np.abs(d - mean[j][None]) / std[j][None]
+        ok = np.isfinite(z)
+        judged = ok.sum(axis=1) >= 1
+        if not judged.any():
+            confidence[name] = None
+            continue
+        with _quiet():
+            med = np.nanmedian(np.where(ok, z, np.nan), axis=1)
+        confidence[name] = float(np.mean(med[judged] <= settings.accept_z))
+    f0 = traj.first_frame
+    record = {
+        "markerset": markerset.name,
+        "markerset_source": markerset.source,
+        "initial_fit": {
+            "frames": list(initial.frames),
+            "named": len(initial.names),
+            "rms_mm": None if math.isnan(initial.fit_rms_m) else 1000 * initial.fit_rms_m,
+        },
+        "model": {"source": model.source, "pairs": len(model.pairs)},
+        "pieces": [
+            {
+                "track": p.track,
+                "first_frame": f0 + p.start,
+                "last_frame": f0 + p.stop - 1,
+                "name": names[p.name] if p.name >= 0 else None,
+                "how": p.how or None,
+                "cost": None if math.isnan(p.cost) else p.cost,
+                "margin": None if math.isnan(p.margin) or math.isinf(p.margin) else p.margin,
+                "reason": p.reason or None,
+            }
+            for p in state.pieces
+        ],
+        "splits": [{**s, "name": names[s["name"]]} for s in splits],
+        "unlabelled": [
+            {
+                "track": t,
+                "samples": int(sum(len(state.piece_rows(p)) for p in loose[t])),
+                "reason": "; ".join(sorted({p.reason or "no name" for p in loose[t]})),
+            }
+            for t in loose_ids
+        ],
+        "confidence": confidence,
+    }
+    return Trajectories(
+        positions=pos,
+        marker_ids=list(names) + loose_ids,
+        status=status,
+        frame_rate=traj.frame_rate,
+        first_frame=traj.first_frame,
+        residual_px=residual,
+        n_cameras=cams,
+        labelled=np.arange(width) < n_markers,
+        metadata={**traj.metadata, "labelling": record},
+    )
