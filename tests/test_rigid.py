@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import functools
+import importlib.util
+import sys
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -137,6 +140,56 @@ def test_poses_are_nan_with_fewer_than_three_markers(tmp_path: Path) -> None:
     assert not poses.valid[2]
     poses = rigid_poses(traj.replace(status=status), body, use=(Status.MEASURED, Status.PREDICTED))
     assert poses.valid[2]
+
+
+def test_an_outlier_marker_is_dropped() -> None:
+    """One marker 1 cm off in some frames (a mislabel, a ghost): left out, the pose kept."""
+    points, rotation, t = spinning(80)
+    rng = np.random.default_rng(5)
+    noisy = points + rng.normal(scale=0.2e-3 / np.sqrt(3), size=points.shape)
+    bad_frames = np.arange(3, 80, 7)
+    bad_marker = bad_frames % 4
+    direction = rng.normal(size=(bad_frames.size, 3))
+    noisy[bad_frames, bad_marker] += 0.01 * direction / np.linalg.norm(direction, axis=1)[:, None]
+    noisy[40, 1] = np.nan  # a frame with 3 markers: nothing can be dropped there
+    traj = traj_of(noisy)
+    body = RigidBody("prop", NAMES, SHAPE)
+    poses = rigid_poses(traj, body)
+    expected = np.zeros((80, 4), dtype=bool)
+    expected[bad_frames, bad_marker] = True
+    assert np.array_equal(poses.dropped, expected)
+    assert poses.n_markers[bad_frames].tolist() == [3] * bad_frames.size
+    assert poses.n_markers[40] == 3 and poses.n_markers.sum() == 4 * 80 - bad_frames.size - 1
+    err = angle_deg(rotation, poses.R_world_from_body)
+    assert err.max() < 0.5 and np.abs(poses.t_world_from_body - t).max() < 1e-3
+    assert poses.rms_residual_m.max() < 1e-3
+    # Without the drop the 1 cm error tilts the pose by degrees.
+    plain = rigid_poses(traj, body, outlier_factor=None)
+    assert not plain.dropped.any() and angle_deg(rotation, plain.R_world_from_body).max() > 2.0
+    # Noise alone (0.2 mm) never drops a marker.
+    clean = rigid_poses(traj_of(points + rng.normal(scale=1e-4, size=points.shape)), body)
+    assert not clean.dropped.any()
+
+
+def test_residual_weighting() -> None:
+    """A sample with a large triangulation residual counts less (NaN counts as the median)."""
+    points, rotation, _ = spinning(20)
+    obs = points.copy()
+    obs[:, 0, 0] += 0.002  # marker "a" 2 mm off everywhere, under the outlier gate
+    residual = np.full((20, 4), 0.1)
+    residual[:, 0] = 2.0
+    residual[:5, 2] = np.nan
+    traj = traj_of(obs).replace(residual_px=residual)
+    body = RigidBody("prop", NAMES, SHAPE)
+    weighted = angle_deg(rotation, rigid_poses(traj, body).R_world_from_body)
+    equal = angle_deg(rotation, rigid_poses(traj, body, weighting="equal").R_world_from_body)
+    assert weighted.max() < 0.1 * equal.min()
+    with pytest.raises(RigidBodyError, match="weighting"):
+        rigid_poses(traj, body, weighting="cams")  # type: ignore[arg-type]
+    with pytest.raises(RigidBodyError, match="outlier_factor"):
+        rigid_poses(traj, body, outlier_factor=0.0)
+    with pytest.raises(RigidBodyError, match="outlier_min_m"):
+        rigid_poses(traj, body, outlier_min_m=-1.0)
 
 
 def test_body_errors() -> None:
@@ -335,6 +388,37 @@ def test_poses_of_an_observed_prop() -> None:
     pos_mm = np.linalg.norm(poses.t_world_from_body[ok] - t_true[ok], axis=1) * 1e3
     rms_ang, p95_ang = np.sqrt(np.mean(ang**2)), np.percentile(ang, 95)
     rms_pos, p95_pos = np.sqrt(np.mean(pos_mm**2)), np.percentile(pos_mm, 95)
-    # Measured: 1.45 / 2.9 deg, 0.35 / 0.62 mm (markers 25-50 mm from the centre).
+    # Measured: 1.45 / 2.9 deg, 0.35 / 0.62 mm (markers 25-50 mm from the centre; plain
+    # Kabsch, before the residual weighting and the outlier drop).
     assert rms_ang < 2.0 and p95_ang < 3.5, (rms_ang, p95_ang)
     assert rms_pos < 0.5 and p95_pos < 1.0, (rms_pos, p95_pos)
+
+
+# ----------------------------------------------------------------------- rendered prop, issue #7
+
+
+def _benchmark(name: str) -> ModuleType:
+    """A module of benchmarks/ (the prop scene and its chain live in benchmarks/rigid_pose.py)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"_bench_{name}", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_rendered_prop_pose_within_half_a_degree_and_a_millimetre(tmp_path: Path) -> None:
+    """Issue #7: a realistic 4-marker prop (10-17 cm) rendered by 4 cameras at 720x480,
+    detected, tracked (track_take), posed: orientation RMS < 0.5 deg, origin RMS < 1 mm."""
+    bench = _benchmark("rigid_pose")
+    rig = ring_rig(4, (720, 480), seed=0)
+    motion = bench.prop_motion("large")
+    fps, n_frames = 50.0, 100
+    tracks, _ = bench.chain_rendered(motion, rig, n_frames, fps, tmp_path / "videos")
+    e = bench.measure(tracks, motion, n_frames, fps)
+    assert e["posed"] == 1.0
+    # Measured: 0.09 / 0.14 / 0.31 deg and 0.09 / 0.14 / 0.33 mm (RMS / p95 / max); p95 is
+    # held to the acceptance values themselves, which leaves 3x headroom there too.
+    assert e["deg"]["rms"] < 0.5 and e["mm"]["rms"] < 1.0, (e["deg"], e["mm"])
+    assert e["deg"]["p95"] < 0.5 and e["mm"]["p95"] < 1.0, (e["deg"], e["mm"])

@@ -28,7 +28,7 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,6 +39,7 @@ from opticap.fileio import csv_text, format_floats, write_text
 from opticap.trajectories import Status, Trajectories
 
 __all__ = [
+    "PoseWeighting",
     "RigidBody",
     "RigidBodyError",
     "RigidPoses",
@@ -50,6 +51,13 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
+
+#: How :func:`rigid_poses` weights a frame's markers: all alike, or by their
+#: triangulation residual (``Trajectories.residual_px``).
+PoseWeighting = Literal["equal", "residual"]
+
+#: Residual weighting: a marker's weight is ``1 / (floor**2 + residual_px**2)``.
+_RESIDUAL_FLOOR_PX = 0.1
 
 #: Shape refinements (pose every frame, average in the body frame) of
 #: :meth:`RigidBody.from_trajectories` after the shape covers all its markers.
@@ -323,7 +331,10 @@ class RigidPoses:
     rms_residual_m : (F,) float64, metres
         RMS distance between the used markers and the posed shape; NaN likewise.
     n_markers : (F,) int64
-        Markers used in each frame.
+        Markers used in each frame (after dropping outliers).
+    dropped : (F, K) bool
+        Usable markers left out of the frame's fit as outliers (columns in
+        ``body.markers`` order).
     """
 
     body: RigidBody
@@ -332,6 +343,7 @@ class RigidPoses:
     t_world_from_body: FloatArray
     rms_residual_m: FloatArray
     n_markers: NDArray[np.int64]
+    dropped: NDArray[np.bool_]
 
     @property
     def valid(self) -> NDArray[np.bool_]:
@@ -397,10 +409,83 @@ def _check_status_list(use: Iterable[Status | int]) -> NDArray[np.uint8]:
     return values.astype(np.uint8)
 
 
+def _drop_outliers(
+    shape: FloatArray,
+    points: FloatArray,
+    weights: FloatArray,
+    factor: float,
+    min_m: float,
+) -> NDArray[np.bool_]:
+    """(F, K) bool: the markers to leave out as outliers, at most ``n - 3`` per frame.
+
+    In every frame with 4 or more usable markers (``weights > 0``), each marker
+    in turn is left out and the shape posed on the others; the subset that
+    fits itself best (smallest RMS residual ``s1``) is kept, and the marker it
+    leaves out dropped, when that marker lies more than ``min_m`` from where
+    the subset's pose puts it and the next best subset's residual is more
+    than ``factor * s1`` (unambiguous: when two markers are off, every subset
+    holds one and nothing is dropped). Repeated while markers are dropped and
+    4 or more remain.
+    """
+    f, k = weights.shape
+    w = weights.copy()
+    dropped = np.zeros((f, k), dtype=bool)
+    rows = np.flatnonzero(np.count_nonzero(w > 0, axis=1) >= 4)
+    while rows.size:
+        pts, wr = points[rows], w[rows]
+        used = wr > 0
+        leave_out = np.full((rows.size, k), np.nan)  # distance of the left-out marker
+        fit = np.full((rows.size, k), np.inf)  # RMS residual of the others
+        for j in range(k):
+            wj = wr.copy()
+            wj[:, j] = 0.0
+            rotation, t, _ = kabsch(shape, pts, wj)
+            predicted = rotation @ shape[j] + t
+            gap = np.linalg.norm(predicted - np.where(used[:, j, None], pts[:, j], 0.0), axis=1)
+            residual = _residuals(shape, pts, wj > 0, rotation, t)
+            leave_out[:, j] = np.where(used[:, j], gap, np.nan)
+            fit[:, j] = np.where(used[:, j] & np.isfinite(residual), residual, np.inf)
+        order = np.argsort(fit, axis=1)
+        best, second = order[:, 0], order[:, 1]
+        i = np.arange(rows.size)
+        gap_best, fit_best, fit_second = leave_out[i, best], fit[i, best], fit[i, second]
+        # Unambiguous: every other subset, holding the outlier, fits far worse.
+        out = np.isfinite(gap_best) & (gap_best > min_m) & (fit_second > factor * fit_best)
+        rows, best = rows[out], best[out]
+        dropped[rows, best] = True
+        w[rows, best] = 0.0
+        rows = rows[np.count_nonzero(w[rows] > 0, axis=1) >= 4]
+    return dropped
+
+
 def rigid_poses(
-    traj: Trajectories, body: RigidBody, *, use: Iterable[Status | int] = (Status.MEASURED,)
+    traj: Trajectories,
+    body: RigidBody,
+    *,
+    use: Iterable[Status | int] = (Status.MEASURED,),
+    outlier_factor: float | None = 3.0,
+    outlier_min_m: float = 0.003,
+    weighting: PoseWeighting = "residual",
 ) -> RigidPoses:
     """The body's pose in every frame of ``traj``, fitted (Kabsch) to its markers.
+
+    **Outliers.** In a frame with 4 or more usable markers, one that disagrees
+    with the others is dropped and the pose refitted without it: each marker
+    in turn is left out and the shape posed on the rest; the rest that fit
+    each other best (RMS residual ``s1``) are kept, and the marker they leave
+    out is dropped (``RigidPoses.dropped``) when it lies more than
+    ``outlier_min_m`` from where their pose puts it and every other subset
+    fits more than ``outlier_factor`` times worse than ``s1`` (so that the
+    outlier is unambiguous: with two markers off nothing is dropped); again
+    while 4 or more markers remain. A marker mislabelled, or triangulated from
+    a wrong or merged blob, is then left out instead of tilting the pose. (A plain test of the full
+    fit's residuals does not work with 4 markers: the fit spreads an outlier
+    over all of them, its own residual is only about twice the others'.)
+
+    **Weights.** With ``weighting="residual"`` (default) a marker counts
+    ``1 / (0.1**2 + residual_px**2)`` (``traj.residual_px``, the triangulation
+    residual; NaN counts as the median): a sample triangulated from rays that
+    disagree, often a partly hidden or merged blob, counts less.
 
     Parameters
     ----------
@@ -409,6 +494,13 @@ def rigid_poses(
     body : RigidBody
     use : statuses
         Samples used for the fit (default MEASURED only).
+    outlier_factor : float or None
+        See above (default 3); None fits every usable marker.
+    outlier_min_m : float, metres
+        A marker closer than this to where the others put it is never dropped
+        (default 3 mm; 2 mm dropped good markers of 720x480 cameras).
+    weighting : {"residual", "equal"}
+        See above; ``"equal"``: every marker alike.
 
     Returns
     -------
@@ -418,26 +510,61 @@ def rigid_poses(
     Raises
     ------
     RigidBodyError
-        If a marker of the body is not in ``traj``.
+        If a marker of the body is not in ``traj``, or a setting is invalid.
     """
     absent = [m for m in body.markers if m not in traj.marker_ids]
     if absent:
         raise RigidBodyError(
             f"rigid body {body.name!r}: markers {absent} are not in the trajectories"
         )
+    if outlier_factor is not None and not (
+        isinstance(outlier_factor, int | float | np.integer | np.floating)
+        and not isinstance(outlier_factor, bool)
+        and math.isfinite(outlier_factor)
+        and outlier_factor > 0
+    ):
+        raise RigidBodyError(
+            f"outlier_factor: expected a finite number > 0 or None, got {outlier_factor!r}"
+        )
+    if isinstance(outlier_min_m, bool) or not (
+        isinstance(outlier_min_m, int | float | np.integer | np.floating)
+        and math.isfinite(outlier_min_m)
+        and outlier_min_m >= 0
+    ):
+        raise RigidBodyError(
+            f"outlier_min_m: expected a finite distance >= 0 m, got {outlier_min_m!r}"
+        )
+    if weighting not in ("equal", "residual"):
+        raise RigidBodyError(f"weighting: expected 'equal' or 'residual', got {weighting!r}")
     statuses = _check_status_list(use)
     cols = [traj.index(m) for m in body.markers]
     points = traj.positions[:, cols]
     used = np.isin(traj.status[:, cols], statuses) & np.isfinite(points).all(axis=-1)
-    rotation, translation, _ = kabsch(body.shape_m, points, used.astype(np.float64))
+    if weighting == "residual":
+        r = traj.residual_px[:, cols]
+        known = used & np.isfinite(r)
+        typical = float(np.median(r[known])) if known.any() else 0.0
+        r = np.where(known, r, typical)
+        weights = np.where(used, 1.0 / (_RESIDUAL_FLOOR_PX**2 + r**2), 0.0)
+    else:
+        weights = used.astype(np.float64)
+    if outlier_factor is None:
+        dropped = np.zeros(used.shape, dtype=bool)
+    else:
+        dropped = _drop_outliers(
+            body.shape_m, points, weights, float(outlier_factor), float(outlier_min_m)
+        )
+        used &= ~dropped
+        weights[dropped] = 0.0
+    rotation, translation, _ = kabsch(body.shape_m, points, weights)
     residual = _residuals(body.shape_m, points, used, rotation, translation)
     n = used.sum(axis=1).astype(np.int64)
     residual[n < 3] = np.nan
-    for arr in (rotation, translation, residual, n):
+    for arr in (rotation, translation, residual, n, dropped):
         arr.setflags(write=False)
     frames = traj.frames
     frames.setflags(write=False)
-    return RigidPoses(body, frames, rotation, translation, residual, n)
+    return RigidPoses(body, frames, rotation, translation, residual, n, dropped)
 
 
 # --------------------------------------------------------------------------- rigid-body fill
