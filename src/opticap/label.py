@@ -64,6 +64,7 @@ from scipy.optimize import linear_sum_assignment
 from opticap.errors import OpticapError
 from opticap.fileio import write_text
 from opticap.markerset import MarkerSet
+from opticap.rigid import kabsch
 from opticap.trajectories import Status, Trajectories
 
 __all__ = [
@@ -129,8 +130,8 @@ class LabelSettings:
     reference_pairs_m : float, default 0.35
         Two markers closer than this in the (scaled) reference pose that the
         model has not learned together are judged by their reference distance ...
-    reference_std : float, default 0.12
-        ... with a spread of this share of it plus 1 cm.
+    reference_std : float, default 0.15
+        ... with a spread of this share of it plus 1.5 cm.
     relabel_frames : int, default 30
         Measured frames at the start of an unlabelled track that name it.
     min_evidence : int, default 4
@@ -162,7 +163,7 @@ class LabelSettings:
     std_floor_m: float = 0.003
     std_scale: float = 1.5
     reference_pairs_m: float = 0.35
-    reference_std: float = 0.12
+    reference_std: float = 0.15
     relabel_frames: int = 30
     min_evidence: int = 4
     accept_z: float = 3.0
@@ -227,6 +228,31 @@ def _similarity(
     scale = float(np.clip(scale, *scale_range))
     translation = mu_t - scale * rotation @ mu_s
     return rotation, translation, scale
+
+
+def _rigid_batch(
+    shape: FloatArray, obs: FloatArray, weight: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Weighted rigid fits of one shape (K, 3) onto many point sets (C, K, 3) at once.
+
+    Returns R (C, 3, 3), t (C, 3) with obs ~ R shape + t (proper rotations)
+    and the weighted sum of squared residuals (C,).
+    """
+    n = weight.sum(axis=1)[:, None]
+    c_obs = (weight[..., None] * obs).sum(axis=1) / n
+    c_ref = (weight[..., None] * shape[None]).sum(axis=1) / n
+    a = shape[None] - c_ref[:, None]
+    b = obs - c_obs[:, None]
+    h = np.einsum("ck,cki,ckj->cij", weight, b, a)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    d[d == 0] = 1.0
+    u[:, :, 2] *= d[:, None]
+    rot = u @ vt
+    trans = c_obs - np.einsum("cij,cj->ci", rot, c_ref)
+    res = np.einsum("cij,kj->cki", rot, shape) + trans[:, None] - obs
+    sq = (weight * (res**2).sum(axis=-1)).sum(axis=1)
+    return rot, trans, sq
 
 
 def _rotation_between(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -638,17 +664,21 @@ def initialise(
     # The frames the reference fits best (an odd pose, a jump, is left out).
     frame_costs = np.array([p.cost for p, _, _ in poses])
     keep = frame_costs <= np.median(frame_costs)
+    # Each track's mean distance to each posed reference marker, over the
+    # fitted frames it is seen in (a track that ends or starts inside the
+    # window is judged where it is); tracks seen in fewer than 2 are left out.
     total = np.zeros((k_count, n_markers))
+    count = np.zeros(k_count)
     for (pose, f, cols), k in zip(poses, keep, strict=True):
         if not k:
             continue
-        d = np.full((k_count, n_markers), cap)
-        d[cols] = np.minimum(
+        total[cols] += np.minimum(
             np.linalg.norm(x[f, cols, None, :] - pose.predicted[None], axis=-1), cap
         )
-        total += d
+        count[cols] += 1
     pick = pick[keep]
-    mean = total / len(pick)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count[:, None] >= min(2, len(pick)), total / count[:, None], cap)
     # Globally: tracks to names, or to "unlabelled" at a fixed cost.
     dummy = np.full((k_count, k_count), settings.unlabelled_cost_m)
     rows, cols = linear_sum_assignment(np.hstack([mean, dummy]))
@@ -876,6 +906,7 @@ class _State:
     def give(self, idx: int, name: int) -> None:
         p = self.pieces[idx]
         rows = self.piece_rows(p)
+        rows = rows[self.owner[rows, name] < 0]
         p.name = name
         self.named[rows, name] = self.x[rows, p.column]
         self.owner[rows, name] = idx
@@ -978,19 +1009,22 @@ def label(
         # A first model from the initial names alone, to name the rest of the window.
         model = learn_model(state.named[learn_rows], markerset, settings, source=source)
     mean, std = _model_matrices(model, reference, settings)
-    _relabel(state, mean, std, settings, markerset.markers)
+    _name_pieces(state, mean, std, (), settings, markerset.markers, before_row=learn_rows.stop)
     if not given:
         model = learn_model(state.named[learn_rows], markerset, settings, source=source)
         mean, std = _model_matrices(model, reference, settings)
 
+    shapes = _learn_shapes(
+        state.named[learn_rows], markerset, np.asarray(markerset.reference_m) * initial.scale
+    )
     splits: list[dict[str, Any]] = []
     for _ in range(4):
-        _relabel(state, mean, std, settings, markerset.markers)
+        _name_pieces(state, mean, std, shapes, settings, markerset.markers)
         new_splits = _split_breaks(state, mean, std, settings, traj.first_frame)
         splits += new_splits
         if not new_splits:
             break
-    _relabel(state, mean, std, settings, markerset.markers)
+    _name_pieces(state, mean, std, shapes, settings, markerset.markers)
     out = _assemble(traj, state, markerset, mean, std, settings, initial, model, splits)
     return out, model
 
@@ -1012,7 +1046,9 @@ def _evidence(
     # A name is free when no other piece holds it in any of this piece's frames.
     all_rows = state.piece_rows(p)
     held = (state.owner[all_rows] >= 0) & (state.owner[all_rows] != idx)
-    free = ~held.any(axis=0)
+    # Free: held in none of its frames, or in a few only (the tracker's
+    # duplicate of a marker for a moment; those frames stay the holder's).
+    free = held.sum(axis=0) <= max(2, 0.05 * len(all_rows))
     score = np.where(free & (count >= settings.min_evidence), score, np.inf)
     return score
 
@@ -1025,54 +1061,309 @@ def _model_matrices(
     near = (reference < settings.reference_pairs_m) & np.isnan(mean)
     np.fill_diagonal(near, False)
     mean = np.where(near, reference, mean)
-    std = np.where(near, settings.reference_std * reference + 0.01, std)
+    std = np.where(near, settings.reference_std * reference + 0.015, std)
     return mean, std
 
 
-def _relabel(
+def _name_pieces(
     state: _State,
     mean: FloatArray,
     std: FloatArray,
+    shapes: Sequence[_SegmentShape],
     settings: LabelSettings,
     names: Sequence[str],
+    n_looks: int = 5,
+    before_row: int | None = None,
 ) -> None:
-    """Name unlabelled pieces from their neighbours, longest first, until nothing changes."""
+    """Name unlabelled pieces, surest first, until none can be.
+
+    Two judges, the first preferred. **Segment shape**: in ``n_looks``
+    frames spread over the piece's first ``relabel_frames`` measured frames,
+    the segments with free names are fitted to the unlabelled points around
+    their named ones (:func:`_reidentify_frame`); a name the piece gets in
+    most looks and never another is given. **Neighbours**: the piece's
+    distances to the named markers seen with it, against the model
+    (:func:`_evidence`); a name that fits clearly better than the second best
+    free name is given, the largest margin first, one at a time. After each
+    naming the pieces seen at the same time are judged again (the new name is
+    evidence for them, and no longer free): a whole arm that comes back at
+    once is named from the shoulder outwards. With ``before_row``, only the
+    pieces that start before that row are named.
+    """
     accept = settings.accept_z**2
-    for _ in range(20):
-        changed = False
-        order = sorted(
-            (i for i, p in enumerate(state.pieces) if p.name < 0),
-            key=lambda i: -len(state.piece_rows(state.pieces[i])),
-        )
-        for idx in order:
-            p = state.pieces[idx]
-            score = _evidence(state, idx, mean, std, settings)
-            finite = np.isfinite(score)
-            if not finite.any():
-                p.reason = "no free name with neighbours seen"
-                continue
-            ranked = np.argsort(score)
-            best = int(ranked[0])
-            second = float(score[ranked[1]]) if len(ranked) > 1 else math.inf
-            # A name fits, or fits loosely while no other free name comes near.
-            clear = second - score[best] >= 3 * settings.margin + 3 * score[best]
-            if score[best] > accept and not (score[best] <= 4 * accept and clear):
-                p.reason = f"fits no free name (best {names[best]}, z {math.sqrt(score[best]):.1f})"
-                p.cost = float(math.sqrt(score[best]))
-                continue
-            if second - score[best] < settings.margin:
-                p.reason = "ambiguous"
-                p.cost = float(math.sqrt(score[best]))
-                p.margin = second - float(score[best])
-                continue
-            state.give(idx, best)
-            p.how = "neighbours"
-            p.cost = float(math.sqrt(score[best]))
-            p.margin = second - float(score[best])
-            p.reason = ""
-            changed = True
-        if not changed:
+    open_pieces = [
+        i
+        for i, p in enumerate(state.pieces)
+        if p.name < 0 and (before_row is None or p.start < before_row)
+    ]
+    spans = {i: (state.pieces[i].start, state.pieces[i].stop) for i in open_pieces}
+    by_shape: dict[int, int] = {}
+    by_distance: dict[int, tuple[float, int]] = {}
+
+    def looks(idx: int) -> IntArray:
+        measured = state.piece_rows(state.pieces[idx])[: settings.relabel_frames]
+        if not measured.size:
+            return measured
+        pick = np.linspace(0, measured.size - 1, min(n_looks, measured.size)).round()
+        return np.unique(measured[pick.astype(np.intp)])
+
+    def shape_judge(idx: int) -> int:
+        rows = looks(idx)
+        votes = [
+            m
+            for r in rows.tolist()
+            if (m := _reidentify_frame(state, r, open_pieces, shapes).get(idx)) is not None
+        ]
+        if not votes or len(set(votes)) != 1 or len(votes) < min(3, len(rows)):
+            return -1
+        marker = votes[0]
+        if not _is_free(state, idx, marker):
+            return -1
+        return marker
+
+    def distance_judge(idx: int) -> tuple[float, int]:
+        """(margin, best name), margin -inf when the piece cannot be named now."""
+        p = state.pieces[idx]
+        score = _evidence(state, idx, mean, std, settings)
+        if not np.isfinite(score).any():
+            p.reason = "no free name with neighbours seen"
+            return -math.inf, -1
+        ranked = np.argsort(score)
+        best = int(ranked[0])
+        # No second free name with evidence: the margin is to a name that does not fit.
+        second = float(score[ranked[1]]) if len(ranked) > 1 else math.inf
+        second = min(second, 4 * accept)
+        margin = second - float(score[best])
+        p.cost = float(math.sqrt(score[best]))
+        p.margin = margin
+        clear = margin >= 3 * settings.margin + 3 * float(score[best])
+        if score[best] > accept and not (score[best] <= 4 * accept and clear):
+            p.reason = f"fits no free name (best {names[best]}, z {p.cost:.1f})"
+            return -math.inf, best
+        if margin < settings.margin:
+            p.reason = "ambiguous"
+            return -math.inf, best
+        p.reason = ""
+        return margin, best
+
+    def named(idx: int, marker: int, how: str) -> None:
+        state.give(idx, marker)
+        p = state.pieces[idx]
+        p.how = how
+        p.reason = ""
+        open_pieces.remove(idx)
+        by_shape.pop(idx, None)
+        by_distance.pop(idx, None)
+        start, stop = spans[idx]
+        for other in open_pieces:
+            a, b = spans[other]
+            if a < stop and start < b:
+                by_shape.pop(other, None)
+                by_distance.pop(other, None)
+
+    while open_pieces:
+        for idx in open_pieces:
+            if idx not in by_shape:
+                by_shape[idx] = shape_judge(idx) if shapes else -1
+        shaped = [i for i in open_pieces if by_shape[i] >= 0]
+        if shaped:
+            # Longest first; each only if its name is still free.
+            idx = max(shaped, key=lambda i: len(state.piece_rows(state.pieces[i])))
+            if _is_free(state, idx, by_shape[idx]):
+                named(idx, by_shape[idx], "segment shape")
+            else:
+                by_shape[idx] = -1
+            continue
+        for idx in open_pieces:
+            if idx not in by_distance:
+                by_distance[idx] = distance_judge(idx)
+        pick = max(open_pieces, key=lambda i: by_distance[i][0])
+        margin, best = by_distance[pick]
+        if margin == -math.inf:
             break
+        named(pick, best, "neighbours")
+
+
+def _is_free(state: _State, idx: int, marker: int) -> bool:
+    """Whether no other piece holds ``marker`` in (more than a few of) the piece's frames."""
+    rows = state.piece_rows(state.pieces[idx])
+    holders = state.owner[rows, marker]
+    return bool(((holders >= 0) & (holders != idx)).sum() <= max(2, 0.05 * len(rows)))
+
+
+@dataclass(frozen=True, eq=False)
+class _SegmentShape:
+    """A segment's learned shape, with the parent's marker that anchors it."""
+
+    points: IntArray  # marker indices: the segment's markers, then the anchor if any
+    n_own: int  # how many of ``points`` are the segment's own markers
+    parent: int  # index of the parent's shape in the list, -1 for a root
+    shape: FloatArray  # (len(points), 3) metres, centred
+    learned: bool  # from the subject (oriented as in the reference frame), else the reference pose
+
+
+def _learn_shapes(
+    named: FloatArray, markerset: MarkerSet, reference: FloatArray
+) -> list[_SegmentShape]:
+    """Each segment's shape (plus its anchor) from named positions ``(W, M, 3)``.
+
+    Shapes start from one common frame (the one that sees most markers), so
+    that the rotation from a parent's pose to its child's is near the identity
+    in a typical pose and half a turn for a flipped one.
+    """
+    members = {
+        sg.name: np.asarray([markerset.index(m) for m in sg.markers], dtype=np.intp)
+        for sg in markerset.segments
+    }
+    parent_of = {j.child: j.parent for j in markerset.joints}
+    order = [n for n in members if n not in parent_of] + [
+        j.child for j in markerset.joints if j.child in members
+    ]
+    seen_count = np.isfinite(named[..., 0]).sum(axis=1)
+    f_ref = int(np.argmax(seen_count)) if len(seen_count) else 0
+    shapes: list[_SegmentShape] = []
+    position: dict[str, int] = {}
+    for name in order:
+        if name in position:
+            continue
+        own = members[name]
+        parent = parent_of.get(name)
+        points = own
+        if parent is not None:
+            pool = members[parent][~np.isin(members[parent], own)]
+            if pool.size:
+                centre = reference[own].mean(axis=0)
+                anchor = pool[np.argmin(np.linalg.norm(reference[pool] - centre, axis=1))]
+                points = np.concatenate([own, [anchor]])
+        if len(points) < 3:
+            continue
+        pts = named[:, points]
+        complete = np.flatnonzero(np.isfinite(pts[..., 0]).all(axis=1))
+        if complete.size >= 5:
+            start = complete[np.argmin(np.abs(complete - f_ref))]
+            shape = pts[start] - pts[start].mean(axis=0)
+            for _ in range(3):
+                rot, trans, _ = kabsch(shape, pts[complete])
+                local = np.einsum("fji,fkj->fki", rot, pts[complete] - trans[:, None])
+                shape = local.mean(axis=0)
+                shape = shape - shape.mean(axis=0)
+            learned = True
+        else:
+            shape = reference[points] - reference[points].mean(axis=0)
+            learned = False
+        position[name] = len(shapes)
+        shapes.append(
+            _SegmentShape(
+                points=points,
+                n_own=len(own),
+                parent=position.get(parent, -1) if parent is not None else -1,
+                shape=shape,
+                learned=learned,
+            )
+        )
+    return shapes
+
+
+def _reidentify_frame(
+    state: _State,
+    row: int,
+    open_pieces: Sequence[int],
+    shapes: Sequence[_SegmentShape],
+    tolerance_m: float = 0.015,
+    max_turn_deg: float = 100.0,
+    n_candidates: int = 6,
+) -> dict[int, int]:
+    """Name unlabelled pieces seen in one frame by fitting segment shapes to them.
+
+    Segments are taken parents first. A segment with free names and at least
+    one named point (its own or its anchor) is fitted, rigidly with a proper
+    rotation, to every way of giving its free names to the unlabelled pieces
+    near it (or leaving them unseen); the best way is kept when its RMS
+    residual is under ``tolerance_m`` and the second best costs at least twice
+    as much. A learned segment whose parent is posed may not turn more than
+    ``max_turn_deg`` from it (no flipped forearm). Returns piece -> marker.
+    """
+    named = state.named[row]
+    owner = state.owner[row]
+    pieces = [i for i in open_pieces if np.isfinite(state.x[row, state.pieces[i].column, 0])]
+    if not pieces:
+        return {}
+    where = np.array([state.x[row, state.pieces[i].column] for i in pieces])
+    taken = np.zeros(len(pieces), dtype=bool)
+    poses: dict[int, FloatArray] = {}
+    proposals: dict[int, int] = {}
+    current = named.copy()
+    min_cos = math.cos(math.radians(max_turn_deg))
+    for k, sh in enumerate(shapes):
+        if not sh.learned:
+            continue
+        have = np.isfinite(current[sh.points, 0])
+        own = sh.points[: sh.n_own]
+        free = own[~have[: sh.n_own] & (owner[own] < 0)]
+        if have.sum() >= 3 and not free.size:
+            rot, _, _ = _similarity(sh.shape[have], current[sh.points[have]], (1.0, 1.0))
+            poses[k] = rot
+            continue
+        if not free.size or not have.any() or len(free) > 4:
+            continue
+        fixed_rows = np.flatnonzero(have)
+        fixed_points = current[sh.points[fixed_rows]]
+        free_rows = np.flatnonzero(np.isin(sh.points, free))
+        reach = float(
+            np.linalg.norm(sh.shape[free_rows][:, None] - sh.shape[fixed_rows][None], axis=-1).max()
+        )
+        dist = np.linalg.norm(where[:, None] - fixed_points[None], axis=-1).min(axis=1)
+        near = np.flatnonzero(~taken & (dist < reach + 0.05))
+        near = near[np.argsort(dist[near])][:n_candidates]
+        if not near.size:
+            continue
+        parent_rot = poses.get(sh.parent) if sh.learned else None
+        choices = np.array(
+            list(itertools.product(range(-1, len(near)), repeat=len(free_rows))), dtype=np.intp
+        )
+        picked_n = (choices >= 0).sum(axis=1)
+        # No point twice; at least one point; three points in all.
+        marked = np.where(choices >= 0, choices, -np.arange(1, choices.shape[1] + 1))
+        distinct = (np.diff(np.sort(marked, axis=1), axis=1) != 0).all(axis=1)
+        valid = distinct & (picked_n >= 1) & (picked_n + len(fixed_rows) >= 3)
+        choices = choices[valid]
+        if not len(choices):
+            continue
+        n_c, n_pts = len(choices), len(sh.points)
+        obs = np.zeros((n_c, n_pts, 3))
+        weight = np.zeros((n_c, n_pts))
+        obs[:, fixed_rows] = fixed_points
+        weight[:, fixed_rows] = 1.0
+        for i, r in enumerate(free_rows):
+            use = choices[:, i] >= 0
+            obs[use, r] = where[near[choices[use, i]]]
+            weight[use, r] = 1.0
+        rot, _, sq = _rigid_batch(sh.shape, obs, weight)
+        ok = np.ones(n_c, dtype=bool)
+        if parent_rot is not None:
+            ok = (np.einsum("ji,cji->c", parent_rot, rot) - 1) / 2 >= min_cos
+        unseen = len(free_rows) - (choices >= 0).sum(axis=1)
+        cost = np.where(ok, sq + tolerance_m**2 * unseen, np.inf)
+        order = np.argsort(cost)
+        first = int(order[0])
+        if not np.isfinite(cost[first]):
+            continue
+        n_used = int(weight[first].sum())
+        if cost[first] > tolerance_m**2 * n_used:
+            continue
+        if n_c > 1 and cost[order[1]] < 2 * cost[first] + 0.25 * tolerance_m**2:
+            continue
+        choice = choices[first].tolist()
+        rot = rot[first]
+        poses[k] = rot
+        for i, c in enumerate(choice):
+            if c < 0:
+                continue
+            marker = int(sh.points[free_rows[i]])
+            proposals[pieces[int(near[c])]] = marker
+            taken[near[c]] = True
+            current[marker] = where[near[c]]
+    return proposals
 
 
 def _split_breaks(
@@ -1166,9 +1457,10 @@ def _assemble(
         cams[rows, dst] = traj.n_cameras[rows, src]
 
     # Measured samples first, then the tracker's coasted predictions where nothing measured.
-    for p in state.pieces:
+    for i, p in enumerate(state.pieces):
         if p.name >= 0:
-            put(state.piece_rows(p), p.name, p.column, only_missing=False)
+            rows = state.piece_rows(p)
+            put(rows[state.owner[rows, p.name] == i], p.name, p.column, only_missing=False)
     for p in state.pieces:
         if p.name >= 0:
             rows = np.arange(p.start, p.stop)

@@ -60,7 +60,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -642,6 +642,8 @@ def real_motion_take(
     fps: float = 100.0,
     start_s: float = 0.0,
     size: tuple[int, int] = (1280, 1024),
+    hidden: ArrayLike | None = None,
+    markers: Mapping[str, Sequence[str]] | None = None,
 ) -> tuple[Rig, Observation]:
     """The packaged CMU walk seen by a ring of cameras, corrupted by ``model``.
 
@@ -670,6 +672,14 @@ def real_motion_take(
     size : (int, int), px
         Image width and height; the focal length follows
         :func:`~opticap.synth.rigs.preset_rig` (``0.8 * width`` for 5:4 images).
+    hidden : (F, M) bool array, optional
+        Markers covered in those frames (see :func:`observe`); M is the number
+        of markers observed (41, or ``len(markers)``).
+    markers : mapping of name to CMU marker names, optional
+        Observe other markers than the CMU set: each is the mean of the CMU
+        markers it names (for example
+        :data:`opticap.markerset.SEED10_FROM_CMU41`); the body's capsules are
+        then no occluders (markers hide only each other).
 
     Returns
     -------
@@ -695,10 +705,21 @@ def real_motion_take(
         )
     times = start_s + np.arange(n_frames) / fps
     points = MotionSampler(recorded).at(times)
+    names = recorded.names
+    if markers is not None:
+        index = {n: k for k, n in enumerate(recorded.names)}
+        unknown = [m for group in markers.values() for m in group if m not in index]
+        if unknown or not all(markers.values()):
+            raise SceneError(f"markers: unknown or empty CMU marker groups: {unknown}")
+        points = np.stack(
+            [points[:, [index[m] for m in group]].mean(axis=1) for group in markers.values()],
+            axis=1,
+        )
+        names = tuple(markers)
     w, h = size
     focal = 0.98 * w if w / h > 1.4 else 0.8 * w
     rig = ring_rig(n_cameras, size, focal_px=focal, seed=seed)
-    obs = observe(points, rig, model, fps=fps, names=recorded.names)
+    obs = observe(points, rig, model, fps=fps, names=names, hidden=hidden)
     known = max(int(np.isfinite(points).all(axis=-1).sum()), 1)
     for c, cam in enumerate(rig.cameras):
         share = float(cam.in_image(obs.true_xy_px[:, c].reshape(-1, 2)).sum() / known)
