@@ -118,8 +118,8 @@ class LabelSettings:
         Seconds from the start of the initial labels over which the subject
         model is learned.
     model_max_std_m : float, default 0.012
-        Pairs of markers outside a common segment join the model when their
-        distance varies less than this.
+        Pairs of markers of two segments joined by a joint join the model when
+        their distance varies less than this.
     model_max_distance_m : float, default 0.6
         ... and when they are closer than this.
     std_floor_m : float, default 0.003
@@ -127,9 +127,10 @@ class LabelSettings:
     std_scale : float, default 1.5
         Spreads are multiplied by this (a learned spread is an estimate from
         a few seconds).
-    reference_pairs_m : float, default 0.35
-        Two markers closer than this in the (scaled) reference pose that the
-        model has not learned together are judged by their reference distance ...
+    reference_pairs_m : float, default 0.5
+        Two markers of one segment closer than this in the (scaled) reference
+        pose that the model has not learned together are judged by their
+        reference distance ...
     reference_std : float, default 0.15
         ... with a spread of this share of it plus 1.5 cm.
     relabel_frames : int, default 30
@@ -162,7 +163,7 @@ class LabelSettings:
     model_max_distance_m: float = 0.6
     std_floor_m: float = 0.003
     std_scale: float = 1.5
-    reference_pairs_m: float = 0.35
+    reference_pairs_m: float = 0.5
     reference_std: float = 0.15
     relabel_frames: int = 30
     min_evidence: int = 4
@@ -825,6 +826,24 @@ def _toml_str(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+def _adjacent(markerset: MarkerSet, *, joints: bool = True) -> NDArray[np.bool_]:
+    """(M, M): markers in one segment or (``joints``) in two segments joined by a joint.
+
+    A hand that rests by the thigh keeps its distance to it for a while; such
+    a pair is no part of a subject model.
+    """
+    m = len(markerset.markers)
+    members = {s.name: [markerset.index(x) for x in s.markers] for s in markerset.segments}
+    out = np.zeros((m, m), dtype=bool)
+    groups = list(members.values())
+    if joints:
+        groups += [members[j.parent] + members[j.child] for j in markerset.joints]
+    for group in groups:
+        idx = np.asarray(group, dtype=np.intp)
+        out[np.ix_(idx, idx)] = True
+    return out
+
+
 def learn_model(
     positions: FloatArray,
     markerset: MarkerSet,
@@ -834,8 +853,9 @@ def learn_model(
     """Learn a subject model from labelled positions ``(F, M, 3)`` in the set's order.
 
     Every pair of markers in a common segment enters the model (at least 5
-    frames with both seen); so does any other pair whose distance varies less
-    than ``settings.model_max_std_m`` and is shorter than
+    frames with both seen); so does a pair across a joint (markers of two
+    joined segments) whose distance varies less than
+    ``settings.model_max_std_m`` and is shorter than
     ``settings.model_max_distance_m``.
     """
     settings = settings or LabelSettings()
@@ -853,7 +873,8 @@ def learn_model(
     if len(seg):
         in_segment[seg[:, 0], seg[:, 1]] = True
     steady = (std < settings.model_max_std_m) & (mean < settings.model_max_distance_m)
-    use = (in_segment | in_segment.T | steady) & (n >= 5) & np.isfinite(mean)
+    use = (in_segment | in_segment.T | (steady & _adjacent(markerset))) & (n >= 5)
+    use &= np.isfinite(mean)
     i, j = np.nonzero(np.triu(use, 1))
     return SubjectModel(
         markerset=markerset.name,
@@ -996,6 +1017,7 @@ def label(
         state.pieces[idx].cost = initial.cost_m.get(track, math.nan)
 
     reference = markerset.reference_distances_m() * initial.scale
+    same_segment = _adjacent(markerset, joints=False)
     first = min((p.start for p in state.pieces), default=0)
     learn_rows = slice(
         first, min(first + max(1, round(settings.model_s * traj.frame_rate)), n_frames)
@@ -1008,11 +1030,11 @@ def label(
     if model is None:
         # A first model from the initial names alone, to name the rest of the window.
         model = learn_model(state.named[learn_rows], markerset, settings, source=source)
-    mean, std = _model_matrices(model, reference, settings)
+    mean, std = _model_matrices(model, reference, settings, same_segment)
     _name_pieces(state, mean, std, (), settings, markerset.markers, before_row=learn_rows.stop)
     if not given:
         model = learn_model(state.named[learn_rows], markerset, settings, source=source)
-        mean, std = _model_matrices(model, reference, settings)
+        mean, std = _model_matrices(model, reference, settings, same_segment)
 
     shapes = _learn_shapes(
         state.named[learn_rows], markerset, np.asarray(markerset.reference_m) * initial.scale
@@ -1054,11 +1076,15 @@ def _evidence(
 
 
 def _model_matrices(
-    model: SubjectModel, reference: FloatArray, settings: LabelSettings
+    model: SubjectModel,
+    reference: FloatArray,
+    settings: LabelSettings,
+    same_segment: NDArray[np.bool_],
 ) -> tuple[FloatArray, FloatArray]:
-    """The model's (M, M) mean and spread, with near pairs it lacks from the reference."""
+    """The model's (M, M) mean and spread, with near pairs of one segment that it
+    lacks taken from the reference pose."""
     mean, std = model.matrices(settings)
-    near = (reference < settings.reference_pairs_m) & np.isnan(mean)
+    near = (reference < settings.reference_pairs_m) & np.isnan(mean) & same_segment
     np.fill_diagonal(near, False)
     mean = np.where(near, reference, mean)
     std = np.where(near, settings.reference_std * reference + 0.015, std)
@@ -1401,7 +1427,11 @@ def _split_breaks(
         hits = np.flatnonzero(run == settings.split_frames)
         if not hits.size:
             continue
-        at = int(rows[judged[hits[0]]])
+        # The break began where the error last rose above what the model accepts.
+        k = int(hits[0])
+        while k > 0 and med[judged[k - 1]] > settings.accept_z:
+            k -= 1
+        at = int(rows[judged[k]])
         if at <= p.start:
             # Broken from its first sample: the name itself is wrong.
             name = p.name
@@ -1413,13 +1443,58 @@ def _split_breaks(
             )
             continue
         name = p.name
-        state.take_back(idx)
-        tail = _Piece(p.track, p.column, at, p.stop)
-        p.stop = at
-        state.give(idx, name)
-        state.pieces.append(tail)
+        _cut(state, idx, at)
         splits.append({"track": p.track, "frame": first_frame + at, "name": name, "whole": False})
+        # The track it swapped with, if any, is cut at the same frame: the one
+        # whose samples fit this name from there on, and whose name fits this
+        # track's samples, far better than as they were.
+        window = np.arange(at, min(at + settings.relabel_frames, state.x.shape[0]))
+        mine = state.x[window, p.column]
+        for other in range(len(state.pieces)):
+            q = state.pieces[other]
+            if other == idx or q.name < 0 or not (q.start < at < q.stop):
+                continue
+            theirs = state.x[window, q.column]
+            as_was = _fit_error(mine, name, window, state, mean, std, q.name, settings)
+            as_was += _fit_error(theirs, q.name, window, state, mean, std, name, settings)
+            swapped = _fit_error(mine, q.name, window, state, mean, std, q.name, settings)
+            swapped += _fit_error(theirs, name, window, state, mean, std, name, settings)
+            if swapped < 0.25 * as_was:
+                splits.append(
+                    {"track": q.track, "frame": first_frame + at, "name": q.name, "whole": False}
+                )
+                _cut(state, other, at)
     return splits
+
+
+def _cut(state: _State, idx: int, at: int) -> None:
+    """Split piece ``idx`` at row ``at``: the head keeps its name, the tail is unnamed."""
+    p = state.pieces[idx]
+    name = p.name
+    state.take_back(idx)
+    tail = _Piece(p.track, p.column, at, p.stop)
+    p.stop = at
+    state.give(idx, name)
+    state.pieces.append(tail)
+
+
+def _fit_error(
+    points: FloatArray,
+    name: int,
+    rows: IntArray,
+    state: _State,
+    mean: FloatArray,
+    std: FloatArray,
+    skip: int,
+    settings: LabelSettings,
+) -> float:
+    """Mean squared normalised distance error of ``points`` (over ``rows``) as ``name``,
+    against the named markers but ``name`` and ``skip``; 0 without evidence."""
+    named = state.named[rows].copy()
+    named[:, [name, skip]] = np.nan
+    z = _z(points, named, mean, std, settings.z_cap)[:, name, :]
+    ok = np.isfinite(z)
+    return float((z[ok] ** 2).mean()) if ok.any() else 0.0
 
 
 def _assemble(
