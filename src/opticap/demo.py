@@ -199,6 +199,36 @@ def _track(take: Path, out: Path, fps: float) -> list[str]:
     ]
 
 
+def _label(take: Path, out: Path) -> list[str]:
+    """Name the tracks with the CMU marker set (no ground truth used); score the names."""
+    from opticap.evaluate import evaluate_labels
+    from opticap.label import LabelSettings, label
+    from opticap.markerset import builtin_markerset
+    from opticap.trajectories import Trajectories
+
+    tracks = Trajectories.load(out / "tracks.npz")
+    markers = builtin_markerset("cmu41")
+    labelled, model = label(tracks, markers, LabelSettings(up=(0.0, 0.0, 1.0)))
+    labelled.save(out / "labelled.npz")
+    model.save(out / "subject.toml")
+    truth = Trajectories.load(take / "truth" / "trajectories.npz")
+    # Names are judged in the calibrated world: the truth shifted as in _track.
+    from opticap.synth.boards import load_calibration_truth
+
+    _, _, meta = load_calibration_truth(take / "calibration")
+    t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
+    truth = truth.replace(positions=truth.positions - t_board)
+    score = evaluate_labels(labelled, truth)
+    record = labelled.metadata["labelling"]
+    named = sum(1 for c in record["confidence"].values() if c is not None)
+    return [
+        f"labelling (cmu41 marker set, no ground truth used): {named} of "
+        f"{len(markers.markers)} markers named; {100 * score.agreement:.2f} % of the named "
+        f"samples on their true marker, {score.n_wrong} on another; "
+        f"{len(record['unlabelled'])} tracks left unlabelled, {len(record['splits'])} splits",
+    ]
+
+
 def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> dict[str, Any]:
     """Render (or reuse) the demo take in ``out_dir/take`` and summarise it.
 
@@ -217,6 +247,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
     calibration_lines = _calibrate_intrinsics(take, progress)
     detection_lines = _detect(take, out, progress)
     tracking_lines = _track(take, out, float(DEMO_SCENE.rig.fps))
+    labelling_lines = _label(take, out)
     truth = np.load(take / "truth" / "image_truth.npz")
     visible = truth["visible_fraction"] >= 0.5
     in_two = (visible.sum(axis=0) >= 2).mean()
@@ -231,6 +262,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
         *calibration_lines,
         *detection_lines,
         *tracking_lines,
+        *labelling_lines,
         f"open first: {take / 'videos-lossy' / (manifest['cameras'][0] + '.mp4')}",
     ]
     return {"manifest": manifest, "reused": reused, "text": "\n".join(lines)}

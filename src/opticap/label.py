@@ -133,6 +133,9 @@ class LabelSettings:
         reference distance ...
     reference_std : float, default 0.15
         ... with a spread of this share of it plus 1.5 cm.
+    split_gap_frames : int, default 1
+        A track that is not measured for more than this many frames is named
+        again where it reappears (from its neighbours), as a new piece.
     relabel_frames : int, default 30
         Measured frames at the start of an unlabelled track that name it.
     min_evidence : int, default 4
@@ -165,6 +168,7 @@ class LabelSettings:
     std_scale: float = 1.5
     reference_pairs_m: float = 0.5
     reference_std: float = 0.15
+    split_gap_frames: int = 1
     relabel_frames: int = 30
     min_evidence: int = 4
     accept_z: float = 3.0
@@ -198,6 +202,7 @@ class LabelSettings:
             "relabel_frames": self.relabel_frames,
             "min_evidence": self.min_evidence,
             "split_frames": self.split_frames,
+            "split_gap_frames": self.split_gap_frames,
         }.items():
             if count < 1:
                 raise ValueError(f"{name}: expected >= 1, got {count}")
@@ -994,7 +999,6 @@ def label(
     x = _measured(traj)
     n_frames, k_count = x.shape[:2]
     n_markers = len(markerset.markers)
-    column = {t: k for k, t in enumerate(traj.marker_ids)}
     name_index = {m: j for j, m in enumerate(markerset.markers)}
 
     state = _State(
@@ -1003,18 +1007,26 @@ def label(
         owner=np.full((n_frames, n_markers), -1, dtype=np.intp),
     )
     seen = np.isfinite(x[..., 0])
+    # Pieces: runs of measured samples. A track that reappears after a gap of
+    # split_gap_frames or more is a new piece, named again from its neighbours
+    # (the tracker's re-identification is not trusted blindly).
+    fitted = np.asarray(initial.frames, dtype=np.intp) - traj.first_frame
     for k in range(k_count):
         rows = np.flatnonzero(seen[:, k])
-        if rows.size:
-            state.pieces.append(_Piece(traj.marker_ids[k], k, int(rows[0]), int(rows[-1]) + 1))
-    piece_of_column = {p.column: i for i, p in enumerate(state.pieces)}
-    for track, name in initial.names.items():
-        idx = piece_of_column.get(column[track])
-        if idx is None:
+        if not rows.size:
+            continue
+        breaks = np.flatnonzero(np.diff(rows) > settings.split_gap_frames) + 1
+        for run in np.split(rows, breaks):
+            state.pieces.append(_Piece(traj.marker_ids[k], k, int(run[0]), int(run[-1]) + 1))
+    for idx, p in enumerate(state.pieces):
+        track = traj.marker_ids[p.column]
+        name = initial.names.get(track)
+        # The initial fit names the pieces it saw.
+        if name is None or not ((fitted >= p.start) & (fitted < p.stop)).any():
             continue
         state.give(idx, name_index[name])
-        state.pieces[idx].how = "initial fit"
-        state.pieces[idx].cost = initial.cost_m.get(track, math.nan)
+        p.how = "initial fit"
+        p.cost = initial.cost_m.get(track, math.nan)
 
     reference = markerset.reference_distances_m() * initial.scale
     same_segment = _adjacent(markerset, joints=False)
