@@ -916,6 +916,7 @@ class _Piece:
     cost: float = math.nan
     margin: float = math.nan
     reason: str = ""
+    refused: set[int] = field(default_factory=set)  # names it broke from its start
 
 
 @dataclass
@@ -1083,6 +1084,7 @@ def _evidence(
     # Free: held in none of its frames, or in a few only (the tracker's
     # duplicate of a marker for a moment; those frames stay the holder's).
     free = held.sum(axis=0) <= max(2, 0.05 * len(all_rows))
+    free[list(p.refused)] = False
     score = np.where(free & (count >= settings.min_evidence), score, np.inf)
     return score
 
@@ -1155,7 +1157,7 @@ def _name_pieces(
         if not votes or len(set(votes)) != 1 or len(votes) < min(3, len(rows)):
             return -1
         marker = votes[0]
-        if not _is_free(state, idx, marker):
+        if marker in state.pieces[idx].refused or not _is_free(state, idx, marker):
             return -1
         return marker
 
@@ -1448,6 +1450,7 @@ def _split_breaks(
             # Broken from its first sample: the name itself is wrong.
             name = p.name
             state.take_back(idx)
+            p.refused.add(name)
             p.how = ""
             p.reason = "broke the model from its start"
             splits.append(
