@@ -273,3 +273,29 @@ def test_seed_ten_markers_two_cameras_all_named() -> None:
     named = [m for m, c in out.metadata["labelling"]["confidence"].items() if c is not None]
     assert sorted(named) == sorted(seed10.markers)
     assert score.n_unlabelled <= 0.01 * score.n_named
+
+
+def test_poses_command_writes_one_csv_per_rigid_segment(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    points, names = _walk(200)
+    named = Trajectories.from_positions(
+        points[:, [names.index(m) for m in CMU41.markers]], list(CMU41.markers), 100.0
+    )
+    src = named.replace(labelled=np.ones(len(CMU41.markers), dtype=bool)).save(
+        tmp_path / "labelled.npz"
+    )
+    main(["poses", str(src), "--markerset", "cmu41", "--out", str(tmp_path / "poses")])
+    printed = " ".join(capsys.readouterr().out.split())
+    rigid = [s.name for s in CMU41.segments if s.rigid and len(s.markers) >= 3]
+    for name in rigid:
+        assert (tmp_path / "poses" / f"{name}.csv").exists()
+    assert "posed in 200 of 200 frames" in printed
+    head = (tmp_path / "poses" / "head.csv").read_text().splitlines()
+    assert head[0] == "frame,x,y,z,qx,qy,qz,qw,rms_residual_mm,n_markers"
+    assert len(head) == 201
+    with pytest.raises(SystemExit) as exc:
+        main(
+            ["poses", str(src), "--markerset", "cmu41", "--out", str(tmp_path), "--segment", "tail"]
+        )
+    assert exc.value.code == 2
+    captured = capsys.readouterr()
+    assert "tail" in captured.out + captured.err

@@ -913,6 +913,61 @@ def label_command(
     )
 
 
+@app.command("poses")
+def poses_command(
+    labelled_path: Annotated[Path, typer.Argument(help="Labelled trajectories (.npz from label).")],
+    markerset: Annotated[
+        str, typer.Option(help="Marker set: a shipped name or a TOML file (a prop's, too).")
+    ],
+    output: Annotated[Path, typer.Option("--out", help="Folder for one CSV per rigid body.")],
+    segment: Annotated[
+        list[str] | None,
+        typer.Option(help="Segments to pose (repeatable); default every rigid one of 3+ markers."),
+    ] = None,
+) -> None:
+    """6-DoF poses of rigid segments (or a prop) per frame: position, quaternion, residual."""
+    import numpy as np
+
+    from opticap.markerset import markerset as load_set
+    from opticap.rigid import RigidBody, RigidBodyError, rigid_poses
+    from opticap.trajectories import Trajectories
+
+    the_set = load_set(markerset)
+    labelled = Trajectories.load(labelled_path)
+    by_name = {s.name: s for s in the_set.segments}
+    unknown = [n for n in segment or [] if n not in by_name]
+    if unknown:
+        raise OpticapError(
+            f"--segment: {', '.join(unknown)} not in marker set {the_set.name!r} "
+            f"({', '.join(by_name)})"
+        )
+    chosen = (
+        [by_name[n] for n in segment]
+        if segment
+        else [s for s in the_set.segments if s.rigid and len(s.markers) >= 3]
+    )
+    if not chosen:
+        raise OpticapError(f"marker set {the_set.name!r} has no rigid segment of 3+ markers")
+    output.mkdir(parents=True, exist_ok=True)
+    for seg in chosen:
+        try:
+            if seg.positions_m is not None:
+                body = RigidBody(seg.name, seg.markers, np.asarray(seg.positions_m))
+            else:
+                body = RigidBody.from_trajectories(labelled, seg.markers, name=seg.name)
+        except RigidBodyError as exc:
+            out.print(f"{seg.name}: skipped ({exc})")
+            continue
+        poses = rigid_poses(labelled, body)
+        path = poses.to_csv(output / f"{seg.name}.csv")
+        valid = poses.valid
+        rms = np.nanmedian(poses.rms_residual_m[valid]) * 1000 if valid.any() else float("nan")
+        out.print(
+            f"wrote {path}: posed in {int(valid.sum())} of {len(valid)} frames, "
+            f"median residual {rms:.2f} mm"
+        )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``opticap`` console script."""
     try:
