@@ -166,24 +166,30 @@ def _detect(take: Path, out: Path, progress: ProgressCallback | None) -> list[st
     ]
 
 
+def _truth_in_calibrated_world(take: Path) -> Any:
+    """The true trajectories in the calibrated world, which is the floor board's:
+    the truth shifted by where the board lay."""
+    from opticap.synth.boards import load_calibration_truth
+    from opticap.trajectories import Trajectories
+
+    _, _, meta = load_calibration_truth(take / "calibration")
+    t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
+    truth = Trajectories.load(take / "truth" / "trajectories.npz")
+    return truth.replace(positions=truth.positions - t_board)
+
+
 def _track(take: Path, out: Path, fps: float) -> list[str]:
     """Track the detected markers with the calibrated rig; score against the true trajectories."""
     from opticap.blobs import Blobs
     from opticap.evaluate import evaluate_trajectories
     from opticap.rigfile import load_rig
-    from opticap.synth.boards import load_calibration_truth
     from opticap.track import track_take
-    from opticap.trajectories import Trajectories
 
     rig = load_rig(out / "rig-board.toml")
     blobs = Blobs.load(out / "blobs.npz").with_undistortion(rig)
     tracks = track_take(blobs, rig, fps)
     tracks.save(out / "tracks.npz")
-    # The calibrated world is the floor board's: the truth shifted by where the board lay.
-    _, _, meta = load_calibration_truth(take / "calibration")
-    t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
-    truth = Trajectories.load(take / "truth" / "trajectories.npz")
-    truth = truth.replace(positions=truth.positions - t_board)
+    truth = _truth_in_calibrated_world(take)
     image = np.load(take / "truth" / "image_truth.npz")
     seen_twice = (image["visible_fraction"] >= 0.5).sum(axis=0) >= 2  # (F, M)
     score = evaluate_trajectories(tracks, truth, expected=seen_twice[: truth.n_frames])
@@ -211,13 +217,7 @@ def _label(take: Path, out: Path) -> list[str]:
     labelled, model = label(tracks, markers, LabelSettings(up=(0.0, 0.0, 1.0)))
     labelled.save(out / "labelled.npz")
     model.save(out / "subject.toml")
-    truth = Trajectories.load(take / "truth" / "trajectories.npz")
-    # Names are judged in the calibrated world: the truth shifted as in _track.
-    from opticap.synth.boards import load_calibration_truth
-
-    _, _, meta = load_calibration_truth(take / "calibration")
-    t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
-    truth = truth.replace(positions=truth.positions - t_board)
+    truth = _truth_in_calibrated_world(take)
     score = evaluate_labels(labelled, truth)
     record = labelled.metadata["labelling"]
     named = sum(1 for c in record["confidence"].values() if c is not None)

@@ -64,7 +64,7 @@ from scipy.optimize import linear_sum_assignment
 from opticap.errors import OpticapError
 from opticap.fileio import write_text
 from opticap.markerset import MarkerSet
-from opticap.rigid import kabsch
+from opticap.rigid import kabsch, learn_shape
 from opticap.trajectories import Status, Trajectories
 
 __all__ = [
@@ -236,31 +236,6 @@ def _similarity(
     return rotation, translation, scale
 
 
-def _rigid_batch(
-    shape: FloatArray, obs: FloatArray, weight: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Weighted rigid fits of one shape (K, 3) onto many point sets (C, K, 3) at once.
-
-    Returns R (C, 3, 3), t (C, 3) with obs ~ R shape + t (proper rotations)
-    and the weighted sum of squared residuals (C,).
-    """
-    n = weight.sum(axis=1)[:, None]
-    c_obs = (weight[..., None] * obs).sum(axis=1) / n
-    c_ref = (weight[..., None] * shape[None]).sum(axis=1) / n
-    a = shape[None] - c_ref[:, None]
-    b = obs - c_obs[:, None]
-    h = np.einsum("ck,cki,ckj->cij", weight, b, a)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(u @ vt))
-    d[d == 0] = 1.0
-    u[:, :, 2] *= d[:, None]
-    rot = u @ vt
-    trans = c_obs - np.einsum("cij,cj->ci", rot, c_ref)
-    res = np.einsum("cij,kj->cki", rot, shape) + trans[:, None] - obs
-    sq = (weight * (res**2).sum(axis=-1)).sum(axis=1)
-    return rot, trans, sq
-
-
 def _rotation_between(a: FloatArray, b: FloatArray) -> FloatArray:
     """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
     v = np.cross(a, b)
@@ -301,7 +276,6 @@ def _capped_assignment(
 class _FramePose:
     predicted: FloatArray  # (M, 3) reference markers posed in the world
     cost: float
-    rotation: FloatArray
     scale: float
 
 
@@ -389,7 +363,7 @@ class _Fitter:
         cap = self.settings.fit_cap_m
         d = np.linalg.norm(points[rows] - predicted[cols], axis=1)
         cost = float(np.minimum(d, cap).sum() + cap * (len(ref) - len(rows)))
-        return _FramePose(predicted=predicted, cost=cost, rotation=rotation, scale=scale)
+        return _FramePose(predicted=predicted, cost=cost, scale=scale)
 
     def _complete_chains(
         self,
@@ -873,12 +847,9 @@ def learn_model(
     with np.errstate(invalid="ignore"), _quiet():
         mean = np.nanmean(np.where(n >= 5, d, np.nan), axis=0)
         std = np.nanstd(np.where(n >= 5, d, np.nan), axis=0)
-    in_segment = np.zeros((m, m), dtype=bool)
-    seg = markerset.segment_pairs()
-    if len(seg):
-        in_segment[seg[:, 0], seg[:, 1]] = True
     steady = (std < settings.model_max_std_m) & (mean < settings.model_max_distance_m)
-    use = (in_segment | in_segment.T | (steady & _adjacent(markerset))) & (n >= 5)
+    in_segment = _adjacent(markerset, joints=False)
+    use = (in_segment | (steady & _adjacent(markerset))) & (n >= 5)
     use &= np.isfinite(mean)
     i, j = np.nonzero(np.triu(use, 1))
     return SubjectModel(
@@ -1279,14 +1250,17 @@ def _learn_shapes(
             continue
         pts = named[:, points]
         complete = np.flatnonzero(np.isfinite(pts[..., 0]).all(axis=1))
-        if complete.size >= 5:
-            start = complete[np.argmin(np.abs(complete - f_ref))]
-            shape = pts[start] - pts[start].mean(axis=0)
-            for _ in range(3):
-                rot, trans, _ = kabsch(shape, pts[complete])
-                local = np.einsum("fji,fkj->fki", rot, pts[complete] - trans[:, None])
-                shape = local.mean(axis=0)
-                shape = shape - shape.mean(axis=0)
+        learned_shape = (
+            learn_shape(
+                pts[complete],
+                np.ones((complete.size, len(points)), dtype=bool),
+                start=int(np.argmin(np.abs(complete - f_ref))),
+            )
+            if complete.size >= 5
+            else None
+        )
+        if isinstance(learned_shape, np.ndarray):
+            shape = learned_shape
             learned = True
         else:
             shape = reference[points] - reference[points].mean(axis=0)
@@ -1378,7 +1352,9 @@ def _reidentify_frame(
             use = choices[:, i] >= 0
             obs[use, r] = where[near[choices[use, i]]]
             weight[use, r] = 1.0
-        rot, _, sq = _rigid_batch(sh.shape, obs, weight)
+        rot, trans, _ = kabsch(sh.shape, obs, weight)
+        res = np.einsum("cij,kj->cki", rot, sh.shape) + trans[:, None] - obs
+        sq = (weight * (res**2).sum(axis=-1)).sum(axis=1)
         ok = np.ones(n_c, dtype=bool)
         if parent_rot is not None:
             ok = (np.einsum("ji,cji->c", parent_rot, rot) - 1) / 2 >= min_cos

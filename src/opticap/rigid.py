@@ -272,18 +272,25 @@ class RigidBody:
         cols = [traj.index(m) for m in names]
         points = traj.positions[:, cols]
         measured = (traj.status[:, cols] == Status.MEASURED) & _frame_rows(traj, frames)[:, None]
-        shape = _learn_shape(points, measured)
+        shape = learn_shape(points, measured)
         if isinstance(shape, str):
             raise RigidBodyError(f"rigid body {label!r}: {shape}")
         return cls(label, names, shape)
 
 
-def _learn_shape(points: FloatArray, measured: NDArray[np.bool_]) -> FloatArray | str:
-    """The shape (K, 3), centroid at 0, from points (F, K, 3) where measured; or why not."""
+def learn_shape(
+    points: FloatArray, measured: NDArray[np.bool_], *, start: int | None = None
+) -> FloatArray | str:
+    """The shape (K, 3), centroid at 0, from points (F, K, 3) where measured; or why not.
+
+    The shape starts from frame ``start`` (default: the first frame that
+    measures the most markers), so it is oriented as the markers are there;
+    see :meth:`RigidBody.from_trajectories` for the iteration.
+    """
     count = measured.sum(axis=1)
     if count.size == 0 or count.max() < 3:
         return "no frame measures 3 of its markers"
-    first = int(np.argmax(count))
+    first = int(np.argmax(count)) if start is None else int(start)
     shape = np.where(measured[first][:, None], points[first], np.nan)
     shape = shape - np.nanmean(shape, axis=0)
     refinements = 0
