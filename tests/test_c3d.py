@@ -124,7 +124,9 @@ def test_cmu_file_in_metres_with_gaps_as_nan() -> None:
     gaps = ~np.isfinite(motion.points_world).all(axis=-1)
     assert motion.residuals_m is not None
     assert np.array_equal(gaps, np.isnan(motion.residuals_m))
-    assert np.nanmax(motion.residuals_m) < 0.01  # residuals in metres (a few mm)
+    # Residuals in metres: this old recording's are 0 to 12.75 mm (byte x 0.05 mm).
+    assert np.nanmax(motion.residuals_m) <= 0.01276
+    assert motion.camera_masks is not None and motion.camera_masks.max() <= 0x7F
     # The RBAC-1 samples that exist sit next to RBAC (the README: 1.4 mm).
     both = valid & np.isfinite(motion.marker("RBAC")).all(axis=1)
     gap = np.linalg.norm(motion.marker("RBAC-1")[both] - motion.marker("RBAC")[both], axis=1)
@@ -151,6 +153,15 @@ def test_byte_orders_give_the_same_trajectories() -> None:
     step_m = 0.0833333 * 1e-3
     difference = np.abs(motions["pi"].points_world - motions["pr"].points_world)
     assert np.nanmax(difference) <= step_m / 2 + 1e-9
+    # Residuals and camera masks are decoded by the standard in every encoding
+    # (ezc3d 1.7 swaps their bytes in float files, pyomeca/ezc3d#386). The
+    # standard's own example: word 0x3E10, cameras 2 to 6, residual 16 x 0.0833 mm.
+    for key, motion in motions.items():
+        assert motion.residuals_m is not None and motion.camera_masks is not None
+        np.testing.assert_allclose(motion.residuals_m, motions["pi"].residuals_m, atol=1e-9)
+        np.testing.assert_array_equal(motion.camera_masks, motions["pi"].camera_masks)
+        assert motion.camera_masks[0, 0] == 0b0111110, key
+        assert motion.residuals_m[0, 0] == pytest.approx(16 * 0.0833333e-3, rel=1e-5), key
 
 
 @needs_shared

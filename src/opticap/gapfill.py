@@ -377,6 +377,8 @@ def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Tr
     new_status[write] = Status.FILLED_SPLINE
     residual = traj.residual_px.copy()
     residual[write] = np.nan
+    residual_mm = traj.residual_mm.copy()
+    residual_mm[write] = np.nan
     n_cameras = traj.n_cameras.copy()
     n_cameras[write] = 0
     record: dict[str, Any] = {
@@ -410,6 +412,7 @@ def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Tr
         positions=positions,
         status=new_status,
         residual_px=residual,
+        residual_mm=residual_mm,
         n_cameras=n_cameras,
         metadata=metadata,
     )

@@ -1512,6 +1512,7 @@ def _assemble(
     pos = np.full((n_frames, width, 3), np.nan)
     status = np.zeros((n_frames, width), dtype=np.uint8)
     residual = np.full((n_frames, width), np.nan)
+    residual_mm = np.full((n_frames, width), np.nan)
     cams = np.zeros((n_frames, width), dtype=np.int16)
 
     def put(rows: IntArray, dst: int, src: int, only_missing: bool) -> None:
@@ -1520,6 +1521,7 @@ def _assemble(
         pos[rows, dst] = traj.positions[rows, src]
         status[rows, dst] = traj.status[rows, src]
         residual[rows, dst] = traj.residual_px[rows, src]
+        residual_mm[rows, dst] = traj.residual_mm[rows, src]
         cams[rows, dst] = traj.n_cameras[rows, src]
 
     # Measured samples first, then the tracker's coasted predictions where nothing measured.
@@ -1598,6 +1600,7 @@ def _assemble(
         frame_rate=traj.frame_rate,
         first_frame=traj.first_frame,
         residual_px=residual,
+        residual_mm=residual_mm,
         n_cameras=cams,
         labelled=np.arange(width) < n_markers,
         metadata={**traj.metadata, "labelling": record},

@@ -800,6 +800,7 @@ def fill_rigid(
     positions = traj.positions.copy()
     status = traj.status.copy()
     residual_px = traj.residual_px.copy()
+    residual_mm = traj.residual_mm.copy()
     n_cameras = traj.n_cameras.copy()
     per_segment: dict[str, Any] = {}
     per_marker: dict[str, int] = {}
@@ -850,6 +851,7 @@ def fill_rigid(
         positions[rows, cc] = result.values[rows, sub]
         status[rows, cc] = Status.FILLED_RIGID
         residual_px[rows, cc] = np.nan
+        residual_mm[rows, cc] = np.nan
         n_cameras[rows, cc] = 0
         counts = result.write.sum(axis=0)
         for name, count in zip(body.markers, counts.tolist(), strict=True):
@@ -874,6 +876,7 @@ def fill_rigid(
         positions=positions,
         status=status,
         residual_px=residual_px,
+        residual_mm=residual_mm,
         n_cameras=n_cameras,
         metadata={**traj.metadata, "rigid_fill": meta},
     )

@@ -240,7 +240,8 @@ class Tracker:
         self.confirm_frames = max(3, int(round(s.confirm_s * frame_rate)))
         self.tracks = _Tracks(self.k)
         self.next_id = 1
-        # Samples, appended per frame: (frame, track id, x, y, z, status, residual_px, n_cameras)
+        # Samples, appended per frame:
+        # (frame, track id, x, y, z, status, residual_px, n_cameras, residual_mm)
         self._rows: list[NDArray[np.float64]] = []
         self.ambiguities: list[Ambiguity] = []
         self._geo = self.matcher.geometry
@@ -334,6 +335,7 @@ class Tracker:
                     Status.MEASURED,
                     m.residual_px[idx],
                     m.n_cameras[idx],
+                    m.residual_mm[idx],
                 )
             )
         if single_rows:
@@ -380,6 +382,7 @@ class Tracker:
                     Status.MEASURED,
                     m.residual_px[new],
                     m.n_cameras[new],
+                    m.residual_mm[new],
                 )
             )
             for point, cands in new_ambiguous:
@@ -538,6 +541,7 @@ class Tracker:
         pos = np.full((F, M, 3), np.nan)
         st = np.zeros((F, M), dtype=np.uint8)
         res = np.full((F, M), np.nan)
+        res_mm = np.full((F, M), np.nan)
         ncam = np.zeros((F, M), dtype=np.int16)
         r = frame - first_frame
         inside = (r >= 0) & (r < F)
@@ -545,6 +549,7 @@ class Tracker:
         pos[r, c] = rows[inside, 2:5]
         st[r, c] = status[inside]
         res[r, c] = rows[inside, 6]
+        res_mm[r, c] = rows[inside, 8]
         ncam[r, c] = rows[inside, 7].astype(np.int16)
         names = [track_id(int(i)) for i in ids_sorted]
         return Trajectories(
@@ -554,6 +559,7 @@ class Tracker:
             frame_rate=self.frame_rate,
             first_frame=first_frame,
             residual_px=res,
+            residual_mm=res_mm,
             n_cameras=ncam,
             metadata={
                 "stage": "track",
@@ -571,15 +577,17 @@ def _samples(
     status: Status,
     residual: NDArray[np.float64],
     ncam: NDArray[np.int16] | int,
+    residual_mm: NDArray[np.float64] | float = np.nan,
 ) -> NDArray[np.float64]:
     n = len(ids)
-    out = np.empty((n, 8))
+    out = np.empty((n, 9))
     out[:, 0] = frame
     out[:, 1] = ids
     out[:, 2:5] = xyz
     out[:, 5] = int(status)
     out[:, 6] = residual
     out[:, 7] = ncam
+    out[:, 8] = residual_mm
     return out
 
 

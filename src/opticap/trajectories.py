@@ -13,6 +13,7 @@ name         dtype, shape  meaning
 positions    f8 (F, M, 3)  world frame, metres; NaN exactly where MISSING
 status       u1 (F, M)     :class:`Status` of each sample
 residual_px  f8 (F, M)     reprojection residual of the measurement, px; NaN
+residual_mm  f8 (F, M)     3D residual of the measurement (rays to point), mm; NaN
 n_cameras    i2 (F, M)     cameras that saw the marker; 0 where not measured
 labelled     bool (M,)     whether ``marker_ids[j]`` is a real marker name
 ===========  ============  ==================================================
@@ -134,6 +135,10 @@ class Trajectories:
     first_frame : int
         Take frame number of row 0, >= 0.
     residual_px : (F, M) float, optional
+        Reprojection residual of the measurement, pixels. Default NaN.
+    residual_mm : (F, M) float, optional
+        3D residual of the measurement (RMS distance of its rays from the
+        point), millimetres; what C3D files store as a point's residual.
         Default NaN.
     n_cameras : (F, M) int, optional
         Default 0.
@@ -161,6 +166,7 @@ class Trajectories:
     marker_ids: tuple[str, ...]
     status: NDArray[np.uint8]
     residual_px: NDArray[np.float64]
+    residual_mm: NDArray[np.float64]
     n_cameras: NDArray[np.int16]
     frame_rate: float
     first_frame: int
@@ -179,6 +185,7 @@ class Trajectories:
         n_cameras: ArrayLike | None = None,
         labelled: ArrayLike | None = None,
         metadata: Mapping[str, Any] | None = None,
+        residual_mm: ArrayLike | None = None,
     ) -> None:
         ids = _check_names(marker_ids, "marker_ids")
         m = len(ids)
@@ -207,15 +214,15 @@ class Trajectories:
             fr, j = _first_true(wrong)
             what = "NaN but not MISSING" if missing[fr, j] else "MISSING but not NaN"
             raise ValueError(f"positions: row {fr}, marker {ids[j]!r} is {what} (status)")
-        res = _array(
-            "residual_px",
-            np.full((f, m), np.nan) if residual_px is None else residual_px,
-            np.float64,
-            (f, m),
-        )
-        if np.any(res < 0) or np.any(np.isinf(res)):
-            fr, j = _first_true((res < 0) | np.isinf(res))
-            raise ValueError(f"residual_px: negative or infinite at row {fr}, marker {ids[j]!r}")
+        residuals = {}
+        for name, given in (("residual_px", residual_px), ("residual_mm", residual_mm)):
+            res = _array(
+                name, np.full((f, m), np.nan) if given is None else given, np.float64, (f, m)
+            )
+            if np.any(res < 0) or np.any(np.isinf(res)):
+                fr, j = _first_true((res < 0) | np.isinf(res))
+                raise ValueError(f"{name}: negative or infinite at row {fr}, marker {ids[j]!r}")
+            residuals[name] = res
         ncam = _array(
             "n_cameras",
             np.zeros((f, m), np.int16) if n_cameras is None else n_cameras,
@@ -243,7 +250,8 @@ class Trajectories:
             "positions": pos,
             "marker_ids": ids,
             "status": st,
-            "residual_px": res,
+            "residual_px": residuals["residual_px"],
+            "residual_mm": residuals["residual_mm"],
             "n_cameras": ncam,
             "frame_rate": rate,
             "first_frame": int(first_frame),
@@ -271,6 +279,7 @@ class Trajectories:
         residual_px: ArrayLike | None = None,
         n_cameras: ArrayLike | None = None,
         metadata: Mapping[str, Any] | None = None,
+        residual_mm: ArrayLike | None = None,
     ) -> Trajectories:
         """Build from positions; status MEASURED where finite, MISSING where NaN, by default.
 
@@ -296,6 +305,7 @@ class Trajectories:
             frame_rate=frame_rate,
             first_frame=first_frame,
             residual_px=residual_px,
+            residual_mm=residual_mm,
             n_cameras=n_cameras,
             labelled=lab,
             metadata=metadata,
@@ -337,6 +347,7 @@ class Trajectories:
             "frame_rate": self.frame_rate,
             "first_frame": self.first_frame,
             "residual_px": self.residual_px,
+            "residual_mm": self.residual_mm,
             "n_cameras": self.n_cameras,
             "labelled": self.labelled,
             "metadata": self.metadata,
@@ -417,6 +428,7 @@ class Trajectories:
             marker_ids=ids,
             status=self.status[:, cols],
             residual_px=self.residual_px[:, cols],
+            residual_mm=self.residual_mm[:, cols],
             n_cameras=self.n_cameras[:, cols],
             labelled=self.labelled[cols],
         )
@@ -465,6 +477,7 @@ class Trajectories:
             positions=self.positions[a:b],
             status=self.status[a:b],
             residual_px=self.residual_px[a:b],
+            residual_mm=self.residual_mm[a:b],
             n_cameras=self.n_cameras[a:b],
             first_frame=self.first_frame + a,
         )
@@ -490,7 +503,8 @@ class Trajectories:
 
         Layout (format version :data:`TRAJECTORIES_FORMAT_VERSION`):
         ``opticap_format = "trajectories"``, ``format_version``, ``metadata``
-        (JSON string), ``positions``, ``status``, ``residual_px``, ``n_cameras``,
+        (JSON string), ``positions``, ``status``, ``residual_px``, ``residual_mm``,
+        ``n_cameras``,
         ``marker_ids`` (M,) str, ``labelled`` (M,) bool, ``frame_rate`` () f8,
         ``first_frame`` () i8.
         """
@@ -498,6 +512,7 @@ class Trajectories:
             "positions": self.positions,
             "status": self.status,
             "residual_px": self.residual_px,
+            "residual_mm": self.residual_mm,
             "n_cameras": self.n_cameras,
             "marker_ids": np.asarray(self.marker_ids, dtype=str),
             "labelled": self.labelled,
@@ -528,6 +543,8 @@ class Trajectories:
             key: npz_column(arrays, key, path)
             for key in ("positions", "status", "residual_px", "n_cameras", "labelled")
         }
+        if "residual_mm" in arrays:  # absent from files written before it existed
+            values["residual_mm"] = npz_column(arrays, "residual_mm", path)
         for key in ("frame_rate", "first_frame"):
             v = npz_column(arrays, key, path)
             if v.shape != () or v.dtype.kind not in ("f" if key == "frame_rate" else "iu"):

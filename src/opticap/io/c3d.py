@@ -99,6 +99,11 @@ class MarkerMotion:
         Per-sample residual the capture system reported (C3D), NaN where the
         sample is invalid; ``None`` when there is none (synthetic motion,
         resampled motion).
+    camera_masks : (F, M) uint8, optional
+        C3D camera contribution of each sample: bit ``k`` set when camera
+        ``k + 1`` of the capture system measured it (7 cameras at most; 0 for
+        a sample its writer filled or modified, and for invalid samples);
+        ``None`` when there is none.
 
     Notes
     -----
@@ -112,6 +117,7 @@ class MarkerMotion:
     first_frame: int = 0
     source_units: str | None = None
     residuals_m: NDArray[np.float64] | None = field(default=None)
+    camera_masks: NDArray[np.uint8] | None = field(default=None)
 
     def __post_init__(self) -> None:
         names = tuple(self.names)
@@ -142,6 +148,15 @@ class MarkerMotion:
                 raise ValueError(
                     f"residuals_m: expected shape {points.shape[:2]}, got {residuals.shape}"
                 )
+        masks = None
+        if self.camera_masks is not None:
+            masks = np.array(self.camera_masks, dtype=np.uint8, copy=True)
+            if masks.shape != points.shape[:2]:
+                raise ValueError(
+                    f"camera_masks: expected shape {points.shape[:2]}, got {masks.shape}"
+                )
+            masks.setflags(write=False)
+        object.__setattr__(self, "camera_masks", masks)
         object.__setattr__(self, "names", names)
         object.__setattr__(self, "points_world", points)
         object.__setattr__(self, "rate_hz", rate)
@@ -182,6 +197,7 @@ class MarkerMotion:
     def _take(self, indices: Sequence[int]) -> MarkerMotion:
         idx = np.asarray(indices, dtype=np.intp)
         residuals = None if self.residuals_m is None else self.residuals_m[:, idx]
+        masks = None if self.camera_masks is None else self.camera_masks[:, idx]
         return MarkerMotion(
             names=tuple(self.names[i] for i in idx),
             points_world=self.points_world[:, idx, :],
@@ -189,6 +205,7 @@ class MarkerMotion:
             first_frame=self.first_frame,
             source_units=self.source_units,
             residuals_m=residuals,
+            camera_masks=masks,
         )
 
     def select(self, names: Iterable[str]) -> MarkerMotion:
@@ -218,6 +235,7 @@ class MarkerMotion:
         stop = min(math.ceil(stop_s * self.rate_hz - eps * self.rate_hz), self.n_frames)
         stop = max(stop, first)
         residuals = None if self.residuals_m is None else self.residuals_m[first:stop]
+        masks = None if self.camera_masks is None else self.camera_masks[first:stop]
         return MarkerMotion(
             names=self.names,
             points_world=self.points_world[first:stop],
@@ -225,6 +243,7 @@ class MarkerMotion:
             first_frame=self.first_frame + first,
             source_units=self.source_units,
             residuals_m=residuals,
+            camera_masks=masks,
         )
 
     def __repr__(self) -> str:
@@ -494,6 +513,48 @@ def _swap_to_intel(buf: bytes, header: _Header, section: _ParameterSection) -> b
 # --------------------------------------------------------------------------- reading
 
 
+def _fourth_words(buf: bytes, header: _Header, n_points: int, n_frames: int) -> NDArray[np.int64]:
+    """The fourth word (camera mask and residual) of every point sample, as an integer.
+
+    ``buf`` is the file, or its Intel copy for a MIPS file. Float data hold the
+    word as a float32 of the integer value (DEC F-float in DEC files); integer
+    data as an int16. Raises :class:`_BadC3D` when the data section is short.
+    """
+    is_float = header.scale < 0
+    size = 4 if is_float else 2
+    words = 4 * header.n_points + header.n_analog_per_frame
+    start = (header.data_block - 1) * _BLOCK
+    if words < 4 * n_points or len(buf) < start + n_frames * words * size:
+        raise _BadC3D("the data section is shorter than its frames")
+    if is_float and header.processor == _PROCESSOR_DEC:
+        raw16 = np.frombuffer(buf, dtype="<u2", count=n_frames * words * 2, offset=start)
+        halves = raw16.reshape(n_frames, words, 2)[:, 3 : 4 * n_points : 4, ::-1]
+        values = np.ascontiguousarray(halves).view("<f4")[..., 0] / 4.0
+    else:
+        dtype = "<f4" if is_float else "<i2"
+        raw = np.frombuffer(buf, dtype=dtype, count=n_frames * words, offset=start)
+        values = raw.reshape(n_frames, words)[:, 3 : 4 * n_points : 4]
+    values = np.asarray(values, dtype=np.float64)
+    ok = np.isfinite(values) & (np.abs(values) < 2**15)
+    return np.where(ok, np.rint(np.where(ok, values, -1.0)), -1.0).astype(np.int64)
+
+
+def _residuals_and_masks(
+    words: NDArray[np.int64], scale: float
+) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
+    """C3D residuals (point units; NaN where invalid) and camera masks of fourth words.
+
+    The C3D standard: a negative word marks an invalid sample; otherwise the
+    high byte holds the mask of the cameras (1 to 7) that measured the point
+    and the low byte the residual divided by ``|POINT:SCALE|``.
+    """
+    invalid = words < 0
+    w = np.where(invalid, 0, words)
+    residuals = np.where(invalid, np.nan, (w & 0xFF) * abs(scale))
+    masks = ((w >> 8) & 0x7F).astype(np.uint8)
+    return residuals, masks
+
+
 def _strings(value: Any) -> list[str]:
     if isinstance(value, str):
         return [value]
@@ -540,11 +601,10 @@ def _read_without_parameters(buf: bytes, header: _Header, path: Path) -> MarkerM
     frames = frames.astype(np.float64)
     scale = 1.0 if is_float else header.scale
     points = frames[..., :3] * scale
-    fourth = frames[..., 3]
-    residuals = np.where(fourth < 0, -1.0, (np.abs(fourth).astype(np.int64) & 0xFF).astype(float))
+    residuals, masks = _residuals_and_masks(_fourth_words(buf, header, n_points, n_frames), 1.0)
     residuals = residuals * abs(header.scale)
     logger.warning("%s: no parameter section; markers unnamed, units assumed mm", path)
-    points, residuals = _invalid_to_nan(points, residuals)
+    points, residuals = _invalid_to_nan(points, np.nan_to_num(residuals, nan=-1.0))
     return MarkerMotion(
         names=unique_marker_names([""] * n_points),
         points_world=points * METRES_PER_UNIT["mm"],
@@ -552,6 +612,7 @@ def _read_without_parameters(buf: bytes, header: _Header, path: Path) -> MarkerM
         first_frame=header.first_frame,
         source_units="mm",
         residuals_m=residuals * METRES_PER_UNIT["mm"],
+        camera_masks=np.where(np.isnan(residuals), 0, masks).astype(np.uint8),
     )
 
 
@@ -561,7 +622,7 @@ def _ezc3d_read(path: Path) -> Any:
     return ezc3d.c3d(str(path))
 
 
-def _from_ezc3d(content: Any, header: _Header, path: Path) -> MarkerMotion:
+def _from_ezc3d(content: Any, header: _Header, path: Path, buf: bytes) -> MarkerMotion:
     parameters = content["parameters"]
     if "POINT" not in parameters:
         raise _BadC3D("no POINT group")
@@ -585,10 +646,18 @@ def _from_ezc3d(content: Any, header: _Header, path: Path) -> MarkerMotion:
         )
         n_frames = header.n_frames
         points_raw = points_raw[:, :, :n_frames]
-    residuals_raw = np.asarray(content["data"]["meta_points"]["residuals"], dtype=np.float64)
-    residuals_raw = residuals_raw[:, :, :n_frames]
-    if residuals_raw.shape != (1, n_markers, n_frames):
-        residuals_raw = np.zeros((1, n_markers, n_frames))
+    # The residual and camera mask are decoded here, by the standard: ezc3d 1.7
+    # swaps the two bytes of float-stored data (pyomeca/ezc3d#386).
+    scale = float(np.ravel(point["SCALE"]["value"])[0]) if "SCALE" in point else header.scale
+    if not math.isfinite(scale) or scale == 0:
+        scale = header.scale
+    try:
+        words = _fourth_words(buf, header, n_markers, n_frames)
+        residuals, masks = _residuals_and_masks(words, scale)
+    except _BadC3D:
+        logger.warning("%s: residuals and camera masks not decoded (short data section)", path)
+        residuals = np.zeros((n_frames, n_markers))
+        masks = np.zeros((n_frames, n_markers), dtype=np.uint8)
     rate = float(np.ravel(point["RATE"]["value"])[0]) if "RATE" in point else float("nan")
     if not (math.isfinite(rate) and rate > 0):
         rate = header.rate_hz
@@ -609,8 +678,7 @@ def _from_ezc3d(content: Any, header: _Header, path: Path) -> MarkerMotion:
         labels.extend(_strings(point[key]["value"]))
     labels = (labels + [""] * n_markers)[:n_markers]
     points = np.transpose(points_raw[:3], (2, 1, 0))
-    residuals = residuals_raw[0].T
-    points, residuals = _invalid_to_nan(points, residuals)
+    points, residuals = _invalid_to_nan(points, np.nan_to_num(residuals, nan=-1.0))
     return MarkerMotion(
         names=unique_marker_names(labels),
         points_world=points * metres,
@@ -618,6 +686,7 @@ def _from_ezc3d(content: Any, header: _Header, path: Path) -> MarkerMotion:
         first_frame=header.first_frame,
         source_units=units,
         residuals_m=residuals * metres,
+        camera_masks=np.where(np.isnan(residuals), 0, masks).astype(np.uint8),
     )
 
 
@@ -658,6 +727,7 @@ def read_c3d(path: str | os.PathLike[str]) -> MarkerMotion:
         section = _walk_parameters(buf, header)
         if header.processor == _PROCESSOR_MIPS:
             swapped = _swap_to_intel(buf, header, section)
+            intel = _parse_header(swapped)
             fd, tmp_name = tempfile.mkstemp(suffix=".c3d", prefix="opticap-intel-")
             try:
                 with os.fdopen(fd, "wb") as tmp:
@@ -666,8 +736,9 @@ def read_c3d(path: str | os.PathLike[str]) -> MarkerMotion:
             finally:
                 os.unlink(tmp_name)
         else:
+            swapped, intel = buf, header
             content = _ezc3d_read(path)
-        motion = _from_ezc3d(content, header, path)
+        motion = _from_ezc3d(content, intel, path, swapped)
     except OpticapError:
         raise
     except _BadC3D as exc:
