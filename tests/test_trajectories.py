@@ -187,10 +187,14 @@ def test_long_csv(tmp_path: Path) -> None:
     path = t.to_csv(tmp_path / "t.csv")
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
-    assert rows[0] == ["frame", "time_s", "marker", "x", "y", "z", "residual_px", "status"]
+    assert rows[0] == [
+        "frame", "time_s", "marker", "x", "y", "z",
+        "residual_px", "residual_mm", "n_cameras", "status",
+    ]  # fmt: skip
     assert len(rows) - 1 == int(np.count_nonzero(t.present)) == 11
     first = rows[1]
-    assert first[:3] == ["10", "0.04", "LASI"] and first[-2:] == ["0.25", "MEASURED"]
+    assert first[:3] == ["10", "0.04", "LASI"] and first[-1] == "MEASURED"
+    assert first[6] == "0.25"
     assert float(first[3]) == t.positions[0, 0, 0]  # full precision
     predicted = [r for r in rows[1:] if r[-1] == "PREDICTED"]
     assert predicted == [predicted[0]] and predicted[0][0] == "15" and predicted[0][6] == ""

@@ -14,6 +14,7 @@ import csv
 import gzip
 import io
 import json
+import math
 import os
 import re
 import secrets
@@ -29,6 +30,7 @@ from opticap.errors import DataFileError
 __all__ = [
     "csv_text",
     "format_floats",
+    "json_safe",
     "load_npz",
     "natural_key",
     "npz_column",
@@ -49,6 +51,27 @@ def json_default(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with plain JSON types only: NaN and infinities become None, arrays lists.
+
+    Mappings get str keys; tuples become lists; NumPy scalars Python numbers;
+    paths strings; anything else its ``str``.
+    """
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return str(value)
 
 
 def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:

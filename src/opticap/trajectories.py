@@ -89,6 +89,12 @@ _STATUS_NAMES = np.array([s.name for s in Status])
 _N_STATUS = len(Status)
 
 
+def _length_scale(units: str) -> float:
+    if units not in ("m", "mm"):
+        raise ValueError(f"units: expected 'm' or 'mm', got {units!r}")
+    return 1000.0 if units == "mm" else 1.0
+
+
 def track_id(number: int) -> str:
     """The id of an unlabelled track: ``track_id(1) == "T0001"``."""
     return f"T{int(number):04d}"
@@ -557,19 +563,21 @@ class Trajectories:
         except (ValueError, TypeError) as exc:
             raise DataFileError(str(exc), path) from None
 
-    def to_csv(self, path: str | Path, *, include_missing: bool = False) -> Path:
-        """Write a long CSV: ``frame,time_s,marker,x,y,z,residual_px,status``, atomically.
+    def to_csv(self, path: str | Path, *, include_missing: bool = False, units: str = "m") -> Path:
+        """Write the tidy long CSV, one line per sample, atomically.
 
-        One line per sample (frame-major, markers in column order); x, y, z in
-        metres; ``status`` is the :class:`Status` name; NaN is an empty field.
+        Columns ``frame,time_s,marker,x,y,z,residual_px,residual_mm,n_cameras,status``:
+        frame-major, markers in column order; x, y, z in ``units`` (``"m"`` or
+        ``"mm"``); ``status`` the :class:`Status` name; NaN an empty field.
         MISSING samples are left out unless ``include_missing``. Gzip-compressed
         when the name ends in ``.gz``.
         """
+        scale = _length_scale(units)
         f, m = self.status.shape
         keep = np.ones((f, m), dtype=bool) if include_missing else self.present
         rows, cols = np.nonzero(keep)
         frames = rows + self.first_frame
-        xyz = self.positions[rows, cols]
+        xyz = self.positions[rows, cols] * scale
         columns = [
             frames.astype(str).tolist(),
             format_floats(frames / self.frame_rate),
@@ -578,7 +586,26 @@ class Trajectories:
             format_floats(xyz[:, 1]),
             format_floats(xyz[:, 2]),
             format_floats(self.residual_px[rows, cols]),
+            format_floats(self.residual_mm[rows, cols]),
+            self.n_cameras[rows, cols].astype(str).tolist(),
             _STATUS_NAMES[self.status[rows, cols]].tolist(),
         ]
-        header = ("frame", "time_s", "marker", "x", "y", "z", "residual_px", "status")
+        header = (
+            "frame", "time_s", "marker", "x", "y", "z",
+            "residual_px", "residual_mm", "n_cameras", "status",
+        )  # fmt: skip
+        return write_text(path, csv_text(header, columns))
+
+    def to_wide_csv(self, path: str | Path, *, units: str = "m") -> Path:
+        """Write the wide CSV, one line per frame, atomically.
+
+        Columns ``frame,time_s`` then ``<id>_x,<id>_y,<id>_z`` per marker in
+        column order, in ``units`` (``"m"`` or ``"mm"``); a MISSING sample is
+        three empty fields. Gzip-compressed when the name ends in ``.gz``.
+        """
+        scale = _length_scale(units)
+        xyz = (self.positions * scale).reshape(self.n_frames, 3 * self.n_markers)
+        columns = [self.frames.astype(str).tolist(), format_floats(self.times_s)]
+        columns += [format_floats(xyz[:, k]) for k in range(xyz.shape[1])]
+        header = ["frame", "time_s"] + [f"{i}_{a}" for i in self.marker_ids for a in "xyz"]
         return write_text(path, csv_text(header, columns))

@@ -41,6 +41,7 @@ import math
 import os
 import struct
 import tempfile
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -748,3 +749,170 @@ def read_c3d(path: str | os.PathLike[str]) -> MarkerMotion:
         raise DataFileError(f"cannot read C3D: {reason}", path) from exc
     logger.debug("%s: %r", path, motion)
     return motion
+
+
+# --------------------------------------------------------------------------- writing
+
+#: POINT:SCALE of the files opticap writes: float data, residuals in steps of 0.05 mm
+#: (the residual is one byte: 0.05 to 12.75 mm).
+C3D_RESIDUAL_STEP_MM = 0.05
+_LABELS_PER_PARAMETER = 255  # a C3D parameter dimension is one byte
+
+
+def _c3d_writer_class() -> Any:
+    """py-c3d's Writer with the frame section written from one NumPy array.
+
+    py-c3d writes the header and the parameter section (the part of the format
+    with the most rules). Its frame writer loops over frames in Python and leaves
+    the coordinates of an invalid sample at their last valid value; this one
+    writes the prepared float32 block (invalid samples as zeros with word -1, as
+    the standard asks) in one call.
+    """
+    import c3d  # lazy: only exports need it
+
+    class _Writer(c3d.Writer):
+        block: NDArray[np.float32]
+
+        def _write_frames(self, handle: Any) -> None:
+            handle.write(np.ascontiguousarray(self.block, dtype="<f4").tobytes())
+            self._pad_block(handle)
+
+    return _Writer
+
+
+def c3d_camera_masks(cameras_seen: ArrayLike) -> NDArray[np.uint8]:
+    """C3D camera masks (F, M) of a (F, M, C) "camera saw this sample" array.
+
+    Bit ``k`` is camera ``k`` of the rig's order; the format has room for the
+    first 7 cameras only, so cameras beyond the seventh are not recorded.
+    """
+    seen = np.asarray(cameras_seen, dtype=bool)
+    if seen.ndim != 3:
+        raise ValueError(f"cameras_seen: expected shape (F, M, C), got {seen.shape}")
+    bits = (1 << np.arange(min(seen.shape[2], 7), dtype=np.uint16)).astype(np.uint16)
+    return (seen[:, :, : len(bits)].astype(np.uint16) @ bits).astype(np.uint8)
+
+
+def write_c3d(
+    path: str | os.PathLike[str],
+    traj: Any,
+    *,
+    up: str = "z",
+    world_up: ArrayLike = (0.0, 0.0, 1.0),
+    camera_masks: ArrayLike | None = None,
+) -> Path:
+    """Write trajectories as a C3D file (Intel, float, mm), atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write; replaced only once complete.
+    traj : Trajectories
+        What to write: every column, named by ``marker_ids``.
+    up : {"z", "y", "x"}, default "z"
+        The file's up axis: the world is turned so that ``world_up`` points
+        along it (:func:`opticap.io.axes.rotation_to_up`); POINT:X_SCREEN and
+        POINT:Y_SCREEN tell viewers which way is up.
+    world_up : (3,) float
+        Up in the trajectories' world (``rig.world.up``).
+    camera_masks : (F, M) uint8, optional
+        Cameras (bits 0 to 6, the rig's first 7) that measured each sample;
+        see :func:`c3d_camera_masks`. Zero when not given.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    Samples: MISSING is invalid (fourth word -1, coordinates 0). MEASURED by
+    two cameras or more stores ``residual_mm`` in steps of
+    :data:`C3D_RESIDUAL_STEP_MM` (at least one step, at most 255) and the
+    camera mask. Other samples (coasted, filled, one camera's ray) are stored
+    as the standard's "modified" points: residual 0 and no cameras. Units mm;
+    POINT:RATE the frame rate; the header's first frame is
+    ``traj.first_frame + 1`` (C3D frames count from 1). Labels beyond 255
+    markers continue in POINT:LABELS2, LABELS3 ...; MANUFACTURER names
+    opticap and its version.
+
+    Raises
+    ------
+    OpticapError
+        For trajectories without frames or markers, or an unknown axis.
+    DataFileError
+        If the file cannot be written.
+    """
+    from opticap import __version__
+    from opticap.fileio import write_atomic
+    from opticap.io.axes import rotation_to_up
+    from opticap.trajectories import Status
+
+    path = Path(path)
+    f, m = traj.status.shape
+    if f == 0 or m == 0:
+        raise OpticapError(f"{path}: nothing to write ({f} frames, {m} markers)")
+    R = rotation_to_up(world_up, up)
+    present = traj.present
+    xyz_mm = np.where(present[..., None], (traj.positions @ R.T) * 1000.0, 0.0)
+    measured = (traj.status == Status.MEASURED) & (traj.n_cameras >= 2)
+    step = C3D_RESIDUAL_STEP_MM
+    with np.errstate(invalid="ignore"):
+        res_byte = np.clip(np.rint(traj.residual_mm / step), 1, 255)
+    res_byte = np.where(measured & np.isfinite(traj.residual_mm), res_byte, 0).astype(np.int64)
+    if camera_masks is None:
+        masks = np.zeros((f, m), dtype=np.int64)
+    else:
+        masks = np.asarray(camera_masks).astype(np.int64)
+        if masks.shape != (f, m):
+            raise ValueError(f"camera_masks: expected shape {(f, m)}, got {masks.shape}")
+        masks = np.where(measured, masks & 0x7F, 0)
+    word = np.where(present, (masks << 8) | res_byte, -1)
+    block = np.empty((f, m, 4), dtype=np.float32)
+    block[..., :3] = xyz_mm
+    block[..., 3] = word
+
+    writer = _c3d_writer_class()(point_rate=float(traj.frame_rate), point_scale=-step)
+    writer.block = block
+    ids = list(traj.marker_ids)
+    width = max(len(i) for i in ids)
+    descriptions = ["marker" if lab else "unlabelled track" for lab in traj.labelled.tolist()]
+    for k in range(0, m, _LABELS_PER_PARAMETER):
+        suffix = "" if k == 0 else str(k // _LABELS_PER_PARAMETER + 1)
+        chunk = ids[k : k + _LABELS_PER_PARAMETER]
+        writer.point_group.add_str(
+            "LABELS" + suffix,
+            "Point labels.",
+            "".join(i.ljust(width) for i in chunk),
+            width,
+            len(chunk),
+        )
+        text = descriptions[k : k + _LABELS_PER_PARAMETER]
+        dwidth = max(len(t) for t in text)
+        writer.point_group.add_str(
+            "DESCRIPTIONS" + suffix,
+            "Point descriptions.",
+            "".join(t.ljust(dwidth) for t in text),
+            dwidth,
+            len(text),
+        )
+    writer.point_group.add_str("UNITS", "Units of the point data.", "mm", 2)
+    screen_y = {"z": "+Z", "y": "+Y", "x": "+X"}[up]
+    screen_x = "+Y" if up == "x" else "+X"
+    writer.set_screen_axis(X=screen_x, Y=screen_y)
+    maker = writer.add_group(
+        writer.numeric_key_next, "MANUFACTURER", "Software that wrote the file"
+    )
+    maker.add_str("COMPANY", "Company", "opticap", 7)
+    maker.add_str("SOFTWARE", "Software", "opticap", 7)
+    maker.add_str("VERSION_LABEL", "Software version", __version__, len(__version__))
+    points0 = np.zeros((m, 5), dtype=np.float32)
+    writer._frames = [(points0, np.zeros((0, 0), dtype=np.float32))] * f
+    writer.set_start_frame(int(traj.first_frame) + 1)
+
+    def _write(handle: Any) -> None:
+        with warnings.catch_warnings():
+            # py-c3d warns that a file without analog channels has none.
+            warnings.filterwarnings("ignore", "No analog data found", UserWarning)
+            writer.write(handle)
+
+    return write_atomic(path, _write)

@@ -1,0 +1,69 @@
+"""The axes of exported files: turning opticap's world so that its up is a file's up.
+
+opticap's own worlds are z up (a floor calibration); a rig taken over from
+another system may say otherwise in ``rig.world.up``. Files for other tools
+ask for an up axis: C3D viewers (Mokka, Vicon Nexus, Visual3D) expect z up,
+OpenSim's TRC y up. :func:`rotation_to_up` is the smallest rotation that takes
+the world's up to the file's, so a z-up world written y up becomes
+``(x, z, -y)``: x kept, right-handed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from opticap.errors import OpticapError
+
+__all__ = ["UP_AXES", "rotation_to_up"]
+
+#: The up axes a file may be written with.
+UP_AXES: dict[str, tuple[float, float, float]] = {
+    "x": (1.0, 0.0, 0.0),
+    "y": (0.0, 1.0, 0.0),
+    "z": (0.0, 0.0, 1.0),
+}
+
+
+def rotation_to_up(world_up: ArrayLike, up: str) -> NDArray[np.float64]:
+    """The rotation ``R`` (3, 3) with ``R @ world_up`` along the axis ``up``.
+
+    Parameters
+    ----------
+    world_up : (3,) float
+        Up in world coordinates (``Rig.world.up``; ``(0, 0, 1)`` for z up).
+    up : {"x", "y", "z"}
+        The file's up axis.
+
+    Returns
+    -------
+    (3, 3) float64
+        The smallest rotation doing it; the identity when they already agree,
+        a half turn about x (y and z negated) when they are opposite.
+
+    Raises
+    ------
+    OpticapError
+        For an unknown axis name or a zero ``world_up``.
+    """
+    if up not in UP_AXES:
+        raise OpticapError(f"up axis {up!r} is not one of {sorted(UP_AXES)}")
+    a = np.asarray(world_up, dtype=np.float64).reshape(3)
+    norm = float(np.linalg.norm(a))
+    if not np.isfinite(norm) or norm == 0.0:
+        raise OpticapError(f"world up {a.tolist()} is not a direction")
+    a = a / norm
+    b = np.asarray(UP_AXES[up])
+    axis = np.cross(a, b)
+    s, c = float(np.linalg.norm(axis)), float(a @ b)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # Opposite: a half turn about an axis at right angles to up (x unless up is x).
+        k = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        k = k - (k @ a) * a
+        k /= np.linalg.norm(k)
+        return np.asarray(2.0 * np.outer(k, k) - np.eye(3))
+    k = axis / s
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.asarray(np.eye(3) + s * K + (1.0 - c) * (K @ K))
