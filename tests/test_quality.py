@@ -1,0 +1,172 @@
+"""Quality figures (opticap.quality): reprojection matching, marker figures, warnings."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from opticap.blobs import Blobs
+from opticap.errors import OpticapError
+from opticap.quality import QualitySettings, assess, cameras_seen, reproject
+from opticap.rig import Rig
+from opticap.synth.rigs import ring_rig
+from opticap.trajectories import Status, Trajectories
+
+N_FRAMES = 6
+
+
+def _scene() -> tuple[Rig, Trajectories]:
+    rig = ring_rig(4, (720, 480), focal_px=700.0, seed=0)
+    t = np.arange(N_FRAMES)[:, None] / 10.0
+    base = np.array([[0.0, 0.0, 1.0], [0.3, -0.2, 1.2], [-0.3, 0.25, 0.8]])
+    pos = base[None] + np.stack([0.2 * t, 0.1 * t, 0.0 * t], axis=-1)
+    traj = Trajectories.from_positions(pos, ["A", "B", "C"], 10.0, labelled=True)
+    return rig, traj
+
+
+def _blobs(
+    rig: Rig,
+    traj: Trajectories,
+    noise_px: float = 0.1,
+    offset: dict[tuple[int, int, str], tuple[float, float]] | None = None,
+    drop: set[tuple[int, int, str]] | None = None,
+    extra_per_frame: dict[str, int] | None = None,
+    shift: dict[str, float] | None = None,
+    seed: int = 0,
+) -> tuple[Blobs, np.ndarray]:
+    """True projections plus noise; returns the blobs and the (F, M, C, 2) noise added."""
+    rng = np.random.default_rng(seed)
+    f_n, m_n = traj.n_frames, traj.n_markers
+    noise = rng.normal(0.0, noise_px, (f_n, m_n, len(rig), 2))
+    frames, cams, xs, ys = [], [], [], []
+    for c, cam in enumerate(rig.cameras):
+        xy = cam.project(traj.positions.reshape(-1, 3)).reshape(f_n, m_n, 2)
+        for f in range(f_n):
+            for m in range(m_n):
+                key = (f, m, cam.name)
+                if drop and key in drop:
+                    continue
+                d = noise[f, m, c] + np.array((offset or {}).get(key, (0.0, 0.0)))
+                d[0] += (shift or {}).get(cam.name, 0.0)
+                noise[f, m, c] = d
+                frames.append(f)
+                cams.append(cam.name)
+                xs.append(xy[f, m, 0] + d[0])
+                ys.append(xy[f, m, 1] + d[1])
+            for k in range((extra_per_frame or {}).get(cam.name, 0)):
+                frames.append(f)
+                cams.append(cam.name)
+                xs.append(20.0 + 30.0 * k)
+                ys.append(15.0)
+    # Camera order of the table differs from the rig's: identity is by name.
+    names = tuple(reversed(rig.names))
+    blobs = Blobs.from_camera_names(frame=frames, camera=cams, x=xs, y=ys, camera_names=names)
+    return blobs, noise
+
+
+def test_reproject_residuals_missing_blob_and_gate() -> None:
+    rig, traj = _scene()
+    drop = {(2, 1, "cam2")}
+    offset = {(3, 2, "cam1"): (4.0, 0.0)}
+    blobs, noise = _blobs(rig, traj, drop=drop, offset=offset)
+    rep = reproject(traj, rig, blobs, gate_px=3.0)
+    assert rep.camera_names == rig.names
+    assert rep.projected_px.shape == (N_FRAMES, 3, 4, 2)
+    assert rep.blob_row.dtype == np.int64
+    expected = np.hypot(noise[..., 0], noise[..., 1])
+    ok = rep.blob_row >= 0
+    np.testing.assert_allclose(rep.residual_px[ok], expected[ok], atol=1e-9)
+    c1, c2 = rig.index("cam1"), rig.index("cam2")
+    assert rep.blob_row[2, 1, c2] == -1 and np.isnan(rep.residual_px[2, 1, c2])
+    assert rep.blob_row[3, 2, c1] == -1  # 4 px away: outside the 3 px gate
+    assert int(ok.sum()) == N_FRAMES * 3 * 4 - 2
+    # Each matched row is a blob of that frame and camera (by name).
+    f, m, c = np.nonzero(ok)
+    rows = rep.blob_row[f, m, c]
+    assert np.array_equal(blobs.frame[rows], f)
+    assert list(blobs.camera_of_rows[rows]) == [rig.names[k] for k in c]
+    wide = reproject(traj, rig, blobs, gate_px=5.0)
+    assert wide.blob_row[3, 2, c1] >= 0
+    assert wide.residual_px[3, 2, c1] == pytest.approx(expected[3, 2, c1])
+    assert np.array_equal(cameras_seen(rep), ok)
+    assert rep.n_blobs.sum() == len(blobs)
+
+
+def test_reproject_one_blob_for_two_markers_goes_to_the_nearer() -> None:
+    rig, traj = _scene()
+    # Marker B's blob in cam3 frame 0 dropped; with a gate that takes in every blob the
+    # markers must still not share one, and each keeps its own (the nearest).
+    blobs, _ = _blobs(rig, traj, noise_px=0.0, drop={(0, 1, "cam3")})
+    rep = reproject(traj, rig, blobs, gate_px=1e4)  # every blob is near every marker
+    c3 = rig.index("cam3")
+    rows = rep.blob_row[0, :, c3]
+    assert len(set(rows[rows >= 0].tolist())) == int((rows >= 0).sum()) == 2
+    assert rep.residual_px[0, 0, c3] == pytest.approx(0.0, abs=1e-9)
+    assert rep.residual_px[0, 2, c3] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_reproject_cameras_must_match_by_name() -> None:
+    rig, traj = _scene()
+    blobs, _ = _blobs(rig, traj)
+    with pytest.raises(OpticapError, match="cam4"):
+        reproject(traj, rig.subset(["cam1", "cam2", "cam3"]), blobs)
+
+
+def test_marker_figures_completeness_and_gaps() -> None:
+    pos = np.zeros((10, 2, 3))
+    pos[2:5, 1] = np.nan
+    pos[8, 1] = np.nan
+    status = np.where(np.isnan(pos[..., 0]), Status.MISSING, Status.MEASURED).astype(np.uint8)
+    status[6, 1] = Status.PREDICTED
+    status[7, 0] = Status.FILLED_SPLINE
+    status[9, 0] = Status.FILLED_RIGID
+    traj = Trajectories.from_positions(pos, ["A", "B"], 10.0, status, labelled=True)
+    q = assess(traj)
+    a, b = q.marker("A"), q.marker("B")
+    assert a.completeness == 1.0 and a.gaps == 0 and a.filled == 2 and a.fills == 2
+    assert b.completeness == pytest.approx(0.6)
+    assert (b.gaps, b.longest_gap_frames, b.longest_gap_s) == (2, 3, pytest.approx(0.3))
+    assert (b.measured, b.predicted) == (5, 1)
+    assert q.cameras == ()
+    assert q.warnings == ("B is 60 % complete (2 gaps, longest 0.3 s)",)
+    relaxed = assess(traj, settings=QualitySettings(min_completeness=0.5))
+    assert relaxed.warnings == ()
+    json.dumps(q.as_dict(), allow_nan=False)
+
+
+def test_a_camera_with_large_residuals_is_named() -> None:
+    rig, traj = _scene()
+    blobs, _ = _blobs(rig, traj, shift={"cam3": 1.5})
+    q = assess(traj, rig, blobs, settings=QualitySettings(min_residuals=5))
+    cam3 = q.camera("cam3")
+    assert cam3.residual_median_px == pytest.approx(1.5, abs=0.15)
+    assert q.camera("cam1").residual_median_px < 0.25
+    kinds = [(w.kind, w.camera) for w in q.warning_records]
+    assert kinds == [("camera_residual", "cam3")], q.warnings
+    assert q.warnings[0].startswith("cam3: median residual 1.5 px")
+    quiet = assess(traj, rig, blobs, settings=QualitySettings(min_residuals=5, residual_ratio=50))
+    assert quiet.warnings == ()
+    json.dumps(q.as_dict(), allow_nan=False)
+
+
+def test_a_camera_with_many_unexplained_blobs_is_named() -> None:
+    rig, traj = _scene()
+    blobs, _ = _blobs(rig, traj, extra_per_frame={"cam2": 9})
+    q = assess(traj, rig, blobs, settings=QualitySettings(min_residuals=5))
+    assert q.camera("cam2").explained_fraction == pytest.approx(0.25)
+    assert q.camera("cam1").explained_fraction == 1.0
+    assert q.camera("cam2").blobs_per_frame_median == 12
+    assert [(w.kind, w.camera) for w in q.warning_records] == [("camera_explained", "cam2")]
+    assert "cam2 explains only 25 % of its blobs" in q.warnings[0]
+
+
+def test_a_camera_that_finds_no_markers_is_named() -> None:
+    rig, traj = _scene()
+    drop = {(f, m, "cam4") for f in range(N_FRAMES) for m in range(3) if (f + m) % 4}
+    blobs, _ = _blobs(rig, traj, drop=drop)
+    q = assess(traj, rig, blobs, settings=QualitySettings(min_residuals=1))
+    assert q.camera("cam4").found_fraction < 0.3
+    assert [(w.kind, w.camera) for w in q.warning_records] == [("camera_found", "cam4")]
+    assert q.camera("cam4").marker_seen["A"] == pytest.approx(2 / N_FRAMES)
