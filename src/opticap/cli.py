@@ -968,6 +968,189 @@ def poses_command(
         )
 
 
+# ---------------------------------------------------------------------------- outputs (#8)
+
+
+def _optional_rig(rig: Path | None) -> Any:
+    from opticap.rigfile import load_rig
+
+    return load_rig(rig) if rig is not None else None
+
+
+def _optional_blobs(blobs_path: Path | None, the_rig: Any, what: str) -> Any:
+    if blobs_path is None:
+        return None
+    if the_rig is None:
+        raise OpticapError(f"--blobs needs --rig (to project the markers for {what})")
+    blobs = _load_blobs(blobs_path, the_rig.names)
+    missing = [n for n in blobs.camera_names if n not in the_rig]
+    if missing:
+        raise OpticapError(
+            f"cameras {', '.join(missing)} are not in the rig ({', '.join(the_rig.names)})",
+            blobs_path,
+        )
+    return blobs
+
+
+@app.command("export")
+def export_command(
+    traj_path: Annotated[
+        Path, typer.Argument(help="Trajectories: .npz from track or label, or a C3D or TRC file.")
+    ],
+    output: Annotated[Path, typer.Option("--out", help="Folder to write the files into.")],
+    name: Annotated[str, typer.Option(help="Stem of the files.")] = "take",
+    formats: Annotated[
+        str, typer.Option(help="Comma-separated: c3d, trc, csv, csv-wide.")
+    ] = "c3d,trc,csv,csv-wide",
+    rig: Annotated[
+        Path | None, typer.Option(help="Rig file: its up axis, recorded in the JSON.")
+    ] = None,
+    blobs: Annotated[
+        Path | None,
+        typer.Option(help="Blobs of the take (with --rig): C3D camera masks and quality figures."),
+    ] = None,
+    c3d_up: Annotated[str, typer.Option(help="Up axis of the C3D file: z, y or x.")] = "z",
+    trc_up: Annotated[str, typer.Option(help="Up axis of the TRC file (OpenSim: y).")] = "y",
+    trc_units: Annotated[str, typer.Option(help="Units of the TRC file: mm or m.")] = "mm",
+    csv_units: Annotated[str, typer.Option(help="Units of the CSV files: m or mm.")] = "m",
+) -> None:
+    """Write trajectories as C3D, TRC and CSV, with a JSON record beside them."""
+    from opticap.export import (
+        ExportSettings,
+        export_formats,
+        export_trajectories,
+        load_trajectories,
+    )
+
+    settings = ExportSettings(
+        formats=export_formats(formats),
+        c3d_up=c3d_up,
+        trc_up=trc_up,
+        trc_units=trc_units,
+        csv_units=csv_units,
+    )
+    traj = load_trajectories(traj_path)
+    the_rig = _optional_rig(rig)
+    the_blobs = _optional_blobs(blobs, the_rig, "camera masks")
+    masks = quality = None
+    if the_blobs is not None:
+        from opticap.io.c3d import c3d_camera_masks
+        from opticap.quality import assess, cameras_seen, reproject
+
+        rep = reproject(traj, the_rig, the_blobs.with_undistortion(the_rig))
+        masks = c3d_camera_masks(cameras_seen(rep))
+        quality = assess(traj, the_rig, the_blobs, reprojection=rep).as_dict()
+    done = export_trajectories(
+        traj, output, name=name, rig=the_rig, settings=settings, camera_masks=masks,
+        quality=quality,
+    )  # fmt: skip
+    for fmt, path in done.files.items():
+        out.print(f"wrote {path} ({fmt})")
+    out.print(f"wrote {done.record} (what was written, units, axes, rig, settings)")
+
+
+@app.command("view")
+def view_command(
+    traj_path: Annotated[
+        Path, typer.Argument(help="Trajectories: .npz from track or label, or a C3D or TRC file.")
+    ],
+    output: Annotated[Path, typer.Option("--out", help="HTML file to write.")],
+    rig: Annotated[Path | None, typer.Option(help="Rig file: draws the cameras.")] = None,
+    markerset: Annotated[
+        str | None, typer.Option(help="Marker set (shipped name or TOML): draws the segments.")
+    ] = None,
+    title: Annotated[str | None, typer.Option(help="Title of the page.")] = None,
+    max_frames: Annotated[
+        int | None, typer.Option(help="Keep at most this many frames (evenly spaced).")
+    ] = None,
+) -> None:
+    """Write an interactive 3D viewer of a take: one HTML file that works offline."""
+    from opticap.export import load_trajectories
+    from opticap.markerset import markerset as load_set
+    from opticap.viewer import write_viewer
+
+    traj = load_trajectories(traj_path)
+    the_set = load_set(markerset) if markerset is not None else None
+    path = write_viewer(
+        output, traj, rig=_optional_rig(rig), markerset=the_set,
+        title=title or traj_path.stem, max_frames=max_frames,
+    )  # fmt: skip
+    out.print(f"wrote {path}: open it in a browser")
+
+
+@app.command("report")
+def report_command(
+    traj_path: Annotated[
+        Path, typer.Argument(help="Trajectories: .npz from track or label, or a C3D or TRC file.")
+    ],
+    output: Annotated[Path, typer.Option("--out", help="Folder for the report and its plots.")],
+    rig: Annotated[Path | None, typer.Option(help="Rig file: per-camera figures.")] = None,
+    blobs: Annotated[
+        Path | None, typer.Option(help="Blobs of the take (with --rig): residuals, detections.")
+    ] = None,
+    title: Annotated[str | None, typer.Option(help="Title of the report.")] = None,
+) -> None:
+    """Write the quality report of a take (HTML with plots, Markdown, JSON)."""
+    from opticap.export import load_trajectories
+    from opticap.report import write_report
+
+    traj = load_trajectories(traj_path)
+    the_rig = _optional_rig(rig)
+    the_blobs = _optional_blobs(blobs, the_rig, "the residuals")
+    if the_blobs is not None:
+        the_blobs = the_blobs.with_undistortion(the_rig)
+    from opticap.quality import assess
+
+    quality = assess(traj, the_rig, the_blobs)
+    paths = write_report(
+        output, traj, rig=the_rig, blobs=the_blobs, quality=quality,
+        title=title or traj_path.stem,
+    )  # fmt: skip
+    out.print(f"wrote {paths.html} (open it) and {paths.markdown}")
+    for warning in quality.warnings:
+        out.print(f"  warning: {warning}")
+
+
+@app.command("overlay")
+def overlay_command(
+    videos: Annotated[
+        Path, typer.Argument(help="Take folder: one video or image folder per camera.")
+    ],
+    rig: Annotated[Path, typer.Option(help="Rig file (calibration.toml).")],
+    output: Annotated[Path, typer.Option("--out", help="Folder for overlay-<camera>.mp4.")],
+    traj_path: Annotated[
+        Path | None, typer.Option("--traj", help="Trajectories to reproject (.npz, C3D, TRC).")
+    ] = None,
+    blobs: Annotated[Path | None, typer.Option(help="Blobs of the take (.npz or CSV).")] = None,
+    camera: Annotated[
+        list[str] | None, typer.Option(help="Cameras to write (repeatable); default all.")
+    ] = None,
+    scale: Annotated[float, typer.Option(help="Output size / camera image size.")] = 1.0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Write one video per camera with its blobs and the reprojected markers drawn on it."""
+    from opticap.export import load_trajectories
+    from opticap.frames import SyncedTake
+    from opticap.overlay import write_overlays
+
+    the_rig = _optional_rig(rig)
+    the_blobs = _optional_blobs(blobs, the_rig, "the overlay")
+    traj = load_trajectories(traj_path) if traj_path is not None else None
+    take = SyncedTake.from_folder(videos)
+    with _progress(quiet) as progress:
+        task = progress.add_task("drawing overlays", total=None)
+
+        def report(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        paths = write_overlays(
+            output, take, the_rig, blobs=the_blobs, traj=traj, cameras=camera, scale=scale,
+            progress=report,
+        )  # fmt: skip
+    for name, path in paths.items():
+        out.print(f"wrote {path} ({name})")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``opticap`` console script."""
     try:
@@ -981,13 +1164,16 @@ def main(argv: list[str] | None = None) -> None:
     except (typer.Exit, SystemExit) as exc:
         code = exc.exit_code if isinstance(exc, typer.Exit) else exc.code
         sys.exit(code)
-    except Exception as exc:  # click's usage errors
-        import click
-
-        if isinstance(exc, click.ClickException):
+    except Exception as exc:
+        # Usage errors of click (vendored by recent typer as typer._click): shown, exit 2.
+        if type(exc).__name__ in _USAGE_ERRORS and hasattr(exc, "show"):
             exc.show()
-            sys.exit(exc.exit_code)
+            sys.exit(getattr(exc, "exit_code", 2))
         raise
+
+
+_USAGE_ERRORS = {"UsageError", "BadParameter", "MissingParameter", "NoSuchOption",
+                 "BadOptionUsage", "BadArgumentUsage", "ClickException", "FileError"}  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -33,12 +33,20 @@ from opticap import __version__
 from opticap.errors import OpticapError
 from opticap.fileio import json_safe, write_text
 from opticap.io.axes import UP_AXES, rotation_to_up
-from opticap.io.c3d import write_c3d
+from opticap.io.c3d import MarkerMotion, write_c3d
 from opticap.io.trc import write_trc
 from opticap.rig import Rig
 from opticap.trajectories import Trajectories
 
-__all__ = ["EXPORT_FORMATS", "ExportSettings", "Exported", "export_trajectories"]
+__all__ = [
+    "EXPORT_FORMATS",
+    "ExportSettings",
+    "Exported",
+    "export_formats",
+    "export_trajectories",
+    "load_trajectories",
+    "trajectories_from_motion",
+]
 
 #: The formats :func:`export_trajectories` writes, in the order it writes them.
 EXPORT_FORMATS: tuple[str, ...] = ("c3d", "trc", "csv", "csv-wide")
@@ -231,3 +239,54 @@ def export_formats(text: Sequence[str] | str) -> tuple[str, ...]:
     parts = text.split(",") if isinstance(text, str) else list(text)
     formats = tuple(p.strip() for p in parts if p.strip())
     return ExportSettings(formats=formats).formats
+
+
+def trajectories_from_motion(motion: MarkerMotion) -> Trajectories:
+    """Trajectories of marker motion read from a C3D or TRC file.
+
+    Frames: the file's (1-based) frame ``k`` becomes take frame ``k - 1``.
+    Every present sample is MEASURED (files do not say how a sample was
+    made); ``residual_mm`` is the file's residual where it is positive;
+    ``n_cameras`` the number of cameras in its C3D camera mask. Columns named
+    ``*k`` (unnamed in the file) are not labelled; the others are.
+    """
+    pos = np.asarray(motion.points_world)
+    residual_mm = None
+    if motion.residuals_m is not None:
+        r = np.asarray(motion.residuals_m) * 1000.0
+        residual_mm = np.where(np.isfinite(pos[..., 0]) & (r > 0), r, np.nan)
+    n_cameras = None
+    if motion.camera_masks is not None:
+        bits = np.unpackbits(np.asarray(motion.camera_masks)[..., None], axis=-1)
+        n_cameras = bits.sum(axis=-1).astype(np.int16)
+    return Trajectories.from_positions(
+        pos,
+        motion.names,
+        motion.rate_hz,
+        first_frame=max(int(motion.first_frame) - 1, 0),
+        labelled=np.array([not n.startswith("*") for n in motion.names], dtype=bool),
+        residual_mm=residual_mm,
+        n_cameras=n_cameras,
+        metadata={"source_units": motion.source_units},
+    )
+
+
+def load_trajectories(path: str | Path) -> Trajectories:
+    """Trajectories from an opticap ``.npz`` file, a C3D or a TRC file (by suffix).
+
+    Raises
+    ------
+    DataFileError
+        Naming the file, for a missing or unreadable file.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".c3d":
+        from opticap.io.c3d import read_c3d
+
+        return trajectories_from_motion(read_c3d(path))
+    if suffix == ".trc":
+        from opticap.io.trc import read_trc
+
+        return trajectories_from_motion(read_trc(path))
+    return Trajectories.load(path)
