@@ -156,3 +156,108 @@ def test_plots_are_deterministic_pngs(tmp_path: Path) -> None:
     for name in ("xyz.png", "res.png", "cov.png"):
         assert (tmp_path / "0" / name).read_bytes() == (tmp_path / "1" / name).read_bytes()
     assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_exports_of_the_rendered_take_read_back_everywhere(
+    rendered: tuple[Rig, Blobs], tmp_path: Path
+) -> None:
+    """#8: our C3D and TRC of a rendered take, read by ezc3d, py-c3d and opticap."""
+    import warnings
+
+    import c3d
+    import ezc3d
+
+    from opticap.export import export_trajectories
+    from opticap.io.axes import rotation_to_up
+    from opticap.io.c3d import c3d_camera_masks, read_c3d
+    from opticap.io.trc import read_trc
+    from opticap.quality import cameras_seen
+    from opticap.track import track_take
+
+    rig, blobs = rendered
+    blobs = blobs.with_undistortion(rig)
+    tracks = track_take(blobs, rig, FPS)
+    seen = cameras_seen(reproject(tracks, rig, blobs))
+    masks = c3d_camera_masks(seen)
+    done = export_trajectories(tracks, tmp_path, name="walk", rig=rig, camera_masks=masks)
+    present = tracks.present
+    measured = (tracks.status == Status.MEASURED) & (tracks.n_cameras >= 2)
+    assert measured.sum() > 1000 and np.isfinite(tracks.residual_mm[measured]).all()
+
+    ours = read_c3d(done.files["c3d"])
+    assert ours.names == tracks.marker_ids and ours.rate_hz == FPS
+    np.testing.assert_array_equal(np.isnan(ours.points_world[..., 0]), ~present)
+    np.testing.assert_allclose(ours.points_world, tracks.positions, atol=2e-7)  # float32 of mm
+    assert ours.camera_masks is not None
+    np.testing.assert_array_equal(ours.camera_masks[measured], masks[measured])
+    assert (ours.camera_masks[measured] > 0).mean() > 0.95  # cameras that saw them
+    e = ezc3d.c3d(str(done.files["c3d"]))
+    e_m = np.transpose(e["data"]["points"][:3], (2, 1, 0)) / 1000
+    np.testing.assert_allclose(e_m[present], ours.points_world[present], rtol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with done.files["c3d"].open("rb") as f:
+            frames = np.array([p for _, p, _ in c3d.Reader(f).read_frames()], dtype=np.float64)
+    np.testing.assert_allclose(
+        frames[..., :3][present] / 1000, ours.points_world[present], rtol=1e-12
+    )
+    np.testing.assert_array_equal(frames[..., 4][measured], masks[measured])
+    assert ours.residuals_m is not None
+    np.testing.assert_allclose(frames[..., 3][present], ours.residuals_m[present] * 1000, atol=1e-6)
+
+    trc = read_trc(done.files["trc"])
+    R = rotation_to_up(rig.world.up, "y")
+    np.testing.assert_allclose(trc.points_world, tracks.positions @ R.T, atol=6e-9, equal_nan=True)
+
+
+def test_output_commands_on_the_rendered_take(rendered: tuple[Rig, Blobs], tmp_path: Path) -> None:
+    """opticap export, report and view from files; bad input is one line and writes nothing."""
+    import subprocess
+    import sys
+
+    from opticap.rigfile import save_rig
+    from opticap.track import track_take
+
+    rig, blobs = rendered
+    tracks = track_take(blobs.with_undistortion(rig), rig, FPS)
+    tracks.save(tmp_path / "tracks.npz")
+    blobs.save(tmp_path / "blobs.npz")
+    save_rig(rig, tmp_path / "rig.toml")
+
+    def opticap(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "opticap", *args],
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+            check=False,
+        )
+
+    common = ("--rig", "rig.toml", "--blobs", "blobs.npz")
+    run = opticap("export", "tracks.npz", "--out", "out", "--name", "walk", *common)
+    assert run.returncode == 0, run.stderr
+    names = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert names == ["walk.c3d", "walk.csv", "walk.json", "walk.trc", "walk.wide.csv"]
+    record = json.loads((tmp_path / "out" / "walk.json").read_text())
+    assert record["quality"]["warnings"] == [] and record["c3d_camera_mask_cameras"] == list(
+        rig.names
+    )
+    run = opticap("report", "tracks.npz", "--out", "report", *common)
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "report" / "report.html").stat().st_size > 10_000
+    run = opticap("view", "out/walk.c3d", "--out", "view.html", "--rig", "rig.toml")
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "view.html").stat().st_size > 700_000
+    # User errors: one line, exit 2, nothing written.
+    for args, message in [
+        (("export", "missing.npz", "--out", "bad"), "missing.npz: file not found"),
+        (("export", "tracks.npz", "--out", "bad", "--formats", "fbx"), "expected some of"),
+        (("export", "tracks.npz", "--out", "bad", "--blobs", "blobs.npz"), "--blobs needs --rig"),
+        (("report", "tracks.npz", "--out", "bad", "--rig", "nope.toml"), "nope.toml"),
+        (("view", "rig.toml", "--out", "bad/v.html"), "rig.toml"),
+    ]:
+        run = opticap(*args)
+        assert run.returncode == 2, (args, run.stderr)
+        assert message in run.stderr and "Traceback" not in run.stderr, (args, run.stderr)
+        assert len(run.stderr.strip().splitlines()) <= 2, run.stderr  # one line, maybe wrapped
+        assert not (tmp_path / "bad").exists(), args
