@@ -229,6 +229,47 @@ def _label(take: Path, out: Path) -> list[str]:
     ]
 
 
+def _outputs(take: Path, out: Path) -> list[str]:
+    """The files a user opens: C3D/TRC/CSV, the viewer, the report, an overlay video."""
+    from opticap.blobs import Blobs
+    from opticap.export import export_trajectories
+    from opticap.io.c3d import c3d_camera_masks
+    from opticap.markerset import builtin_markerset
+    from opticap.overlay import write_overlays
+    from opticap.quality import assess, cameras_seen, reproject
+    from opticap.report import write_report
+    from opticap.rigfile import load_rig
+    from opticap.trajectories import Trajectories
+    from opticap.viewer import write_viewer
+
+    rig = load_rig(out / "rig-board.toml")
+    blobs = Blobs.load(out / "blobs.npz").with_undistortion(rig)
+    labelled = Trajectories.load(out / "labelled.npz")
+    rep = reproject(labelled, rig, blobs)
+    quality = assess(labelled, rig, blobs, reprojection=rep)
+    exported = export_trajectories(
+        labelled, out / "export", name="demo", rig=rig,
+        camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
+    )  # fmt: skip
+    viewer = write_viewer(
+        out / "viewer.html", labelled, rig=rig, markerset=builtin_markerset("cmu41"),
+        title="opticap demo: CMU 01_01, 4 cameras",
+    )  # fmt: skip
+    report = write_report(
+        out / "report", labelled, rig=rig, blobs=blobs, quality=quality, reprojection=rep,
+        title="opticap demo",
+    )  # fmt: skip
+    first = rig.names[0]
+    overlays = write_overlays(
+        out / "overlays", take / "videos-lossy", rig, blobs=blobs, traj=labelled, cameras=[first]
+    )
+    return [
+        "outputs: " + ", ".join(str(p) for p in exported.files.values()) + f", {exported.record}",
+        f"  report {report.html} ({len(quality.warnings)} warnings), overlay {overlays[first]}",
+        f"open first: {viewer} (the 3D viewer; then the report)",
+    ]
+
+
 def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> dict[str, Any]:
     """Render (or reuse) the demo take in ``out_dir/take`` and summarise it.
 
@@ -248,6 +289,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
     detection_lines = _detect(take, out, progress)
     tracking_lines = _track(take, out, float(DEMO_SCENE.rig.fps))
     labelling_lines = _label(take, out)
+    output_lines = _outputs(take, out)
     truth = np.load(take / "truth" / "image_truth.npz")
     visible = truth["visible_fraction"] >= 0.5
     in_two = (visible.sum(axis=0) >= 2).mean()
@@ -263,6 +305,6 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
         *detection_lines,
         *tracking_lines,
         *labelling_lines,
-        f"open first: {take / 'videos-lossy' / (manifest['cameras'][0] + '.mp4')}",
+        *output_lines,
     ]
     return {"manifest": manifest, "reused": reused, "text": "\n".join(lines)}

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
+from opticap.fileio import json_safe
 from opticap.trajectories import Status, Trajectories
 
 if TYPE_CHECKING:
@@ -464,23 +465,7 @@ class Quality:
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON types only: NaN and infinities become None."""
-        return _json_safe(asdict(self))
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, np.ndarray):
-        return _json_safe(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if value is None or isinstance(value, bool | int | float | str):
-        return value
-    return str(value)
+        return json_safe(asdict(self))
 
 
 # ---------------------------------------------------------------------------- figures

@@ -1,0 +1,691 @@
+"""The whole job: from a rig and a take to labelled trajectories and everything a user opens.
+
+:func:`reconstruct` runs, for one take, the stages the library offers one by
+one, with the settings of one :class:`ReconstructSettings` (a TOML file, every
+default written down by :func:`default_settings_toml`):
+
+1. **detect** (videos only): :func:`opticap.detect.run.detect_take`;
+2. **track**: :func:`opticap.track.track_take`, the matcher in the loop;
+3. **fill**: :func:`opticap.gapfill.fill_gaps` (gaps up to ``fill.max_gap_s``);
+4. **label** (with a marker set): :func:`opticap.label.label`, then
+   optionally :func:`opticap.rigid.fill_rigid`;
+5. **outputs**: C3D, TRC, CSV and the JSON record
+   (:func:`opticap.export.export_trajectories`), the viewer, the report and
+   the overlay videos.
+
+A take is a folder of videos (or image folders), one per camera (a synthetic
+take folder's ``videos/`` is found by itself), or a 2D-centroid file of
+another system (``frame,camera,x,y`` CSV, plain or gzip, or an opticap
+``.blobs.npz``). Everything a user can get wrong (:func:`check_take`) is
+checked before any long work starts and is one :class:`~opticap.errors.OpticapError`
+line.
+
+Stage results (blobs, tracks) are cached in ``<out>/cache/`` under a key made
+of the opticap version, the inputs' contents, the rig and the settings of that
+stage and those before it: changed tracking settings re-track without decoding
+the videos again, and a cache made from other inputs or settings is never used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from opticap import __version__
+from opticap.blobs import Blobs
+from opticap.errors import OpticapError
+from opticap.export import ExportSettings, export_trajectories
+from opticap.fileio import json_safe, write_text
+from opticap.gapfill import GapFillSettings
+from opticap.label import LabelSettings
+from opticap.match import MatchSettings
+from opticap.rig import Rig
+from opticap.track import TrackSettings
+from opticap.trajectories import Trajectories
+
+__all__ = [
+    "ReconstructSettings",
+    "TakeInput",
+    "TakeResult",
+    "check_take",
+    "default_settings_toml",
+    "load_settings",
+    "reconstruct",
+    "settings_from_dict",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Suffixes of 2D-centroid files.
+CENTROID_SUFFIXES = (".csv", ".csv.gz", ".npz")
+_VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov")
+_UP = {"x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0),
+       "-y": (0.0, -1.0, 0.0), "z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}  # fmt: skip
+
+ProgressCallback = Callable[[str, int, int], None]
+
+
+# ---------------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True)
+class TakeSettings:
+    """``[take]``: ``rate_hz`` (0: the videos' own rate; required for a centroid file),
+    ``start`` and ``stop`` (take frames, half-open; ``stop = 0``: to the end), ``up``
+    (the world's up axis, x, -x, ... z; "": the rig's, z up when it says nothing)."""
+
+    rate_hz: float = 0.0
+    start: int = 0
+    stop: int = 0
+    up: str = ""
+
+
+@dataclass(frozen=True)
+class DetectSection:
+    """``[detect]``: ``kind`` ("colour" or "bright") and the detector's keys
+    (``opticap.detect.colour.ColourSettings``, ``opticap.detect.bright.BrightSettings``);
+    ``[detect.cameras.<name>]`` tables override keys for one camera. ``workers``
+    processes decode and detect."""
+
+    kind: str = "colour"
+    workers: int = 2
+    values: dict[str, Any] = field(default_factory=dict)
+    cameras: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def per_camera(self, names: tuple[str, ...]) -> dict[str, Any]:
+        from opticap.detect.bright import detector_settings_from_dict
+
+        unknown = sorted(set(self.cameras) - set(names))
+        if unknown:
+            raise OpticapError(f"[detect.cameras]: cameras {unknown} are not in the take")
+        base = {"kind": self.kind, **self.values}
+        try:
+            return {
+                n: detector_settings_from_dict(_deep_merge(base, self.cameras.get(n, {})))
+                for n in names
+            }
+        except (ValueError, TypeError, KeyError) as exc:
+            raise OpticapError(f"[detect]: {exc}") from None
+
+
+@dataclass(frozen=True)
+class FillSection:
+    """``[fill]``: spline gap filling after tracking (``max_gap_s = 0``: none)."""
+
+    max_gap_s: float = 0.1
+    method: str = "spline"
+
+
+@dataclass(frozen=True)
+class LabelSection:
+    """``[label]``: ``markerset`` (a shipped name or a TOML file; "" to leave the tracks
+    unlabelled), ``up`` ("auto": found from the take; "": the take's up),
+    ``rigid_fill`` (fill gaps from segments of 4+ markers)."""
+
+    markerset: str = ""
+    up: str = ""
+    rigid_fill: bool = False
+
+
+@dataclass(frozen=True)
+class OutputSection:
+    """``[outputs]``: which of the viewer, the report and the overlay videos to write."""
+
+    viewer: bool = True
+    report: bool = True
+    overlays: bool = True
+    overlay_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class ReconstructSettings:
+    """Every setting of a reconstruction, by TOML section."""
+
+    take: TakeSettings = field(default_factory=TakeSettings)
+    detect: DetectSection = field(default_factory=DetectSection)
+    match: MatchSettings = field(default_factory=MatchSettings)
+    track: TrackSettings = field(default_factory=TrackSettings)
+    fill: FillSection = field(default_factory=FillSection)
+    label: LabelSection = field(default_factory=LabelSection)
+    export: ExportSettings = field(default_factory=ExportSettings)
+    outputs: OutputSection = field(default_factory=OutputSection)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain TOML-able values (what :func:`settings_from_dict` reads back)."""
+        out: dict[str, Any] = {}
+        for section in fields(self):
+            value = getattr(self, section.name)
+            if section.name == "detect":
+                table: dict[str, Any] = {"kind": value.kind, "workers": value.workers}
+                table.update(_deep_merge(_detector_defaults(value.kind), value.values))
+                if value.cameras:
+                    table["cameras"] = {k: dict(v) for k, v in value.cameras.items()}
+            else:
+                table = {k: v for k, v in asdict(value).items() if v is not None}
+                table = {k: list(v) if isinstance(v, tuple) else v for k, v in table.items()}
+            out[section.name] = table
+        return out
+
+
+def _deep_merge(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _detector_defaults(kind: str) -> dict[str, Any]:
+    from opticap.detect.bright import BrightSettings
+    from opticap.detect.colour import ColourSettings
+
+    settings: Any = BrightSettings() if kind == "bright" else ColourSettings()
+    values = dict(settings.to_dict())
+    values.pop("kind", None)
+    return {k: v for k, v in values.items() if v is not None}
+
+
+def _section(cls: Any, name: str, table: Mapping[str, Any], source: str) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise OpticapError(f"{source}: [{name}] has no setting {unknown[0]!r}")
+    values: dict[str, Any] = {}
+    defaults = cls()
+    for key, value in table.items():
+        default = getattr(defaults, key)
+        if isinstance(default, bool) != isinstance(value, bool) or (
+            isinstance(default, int | float)
+            and not isinstance(default, bool)
+            and not isinstance(value, int | float)
+        ):
+            raise OpticapError(
+                f"{source}: [{name}] {key} = {value!r}: expected a {type(default).__name__}"
+            )
+        if isinstance(default, str) and not isinstance(value, str):
+            raise OpticapError(f"{source}: [{name}] {key} = {value!r}: expected a string")
+        if isinstance(default, float) and isinstance(value, int):
+            value = float(value)
+        if isinstance(default, tuple):
+            value = tuple(value)
+        values[key] = value
+    try:
+        return dataclasses.replace(defaults, **values)
+    except (ValueError, TypeError) as exc:
+        raise OpticapError(f"{source}: [{name}] {exc}") from None
+
+
+def settings_from_dict(table: Mapping[str, Any], source: str = "settings") -> ReconstructSettings:
+    """Settings from the tables of a settings file; unknown sections or keys are errors."""
+    sections = {f.name for f in fields(ReconstructSettings)}
+    unknown = sorted(set(table) - sections)
+    if unknown:
+        raise OpticapError(f"{source}: no section [{unknown[0]}] (sections: {sorted(sections)})")
+    kwargs: dict[str, Any] = {}
+    for name in sections & set(table):
+        value = table[name]
+        if not isinstance(value, Mapping):
+            raise OpticapError(f"{source}: [{name}] must be a table")
+        if name == "detect":
+            value = dict(value)
+            kind = value.pop("kind", "colour")
+            workers = value.pop("workers", 2)
+            cameras = value.pop("cameras", {})
+            if kind not in ("colour", "bright"):
+                raise OpticapError(f"{source}: [detect] kind = {kind!r}: colour or bright")
+            if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+                raise OpticapError(f"{source}: [detect] workers = {workers!r}: a count >= 1")
+            defaults = _detector_defaults(kind)
+            odd = sorted(set(value) - set(defaults))
+            odd += sorted(
+                f"filters.{k}" for k in set(value.get("filters", {})) - set(defaults["filters"])
+            )
+            if odd:
+                raise OpticapError(f"{source}: [detect] has no setting {odd[0]!r} for {kind}")
+            section = DetectSection(
+                kind, workers, dict(value), {k: dict(v) for k, v in cameras.items()}
+            )
+            section.per_camera(tuple(section.cameras))  # every value checked now
+            kwargs[name] = section
+        else:
+            cls = {f.name: f.default_factory for f in fields(ReconstructSettings)}[name]
+            kwargs[name] = _section(cls, name, value, source)
+    settings = ReconstructSettings(**kwargs)
+    if settings.label.up not in ("", "auto"):
+        raise OpticapError(f"{source}: [label] up = {settings.label.up!r}: '' or 'auto'")
+    if settings.take.up and settings.take.up not in _UP:
+        raise OpticapError(f"{source}: [take] up = {settings.take.up!r}: one of {', '.join(_UP)}")
+    if settings.fill.method not in ("spline", "woltring"):
+        raise OpticapError(f"{source}: [fill] method = {settings.fill.method!r}")
+    return settings
+
+
+def load_settings(
+    path: str | Path | None, overrides: Mapping[str, Any] | None = None
+) -> ReconstructSettings:
+    """Settings from a TOML file (``None``: the defaults) with ``section.key`` overrides."""
+    table: dict[str, Any] = {}
+    source = "settings"
+    if path is not None:
+        path = Path(path)
+        source = str(path)
+        try:
+            table = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise OpticapError(f"{path}: settings file not found") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise OpticapError(f"{path}: cannot read: {exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise OpticapError(f"{path}: not valid TOML: {exc}") from None
+    for key, value in (overrides or {}).items():
+        parts = key.split(".")
+        if len(parts) < 2 or not all(parts):
+            raise OpticapError(f"--set {key}: expected section.key=value")
+        node = table
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise OpticapError(f"--set {key}: {part!r} is not a table")
+        node[parts[-1]] = value
+    return settings_from_dict(table, source)
+
+
+def default_settings_toml() -> str:
+    """Every setting with its default, as a TOML file to edit."""
+    import tomli_w
+
+    head = (
+        "# opticap reconstruct settings: every setting, with its default.\n"
+        "# Sections: take, detect, match, track, fill, label, export, outputs;\n"
+        "# docs/formats.md describes each. Any key may be overridden with\n"
+        "# --set section.key=value.\n\n"
+    )
+    return head + tomli_w.dumps(ReconstructSettings().to_dict())
+
+
+# ---------------------------------------------------------------------------- inputs
+
+
+@dataclass(frozen=True)
+class TakeInput:
+    """A take, checked: ``kind`` "videos" (``folder``) or "centroids" (``path``)."""
+
+    path: Path
+    kind: str
+    name: str
+    camera_names: tuple[str, ...]
+    rate_hz: float
+    frames: range
+
+
+def _videos_folder(path: Path) -> Path:
+    if (path / "videos").is_dir() and not any(
+        p.suffix.lower() in _VIDEO_SUFFIXES for p in path.iterdir()
+    ):
+        return path / "videos"
+    return path
+
+
+def _is_centroids(path: Path) -> bool:
+    name = path.name.lower()
+    return path.is_file() and name.endswith(CENTROID_SUFFIXES)
+
+
+def _take_name(path: Path) -> str:
+    name = path.name
+    for suffix in (".blobs.npz", ".csv.gz", ".csv", ".npz"):
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def _load_centroids(path: Path, rig: Rig) -> Blobs:
+    if path.name.lower().endswith(".npz"):
+        return Blobs.load(path)
+    return Blobs.from_csv(path, camera_names=None)
+
+
+def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> TakeInput:
+    """Check a take against the rig before any long work; one clear error line if wrong.
+
+    Raises
+    ------
+    OpticapError
+        A missing path; a folder without videos (an empty take); a camera of the
+        take that the rig lacks; a video whose image size differs from the rig's;
+        a centroid file without a frame rate, or without blobs; fewer than two cameras.
+    """
+    from opticap.frames import SyncedTake
+
+    path = Path(path)
+    if not path.exists():
+        raise OpticapError(f"{path}: take not found")
+    start, stop = settings.take.start, settings.take.stop or None
+    if _is_centroids(path):
+        blobs = _load_centroids(path, rig)
+        if len(blobs) == 0:
+            raise OpticapError(f"{path}: the take is empty (no blobs)")
+        missing = [n for n in blobs.camera_names if n not in rig]
+        if missing:
+            raise OpticapError(
+                f"{path}: camera {missing[0]!r} of the take is not in the rig "
+                f"({', '.join(rig.names)})"
+            )
+        if settings.take.rate_hz <= 0:
+            raise OpticapError(
+                f"{path}: a 2D-centroid file has no frame rate: give --rate or [take] rate_hz"
+            )
+        lo = int(blobs.frame.min())
+        hi = int(blobs.frame.max()) + 1
+        frames = range(max(lo, start), min(hi, stop) if stop else hi)
+        if not frames:
+            raise OpticapError(f"{path}: no frames in [take] start..stop ({start}..{stop})")
+        names = tuple(blobs.camera_names)
+        kind = "centroids"
+        rate = settings.take.rate_hz
+    elif path.is_dir():
+        folder = _videos_folder(path)
+        try:
+            take = SyncedTake.from_folder(
+                folder, rate=settings.take.rate_hz or None, start=start, stop=stop
+            )
+        except OpticapError as exc:
+            text = str(exc)
+            if "no camera video" in text.lower() or "needs at least one camera" in text:
+                raise OpticapError(
+                    f"{path}: the take is empty (no videos or image folders)"
+                ) from None
+            raise
+        missing = [n for n in take.camera_names if n not in rig]
+        if missing:
+            raise OpticapError(
+                f"{path}: camera {missing[0]!r} of the take is not in the rig "
+                f"({', '.join(rig.names)})"
+            )
+        for name in take.camera_names:
+            size = tuple(take.sources[name].size)
+            if size != tuple(rig[name].size):
+                raise OpticapError(
+                    f"{take.sources[name].path}: image size {size[0]}x{size[1]} differs from "
+                    f"the rig's {rig[name].size[0]}x{rig[name].size[1]} for camera {name!r}"
+                )
+        if not take.frames:
+            raise OpticapError(f"{path}: the take is empty (no frames where every camera has one)")
+        names = take.camera_names
+        kind = "videos"
+        rate = settings.take.rate_hz or float(take.rate)
+        frames = take.frames
+    else:
+        raise OpticapError(
+            f"{path}: not a take (a folder of videos, or a {', '.join(CENTROID_SUFFIXES)} file)"
+        )
+    if len(names) < 2:
+        raise OpticapError(f"{path}: one camera ({names[0]}); correspondence needs two or more")
+    return TakeInput(path, kind, _take_name(path), tuple(names), float(rate), frames)
+
+
+# ---------------------------------------------------------------------------- caching
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _input_fingerprint(take: TakeInput) -> list[Any]:
+    if take.kind == "centroids":
+        return [[take.path.name, _file_digest(take.path)]]
+    folder = _videos_folder(take.path)
+    out: list[Any] = []
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and not p.name.startswith("."):
+            out.append([str(p.relative_to(folder)), _file_digest(p)])
+    return out
+
+
+def _key(*parts: Any) -> str:
+    text = json.dumps(json_safe(parts), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _cached(path: Path, key: str, loader: Callable[[Path], Any]) -> Any | None:
+    if not path.is_file():
+        return None
+    try:
+        value = loader(path)
+    except OpticapError:
+        return None
+    return value if value.metadata.get("cache_key") == key else None
+
+
+# ---------------------------------------------------------------------------- the job
+
+
+@dataclass
+class TakeResult:
+    """What :func:`reconstruct` made of one take."""
+
+    take: str
+    folder: Path
+    trajectories: Trajectories
+    files: dict[str, str] = field(default_factory=dict)
+    stages: dict[str, dict[str, Any]] = field(default_factory=dict)
+    quality: dict[str, Any] | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-able summary: per-stage timings and counts, files, quality figures."""
+        traj = self.trajectories
+        return json_safe(
+            {
+                "take": self.take,
+                "folder": str(self.folder),
+                "frames": traj.n_frames,
+                "frame_rate": traj.frame_rate,
+                "columns": traj.n_markers,
+                "labelled": int(traj.labelled.sum()),
+                "samples": traj.count_by_status(),
+                "stages": self.stages,
+                "files": self.files,
+                "warnings": (self.quality or {}).get("warnings", []),
+                "quality": self.quality,
+            }
+        )
+
+
+def _with_up(rig: Rig, settings: ReconstructSettings) -> Rig:
+    """The rig, its world's up replaced by ``[take] up`` when that is set."""
+    if not settings.take.up:
+        return rig
+    return Rig(rig.cameras, dataclasses.replace(rig.world, up=_UP[settings.take.up]), rig.metadata)
+
+
+def reconstruct(
+    take: TakeInput,
+    rig: Rig,
+    out: str | Path,
+    settings: ReconstructSettings,
+    *,
+    rig_text: str = "",
+    use_cache: bool = True,
+    progress: ProgressCallback | None = None,
+) -> TakeResult:
+    """Reconstruct one checked take (:func:`check_take`) into the folder ``out``.
+
+    Writes ``out/<name>.c3d|.trc|.csv|.wide.csv|.json``, ``trajectories.npz``,
+    ``viewer.html``, ``report/``, ``overlays/`` (videos only), ``settings.toml``
+    (the settings used) and ``summary.json``; ``cache/`` holds the stage results.
+    """
+    import tomli_w
+
+    from opticap.detect.run import detect_take
+    from opticap.frames import SyncedTake
+    from opticap.gapfill import fill_gaps
+    from opticap.track import track_take
+
+    out = Path(out)
+    rig = _with_up(rig, settings)
+    cache = out / "cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    stages: dict[str, dict[str, Any]] = {}
+    report = progress or (lambda stage, done, total: None)
+    fingerprint = _input_fingerprint(take)
+    if not rig_text:
+        from opticap.rigfile import rig_to_toml
+
+        rig_text = rig_to_toml(rig)
+    rig_key = hashlib.sha256(rig_text.encode()).hexdigest()
+    frames = [take.frames.start, take.frames.stop]
+
+    # 1. blobs
+    t0 = time.perf_counter()
+    detect_key = _key(__version__, "blobs", fingerprint, frames, rig_key,
+                      settings.to_dict()["detect"] if take.kind == "videos" else None)  # fmt: skip
+    blobs = _cached(cache / "blobs.npz", detect_key, Blobs.load) if use_cache else None
+    cached = blobs is not None
+    if blobs is None:
+        if take.kind == "videos":
+            synced = SyncedTake.from_folder(
+                _videos_folder(take.path), rate=settings.take.rate_hz or None,
+                start=take.frames.start, stop=take.frames.stop,
+            )  # fmt: skip
+            detectors = settings.detect.per_camera(take.camera_names)
+            blobs = detect_take(
+                synced, detectors, rig=rig, workers=settings.detect.workers,
+                progress=lambda stage, done, total: report("detect", done, total),
+            )  # fmt: skip
+        else:
+            blobs = _load_centroids(take.path, rig)
+            blobs = blobs.for_frames(take.frames.start, take.frames.stop).with_undistortion(rig)
+        blobs = blobs.replace(metadata={**blobs.metadata, "cache_key": detect_key})
+        blobs.save(cache / "blobs.npz")
+    blobs = blobs.with_undistortion(rig)
+    stages["detect" if take.kind == "videos" else "load"] = {
+        "seconds": time.perf_counter() - t0, "cached": cached, "blobs": len(blobs),
+    }  # fmt: skip
+
+    # 2. tracks
+    t0 = time.perf_counter()
+    track_key = _key(detect_key, "tracks", take.rate_hz, asdict(settings.track),
+                     asdict(settings.match))  # fmt: skip
+    tracks = _cached(cache / "tracks.npz", track_key, Trajectories.load) if use_cache else None
+    cached = tracks is not None
+    if tracks is None:
+        tracks = track_take(
+            blobs, rig, take.rate_hz, settings.track, settings.match,
+            progress=lambda done, total: report("track", done, total),
+        )  # fmt: skip
+        tracks = tracks.replace(metadata={**tracks.metadata, "cache_key": track_key})
+        tracks.save(cache / "tracks.npz")
+    stages["track"] = {
+        "seconds": time.perf_counter() - t0, "cached": cached, "tracks": tracks.n_markers,
+        "frames_per_s": tracks.n_frames / max(time.perf_counter() - t0, 1e-9),
+    }  # fmt: skip
+
+    # 3. fill, 4. label
+    traj = tracks
+    if settings.fill.max_gap_s > 0:
+        t0 = time.perf_counter()
+        traj = fill_gaps(
+            traj,
+            GapFillSettings(max_gap_s=settings.fill.max_gap_s, method=settings.fill.method),  # type: ignore[arg-type]
+        )
+        stages["fill"] = {
+            "seconds": time.perf_counter() - t0,
+            "samples_filled": traj.metadata["gap_fill"]["samples_filled"],
+        }
+    if settings.label.markerset:
+        from opticap.label import label
+        from opticap.markerset import markerset as load_set
+
+        t0 = time.perf_counter()
+        the_set = load_set(settings.label.markerset)
+        report("label", 0, 1)
+        up = None if settings.label.up == "auto" else tuple(float(v) for v in rig.world.up)
+        traj, model = label(traj, the_set, LabelSettings(up=up))  # type: ignore[arg-type]
+        model.save(out / "subject.toml")
+        if settings.label.rigid_fill:
+            from opticap.rigid import fill_rigid
+
+            segments = {s.name: s.markers for s in the_set.segments if len(s.markers) >= 4}
+            traj = fill_rigid(traj, segments)
+        record = traj.metadata["labelling"]
+        stages["label"] = {
+            "seconds": time.perf_counter() - t0,
+            "markerset": the_set.name,
+            "named": sum(1 for c in record["confidence"].values() if c is not None),
+            "markers": len(the_set.markers),
+            "unlabelled_tracks": len(record["unlabelled"]),
+            "splits": len(record["splits"]),
+        }
+        report("label", 1, 1)
+    traj = traj.replace(metadata={k: v for k, v in traj.metadata.items() if k != "cache_key"})
+    traj.save(out / "trajectories.npz")
+
+    # 5. outputs
+    from opticap.io.c3d import c3d_camera_masks
+    from opticap.quality import assess, cameras_seen, reproject
+
+    t0 = time.perf_counter()
+    rep = reproject(traj, rig, blobs)
+    quality = assess(traj, rig, blobs, reprojection=rep)
+    settings_text = tomli_w.dumps(settings.to_dict())
+    write_text(out / "settings.toml", settings_text)
+    done = export_trajectories(
+        traj, out, name=take.name, rig=rig, settings=settings.export,
+        camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
+        run_settings=settings.to_dict(),
+    )  # fmt: skip
+    files = {k: str(v) for k, v in done.files.items()}
+    files["record"] = str(done.record)
+    files["trajectories"] = str(out / "trajectories.npz")
+    files["settings"] = str(out / "settings.toml")
+    stages["export"] = {"seconds": time.perf_counter() - t0}
+    if settings.outputs.viewer:
+        from opticap.markerset import markerset as load_set
+        from opticap.viewer import write_viewer
+
+        t0 = time.perf_counter()
+        view_set = load_set(settings.label.markerset) if settings.label.markerset else None
+        files["viewer"] = str(write_viewer(out / "viewer.html", traj, rig=rig, markerset=view_set,
+                                           title=take.name))  # fmt: skip
+        stages["viewer"] = {"seconds": time.perf_counter() - t0}
+    if settings.outputs.report:
+        from opticap.report import write_report
+
+        t0 = time.perf_counter()
+        paths = write_report(out / "report", traj, rig=rig, blobs=blobs, quality=quality,
+                             reprojection=rep, title=take.name)  # fmt: skip
+        files["report"] = str(paths.html)
+        stages["report"] = {"seconds": time.perf_counter() - t0}
+    if settings.outputs.overlays and take.kind == "videos":
+        from opticap.overlay import write_overlays
+
+        t0 = time.perf_counter()
+        synced = SyncedTake.from_folder(
+            _videos_folder(take.path), rate=settings.take.rate_hz or None,
+            start=take.frames.start, stop=take.frames.stop,
+        )  # fmt: skip
+        overlays = write_overlays(
+            out / "overlays", synced, rig, blobs=blobs, traj=traj,
+            scale=settings.outputs.overlay_scale,
+            progress=lambda d, t: report("overlays", d, t),
+        )  # fmt: skip
+        files.update({f"overlay {k}": str(v) for k, v in overlays.items()})
+        stages["overlays"] = {"seconds": time.perf_counter() - t0}
+    result = TakeResult(take.name, out, traj, files, stages, quality.as_dict())
+    text = json.dumps(result.summary(), indent=1, allow_nan=False)
+    write_text(out / "summary.json", text + "\n")
+    return result
