@@ -122,21 +122,13 @@ def _calibrate_extrinsics(take: Path, intrinsics: Any, true_rig: Any) -> list[st
     return lines
 
 
-def _detect(take: Path, out: Path, progress: ProgressCallback | None) -> list[str]:
-    """Detect the markers in the lossless videos and score the blobs against the truth."""
+def _detection_lines(take: Path, blobs: Any) -> list[str]:
+    """Score the blobs that reconstruct detected in the lossless videos against the truth."""
     from scipy.spatial import cKDTree
 
-    from opticap.detect.colour import ColourSettings
-    from opticap.detect.run import detect_take
-    from opticap.rigfile import load_rig
-
-    rig = load_rig(out / "intrinsics.toml")
-    blobs = detect_take(
-        take / "videos", dict.fromkeys(rig.names, ColourSettings()), rig=rig, progress=progress
-    )
-    blobs.save(out / "blobs.npz")
-    truth = np.load(take / "truth" / "image_truth.npz")
     from opticap.blobs import BlobFlag
+
+    truth = np.load(take / "truth" / "image_truth.npz")
 
     found = expected = stray = 0
     merged = int(np.count_nonzero(blobs.flags & BlobFlag.MERGED))
@@ -178,25 +170,18 @@ def _truth_in_calibrated_world(take: Path) -> Any:
     return truth.replace(positions=truth.positions - t_board)
 
 
-def _track(take: Path, out: Path, fps: float) -> list[str]:
-    """Track the detected markers with the calibrated rig; score against the true trajectories."""
-    from opticap.blobs import Blobs
+def _tracking_lines(take: Path, tracks: Any, n_cameras: int) -> list[str]:
+    """Score the tracks against the true trajectories."""
     from opticap.evaluate import evaluate_trajectories
-    from opticap.rigfile import load_rig
-    from opticap.track import track_take
 
-    rig = load_rig(out / "rig-board.toml")
-    blobs = Blobs.load(out / "blobs.npz").with_undistortion(rig)
-    tracks = track_take(blobs, rig, fps)
-    tracks.save(out / "tracks.npz")
     truth = _truth_in_calibrated_world(take)
     image = np.load(take / "truth" / "image_truth.npz")
     seen_twice = (image["visible_fraction"] >= 0.5).sum(axis=0) >= 2  # (F, M)
     score = evaluate_trajectories(tracks, truth, expected=seen_twice[: truth.n_frames])
     n_amb = len(tracks.metadata["ambiguities"])
     return [
-        f"tracking ({len(rig)} cameras, {fps:g} fps): {tracks.n_markers} tracks for "
-        f"{truth.n_markers} markers; {100 * score.completeness:.2f} % of the marker-frames "
+        f"tracking ({n_cameras} cameras, {tracks.frame_rate:g} fps): {tracks.n_markers} tracks "
+        f"for {truth.n_markers} markers; {100 * score.completeness:.2f} % of the marker-frames "
         f"seen by >= 2 cameras found within 15 mm; {score.n_swaps} identity swaps, "
         f"{score.n_fragments} fragments, {n_amb} undecidable re-identifications",
         f"  error {score.error_world.rms_mm:.2f} mm RMS in the calibrated world "
@@ -205,68 +190,63 @@ def _track(take: Path, out: Path, fps: float) -> list[str]:
     ]
 
 
-def _label(take: Path, out: Path) -> list[str]:
-    """Name the tracks with the CMU marker set (no ground truth used); score the names."""
+def _labelling_lines(take: Path, labelled: Any, n_markers: int) -> list[str]:
+    """Score the names (found without ground truth) against the truth."""
     from opticap.evaluate import evaluate_labels
-    from opticap.label import LabelSettings, label
-    from opticap.markerset import builtin_markerset
-    from opticap.trajectories import Trajectories
 
-    tracks = Trajectories.load(out / "tracks.npz")
-    markers = builtin_markerset("cmu41")
-    labelled, model = label(tracks, markers, LabelSettings(up=(0.0, 0.0, 1.0)))
-    labelled.save(out / "labelled.npz")
-    model.save(out / "subject.toml")
     truth = _truth_in_calibrated_world(take)
     score = evaluate_labels(labelled, truth)
     record = labelled.metadata["labelling"]
     named = sum(1 for c in record["confidence"].values() if c is not None)
     return [
         f"labelling (cmu41 marker set, no ground truth used): {named} of "
-        f"{len(markers.markers)} markers named; {100 * score.agreement:.2f} % of the named "
+        f"{n_markers} markers named; {100 * score.agreement:.2f} % of the named "
         f"samples on their true marker, {score.n_wrong} on another; "
         f"{len(record['unlabelled'])} tracks left unlabelled, {len(record['splits'])} splits",
     ]
 
 
-def _outputs(take: Path, out: Path) -> list[str]:
-    """The files a user opens: C3D/TRC/CSV, the viewer, the report, an overlay video."""
+def _reconstruct(take: Path, out: Path, progress: ProgressCallback | None) -> list[str]:
+    """``opticap reconstruct`` of the take with the calibrated rig; each stage scored."""
     from opticap.blobs import Blobs
-    from opticap.export import export_trajectories
-    from opticap.io.c3d import c3d_camera_masks
-    from opticap.markerset import builtin_markerset
     from opticap.overlay import write_overlays
-    from opticap.quality import assess, cameras_seen, reproject
-    from opticap.report import write_report
+    from opticap.reconstruct import check_take, reconstruct, settings_from_dict
     from opticap.rigfile import load_rig
     from opticap.trajectories import Trajectories
-    from opticap.viewer import write_viewer
 
     rig = load_rig(out / "rig-board.toml")
-    blobs = Blobs.load(out / "blobs.npz").with_undistortion(rig)
-    labelled = Trajectories.load(out / "labelled.npz")
-    rep = reproject(labelled, rig, blobs)
-    quality = assess(labelled, rig, blobs, reprojection=rep)
-    exported = export_trajectories(
-        labelled, out / "export", name="demo", rig=rig,
-        camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
-    )  # fmt: skip
-    viewer = write_viewer(
-        out / "viewer.html", labelled, rig=rig, markerset=builtin_markerset("cmu41"),
-        title="opticap demo: CMU 01_01, 4 cameras",
-    )  # fmt: skip
-    report = write_report(
-        out / "report", labelled, rig=rig, blobs=blobs, quality=quality, reprojection=rep,
-        title="opticap demo",
-    )  # fmt: skip
-    first = rig.names[0]
-    overlays = write_overlays(
-        out / "overlays", take / "videos-lossy", rig, blobs=blobs, traj=labelled, cameras=[first]
+    settings = settings_from_dict(
+        {"label": {"markerset": "cmu41"}, "outputs": {"overlays": False}}, "the demo"
     )
+    checked = check_take(take, rig, settings)
+
+    def report(stage: str, done: int, total: int) -> None:
+        if progress:
+            progress(stage, done, total)
+
+    result = reconstruct(checked, rig, out / "reconstruct", settings, progress=report)
+    folder = result.folder
+    blobs = Blobs.load(folder / "cache" / "blobs.npz").with_undistortion(rig)
+    tracks = Trajectories.load(folder / "cache" / "tracks.npz")
+    first = rig.names[0]
+    overlay = write_overlays(
+        folder / "overlays", take / "videos-lossy", rig, blobs=blobs,
+        traj=result.trajectories, cameras=[first],
+    )[first]  # fmt: skip
+    stages = result.stages
+    timing = ", ".join(
+        f"{name} {v['seconds']:.1f} s" + (" (cached)" if v.get("cached") else "")
+        for name, v in stages.items()
+    )
+    warnings = (result.quality or {}).get("warnings", [])
     return [
-        "outputs: " + ", ".join(str(p) for p in exported.files.values()) + f", {exported.record}",
-        f"  report {report.html} ({len(quality.warnings)} warnings), overlay {overlays[first]}",
-        f"open first: {viewer} (the 3D viewer; then the report)",
+        *_detection_lines(take, blobs),
+        *_tracking_lines(take, tracks, len(rig)),
+        *_labelling_lines(take, result.trajectories, stages["label"]["markers"]),
+        f"timings: {timing}",
+        "outputs: " + ", ".join(str(result.files[k]) for k in ("c3d", "trc", "csv", "record")),
+        f"  report {result.files['report']} ({len(warnings)} warnings), overlay {overlay}",
+        f"open first: {result.files['viewer']} (the 3D viewer; then the report)",
     ]
 
 
@@ -286,10 +266,7 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
     else:
         manifest = write_take(DEMO_SCENE, take, progress=progress)
     calibration_lines = _calibrate_intrinsics(take, progress)
-    detection_lines = _detect(take, out, progress)
-    tracking_lines = _track(take, out, float(DEMO_SCENE.rig.fps))
-    labelling_lines = _label(take, out)
-    output_lines = _outputs(take, out)
+    reconstruct_lines = _reconstruct(take, out, progress)
     truth = np.load(take / "truth" / "image_truth.npz")
     visible = truth["visible_fraction"] >= 0.5
     in_two = (visible.sum(axis=0) >= 2).mean()
@@ -302,9 +279,6 @@ def run_demo(out_dir: str | Path, progress: ProgressCallback | None = None) -> d
             f"{name} {n:.1f}" for name, n in zip(manifest["cameras"], per_camera, strict=True)
         ),
         *calibration_lines,
-        *detection_lines,
-        *tracking_lines,
-        *labelling_lines,
-        *output_lines,
+        *reconstruct_lines,
     ]
     return {"manifest": manifest, "reused": reused, "text": "\n".join(lines)}
