@@ -80,12 +80,15 @@ ProgressCallback = Callable[[str, int, int], None]
 class TakeSettings:
     """``[take]``: ``rate_hz`` (0: the videos' own rate; required for a centroid file),
     ``start`` and ``stop`` (take frames, half-open; ``stop = 0``: to the end), ``up``
-    (the world's up axis, x, -x, ... z; "": the rig's, z up when it says nothing)."""
+    (the world's up axis, x, -x, ... z; "": the rig's, z up when it says nothing),
+    ``[take.offsets]`` (``cam2 = 3``: camera frame ``k + 3`` was taken with take frame
+    ``k``, from a clap or a flash; videos only)."""
 
     rate_hz: float = 0.0
     start: int = 0
     stop: int = 0
     up: str = ""
+    offsets: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -93,10 +96,12 @@ class DetectSection:
     """``[detect]``: ``kind`` ("colour" or "bright") and the detector's keys
     (``opticap.detect.colour.ColourSettings``, ``opticap.detect.bright.BrightSettings``);
     ``[detect.cameras.<name>]`` tables override keys for one camera. ``workers``
-    processes decode and detect."""
+    processes decode and detect; ``masks`` a folder of ``<camera>.png`` static masks
+    (white = ignored; ``opticap detect run --auto-mask`` makes them)."""
 
     kind: str = "colour"
     workers: int = 2
+    masks: str = ""
     values: dict[str, Any] = field(default_factory=dict)
     cameras: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -164,7 +169,9 @@ class ReconstructSettings:
         for section in fields(self):
             value = getattr(self, section.name)
             if section.name == "detect":
-                table: dict[str, Any] = {"kind": value.kind, "workers": value.workers}
+                table: dict[str, Any] = {
+                    "kind": value.kind, "workers": value.workers, "masks": value.masks,
+                }  # fmt: skip
                 table.update(_deep_merge(_detector_defaults(value.kind), value.values))
                 if value.cameras:
                     table["cameras"] = {k: dict(v) for k, v in value.cameras.items()}
@@ -240,6 +247,9 @@ def settings_from_dict(table: Mapping[str, Any], source: str = "settings") -> Re
             value = dict(value)
             kind = value.pop("kind", "colour")
             workers = value.pop("workers", 2)
+            masks = value.pop("masks", "")
+            if not isinstance(masks, str):
+                raise OpticapError(f"{source}: [detect] masks = {masks!r}: a folder name")
             cameras = value.pop("cameras", {})
             if kind not in ("colour", "bright"):
                 raise OpticapError(f"{source}: [detect] kind = {kind!r}: colour or bright")
@@ -253,7 +263,7 @@ def settings_from_dict(table: Mapping[str, Any], source: str = "settings") -> Re
             if odd:
                 raise OpticapError(f"{source}: [detect] has no setting {odd[0]!r} for {kind}")
             section = DetectSection(
-                kind, workers, dict(value), {k: dict(v) for k, v in cameras.items()}
+                kind, workers, masks, dict(value), {k: dict(v) for k, v in cameras.items()}
             )
             section.per_camera(tuple(section.cameras))  # every value checked now
             kwargs[name] = section
@@ -336,6 +346,22 @@ def _videos_folder(path: Path) -> Path:
     return path
 
 
+def _synced(folder: Path, settings: ReconstructSettings, start: int, stop: int | None) -> Any:
+    from opticap.frames import SyncedTake
+
+    return SyncedTake.from_folder(
+        folder, rate=settings.take.rate_hz or None, offsets=settings.take.offsets or None,
+        start=start, stop=stop,
+    )  # fmt: skip
+
+
+def _mask_files(settings: ReconstructSettings, names: tuple[str, ...]) -> dict[str, Path]:
+    if not settings.detect.masks:
+        return {}
+    folder = Path(settings.detect.masks)
+    return {n: folder / f"{n}.png" for n in names if (folder / f"{n}.png").is_file()}
+
+
 def _is_centroids(path: Path) -> bool:
     name = path.name.lower()
     return path.is_file() and name.endswith(CENTROID_SUFFIXES)
@@ -365,7 +391,6 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
         take that the rig lacks; a video whose image size differs from the rig's;
         a centroid file without a frame rate, or without blobs; fewer than two cameras.
     """
-    from opticap.frames import SyncedTake
 
     path = Path(path)
     if not path.exists():
@@ -395,10 +420,10 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
         rate = settings.take.rate_hz
     elif path.is_dir():
         folder = _videos_folder(path)
+        if settings.detect.masks and not Path(settings.detect.masks).is_dir():
+            raise OpticapError(f"{settings.detect.masks}: [detect] masks folder not found")
         try:
-            take = SyncedTake.from_folder(
-                folder, rate=settings.take.rate_hz or None, start=start, stop=stop
-            )
+            take = _synced(folder, settings, start, stop)
         except OpticapError as exc:
             text = str(exc)
             if "no camera video" in text.lower() or "needs at least one camera" in text:
@@ -531,7 +556,6 @@ def reconstruct(
     import tomli_w
 
     from opticap.detect.run import detect_take
-    from opticap.frames import SyncedTake
     from opticap.gapfill import fill_gaps
     from opticap.track import track_take
 
@@ -542,6 +566,10 @@ def reconstruct(
     stages: dict[str, dict[str, Any]] = {}
     report = progress or (lambda stage, done, total: None)
     fingerprint = _input_fingerprint(take)
+    fingerprint += [
+        [str(p), _file_digest(p)] for p in _mask_files(settings, take.camera_names).values()
+    ]
+    fingerprint.append(settings.take.offsets)
     if not rig_text:
         from opticap.rigfile import rig_to_toml
 
@@ -557,13 +585,12 @@ def reconstruct(
     cached = blobs is not None
     if blobs is None:
         if take.kind == "videos":
-            synced = SyncedTake.from_folder(
-                _videos_folder(take.path), rate=settings.take.rate_hz or None,
-                start=take.frames.start, stop=take.frames.stop,
-            )  # fmt: skip
+            synced = _synced(_videos_folder(take.path), settings, take.frames.start,
+                             take.frames.stop)  # fmt: skip
             detectors = settings.detect.per_camera(take.camera_names)
             blobs = detect_take(
                 synced, detectors, rig=rig, workers=settings.detect.workers,
+                masks=_mask_files(settings, take.camera_names) or None,
                 progress=lambda stage, done, total: report("detect", done, total),
             )  # fmt: skip
         else:
@@ -674,10 +701,8 @@ def reconstruct(
         from opticap.overlay import write_overlays
 
         t0 = time.perf_counter()
-        synced = SyncedTake.from_folder(
-            _videos_folder(take.path), rate=settings.take.rate_hz or None,
-            start=take.frames.start, stop=take.frames.stop,
-        )  # fmt: skip
+        synced = _synced(_videos_folder(take.path), settings, take.frames.start,
+                         take.frames.stop)  # fmt: skip
         overlays = write_overlays(
             out / "overlays", synced, rig, blobs=blobs, traj=traj,
             scale=settings.outputs.overlay_scale,

@@ -1,0 +1,126 @@
+"""The demo's run time, first (renders the take) and second (reuses it), and its viewer checked.
+
+    .venv/bin/python benchmarks/demo_run.py                    # into a temporary folder
+    .venv/bin/python benchmarks/demo_run.py --out opticap-demo --images docs/images
+
+Runs ``opticap demo`` twice in a fresh folder (the first renders the take, the
+second reuses it), prints each run's wall time and the figures it printed, then
+opens the viewer it wrote in headless Chromium (Debian's ``chromium``, driven by
+Playwright), steps to the middle frame and checks that each present marker is
+drawn in its status colour where the page projects it. ``--images`` also saves
+the viewer's screenshot and the report's marker plot for the README.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+
+
+def run_demo(out: Path) -> tuple[float, str]:
+    t0 = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "opticap", "demo", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        check=False,
+        env={**os.environ, "COLUMNS": "200"},
+    )
+    seconds = time.perf_counter() - t0
+    if done.returncode != 0:
+        sys.exit(f"demo failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    return seconds, done.stdout
+
+
+def check_viewer(viewer: Path, screenshot: Path | None) -> dict[str, object]:
+    from playwright.sync_api import sync_playwright
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        return {"checked": False, "why": "no chromium"}
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1280, "height": 800}, device_scale_factor=1)
+        page.goto(viewer.as_uri())
+        page.wait_for_function("window.opticapViewer && window.opticapViewer.ready", timeout=60_000)
+        n = page.evaluate("window.opticapViewer.nFrames")
+        page.evaluate(f"window.opticapViewer.setFrame({n // 2})")
+        marks = page.evaluate(
+            "[...Array(window.opticapViewer.nMarkers).keys()].map(i => "
+            "[window.opticapViewer.project(i), window.opticapViewer.markerColour(i)])"
+        )
+        png = page.locator("canvas").first.screenshot()
+        if screenshot is not None:
+            page.screenshot(path=str(screenshot))
+        browser.close()
+    import cv2
+
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+    drawn = present = 0
+    for xy, colour in marks:
+        if xy is None or colour is None:
+            continue
+        x, y = round(xy[0]), round(xy[1])
+        if not (1 <= x < image.shape[1] - 1 and 1 <= y < image.shape[0] - 1):
+            continue
+        present += 1
+        patch = image[y - 1 : y + 2, x - 1 : x + 2].reshape(-1, 3).astype(int)
+        target = np.array(colour, dtype=float)
+        target = target * 255 if target.max() <= 1.0 else target
+        drawn += int(np.any(np.abs(patch - target).max(axis=1) <= 8))
+    return {"checked": True, "frames": n, "markers_in_view": present, "drawn": drawn}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, help="demo folder (default: a temporary one)")
+    parser.add_argument("--images", type=Path, help="save the viewer screenshot and a plot here")
+    args = parser.parse_args()
+    folder = args.out or Path(tempfile.mkdtemp(prefix="opticap-demo-bench-"))
+    if args.out is not None and folder.exists():
+        shutil.rmtree(folder)
+    first, _ = run_demo(folder)
+    second, text = run_demo(folder)
+    print(text)
+    viewer = folder / "reconstruct" / "viewer.html"
+    shot = None
+    if args.images is not None:
+        args.images.mkdir(parents=True, exist_ok=True)
+        shot = args.images / "viewer.png"
+        shutil.copyfile(folder / "reconstruct" / "report" / "markers_xyz.png",
+                        args.images / "markers_xyz.png")  # fmt: skip
+    check = check_viewer(viewer, shot)
+    result = {
+        "date": time.strftime("%Y-%m-%d"),
+        "first_run_s": round(first, 1),
+        "second_run_s": round(second, 1),
+        "viewer": check,
+    }
+    print(json.dumps(result, indent=1))
+    if check.get("checked") and check["drawn"] < check["markers_in_view"]:
+        sys.exit("the viewer did not draw every marker in view")
+
+
+if __name__ == "__main__":
+    main()
