@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+PLOTTED = ["LFHD", "LWRA", "RKNE", "LTOE"]  # the README's plot
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--use-angle=swiftshader",
@@ -66,13 +67,17 @@ def check_viewer(viewer: Path, screenshot: Path | None) -> dict[str, object]:
         page.wait_for_function("window.opticapViewer && window.opticapViewer.ready", timeout=60_000)
         n = page.evaluate("window.opticapViewer.nFrames")
         page.evaluate(f"window.opticapViewer.setFrame({n // 2})")
+        if screenshot is not None:
+            page.screenshot(path=str(screenshot))
+        # The check: markers alone (trails, lines and labels may pass in front of them).
+        for box in ("#show-trails", "#show-segments", "#show-labels"):
+            page.uncheck(box)
+        page.evaluate(f"window.opticapViewer.setFrame({n // 2})")
         marks = page.evaluate(
             "[...Array(window.opticapViewer.nMarkers).keys()].map(i => "
             "[window.opticapViewer.project(i), window.opticapViewer.markerColour(i)])"
         )
         png = page.locator("canvas").first.screenshot()
-        if screenshot is not None:
-            page.screenshot(path=str(screenshot))
         browser.close()
     import cv2
 
@@ -82,10 +87,10 @@ def check_viewer(viewer: Path, screenshot: Path | None) -> dict[str, object]:
         if xy is None or colour is None:
             continue
         x, y = round(xy[0]), round(xy[1])
-        if not (1 <= x < image.shape[1] - 1 and 1 <= y < image.shape[0] - 1):
+        if not (2 <= x < image.shape[1] - 2 and 2 <= y < image.shape[0] - 2):
             continue
         present += 1
-        patch = image[y - 1 : y + 2, x - 1 : x + 2].reshape(-1, 3).astype(int)
+        patch = image[y - 2 : y + 3, x - 2 : x + 3].reshape(-1, 3).astype(int)  # 5x5: labels, lines
         target = np.array(colour, dtype=float)
         target = target * 255 if target.max() <= 1.0 else target
         drawn += int(np.any(np.abs(patch - target).max(axis=1) <= 8))
@@ -96,9 +101,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, help="demo folder (default: a temporary one)")
     parser.add_argument("--images", type=Path, help="save the viewer screenshot and a plot here")
+    parser.add_argument("--keep", action="store_true", help="keep --out: the first run reuses it")
     args = parser.parse_args()
     folder = args.out or Path(tempfile.mkdtemp(prefix="opticap-demo-bench-"))
-    if args.out is not None and folder.exists():
+    if args.out is not None and folder.exists() and not args.keep:
         shutil.rmtree(folder)
     first, _ = run_demo(folder)
     second, text = run_demo(folder)
@@ -108,8 +114,11 @@ def main() -> None:
     if args.images is not None:
         args.images.mkdir(parents=True, exist_ok=True)
         shot = args.images / "viewer.png"
-        shutil.copyfile(folder / "reconstruct" / "report" / "markers_xyz.png",
-                        args.images / "markers_xyz.png")  # fmt: skip
+        from opticap.plots import plot_marker_xyz
+        from opticap.trajectories import Trajectories
+
+        labelled = Trajectories.load(folder / "reconstruct" / "trajectories.npz")
+        plot_marker_xyz(labelled, args.images / "markers_xyz.png", markers=PLOTTED)
     check = check_viewer(viewer, shot)
     result = {
         "date": time.strftime("%Y-%m-%d"),
