@@ -22,22 +22,9 @@ FPS = 25.0
 
 
 @pytest.fixture(scope="module")
-def take(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """1.2 s of the CMU walk rendered by four 720x480 cameras (a synthetic take folder)."""
-    from opticap.synth.scene import scene_from_dict
-    from opticap.synth.take import write_take
-
-    folder = tmp_path_factory.mktemp("reconstruct") / "walk"
-    scene = scene_from_dict(
-        {
-            "seed": 5,
-            "rig": {"preset": "ring-4", "fps": FPS},
-            "motion": {"source": "cmu", "duration_s": 1.2},
-            "render": {"supersample": 2},
-        }
-    )
-    write_take(scene, folder, workers=1)
-    return folder
+def take(rendered_walk: Path) -> Path:
+    """The shared rendered walk (tests/conftest.py): 1 s, four 720x480 cameras."""
+    return rendered_walk
 
 
 def run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
@@ -110,6 +97,7 @@ def test_reconstruct_gives_the_library_result_and_caches(
     code, stdout, _ = run(
         capsys, "reconstruct", str(take), "--rig", str(take / "rig.toml"), "--out", str(out),
         "--json", "--set", "outputs.overlays=false", "--set", "track.noise_m_s2=8",
+        "--set", "outputs.report=false", "--set", "outputs.viewer=false",
     )  # fmt: skip
     stages = json.loads(stdout)["takes"][0]["stages"]
     assert stages["detect"]["cached"] and not stages["track"]["cached"]
@@ -117,6 +105,7 @@ def test_reconstruct_gives_the_library_result_and_caches(
     code, stdout, _ = run(
         capsys, "reconstruct", str(take), "--rig", str(take / "rig.toml"), "--out", str(out),
         "--json", "--set", "outputs.overlays=false", "--set", "detect.filters.min_area_px=4.0",
+        "--set", "outputs.report=false", "--set", "outputs.viewer=false",
     )  # fmt: skip
     assert code == 0
     assert not json.loads(stdout)["takes"][0]["stages"]["detect"]["cached"]

@@ -27,25 +27,15 @@ FPS = 25.0
 
 
 @pytest.fixture(scope="module")
-def rendered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Rig, Blobs]:
-    """1 s of the CMU walk (41 markers) rendered by ring-4 (720x480), detected."""
+def rendered(rendered_walk: Path) -> tuple[Rig, Blobs]:
+    """The shared rendered walk (tests/conftest.py), detected."""
     from opticap.detect.colour import ColourSettings
     from opticap.detect.run import detect_take
-    from opticap.synth.scene import scene_from_dict
-    from opticap.synth.take import write_take
 
-    take = tmp_path_factory.mktemp("quality") / "take"
-    scene = scene_from_dict(
-        {
-            "seed": 3,
-            "rig": {"preset": "ring-4", "fps": FPS},
-            "motion": {"source": "cmu", "duration_s": 1.0},
-            "render": {"supersample": 2, "distractors": 2},
-        }
+    rig = load_rig(rendered_walk / "rig.toml")
+    blobs = detect_take(
+        rendered_walk / "videos", dict.fromkeys(rig.names, ColourSettings()), workers=1
     )
-    write_take(scene, take, workers=1)
-    rig = load_rig(take / "rig.toml")
-    blobs = detect_take(take / "videos", dict.fromkeys(rig.names, ColourSettings()), workers=1)
     return rig, blobs
 
 
