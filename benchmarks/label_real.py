@@ -26,6 +26,7 @@ Labelling seconds are the median of 3 runs of ``label()`` alone (1 with
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 import time
@@ -155,8 +156,20 @@ def bts(repeats: int, n_frames: int | None, auto_up: bool) -> None:
         "| wrong by marker |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
+    figures: dict[str, object] = {
+        "take": "bts",
+        "frames": n,
+        "tracks": tracks.n_markers,
+        "track_s": round(track_s, 2),
+        "label_s": round(label_s, 2),
+        "label_s_per_1000_frames": round(1000 * label_s / n, 2),
+        "unlabelled_tracks": len(rec["unlabelled"]),
+    }
     for what, truth in vendor.items():
         s = evaluate_labels(out, truth)
+        tag = "raw" if what == "raw" else "supported"
+        figures[f"agreement_{tag}"] = round(s.agreement, 5)
+        figures[f"wrong_{tag}"] = s.n_wrong
         print(
             f"| {what} | {pct(s.agreement)} | {s.n_both} | {s.n_wrong} | {s.n_unmatched} | "
             f"{s.n_unlabelled} | {wrong_text(s)} |"
@@ -185,6 +198,7 @@ def bts(repeats: int, n_frames: int | None, auto_up: bool) -> None:
             f"{len(auto.metadata['labelling']['unlabelled'])} unlabelled, "
             f"same named columns as up=y: {same}, {auto_s:.2f} s"
         )
+    print(json.dumps(figures))
 
 
 # --------------------------------------------------------------------------- synthetic
@@ -249,6 +263,7 @@ def synthetic(repeats: int, quick: bool) -> None:
     if quick:
         cases = [cases[0], cases[2], cases[3]]
     table = []
+    figures: list[dict[str, object]] = []
     event_rows: list[tuple[str, float, str]] = []
     for title, make, markerset, events in cases:
         rig, obs = make()
@@ -266,6 +281,18 @@ def synthetic(repeats: int, quick: bool) -> None:
             f"{len(rec['unlabelled'])} | {len(rec['splits'])} | "
             f"{how['initial fit']} / {how['segment shape']} / {how['neighbours']} | "
             f"{label_s:.2f} s ({1000 * label_s / n:.2f} s per 1000 frames) | {track_s:.1f} s |"
+        )
+        figures.append(
+            {
+                "take": title,
+                "frames": n,
+                "tracks": tracks.n_markers,
+                "agreement": round(s.agreement, 5),
+                "wrong": s.n_wrong,
+                "label_s": round(label_s, 2),
+                "label_s_per_1000_frames": round(1000 * label_s / n, 2),
+                "track_s": round(track_s, 2),
+            }
         )
         if events:
             event_rows = returns(out, obs.n_views)
@@ -285,6 +312,8 @@ def synthetic(repeats: int, quick: bool) -> None:
         print("| --- | --- | --- |")
         for what, share, worst in event_rows:
             print(f"| {what} | {pct(share)} | {worst} |")
+    for row in figures:
+        print(json.dumps(row))
 
 
 def main() -> int:
