@@ -7,7 +7,9 @@ Runs ``opticap demo`` twice in a fresh folder (the first renders the take, the
 second reuses it), prints each run's wall time and the figures it printed, then
 opens the viewer it wrote in headless Chromium (Debian's ``chromium``, driven by
 Playwright), steps to the middle frame and checks that each present marker is
-drawn in its status colour where the page projects it. ``--images`` also saves
+drawn in its status colour where the page projects it. Last, it runs the library
+calls (``detect_take``, ``track_take``, ``fill_gaps``, ``label``) on the demo's take
+and checks that reconstruct's trajectories are theirs. ``--images`` also saves
 the viewer's screenshot and the report's marker plot for the README.
 """
 
@@ -97,6 +99,33 @@ def check_viewer(viewer: Path, screenshot: Path | None) -> dict[str, object]:
     return {"checked": True, "frames": n, "markers_in_view": present, "drawn": drawn}
 
 
+def same_as_library(folder: Path) -> dict[str, object]:
+    """Whether reconstruct's trajectories of the demo take are the library calls' result."""
+    from opticap.detect.colour import ColourSettings
+    from opticap.detect.run import detect_take
+    from opticap.gapfill import GapFillSettings, fill_gaps
+    from opticap.label import LabelSettings, label
+    from opticap.markerset import builtin_markerset
+    from opticap.rigfile import load_rig
+    from opticap.track import track_take
+    from opticap.trajectories import Trajectories
+
+    rig = load_rig(folder / "rig-board.toml")
+    fps = float(json.loads((folder / "take" / "manifest.json").read_text())["fps"])
+    blobs = detect_take(folder / "take" / "videos", dict.fromkeys(rig.names, ColourSettings()),
+                        rig=rig, workers=2)  # fmt: skip
+    tracks = track_take(blobs.with_undistortion(rig), rig, fps)
+    filled = fill_gaps(tracks, GapFillSettings(max_gap_s=0.1))
+    expected, _ = label(filled, builtin_markerset("cmu41"), LabelSettings(up=(0.0, 0.0, 1.0)))
+    ours = Trajectories.load(folder / "reconstruct" / "trajectories.npz")
+    same = (
+        ours.marker_ids == expected.marker_ids
+        and np.array_equal(ours.positions, expected.positions, equal_nan=True)
+        and np.array_equal(ours.status, expected.status)
+    )
+    return {"same_as_library_calls": bool(same), "columns": ours.n_markers}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, help="demo folder (default: a temporary one)")
@@ -120,15 +149,19 @@ def main() -> None:
         labelled = Trajectories.load(folder / "reconstruct" / "trajectories.npz")
         plot_marker_xyz(labelled, args.images / "markers_xyz.png", markers=PLOTTED)
     check = check_viewer(viewer, shot)
+    library = same_as_library(folder)
     result = {
         "date": time.strftime("%Y-%m-%d"),
         "first_run_s": round(first, 1),
         "second_run_s": round(second, 1),
         "viewer": check,
+        "reconstruct": library,
     }
     print(json.dumps(result, indent=1))
     if check.get("checked") and check["drawn"] < check["markers_in_view"]:
         sys.exit("the viewer did not draw every marker in view")
+    if not library["same_as_library_calls"]:
+        sys.exit("reconstruct's trajectories differ from the library calls'")
 
 
 if __name__ == "__main__":
