@@ -379,3 +379,9 @@ def test_page_draws_markers_where_it_says(tmp_path: Path, browser: Any) -> None:
         page.close()
     assert errors == []
     assert requests and all(url.startswith(("file:", "data:")) for url in requests), requests
+
+
+def test_a_name_that_is_not_html_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(OpticapError, match=r"take\.html\.gz: the viewer is an HTML file"):
+        write_viewer(tmp_path / "take.html.gz", small_take())
+    assert list(tmp_path.iterdir()) == []

@@ -343,6 +343,8 @@ def write_viewer(
     ...     "<title>demo</title>" in p.read_text()
     True
     """
+    if Path(path).suffix.lower() not in (".html", ".htm"):
+        raise OpticapError(f"{path}: the viewer is an HTML file: give a name ending in .html")
     data = viewer_data(
         traj, rig=rig, markerset=markerset, title=title, max_frames=max_frames, up=up
     )
