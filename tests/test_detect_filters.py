@@ -121,6 +121,28 @@ def test_area_history_is_the_reference() -> None:
     assert history.reference() is None
 
 
+def test_a_history_of_distractors_alone_does_not_lock_the_markers_out() -> None:
+    """Frames before the performer enters show only skin-like distractors: they make
+    the history. The first frame with markers overrides it, and the history follows."""
+    history = AreaHistory(5)
+    blob = (0.0, 0.0, 20 * AREA, 40, 40, 1.1)
+    distractors = [(100 + 200 * i, 400, *blob[2:]) for i in range(3)]
+    for _ in range(5):
+        filter_candidates(cands(distractors), SIZE, FilterSettings(), history)
+    assert history.reference() == pytest.approx(20 * AREA)
+    markers = [single(30 + 20 * i, 100 + 10 * (i % 3)) for i in range(30)]
+    fb = filter_candidates(cands(markers + distractors), SIZE, FilterSettings(), history)
+    assert len(fb) == 30 and np.all(fb.area == AREA)  # the markers, not the distractors
+    for _ in range(3):
+        filter_candidates(cands(markers + distractors), SIZE, FilterSettings(), history)
+    assert history.reference() == pytest.approx(AREA)
+    # A frame of a merged pair and two singles keeps judging against the history.
+    few = [single(100, 100), single(200, 100), (300, 300, 2.0 * AREA, 16, 8, 2.0)]
+    assert filter_candidates(cands(few), SIZE, FilterSettings(), history).count.tolist() == [
+        1, 1, 2,
+    ]  # fmt: skip
+
+
 def _disc(cx: float, cy: float, r: float, shape: tuple[int, int] = (40, 40)) -> NDArray[np.float32]:
     """Anti-aliased disc (coverage 0..1) by 16x supersampling."""
     ss = 16

@@ -15,7 +15,10 @@ mean. The resulting :class:`Candidates` go through :func:`filter_candidates`:
 3. joining split pieces (blur, interlacing): pieces closer than
    ``join_distance`` marker diameters whose areas add up to about one marker;
 4. area relative to a reference: the running median of the single-marker
-   areas of recent frames (:class:`AreaHistory`), or this frame's median;
+   areas of recent frames (:class:`AreaHistory`), or this frame's median (before
+   there is a history, or when this frame has 5 or more candidates and its median
+   is outside the area limits of the history's: a history formed on distractors
+   alone must not lock the markers out);
 5. shape: fill ratio of the bounding box and elongation from second moments;
 6. merged blobs: ``count`` estimated from the area ratio and the elongation;
 7. image border: AT_BORDER for blobs whose box touches the border.
@@ -257,6 +260,10 @@ def plane_border_median(
     return tuple(out)
 
 
+#: Candidates a frame needs before its own median area may override the history's.
+_OVERRIDE_CANDIDATES = 5
+
+
 def _median(values: NDArray[Any]) -> float:
     """Median of a small 1D array (``np.median`` costs ~50 us of overhead here)."""
     ordered = np.sort(values)
@@ -419,6 +426,14 @@ def filter_candidates(
     ref = history.reference() if history is not None else None
     if ref is None:
         ref = _median(c.area)
+    elif len(c) >= _OVERRIDE_CANDIDATES:
+        # A history that most of this frame's candidates would fail (it formed on
+        # frames without markers, where only distractors passed, or the markers' size
+        # changed) yields to the frame's own median: it would otherwise lock itself in.
+        own = _median(c.area)
+        if not settings.min_area_ratio <= own / ref <= settings.max_markers + 0.5:
+            logger.debug("area reference %.1f px^2 overridden by this frame's %.1f", ref, own)
+            ref = own
     c, joined = _join(c, ref, settings)
     if masked.size != len(c):  # pieces were joined: judge the joined centres
         if mask is None:
