@@ -21,7 +21,7 @@ checked before any long work starts and is one :class:`~opticap.errors.OpticapEr
 line.
 
 Stage results (blobs, tracks) are cached in ``<out>/cache/`` under a key made
-of the opticap version, the inputs' contents, the rig and the settings of that
+of opticap's version and source files, the inputs' contents, the rig and the settings of that
 stage and those before it: changed tracking settings re-track without decoding
 the videos again, and a cache made from other inputs or settings is never used.
 """
@@ -29,6 +29,7 @@ the videos again, and a cache made from other inputs or settings is never used.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -481,6 +482,17 @@ def _input_fingerprint(take: TakeInput) -> list[Any]:
     return out
 
 
+@functools.cache
+def _code_fingerprint() -> str:
+    """SHA-256 of opticap's own source files: a cache made by other code is not used."""
+    h = hashlib.sha256(__version__.encode())
+    package = Path(__file__).resolve().parent
+    for path in sorted(package.rglob("*.py")):
+        h.update(str(path.relative_to(package)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 def _key(*parts: Any) -> str:
     text = json.dumps(json_safe(parts), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
@@ -579,7 +591,7 @@ def reconstruct(
 
     # 1. blobs
     t0 = time.perf_counter()
-    detect_key = _key(__version__, "blobs", fingerprint, frames, rig_key,
+    detect_key = _key(_code_fingerprint(), "blobs", fingerprint, frames, rig_key,
                       settings.to_dict()["detect"] if take.kind == "videos" else None)  # fmt: skip
     blobs = _cached(cache / "blobs.npz", detect_key, Blobs.load) if use_cache else None
     cached = blobs is not None
