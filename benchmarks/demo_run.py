@@ -29,16 +29,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 PLOTTED = ["LFHD", "LWRA", "RKNE", "LTOE"]  # the README's plot
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
 
 
 def run_demo(out: Path) -> tuple[float, str]:
@@ -59,11 +49,13 @@ def run_demo(out: Path) -> tuple[float, str]:
 def check_viewer(viewer: Path, screenshot: Path | None) -> dict[str, object]:
     from playwright.sync_api import sync_playwright
 
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    from opticap.viewer import HEADLESS_CHROMIUM_ARGS, find_chromium
+
+    chromium = find_chromium()
     if chromium is None:
         return {"checked": False, "why": "no chromium"}
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        browser = p.chromium.launch(executable_path=chromium, args=list(HEADLESS_CHROMIUM_ARGS))
         page = browser.new_page(viewport={"width": 1280, "height": 800}, device_scale_factor=1)
         page.goto(viewer.as_uri())
         page.wait_for_function("window.opticapViewer && window.opticapViewer.ready", timeout=60_000)

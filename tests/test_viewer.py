@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import re
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -22,7 +20,9 @@ from opticap.synth.rigs import seed_rig
 from opticap.trajectories import Status, Trajectories
 from opticap.viewer import (
     DEFAULT_MAX_FRAMES,
+    HEADLESS_CHROMIUM_ARGS,
     STATUS_COLOURS,
+    find_chromium,
     viewer_data,
     viewer_html,
     write_viewer,
@@ -33,18 +33,6 @@ N_FRAMES = 30
 FIRST_FRAME = 100
 IDS = ("c_marker", "a_marker", "b_marker", "d_marker", "e_marker")
 GAP = slice(10, 20)  # rows where e_marker is missing
-
-# Chromium flags that give WebGL (SwiftShader, on the CPU) headless, as root, offline.
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
 
 MARKERSET_TOML = """
 [markerset]
@@ -260,17 +248,6 @@ def test_html_from_data_alone() -> None:
 # ---------------------------------------------------------------------------- in a browser
 
 
-def find_chromium() -> str | None:
-    env = os.environ.get("OPTICAP_CHROMIUM")
-    if env:
-        return env
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
-
-
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
     sync_api = pytest.importorskip(
@@ -282,7 +259,7 @@ def browser() -> Iterator[Any]:
             "no Chromium found (chromium, chromium-browser, google-chrome, $OPTICAP_CHROMIUM)"
         )
     with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, headless=True)
+        b = p.chromium.launch(executable_path=exe, args=list(HEADLESS_CHROMIUM_ARGS), headless=True)
         try:
             yield b
         finally:

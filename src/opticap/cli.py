@@ -30,6 +30,7 @@ from rich.text import Text
 
 from opticap import __version__
 from opticap.errors import OpticapError
+from opticap.io.axes import UP_DIRECTIONS
 
 app = typer.Typer(
     name="opticap",
@@ -867,16 +868,6 @@ def track_command(
     )
 
 
-_UP_AXES = {
-    "x": (1.0, 0.0, 0.0),
-    "-x": (-1.0, 0.0, 0.0),
-    "y": (0.0, 1.0, 0.0),
-    "-y": (0.0, -1.0, 0.0),
-    "z": (0.0, 0.0, 1.0),
-    "-z": (0.0, 0.0, -1.0),
-}
-
-
 @app.command("label")
 def label_command(
     tracks_path: Annotated[Path, typer.Argument(help="Tracked trajectories (.npz from track).")],
@@ -906,12 +897,12 @@ def label_command(
     from opticap.markerset import markerset as load_set
     from opticap.trajectories import Trajectories
 
-    if up not in _UP_AXES and up != "auto":
-        raise OpticapError(f"--up: expected one of {', '.join(_UP_AXES)} or auto, got {up!r}")
+    if up not in UP_DIRECTIONS and up != "auto":
+        raise OpticapError(f"--up: expected one of {', '.join(UP_DIRECTIONS)} or auto, got {up!r}")
     the_set = load_set(markerset)
     tracks = Trajectories.load(tracks_path)
     subject = SubjectModel.load(model, the_set) if model is not None else None
-    settings = LabelSettings(up=None if up == "auto" else _UP_AXES[up])
+    settings = LabelSettings(up=None if up == "auto" else UP_DIRECTIONS[up])
     labelled, learned = label(tracks, the_set, settings, model=subject)
     if rigid_fill:
         from opticap.rigid import fill_rigid

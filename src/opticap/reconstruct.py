@@ -46,6 +46,7 @@ from opticap.errors import OpticapError
 from opticap.export import ExportSettings, export_trajectories
 from opticap.fileio import json_safe, write_text
 from opticap.gapfill import GapFillSettings
+from opticap.io.axes import UP_DIRECTIONS
 from opticap.label import LabelSettings
 from opticap.match import MatchSettings
 from opticap.rig import Rig
@@ -68,8 +69,6 @@ logger = logging.getLogger(__name__)
 #: Suffixes of 2D-centroid files.
 CENTROID_SUFFIXES = (".csv", ".csv.gz", ".npz")
 _VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov")
-_UP = {"x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0),
-       "-y": (0.0, -1.0, 0.0), "z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}  # fmt: skip
 
 ProgressCallback = Callable[[str, int, int], None]
 
@@ -274,8 +273,10 @@ def settings_from_dict(table: Mapping[str, Any], source: str = "settings") -> Re
     settings = ReconstructSettings(**kwargs)
     if settings.label.up not in ("", "auto"):
         raise OpticapError(f"{source}: [label] up = {settings.label.up!r}: '' or 'auto'")
-    if settings.take.up and settings.take.up not in _UP:
-        raise OpticapError(f"{source}: [take] up = {settings.take.up!r}: one of {', '.join(_UP)}")
+    if settings.take.up and settings.take.up not in UP_DIRECTIONS:
+        raise OpticapError(
+            f"{source}: [take] up = {settings.take.up!r}: one of {', '.join(UP_DIRECTIONS)}"
+        )
     if settings.fill.method not in ("spline", "woltring"):
         raise OpticapError(f"{source}: [fill] method = {settings.fill.method!r}")
     return settings
@@ -376,7 +377,7 @@ def _take_name(path: Path) -> str:
     return name
 
 
-def _load_centroids(path: Path, rig: Rig) -> Blobs:
+def _load_centroids(path: Path) -> Blobs:
     if path.name.lower().endswith(".npz"):
         return Blobs.load(path)
     return Blobs.from_csv(path, camera_names=None)
@@ -398,7 +399,7 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
         raise OpticapError(f"{path}: take not found")
     start, stop = settings.take.start, settings.take.stop or None
     if _is_centroids(path):
-        blobs = _load_centroids(path, rig)
+        blobs = _load_centroids(path)
         if len(blobs) == 0:
             raise OpticapError(f"{path}: the take is empty (no blobs)")
         missing = [n for n in blobs.camera_names if n not in rig]
@@ -546,7 +547,11 @@ def _with_up(rig: Rig, settings: ReconstructSettings) -> Rig:
     """The rig, its world's up replaced by ``[take] up`` when that is set."""
     if not settings.take.up:
         return rig
-    return Rig(rig.cameras, dataclasses.replace(rig.world, up=_UP[settings.take.up]), rig.metadata)
+    return Rig(
+        rig.cameras,
+        dataclasses.replace(rig.world, up=UP_DIRECTIONS[settings.take.up]),
+        rig.metadata,
+    )
 
 
 def reconstruct(
@@ -606,7 +611,7 @@ def reconstruct(
                 progress=lambda stage, done, total: report("detect", done, total),
             )  # fmt: skip
         else:
-            blobs = _load_centroids(take.path, rig)
+            blobs = _load_centroids(take.path)
             blobs = blobs.for_frames(take.frames.start, take.frames.stop).with_undistortion(rig)
         blobs = blobs.replace(metadata={**blobs.metadata, "cache_key": detect_key})
         blobs.save(cache / "blobs.npz")

@@ -29,7 +29,9 @@ import html
 import json
 import logging
 import math
+import os
 import re
+import shutil
 from collections.abc import Mapping
 from functools import cache
 from importlib import resources
@@ -47,9 +49,11 @@ from opticap.trajectories import Status, Trajectories
 
 __all__ = [
     "DEFAULT_MAX_FRAMES",
+    "HEADLESS_CHROMIUM_ARGS",
     "STATUS_COLOURS",
     "TRAIL_S",
     "VIEWER_FORMAT_VERSION",
+    "find_chromium",
     "viewer_data",
     "viewer_html",
     "write_viewer",
@@ -85,6 +89,33 @@ _COLOURS: dict[str, tuple[int, int, int]] = {
 
 _DATA_DIR = "data/viewer"
 _PLACEHOLDER = re.compile(r"__OPTICAP_(TITLE|THREE|DATA|APP)__")
+
+
+#: Chromium flags that give WebGL headless on the CPU (SwiftShader), as root and offline:
+#: what the viewer's test and ``benchmarks/demo_run.py`` open the page with.
+HEADLESS_CHROMIUM_ARGS = (
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+)
+
+
+def find_chromium() -> str | None:
+    """A Chromium to open the viewer headless: ``$OPTICAP_CHROMIUM``, else the first of
+    ``chromium``, ``chromium-browser``, ``google-chrome`` on the PATH; None if there is none."""
+    env = os.environ.get("OPTICAP_CHROMIUM")
+    if env:
+        return env
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
 
 
 def _b64(array: NDArray[Any]) -> str:

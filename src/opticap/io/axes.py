@@ -15,13 +15,22 @@ from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import OpticapError
 
-__all__ = ["UP_AXES", "rotation_to_up"]
+__all__ = ["UP_AXES", "UP_DIRECTIONS", "rotation_to_up"]
 
 #: The up axes a file may be written with.
 UP_AXES: dict[str, tuple[float, float, float]] = {
     "x": (1.0, 0.0, 0.0),
     "y": (0.0, 1.0, 0.0),
     "z": (0.0, 0.0, 1.0),
+}
+
+
+#: Up directions a user may name for a world (``--up``, ``[take] up``), signed.
+UP_DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    **UP_AXES,
+    "-x": (-1.0, 0.0, 0.0),
+    "-y": (0.0, -1.0, 0.0),
+    "-z": (0.0, 0.0, -1.0),
 }
 
 
