@@ -14,7 +14,8 @@ is matched alone (no tracking) and scored against the vendor's 30 tracks:
   and split into *persistent* ones (a chain of such points at least 5 frames
   long, moving under 20 mm a frame: real markers the vendor lacks, or a static
   reflection seen by two cameras) and *transient* ones (the rest: coincidences
-  of rays, the ghosts proper);
+  of rays, the ghosts proper); also with chains that may pass over one frame
+  without a point (a marker the vendor lacks, seen by two cameras, flickers);
 * residual: median reprojection residual against the vendor's 0.131 px;
 * time: milliseconds per frame, median of the per-frame times, one core.
 """
@@ -46,8 +47,9 @@ MIN_CHAIN = 5
 STEP_MM = 20.0
 
 
-def persistent(frames: np.ndarray, xyz: np.ndarray, step: int) -> np.ndarray:
-    """Which unmatched points belong to a chain of >= MIN_CHAIN frames (each step < STEP_MM)."""
+def persistent(frames: np.ndarray, xyz: np.ndarray, step: int, skip: int = 0) -> np.ndarray:
+    """Which unmatched points belong to a chain of >= MIN_CHAIN points (each step < STEP_MM
+    a frame); with ``skip``, a chain may pass over up to that many frames without a point."""
     order = np.argsort(frames, kind="stable")
     frames, xyz = frames[order], xyz[order]
     n = len(frames)
@@ -55,11 +57,14 @@ def persistent(frames: np.ndarray, xyz: np.ndarray, step: int) -> np.ndarray:
     uniq = np.unique(frames)
     for f in uniq:
         a = np.flatnonzero(frames == f)
-        b = np.flatnonzero(frames == f + step)
-        if len(b):
-            d, j = cKDTree(xyz[b]).query(xyz[a], distance_upper_bound=STEP_MM / 1000 * step)
-            ok = np.isfinite(d)
-            nxt[a[ok]] = b[j[ok]]
+        for gap in range(1, skip + 2):
+            b = np.flatnonzero(frames == f + gap * step)
+            a = a[nxt[a] < 0]
+            if len(b) and len(a):
+                limit = STEP_MM / 1000 * step * gap
+                d, j = cKDTree(xyz[b]).query(xyz[a], distance_upper_bound=limit)
+                ok = np.isfinite(d)
+                nxt[a[ok]] = b[j[ok]]
     prv = np.full(n, -1)
     prv[nxt[nxt >= 0]] = np.flatnonzero(nxt >= 0)
     length = np.zeros(n, dtype=int)
@@ -127,6 +132,7 @@ def main() -> int:
     n_vendor = (~np.isnan(pos[:, :, 0])).sum(axis=1)
     full = n_vendor[points.frame] == pos.shape[1]
     keep = persistent(points.frame[ghost], points.points_world[ghost], args.step)
+    keep_skip = persistent(points.frame[ghost], points.points_world[ghost], args.step, skip=1)
     out = {
         "frames": len(frames),
         "found_within_15mm": round(score.completeness, 5),
@@ -137,6 +143,7 @@ def main() -> int:
         "ghosts_persistent": int(keep.sum()),
         "ghosts_transient": int((~keep).sum()),
         "ghosts_transient_share": round(float((~keep).sum() / len(points)), 5),
+        "ghosts_transient_share_skip1": round(float((~keep_skip).sum() / len(points)), 5),
         "median_residual_px": round(float(np.median(points.residual_px)), 4),
         "vendor_median_residual_px": VENDOR_RESIDUAL_PX,
         "median_error_mm": round(score.error_world.median_mm, 3),

@@ -167,6 +167,34 @@ def test_seed_two_cameras_merged_blob_is_matched_twice() -> None:
     assert len(m) == 8
 
 
+def test_marker_hidden_behind_another_leaves_the_blob_to_the_nearer() -> None:
+    """Two markers in line with one camera: its one blob shows the nearer marker.
+
+    Both points project onto that blob within the noise, so its distance alone picks
+    either; the point behind must leave it (a point made of two markers' blobs).
+    """
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (1280, 1024), focal_px=1000.0, distortion=False, seed=0)
+    rng = np.random.default_rng(8)
+    centre = rig.cameras[0].center_world
+    wrong = 0
+    for _ in range(20):
+        points = seed_markers(rng, 6) + np.array([0.0, 0.0, -0.2])
+        ray = points[0] - centre
+        points[1] = points[0] + 0.08 * ray / np.linalg.norm(ray)  # 8 cm behind, in line
+        blobs, marker = frame_blobs(rig, points, rng, hide={rig.names[0]: [1]}, noise_px=0.1)
+        m = match(blobs, rig)
+        by_marker = {}
+        for k, sets in enumerate(markers_of_points(m, marker)):
+            assert len(sets) == 1, f"point {k} mixes markers {sets}"
+            by_marker[sets.pop()] = k
+        front_row = int(np.flatnonzero((marker == 0) & (blobs.camera == 0))[0])
+        wrong += front_row not in m.blob_rows[by_marker[0]]
+        assert 1 in by_marker  # the hidden marker still has its point, from three cameras
+    assert wrong == 0
+
+
 # --------------------------------------------------------------------------- degenerate input
 
 
@@ -261,13 +289,13 @@ def test_real_motion_groups_markers(real_motion) -> None:  # type: ignore[no-unt
     rig, obs, points = real_motion
     share, mixed, from_false = grouping_score(points, obs)
     print(f"{len(rig)} cameras: {100 * share:.3f} % grouped, {mixed} mixed, {from_false} false")
-    if len(rig) == 8:
-        assert share >= 0.999 and mixed == 0
-        assert from_false <= 0.003 * len(points)
-    else:
-        # Four cameras and a body hiding a quarter of the markers: many markers are seen
-        # by two cameras only, where geometry alone is ambiguous (the tracker's part).
-        assert share >= 0.997 and mixed <= 0.002 * len(points)
+    # Four cameras and a body hiding a quarter of the markers: many markers are seen by
+    # two cameras only. Measured 99.918 % (4 cameras) and 100 % (8), no mixed point.
+    # Without the hidden-behind rule 9 points mixed two markers in line with a camera;
+    # without counting merged blobs as used by the points on them, 4 ghosts paired
+    # a merged blob with another marker's.
+    assert share >= 0.999 and mixed == 0
+    assert from_false <= 0.003 * len(points)
     # Accuracy of the grouped points.
     truth = obs.truth.positions
     err = []

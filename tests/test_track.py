@@ -37,8 +37,9 @@ def test_real_motion_four_cameras_no_swap(walk4) -> None:  # type: ignore[no-unt
 def test_the_loop_groups_blobs_of_one_marker(walk4) -> None:  # type: ignore[no-untyped-def]
     """With the tracker's predictions the matcher groups nearly every marker seen twice.
 
-    Measured 99.885 % with 9 points of 12,300 mixing two markers (the issue asks 99.9 %
-    and none): markers hidden behind another in one camera, whose blob then fits both.
+    Measured 99.943 %, no point mixing two markers (before the matcher's hidden-behind
+    rule: 99.885 % and 9 mixed points, markers in line with a camera whose one blob
+    fits both).
     """
     from test_match import grouping_score
 
@@ -53,8 +54,8 @@ def test_the_loop_groups_blobs_of_one_marker(walk4) -> None:  # type: ignore[no-
     points = Points.concat(tables, camera_names=rig.names)
     share, mixed, from_false = grouping_score(points, obs)
     print(f"in the loop: {100 * share:.3f} % grouped, {mixed} mixed, {from_false} with false blobs")
-    assert share >= 0.998
-    assert mixed <= 0.001 * len(points)
+    assert share >= 0.999
+    assert mixed == 0
 
 
 def test_ghosts_do_not_start_tracks() -> None:

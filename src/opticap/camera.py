@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -36,8 +37,6 @@ N_DIST: dict[str, int] = {"opencv": 5, "fisheye": 4}
 
 _NEWTON_ITERATIONS = 40
 _NEWTON_TOL = 1e-15
-#: Points undistorted at once by the OpenCV-model path (temporaries stay in cache).
-_UNDISTORT_BLOCK = 8192
 #: The OpenCV-model path stops when every point, distorted again, is this close to its
 #: pixel (or the Newton step is below _NEWTON_TOL).
 _RESIDUAL_TOL_PX = 1e-10
@@ -344,80 +343,27 @@ class Camera:
         return xy
 
     def _undistort_opencv(self, target: NDArray[np.float64]) -> NDArray[np.float64]:
-        """:meth:`undistort` for the OpenCV model: the same Newton iteration and checks,
-        on contiguous coordinates in blocks, with the (symmetric) Jacobian inlined.
+        """:meth:`undistort` for the OpenCV model: Newton's method point by point, compiled.
 
         A point has converged when distorting its estimate reproduces its pixel to
         ``_RESIDUAL_TOL_PX`` (Newton's next step would then be far below that), or
-        when Newton's step falls below ``_NEWTON_TOL``; once most points of a block
-        have converged, the rest go on alone.
-        """
-        out = np.empty_like(target)
-        for start in range(0, len(target), _UNDISTORT_BLOCK):
-            block = slice(start, start + _UNDISTORT_BLOCK)
-            tx = np.ascontiguousarray(target[block, 0])
-            ty = np.ascontiguousarray(target[block, 1])
-            x, y, error2_px, det = self._newton_opencv(tx, ty, tx.copy(), ty.copy(), 0)
-            # Reject points where Newton converged to a fold of the model or not at all.
-            with np.errstate(invalid="ignore"):
-                bad = ~(error2_px < 1e-14) | ~(det > 0)
-            x[bad] = np.nan
-            y[bad] = np.nan
-            out[block, 0] = x
-            out[block, 1] = y
-        return out
-
-    def _newton_opencv(
-        self,
-        tx: NDArray[np.float64],
-        ty: NDArray[np.float64],
-        x: NDArray[np.float64],
-        y: NDArray[np.float64],
-        done: int,
-    ) -> tuple[NDArray[np.float64], ...]:
-        """Newton's method from ``(x, y)`` towards the normalised targets ``(tx, ty)``.
-
-        Returns ``x, y`` (updated in place), the squared residual in pixels and the
-        Jacobian's determinant at the result; ``done`` iterations were spent already.
+        when Newton's step falls below ``_NEWTON_TOL``; it is rejected (NaN) where
+        Newton converged to a fold of the model or not at all.
         """
         k1, k2, p1, p2, k3 = (float(v) for v in self.dist)
-        fx2, fy2 = float(self.K[0, 0]) ** 2, float(self.K[1, 1]) ** 2
-        tol2 = _RESIDUAL_TOL_PX**2
-        final = False
-        for iteration in range(done, _NEWTON_ITERATIONS + 1):
-            xx, yy, xy = x * x, y * y, x * y
-            r2 = xx + yy
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - tx
-            ey = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - ty
-            dradial2 = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3)
-            j00 = radial + xx * dradial2 + 2 * p1 * y + 6 * p2 * x
-            j01 = xy * dradial2 + 2 * p1 * x + 2 * p2 * y
-            j11 = radial + yy * dradial2 + 6 * p1 * y + 2 * p2 * x
-            det = j00 * j11 - j01 * j01
-            error2 = ex * ex * fx2 + ey * ey * fy2
-            with np.errstate(invalid="ignore"):
-                active = error2 >= tol2  # NaN: given up
-            n_active = int(np.count_nonzero(active))
-            if final or n_active == 0 or iteration == _NEWTON_ITERATIONS:
-                break
-            if 2 * n_active < len(x) and len(x) > 64:
-                # Most have converged: go on with the others alone.
-                idx = np.flatnonzero(active)
-                sub = self._newton_opencv(tx[idx], ty[idx], x[idx], y[idx], iteration)
-                for full, part in zip((x, y, error2, det), sub, strict=True):
-                    full[idx] = part
-                break
-            with np.errstate(invalid="ignore", divide="ignore"):
-                inv = 1.0 / np.where(np.abs(det) < 1e-12, np.nan, det)
-            step_x = (j11 * ex - j01 * ey) * inv
-            step_y = (j00 * ey - j01 * ex) * inv
-            x -= step_x
-            y -= step_y
-            largest = np.fmax.reduce(np.fmax(np.abs(step_x), np.abs(step_y)))
-            if not np.isfinite(largest) or largest < _NEWTON_TOL:
-                final = True  # evaluate once more at the result, then stop
-        return x, y, error2, det
+        out = np.empty_like(target)
+        _newton_opencv(
+            np.ascontiguousarray(target),
+            k1,
+            k2,
+            p1,
+            p2,
+            k3,
+            float(self.K[0, 0]) ** 2,
+            float(self.K[1, 1]) ** 2,
+            out,
+        )
+        return out
 
     # ------------------------------------------------------------------ pixels and points
     def ideal_px(self, xy_norm: ArrayLike) -> NDArray[np.float64]:
@@ -510,3 +456,60 @@ class Camera:
             f"Camera({self.name!r}, {self.width}x{self.height}, f=({fx:.1f}, {fy:.1f}) px, "
             f"{self.model}, centre=({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f}) m)"
         )
+
+
+@numba.njit(cache=True, nogil=True)
+def _newton_opencv(
+    target: NDArray[np.float64],
+    k1: float,
+    k2: float,
+    p1: float,
+    p2: float,
+    k3: float,
+    fx2: float,
+    fy2: float,
+    out: NDArray[np.float64],
+) -> None:  # pragma: no cover - compiled
+    """Undistort normalised ``target`` (N, 2) into ``out`` (N, 2): Newton per point, NaN if not.
+
+    The Jacobian of the OpenCV model is symmetric; ``fx2, fy2`` are the squared
+    focal lengths, for the residual in pixels.
+    """
+    tol2 = _RESIDUAL_TOL_PX * _RESIDUAL_TOL_PX
+    for i in range(target.shape[0]):
+        tx, ty = target[i, 0], target[i, 1]
+        x, y = tx, ty
+        final = False
+        error2 = np.nan
+        det = np.nan
+        for iteration in range(_NEWTON_ITERATIONS + 1):
+            xx, yy, xy = x * x, y * y, x * y
+            r2 = xx + yy
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - tx
+            ey = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - ty
+            dradial2 = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3)
+            j00 = radial + xx * dradial2 + 2 * p1 * y + 6 * p2 * x
+            j01 = xy * dradial2 + 2 * p1 * x + 2 * p2 * y
+            j11 = radial + yy * dradial2 + 6 * p1 * y + 2 * p2 * x
+            det = j00 * j11 - j01 * j01
+            error2 = ex * ex * fx2 + ey * ey * fy2
+            if final or not error2 >= tol2 or iteration == _NEWTON_ITERATIONS:
+                break
+            if abs(det) < 1e-12:
+                error2 = np.nan
+                break
+            inv = 1.0 / det
+            step_x = (j11 * ex - j01 * ey) * inv
+            step_y = (j00 * ey - j01 * ex) * inv
+            x -= step_x
+            y -= step_y
+            largest = max(abs(step_x), abs(step_y))
+            if not np.isfinite(largest) or largest < _NEWTON_TOL:
+                final = True  # evaluate once more at the result, then stop
+        if error2 < 1e-14 and det > 0:
+            out[i, 0] = x
+            out[i, 1] = y
+        else:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan

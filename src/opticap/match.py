@@ -128,6 +128,11 @@ class MatchSettings:
     duplicate_m : float
         Two points closer than this (metres), from different cameras, are one
         marker whose blobs were split; they are joined.
+    hide_px : float
+        In one camera, a point whose projection lies this close to a nearer
+        point's is hidden behind it there (markers in line with the camera):
+        the blob shows the nearer marker, and the point behind takes a blob of
+        that camera only where the blob may hold two markers (merged).
     """
 
     epipolar_px: float = 1.5
@@ -143,9 +148,17 @@ class MatchSettings:
     merged_area_ratio: float = 1.6
     iterations: int = 2
     duplicate_m: float = 0.006
+    hide_px: float = 1.5
 
     def __post_init__(self) -> None:
-        for name in ("epipolar_px", "reproject_px", "reject_px", "predict_px", "predict_max_px"):
+        for name in (
+            "epipolar_px",
+            "reproject_px",
+            "reject_px",
+            "predict_px",
+            "predict_max_px",
+            "hide_px",
+        ):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive number of pixels, got {value!r}")
@@ -278,6 +291,7 @@ class _Frame:
     rays: NDArray[np.float64]  # (N, 3) unit world directions
     capacity: NDArray[np.int64]  # (N,) markers the blob may explain
     merged_like: NDArray[np.bool_]  # (N,) may hold more than one marker
+    area: NDArray[np.float64]  # (N,) px^2, NaN where unknown
     starts: NDArray[np.int64]  # (C + 1,) camera c's blobs are starts[c]:starts[c+1]
     given: NDArray[np.int64]  # (N0,) every row given, usable or not
 
@@ -336,7 +350,7 @@ class Matcher:
                     merged_like[idx[big]] = True
         capacity = np.where(merged | (count > 1), np.maximum(count, 2), 1)
         starts = np.searchsorted(camera, np.arange(len(self.rig) + 1)).astype(np.int64)
-        return _Frame(rows, camera, xy, rays, capacity, merged_like, starts, given)
+        return _Frame(rows, camera, xy, rays, capacity, merged_like, area, starts, given)
 
     # ------------------------------------------------------------------ candidates
     def _epipolar_pairs(
@@ -539,6 +553,7 @@ class Matcher:
         more, more_pred = self._assign(fr, groups, pred, tri, remaining, np.zeros(len(groups)))
         taken += more
         taken_pred += more_pred
+        self._explain_merged(fr, taken, remaining)
         self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs)
         self._merged_pairs(fr, taken, taken_pred, remaining, pair_px)
         return self._result(fr, frame, taken, taken_pred, camera_px)
@@ -643,6 +658,35 @@ class Matcher:
             rms = float(np.sqrt(np.mean(per[i, keep_cams] ** 2)))
             heapq.heappush(heap, (tier, nb, f_i, -len(keep_cams), rms, i))
         return taken, taken_pred
+
+    def _explain_merged(
+        self, fr: _Frame, taken: list[NDArray[np.int64]], remaining: NDArray[np.int64]
+    ) -> None:
+        """Count a merged blob as used by the points taken so far that lie on it.
+
+        A merged blob's centre lies between its markers, so their points often
+        leave it out (its residual is too large) although it is their image; it
+        must not then pair with some other blob into a ghost. Each taken point
+        that does not use it but projects within the blob's radius (at least
+        ``reproject_px``) uses up one of its markers. Updates ``remaining``
+        (below zero where more points lie on a blob than it was thought to hold).
+        """
+        candidates = np.flatnonzero(fr.merged_like & (remaining > 0))
+        if not len(candidates) or not taken:
+            return
+        groups = np.array(taken, dtype=np.int64).reshape(-1, len(self.rig))
+        tri = self._triangulate(fr, groups)
+        xy, _ = self.geometry.project(tri.points_world)  # NaN where invalid or behind
+        reach = np.full(len(candidates), self.settings.reproject_px)
+        area = fr.area[candidates]
+        with np.errstate(invalid="ignore"):
+            reach = np.fmax(reach, np.sqrt(area / np.pi))
+        for k, b in enumerate(candidates.tolist()):
+            c = int(fr.camera[b])
+            d = np.linalg.norm(xy[c] - fr.xy[b], axis=1)
+            with np.errstate(invalid="ignore"):
+                on = (d <= reach[k]) & (groups[:, c] != b)
+            remaining[b] -= int(np.count_nonzero(on))
 
     def _leftover_pairs(
         self,
@@ -784,8 +828,11 @@ class Matcher:
     ) -> None:
         """Leftover blobs against used, larger-than-usual blobs on their epipolar line."""
         fresh = np.flatnonzero(remaining == fr.capacity)
+        # Used merged blobs that may still explain one more marker: fewer uses than
+        # their count, or than two where the count is unknown (a large blob).
         used_merged = np.flatnonzero((remaining < fr.capacity) & fr.merged_like)
-        used_merged = used_merged[remaining[used_merged] >= 0]
+        cap = fr.capacity[used_merged]
+        used_merged = used_merged[remaining[used_merged] > cap - np.maximum(cap, 2)]
         if not len(fresh) or not len(used_merged):
             return
         # Epipolar candidates between a fresh blob and a used merged one.
@@ -796,9 +843,13 @@ class Matcher:
         cross = is_fresh[u] != is_fresh[v]
         a_side = np.where(is_fresh[u], u, v)[cross]  # the fresh blob
         b_side = np.where(is_fresh[u], v, u)[cross]
-        # A fresh blob with exactly one such candidate takes it.
+        # A fresh blob with exactly one such candidate takes it, unless it could also
+        # pair with another fresh blob: the two-camera rules left that one open, and a
+        # merged blob is no surer partner.
+        both = is_fresh[u] & is_fresh[v]
         blob, count = np.unique(a_side, return_counts=True)
-        single = np.isin(a_side, blob[count == 1])
+        single = np.isin(a_side, blob[count == 1]) & ~np.isin(a_side, u[both])
+        single &= ~np.isin(a_side, v[both])
         a_side, b_side = a_side[single], b_side[single]
         if not len(a_side):
             return
@@ -856,17 +907,22 @@ class Matcher:
     ) -> NDArray[np.int64]:
         """Give each blob to the point that predicts it best, camera by camera.
 
-        A blob taken by one point may be nearer another point's projection (two
-        markers in line in one camera, one hiding the other), and a blob left
-        over may fit a point that missed it. Per camera, an assignment of blobs
-        to the accepted points' projections (within ``gate`` px, merged blobs
-        as often as their capacity) settles both.
+        A blob taken by one point may be nearer another point's projection, and
+        a blob left over may fit a point that missed it. Per camera, an
+        assignment of blobs to the accepted points' projections (within
+        ``gate`` px, merged blobs as often as their capacity) settles both. Of
+        two points in line with a camera (projections within ``hide_px``), the
+        blob shows the nearer (where two other cameras place that point): the
+        one behind is hidden there and takes a blob
+        only where it may hold two markers; the one in front may take the blob
+        it gives up within the looser gate of a point's own blob.
         """
         if not len(groups):
             return groups
         out = groups.copy()
         xy, depth = self.geometry.project(np.nan_to_num(tri.points_world))
         st = fr.starts
+        n_used = np.count_nonzero(groups >= 0, axis=1)
         for c in range(len(self.rig)):
             lo, hi = int(st[c]), int(st[c + 1])
             ok = tri.valid & (depth[c] > 0)
@@ -876,6 +932,14 @@ class Matcher:
             d = np.linalg.norm(fr.xy[blob][:, None, :] - xy[c][None, :, :], axis=2)
             current = out[:, c][None, :] == blob[:, None]
             allowed = ok[None, :] & ((d <= gate) | (current & (d <= 1.5 * gate)))
+            # A point hides another only where two other cameras place it.
+            hidden = self._hidden(xy[c], depth[c], ok, n_used - (groups[:, c] >= 0) >= 2)
+            if hidden.any():
+                # The blobs the points behind give up go to the points in front as
+                # readily as a point keeps its own.
+                given_up = np.isin(blob, out[hidden, c])
+                allowed |= ok[None, :] & given_up[:, None] & (d <= 1.5 * gate)
+                allowed[:, hidden] &= (fr.capacity[blob] > 1)[:, None]
             if not allowed.any():
                 out[:, c] = -1
                 continue
@@ -887,6 +951,25 @@ class Matcher:
             out[:, c] = -1
             out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
         return out
+
+    def _hidden(
+        self,
+        xy: NDArray[np.float64],
+        depth: NDArray[np.float64],
+        ok: NDArray[np.bool_],
+        front: NDArray[np.bool_],
+    ) -> NDArray[np.bool_]:
+        """Points (of ``ok``) whose projection ``xy`` lies within ``hide_px`` of a nearer
+        ``front`` point's."""
+        hidden = np.zeros(len(xy), dtype=bool)
+        idx = np.flatnonzero(ok)
+        jdx = np.flatnonzero(ok & front)
+        if not len(idx) or not len(jdx):
+            return hidden
+        diff = xy[idx][:, None, :] - xy[jdx][None, :, :]
+        close = np.einsum("ijk,ijk->ij", diff, diff) < self.settings.hide_px**2
+        hidden[idx] = (close & (depth[jdx][None, :] < depth[idx][:, None])).any(axis=1)
+        return hidden
 
     def _result(
         self,

@@ -41,9 +41,9 @@ matrices must have no skew (as :class:`opticap.camera.Camera` guarantees).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -61,9 +61,6 @@ __all__ = [
     "triangulate_midpoint",
     "triangulate_rig",
 ]
-
-#: Groups solved at once; small enough that the temporaries stay in cache.
-_CHUNK = 4096
 
 #: A 3 x 3 normal matrix with ``det < _SINGULAR * (trace / 3) ** 3`` is singular
 #: (rays exactly parallel): its solution is NaN.
@@ -129,11 +126,6 @@ class RigGeometry:
             t=_readonly(t),
             centres=_readonly(-np.einsum("cji,cj->ci", R, t)),
         )
-
-    @cached_property
-    def prepared(self) -> _Prepared:
-        """The solver's constants for this rig, computed once."""
-        return _prepare(self)
 
     @property
     def n_cameras(self) -> int:
@@ -256,238 +248,207 @@ def _check_xy(xy_ideal_px: ArrayLike, n_cameras: int) -> _F8:
     return xy
 
 
-# ---------------------------------------------------------------------- batched 3 x 3 algebra
-#: Entries of a symmetric 4 x 4 normal matrix that the solver needs: the upper
-#: triangle of the 3 x 3 block, then the right-hand side column.
-_II = np.array([0, 0, 0, 1, 1, 2, 0, 1, 2])
-_JJ = np.array([0, 1, 2, 1, 2, 2, 3, 3, 3])
+# ---------------------------------------------------------------------- the solver (compiled)
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sym3(
+    a: float, b: float, c: float, d: float, e: float, f: float, g0: float, g1: float, g2: float
+) -> tuple[bool, float, float, float]:  # pragma: no cover - compiled
+    """Solve ``H x = g`` for symmetric ``H = [[a, b, c], [b, d, e], [c, e, f]]`` (adjugate).
 
-
-def _solve_sym3(N: _F8) -> _F8:
-    """Solve ``H x = g`` for ``N = (H00, H01, H02, H11, H12, H22, g0, g1, g2)``, each ``(n,)``.
-
-    Closed-form (adjugate), ``(3, n)``; NaN where ``H`` is singular or not
-    positive definite. Call inside ``np.errstate(divide="ignore", invalid="ignore")``.
+    Not ok where ``H`` is singular or not positive definite:
+    ``det <= _SINGULAR * (trace / 3) ** 3``.
     """
-    a, b, c, d, e, f, g0, g1, g2 = N
-    A11 = d * f
-    A11 -= e * e
-    A12 = c * e
-    A12 -= b * f
-    A13 = b * e
-    A13 -= c * d
-    A22 = a * f
-    A22 -= c * c
-    A23 = b * c
-    A23 -= a * e
-    A33 = a * d
-    A33 -= b * b
-    det = a * A11
-    det += b * A12
-    det += c * A13
-    scale = a + d
-    scale += f
-    scale *= 1.0 / 3.0
+    A11 = d * f - e * e
+    A12 = c * e - b * f
+    A13 = b * e - c * d
+    A22 = a * f - c * c
+    A23 = b * c - a * e
+    A33 = a * d - b * b
+    det = a * A11 + b * A12 + c * A13
+    scale = (a + d + f) / 3.0
+    if not det > _SINGULAR * scale * scale * scale:
+        return False, np.nan, np.nan, np.nan
     inv = 1.0 / det
-    inv[~(det > _SINGULAR * scale * scale * scale)] = np.nan
-    out = np.empty((3, len(a)))
-    for row, (p, q, r) in enumerate(((A11, A12, A13), (A12, A22, A23), (A13, A23, A33))):
-        x = out[row]
-        np.multiply(p, g0, out=x)
-        x += q * g1
-        x += r * g2
-        x *= inv
-    return out
-
-
-@dataclass(frozen=True)
-class _Prepared:
-    """Per-call constants of the solver, from the projection matrices."""
-
-    P_rows: _F8  # (3C, 3) P[:, :, :3] stacked
-    P_col: _F8  # (3C, 1) P[:, :, 3]
-    Q: _F8  # (9, 4C): normal equations from features (w, u, v, u^2 + v^2) per camera
-    G: _F8  # (3, 3C): gradient from features (ru / z, rv / z, (u ru + v rv) / z)
-    ifx: _F8  # (C, 1) 1 / fx
-    ify: _F8  # (C, 1) 1 / fy
-    ncx: _F8  # (C, 1) -cx / fx
-    ncy: _F8  # (C, 1) -cy / fy
-    Rt: _F8  # (3, 3, C, 1): Rt[k, j, c] = R[c, j, k], world direction from camera axes
-    pairs: tuple[tuple[int, NDArray[np.intp]], ...]  # (i, all j > i)
-
-
-def _prepare(g: RigGeometry) -> _Prepared:
-    P = g.P
-    C = P.shape[0]
-    P0, P1, P2 = P[:, 0], P[:, 1], P[:, 2]  # (C, 4)
-
-    def outer(a: _F8, b: _F8) -> _F8:
-        return np.asarray(np.einsum("ci,cj->cij", a, b))
-
-    # Rows of the DLT are u P_3 - P_1 and v P_3 - P_2 (weight w), so the sum of
-    # their outer products is w Q0 + u Qu + v Qv + (u^2 + v^2) Qs per camera.
-    blocks = [
-        outer(P0, P0) + outer(P1, P1),
-        -(outer(P2, P0) + outer(P0, P2)),
-        -(outer(P2, P1) + outer(P1, P2)),
-        outer(P2, P2),
-    ]
-    Q = np.concatenate([blk[:, _II, _JJ].T for blk in blocks], axis=1)  # (9, 4C)
-    G = np.concatenate([P0[:, :3].T, P1[:, :3].T, -P2[:, :3].T], axis=1)  # (3, 3C)
-    fx, fy, cx, cy = g.K[:, 0, 0], g.K[:, 1, 1], g.K[:, 0, 2], g.K[:, 1, 2]
-    return _Prepared(
-        P_rows=np.ascontiguousarray(P[:, :, :3].reshape(3 * C, 3)),
-        P_col=np.ascontiguousarray(P[:, :, 3].reshape(3 * C, 1)),
-        Q=np.ascontiguousarray(Q),
-        G=np.ascontiguousarray(G),
-        ifx=(1.0 / fx)[:, None],
-        ify=(1.0 / fy)[:, None],
-        ncx=(-cx / fx)[:, None],
-        ncy=(-cy / fy)[:, None],
-        Rt=np.ascontiguousarray(g.R.transpose(2, 1, 0))[:, :, :, None],
-        pairs=tuple((i, np.arange(i + 1, C)) for i in range(C - 1)),
+    return (
+        True,
+        (A11 * g0 + A12 * g1 + A13 * g2) * inv,
+        (A12 * g0 + A22 * g1 + A23 * g2) * inv,
+        (A13 * g0 + A23 * g1 + A33 * g2) * inv,
     )
 
 
-# ---------------------------------------------------------------------- the solver
-def _solve_chunk(
-    pre: _Prepared,
-    xy: _F8,
+@numba.njit(cache=True, nogil=True, inline="always")
+def _direction(
+    K: _F8, R: _F8, c: int, u: float, v: float
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """Unit world direction of camera ``c``'s ray through the ideal pixel ``(u, v)``."""
+    x = (u - K[c, 0, 2]) / K[c, 0, 0]
+    y = (v - K[c, 1, 2]) / K[c, 1, 1]
+    inv = 1.0 / np.sqrt(x * x + y * y + 1.0)
+    x *= inv
+    y *= inv
+    return (
+        R[c, 0, 0] * x + R[c, 1, 0] * y + R[c, 2, 0] * inv,
+        R[c, 0, 1] * x + R[c, 1, 1] * y + R[c, 2, 1] * inv,
+        R[c, 0, 2] * x + R[c, 1, 2] * y + R[c, 2, 2] * inv,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_kernel(
+    xy: _F8,  # (n, C, 2) ideal pixels, NaN where unused
+    P: _F8,  # (C, 3, 4)
+    K: _F8,  # (C, 3, 3)
+    R: _F8,  # (C, 3, 3) world to camera
     iterations: int,
     min_angle_deg: float,
-    out: dict[str, NDArray[np.generic]],
-    sl: slice,
-) -> None:
-    C = pre.ifx.shape[0]
-    n = xy.shape[0]
-    u = np.ascontiguousarray(xy[:, :, 0].T)  # (C, n)
-    v = np.ascontiguousarray(xy[:, :, 1].T)
-    used = np.isfinite(u)
-    used &= np.isfinite(v)
-    unused = ~used
-    n_cam = used.sum(axis=0)
-    w = used.astype(np.float64)
-    np.copyto(u, 0.0, where=unused)
-    np.copyto(v, 0.0, where=unused)
-
-    F = np.empty((7 * C, n))
-    N = np.empty((9, n))
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # Linear (DLT) from the normal equations, one GEMM over per-camera features.
-        F[:C] = w
-        F[C : 2 * C] = u
-        F[2 * C : 3 * C] = v
-        s = F[3 * C : 4 * C]
-        np.multiply(u, u, out=s)
-        s += v * v
-        np.matmul(pre.Q, F[: 4 * C], out=N)
-        X = _solve_sym3(N)
-        X *= -1.0
-
+    points: _F8,  # (n, 3) out
+    residual_px: _F8,  # (n,) out
+    per_camera_px: _F8,  # (n, C) out
+    residual_mm: _F8,  # (n,) out
+    n_cameras: NDArray[np.int16],  # (n,) out
+    ray_angle_deg: _F8,  # (n,) out
+    flags: NDArray[np.uint8],  # (n,) out
+    valid: NDArray[np.bool_],  # (n,) out
+    near_flag: int,
+) -> None:  # pragma: no cover - compiled; equal to the NumPy reference in the tests
+    n, C = xy.shape[0], xy.shape[1]
+    nan = np.nan
+    used = np.zeros(C, dtype=np.bool_)
+    h = np.zeros((C, 3))
+    d = np.zeros((C, 3))
+    X = np.zeros(3)
+    for g in range(n):
+        m = 0
+        for c in range(C):
+            used[c] = np.isfinite(xy[g, c, 0]) and np.isfinite(xy[g, c, 1])
+            if used[c]:
+                m += 1
+        n_cameras[g] = m
+        for c in range(C):
+            per_camera_px[g, c] = nan
+        if m < 2:
+            points[g, 0] = points[g, 1] = points[g, 2] = nan
+            residual_px[g] = residual_mm[g] = ray_angle_deg[g] = nan
+            flags[g] = 0
+            valid[g] = False
+            continue
+        # Linear (DLT): rows u P_3 - P_1 and v P_3 - P_2, normal equations.
+        a00 = a01 = a02 = a11 = a12 = a22 = b0 = b1 = b2 = 0.0
+        for c in range(C):
+            if not used[c]:
+                continue
+            u, v = xy[g, c, 0], xy[g, c, 1]
+            for row in range(2):
+                t = u if row == 0 else v
+                r0 = t * P[c, 2, 0] - P[c, row, 0]
+                r1 = t * P[c, 2, 1] - P[c, row, 1]
+                r2 = t * P[c, 2, 2] - P[c, row, 2]
+                r3 = t * P[c, 2, 3] - P[c, row, 3]
+                a00 += r0 * r0
+                a01 += r0 * r1
+                a02 += r0 * r2
+                a11 += r1 * r1
+                a12 += r1 * r2
+                a22 += r2 * r2
+                b0 += r0 * r3
+                b1 += r1 * r3
+                b2 += r2 * r3
+        ok, x0, x1, x2 = _sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+        X[0], X[1], X[2] = -x0, -x1, -x2
+        if not ok:
+            X[0] = X[1] = X[2] = nan
         # Gauss-Newton on the reprojection error in ideal pixels.
         for _ in range(iterations):
-            h = (pre.P_rows @ X + pre.P_col).reshape(C, 3, n)
-            iz = np.divide(w, h[:, 2])
-            uh = h[:, 0] * iz  # zero for unused cameras, as are u, v
-            vh = h[:, 1] * iz
-            a = F[:C]
-            np.multiply(iz, iz, out=a)
-            np.multiply(a, uh, out=F[C : 2 * C])
-            np.multiply(a, vh, out=F[2 * C : 3 * C])
-            s = F[3 * C : 4 * C]
-            np.multiply(uh, uh, out=s)
-            s += vh * vh
-            s *= a
-            ru = F[4 * C : 5 * C]
-            rv = F[5 * C : 6 * C]
-            np.subtract(uh, u, out=ru)
-            np.subtract(vh, v, out=rv)
-            t = F[6 * C :]
-            np.multiply(uh, ru, out=t)
-            t += vh * rv
-            ru *= iz
-            rv *= iz
-            t *= iz
-            np.matmul(pre.Q[:6], F[: 4 * C], out=N[:6])
-            np.matmul(pre.G, F[4 * C :], out=N[6:])
-            step = _solve_sym3(N)
-            np.copyto(step, 0.0, where=np.isnan(step))
-            X -= step
-
-        # Reprojection residuals and depth.
-        h = (pre.P_rows @ X + pre.P_col).reshape(C, 3, n)
-        z = h[:, 2]
-        rz = 1.0 / z
-        du = h[:, 0] * rz
-        du -= u
-        dv = h[:, 1] * rz
-        dv -= v
-        err2 = du * du
-        err2 += dv * dv
-        err2 *= w
-        in_front = ~np.any((z <= 0) & used, axis=0)
-        inv_n = 1.0 / np.maximum(n_cam, 1)
-        res_px = np.sqrt(err2.sum(axis=0) * inv_n)
-
-        # Distance of each used ray from the point: with m = (xn, yn, 1) the
-        # observed direction and Y = z (xn + dxn, yn + dyn, 1) the point, both
-        # in the camera frame, |Y x m| / |m|.
-        xn = u * pre.ifx
-        xn += pre.ncx
-        yn = v * pre.ify
-        yn += pre.ncy
-        du *= pre.ifx  # dxn
-        dv *= pre.ify  # dyn
-        im2 = xn * xn
-        im2 += yn * yn
-        im2 += 1.0
-        np.divide(w, im2, out=im2)  # w / |m|^2
-        cross = du * yn
-        cross -= dv * xn
-        dist2 = du * du
-        dist2 += dv * dv
-        dist2 += cross * cross
-        dist2 *= z * z
-        dist2 *= im2
-        res_mm = 1000.0 * np.sqrt(dist2.sum(axis=0) * inv_n)
-
-        # Largest angle between the lines of two used rays: the largest
-        # |d_i x d_j|^2 = w_i w_j - (d_i . d_j)^2 of unit directions (zero if unused).
-        inv_m = np.sqrt(im2)
-        xn *= inv_m
-        yn *= inv_m
-        Rt = pre.Rt
-        d = [Rt[k, 0] * xn + Rt[k, 1] * yn + Rt[k, 2] * inv_m for k in range(3)]  # (C, n)
-        best = np.zeros(n)
-        for i, js in pre.pairs:
-            dot = d[0][js] * d[0][i]
-            dot += d[1][js] * d[1][i]
-            dot += d[2][js] * d[2][i]
-            dot *= dot
-            np.subtract(w[js] * w[i], dot, out=dot)
-            np.maximum(best, dot.max(axis=0), out=best)
-        angle = np.degrees(np.arcsin(np.sqrt(np.minimum(best, 1.0))))
-
-    enough = n_cam >= 2
-    angle[~enough] = np.nan
-    valid = enough & in_front
-    valid &= np.isfinite(X).all(axis=0)
-    invalid = ~valid
-    out["n_cameras"][sl] = n_cam
-    out["ray_angle_deg"][sl] = angle
-    with np.errstate(invalid="ignore"):
-        out["flags"][sl] = (angle < min_angle_deg) * np.uint8(PointFlag.NEAR_BASELINE)
-    out["valid"][sl] = valid
-    X[:, invalid] = np.nan
-    res_px[invalid] = np.nan
-    res_mm[invalid] = np.nan
-    out["points_world"][sl] = X.T
-    out["residual_px"][sl] = res_px
-    out["residual_mm"][sl] = res_mm
-    err = np.sqrt(err2)
-    unused |= invalid
-    err[unused] = np.nan
-    out["per_camera_px"][sl] = err.T
+            a00 = a01 = a02 = a11 = a12 = a22 = b0 = b1 = b2 = 0.0
+            for c in range(C):
+                if not used[c]:
+                    continue
+                for k in range(3):
+                    h[c, k] = P[c, k, 0] * X[0] + P[c, k, 1] * X[1] + P[c, k, 2] * X[2] + P[c, k, 3]
+                iz = 1.0 / h[c, 2]
+                uh = h[c, 0] * iz
+                vh = h[c, 1] * iz
+                eu = uh - xy[g, c, 0]
+                ev = vh - xy[g, c, 1]
+                ju0 = (P[c, 0, 0] - uh * P[c, 2, 0]) * iz
+                ju1 = (P[c, 0, 1] - uh * P[c, 2, 1]) * iz
+                ju2 = (P[c, 0, 2] - uh * P[c, 2, 2]) * iz
+                jv0 = (P[c, 1, 0] - vh * P[c, 2, 0]) * iz
+                jv1 = (P[c, 1, 1] - vh * P[c, 2, 1]) * iz
+                jv2 = (P[c, 1, 2] - vh * P[c, 2, 2]) * iz
+                a00 += ju0 * ju0 + jv0 * jv0
+                a01 += ju0 * ju1 + jv0 * jv1
+                a02 += ju0 * ju2 + jv0 * jv2
+                a11 += ju1 * ju1 + jv1 * jv1
+                a12 += ju1 * ju2 + jv1 * jv2
+                a22 += ju2 * ju2 + jv2 * jv2
+                b0 += ju0 * eu + jv0 * ev
+                b1 += ju1 * eu + jv1 * ev
+                b2 += ju2 * eu + jv2 * ev
+            ok, x0, x1, x2 = _sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+            if ok and np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2):
+                X[0] -= x0
+                X[1] -= x1
+                X[2] -= x2
+        # Residuals: reprojection (px), distance of the rays (m), largest ray angle.
+        finite = np.isfinite(X[0]) and np.isfinite(X[1]) and np.isfinite(X[2])
+        in_front = True
+        err2_sum = 0.0
+        dist2_sum = 0.0
+        best = 0.0
+        for c in range(C):
+            if not used[c]:
+                continue
+            for k in range(3):
+                h[c, k] = P[c, k, 0] * X[0] + P[c, k, 1] * X[1] + P[c, k, 2] * X[2] + P[c, k, 3]
+            z = h[c, 2]
+            if not z > 0:
+                in_front = False
+            u, v = xy[g, c, 0], xy[g, c, 1]
+            du = h[c, 0] / z - u
+            dv = h[c, 1] / z - v
+            e2 = du * du + dv * dv
+            err2_sum += e2
+            per_camera_px[g, c] = np.sqrt(e2)
+            # |Y x m| / |m| with m = (xn, yn, 1) the observed direction, Y the point.
+            ifx = 1.0 / K[c, 0, 0]
+            ify = 1.0 / K[c, 1, 1]
+            xn = (u - K[c, 0, 2]) * ifx
+            yn = (v - K[c, 1, 2]) * ify
+            dxn = du * ifx
+            dyn = dv * ify
+            im2 = 1.0 / (xn * xn + yn * yn + 1.0)
+            cross = dxn * yn - dyn * xn
+            dist2_sum += (dxn * dxn + dyn * dyn + cross * cross) * z * z * im2
+        # Largest |d_i x d_j|^2 = 1 - (d_i . d_j)^2 over pairs of unit world directions.
+        for c in range(C):
+            if used[c]:
+                d[c, 0], d[c, 1], d[c, 2] = _direction(K, R, c, xy[g, c, 0], xy[g, c, 1])
+        for i in range(C):
+            if not used[i]:
+                continue
+            for j in range(i + 1, C):
+                if not used[j]:
+                    continue
+                dot = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2]
+                s2 = 1.0 - dot * dot
+                if s2 > best:
+                    best = s2
+        angle = np.degrees(np.arcsin(np.sqrt(min(best, 1.0))))
+        ray_angle_deg[g] = angle
+        flags[g] = near_flag if angle < min_angle_deg else 0
+        ok_g = finite and in_front
+        valid[g] = ok_g
+        if ok_g:
+            points[g, 0], points[g, 1], points[g, 2] = X[0], X[1], X[2]
+            residual_px[g] = np.sqrt(err2_sum / m)
+            residual_mm[g] = 1000.0 * np.sqrt(dist2_sum / m)
+        else:
+            points[g, 0] = points[g, 1] = points[g, 2] = nan
+            residual_px[g] = residual_mm[g] = nan
+            for c in range(C):
+                per_camera_px[g, c] = nan
 
 
 def _result(out: dict[str, NDArray[np.generic]]) -> Triangulation:
@@ -547,11 +508,24 @@ def triangulate(
     if iterations < 0:
         raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
     G, C = xy.shape[:2]
-    out = _empty(G, C)
-    pre = geometry.prepared
-    for start in range(0, G, _CHUNK):
-        sl = slice(start, min(G, start + _CHUNK))
-        _solve_chunk(pre, xy[sl], int(iterations), float(min_angle_deg), out, sl)
+    out: dict[str, Any] = _empty(G, C)
+    _solve_kernel(
+        np.ascontiguousarray(xy),
+        geometry.P,
+        geometry.K,
+        geometry.R,
+        int(iterations),
+        float(min_angle_deg),
+        out["points_world"],
+        out["residual_px"],
+        out["per_camera_px"],
+        out["residual_mm"],
+        out["n_cameras"],
+        out["ray_angle_deg"],
+        out["flags"],
+        out["valid"],
+        int(PointFlag.NEAR_BASELINE),
+    )
     return _result(out)
 
 
