@@ -171,18 +171,41 @@ def test_collect_candidates_maps_subsampled_planes() -> None:
     # one disc drawn on a half-size plane: centres map with scale 2 and offset 0.5
     cover = _disc(20.3, 17.6, 3.0)
     binary = ((cover > 0.5) * 255).astype(np.uint8)
-
-    def weight(
-        x0: int, y0: int, x1: int, y1: int, inside: NDArray[np.uint8]
-    ) -> NDArray[np.float32]:
-        return cover[y0:y1, x0:x1] * 50
-
-    c = collect_candidates(binary, weight, scale=(2, 2), offset=(0.5, 0.5), saturate=1.0)
+    plane = np.rint(30 + 200 * cover).astype(np.uint8)  # intensity over a flat background
+    c = collect_candidates(binary, (plane,), scale=(2, 2), offset=(0.5, 0.5), saturate=1.0)
     assert len(c) == 1
     assert c.x[0] == pytest.approx(2 * 20.3 + 0.5, abs=0.05)
     assert c.y[0] == pytest.approx(2 * 17.6 + 0.5, abs=0.05)
     assert c.area[0] == 4 * np.count_nonzero(binary)
-    assert len(collect_candidates(np.zeros((8, 8), np.uint8), weight)) == 0
+    empty = np.zeros((8, 8), np.uint8)
+    assert len(collect_candidates(empty, (empty,))) == 0
+    with pytest.raises(ValueError, match="chroma"):
+        collect_candidates(binary, (plane,), weight="chroma")
+
+
+def test_collect_candidates_measures_each_component_alone() -> None:
+    """Two discs whose grown boxes overlap: each centre from its own pixels only,
+    the neighbour's pixels weighing nothing, and the same as measuring it alone
+    (sharp discs: a neighbour's anti-aliased fringe below the threshold would weigh)."""
+    a = _disc(12.2, 14.7, 3.0, (40, 40))
+    b = _disc(19.6, 15.1, 2.5, (40, 40))
+    both = np.maximum(a, b)
+    binary = ((both > 0.5) * 255).astype(np.uint8)
+    assert len(cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0]) == 2
+    plane = np.where(binary > 0, 200, 20).astype(np.uint8)
+    c = collect_candidates(binary, (plane,), pad=3)
+    order = np.argsort(c.x)
+    for k, disc in zip(order, (a, b), strict=True):
+        alone = ((disc > 0.5) * 255).astype(np.uint8)
+        ref = collect_candidates(alone, (np.where(alone > 0, 200, 20).astype(np.uint8),), pad=3)
+        assert c.area[k] == ref.area[0] == np.count_nonzero(alone)
+        assert c.x[k] == pytest.approx(ref.x[0], abs=1e-9)
+        assert c.y[k] == pytest.approx(ref.y[0], abs=1e-9)
+    # chroma: two planes, the weight along the blob's own colour
+    u = np.where(binary > 0, 68, 128).astype(np.uint8)
+    v = np.where(binary > 0, 178, 128).astype(np.uint8)
+    cc = collect_candidates(binary, (u, v), weight="chroma", pad=3)
+    assert np.allclose(np.sort(cc.x), np.sort(c.x), atol=1e-6)
 
 
 def test_settings_validate_and_round_trip() -> None:

@@ -33,7 +33,6 @@ from opticap.detect.filters import (
     collect_candidates,
     filter_candidates,
     largest_area_px,
-    plane_border_median,
 )
 from opticap.frames import Frame
 
@@ -175,20 +174,11 @@ class BrightDetector:
         if s.interlaced:
             binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
 
-        def weight(
-            x0: int, y0: int, x1: int, y1: int, inside: NDArray[np.uint8]
-        ) -> NDArray[np.float32]:
-            background = np.float32(plane_border_median(x0, y0, x1, y1, grey_c)[0])
-            out: NDArray[np.float32] = np.subtract(
-                grey_c[y0:y1, x0:x1], background, dtype=np.float32
-            )
-            return out
-
-        grey_c = np.ascontiguousarray(grey)
         f = s.filters
         cands = collect_candidates(
             np.asarray(binary, dtype=np.uint8),
-            weight,
+            (grey,),
+            weight="intensity",
             pad=s.pad_px,
             saturate=s.saturate,
             min_plane_area=max(1, int(f.min_area_px)),

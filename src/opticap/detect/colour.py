@@ -35,7 +35,6 @@ from opticap.detect.filters import (
     collect_candidates,
     filter_candidates,
     largest_area_px,
-    plane_border_median,
 )
 from opticap.frames import Frame
 
@@ -260,26 +259,6 @@ class ColourDetector:
             cv2.bitwise_and(binary, cv2.inRange(y_small, ylo, yhi), dst=binary)
         if s.interlaced:
             binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
-        direction = self._direction
-        u_c = np.ascontiguousarray(u)
-        v_c = np.ascontiguousarray(v)
-
-        def weight(
-            x0: int, y0: int, x1: int, y1: int, inside: NDArray[np.uint8]
-        ) -> NDArray[np.float32]:
-            u_roi = u[y0:y1, x0:x1]
-            v_roi = v[y0:y1, x0:x1]
-            bu, bv = plane_border_median(x0, y0, x1, y1, u_c, v_c)
-            du = cv2.mean(u_roi, inside)[0] - bu
-            dv = cv2.mean(v_roi, inside)[0] - bv
-            norm = math.hypot(du, dv)
-            if norm > 1e-6:
-                du, dv = du / norm, dv / norm
-            else:
-                du, dv = float(direction[0]), float(direction[1])
-            out = cv2.addWeighted(u_roi, du, v_roi, dv, -(du * bu + dv * bv), dtype=cv2.CV_32F)
-            return np.asarray(out, dtype=np.float32)
-
         if sx == 1:
             ox = 0.0
         else:
@@ -288,7 +267,9 @@ class ColourDetector:
         f = s.filters
         cands = collect_candidates(
             np.asarray(binary, dtype=np.uint8),
-            weight,
+            (u, v),
+            weight="chroma",
+            direction=(float(self._direction[0]), float(self._direction[1])),
             scale=(sx, sy),
             offset=(ox, oy),
             pad=s.pad_px,

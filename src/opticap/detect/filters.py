@@ -2,12 +2,13 @@
 
 Both detectors (:mod:`~opticap.detect.colour`, :mod:`~opticap.detect.bright`)
 threshold a plane into a binary image and :func:`collect_candidates` finds its
-components (outer contours with ``cv2.findContours``, ~30x cheaper than
-``cv2.connectedComponentsWithStats`` on a whole frame; each component's small
-ROI, its box grown by a few pixels, is then labelled on its own) and hands each
-ROI to :func:`weighted_centre`: the centre is the centroid of a *weight*
-(colour distance or intensity above the local background), not the binary
-mean. The resulting :class:`Candidates` go through :func:`filter_candidates`:
+8-connected components and measures each on its small ROI, its box grown by a
+few pixels, in one compiled kernel (runs of pixels row by row, joined by
+union-find; several times cheaper than ``cv2.findContours`` and a Python loop
+over the contours, which it replaced): the centre is the centroid of a
+*weight* (colour distance or intensity above the local background,
+:func:`weighted_centre`), not the binary mean.
+The resulting :class:`Candidates` go through :func:`filter_candidates`:
 
 1. static mask: candidates whose centre falls on a masked pixel are dropped
    (or kept and flagged MASKED);
@@ -27,14 +28,11 @@ mean. The resulting :class:`Candidates` go through :func:`filter_candidates`:
 from __future__ import annotations
 
 import logging
-import math
 from collections import deque
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
-from functools import lru_cache
-from typing import Any
+from typing import Any, Literal
 
-import cv2
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -48,7 +46,6 @@ __all__ = [
     "collect_candidates",
     "filter_candidates",
     "largest_area_px",
-    "plane_border_median",
     "weighted_centre",
 ]
 
@@ -192,72 +189,11 @@ def weighted_centre(
     mu20, mu11, mu02 : float
         Central second moments divided by ``m00``, px^2.
     """
-    peak = cv2.minMaxLoc(weight_roi)[1]
-    if peak > 0 and saturate < 1:
-        cv2.threshold(weight_roi, saturate * peak, 0, cv2.THRESH_TRUNC, dst=weight_roi)
-    m = cv2.moments(weight_roi)
-    m00 = m["m00"]
-    if not m00 > 0:
-        return np.nan, np.nan, 0.0, 0.0, 0.0, 0.0
-    return (
-        m["m10"] / m00,
-        m["m01"] / m00,
-        m00,
-        m["mu20"] / m00,
-        m["mu11"] / m00,
-        m["mu02"] / m00,
-    )
-
-
-def border_median(*rois: NDArray[Any]) -> tuple[float, ...]:
-    """Median of the outermost ring of pixels of each of same-shaped 2D ROIs (local background)."""
-    out = []
-    for roi in rois:
-        if roi.shape[0] < 3 or roi.shape[1] < 3:
-            ring = roi.ravel().copy()
-        else:
-            ring = np.concatenate((roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]))
-        ring.sort()
-        out.append(float(ring[len(ring) // 2]))
-    return tuple(out)
-
-
-@lru_cache(maxsize=512)
-def _ring_index(h: int, w: int, stride: int) -> NDArray[np.intp]:
-    """Flat offsets (row stride ``stride``) of an h x w ROI's ring, as in :func:`border_median`."""
-    rows, cols = np.mgrid[0:h, 0:w]
-    flat = rows * stride + cols
-    if h < 3 or w < 3:
-        ring = flat.ravel()
-    else:
-        ring = np.concatenate((flat[0], flat[-1], flat[1:-1, 0], flat[1:-1, -1]))
-    out = np.ascontiguousarray(ring, dtype=np.intp)
-    out.flags.writeable = False
+    w = np.ascontiguousarray(weight_roi, dtype=np.float32)
+    out = _moments(w, float(saturate))
+    if w is not weight_roi:
+        weight_roi[...] = w
     return out
-
-
-def plane_border_median(
-    x0: int, y0: int, x1: int, y1: int, *planes: NDArray[Any]
-) -> tuple[float, ...]:
-    """:func:`border_median` of the ROI ``[y0:y1, x0:x1]`` of each of same-shaped planes.
-
-    Parameters
-    ----------
-    x0, y0, x1, y1 : int
-        ROI bounds, plane pixels (inside the planes).
-    *planes : (H, W) C-contiguous arrays of one dtype
-        Gathered by cached flat offsets: cheaper than slicing and sorting per ROI.
-    """
-    width = planes[0].shape[1]
-    index = _ring_index(y1 - y0, x1 - x0, width)
-    start = y0 * width + x0
-    k = len(index) // 2
-    out = []
-    for plane in planes:
-        ring = plane.reshape(-1)[start:].take(index)
-        ring.sort()  # cheaper than partition on these few dozen values
-        out.append(float(ring[k]))
-    return tuple(out)
 
 
 #: Candidates a frame needs before its own median area may override the history's.
@@ -312,15 +248,6 @@ def largest_area_px(settings: FilterSettings, history: AreaHistory | None) -> fl
     if ref is None:
         return settings.max_area_px
     return min(settings.max_area_px, 2.0 * (settings.max_markers + 0.5) * ref)
-
-
-def _elongation(mu: NDArray[np.float64]) -> NDArray[np.float64]:
-    mu20, mu11, mu02 = mu[:, 0], mu[:, 1], mu[:, 2]
-    common = np.sqrt(np.maximum(((mu20 - mu02) / 2) ** 2 + mu11**2, 0.0))
-    mean = (mu20 + mu02) / 2
-    big = mean + common
-    small = np.maximum(mean - common, 1e-3)
-    return np.asarray(np.sqrt(np.maximum(big, 1e-3) / small))
 
 
 def _join(c: Candidates, ref: float, settings: FilterSettings) -> tuple[Candidates, NDArray[Any]]:
@@ -442,32 +369,27 @@ def filter_candidates(
             col = np.clip(np.rint(c.x).astype(np.int64), 0, width - 1)
             row = np.clip(np.rint(c.y).astype(np.int64), 0, height - 1)
             masked = mask[row, col]
-    ratio = c.area / ref
-    elong = _elongation(c.mu)
-    fill = c.area / np.maximum(c.box[:, 2] * c.box[:, 3], 1)
-    count = np.ones(len(c), np.int64)
-    many = ratio >= settings.merge_ratio
-    count[many] = np.rint(ratio[many]).astype(np.int64)
-    count[~many & (ratio >= 1.25) & (elong >= settings.merge_elongation)] = 2
-    count = np.maximum(count, 1)
-    ok = ratio >= settings.min_area_ratio
-    ok &= ratio <= settings.max_markers + 0.5
-    ok &= (fill >= settings.min_fill) | joined
-    ok &= (count > 1) | (elong <= settings.max_elongation)
-    flags = np.zeros(len(c), np.uint8)
-    flags[count > 1] |= np.uint8(BlobFlag.MERGED)
-    flags[joined] |= np.uint8(BlobFlag.SPLIT_JOINED)
-    b = settings.border_px
-    at_border = (
-        (c.box[:, 0] < b)
-        | (c.box[:, 1] < b)
-        | (c.box[:, 0] + c.box[:, 2] > width - b)
-        | (c.box[:, 1] + c.box[:, 3] > height - b)
+    count, flags, ok, single = _classify(
+        c.area,
+        c.box,
+        c.mu,
+        joined,
+        masked,
+        float(ref),
+        settings.min_area_ratio,
+        settings.max_markers + 0.5,
+        settings.merge_ratio,
+        settings.merge_elongation,
+        settings.min_fill,
+        settings.max_elongation,
+        int(settings.border_px),
+        int(width),
+        int(height),
+        (int(BlobFlag.MERGED), int(BlobFlag.SPLIT_JOINED)),
+        (int(BlobFlag.AT_BORDER), int(BlobFlag.MASKED)),
     )
-    flags[at_border] |= np.uint8(BlobFlag.AT_BORDER)
-    flags[masked] |= np.uint8(BlobFlag.MASKED)
     if history is not None:
-        history.update(c.area[ok & (count == 1) & ~at_border & ~masked])
+        history.update(c.area[single])
     idx = np.flatnonzero(ok)
     if logger.isEnabledFor(logging.DEBUG):
         logger.debug("%d candidates, %d blobs, reference area %.1f px^2", len(c), len(idx), ref)
@@ -478,6 +400,73 @@ def filter_candidates(
         count=np.minimum(count[idx], 255).astype(np.uint8),
         flags=flags[idx],
     )
+
+
+@numba.njit(cache=True, nogil=True)
+def _classify(
+    area: NDArray[np.float64],
+    box: NDArray[np.int64],
+    mu: NDArray[np.float64],
+    joined: NDArray[np.bool_],
+    masked: NDArray[np.bool_],
+    ref: float,
+    min_ratio: float,
+    max_ratio: float,
+    merge_ratio: float,
+    merge_elongation: float,
+    min_fill: float,
+    max_elongation: float,
+    border: int,
+    width: int,
+    height: int,
+    merged_joined: tuple[int, int],
+    border_masked: tuple[int, int],
+) -> tuple[NDArray[np.int64], NDArray[np.uint8], NDArray[np.bool_], NDArray[np.bool_]]:
+    # pragma: no cover - compiled
+    """Per candidate: the marker count (from the area over ``ref`` and the elongation),
+    the flags, whether it is kept (area ratio, fill, shape), and whether it is a single
+    marker clear of the border and the mask (for the area history)."""
+    n = len(area)
+    count = np.ones(n, np.int64)
+    flags = np.zeros(n, np.uint8)
+    ok = np.zeros(n, np.bool_)
+    single = np.zeros(n, np.bool_)
+    for i in range(n):
+        ratio = area[i] / ref
+        mu20, mu11, mu02 = mu[i, 0], mu[i, 1], mu[i, 2]
+        common = np.sqrt(max(((mu20 - mu02) / 2) ** 2 + mu11 * mu11, 0.0))
+        mean = (mu20 + mu02) / 2
+        elong = np.sqrt(max(mean + common, 1e-3) / max(mean - common, 1e-3))
+        fill = area[i] / max(box[i, 2] * box[i, 3], 1)
+        k = 1
+        if ratio >= merge_ratio:
+            k = max(int(np.rint(ratio)), 1)
+        elif ratio >= 1.25 and elong >= merge_elongation:
+            k = 2
+        count[i] = k
+        ok[i] = (
+            min_ratio <= ratio <= max_ratio
+            and (fill >= min_fill or joined[i])
+            and (k > 1 or elong <= max_elongation)
+        )
+        f = 0
+        if k > 1:
+            f |= merged_joined[0]
+        if joined[i]:
+            f |= merged_joined[1]
+        at_border = (
+            box[i, 0] < border
+            or box[i, 1] < border
+            or box[i, 0] + box[i, 2] > width - border
+            or box[i, 1] + box[i, 3] > height - border
+        )
+        if at_border:
+            f |= border_masked[0]
+        if masked[i]:
+            f |= border_masked[1]
+        flags[i] = f
+        single[i] = ok[i] and k == 1 and not at_border and not masked[i]
+    return count, flags, ok, single
 
 
 def roi_bounds(
@@ -491,18 +480,18 @@ def roi_bounds(
     return x0, y0, x1, y1
 
 
-#: ``weight(x0, y0, x1, y1, inside) -> (h, w) float32``: background-subtracted weight of
-#: the ROI ``[y0:y1, x0:x1]`` of the detection plane; ``inside`` (h, w) uint8 is nonzero
-#: (1, or the binary's 255 when the blob is alone in its ROI) on this blob's thresholded
-#: pixels, 0 elsewhere, read-only (a mask for ``cv2.mean``). The weight must be a new
-#: array: it is modified.
-WeightFn = Callable[[int, int, int, int, NDArray[np.uint8]], NDArray[np.float32]]
+#: How a candidate's ROI is weighted: the plane above the ring's median
+#: (``"intensity"``, one plane), or the chroma vector above the ring's median
+#: projected on the blob's own mean chroma direction (``"chroma"``, planes Cb, Cr).
+WeightKind = Literal["intensity", "chroma"]
 
 
 def collect_candidates(
     binary: NDArray[np.uint8],
-    weight: WeightFn,
+    planes: tuple[NDArray[np.uint8], ...],
     *,
+    weight: WeightKind = "intensity",
+    direction: tuple[float, float] = (1.0, 0.0),
     scale: tuple[int, int] = (1, 1),
     offset: tuple[float, float] = (0.0, 0.0),
     pad: int = 2,
@@ -515,9 +504,15 @@ def collect_candidates(
     Parameters
     ----------
     binary : (h, w) uint8
-        Thresholded detection plane (255 inside), possibly subsampled.
-    weight : callable
-        Weight of one ROI (see ``WeightFn``); other components' pixels are zeroed here.
+        Thresholded detection plane (nonzero inside), possibly subsampled.
+    planes : tuple of (h, w) uint8
+        The signal, at the binary's resolution: one plane for ``"intensity"``,
+        Cb and Cr for ``"chroma"``.
+    weight : {"intensity", "chroma"}
+        The background-subtracted weight (see :func:`weighted_centre`): the
+        plane minus the median of the ROI's outer ring, or the chroma vector
+        minus the ring's median projected on the blob's mean chroma direction
+        (``direction`` when that mean is the background's).
     scale : (sx, sy)
         Full-resolution pixels per plane pixel (2, 2 for 4:2:0 chroma).
     offset : (ox, oy)
@@ -528,78 +523,330 @@ def collect_candidates(
         See :func:`weighted_centre`.
     min_plane_area, max_plane_area : int
         Components outside these plane-pixel areas are skipped before any ROI work.
+
+    Notes
+    -----
+    One compiled kernel: the binary's runs row by row, joined into 8-connected
+    components (union-find over touching runs); per component its box, area,
+    the ring median, the weight with other components' pixels set to zero,
+    clipping, moments. Components are in raster order of their first pixel.
     """
-    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    n_planes = 2 if weight == "chroma" else 1
+    if len(planes) != n_planes or any(p.shape != binary.shape for p in planes):
+        raise ValueError(
+            f"collect_candidates: {weight!r} needs {n_planes} plane(s) shaped like the binary"
+        )
+    largest = np.iinfo(np.int32).max if max_plane_area is None else int(max_plane_area)
+    binary = np.ascontiguousarray(binary)
+    chunks, chunk = _nonzero_chunks(binary)
+    t = _measure_components(
+        binary,
+        chunks,
+        chunk,
+        np.ascontiguousarray(planes[0]),
+        np.ascontiguousarray(planes[-1]),
+        n_planes,
+        int(pad),
+        float(saturate),
+        float(direction[0]),
+        float(direction[1]),
+        int(min_plane_area),
+        min(largest, np.iinfo(np.int32).max),
+    )
     sx, sy = scale
     ox, oy = offset
-    plane_h, plane_w = binary.shape[:2]
-    clip = saturate < 1
-    bounding_rect = cv2.boundingRect
-    contour_area = cv2.contourArea
-    connected = cv2.connectedComponents
-    count_nonzero = cv2.countNonZero
-    moments = cv2.moments
-    rows: list[tuple[float, ...]] = []
-    for contour in contours:
-        bx, by, bw, bh = bounding_rect(contour)
-        if bw * bh < min_plane_area:
-            continue
-        if max_plane_area is not None and contour_area(contour) > max_plane_area:
-            continue
-        x0 = bx - pad if bx > pad else 0
-        y0 = by - pad if by > pad else 0
-        x1 = min(bx + bw + pad, plane_w)
-        y1 = min(by + bh + pad, plane_h)
-        # Label the small ROI only: separates this component from neighbours in the ROI.
-        binary_roi = binary[y0:y1, x0:x1]
-        n_labels, labels = connected(binary_roi, connectivity=8)
-        if n_labels == 2:  # this component alone in the ROI
-            inside = binary_roi
-            area = count_nonzero(binary_roi)
-        else:
-            px, py = contour[0, 0]
-            inside_b = labels == labels[py - y0, px - x0]
-            inside = inside_b.view(np.uint8)
-            area = count_nonzero(inside)
-        if area < min_plane_area:
-            continue
-        w = weight(x0, y0, x1, y1, inside)
-        if n_labels > 2:  # other components reach into the ROI
-            w[~inside_b & (labels != 0)] = 0.0
-        if clip:
-            peak = cv2.minMaxLoc(w)[1]
-            if peak > 0:
-                cv2.threshold(w, saturate * peak, 0, cv2.THRESH_TRUNC, dst=w)
-        m = moments(w)
-        m00 = m["m00"]
-        if m00 > 0:
-            cx = m["m10"] / m00
-            cy = m["m01"] / m00
-            m20, m11, m02 = m["mu20"] / m00, m["mu11"] / m00, m["mu02"] / m00
-        else:
-            cx = cy = math.nan
-            m00 = m20 = m11 = m02 = 0.0
-        rows.append(
-            (
-                (x0 + cx) * sx + ox,
-                (y0 + cy) * sy + oy,
-                area * sx * sy,
-                bx * sx,
-                by * sy,
-                bw * sx,
-                bh * sy,
-                m00,
-                m20 * sx * sx,
-                m11 * sx * sy,
-                m02 * sy * sy,
-            )
-        )
-    table = np.array(rows, dtype=np.float64).reshape(len(rows), 11)
     return Candidates(
-        x=table[:, 0],
-        y=table[:, 1],
-        area=table[:, 2],
-        box=table[:, 3:7].astype(np.int64),
-        weight=table[:, 7],
-        mu=table[:, 8:11],
+        x=t[:, 0] * sx + ox,
+        y=t[:, 1] * sy + oy,
+        area=t[:, 2] * (sx * sy),
+        box=(t[:, 7:11] * np.array([sx, sy, sx, sy])).astype(np.int64),
+        weight=t[:, 3].copy(),
+        mu=t[:, 4:7] * np.array([sx * sx, sx * sy, sy * sy]),
     )
+
+
+def _nonzero_chunks(binary: NDArray[np.uint8]) -> tuple[NDArray[np.int64], int]:
+    """Flat indices of the 8-pixel pieces of ``binary``'s rows that hold a nonzero pixel
+    (one piece a row where the width is not a multiple of 8), and the piece length."""
+    if binary.shape[1] % 8 == 0:
+        words = binary.view(np.uint64)
+        return np.flatnonzero(words != 0), 8
+    return np.flatnonzero(binary.max(axis=1)), binary.shape[1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _runs(
+    binary: NDArray[np.uint8], chunks: NDArray[np.int64], chunk: int
+) -> tuple[NDArray[np.int32], ...]:  # pragma: no cover - compiled
+    """Runs of nonzero pixels, row by row: ``row, start, end`` (end exclusive), and the
+    index of each row's first run (``row_first``, H + 1 entries).
+
+    Only the ``chunks`` are read: flat indices (raster order) of the ``chunk``-pixel
+    pieces of the rows that hold a nonzero pixel (a row's last piece may be shorter).
+    """
+    H, W = binary.shape
+    per_row = (W + chunk - 1) // chunk
+    cap = 16
+    for _ in range(2):  # the second time with room for every run
+        row = np.empty(cap, np.int32)
+        start = np.empty(cap, np.int32)
+        end = np.empty(cap, np.int32)
+        row_first = np.zeros(H + 1, np.int32)
+        n = 0
+        open_run = False
+        last_y = -1
+        last_x = -1  # the pixel after the last one read
+        full = False
+        for k in range(len(chunks)):
+            y, piece = divmod(chunks[k], per_row)
+            x_lo = piece * chunk
+            x_hi = min(x_lo + chunk, W)
+            if open_run and (y != last_y or x_lo != last_x):
+                end[n] = last_x
+                n += 1
+                open_run = False
+            if y != last_y:
+                for yy in range(last_y + 1, y + 1):
+                    row_first[yy] = n
+                last_y = y
+            for x in range(x_lo, x_hi):
+                on = binary[y, x] != 0
+                if on != open_run:
+                    if on:
+                        if n == cap:
+                            full = True
+                            break
+                        row[n] = y
+                        start[n] = x
+                    else:
+                        end[n] = x
+                        n += 1
+                    open_run = on
+            if full:
+                break
+            last_x = x_hi
+        if not full:
+            if open_run:
+                end[n] = last_x
+                n += 1
+            for yy in range(last_y + 1, H + 1):
+                row_first[yy] = n
+            return row[:n], start[:n], end[:n], row_first
+        cap = chunk * len(chunks) // 2 + 1
+    return row[:0], start[:0], end[:0], row_first  # not reached
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _root(parent: NDArray[np.int32], i: int) -> int:  # pragma: no cover
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _components(
+    binary: NDArray[np.uint8], chunks: NDArray[np.int64], chunk: int
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32], NDArray[np.int32]]:
+    # pragma: no cover - compiled
+    """8-connected components of ``binary`` from its runs.
+
+    Returns the runs (``row, start, end``) sorted by component, each component's
+    first run in that order (K + 1 entries), in the order of their first pixel
+    (raster order).
+    """
+    row, start, end, row_first = _runs(binary, chunks, chunk)
+    n = len(row)
+    parent = np.arange(n).astype(np.int32)
+    H = binary.shape[0]
+    for y in range(1, H):
+        j = row_first[y - 1]
+        j_end = row_first[y]
+        for i in range(row_first[y], row_first[y + 1]):
+            # runs of the row above touching run i (8-connected: columns within one)
+            while j < j_end and end[j] < start[i]:
+                j += 1
+            k = j
+            while k < j_end and start[k] <= end[i]:
+                a = _root(parent, i)
+                b = _root(parent, k)
+                if a != b:
+                    if a < b:
+                        parent[b] = a
+                    else:
+                        parent[a] = b
+                k += 1
+    # Compact labels in raster order of each component's first run.
+    label = np.full(n, -1, np.int32)
+    n_comp = 0
+    comp_of_run = np.empty(n, np.int32)
+    for i in range(n):
+        r = _root(parent, i)
+        if label[r] < 0:
+            label[r] = n_comp
+            n_comp += 1
+        comp_of_run[i] = label[r]
+    first = np.zeros(n_comp + 1, np.int32)
+    for i in range(n):
+        first[comp_of_run[i] + 1] += 1
+    for k in range(n_comp):
+        first[k + 1] += first[k]
+    fill = first[:-1].copy()
+    order = np.empty(n, np.int32)
+    for i in range(n):
+        c = comp_of_run[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return row[order], start[order], end[order], first
+
+
+@numba.njit(cache=True, nogil=True)
+def _measure_components(
+    binary: NDArray[np.uint8],
+    chunks: NDArray[np.int64],
+    chunk: int,
+    plane_a: NDArray[np.uint8],
+    plane_b: NDArray[np.uint8],
+    n_planes: int,
+    pad: int,
+    saturate: float,
+    du_default: float,
+    dv_default: float,
+    min_area: int,
+    max_area: int,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    """Every component's ``cx, cy`` (plane px), area, m00, mu20, mu11, mu02 and box
+    ``left, top, width, height``; components outside the area limits are left out.
+
+    The weight over the component's box grown by ``pad``: one plane minus the
+    median of the ROI's outer ring; or, with two planes (Cb, Cr), their vector
+    minus the ring's medians projected on the component's mean direction
+    (float32, as the weights are stored). Other components' pixels weigh nothing.
+    """
+    row, start, end, first = _components(binary, chunks, chunk)
+    plane_h, plane_w = binary.shape
+    n_comp = len(first) - 1
+    out = np.empty((n_comp, 11))
+    hist = np.zeros(256, np.int32)
+    kept = 0
+    for k in range(n_comp):
+        lo, hi = first[k], first[k + 1]
+        bx0, bx1, by0, by1 = plane_w, 0, plane_h, 0
+        area = 0
+        for r in range(lo, hi):
+            area += end[r] - start[r]
+            bx0 = min(bx0, start[r])
+            bx1 = max(bx1, end[r])
+            by0 = min(by0, row[r])
+            by1 = max(by1, row[r] + 1)
+        bw, bh = bx1 - bx0, by1 - by0
+        if bw * bh < min_area or area < min_area or area > max_area:
+            continue
+        x0 = bx0 - pad if bx0 > pad else 0
+        y0 = by0 - pad if by0 > pad else 0
+        x1 = min(bx1 + pad, plane_w)
+        y1 = min(by1 + pad, plane_h)
+        h, w = y1 - y0, x1 - x0
+        mine = np.zeros((h, w), np.bool_)
+        for r in range(lo, hi):
+            for c in range(start[r], end[r]):
+                mine[row[r] - y0, c - x0] = True
+        # Ring medians (the upper median of the ROI's outermost ring), by histogram.
+        bg = np.zeros(2)
+        for p in range(n_planes):
+            plane = plane_a if p == 0 else plane_b
+            hist[:] = 0
+            n_ring = 0
+            for r in range(h):
+                edge_row = r == 0 or r == h - 1 or h < 3 or w < 3
+                for c in range(w):
+                    if edge_row or c == 0 or c == w - 1:
+                        hist[plane[y0 + r, x0 + c]] += 1
+                        n_ring += 1
+            half = n_ring // 2
+            acc = 0
+            for value in range(256):
+                acc += hist[value]
+                if acc > half:
+                    bg[p] = value
+                    break
+        wgt = np.empty((h, w), np.float32)
+        if n_planes == 1:
+            for r in range(h):
+                for c in range(w):
+                    wgt[r, c] = np.float32(plane_a[y0 + r, x0 + c] - bg[0])
+        else:
+            su = 0.0
+            sv = 0.0
+            for r in range(lo, hi):
+                for c in range(start[r], end[r]):
+                    su += plane_a[row[r], c]
+                    sv += plane_b[row[r], c]
+            du = su / area - bg[0]
+            dv = sv / area - bg[1]
+            norm = np.hypot(du, dv)
+            if norm > 1e-6:
+                du /= norm
+                dv /= norm
+            else:
+                du, dv = du_default, dv_default
+            gamma = -(du * bg[0] + dv * bg[1])
+            for r in range(h):
+                for c in range(w):
+                    wgt[r, c] = np.float32(
+                        du * plane_a[y0 + r, x0 + c] + dv * plane_b[y0 + r, x0 + c] + gamma
+                    )
+        # Other components reaching into the ROI weigh nothing.
+        for r in range(h):
+            for c in range(w):
+                if binary[y0 + r, x0 + c] != 0 and not mine[r, c]:
+                    wgt[r, c] = 0.0
+        cx, cy, m00, m20, m11, m02 = _moments(wgt, saturate)
+        o = out[kept]
+        o[0] = x0 + cx
+        o[1] = y0 + cy
+        o[2] = area
+        o[3] = m00
+        o[4] = m20
+        o[5] = m11
+        o[6] = m02
+        o[7] = bx0
+        o[8] = by0
+        o[9] = bw
+        o[10] = bh
+        kept += 1
+    return out[:kept]
+
+
+@numba.njit(cache=True, nogil=True)
+def _moments(
+    wgt: NDArray[np.float32], saturate: float
+) -> tuple[float, float, float, float, float, float]:  # pragma: no cover - compiled
+    """:func:`weighted_centre` of one ROI (``wgt`` clipped in place)."""
+    h, w = wgt.shape
+    if saturate < 1:
+        peak = -np.inf
+        for r in range(h):
+            for c in range(w):
+                peak = max(peak, wgt[r, c])
+        if peak > 0:
+            limit = np.float32(saturate * peak)
+            for r in range(h):
+                for c in range(w):
+                    if wgt[r, c] > limit:
+                        wgt[r, c] = limit
+    m00 = m10 = m01 = m20 = m11 = m02 = 0.0
+    for r in range(h):
+        for c in range(w):
+            v = float(wgt[r, c])
+            m00 += v
+            m10 += v * c
+            m01 += v * r
+            m20 += v * c * c
+            m11 += v * c * r
+            m02 += v * r * r
+    if not m00 > 0:
+        return np.nan, np.nan, 0.0, 0.0, 0.0, 0.0
+    cx = m10 / m00
+    cy = m01 / m00
+    return cx, cy, m00, m20 / m00 - cx * cx, m11 / m00 - cx * cy, m02 / m00 - cy * cy
