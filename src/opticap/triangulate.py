@@ -30,11 +30,12 @@ raises :class:`TriangulationError`.
 :func:`triangulate_midpoint` is the seed system's two-camera method: the middle
 of the shortest segment between the two rays.
 
-Speed: both sets of normal equations are linear in a few per-camera features
-(``w, u, v, u^2 + v^2`` for the DLT), so they are one small matrix product over
-all groups, and the 3 x 3 systems are solved in closed form; groups go through
-in blocks of a few thousand so that the temporaries stay in cache. The camera
-matrices must have no skew (as :class:`opticap.camera.Camera` guarantees).
+Speed: one compiled kernel (numba, no fast-math) solves every group in turn,
+the 3 x 3 normal equations of the DLT and of each Gauss-Newton step in closed
+form, so that a call on a few dozen groups (as the matcher makes several times a
+frame) costs about 0.1 ms and large batches run at about a million points a
+second on one core. The camera matrices must have no skew (as
+:class:`opticap.camera.Camera` guarantees).
 ``benchmarks/triangulate_peers.py`` measures it against aniposelib and OpenCV.
 """
 

@@ -469,17 +469,6 @@ def _classify(
     return count, flags, ok, single
 
 
-def roi_bounds(
-    box: tuple[int, int, int, int], pad: int, shape: tuple[int, ...]
-) -> tuple[int, int, int, int]:
-    """``x0, y0, x1, y1`` of a box ``(left, top, width, height)`` grown by ``pad``, clipped."""
-    x0 = max(box[0] - pad, 0)
-    y0 = max(box[1] - pad, 0)
-    x1 = min(box[0] + box[2] + pad, shape[1])
-    y1 = min(box[1] + box[3] + pad, shape[0])
-    return x0, y0, x1, y1
-
-
 #: How a candidate's ROI is weighted: the plane above the ring's median
 #: (``"intensity"``, one plane), or the chroma vector above the ring's median
 #: projected on the blob's own mean chroma direction (``"chroma"``, planes Cb, Cr).
@@ -583,57 +572,48 @@ def _runs(
 
     Only the ``chunks`` are read: flat indices (raster order) of the ``chunk``-pixel
     pieces of the rows that hold a nonzero pixel (a row's last piece may be shorter).
+    A run starts in some piece, and a piece starts at most half its pixels' runs.
     """
     H, W = binary.shape
     per_row = (W + chunk - 1) // chunk
-    cap = 16
-    for _ in range(2):  # the second time with room for every run
-        row = np.empty(cap, np.int32)
-        start = np.empty(cap, np.int32)
-        end = np.empty(cap, np.int32)
-        row_first = np.zeros(H + 1, np.int32)
-        n = 0
-        open_run = False
-        last_y = -1
-        last_x = -1  # the pixel after the last one read
-        full = False
-        for k in range(len(chunks)):
-            y, piece = divmod(chunks[k], per_row)
-            x_lo = piece * chunk
-            x_hi = min(x_lo + chunk, W)
-            if open_run and (y != last_y or x_lo != last_x):
-                end[n] = last_x
-                n += 1
-                open_run = False
-            if y != last_y:
-                for yy in range(last_y + 1, y + 1):
-                    row_first[yy] = n
-                last_y = y
-            for x in range(x_lo, x_hi):
-                on = binary[y, x] != 0
-                if on != open_run:
-                    if on:
-                        if n == cap:
-                            full = True
-                            break
-                        row[n] = y
-                        start[n] = x
-                    else:
-                        end[n] = x
-                        n += 1
-                    open_run = on
-            if full:
-                break
-            last_x = x_hi
-        if not full:
-            if open_run:
-                end[n] = last_x
-                n += 1
-            for yy in range(last_y + 1, H + 1):
+    cap = ((chunk + 1) // 2) * len(chunks)
+    row = np.empty(cap, np.int32)
+    start = np.empty(cap, np.int32)
+    end = np.empty(cap, np.int32)
+    row_first = np.zeros(H + 1, np.int32)
+    n = 0
+    open_run = False
+    last_y = -1
+    last_x = -1  # the pixel after the last one read
+    for k in range(len(chunks)):
+        y, piece = divmod(chunks[k], per_row)
+        x_lo = piece * chunk
+        x_hi = min(x_lo + chunk, W)
+        if open_run and (y != last_y or x_lo != last_x):
+            end[n] = last_x
+            n += 1
+            open_run = False
+        if y != last_y:
+            for yy in range(last_y + 1, y + 1):
                 row_first[yy] = n
-            return row[:n], start[:n], end[:n], row_first
-        cap = chunk * len(chunks) // 2 + 1
-    return row[:0], start[:0], end[:0], row_first  # not reached
+            last_y = y
+        for x in range(x_lo, x_hi):
+            on = binary[y, x] != 0
+            if on != open_run:
+                if on:
+                    row[n] = y
+                    start[n] = x
+                else:
+                    end[n] = x
+                    n += 1
+                open_run = on
+        last_x = x_hi
+    if open_run:
+        end[n] = last_x
+        n += 1
+    for yy in range(last_y + 1, H + 1):
+        row_first[yy] = n
+    return row[:n], start[:n], end[:n], row_first
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
