@@ -19,12 +19,17 @@ encoded with :class:`opticap.video.VideoWriter`, then measured in the same run:
 ``pipeline``
     :func:`opticap.detect.run.detect_take` on the folder of both cameras with
     ``workers=2`` (two processes, each decoding and detecting one camera),
-    camera-frames per second over the whole call (process start included),
-    and in the steady state (the whole call minus a call over the first half
-    of the frames, so that process start-up cancels).
+    camera-frames per second over the whole call, and in the steady state (the
+    slope of the progress reports between 10 % and 90 % of the take). The
+    workers are forked from a server that loads the detectors once per
+    process (:func:`opticap.detect.run.worker_context`): the run's first call
+    pays for starting it (about 2.5 s), reported apart as ``first_call``; the
+    repeats that follow are what every later take of a run sees.
 
 The ratio ``pipeline / decode`` is the goal's figure (>= 0.9): two cores
-reading and detecting against one core only decoding. Prints one JSON object.
+reading and detecting against one core only decoding, measured one right after
+the other in each repeat; the median of the repeats' ratios is reported.
+Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -51,7 +56,7 @@ from opticap.frames import VideoSource
 from opticap.video import VideoWriter
 
 N_MARKERS = 20
-FRAMES = {(720, 480): 250, (1280, 1024): 100, (1920, 1080): 100}
+FRAMES = {(720, 480): 1000, (1280, 1024): 300, (1920, 1080): 300}
 
 
 def synthetic_frames(
@@ -150,21 +155,33 @@ def detect_ms(kind: str, path: Path) -> list[float]:
 def pipeline_rate(kind: str, folder: Path, n_frames: int) -> tuple[float, float, int]:
     """Camera-frames per second of ``detect_take(workers=2)``: whole call, and steady state.
 
-    The steady rate leaves out process start-up: the difference between a run
-    over all frames and one over the first half.
+    The steady rate is the least-squares slope of the camera-frames done
+    against time, from the progress reports between 10 % and 90 % of the take
+    (process start and the last frames left out).
     """
     settings: ColourSettings | BrightSettings = (
         ColourSettings() if kind == "colour" else BrightSettings()
     )
     detectors = {"cam1": settings, "cam2": settings}
+    total = 2 * n_frames
+    marks: list[tuple[float, int]] = []
+
+    def progress(stage: str, done: int, of: int) -> None:
+        marks.append((time.perf_counter(), done))
+
     start = time.perf_counter()
-    blobs = detect_take(folder, detectors, workers=2)
+    blobs = detect_take(folder, detectors, workers=2, progress=progress)
     whole = time.perf_counter() - start
-    start = time.perf_counter()
-    detect_take(folder, detectors, workers=2, stop=n_frames // 2)
-    half = time.perf_counter() - start
-    steady = 2 * (n_frames - n_frames // 2) / max(whole - half, 1e-9)
-    return 2 * n_frames / whole, steady, len(blobs)
+    window = [(t, d) for t, d in marks if 0.1 * total <= d <= 0.9 * total]
+    steady = float("nan")
+    if len(window) >= 3:
+        t, d = np.array(window, dtype=float).T
+        steady = float(np.polyfit(t - t[0], d, 1)[0])
+    return total / whole, steady, len(blobs)
+
+
+def _median_ratio(values: list[float], baselines: list[float]) -> float:
+    return statistics.median(a / b for a, b in zip(values, baselines, strict=True))
 
 
 def main() -> None:
@@ -185,6 +202,7 @@ def main() -> None:
                 folder.mkdir()
                 write_videos(kind, (w, h), n_frames, folder)
                 decode, detect, pipe, steady, n_blobs = [], [], [], [], 0
+                first, _, _ = pipeline_rate(kind, folder, n_frames)  # server start, if not yet
                 for _ in range(args.repeats):
                     decode.append(decode_rate_one_core(folder / "cam1.mp4"))
                     detect.extend(detect_ms(kind, folder / "cam1.mp4"))
@@ -192,8 +210,6 @@ def main() -> None:
                     pipe.append(rate)
                     steady.append(rate_steady)
                 decode_fps = statistics.median(decode)
-                pipe_fps = statistics.median(pipe)
-                steady_fps = statistics.median(steady)
                 row = {
                     "size": f"{w}x{h}",
                     "detector": kind,
@@ -203,10 +219,14 @@ def main() -> None:
                     "decode_ms_one_core": round(1e3 / decode_fps, 3),
                     "detect_ms_median": round(statistics.median(detect), 3),
                     "detect_ms_p90": round(float(np.percentile(detect, 90)), 3),
-                    "pipeline_fps_two_cores": round(pipe_fps, 1),
-                    "ratio_pipeline_to_decode": round(pipe_fps / decode_fps, 3),
-                    "pipeline_fps_steady": round(steady_fps, 1),
-                    "ratio_steady_to_decode": round(steady_fps / decode_fps, 3),
+                    "pipeline_fps_first_call": round(first, 1),
+                    "pipeline_fps_two_cores": round(statistics.median(pipe), 1),
+                    "ratio_pipeline_to_decode": round(_median_ratio(pipe, decode), 3),
+                    "pipeline_fps_steady": round(statistics.median(steady), 1),
+                    "ratio_steady_to_decode": round(_median_ratio(steady, decode), 3),
+                    "ratios_steady_each_repeat": [
+                        round(a / b, 3) for a, b in zip(steady, decode, strict=True)
+                    ],
                 }
                 results.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)

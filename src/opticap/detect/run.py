@@ -3,7 +3,9 @@
 :func:`detect_take` decodes and detects every camera of a take. With
 ``workers > 1`` the cameras are split into groups, one process per group; each
 process opens its own cameras' files, decodes and detects them frame by frame
-and sends back compact arrays (no images cross process boundaries). The result
+and sends back compact arrays (no images cross process boundaries). The
+processes are forked from a server that has loaded the detectors once
+(:func:`worker_context`), so they start in milliseconds. The result
 is the same whatever the number of workers: rows sorted by (frame, camera,
 detection order), cameras in take order.
 
@@ -40,8 +42,8 @@ from numpy.typing import NDArray
 
 from opticap.blobs import BlobFlag, Blobs
 from opticap.detect.base import Detector, FrameBlobs
-from opticap.detect.bright import BrightSettings, make_detector
-from opticap.detect.colour import ColourSettings, plane_range_of
+from opticap.detect.bright import BrightDetector, BrightSettings, make_detector
+from opticap.detect.colour import ColourDetector, ColourSettings, plane_range_of
 from opticap.detect.mask import load_mask_png
 from opticap.errors import FrameSourceError, OpticapError
 from opticap.fileio import natural_key
@@ -58,6 +60,8 @@ __all__ = [
     "preview",
     "read_frame",
     "suggest_thresholds",
+    "warm_up",
+    "worker_context",
 ]
 
 logger = logging.getLogger(__name__)
@@ -230,6 +234,40 @@ def _run_group(
             _progress_queue.put(n)
 
     return [_detect_camera(job, frames, policy, tick) for job in jobs]
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The multiprocessing context of the detection workers.
+
+    Where the platform has it, a fork server that has imported OpenCV, PyAV,
+    numba and opticap's detectors and loaded their compiled kernels
+    (:func:`warm_up`) once: each worker is then forked from it ready to decode,
+    instead of paying about 2.5 s of imports and kernel loading per process as
+    a spawned one does. The server starts on the first call (in the
+    background) and serves every later :func:`detect_take` of this process.
+    Elsewhere (Windows), plain ``spawn``.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["opticap.detect._preload"])  # no effect once started
+    return context
+
+
+def warm_up() -> None:
+    """Run both detectors once on a tiny frame, so that their compiled kernels are loaded.
+
+    Loading them from numba's cache takes about a second in a fresh process;
+    the fork server of :func:`detect_take` does it once for all its workers.
+    """
+    y = np.full((24, 32), 60, np.uint8)
+    u = np.full((12, 16), 128, np.uint8)
+    v = np.full((12, 16), 128, np.uint8)
+    cv2.circle(y, (16, 12), 3, 230, -1)
+    cv2.circle(u, (8, 6), 2, 70, -1)
+    cv2.circle(v, (8, 6), 2, 200, -1)
+    ColourDetector(ColourSettings()).detect_planes(y, u, v)
+    BrightDetector(BrightSettings()).detect_grey(y)
 
 
 # --------------------------------------------------------------------- public API
@@ -478,7 +516,7 @@ def _run_parallel(
     progress: ProgressCallback | None,
     total: int,
 ) -> list[_CameraResult]:
-    context = multiprocessing.get_context("spawn")
+    context = worker_context()
     progress_queue = context.Queue() if progress else None
     stop_event = context.Event()
     done = 0
