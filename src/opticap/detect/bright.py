@@ -147,7 +147,7 @@ class BrightDetector:
 
     def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
         """Blobs of one decoded frame (its luma plane)."""
-        return self.detect_grey(frame.grey(), mask)
+        return self.detect_grey(frame.grey(copy=False), mask)  # read only
 
     def detect_grey(
         self, grey: NDArray[np.uint8], mask: NDArray[np.bool_] | None = None

@@ -205,7 +205,7 @@ class ColourDetector:
 
     def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
         """Blobs of one decoded frame (its own YUV planes; no BGR conversion)."""
-        y, u, v = frame.yuv()
+        y, u, v = frame.yuv(copy=False)  # read only, while the frame lives
         return self.detect_planes(y, u, v, mask, full_range=_is_full_range(frame))
 
     def detect_planes(

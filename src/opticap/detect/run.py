@@ -255,19 +255,22 @@ def worker_context() -> multiprocessing.context.BaseContext:
 
 
 def warm_up() -> None:
-    """Run both detectors once on a tiny frame, so that their compiled kernels are loaded.
+    """Run both detectors on tiny frames, so that their compiled kernels are loaded.
 
     Loading them from numba's cache takes about a second in a fresh process;
     the fork server of :func:`detect_take` does it once for all its workers.
+    Both layouts a detector meets: contiguous planes, and views of a decoder's
+    padded rows (:meth:`opticap.frames.Frame.yuv` with ``copy=False``).
     """
-    y = np.full((24, 32), 60, np.uint8)
-    u = np.full((12, 16), 128, np.uint8)
-    v = np.full((12, 16), 128, np.uint8)
+    y = np.full((24, 48), 60, np.uint8)
+    u = np.full((12, 24), 128, np.uint8)
+    v = np.full((12, 24), 128, np.uint8)
     cv2.circle(y, (16, 12), 3, 230, -1)
     cv2.circle(u, (8, 6), 2, 70, -1)
     cv2.circle(v, (8, 6), 2, 200, -1)
-    ColourDetector(ColourSettings()).detect_planes(y, u, v)
-    BrightDetector(BrightSettings()).detect_grey(y)
+    for planes in ((y, u, v), (y[:, :32], u[:, :16], v[:, :16])):
+        ColourDetector(ColourSettings()).detect_planes(*planes)
+        BrightDetector(BrightSettings()).detect_grey(planes[0])
 
 
 # --------------------------------------------------------------------- public API
