@@ -104,6 +104,21 @@ def test_yuv420_planes_have_half_size_chroma(tmp_path: Path) -> None:
     np.testing.assert_allclose(expanded, np.clip((y - 16.0) * 255 / 219, 0, 255), atol=1.0)
 
 
+def test_planes_without_copy_are_views_of_the_decoded_frame(tmp_path: Path) -> None:
+    width, height = 70, 50  # padded rows: the views are not contiguous
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for _ in range(3)]
+    decoded = list(VideoSource(write_video(tmp_path / "cam.mp4", frames, fps=25, kind="lossy")))
+    views = [frame.yuv(copy=False) for frame in decoded]
+    for frame, planes in zip(decoded, views, strict=True):
+        for view, copied in zip(planes, frame.yuv(), strict=True):
+            np.testing.assert_array_equal(view, copied)  # each frame's own buffer, kept alive
+            assert not view.flags.owndata and copied.flags.owndata
+        assert np.shares_memory(frame.grey(copy=False), planes[0])
+        assert not np.shares_memory(frame.grey(), planes[0])
+    assert not np.array_equal(views[0][0], views[2][0])
+
+
 def test_yuv444_lossless_planes(tmp_path: Path) -> None:
     frames = [np.random.default_rng(1).integers(0, 256, (H, W, 3), dtype=np.uint8)]
     (frame,) = list(VideoSource(write_video(tmp_path / "cam.mkv", frames, fps=25)))
