@@ -51,10 +51,12 @@ from __future__ import annotations
 
 import heapq
 import logging
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
@@ -400,6 +402,14 @@ class Matcher:
         xy, depth = self.geometry.project(points_world)
         radius = np.broadcast_to(radius_px, (len(points_world), n_cam))
         st = fr.starts
+        avail_all = np.ones(len(fr.xy), dtype=bool) if avail is None else avail
+        total = np.concatenate([[0], np.cumsum(avail_all)])
+        per_camera = total[st[1:]] - total[st[:-1]]  # available blobs per camera
+        if int(per_camera.max(initial=0)) * len(points_world) <= _BRUTE_FORCE_PAIRS:
+            return _nearest_blobs(
+                xy, depth, np.ascontiguousarray(radius, dtype=np.float64), fr.xy,
+                np.asarray(st, dtype=np.int64), avail_all,
+            )  # fmt: skip
         for c in range(n_cam):
             idx_c = np.arange(st[c], st[c + 1])
             if avail is not None:
@@ -625,38 +635,42 @@ class Matcher:
                 key = (tier, int(near[i]), float(fit[i]), -int(n[i]), float(tri.residual_px[i]), i)
                 heap.append(key)
         heapq.heapify(heap)
-        current = groups.copy()
+        # Plain lists: a frame's few dozen groups of up to C cameras are cheaper so.
+        current = groups.tolist()
+        left = remaining.tolist()
+        per_l = per.tolist()
+        pred_l = pred.tolist()
+        n_cam = groups.shape[1]
         taken: list[NDArray[np.int64]] = []
         taken_pred: list[int] = []
-        claimed = np.zeros(len(pred), dtype=bool)
+        claimed = [False] * len(pred_l)
         used_pred: set[int] = set()
         while heap:
             tier, nb, f_i, _neg_n, _res, i = heapq.heappop(heap)
             if claimed[i]:
                 continue
             g = current[i]
-            cams = np.flatnonzero(g >= 0)
-            free = remaining[g[cams]] > 0
-            p = int(pred[i])
+            p = pred_l[i]
             if p >= 0 and p in used_pred:
                 continue
-            if free.all():
-                remaining[g[cams]] -= 1
+            cams = [c for c in range(n_cam) if g[c] >= 0]
+            keep_cams = [c for c in cams if left[g[c]] > 0]
+            if len(keep_cams) == len(cams):
+                for c in cams:
+                    left[g[c]] -= 1
                 claimed[i] = True
-                taken.append(g.copy())
+                taken.append(np.array(g, dtype=np.int64))
                 taken_pred.append(p)
                 if p >= 0:
                     used_pred.add(p)
                 continue
-            keep_cams = cams[free]
             floor = 2 if p >= 0 else 3
             if len(keep_cams) < max(floor, s.min_cameras):
                 continue
-            g = np.full_like(g, -1)
-            g[keep_cams] = current[i][keep_cams]
-            current[i] = g
-            rms = float(np.sqrt(np.mean(per[i, keep_cams] ** 2)))
+            current[i] = [g[c] if c in keep_cams else -1 for c in range(n_cam)]
+            rms = math.sqrt(sum(per_l[i][c] * per_l[i][c] for c in keep_cams) / len(keep_cams))
             heapq.heappush(heap, (tier, nb, f_i, -len(keep_cams), rms, i))
+        remaining[:] = left
         return taken, taken_pred
 
     def _explain_merged(
@@ -923,53 +937,31 @@ class Matcher:
         xy, depth = self.geometry.project(np.nan_to_num(tri.points_world))
         st = fr.starts
         n_used = np.count_nonzero(groups >= 0, axis=1)
+        front = n_used[:, None] - (groups >= 0) >= 2  # (P, C): two other cameras place it
+        hide2 = self.settings.hide_px**2
         for c in range(len(self.rig)):
             lo, hi = int(st[c]), int(st[c + 1])
             ok = tri.valid & (depth[c] > 0)
             if hi == lo or not ok.any():
                 continue
             blob = np.repeat(np.arange(lo, hi), fr.capacity[lo:hi])
-            d = np.linalg.norm(fr.xy[blob][:, None, :] - xy[c][None, :, :], axis=2)
-            current = out[:, c][None, :] == blob[:, None]
-            allowed = ok[None, :] & ((d <= gate) | (current & (d <= 1.5 * gate)))
-            # A point hides another only where two other cameras place it.
-            hidden = self._hidden(xy[c], depth[c], ok, n_used - (groups[:, c] >= 0) >= 2)
-            if hidden.any():
-                # The blobs the points behind give up go to the points in front as
-                # readily as a point keeps its own.
-                given_up = np.isin(blob, out[hidden, c])
-                allowed |= ok[None, :] & given_up[:, None] & (d <= 1.5 * gate)
-                allowed[:, hidden] &= (fr.capacity[blob] > 1)[:, None]
-            if not allowed.any():
-                out[:, c] = -1
-                continue
-            r_keep = np.flatnonzero(allowed.any(axis=1))
-            k_keep = np.flatnonzero(allowed.any(axis=0))
-            sub = np.where(allowed[np.ix_(r_keep, k_keep)], d[np.ix_(r_keep, k_keep)], 1e6)
-            r, k = linear_sum_assignment(sub)
-            good = sub[r, k] < 1e6
+            sub = _polish_costs(
+                fr.xy[blob], blob, fr.capacity[blob] > 1, np.ascontiguousarray(xy[c]),
+                np.ascontiguousarray(depth[c]), ok, np.ascontiguousarray(front[:, c]),
+                np.ascontiguousarray(groups[:, c]), float(gate), hide2,
+            )  # fmt: skip
+            allowed = sub < _NOT_ALLOWED
+            rows_any = allowed.any(axis=1)
             out[:, c] = -1
+            if not rows_any.any():
+                continue
+            r_keep = np.flatnonzero(rows_any)
+            k_keep = np.flatnonzero(allowed.any(axis=0))
+            sub = sub[np.ix_(r_keep, k_keep)]
+            r, k = linear_sum_assignment(sub)
+            good = sub[r, k] < _NOT_ALLOWED
             out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
         return out
-
-    def _hidden(
-        self,
-        xy: NDArray[np.float64],
-        depth: NDArray[np.float64],
-        ok: NDArray[np.bool_],
-        front: NDArray[np.bool_],
-    ) -> NDArray[np.bool_]:
-        """Points (of ``ok``) whose projection ``xy`` lies within ``hide_px`` of a nearer
-        ``front`` point's."""
-        hidden = np.zeros(len(xy), dtype=bool)
-        idx = np.flatnonzero(ok)
-        jdx = np.flatnonzero(ok & front)
-        if not len(idx) or not len(jdx):
-            return hidden
-        diff = xy[idx][:, None, :] - xy[jdx][None, :, :]
-        close = np.einsum("ijk,ijk->ij", diff, diff) < self.settings.hide_px**2
-        hidden[idx] = (close & (depth[jdx][None, :] < depth[idx][:, None])).any(axis=1)
-        return hidden
 
     def _result(
         self,
@@ -1009,6 +1001,94 @@ class Matcher:
             prediction=pred,
             unused_rows=fr.given[~used],
         )
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_blobs(
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    radius: NDArray[np.float64],
+    blob_xy: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    avail: NDArray[np.bool_],
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """:meth:`Matcher._nearest` by brute force: (P, C) nearest available blob within radius, or -1.
+
+    ``xy`` (C, P, 2) and ``depth`` (C, P) are the points' projections,
+    ``radius`` (P, C) px; camera ``c``'s blobs are ``starts[c]:starts[c + 1]``.
+    The first of equally near blobs wins.
+    """
+    n_cam, n_points = depth.shape
+    out = np.full((n_points, n_cam), -1, np.int64)
+    for c in range(n_cam):
+        for p in range(n_points):
+            x, y = xy[c, p, 0], xy[c, p, 1]
+            if not (depth[c, p] > 0 and np.isfinite(x) and np.isfinite(y)):
+                continue
+            best, best_d2 = -1, np.inf
+            for b in range(starts[c], starts[c + 1]):
+                if avail[b]:
+                    dx, dy = x - blob_xy[b, 0], y - blob_xy[b, 1]
+                    d2 = dx * dx + dy * dy
+                    if d2 < best_d2:
+                        best, best_d2 = b, d2
+            if best >= 0 and np.sqrt(best_d2) <= radius[p, c]:
+                out[p, c] = best
+    return out
+
+
+#: The cost of a (blob, point) pair :meth:`Matcher._polish` does not allow.
+_NOT_ALLOWED = 1e6
+
+
+@numba.njit(cache=True, nogil=True)
+def _polish_costs(
+    blob_xy: NDArray[np.float64],
+    blob: NDArray[np.int64],
+    may_merge: NDArray[np.bool_],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    ok: NDArray[np.bool_],
+    front: NDArray[np.bool_],
+    current: NDArray[np.int64],
+    gate: float,
+    hide2: float,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    """One camera's (blob slot, point) costs for :meth:`Matcher._polish`: px, or _NOT_ALLOWED.
+
+    ``blob`` holds each slot's blob (a merged blob once per marker it may hold),
+    ``xy`` / ``depth`` the points' projections, ``current`` each point's blob
+    in this camera (-1: none). A point (of ``ok``) within ``sqrt(hide2)`` px of
+    a nearer ``front`` point is hidden: it may take only slots of blobs that
+    ``may_merge``; the blobs hidden points held are allowed to every point
+    within 1.5 gates, as a point's own blob is.
+    """
+    n_slots, n_points = len(blob), len(xy)
+    hidden = np.zeros(n_points, np.bool_)
+    for i in range(n_points):
+        if not ok[i]:
+            continue
+        for j in range(n_points):
+            if ok[j] and front[j] and depth[j] < depth[i]:
+                dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
+                if dx * dx + dy * dy < hide2:
+                    hidden[i] = True
+                    break
+    cost = np.full((n_slots, n_points), _NOT_ALLOWED)
+    for r in range(n_slots):
+        given_up = False
+        for k in range(n_points):
+            if hidden[k] and current[k] == blob[r]:
+                given_up = True
+                break
+        for k in range(n_points):
+            if not ok[k] or (hidden[k] and not may_merge[r]):
+                continue
+            dx, dy = blob_xy[r, 0] - xy[k, 0], blob_xy[r, 1] - xy[k, 1]
+            d = np.sqrt(dx * dx + dy * dy)
+            if d <= gate or ((current[k] == blob[r] or given_up) and d <= 1.5 * gate):
+                cost[r, k] = d
+    return cost
 
 
 #: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.

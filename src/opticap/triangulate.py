@@ -42,6 +42,7 @@ second on one core. The camera matrices must have no skew (as
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numba
@@ -147,12 +148,11 @@ class RigGeometry:
         -------
         (N, 3) float64 unit vectors, world frame, pointing away from the camera.
         """
-        xy = np.asarray(xy_ideal_px, dtype=np.float64).reshape(-1, 2)
-        c = np.broadcast_to(np.asarray(cam, dtype=np.intp), (len(xy),))
-        M = np.einsum("cji,cjk->cik", self.R, self.K_inv)[c]  # (N, 3, 3) R^T K^-1
-        d = M[:, :, 0] * xy[:, 0:1] + M[:, :, 1] * xy[:, 1:2] + M[:, :, 2]
-        with np.errstate(invalid="ignore"):
-            return np.asarray(d / np.linalg.norm(d, axis=1, keepdims=True))
+        xy = np.ascontiguousarray(np.asarray(xy_ideal_px, dtype=np.float64).reshape(-1, 2))
+        c = np.ascontiguousarray(np.broadcast_to(np.asarray(cam, dtype=np.int64), (len(xy),)))
+        if len(c) and (c.min() < 0 or c.max() >= self.n_cameras):
+            raise IndexError(f"camera index out of range 0..{self.n_cameras - 1}")
+        return _rays_kernel(self._ray_matrices, c, xy)
 
     def project(self, points_world: ArrayLike) -> tuple[_F8, _F8]:
         """Project world points into every camera, in ideal pixels.
@@ -168,12 +168,55 @@ class RigGeometry:
         depth : (C, N) float64, ``z`` in the camera frame, metres (negative
             behind the camera).
         """
-        X = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
-        h = np.einsum("cij,nj->cni", self.P[:, :, :3], X) + self.P[:, None, :, 3]
-        z = h[:, :, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xy = h[:, :, :2] / np.where(z > 0, z, np.nan)[:, :, None]
-        return xy, np.asarray(z)
+        X = np.ascontiguousarray(np.asarray(points_world, dtype=np.float64).reshape(-1, 3))
+        return _project_kernel(self._projections, X)
+
+    @cached_property
+    def _projections(self) -> _F8:
+        return np.ascontiguousarray(self.P)
+
+    @cached_property
+    def _ray_matrices(self) -> _F8:
+        """(C, 3, 3) ``R^T K^-1``: ideal pixel (x, y, 1) to a world direction."""
+        return np.ascontiguousarray(np.einsum("cji,cjk->cik", self.R, self.K_inv))
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_kernel(P: _F8, X: _F8) -> tuple[_F8, _F8]:  # pragma: no cover - compiled
+    """:meth:`RigGeometry.project`: (C, N, 2) ideal px (NaN unless depth > 0), (C, N) depth."""
+    n_cam, n = P.shape[0], X.shape[0]
+    xy = np.empty((n_cam, n, 2))
+    z = np.empty((n_cam, n))
+    for c in range(n_cam):
+        for k in range(n):
+            x0, x1, x2 = X[k, 0], X[k, 1], X[k, 2]
+            h0 = P[c, 0, 0] * x0 + P[c, 0, 1] * x1 + P[c, 0, 2] * x2 + P[c, 0, 3]
+            h1 = P[c, 1, 0] * x0 + P[c, 1, 1] * x1 + P[c, 1, 2] * x2 + P[c, 1, 3]
+            h2 = P[c, 2, 0] * x0 + P[c, 2, 1] * x1 + P[c, 2, 2] * x2 + P[c, 2, 3]
+            z[c, k] = h2
+            if h2 > 0:
+                xy[c, k, 0] = h0 / h2
+                xy[c, k, 1] = h1 / h2
+            else:
+                xy[c, k, 0] = np.nan
+                xy[c, k, 1] = np.nan
+    return xy, z
+
+
+@numba.njit(cache=True, nogil=True)
+def _rays_kernel(M: _F8, cam: NDArray[np.int64], xy: _F8) -> _F8:  # pragma: no cover - compiled
+    """:meth:`RigGeometry.rays`: unit world directions ``M[cam] (x, y, 1)``, normalised."""
+    out = np.empty((xy.shape[0], 3))
+    for k in range(xy.shape[0]):
+        m = M[cam[k]]
+        d0 = m[0, 0] * xy[k, 0] + m[0, 1] * xy[k, 1] + m[0, 2]
+        d1 = m[1, 0] * xy[k, 0] + m[1, 1] * xy[k, 1] + m[1, 2]
+        d2 = m[2, 0] * xy[k, 0] + m[2, 1] * xy[k, 1] + m[2, 2]
+        norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        out[k, 0] = d0 / norm
+        out[k, 1] = d1 / norm
+        out[k, 2] = d2 / norm
+    return out
 
 
 @dataclass(frozen=True, eq=False)
