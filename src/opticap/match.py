@@ -335,10 +335,7 @@ class Matcher:
         rows = rows[keep][order]
         camera = camera[keep][order]
         xy = xy[keep][order]
-        rays = np.empty((len(rows), 3))
-        for c in np.unique(camera):
-            sel = camera == c
-            rays[sel] = self.geometry.rays(int(c), xy[sel])
+        rays = self.geometry.rays(camera, xy)
         count = np.maximum(blobs.count[rows].astype(np.int64), 1)
         merged = (blobs.flags[rows] & int(BlobFlag.MERGED)) != 0
         area = blobs.area[rows].astype(np.float64)
