@@ -319,6 +319,8 @@ class Matcher:
         self.pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
         names = rig.names
         self.F = {(a, b): rig.fundamental(names[a], names[b]) for a, b in self.pairs}
+        self._pair_index = np.array(self.pairs, dtype=np.int64).reshape(-1, 2)
+        self._pair_F = np.array([self.F[p] for p in self.pairs], dtype=np.float64).reshape(-1, 3, 3)
         mode = self.settings.ambiguous
         self.order_ambiguous = mode == "order" or (mode == "auto" and n == 2)
         self.skip_ambiguous = mode == "skip"
@@ -356,33 +358,13 @@ class Matcher:
         self, fr: _Frame, avail: NDArray[np.bool_]
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Candidate pairs among ``avail`` blobs (local indices, camera of ``u`` < of ``v``)."""
-        eps = self.settings.epipolar_px
-        us: list[NDArray[np.int64]] = []
-        vs: list[NDArray[np.int64]] = []
-        per_cam = [
-            np.flatnonzero(avail[fr.starts[c] : fr.starts[c + 1]]) + fr.starts[c]
-            for c in range(len(self.rig))
-        ]
-        for a, b in self.pairs:
-            ia, ib = per_cam[a], per_cam[b]
-            if not len(ia) or not len(ib):
-                continue
-            F = self.F[(a, b)]
-            ha = np.column_stack([fr.xy[ia], np.ones(len(ia))])
-            hb = np.column_stack([fr.xy[ib], np.ones(len(ib))])
-            lines_b = ha @ F.T  # epipolar lines in b of a's blobs
-            lines_a = hb @ F  # epipolar lines in a of b's blobs
-            alg = np.abs(lines_b @ hb.T)  # (na, nb): |x_b^T F x_a|
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ok = alg < eps * np.hypot(lines_b[:, 0], lines_b[:, 1])[:, None]
-                ok &= alg < eps * np.hypot(lines_a[:, 0], lines_a[:, 1])[None, :]
-            i, j = np.nonzero(ok)
-            us.append(ia[i])
-            vs.append(ib[j])
-        if not us:
+        if not len(self.pairs):
             empty = np.zeros(0, np.int64)
             return empty, empty.copy()
-        return np.concatenate(us).astype(np.int64), np.concatenate(vs).astype(np.int64)
+        return _epipolar_candidates(
+            fr.xy, np.asarray(fr.starts, dtype=np.int64), np.asarray(avail, dtype=np.bool_),
+            self._pair_index, self._pair_F, float(self.settings.epipolar_px),
+        )  # fmt: skip
 
     def _nearest(
         self,
@@ -998,6 +980,68 @@ class Matcher:
             prediction=pred,
             unused_rows=fr.given[~used],
         )
+
+
+@numba.njit(cache=True, nogil=True)
+def _epipolar_scan(
+    xy: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    avail: NDArray[np.bool_],
+    pairs: NDArray[np.int64],
+    fundamental: NDArray[np.float64],
+    eps: float,
+    us: NDArray[np.int64],
+    vs: NDArray[np.int64],
+    write: bool,
+) -> int:  # pragma: no cover - compiled
+    """The pairs of :func:`_epipolar_candidates`, counted (and written when ``write``)."""
+    n = 0
+    for q in range(pairs.shape[0]):
+        F = fundamental[q]
+        for u in range(starts[pairs[q, 0]], starts[pairs[q, 0] + 1]):
+            if not avail[u]:
+                continue
+            xa, ya = xy[u, 0], xy[u, 1]
+            lb0 = xa * F[0, 0] + ya * F[0, 1] + F[0, 2]
+            lb1 = xa * F[1, 0] + ya * F[1, 1] + F[1, 2]
+            lb2 = xa * F[2, 0] + ya * F[2, 1] + F[2, 2]
+            norm_b = eps * np.hypot(lb0, lb1)
+            for v in range(starts[pairs[q, 1]], starts[pairs[q, 1] + 1]):
+                if not avail[v]:
+                    continue
+                xb, yb = xy[v, 0], xy[v, 1]
+                alg = abs(lb0 * xb + lb1 * yb + lb2)
+                if not alg < norm_b:
+                    continue
+                la0 = xb * F[0, 0] + yb * F[1, 0] + F[2, 0]
+                la1 = xb * F[0, 1] + yb * F[1, 1] + F[2, 1]
+                if alg < eps * np.hypot(la0, la1):
+                    if write:
+                        us[n] = u
+                        vs[n] = v
+                    n += 1
+    return n
+
+
+def _epipolar_candidates(
+    xy: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    avail: NDArray[np.bool_],
+    pairs: NDArray[np.int64],
+    fundamental: NDArray[np.float64],
+    eps: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """:meth:`Matcher._epipolar_pairs`: blob pairs within ``eps`` px of each other's epipolar line.
+
+    For each camera pair ``(a, b)`` (``x_b^T F x_a = 0``), every available
+    blob ``u`` of ``a`` and ``v`` of ``b``, in that order, whose algebraic
+    error is under ``eps`` times the length of both lines' normals.
+    """
+    empty = np.zeros(0, np.int64)
+    n = _epipolar_scan(xy, starts, avail, pairs, fundamental, eps, empty, empty, False)
+    us, vs = np.empty(n, np.int64), np.empty(n, np.int64)
+    _epipolar_scan(xy, starts, avail, pairs, fundamental, eps, us, vs, True)
+    return us, vs
 
 
 @numba.njit(cache=True, nogil=True)
