@@ -169,11 +169,7 @@ class RigGeometry:
             behind the camera).
         """
         X = np.ascontiguousarray(np.asarray(points_world, dtype=np.float64).reshape(-1, 3))
-        return _project_kernel(self._projections, X)
-
-    @cached_property
-    def _projections(self) -> _F8:
-        return np.ascontiguousarray(self.P)
+        return _project_kernel(self.P, X)
 
     @cached_property
     def _ray_matrices(self) -> _F8:

@@ -259,8 +259,7 @@ def warm_up() -> None:
 
     Loading them from numba's cache takes about a second in a fresh process;
     the fork server of :func:`detect_take` does it once for all its workers.
-    Both layouts a detector meets: contiguous planes, and views of a decoder's
-    padded rows (:meth:`opticap.frames.Frame.yuv` with ``copy=False``).
+    (The kernels see contiguous planes only: ``collect_candidates`` makes them so.)
     """
     y = np.full((24, 48), 60, np.uint8)
     u = np.full((12, 24), 128, np.uint8)
@@ -268,9 +267,8 @@ def warm_up() -> None:
     cv2.circle(y, (16, 12), 3, 230, -1)
     cv2.circle(u, (8, 6), 2, 70, -1)
     cv2.circle(v, (8, 6), 2, 200, -1)
-    for planes in ((y, u, v), (y[:, :32], u[:, :16], v[:, :16])):
-        ColourDetector(ColourSettings()).detect_planes(*planes)
-        BrightDetector(BrightSettings()).detect_grey(planes[0])
+    ColourDetector(ColourSettings()).detect_planes(y, u, v)
+    BrightDetector(BrightSettings()).detect_grey(y)
 
 
 # --------------------------------------------------------------------- public API
