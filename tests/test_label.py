@@ -7,9 +7,12 @@ model and the tracker, with body occluders, as a user's take would.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from opticap.blobs import Blobs
 from opticap.cli import main
 from opticap.evaluate import evaluate_labels
 from opticap.label import (
@@ -21,6 +24,7 @@ from opticap.label import (
     learn_model,
 )
 from opticap.markerset import SEED10_FROM_CMU41, builtin_markerset
+from opticap.rig import load_rig
 from opticap.synth.motion import MotionSampler, cmu_excerpt, place_in_volume
 from opticap.synth.observe import real_motion_take
 from opticap.track import track_take
@@ -299,3 +303,59 @@ def test_poses_command_writes_one_csv_per_rigid_segment(tmp_path, capsys) -> Non
     assert exc.value.code == 2
     captured = capsys.readouterr()
     assert "tail" in captured.out + captured.err
+
+
+# --------------------------------------------------------------------------- real
+
+
+BTS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bts-gait9-7cam-ir"
+
+
+@pytest.mark.skipif(not BTS.is_dir(), reason="needs ../shared/data/bts-gait9-7cam-ir")
+def test_real_bts_davis_names_stay_off_the_extra_foot_markers() -> None:
+    """The subject wears six unnamed foot markers (the vendor's ``Mk##``: medial
+    malleolus, heel, first metatarsal) beside the Davis set's lateral ones. The
+    shank's three markers lie near a line, so its shape alone fits a medial
+    malleolus as well as the lateral one; held to the body's left-right axis,
+    the fit names the lateral markers. Vendor's 3D used only to score."""
+    rig = load_rig(BTS / "calibration.toml")
+    blobs = Blobs.from_csv(BTS / "detections.csv.gz").with_undistortion(rig)
+    with np.load(BTS / "vendor3d.npz") as npz:
+        vendor = np.transpose(npz["xyz_m"], (1, 0, 2))
+        labels = [str(s) for s in npz["labels"]]
+    tracks = track_take(blobs, rig, 250.0)
+    out, _ = label(tracks, builtin_markerset("davis"), LabelSettings(up=(0.0, 1.0, 0.0)))
+    named = [j for j, m in enumerate(labels) if not m.startswith("Mk")]
+    truth = Trajectories.from_positions(vendor[:, named], [labels[j] for j in named], 250.0)
+    score = evaluate_labels(out, truth)
+    assert score.agreement > 0.95  # 85 % before the fit held slender segments
+    # Measured samples of named tracks that sit on one of the unnamed markers.
+    on_extra = total = 0
+    extra = vendor[:, [j for j, m in enumerate(labels) if m.startswith("Mk")]]
+    for c in np.flatnonzero(out.labelled):
+        p = np.where((out.status[:, c] == Status.MEASURED)[:, None], out.positions[:, c], np.nan)
+        d = np.linalg.norm(p[:, None] - extra, axis=-1)
+        total += int(np.isfinite(p[:, 0]).sum())
+        on_extra += int((np.nan_to_num(d, nan=np.inf).min(axis=1) < 0.015).sum())
+    assert on_extra < 0.005 * total, (on_extra, total)
+
+
+def test_a_slender_segment_keeps_the_body_left_right_axis() -> None:
+    """Three markers near a line leave their twist open; the fit takes it from the body."""
+    from opticap.label import _segment_pose, _similarity
+
+    rng = np.random.default_rng(3)
+    # A shank-like segment in the body frame: along z, one marker 1 cm off the line.
+    source = np.array([[0.0, -0.15, 0.45], [0.0, -0.16, 0.28], [0.01, -0.15, 0.07]])
+    flexion = np.deg2rad(35.0)  # a turn about the body's left-right (y) axis
+    c, s = np.cos(flexion), np.sin(flexion)
+    turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    target = source @ turn.T + rng.normal(0.0, 0.004, source.shape)
+    r, _ = _segment_pose(source, target, 1.0, np.array([0.0, 1.0, 0.0]))
+    free, _, _ = _similarity(source, target, (1.0, 1.0))
+
+    def off_by_deg(rot: np.ndarray) -> float:
+        return float(np.degrees(np.arccos(np.clip((np.trace(rot.T @ turn) - 1) / 2, -1, 1))))
+
+    assert off_by_deg(r) < 3.0
+    assert off_by_deg(free) > 3 * off_by_deg(r)  # the markers alone get the twist wrong

@@ -250,6 +250,8 @@ def test_tiny_api() -> None:
     assert pairs.dtype == np.intp and pairs.shape == (6, 2)
     # top: LA RA C -> (0,1) (0,2) (1,2); low: D LA E -> (0,3) (0,4) (3,4)
     assert pairs.tolist() == [[0, 1], [0, 2], [0, 3], [0, 4], [1, 2], [3, 4]]
+    assert ms.segment_pairs(rigid=True).tolist() == [[0, 1], [0, 2], [1, 2]]  # top
+    assert ms.segment_pairs(rigid=False).tolist() == [[0, 3], [0, 4], [3, 4]]  # low
     d = ms.reference_distances_m()
     assert d.shape == (5, 5)
     assert d[0, 1] == pytest.approx(0.2) and d[3, 4] == pytest.approx(0.3)

@@ -113,7 +113,10 @@ class LabelSettings:
         Assignment cap of the reference fit: a reference marker farther than
         this from every point counts as unseen.
     unlabelled_cost_m : float, default 0.08
-        Mean distance above which a track is left unlabelled by the initial fit.
+        Mean distance above which a track is left unlabelled by the initial fit
+        (half as much again for a marker of a segment too small to be posed on
+        its own, such as a foot's toe marker: its place follows the body's
+        orientation, not the joint's angle).
     model_s : float, default 3.0
         Seconds from the start of the initial labels over which the subject
         model is learned.
@@ -272,6 +275,38 @@ def _capped_assignment(
     return rows[keep], cols[keep], cost
 
 
+def _segment_pose(
+    source: FloatArray,
+    target: FloatArray,
+    scale: float,
+    left: FloatArray | None,
+    reach_m: float = 0.3,
+    weight: int = 3,
+) -> tuple[FloatArray, FloatArray]:
+    """R, t with target ~ scale R source + t, the body's left-right axis kept.
+
+    ``source`` is in the body frame (y to the subject's left); ``left`` is
+    that axis in the world. Pairs of points ``reach_m`` either side of both
+    centroids along those axes (``weight`` pairs) join the fit: a turn about
+    the left-right axis (a joint's flexion) leaves them in place, any other
+    turn moves them, so a segment whose markers alone leave its twist or
+    tilt open (a shank's near-collinear three) is held near the body's.
+    ``left`` None: no such points (the markers alone).
+    """
+    axis = np.array([0.0, 1.0, 0.0])
+    c_s = source.mean(axis=0)
+    c_t = target.mean(axis=0)
+    weight = weight if left is not None else 0
+    left = np.zeros(3) if left is None else left
+    pad_s = np.tile(np.stack([c_s + reach_m * axis, c_s - reach_m * axis]), (weight, 1))
+    step = scale * reach_m * left
+    pad_t = np.tile(np.stack([c_t + step, c_t - step]), (weight, 1))
+    r, t, _ = _similarity(
+        np.concatenate([source, pad_s]), np.concatenate([target, pad_t]), (scale, scale)
+    )
+    return r, t
+
+
 @dataclass(frozen=True, eq=False)
 class _FramePose:
     predicted: FloatArray  # (M, 3) reference markers posed in the world
@@ -290,6 +325,21 @@ class _Fitter:
             for s in markerset.segments
         }
         self.segments = [idx for idx in members.values() if len(idx) >= 3]
+        # Segments whose markers lie near a line leave their twist to the body.
+        self.slender = []
+        for idx in self.segments:
+            sv = np.linalg.svd(
+                self.reference[idx] - self.reference[idx].mean(axis=0), compute_uv=False
+            )
+            self.slender.append(bool(sv[1] < 0.4 * sv[0]))
+        # Segments too small to pose on their own, each with a marker it shares
+        # with a larger segment (a foot's ankle marker on the shank).
+        posed = set().union(*(set(idx.tolist()) for idx in self.segments))
+        self.small = []
+        for idx in members.values():
+            anchors = [int(i) for i in idx if int(i) in posed]
+            if len(idx) < 3 and anchors:
+                self.small.append((anchors[0], idx[idx != anchors[0]]))
         # Kinematic chains, parents first: (parent markers, child markers).
         self.chains = [(members[j.parent], members[j.child]) for j in markerset.joints]
         if settings.up is not None:
@@ -344,17 +394,25 @@ class _Fitter:
             points, rotation, translation, scale, 10
         )
         predicted = scale * ref @ rotation.T + translation
-        # Articulated: each segment of >= 3 assigned markers posed on its own.
+        # Articulated: each segment of >= 3 assigned markers posed on its own,
+        # turning freely about the body's left-right axis (flexion) and held
+        # near the body's orientation otherwise; a smaller segment keeps the
+        # body's orientation about the marker it shares.
+        left = rotation[:, 1]
         for _ in range(3):
             marker_row = np.full(len(ref), -1, dtype=np.intp)
             marker_row[cols] = rows
             updated = predicted.copy()
-            for seg in self.segments:
-                seen = seg[marker_row[seg] >= 0]
-                if len(seen) < 3:
+            for seg, slender in zip(self.segments, self.slender, strict=True):
+                if (marker_row[seg] >= 0).sum() < 3:
                     continue
-                r, t, _ = _similarity(ref[seen], points[marker_row[seen]], (scale, scale))
+                r, t = self._settle_segment(
+                    seg, points, predicted, marker_row, scale, left if slender else None
+                )
                 updated[seg] = scale * ref[seg] @ r.T + t
+            for anchor, others in self.small:
+                at = points[marker_row[anchor]] if marker_row[anchor] >= 0 else updated[anchor]
+                updated[others] = at + scale * (ref[others] - ref[anchor]) @ rotation.T
             predicted = updated
             rows, cols, cost = _capped_assignment(points, predicted, self.settings.fit_cap_m)
         predicted, rows, cols = self._complete_chains(
@@ -364,6 +422,61 @@ class _Fitter:
         d = np.linalg.norm(points[rows] - predicted[cols], axis=1)
         cost = float(np.minimum(d, cap).sum() + cap * (len(ref) - len(rows)))
         return _FramePose(predicted=predicted, cost=cost, scale=scale)
+
+    def _settle_segment(
+        self,
+        seg: IntArray,
+        points: FloatArray,
+        predicted: FloatArray,
+        marker_row: IntArray,
+        scale: float,
+        left: FloatArray | None,
+        n_candidates: int = 3,
+        tolerance_m: float = 0.03,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Pose one segment, its markers' points settled one at a time.
+
+        ``marker_row`` (M,) is updated in place. Each marker in turn may take
+        one of the ``n_candidates`` free points nearest its predicted place
+        (within the fit's cap) when that cuts the segment's residual by 30 %
+        or more (a marker left unseen counts as a residual of
+        ``tolerance_m``); two passes. A point another segment holds stays with
+        it. ``left`` (the body's left-right axis) holds a slender segment's
+        twist (:func:`_segment_pose`); None poses it by its markers alone.
+        """
+        ref = self.reference
+        cap = self.settings.fit_cap_m
+
+        def cost(rows: IntArray) -> tuple[float, FloatArray, FloatArray]:
+            seen = rows >= 0
+            r, t = _segment_pose(ref[seg[seen]], points[rows[seen]], scale, left)
+            res = scale * ref[seg[seen]] @ r.T + t - points[rows[seen]]
+            total = float((res**2).sum()) + tolerance_m**2 * float((~seen).sum())
+            return total, r, t
+
+        rows = marker_row[seg].copy()
+        held = np.zeros(len(points), dtype=bool)
+        held[marker_row[marker_row >= 0]] = True
+        held[rows[rows >= 0]] = False
+        best = cost(rows)
+        for _ in range(2):
+            changed = False
+            for i, m in enumerate(seg.tolist()):
+                d = np.linalg.norm(points - predicted[m], axis=1)
+                near = np.flatnonzero(~held & (d < cap))
+                near = near[np.argsort(d[near])][:n_candidates]
+                for option in near.tolist():
+                    if option == rows[i] or option in rows:
+                        continue
+                    trial = rows.copy()
+                    trial[i] = option
+                    c = cost(trial)
+                    if c[0] < 0.7 * best[0]:
+                        rows, best, changed = trial, c, True
+            if not changed:
+                break
+        marker_row[seg] = rows
+        return best[1], best[2]
 
     def _complete_chains(
         self,
@@ -523,7 +636,7 @@ def _rigidity_polish(
     names_of: NDArray[np.intp],
     x: FloatArray,
     pairs: IntArray,
-    std_floor: float,
+    floors: FloatArray,
     fit: FloatArray,
     max_passes: int = 5,
 ) -> NDArray[np.intp]:
@@ -531,9 +644,12 @@ def _rigidity_polish(
 
     ``names_of`` (K,) marker index per track, -1 unlabelled; ``x`` (W, K, 3)
     measured positions over the window; ``pairs`` (P, 2) marker-index pairs in
-    a common segment; ``fit`` (K, M) each track's mean distance to each posed
+    a common segment, with ``floors`` (P,) the spread each may have as a
+    matter of course (measurement noise for a rigid segment's pair, more for a
+    near-rigid one's); ``fit`` (K, M) each track's mean distance to each posed
     reference marker. The objective is, over every segment pair whose two
-    names are held, the variance of the distance over the window. Two named
+    names are held, the variance of the distance over the window against the
+    pair's floor. Two named
     tracks may exchange names, or an unnamed track seen in the window may take
     a track's name (which leaves that one unnamed); either must halve the
     objective's terms it changes and cost the reference fit less than 5 cm.
@@ -542,18 +658,17 @@ def _rigidity_polish(
     n_markers = int(pairs.max()) + 1 if len(pairs) else 0
     if not len(pairs):
         return names_of
-    partners: list[list[int]] = [[] for _ in range(n_markers)]
-    for a, b in pairs.tolist():
-        partners[a].append(b)
-        partners[b].append(a)
+    partners: list[list[tuple[int, float]]] = [[] for _ in range(n_markers)]
+    for (a, b), floor in zip(pairs.tolist(), floors.tolist(), strict=True):
+        partners[a].append((b, floor))
+        partners[b].append((a, floor))
     k_count = x.shape[1]
     # Distance series between every two tracks, and their spread.
     d = np.linalg.norm(x[:, :, None, :] - x[:, None, :, :], axis=-1)  # (W, K, K)
     with np.errstate(invalid="ignore"), _quiet():
         both = np.isfinite(d).sum(axis=0)
         spread = np.where(both >= 5, np.nanstd(d, axis=0), 0.05)
-    spread = np.maximum(np.nan_to_num(spread, nan=0.05), std_floor)
-    cost = (spread / std_floor) ** 2
+    spread = np.nan_to_num(spread, nan=0.05)
 
     def track_of() -> NDArray[np.intp]:
         t = np.full(n_markers, -1, dtype=np.intp)
@@ -563,10 +678,10 @@ def _rigidity_polish(
 
     def local(marker: int, track: int, holder: NDArray[np.intp]) -> float:
         total = 0.0
-        for p in partners[marker]:
+        for p, floor in partners[marker]:
             other = holder[p]
             if other >= 0 and other != track:
-                total += float(cost[track, other])
+                total += max(float(spread[track, other]), floor) ** 2 / floor**2
         return total
 
     window_seen = np.isfinite(x[..., 0]).sum(axis=0) >= 5
@@ -660,14 +775,26 @@ def initialise(
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(count[:, None] >= min(2, len(pick)), total / count[:, None], cap)
     # Globally: tracks to names, or to "unlabelled" at a fixed cost.
-    dummy = np.full((k_count, k_count), settings.unlabelled_cost_m)
-    rows, cols = linear_sum_assignment(np.hstack([mean, dummy]))
+    # Each name's allowance: how far a track may be and still take it.
+    allowance = np.full(n_markers, settings.unlabelled_cost_m)
+    for _, others in fitter.small:
+        allowance[others] *= 1.5
+    dummy = np.ones((k_count, k_count))
+    rows, cols = linear_sum_assignment(np.hstack([mean / allowance, dummy]))
     names_of = np.full(k_count, -1, dtype=np.intp)
     named = cols < n_markers
     names_of[rows[named]] = cols[named]
-    names_of = _rigidity_polish(
-        names_of, x[w0:w1], markerset.segment_pairs(), settings.std_floor_m, mean
+    # Pairs of a rigid segment may vary by the measurement noise, pairs of a
+    # near-rigid one (skin, a joint between them) by as much as the model allows.
+    pairs = markerset.segment_pairs()
+    rigid = {tuple(p) for p in markerset.segment_pairs(rigid=True).tolist()}
+    floors = np.array(
+        [
+            settings.std_floor_m if tuple(p) in rigid else settings.model_max_std_m
+            for p in pairs.tolist()
+        ]
     )
+    names_of = _rigidity_polish(names_of, x[w0:w1], pairs, floors, mean)
     ids = traj.marker_ids
     names = {ids[k]: markerset.markers[int(j)] for k, j in enumerate(names_of) if j >= 0}
     costs = {ids[k]: float(mean[k, j]) for k, j in enumerate(names_of) if j >= 0}

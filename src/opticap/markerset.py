@@ -222,8 +222,14 @@ class MarkerSet:
         self.index(name)
         return tuple(s for s in self.segments if name in s.markers)
 
-    def segment_pairs(self) -> NDArray[np.intp]:
+    def segment_pairs(self, rigid: bool | None = None) -> NDArray[np.intp]:
         """Every pair of markers that share a segment.
+
+        Parameters
+        ----------
+        rigid : bool, optional
+            True: only the pairs of rigid segments; False: only those of
+            near-rigid ones; None (default): all.
 
         Returns
         -------
@@ -234,6 +240,8 @@ class MarkerSet:
         index: dict[str, int] = self.__dict__["_index"]
         chunks = []
         for seg in self.segments:
+            if rigid is not None and seg.rigid != rigid:
+                continue
             idx = np.array([index[m] for m in seg.markers], dtype=np.intp)
             i, j = np.triu_indices(len(idx), k=1)
             chunks.append(np.sort(np.stack([idx[i], idx[j]], axis=1), axis=1))
