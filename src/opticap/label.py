@@ -13,12 +13,20 @@ occlusions; this module names them. Three steps, all on MEASURED samples only
    a similarity fit (Umeyama: rotation, translation, one scale; proper
    rotations only, so a mirrored body does not fit its labels), then the fit
    is made articulated: every segment of three or more assigned markers is
-   posed on its own and the assignment redone. The distances from each track
+   posed on its own and the assignment redone. A segment whose reference
+   markers lie near a line (a shank's knee, wand and ankle) is posed with
+   points along the body's left-right axis added, so that its flexion is free
+   but its twist stays near the body's (its markers alone fit a medial ankle
+   marker as well as the lateral one), and each of its markers may move to a
+   nearby free point that fits the segment clearly better; a two-marker
+   segment (a foot's ankle and toe) follows the body's orientation from the
+   marker it shares. The distances from each track
    to each posed reference marker, averaged over the fitted frames, are
    assigned once more, globally, with the option of leaving a track
    unlabelled. Finally the labels are polished by exchanging pairs of names
    whenever that makes the intra-segment distances more constant over the
-   window.
+   window (against measurement noise for a rigid segment, a looser floor for
+   a near-rigid one).
 
 2. A **subject model** (:class:`SubjectModel`, :func:`learn_model`): the mean
    and spread of the distance between every two markers of a segment, and of
