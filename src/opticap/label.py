@@ -320,6 +320,7 @@ class _FramePose:
     predicted: FloatArray  # (M, 3) reference markers posed in the world
     cost: float
     scale: float
+    rotation: FloatArray  # (3, 3) the whole body's
 
 
 class _Fitter:
@@ -429,7 +430,7 @@ class _Fitter:
         cap = self.settings.fit_cap_m
         d = np.linalg.norm(points[rows] - predicted[cols], axis=1)
         cost = float(np.minimum(d, cap).sum() + cap * (len(ref) - len(rows)))
-        return _FramePose(predicted=predicted, cost=cost, scale=scale)
+        return _FramePose(predicted=predicted, cost=cost, scale=scale, rotation=rotation)
 
     def _settle_segment(
         self,
@@ -788,10 +789,41 @@ def initialise(
     for _, others in fitter.small:
         allowance[others] *= 1.5
     dummy = np.ones((k_count, k_count))
-    rows, cols = linear_sum_assignment(np.hstack([mean / allowance, dummy]))
-    names_of = np.full(k_count, -1, dtype=np.intp)
-    named = cols < n_markers
-    names_of[rows[named]] = cols[named]
+
+    def assign() -> NDArray[np.intp]:
+        rows, cols = linear_sum_assignment(np.hstack([mean / allowance, dummy]))
+        names_of = np.full(k_count, -1, dtype=np.intp)
+        named = cols < n_markers
+        names_of[rows[named]] = cols[named]
+        return names_of
+
+    names_of = assign()
+    # A small segment's markers again, from the track that took its shared
+    # marker (a frame whose fit put the ankle on a wrong point puts the toe
+    # off too; the assignment over the frames has settled the ankle).
+    ref = fitter.reference
+    redo = False
+    for anchor, others in fitter.small:
+        holder = np.flatnonzero(names_of == anchor)
+        if not holder.size:
+            continue
+        total_o = np.zeros((k_count, len(others)))
+        count_o = np.zeros(k_count)
+        for pose, f, cols in (p for p, k in zip(poses, keep, strict=True) if k):
+            at = x[f, holder[0]]
+            if not np.isfinite(at[0]):
+                continue
+            posed = at + pose.scale * (ref[others] - ref[anchor]) @ pose.rotation.T
+            total_o[cols] += np.minimum(
+                np.linalg.norm(x[f, cols, None, :] - posed[None], axis=-1), cap
+            )
+            count_o[cols] += 1
+        with np.errstate(invalid="ignore", divide="ignore"):
+            enough = count_o[:, None] >= min(2, len(pick))
+            mean[:, others] = np.where(enough, total_o / count_o[:, None], cap)
+        redo = True
+    if redo:
+        names_of = assign()
     # Pairs of a rigid segment may vary by the measurement noise, pairs of a
     # near-rigid one (skin, a joint between them) by as much as the model allows.
     pairs = markerset.segment_pairs()
