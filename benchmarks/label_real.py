@@ -11,7 +11,10 @@ BTS: the vendor's 2D centroids and calibration, tracked by opticap
 labelling, only to score it: :func:`~opticap.evaluate.evaluate_labels` against
 the vendor's 24 named tracks (its 6 unnamed ``Mk##`` dropped), once as they are
 and once keeping only the vendor samples that two or more cameras support (a
-blob within 1.5 px of the projection, as ``benchmarks/track_real.py`` does).
+blob within 1.5 px of the projection, as ``benchmarks/track_real.py`` does),
+and once more leaving out, of those, the vendor's samples where its own labels
+break its own segments' distances (:func:`~opticap.evaluate.label_breaks`: the
+vendor's names trading places; read off the vendor's 3D alone).
 
 Synthetic: the CMU walk (41 markers, or the seed's 10) through the observation
 model and the tracker, as ``tests/test_label.py`` builds them: 4 and 8 cameras,
@@ -44,7 +47,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from track_real import vendor_support  # noqa: E402
 
 from opticap.blobs import Blobs  # noqa: E402
-from opticap.evaluate import LabelScore, evaluate_labels  # noqa: E402
+from opticap.evaluate import LabelScore, evaluate_labels, label_breaks  # noqa: E402
 from opticap.label import LabelSettings, label  # noqa: E402
 from opticap.markerset import SEED10_FROM_CMU41, MarkerSet, builtin_markerset  # noqa: E402
 from opticap.rig import load_rig  # noqa: E402
@@ -113,74 +116,6 @@ def misplaced(out: Trajectories, vendor: np.ndarray, labels: list[str], gate: fl
     return "; ".join(parts)
 
 
-def vendor_pieces(track: np.ndarray, step_m: float = 0.02) -> np.ndarray:
-    """Piece index per frame of one vendor track (-1 where missing).
-
-    A piece ends at a gap and where the track steps more than ``step_m`` off
-    its constant-velocity prediction (a jump to another marker: at 250 Hz a
-    foot moves under 20 mm a frame, its acceleration under 2 mm a frame).
-    """
-    f_count = len(track)
-    piece = np.full(f_count, -1)
-    k = -1
-    prev: list[np.ndarray] = []
-    for f in range(f_count):
-        p = track[f]
-        if not np.isfinite(p[0]):
-            prev = []
-            continue
-        cut = not prev
-        if len(prev) >= 2:
-            cut = bool(np.linalg.norm(p - (2 * prev[-1] - prev[-2])) > step_m)
-        elif len(prev) == 1:
-            cut = bool(np.linalg.norm(p - prev[-1]) > 2 * step_m)
-        if cut:
-            k += 1
-            prev = []
-        piece[f] = k
-        prev = [*prev, p][-2:]
-    return piece
-
-
-def label_trades(
-    vendor: np.ndarray, names: list[str], markerset: MarkerSet, tol_m: float = 0.015
-) -> np.ndarray:
-    """(F, M) True on the vendor's samples where its own labels break its own geometry.
-
-    Each vendor track is cut into pieces (:func:`vendor_pieces`); a piece is
-    flagged when, for most of the marker's segment partners (the marker set's
-    segments) seen with it, the median distance over the piece is more than
-    ``tol_m`` off the vendor's median for that pair over the whole take: the
-    vendor's name has moved to another marker there (two names trading
-    places, say). Uses the vendor's 3D alone, never ours.
-    """
-    idx = {m: j for j, m in enumerate(names)}
-    partners: dict[str, set[str]] = {m: set() for m in names}
-    for seg in markerset.segments:
-        for a in seg.markers:
-            for b in seg.markers:
-                if a != b and a in idx and b in idx:
-                    partners[a].add(b)
-    d = np.linalg.norm(vendor[:, :, None] - vendor[:, None], axis=-1)
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(d, axis=0)
-    bad = np.zeros(vendor.shape[:2], dtype=bool)
-    for m, j in idx.items():
-        piece = vendor_pieces(vendor[:, j])
-        for k in range(piece.max() + 1):
-            rows = piece == k
-            votes: list[bool] = []
-            for b in partners[m]:
-                jb = idx[b]
-                dd = d[rows, j, jb]
-                dd = dd[np.isfinite(dd)]
-                if len(dd) >= 3:
-                    votes.append(bool(abs(np.median(dd) - med[j, jb]) > tol_m))
-            if votes and sum(votes) * 2 > len(votes):
-                bad[rows, j] = True
-    return bad
-
-
 def bts(repeats: int, n_frames: int | None, auto_up: bool) -> None:
     rig = load_rig(BTS / "calibration.toml")
     blobs = Blobs.from_csv(BTS / "detections.csv.gz").with_undistortion(rig)
@@ -198,8 +133,8 @@ def bts(repeats: int, n_frames: int | None, auto_up: bool) -> None:
     supported = raw.copy()
     supported[support < 2] = np.nan
     consistent = supported.copy()
-    trades = label_trades(raw, names, builtin_markerset("davis"))
-    consistent[trades] = np.nan
+    davis = builtin_markerset("davis")
+    consistent[label_breaks(Trajectories.from_positions(raw, names, 250.0), davis)] = np.nan
     vendor = {
         "raw": Trajectories.from_positions(raw, names, 250.0),
         "supported >= 2": Trajectories.from_positions(supported, names, 250.0),
@@ -210,7 +145,6 @@ def bts(repeats: int, n_frames: int | None, auto_up: bool) -> None:
     t0 = time.perf_counter()
     tracks = track_take(blobs, rig, 250.0)
     track_s = time.perf_counter() - t0
-    davis = builtin_markerset("davis")
     out, label_s = timed_label(tracks, davis, Y_UP, repeats)
     rec = out.metadata["labelling"]
     n = raw.shape[0]

@@ -14,9 +14,11 @@ from opticap.evaluate import (
     EvalSettings,
     evaluate_points,
     evaluate_trajectories,
+    label_breaks,
     match_frame,
     rigid_align,
 )
+from opticap.markerset import parse_markerset
 from opticap.points import Points
 from opticap.trajectories import Status, Trajectories, track_id
 
@@ -431,3 +433,49 @@ def test_evaluate_grouping_counts_each_kind() -> None:
     assert (g.n_mixed, g.n_false, g.n_duplicate) == (1, 1, 1)
     none = evaluate_grouping(np.zeros(1, dtype=np.int64), rows[2:3], mob, n_views)
     assert none.share == 0.0 and none.n_mixed == 1
+
+
+_TRIANGLE_SET = """
+[markerset]
+name = "tri"
+units = "mm"
+[reference]
+"A" = [0.0, 0.0, 1000.0]
+"B" = [0.0, 120.0, 1000.0]
+"C" = [0.0, 0.0, 900.0]
+"D" = [50.0, 0.0, 1000.0]
+[[segments]]
+name = "body"
+markers = ["A", "B", "C", "D"]
+"""
+
+
+def test_label_breaks_flags_where_two_names_trade_places_and_nothing_else() -> None:
+    """A moving rigid body whose reference labels B and C trade places for frames 40-79."""
+    markerset = parse_markerset(_TRIANGLE_SET, "tri.toml")
+    n = 150
+    t = np.arange(n) / 100.0
+    shape = markerset.reference_m
+    angle = 0.8 * np.sin(2 * np.pi * 0.7 * t)
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.zeros((n, 3, 3))
+    rot[:, 0, 0] = c
+    rot[:, 0, 1] = -s
+    rot[:, 1, 0] = s
+    rot[:, 1, 1] = c
+    rot[:, 2, 2] = 1.0
+    pos = np.einsum("fij,mj->fmi", rot, shape) + np.stack([0.5 * t, 0 * t, 0 * t], axis=1)[:, None]
+    pos += np.random.default_rng(0).normal(0.0, 0.0005, pos.shape)
+    clean = Trajectories.from_positions(pos, list(markerset.markers), 100.0)
+    assert not label_breaks(clean, markerset).any()
+    traded = pos.copy()
+    traded[40:80, [1, 2]] = pos[40:80, [2, 1]]
+    traded[100:103, 3] = np.nan  # a gap alone is not a break
+    flags = label_breaks(
+        Trajectories.from_positions(traded, list(markerset.markers), 100.0), markerset
+    )
+    assert flags[40:80, 1].all() and flags[40:80, 2].all()
+    assert not flags[:, [0, 3]].any()
+    assert not flags[:40].any() and not flags[80:].any()
+    with pytest.raises(ValueError, match="tol_m"):
+        label_breaks(clean, markerset, tol_m=0.0)

@@ -14,7 +14,7 @@ import pytest
 
 from opticap.blobs import Blobs
 from opticap.cli import main
-from opticap.evaluate import evaluate_labels
+from opticap.evaluate import evaluate_labels, label_breaks
 from opticap.label import (
     LabellingError,
     LabelSettings,
@@ -329,6 +329,14 @@ def test_real_bts_davis_names_stay_off_the_extra_foot_markers() -> None:
     truth = Trajectories.from_positions(vendor[:, named], [labels[j] for j in named], 250.0)
     score = evaluate_labels(out, truth)
     assert score.agreement > 0.95  # 85 % before the fit held slender segments
+    # The vendor's own names trade places in places (left knee 1 / 2 in the
+    # first second, c7 / r head back from frame 1366, l mall / l met for 156
+    # frames): outside those samples, found from the vendor's 3D alone:
+    davis = builtin_markerset("davis")
+    kept = truth.positions.copy()
+    kept[label_breaks(truth, davis)] = np.nan
+    outside = evaluate_labels(out, Trajectories.from_positions(kept, truth.marker_ids, 250.0))
+    assert outside.agreement >= 0.99, outside
     # Measured samples of named tracks that sit on one of the unnamed markers.
     on_extra = total = 0
     extra = vendor[:, [j for j, m in enumerate(labels) if m.startswith("Mk")]]

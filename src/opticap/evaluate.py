@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
@@ -45,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
 from opticap.errors import OpticapError
+from opticap.markerset import MarkerSet
 from opticap.points import Points
 from opticap.trajectories import Status, Trajectories
 
@@ -64,6 +66,7 @@ __all__ = [
     "evaluate_labels",
     "evaluate_points",
     "evaluate_trajectories",
+    "label_breaks",
     "match_frame",
     "rigid_align",
 ]
@@ -1027,3 +1030,88 @@ def evaluate_labels(
         wrong_by_marker=wrong,
         n_unlabelled=n_loose,
     )
+
+
+def _pieces(track: NDArray[np.float64], step_m: float) -> NDArray[np.intp]:
+    """Piece index per frame of one (F, 3) track, -1 where missing.
+
+    A piece ends at a gap and where the track steps more than ``step_m`` off
+    its constant-velocity prediction (a jump from one marker to another).
+    """
+    piece = np.full(len(track), -1, dtype=np.intp)
+    k = -1
+    prev: list[NDArray[np.float64]] = []
+    for f, p in enumerate(track):
+        if not np.isfinite(p[0]):
+            prev = []
+            continue
+        if len(prev) >= 2:
+            cut = bool(np.linalg.norm(p - (2 * prev[-1] - prev[-2])) > step_m)
+        elif len(prev) == 1:
+            cut = bool(np.linalg.norm(p - prev[-1]) > 2 * step_m)
+        else:
+            cut = True
+        if cut:
+            k += 1
+            prev = []
+        piece[f] = k
+        prev = [*prev, p][-2:]
+    return piece
+
+
+def label_breaks(
+    truth: Trajectories,
+    markerset: MarkerSet,
+    *,
+    tol_m: float = 0.015,
+    step_m: float = 0.02,
+) -> NDArray[np.bool_]:
+    """Where a reference's own labels break its own geometry (another system's labels, say).
+
+    Each named track of ``truth`` is cut into pieces at gaps and where it
+    steps more than ``step_m`` off its constant-velocity prediction; a piece
+    is flagged when, for most of the marker's segment partners in
+    ``markerset`` seen with it (at least three frames each), the median
+    distance over the piece is more than ``tol_m`` off the median of that
+    pair over the whole of ``truth``: the name has moved to another marker
+    there (two names trading places). Only ``truth`` is read, never the
+    labels being judged, so leaving the flagged samples out of a score
+    favours no one.
+
+    Returns
+    -------
+    (F, K) bool
+        True on the flagged samples of ``truth``'s columns (names absent from
+        the marker set are never flagged).
+    """
+    if not (math.isfinite(tol_m) and tol_m > 0 and math.isfinite(step_m) and step_m > 0):
+        raise ValueError(f"tol_m, step_m: expected > 0, got {tol_m}, {step_m}")
+    names = list(truth.marker_ids)
+    index = {m: j for j, m in enumerate(names)}
+    partners: dict[str, set[str]] = {m: set() for m in names}
+    for seg in markerset.segments:
+        for a in seg.markers:
+            if a in index:
+                partners[a].update(b for b in seg.markers if b != a and b in index)
+    pos = truth.positions
+    flagged = np.zeros(pos.shape[:2], dtype=bool)
+    for name, j in index.items():
+        if not partners[name]:
+            continue
+        others = [index[b] for b in sorted(partners[name])]
+        d = np.linalg.norm(pos[:, others] - pos[:, j : j + 1], axis=-1)  # (F, P)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a pair never seen together
+            whole = np.nanmedian(d, axis=0)
+        piece = _pieces(pos[:, j], step_m)
+        for k in range(int(piece.max()) + 1):
+            rows = piece == k
+            votes = []
+            for c in range(len(others)):
+                dd = d[rows, c]
+                dd = dd[np.isfinite(dd)]
+                if len(dd) >= 3:
+                    votes.append(bool(abs(float(np.median(dd)) - whole[c]) > tol_m))
+            if votes and 2 * sum(votes) > len(votes):
+                flagged[rows, j] = True
+    return flagged
