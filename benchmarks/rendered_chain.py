@@ -14,7 +14,10 @@ scored against the true trajectories (:func:`opticap.evaluate.evaluate_trajector
 over the marker-frames that two or more cameras saw (visible fraction >= 0.5):
 share reconstructed within 15 mm, identity swaps, fragments, RMS error in the
 world and after rigid alignment, and undecidable re-identifications per 1,000
-marker-frames. One JSON line per case.
+marker-frames. Then the tracks are named with the CMU marker set
+(:func:`opticap.label.label`, z up, no ground truth) and the names scored
+(:func:`opticap.evaluate.evaluate_labels`: names given of 41, agreement, samples
+on another marker). One JSON line per case.
 """
 
 from __future__ import annotations
@@ -32,7 +35,9 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from opticap.detect.colour import ColourSettings  # noqa: E402
 from opticap.detect.run import detect_take  # noqa: E402
-from opticap.evaluate import evaluate_trajectories  # noqa: E402
+from opticap.evaluate import evaluate_labels, evaluate_trajectories  # noqa: E402
+from opticap.label import LabelSettings, label  # noqa: E402
+from opticap.markerset import builtin_markerset  # noqa: E402
 from opticap.rigfile import load_rig  # noqa: E402
 from opticap.synth.scene import scene_from_dict  # noqa: E402
 from opticap.synth.take import write_take  # noqa: E402
@@ -70,6 +75,12 @@ def run_case(take: Path, kind: str) -> dict[str, object]:
     score = evaluate_trajectories(tracks, truth, expected=seen[: truth.n_frames])
     marker_frames = int(seen.sum())
     n_amb = len(tracks.metadata["ambiguities"])
+    # Names from the CMU marker set, no ground truth used (the world is z up).
+    t0 = time.perf_counter()
+    named, _ = label(tracks, builtin_markerset("cmu41"), LabelSettings(up=(0.0, 0.0, 1.0)))
+    t_label = time.perf_counter() - t0
+    names = evaluate_labels(named, truth)
+    given = int(sum(np.isfinite(named.positions[:, j, 0]).any() for j in range(41)))
     return {
         "cameras": len(rig),
         "video": kind,
@@ -83,8 +94,13 @@ def run_case(take: Path, kind: str) -> dict[str, object]:
         "rms_world_mm": round(float(score.error_world.rms_mm), 3),
         "rms_aligned_mm": round(float(score.error_aligned.rms_mm), 3),
         "undecidable_per_1000": round(1000 * n_amb / max(marker_frames, 1), 3),
+        "labels_given": given,
+        "label_agreement": round(float(names.agreement), 5),
+        "label_wrong": int(names.n_wrong),
+        "label_unlabelled_tracks": len(named.metadata["labelling"]["unlabelled"]),
         "detect_s": round(t_detect, 1),
         "track_s": round(t_track, 1),
+        "label_s": round(t_label, 1),
     }
 
 
@@ -108,7 +124,9 @@ def main() -> None:
                 f"  {kind:>8}: {100 * float(r['completeness']):.2f} % within 15 mm, "
                 f"{r['swaps']} swaps, {r['fragments']} fragments, {r['tracks']} tracks for "
                 f"{r['markers']}, {r['rms_aligned_mm']} mm aligned ({r['rms_world_mm']} world), "
-                f"{r['undecidable_per_1000']} undecidable / 1000",
+                f"{r['undecidable_per_1000']} undecidable / 1000; labels {r['labels_given']} of "
+                f"41 given, {100 * float(r['label_agreement']):.2f} % agreement, "
+                f"{r['label_wrong']} wrong",
                 flush=True,
             )
     for r in rows:
