@@ -367,3 +367,25 @@ def test_a_slender_segment_keeps_the_body_left_right_axis() -> None:
 
     assert off_by_deg(r) < 3.0
     assert off_by_deg(free) > 3 * off_by_deg(r)  # the markers alone get the twist wrong
+
+
+def test_a_second_track_on_a_named_marker_stays_unlabelled_as_a_duplicate() -> None:
+    """The tracker now and then follows one marker with two tracks for a while; the
+    second must not take another (free) name from its neighbours."""
+    points, names = _walk(300)
+    rbhd = list(names).index("RBHD")
+    twin = np.full((300, 1, 3), np.nan)
+    twin[120:200, 0] = points[120:200, rbhd] + np.random.default_rng(5).normal(0, 0.001, (80, 3))
+    keep = [j for j, m in enumerate(names) if m != "RUPA"]  # its name is free
+    tracks, _ = _as_tracks(points[:, keep])
+    with_twin = Trajectories.from_positions(
+        np.concatenate([tracks.positions, twin], axis=1),
+        [*tracks.marker_ids, "T0999"],
+        100.0,
+    )
+    out, _ = label(with_twin, CMU41, Z_UP)
+    pieces = [p for p in out.metadata["labelling"]["pieces"] if p["track"] == "T0999"]
+    assert pieces and all(p["name"] is None for p in pieces)
+    assert pieces[0]["reason"].startswith("duplicates RBHD"), pieces[0]["reason"]
+    truth = Trajectories.from_positions(points, list(names), 100.0)
+    assert evaluate_labels(out, truth).n_wrong == 0

@@ -1297,11 +1297,16 @@ def _name_pieces(
         marker = votes[0]
         if marker in state.pieces[idx].refused or not _is_free(state, idx, marker):
             return -1
+        if _duplicated(state, idx) >= 0:
+            return -1
         return marker
 
     def distance_judge(idx: int) -> tuple[float, int]:
         """(margin, best name), margin -inf when the piece cannot be named now."""
         p = state.pieces[idx]
+        if (twin := _duplicated(state, idx)) >= 0:
+            p.reason = f"duplicates {names[twin]} (a second track on it)"
+            return -math.inf, -1
         score = _evidence(state, idx, mean, std, settings)
         if not np.isfinite(score).any():
             p.reason = "no free name with neighbours seen"
@@ -1360,6 +1365,27 @@ def _name_pieces(
         if margin == -math.inf:
             break
         named(pick, best, "neighbours")
+
+
+def _duplicated(state: _State, idx: int, gate_m: float = 0.015) -> int:
+    """The named marker a piece sits on, or -1.
+
+    A piece within ``gate_m`` of a marker another piece holds, in four fifths
+    or more of the (at least three) frames both are measured, is a second
+    track on that marker (the tracker's duplicate) and must not take another
+    name.
+    """
+    p = state.pieces[idx]
+    rows = state.piece_rows(p)
+    if not rows.size:
+        return -1
+    d = np.linalg.norm(state.named[rows] - state.x[rows, p.column][:, None, :], axis=-1)
+    both = np.isfinite(d) & (state.owner[rows] != idx)
+    near = np.where(both, d, np.inf) < gate_m
+    n_both = both.sum(axis=0)
+    share = np.where(n_both >= 3, near.sum(axis=0) / np.maximum(n_both, 1), 0.0)
+    best = int(np.argmax(share))
+    return best if share[best] >= 0.8 else -1
 
 
 def _is_free(state: _State, idx: int, marker: int) -> bool:
