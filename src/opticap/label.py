@@ -40,8 +40,10 @@ occlusions; this module names them. Three steps, all on MEASURED samples only
    of carried), and every unlabelled track or piece, in turn, is named from its
    distances to the labelled neighbours that are seen with it, among the names
    that are free while it is seen. A name is given only when it fits the model
-   and clearly better than any other free name; otherwise the track stays
-   unlabelled and is reported with the reason. Never forced.
+   and clearly better than any other free name, and never to a piece that
+   sits on a marker another piece already holds (the tracker's second track on
+   one marker); otherwise the track stays unlabelled and is reported with the
+   reason. Never forced.
 
 The result is a :class:`~opticap.trajectories.Trajectories` with one column per
 marker of the set (in the set's order, ``labelled`` True) followed by the
