@@ -324,7 +324,8 @@ def test_real_bts_davis_names_stay_off_the_extra_foot_markers() -> None:
         vendor = np.transpose(npz["xyz_m"], (1, 0, 2))
         labels = [str(s) for s in npz["labels"]]
     tracks = track_take(blobs, rig, 250.0)
-    out, _ = label(tracks, builtin_markerset("davis"), LabelSettings(up=(0.0, 1.0, 0.0)))
+    davis = builtin_markerset("davis")
+    out, _ = label(tracks, davis, LabelSettings(up=(0.0, 1.0, 0.0)))
     named = [j for j, m in enumerate(labels) if not m.startswith("Mk")]
     truth = Trajectories.from_positions(vendor[:, named], [labels[j] for j in named], 250.0)
     score = evaluate_labels(out, truth)
@@ -332,7 +333,6 @@ def test_real_bts_davis_names_stay_off_the_extra_foot_markers() -> None:
     # The vendor's own names trade places in places (left knee 1 / 2 in the
     # first second, c7 / r head back from frame 1366, l mall / l met for 156
     # frames): outside those samples, found from the vendor's 3D alone:
-    davis = builtin_markerset("davis")
     kept = truth.positions.copy()
     kept[label_breaks(truth, davis)] = np.nan
     outside = evaluate_labels(out, Trajectories.from_positions(kept, truth.marker_ids, 250.0))

@@ -62,7 +62,7 @@ import logging
 import math
 import tomllib
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -303,11 +303,12 @@ def _segment_pose(
     tilt open (a shank's near-collinear three) is held near the body's.
     ``left`` None: no such points (the markers alone).
     """
+    if left is None:
+        r, t, _ = _similarity(source, target, (scale, scale))
+        return r, t
     axis = np.array([0.0, 1.0, 0.0])
     c_s = source.mean(axis=0)
     c_t = target.mean(axis=0)
-    weight = weight if left is not None else 0
-    left = np.zeros(3) if left is None else left
     pad_s = np.tile(np.stack([c_s + reach_m * axis, c_s - reach_m * axis]), (weight, 1))
     step = scale * reach_m * left
     pad_t = np.tile(np.stack([c_t + step, c_t - step]), (weight, 1))
@@ -770,21 +771,30 @@ def initialise(
     # The frames the reference fits best (an odd pose, a jump, is left out).
     frame_costs = np.array([p.cost for p, _, _ in poses])
     keep = frame_costs <= np.median(frame_costs)
-    # Each track's mean distance to each posed reference marker, over the
-    # fitted frames it is seen in (a track that ends or starts inside the
-    # window is judged where it is); tracks seen in fewer than 2 are left out.
-    total = np.zeros((k_count, n_markers))
-    count = np.zeros(k_count)
-    for (pose, f, cols), k in zip(poses, keep, strict=True):
-        if not k:
-            continue
-        total[cols] += np.minimum(
-            np.linalg.norm(x[f, cols, None, :] - pose.predicted[None], axis=-1), cap
-        )
-        count[cols] += 1
+    kept = [pk for pk, k in zip(poses, keep, strict=True) if k]
     pick = pick[keep]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(count[:, None] >= min(2, len(pick)), total / count[:, None], cap)
+
+    def mean_distance(
+        n: int, posed_in: Callable[[_FramePose, int], FloatArray | None]
+    ) -> FloatArray:
+        """(K, n): each track's mean distance to the n points ``posed_in(pose, frame)``
+        gives, over the kept frames it is seen in (a track that ends or starts inside
+        the window is judged where it is); tracks seen in fewer than 2 get ``cap``."""
+        total = np.zeros((k_count, n))
+        count = np.zeros(k_count)
+        for pose, f, cols in kept:
+            posed = posed_in(pose, f)
+            if posed is None:
+                continue
+            total[cols] += np.minimum(
+                np.linalg.norm(x[f, cols, None, :] - posed[None], axis=-1), cap
+            )
+            count[cols] += 1
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count[:, None] >= min(2, len(pick)), total / count[:, None], cap)
+
+    # Each track's mean distance to each posed reference marker.
+    mean = mean_distance(n_markers, lambda pose, _: pose.predicted)
     # Globally: tracks to names, or to "unlabelled" at a fixed cost.
     # Each name's allowance: how far a track may be and still take it.
     allowance = np.full(n_markers, settings.unlabelled_cost_m)
@@ -809,20 +819,17 @@ def initialise(
         holder = np.flatnonzero(names_of == anchor)
         if not holder.size:
             continue
-        total_o = np.zeros((k_count, len(others)))
-        count_o = np.zeros(k_count)
-        for pose, f, cols in (p for p, k in zip(poses, keep, strict=True) if k):
-            at = x[f, holder[0]]
-            if not np.isfinite(at[0]):
-                continue
-            posed = at + pose.scale * (ref[others] - ref[anchor]) @ pose.rotation.T
-            total_o[cols] += np.minimum(
-                np.linalg.norm(x[f, cols, None, :] - posed[None], axis=-1), cap
-            )
-            count_o[cols] += 1
-        with np.errstate(invalid="ignore", divide="ignore"):
-            enough = count_o[:, None] >= min(2, len(pick))
-            mean[:, others] = np.where(enough, total_o / count_o[:, None], cap)
+
+        def from_holder(
+            pose: _FramePose,
+            f: int,
+            k: int = int(holder[0]),
+            off: FloatArray = ref[others] - ref[anchor],
+        ) -> FloatArray | None:
+            at = x[f, k]
+            return at + pose.scale * off @ pose.rotation.T if np.isfinite(at[0]) else None
+
+        mean[:, others] = mean_distance(len(others), from_holder)
         redo = True
     if redo:
         names_of = assign()
