@@ -143,6 +143,23 @@ def test_a_history_of_distractors_alone_does_not_lock_the_markers_out() -> None:
     ]  # fmt: skip
 
 
+def test_a_history_of_specks_does_not_count_the_markers_as_merged() -> None:
+    """A first frame of a few specks (the rendered take's first frame on one camera),
+    then the markers with the specks: the reference must settle on the markers.
+
+    Before, the history kept only the blobs it judged single: half-way between the
+    specks and the markers, it counted every marker as two and remembered the
+    specks, counting the markers as merged for the rest of the take."""
+    history = AreaHistory(25)
+    specks = [(100 + 50 * i, 450, 0.1 * AREA, 3, 2, 1.2) for i in range(4)]
+    filter_candidates(cands(specks), SIZE, FilterSettings(), history)
+    markers = [single(30 + 20 * i, 100 + 10 * (i % 3)) for i in range(30)]
+    for _ in range(10):
+        fb = filter_candidates(cands(markers + specks), SIZE, FilterSettings(), history)
+        assert np.all(fb.count[fb.area == AREA] == 1)
+    assert history.reference() == pytest.approx(AREA)
+
+
 def _disc(cx: float, cy: float, r: float, shape: tuple[int, int] = (40, 40)) -> NDArray[np.float32]:
     """Anti-aliased disc (coverage 0..1) by 16x supersampling."""
     ss = 16

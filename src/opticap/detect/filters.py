@@ -15,8 +15,11 @@ The resulting :class:`Candidates` go through :func:`filter_candidates`:
 2. absolute area limits;
 3. joining split pieces (blur, interlacing): pieces closer than
    ``join_distance`` marker diameters whose areas add up to about one marker;
-4. area relative to a reference: the running median of the single-marker
-   areas of recent frames (:class:`AreaHistory`), or this frame's median (before
+4. area relative to a reference: the running median of recent frames' median
+   blob area (:class:`AreaHistory`; every kept blob clear of the border and the
+   mask counts, merged ones too: a history of the blobs it judged single would
+   lock itself in, since a reference too small counts most markers as merged
+   and leaves only specks single), or this frame's median (before
    there is a history, or when this frame has 5 or more candidates and its median
    is outside the area limits of the history's: a history formed on distractors
    alone must not lock the markers out);
@@ -61,7 +64,7 @@ class FilterSettings:
     min_area_px, max_area_px : float
         Absolute limits on the binary area, px^2 (full-resolution pixels).
     min_area_ratio : float
-        Smallest area relative to the reference (median single-marker area).
+        Smallest area relative to the reference (the running median blob area).
     max_markers : int
         Largest number of markers a merged blob may hold; blobs with an area
         ratio above ``max_markers + 0.5`` are rejected (room objects, skin).
@@ -208,7 +211,7 @@ def _median(values: NDArray[Any]) -> float:
 
 
 class AreaHistory:
-    """Running median of the single-marker blob area of recent frames, one per camera.
+    """Running median of recent frames' median blob area, one per camera.
 
     Parameters
     ----------
@@ -226,10 +229,10 @@ class AreaHistory:
             self._reference = _median(np.fromiter(self._medians, float, len(self._medians)))
         return self._reference
 
-    def update(self, single_areas: NDArray[np.float64]) -> None:
-        """Remember one frame's single-marker areas (frames without blobs are skipped)."""
-        if len(single_areas):
-            self._medians.append(_median(single_areas))
+    def update(self, areas: NDArray[np.float64]) -> None:
+        """Remember one frame's blob areas (frames without blobs are skipped)."""
+        if len(areas):
+            self._medians.append(_median(areas))
             self._reference = None
 
     def reset(self) -> None:
@@ -327,7 +330,7 @@ def filter_candidates(
         Full-resolution image size, px.
     settings : FilterSettings
     history : AreaHistory, optional
-        The camera's running area median; updated with this frame's single blobs.
+        The camera's running area median; updated with this frame's blobs clear of the border and the mask.
     mask : (H, W) bool, optional
         True where detections are ignored (static mask).
 
@@ -361,6 +364,9 @@ def filter_candidates(
         if not settings.min_area_ratio <= own / ref <= settings.max_markers + 0.5:
             logger.debug("area reference %.1f px^2 overridden by this frame's %.1f", ref, own)
             ref = own
+            if history is not None:
+                history.reset()  # the frames it remembers are not the markers' (a half-way
+                # median of theirs and these would count the markers as merged)
     c, joined = _join(c, ref, settings)
     if masked.size != len(c):  # pieces were joined: judge the joined centres
         if mask is None:
@@ -369,7 +375,7 @@ def filter_candidates(
             col = np.clip(np.rint(c.x).astype(np.int64), 0, width - 1)
             row = np.clip(np.rint(c.y).astype(np.int64), 0, height - 1)
             masked = mask[row, col]
-    count, flags, ok, single = _classify(
+    count, flags, ok, clear = _classify(
         c.area,
         c.box,
         c.mu,
@@ -389,7 +395,7 @@ def filter_candidates(
         (int(BlobFlag.AT_BORDER), int(BlobFlag.MASKED)),
     )
     if history is not None:
-        history.update(c.area[single])
+        history.update(c.area[clear])
     idx = np.flatnonzero(ok)
     if logger.isEnabledFor(logging.DEBUG):
         logger.debug("%d candidates, %d blobs, reference area %.1f px^2", len(c), len(idx), ref)
@@ -424,13 +430,13 @@ def _classify(
 ) -> tuple[NDArray[np.int64], NDArray[np.uint8], NDArray[np.bool_], NDArray[np.bool_]]:
     # pragma: no cover - compiled
     """Per candidate: the marker count (from the area over ``ref`` and the elongation),
-    the flags, whether it is kept (area ratio, fill, shape), and whether it is a single
-    marker clear of the border and the mask (for the area history)."""
+    the flags, whether it is kept (area ratio, fill, shape), and whether it is kept
+    and clear of the border and the mask (for the area history)."""
     n = len(area)
     count = np.ones(n, np.int64)
     flags = np.zeros(n, np.uint8)
     ok = np.zeros(n, np.bool_)
-    single = np.zeros(n, np.bool_)
+    clear = np.zeros(n, np.bool_)
     for i in range(n):
         ratio = area[i] / ref
         mu20, mu11, mu02 = mu[i, 0], mu[i, 1], mu[i, 2]
@@ -465,8 +471,8 @@ def _classify(
         if masked[i]:
             f |= border_masked[1]
         flags[i] = f
-        single[i] = ok[i] and k == 1 and not at_border and not masked[i]
-    return count, flags, ok, single
+        clear[i] = ok[i] and not at_border and not masked[i]
+    return count, flags, ok, clear
 
 
 #: How a candidate's ROI is weighted: the plane above the ring's median
