@@ -195,6 +195,50 @@ def test_marker_hidden_behind_another_leaves_the_blob_to_the_nearer() -> None:
     assert wrong == 0
 
 
+def test_a_cut_blob_leaves_the_solve_by_its_size() -> None:
+    """A marker partly behind the body shows a smaller blob whose centre is off.
+
+    Each marker is cut in one of four cameras: its blob there keeps 60 % of the
+    area and its centre moves 1 px. The other cameras' blobs agree on the marker's
+    size (area over depth); the cut one leaves the solve, still counted as the
+    point's (not unused), and the point is as good as its three clean cameras.
+    """
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    rng = np.random.default_rng(12)
+    points = seed_markers(rng, 12)
+    blobs, marker = frame_blobs(rig, points, rng, noise_px=0.05)
+    cam = np.array([rig.index(n) for n in blobs.camera_of_rows])
+    depth = np.array(
+        [
+            np.linalg.norm(points[k] - rig.cameras[c].center_world)
+            for k, c in zip(marker, cam, strict=True)
+        ]
+    )
+    area = np.pi * (700.0 * 0.007 / depth) ** 2 * 4.0  # a 14 mm marker, 2x its pixels
+    cut = cam == marker % 4
+    angle = rng.uniform(0, 2 * np.pi, int(cut.sum()))
+    x, y = blobs.x.copy(), blobs.y.copy()
+    x[cut] += np.cos(angle)
+    y[cut] += np.sin(angle)
+    area[cut] *= 0.6
+    blobs = blobs.replace(x=x, y=y, xu=x, yu=y, area=area.astype(np.float32))
+    errors = {}
+    for tol in (0.15, 0.0):
+        m = match(blobs, rig, settings=MatchSettings(size_tol=tol))
+        sets = markers_of_points(m, marker)
+        assert len(m) == 12 and all(len(s) == 1 for s in sets)
+        k = np.array([s.pop() for s in sets])
+        errors[tol] = np.linalg.norm(m.points_world - points[k], axis=1) * 1000
+        if tol:
+            assert not np.isin(np.flatnonzero(cut), m.blob_rows).any()  # out of every solve
+            assert not np.isin(np.flatnonzero(cut), m.unused_rows).any()  # but explained
+            assert np.all(m.n_cameras == 3)
+    assert errors[0.15].max() < 0.6  # mm (measured 0.43; 2.7 with the cut blobs)
+    assert np.median(errors[0.0]) > 3 * np.median(errors[0.15])  # measured 7.7x
+
+
 # --------------------------------------------------------------------------- degenerate input
 
 
@@ -264,6 +308,8 @@ def test_match_refuses_several_frames_and_foreign_cameras() -> None:
         match(blobs, Rig([rig["left"], rig["right"].replace(name="other")]))
     with pytest.raises(ValueError, match="epipolar_px"):
         MatchSettings(epipolar_px=0.0)
+    with pytest.raises(ValueError, match="size_tol"):
+        MatchSettings(size_tol=-0.1)
 
 
 # --------------------------------------------------------------------------- N cameras

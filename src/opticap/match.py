@@ -135,6 +135,17 @@ class MatchSettings:
         point's is hidden behind it there (markers in line with the camera):
         the blob shows the nearer marker, and the point behind takes a blob of
         that camera only where the blob may hold two markers (merged).
+    size_tol : float
+        A blob's size must agree with the marker's: each camera's blob gives
+        the marker's diameter from its area and the point's depth, and in a
+        point of three or more cameras, a camera whose estimate is more than
+        this fraction off the median of the point's cameras (or four times the
+        frame's median deviation, where sizes are noisier) leaves the solve
+        (one at a time, the worst first, while two or more remain at a usable
+        ray angle). Such a blob is cut by something in front of the marker
+        (smaller) or holds a neighbour too (larger), and its centre is off by
+        up to half the marker's image; it still counts as this point's blob.
+        0: off. Blobs of unknown area are not judged.
     """
 
     epipolar_px: float = 1.5
@@ -151,6 +162,7 @@ class MatchSettings:
     iterations: int = 2
     duplicate_m: float = 0.006
     hide_px: float = 1.5
+    size_tol: float = 0.15
 
     def __post_init__(self) -> None:
         for name in (
@@ -178,6 +190,8 @@ class MatchSettings:
             raise ValueError(f"merged_area_ratio: expected > 1, got {self.merged_area_ratio!r}")
         if self.iterations < 0:
             raise ValueError(f"iterations: expected >= 0, got {self.iterations!r}")
+        if not (np.isfinite(self.size_tol) and self.size_tol >= 0):
+            raise ValueError(f"size_tol: expected a fraction >= 0 (0: off), got {self.size_tol!r}")
 
 
 @dataclass(frozen=True)
@@ -942,6 +956,72 @@ class Matcher:
             out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
         return out
 
+    def _size_outliers(
+        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation
+    ) -> tuple[NDArray[np.int64], Triangulation]:
+        """Leave out of each point's solve the blobs whose size disagrees (``size_tol``).
+
+        The marker's diameter seen by camera c is ``depth * sqrt(area) / focal``
+        up to a constant; the camera whose estimate is furthest from the
+        median of the point's cameras leaves while it is more than
+        ``size_tol`` off (or four times the frame's median deviation, where the
+        sizes are noisier) and three or more cameras are left before it goes.
+        A drop that would leave the point invalid or at a near-baseline
+        angle is undone.
+        """
+        tol = self.settings.size_tol
+        if tol == 0 or not len(groups):
+            return groups, tri
+        used = groups >= 0
+        many = np.flatnonzero(tri.valid & (np.count_nonzero(used, axis=1) >= 3))
+        if not len(many):
+            return groups, tri
+        sub = groups[many]
+        _, depth = self.geometry.project(tri.points_world[many])  # (C, P)
+        focal = self.geometry.K[:, 0, 0]
+        with np.errstate(invalid="ignore"):
+            size = depth.T * np.sqrt(fr.area[np.maximum(sub, 0)]) / focal[None, :]
+        size[sub < 0] = np.nan
+        limit = math.log1p(tol)
+        changed = np.zeros(len(sub), dtype=bool)
+        for _ in range(len(self.rig) - 2):
+            known = np.isfinite(size)
+            n_known = np.count_nonzero(known, axis=1)
+            judge = np.flatnonzero(n_known >= 3)
+            if not len(judge):
+                break
+            # The median of each row's known sizes (NaN sort last).
+            srt = np.sort(size[judge], axis=1)
+            k = n_known[judge]
+            j = np.arange(len(judge))
+            med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                dev = np.abs(np.log(size[judge] / med[:, None]))
+            dev = np.where(np.isfinite(dev), dev, -1.0)
+            if not changed.any():
+                # The gate follows the sizes' noise (lossy video's chroma blocks
+                # make areas coarse): four times the frame's median deviation.
+                spread = dev[dev >= 0]
+                limit = max(limit, 4.0 * float(np.median(spread)) if len(spread) >= 10 else 0.0)
+            worst = np.argmax(dev, axis=1)
+            off = dev[np.arange(len(judge)), worst] > limit
+            if not off.any():
+                break
+            r = judge[off]
+            sub[r, worst[off]] = -1
+            size[r, worst[off]] = np.nan
+            changed[r] = True
+        idx = np.flatnonzero(changed)
+        if not len(idx):
+            return groups, tri
+        new = self._triangulate(fr, sub[idx])
+        near = (new.flags & int(PointFlag.NEAR_BASELINE)) != 0
+        good = new.valid & ~near
+        idx, keep = many[idx[good]], np.flatnonzero(good)
+        groups = groups.copy()
+        groups[idx] = sub[np.flatnonzero(changed)[keep]]
+        return groups, _put(tri, idx, _take(new, keep))
+
     def _result(
         self,
         fr: _Frame,
@@ -957,6 +1037,8 @@ class Matcher:
         groups, pred_all, tri = self._merge_duplicates(fr, groups, pred_all, tri, camera_px)
         groups = self._polish(fr, groups, tri, camera_px)
         tri = self._triangulate(fr, groups)
+        explained = groups  # blobs left out of the solve for their size are still this point's
+        groups, tri = self._size_outliers(fr, groups, tri)
         ok = np.flatnonzero(tri.valid & (tri.n_cameras >= 2))
         groups, tri = groups[ok], _take(tri, ok)
         pred = pred_all[ok]
@@ -965,7 +1047,7 @@ class Matcher:
         merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
         flags |= np.where(merged.any(axis=1), int(PointFlag.FROM_MERGED), 0).astype(np.uint8)
         flags |= np.where(pred >= 0, int(PointFlag.PREDICTED_AID), 0).astype(np.uint8)
-        used = np.isin(fr.given, fr.rows[groups[groups >= 0]])
+        used = np.isin(fr.given, fr.rows[explained[explained >= 0]])
         return FrameMatch(
             frame=frame,
             camera_names=self.rig.names,

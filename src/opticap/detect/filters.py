@@ -330,7 +330,8 @@ def filter_candidates(
         Full-resolution image size, px.
     settings : FilterSettings
     history : AreaHistory, optional
-        The camera's running area median; updated with this frame's blobs clear of the border and the mask.
+        The camera's running area median; updated with this frame's blobs clear
+        of the border and the mask.
     mask : (H, W) bool, optional
         True where detections are ignored (static mask).
 
