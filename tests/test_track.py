@@ -58,6 +58,22 @@ def test_the_loop_groups_blobs_of_one_marker(walk4) -> None:  # type: ignore[no-
     assert mixed == 0
 
 
+def test_the_first_frames_start_with_velocities_from_a_backward_pass() -> None:
+    """25 fps, the CMU walk from 2 s: the hands swing past each other's markers in
+    the first frames. Tracks started from nothing have no velocity yet and took
+    their neighbours' points (5 swaps, measured); begun from the tracks of a
+    backward pass over the first 0.2 s, none."""
+    from opticap.synth.observe import real_motion_take
+
+    rig, obs = real_motion_take(4, 25, seed=1, fps=25.0, start_s=2.0, size=(720, 480))
+    swaps = {}
+    for warm in (0.0, 0.2):
+        tracks = track_take(obs.blobs, rig, 25.0, TrackSettings(warm_start_s=warm))
+        swaps[warm] = evaluate_trajectories(tracks, obs.truth, expected=obs.n_views >= 2).n_swaps
+    assert swaps[0.2] == 0
+    assert swaps[0.0] >= 2
+
+
 def test_ghosts_do_not_start_tracks() -> None:
     """A false point that lives two frames never becomes a trajectory."""
     from opticap.synth.rigs import ring_rig
@@ -130,6 +146,8 @@ def test_settings_are_checked() -> None:
         TrackSettings(model="jerk")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="coast_s"):
         TrackSettings(coast_s=0.0)
+    with pytest.raises(ValueError, match="warm_start_s"):
+        TrackSettings(warm_start_s=-0.1)
 
 
 @pytest.mark.parametrize(

@@ -92,6 +92,12 @@ class TrackSettings:
     ray_gate_px : float
         ... when the blob lies within this many pixels of the projected
         prediction (and within the prediction's own gate).
+    warm_start_s : float
+        :func:`track_take` first tracks this long of the take's start
+        backwards, and begins with the tracks that pass confirmed through its
+        first frame, their velocities known: a track started from nothing has
+        none for its first frames, and fast feet at a low frame rate move more
+        in a frame than half the distance to a neighbouring marker. 0: off.
     """
 
     model: MotionModel = "velocity"
@@ -108,6 +114,7 @@ class TrackSettings:
     reid_ratio: float = 1.5
     single_camera: bool = True
     ray_gate_px: float = 5.0
+    warm_start_s: float = 0.2
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -129,6 +136,8 @@ class TrackSettings:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
         if not np.isfinite(self.confirm_s) or self.confirm_s < 0:
             raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
+        if not (np.isfinite(self.warm_start_s) and self.warm_start_s >= 0):
+            raise ValueError(f"warm_start_s: expected >= 0 seconds, got {self.warm_start_s!r}")
         if not self.reid_ratio >= 1:
             raise ValueError(f"reid_ratio: expected >= 1, got {self.reid_ratio!r}")
 
@@ -277,6 +286,33 @@ class Tracker:
             P0[2, 2] = (self.settings.initial_speed_m_s * self.frame_rate / 4) ** 2
         return X, np.broadcast_to(P0, (n, self.k, self.k)).copy()
 
+    def start_from(self, backward: Tracker, frame: int) -> None:
+        """Begin with the tracks a tracker run backwards carried confirmed through ``frame``.
+
+        Their state is turned to forward time (velocity reversed; acceleration
+        keeps its sign) and moved one frame back, so that this tracker's
+        :meth:`step` of ``frame`` predicts it to ``frame``. They start confirmed,
+        with new ids and no samples.
+        """
+        b = backward.tracks
+        sel = np.flatnonzero(b.confirmed & (b.last == frame))
+        if not len(sel):
+            return
+        flip = np.ones(self.k)
+        flip[1] = -1.0
+        X = b.X[sel] * flip[None, :, None]
+        P = b.P[sel] * np.outer(flip, flip)[None]
+        back = np.linalg.inv(self.F)
+        X = np.einsum("ij,tjc->tic", back, X)
+        P = back @ P @ back.T
+        n = len(sel)
+        ids = np.arange(self.next_id, self.next_id + n, dtype=np.int64)
+        self.next_id += n
+        t = self.tracks
+        t.add(ids, X, P, frame - 1)
+        t.run[-n:] = self.confirm_frames
+        t.confirmed[-n:] = True
+
     # ------------------------------------------------------------------ the frame
     def step(self, blobs: Blobs, rows: NDArray[np.int64], frame: int) -> FrameMatch:
         """Process one frame's blobs (``rows`` of ``blobs``); returns the frame's match."""
@@ -301,12 +337,15 @@ class Tracker:
         new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
         r_all = self._measurement_variance(m, np.arange(n_pts))
         if len(t) and n_pts:
+            axes = self._measurement_axes(m)
             fresh = frame - t.last <= 1
             for group in (np.flatnonzero(fresh), np.flatnonzero(~fresh)):
                 free = np.flatnonzero(point_track < 0)
                 if not len(group) or not len(free):
                     continue
-                pt, ambiguous = self._assign(group, m.points_world[free], r_all[free], frame)
+                pt, ambiguous = self._assign(
+                    group, m.points_world[free], (axes[0][free], axes[1][free]), frame
+                )
                 point_track[free] = pt
                 new_ambiguous += [(int(free[i]), c) for i, c in ambiguous]
 
@@ -411,24 +450,58 @@ class Tracker:
         spread = (lateral / sin) ** 2 / n
         return np.asarray(self.R + spread + (m.residual_mm[idx] / 1000.0) ** 2)
 
+    def _measurement_axes(self, m: FrameMatch) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Each point's covariance (m^2) as principal variances (K, 3) and axes (K, 3, 3).
+
+        Every used camera's ray pins the point in the two directions across it,
+        to ``centroid_px`` over the focal length times the distance; along the
+        rays a point is known only as well as their spread allows (two nearly
+        parallel rays: poorly in depth, well sideways). The inverse of the summed
+        information, plus ``measurement_m`` and the point's own residual in every
+        direction. Columns of the axes are the directions.
+        """
+        geo = self._geo
+        X = m.points_world
+        used = m.blob_rows >= 0  # (K, C)
+        d = X[:, None, :] - geo.centres[None, :, :]  # (K, C, 3)
+        dist = np.linalg.norm(d, axis=2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = d / dist[:, :, None]
+            w = np.where(
+                used, (geo.K[:, 0, 0][None, :] / (self.settings.centroid_px * dist)) ** 2, 0.0
+            )
+        u = np.nan_to_num(u)
+        eye = np.eye(3)
+        info = np.einsum("kc,kcij->kij", w, eye[None, None] - u[:, :, :, None] * u[:, :, None, :])
+        info += eye[None] * 1.0  # a prior of 1 m in every direction keeps it invertible
+        lam, vec = np.linalg.eigh(info)
+        extra = self.R + (m.residual_mm / 1000.0) ** 2
+        return 1.0 / lam + extra[:, None], vec
+
     def _assign(
         self,
         tracks: NDArray[np.int64],
         z: NDArray[np.float64],
-        r: NDArray[np.float64],
+        axes: tuple[NDArray[np.float64], NDArray[np.float64]],
         frame: int,
     ) -> tuple[NDArray[np.int64], list[tuple[int, tuple[int, ...]]]]:
-        """Points ``z`` (n, 3) of variance ``r`` (n,) to rows of ``tracks``; -1 for none.
+        """Points ``z`` (n, 3) to rows of ``tracks``; -1 for none. Also the undecidable ones.
 
-        Also the undecidable ones. The gate's variance is the prediction's plus the point's.
+        The gate's covariance is the prediction's (the same in every direction)
+        plus the point's (``axes``: principal variances and directions, as
+        :meth:`_measurement_axes`): a point from nearly parallel rays may lie far
+        from a prediction along them, not across them.
         """
         s = self.settings
         t = self.tracks
         pred = t.X[tracks, 0, :]
-        S = t.P[tracks, 0, 0][None, :] + r[:, None]
         diff = z[:, None, :] - pred[None, :, :]
         d2_m = np.einsum("ijk,ijk->ij", diff, diff)
-        maha = d2_m / S
+        lam, vec = axes
+        along = np.einsum("ijk,ikl->ijl", diff, vec)  # (n, T, 3) along each point's axes
+        maha = np.einsum(
+            "ijl,ijl->ij", along**2, 1.0 / (t.P[tracks, 0, 0][None, :, None] + lam[:, None, :])
+        )
         coasting = frame - t.last[tracks] > 1
         limit = np.where(coasting, s.reid_gate_m, s.max_gate_m)
         allowed = (maha <= s.gate_sigma**2) & (d2_m <= limit[None, :] ** 2)
@@ -640,6 +713,13 @@ def track_take(
     slices = dict(blobs.frame_slices())
     first, last = int(frames[0]), int(frames[-1])
     empty = np.zeros(0, dtype=np.int64)
+    warm = min(last - first + 1, int(round(tracker.settings.warm_start_s * frame_rate)))
+    if warm > tracker.confirm_frames:
+        backward = Tracker(rig, frame_rate, settings, match_settings)
+        for f in range(first + warm - 1, first - 1, -1):
+            sl = slices.get(f)
+            backward.step(blobs, all_rows[sl] if sl is not None else empty, f)
+        tracker.start_from(backward, first)
     for k, f in enumerate(range(first, last + 1)):
         sl = slices.get(f)
         tracker.step(blobs, all_rows[sl] if sl is not None else empty, f)
