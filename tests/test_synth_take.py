@@ -52,6 +52,27 @@ def test_take_layout_and_manifest(ir_take: Path) -> None:
     assert not list(ir_take.rglob("*.tmp"))
 
 
+def test_the_first_frame_of_a_blurred_take_draws_its_markers_whole(tmp_path: Path) -> None:
+    """A take that starts at the recording's first sample: the first frame's
+    exposure begins before it. Those instants hold the marker where the frame's
+    time has it; before, they drew nothing and every marker of frame 0 came out
+    at two thirds of its strength (visible fraction 0.67 with three samples)."""
+    scene = scene_from_dict(
+        {
+            "seed": 2,
+            "rig": {"preset": "seed-2cam", "fps": 25.0},
+            "motion": {"source": "cmu", "duration_s": 0.12},
+            "render": {"exposure_ms": 8.0, "blur_samples": 3, "occluders": False},
+            "video": {"kinds": ["lossless"]},
+        }
+    )
+    write_take(scene, tmp_path / "take", workers=1)
+    fraction = np.load(tmp_path / "take" / "truth" / "image_truth.npz")["visible_fraction"]
+    seen = fraction[:, 1] > 0.9  # (cameras, markers) fully in view at frame 1
+    assert seen.sum() >= 10
+    assert np.all(fraction[:, 0][seen] > 0.9)
+
+
 def test_truth_is_consistent_with_the_rig(ir_take: Path) -> None:
     rig = load_rig(ir_take / "rig.toml")
     truth = Trajectories.load(ir_take / "truth" / "trajectories.npz")

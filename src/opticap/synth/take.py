@@ -206,6 +206,12 @@ def _render_camera(job: dict[str, Any]) -> dict[str, Any]:
             c1 = min(n_frames, c0 + chunk)
             points = motion.at(sample_times[c0:c1].ravel()).reshape(c1 - c0, n_samples, m, 3)
             truth_points = motion.at(truth_times[c0:c1])
+            # Exposure instants the motion does not cover (before its first sample, at
+            # the take's first frame) hold the marker where it is at the frame's time:
+            # else it is drawn in only part of the exposure, faint.
+            points = np.where(
+                np.isnan(points) & ~np.isnan(truth_points[:, None]), truth_points[:, None], points
+            )
             caps = radii = skin = None
             if motion.capsules is not None and settings.occluders:
                 ends, radii, skin = motion.capsules(points.reshape(-1, m, 3))
