@@ -239,6 +239,29 @@ def test_a_cut_blob_leaves_the_solve_by_its_size() -> None:
     assert np.median(errors[0.0]) > 3 * np.median(errors[0.15])  # measured 7.7x
 
 
+def test_of_two_merged_blobs_around_a_marker_both_leave_its_group() -> None:
+    """A marker 12 mm from a neighbour: two of four cameras see the pair as one
+    merged blob centred between them. The predicted group takes all four; the
+    merged blobs must leave it first, not the camera with the largest residual
+    (with two off-centre blobs the least-squares point lies between, and a right
+    camera often shows it: 20 of these 40 frames were more than 1 mm off)."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    errors = []
+    for trial in range(40):
+        rng = np.random.default_rng(100 + trial)
+        points = seed_markers(rng, 8)
+        d = rng.normal(size=3)
+        points[1] = points[0] + 0.012 * d / np.linalg.norm(d)
+        merge = {rig.names[0]: (0, 1), rig.names[3]: (0, 1)}
+        blobs, _ = frame_blobs(rig, points, rng, noise_px=0.05, merge=merge)
+        m = match(blobs, rig, predictions=Predictions(points, 0.004))
+        errors.append(np.linalg.norm(m.points_world - points[0], axis=1).min() * 1000)
+    assert np.count_nonzero(np.array(errors) > 1.0) <= 2  # measured 1
+    assert np.median(errors) < 0.6  # measured 0.38 mm (1.27 before)
+
+
 # --------------------------------------------------------------------------- degenerate input
 
 

@@ -297,6 +297,10 @@ def _midpoints(
     return points, s_a, s_b, np.sqrt(np.clip(denom, 0.0, 1.0))
 
 
+#: Added to a merged-looking blob's residual when choosing which camera leaves a group.
+_MERGED_FIRST_PX = 1e6
+
+
 @dataclass(frozen=True)
 class _Frame:
     """One frame's usable blobs, in local indices 0..N-1 sorted by camera."""
@@ -464,16 +468,24 @@ class Matcher:
     def _refine(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, reject: float
     ) -> tuple[NDArray[np.int64], Triangulation]:
-        """Drop each group's worst camera while its residual exceeds ``reject`` (px)."""
+        """Drop each group's worst camera while its residual exceeds ``reject`` (px).
+
+        A blob that may hold several markers goes first (the one of them with
+        the largest residual): its centre lies between its markers, and with two
+        such blobs among four cameras the least-squares point lies between them,
+        where a right camera can show the largest residual.
+        """
         groups = groups.copy()
         for _ in range(len(self.rig) - 2):
             per = np.where(np.isfinite(tri.per_camera_px), tri.per_camera_px, -1.0)
-            worst = np.argmax(per, axis=1)
-            worst_px = per[np.arange(len(per)), worst]
+            worst_px = per.max(axis=1, initial=-1.0)
             n = np.count_nonzero(groups >= 0, axis=1)
             redo = (worst_px > reject) & (n > 2)
             if not redo.any():
                 break
+            merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
+            ranked = np.where(merged & (per >= 0), per + _MERGED_FIRST_PX, per)
+            worst = np.argmax(ranked, axis=1)
             idx = np.flatnonzero(redo)
             groups[idx, worst[idx]] = -1
             sub = self._triangulate(fr, groups[idx])
