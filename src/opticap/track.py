@@ -10,9 +10,12 @@ ghost (a false 3D point that lives a frame or two) never becomes a trajectory.
 The motion model is Kalman's, per axis and identical on the three axes: constant
 velocity (default) or the seed's constant acceleration (state ``(x, v, a)``,
 transition ``[[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]]``), driven by white noise
-whose discrete covariance follows from the frame rate. Because the model and the
-(isotropic) measurement noise are the same on every axis, one covariance matrix
-per track serves all three axes.
+whose discrete covariance follows from the frame rate. The filter's update takes
+one variance per point for every direction, so one covariance matrix per track
+serves all three axes; the gates that decide which point belongs to which track
+use the point's full covariance from its rays (two rays meeting at a small angle
+fix a point across them, poorly along them). A take's first frames are tracked
+backwards first (``warm_start_s``), so that the forward pass starts with velocities.
 
 A track that finds nothing coasts on its prediction (samples marked
 ``PREDICTED``) and is lost after ``coast_s`` seconds; its coasted samples after
