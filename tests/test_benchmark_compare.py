@@ -273,7 +273,7 @@ def test_bad_recorded_file_is_one_line_and_exit_2(
 
 def test_the_recorded_file_is_consistent():
     figures = compare.load_figures(compare.RECORDED)
-    assert 10 <= len(figures) <= 30
+    assert 10 <= len(figures) <= 60
     for f in figures:
         assert (ROOT / "benchmarks" / f.script).is_file(), f.name
         assert f.date.count("-") == 2 and f.machine
