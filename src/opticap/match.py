@@ -1016,23 +1016,21 @@ class Matcher:
                 spread = dev[dev >= 0]
                 limit = max(limit, 4.0 * float(np.median(spread)) if len(spread) >= 10 else 0.0)
             worst = np.argmax(dev, axis=1)
-            off = dev[np.arange(len(judge)), worst] > limit
+            off = dev[j, worst] > limit
             if not off.any():
                 break
             r = judge[off]
             sub[r, worst[off]] = -1
             size[r, worst[off]] = np.nan
             changed[r] = True
-        idx = np.flatnonzero(changed)
-        if not len(idx):
+        rows = np.flatnonzero(changed)
+        if not len(rows):
             return groups, tri
-        new = self._triangulate(fr, sub[idx])
-        near = (new.flags & int(PointFlag.NEAR_BASELINE)) != 0
-        good = new.valid & ~near
-        idx, keep = many[idx[good]], np.flatnonzero(good)
+        new = self._triangulate(fr, sub[rows])
+        keep = np.flatnonzero(new.valid & ((new.flags & int(PointFlag.NEAR_BASELINE)) == 0))
         groups = groups.copy()
-        groups[idx] = sub[np.flatnonzero(changed)[keep]]
-        return groups, _put(tri, idx, _take(new, keep))
+        groups[many[rows[keep]]] = sub[rows[keep]]
+        return groups, _put(tri, many[rows[keep]], _take(new, keep))
 
     def _result(
         self,
