@@ -670,6 +670,16 @@ def _rigidity_polish(
     n_markers = int(pairs.max()) + 1 if len(pairs) else 0
     if not len(pairs):
         return names_of
+    # Only named tracks and tracks seen in the window take part in an exchange:
+    # work on those columns alone (a long fragmented take has hundreds of others).
+    window_seen = np.isfinite(x[..., 0]).sum(axis=0) >= 5
+    involved = np.flatnonzero((names_of >= 0) | window_seen)
+    if involved.size < len(names_of):
+        polished = names_of.copy()
+        polished[involved] = _rigidity_polish(
+            names_of[involved], x[:, involved], pairs, floors, fit[involved], max_passes
+        )
+        return polished
     partners: list[list[tuple[int, float]]] = [[] for _ in range(n_markers)]
     for (a, b), floor in zip(pairs.tolist(), floors.tolist(), strict=True):
         partners[a].append((b, floor))
@@ -696,7 +706,6 @@ def _rigidity_polish(
                 total += max(float(spread[track, other]), floor) ** 2 / floor**2
         return total
 
-    window_seen = np.isfinite(x[..., 0]).sum(axis=0) >= 5
     for _ in range(max_passes):
         changed = False
         for i in range(k_count):
@@ -1294,13 +1303,18 @@ def _name_pieces(
         pick = np.linspace(0, measured.size - 1, min(n_looks, measured.size)).round()
         return np.unique(measured[pick.astype(np.intp)])
 
+    # Each looked-at frame's proposals, until a piece seen in it is named (they
+    # depend only on that frame's names and open pieces).
+    proposals: dict[int, dict[int, int]] = {}
+
+    def proposed(row: int) -> dict[int, int]:
+        if row not in proposals:
+            proposals[row] = _reidentify_frame(state, row, open_pieces, shapes)
+        return proposals[row]
+
     def shape_judge(idx: int) -> int:
         rows = looks(idx)
-        votes = [
-            m
-            for r in rows.tolist()
-            if (m := _reidentify_frame(state, r, open_pieces, shapes).get(idx)) is not None
-        ]
+        votes = [m for r in rows.tolist() if (m := proposed(r).get(idx)) is not None]
         if not votes or len(set(votes)) != 1 or len(votes) < min(3, len(rows)):
             return -1
         marker = votes[0]
@@ -1347,6 +1361,8 @@ def _name_pieces(
         by_shape.pop(idx, None)
         by_distance.pop(idx, None)
         start, stop = spans[idx]
+        for row in [r for r in proposals if start <= r < stop]:
+            del proposals[row]
         for other in open_pieces:
             a, b = spans[other]
             if a < stop and start < b:
@@ -1501,10 +1517,15 @@ def _reidentify_frame(
     """
     named = state.named[row]
     owner = state.owner[row]
-    pieces = [i for i in open_pieces if np.isfinite(state.x[row, state.pieces[i].column, 0])]
+    # The open pieces this frame lies in (a track split in pieces has one here at most).
+    pieces = [i for i in open_pieces if state.pieces[i].start <= row < state.pieces[i].stop]
+    columns = np.array([state.pieces[i].column for i in pieces], dtype=np.intp)
+    where = state.x[row, columns]
+    seen_here = np.isfinite(where[:, 0])
+    pieces = [i for i, ok in zip(pieces, seen_here.tolist(), strict=True) if ok]
     if not pieces:
         return {}
-    where = np.array([state.x[row, state.pieces[i].column] for i in pieces])
+    where = where[seen_here]
     taken = np.zeros(len(pieces), dtype=bool)
     poses: dict[int, FloatArray] = {}
     proposals: dict[int, int] = {}
