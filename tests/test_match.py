@@ -262,6 +262,36 @@ def test_of_two_merged_blobs_around_a_marker_both_leave_its_group() -> None:
     assert np.median(errors) < 0.6  # measured 0.38 mm (1.27 before)
 
 
+def test_two_merged_images_of_one_pair_make_no_ghost_between_them() -> None:
+    """Two markers 90 mm apart merged into one blob in two of four cameras (seen
+    along the line between them), seen apart in a third, hidden in the fourth. The
+    two merged blobs are images of the same two markers: they triangulate to a
+    consistent point half-way between them, which is no marker (it made a track
+    jump from one back-of-waist marker to the other in a rendered walk). Neither
+    the leftover pairs nor the merged-blob pairs may make a point of them alone.
+    (The predicted groups of the two markers fail: their merged blobs lie
+    10 px off.)"""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    ghosts = found = 0
+    for trial in range(40):
+        rng = np.random.default_rng(300 + trial)
+        points = seed_markers(rng, 8)
+        d = rng.normal(size=3)
+        points[1] = points[0] + 0.09 * d / np.linalg.norm(d)
+        merge = {rig.names[0]: (0, 1), rig.names[2]: (0, 1)}
+        blobs, marker = frame_blobs(
+            rig, points, rng, noise_px=0.05, merge=merge, hide={rig.names[3]: [0, 1]}
+        )
+        m = match(blobs, rig, predictions=Predictions(points, 0.004))
+        of = np.where(m.blob_rows >= 0, marker[np.maximum(m.blob_rows, 0)], -3)
+        ghosts += int(np.count_nonzero(((of == -2) | (of == -3)).all(axis=1)))
+        found += sum(len(s) == 1 for s in markers_of_points(m, marker))
+    assert ghosts == 0  # 39 of 40 frames had one before
+    assert found >= 40 * 6  # the other six markers, every time
+
+
 # --------------------------------------------------------------------------- degenerate input
 
 

@@ -721,7 +721,9 @@ class Matcher:
 
         Appends to ``taken`` and ``taken_pred``; updates ``remaining`` in place.
         Pairs whose rays are nearly parallel come last, flagged, where their
-        blobs are still free.
+        blobs are still free. Two merged-looking blobs make no pair: the images
+        of the same two markers merged in two cameras triangulate to a
+        consistent point between them, a ghost.
         """
         fresh = remaining == fr.capacity  # never used
         # Candidate pairs: every epipolar pair of free blobs, two-camera groups, and
@@ -738,6 +740,9 @@ class Matcher:
         if not pairs:
             return
         uv = np.array(list(pairs), dtype=np.int64)
+        uv = uv[~fr.merged_like[uv].all(axis=1)]
+        if not len(uv):
+            return
         cand = np.full((len(uv), len(self.rig)), -1, dtype=np.int64)
         cand[np.arange(len(uv)), fr.camera[uv[:, 0]]] = uv[:, 0]
         cand[np.arange(len(uv)), fr.camera[uv[:, 1]]] = uv[:, 1]
@@ -845,8 +850,12 @@ class Matcher:
         remaining: NDArray[np.int64],
         gate: float,
     ) -> None:
-        """Leftover blobs against used, larger-than-usual blobs on their epipolar line."""
-        fresh = np.flatnonzero(remaining == fr.capacity)
+        """Leftover blobs against used, larger-than-usual blobs on their epipolar line.
+
+        The leftover blob must not look merged itself: two merged images of the
+        same two markers triangulate to a consistent point between them, a ghost.
+        """
+        fresh = np.flatnonzero((remaining == fr.capacity) & ~fr.merged_like)
         # Used merged blobs that may still explain one more marker: fewer uses than
         # their count, or than two where the count is unknown (a large blob).
         used_merged = np.flatnonzero((remaining < fr.capacity) & fr.merged_like)
@@ -858,7 +867,7 @@ class Matcher:
         mask = np.zeros(len(fr.rows), dtype=bool)
         mask[fresh] = mask[used_merged] = True
         u, v = self._epipolar_pairs(fr, mask)
-        is_fresh = remaining == fr.capacity
+        is_fresh = (remaining == fr.capacity) & ~fr.merged_like
         cross = is_fresh[u] != is_fresh[v]
         a_side = np.where(is_fresh[u], u, v)[cross]  # the fresh blob
         b_side = np.where(is_fresh[u], v, u)[cross]
