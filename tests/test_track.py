@@ -102,6 +102,48 @@ def test_ghosts_do_not_start_tracks() -> None:
     assert np.nanmax(err) < 0.003
 
 
+def test_a_marker_split_in_two_points_gives_a_coasting_track_nothing() -> None:
+    """Marker A is tracked; marker B, 2 cm beside A's path, is hidden from frame 20
+    and its coasting prediction runs onto A. In frames 30-32 A's blobs split in two
+    groups of two cameras whose points lie 9 mm above and below it (blobs cut by
+    the body: the rendered walk had this). A's track takes one point; the other is
+    a second image of A and must not re-identify B there (it did: B's track then
+    sat on A's marker, and in the rendered walk took it over for good)."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    rng = np.random.default_rng(2)
+    n = 40
+    f = np.arange(n)
+    a = np.column_stack([0.002 * f, 0 * f, 1.0 + 0 * f])
+    b = np.column_stack([0.35 - 0.01 * f, 0.02 + 0 * f, 1.0 + 0 * f])
+    off = np.array([0.0, 0.0, 0.009])
+    cams: list[str] = []
+    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
+    for k in range(n):
+        for c, cam in enumerate(rig.cameras):
+            pts = [a[k] + (off if c < 2 else -off) if 30 <= k < 33 else a[k]]
+            if k < 20:
+                pts.append(b[k])
+            for x, y in cam.project(np.array(pts)) + rng.normal(0, 0.05, (len(pts), 2)):
+                rows["frame"].append(k)
+                rows["x"].append(float(x))
+                rows["y"].append(float(y))
+                cams.append(cam.name)
+    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+    on_a = {}
+    for within in (0.0, 0.02):
+        tracks = track_take(
+            blobs, rig, 100.0, TrackSettings(second_image_m=within, warm_start_s=0.0)
+        )
+        assert tracks.n_markers == 2
+        near = np.linalg.norm(tracks.positions[20:] - a[20:, None], axis=-1) < 0.03
+        measured = tracks.status[20:] == Status.MEASURED
+        on_a[within] = np.flatnonzero((near & measured).any(axis=0)).tolist()
+    assert on_a[0.02] == [0]  # only A's own track
+    assert on_a[0.0] == [0, 1]  # without the rule B's track measures A
+
+
 def test_coasting_bridges_an_occlusion_and_loss_ends_it() -> None:
     from opticap.synth.rigs import ring_rig
 
@@ -148,6 +190,8 @@ def test_settings_are_checked() -> None:
         TrackSettings(coast_s=0.0)
     with pytest.raises(ValueError, match="warm_start_s"):
         TrackSettings(warm_start_s=-0.1)
+    with pytest.raises(ValueError, match="second_image_m"):
+        TrackSettings(second_image_m=float("nan"))
 
 
 @pytest.mark.parametrize(

@@ -101,6 +101,13 @@ class TrackSettings:
         first frame, their velocities known: a track started from nothing has
         none for its first frames, and fast feet at a low frame rate move more
         in a frame than half the distance to a neighbouring marker. 0: off.
+    second_image_m : float
+        A point left over within this distance of a point a track measured in
+        the previous frame has just taken is a second image of that marker
+        (its blobs split into two groups, each a few millimetres off): it
+        neither re-identifies a coasting track nor starts one. Markers are
+        never this close (a 20 mm gap is about the smallest between two real
+        markers' centres). 0: off.
     """
 
     model: MotionModel = "velocity"
@@ -118,6 +125,7 @@ class TrackSettings:
     single_camera: bool = True
     ray_gate_px: float = 5.0
     warm_start_s: float = 0.2
+    second_image_m: float = 0.02
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -141,6 +149,8 @@ class TrackSettings:
             raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
         if not (np.isfinite(self.warm_start_s) and self.warm_start_s >= 0):
             raise ValueError(f"warm_start_s: expected >= 0 seconds, got {self.warm_start_s!r}")
+        if not (np.isfinite(self.second_image_m) and self.second_image_m >= 0):
+            raise ValueError(f"second_image_m: expected >= 0 metres, got {self.second_image_m!r}")
         if not self.reid_ratio >= 1:
             raise ValueError(f"reid_ratio: expected >= 1, got {self.reid_ratio!r}")
 
@@ -159,6 +169,20 @@ class Ambiguity:
             "new_track": self.new_track,
             "candidates": list(self.candidates),
         }
+
+
+def _second_images(
+    points: NDArray[np.float64], point_track: NDArray[np.int64], within_m: float
+) -> NDArray[np.bool_]:
+    """Unclaimed points within ``within_m`` of a claimed one (the same marker again)."""
+    out = np.zeros(len(points), dtype=bool)
+    claimed = point_track >= 0
+    free = np.flatnonzero(~claimed)
+    if not len(free) or not claimed.any():
+        return out
+    d = np.linalg.norm(points[free, None, :] - points[None, claimed, :], axis=-1)
+    out[free] = np.nan_to_num(d, nan=np.inf).min(axis=1) < within_m
+    return out
 
 
 def motion_matrices(
@@ -339,18 +363,20 @@ class Tracker:
         point_track = np.full(n_pts, -1, dtype=np.int64)  # row in self.tracks
         new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
         r_all = self._measurement_variance(m, np.arange(n_pts))
+        second = np.zeros(n_pts, dtype=bool)  # second images of a marker a track took
         if len(t) and n_pts:
             axes = self._measurement_axes(m)
             fresh = frame - t.last <= 1
-            for group in (np.flatnonzero(fresh), np.flatnonzero(~fresh)):
-                free = np.flatnonzero(point_track < 0)
-                if not len(group) or not len(free):
-                    continue
-                pt, ambiguous = self._assign(
-                    group, m.points_world[free], (axes[0][free], axes[1][free]), frame
-                )
-                point_track[free] = pt
-                new_ambiguous += [(int(free[i]), c) for i, c in ambiguous]
+            for first, group in ((True, np.flatnonzero(fresh)), (False, np.flatnonzero(~fresh))):
+                free = np.flatnonzero((point_track < 0) & ~second)
+                if len(group) and len(free):
+                    pt, ambiguous = self._assign(
+                        group, m.points_world[free], (axes[0][free], axes[1][free]), frame
+                    )
+                    point_track[free] = pt
+                    new_ambiguous += [(int(free[i]), c) for i, c in ambiguous]
+                if first and s.second_image_m > 0:
+                    second = _second_images(m.points_world, point_track, s.second_image_m)
 
         # Updates.
         idx = np.flatnonzero(point_track >= 0)
@@ -410,7 +436,7 @@ class Tracker:
         t.keep(alive)
 
         # New tracks from the points nobody claimed.
-        new = np.flatnonzero(point_track < 0)
+        new = np.flatnonzero((point_track < 0) & ~second)
         if len(new):
             ids = np.arange(self.next_id, self.next_id + len(new), dtype=np.int64)
             self.next_id += len(new)
