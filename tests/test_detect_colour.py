@@ -112,6 +112,10 @@ def test_settings_round_trip_and_make_detector() -> None:
         ColourSettings(u_range=(0.2, -0.2))
     with pytest.raises(ValueError, match="kind"):
         detector_settings_from_dict({"kind": "sonar"})
+    with pytest.raises(ValueError, match="reach_px"):
+        ColourSettings(reach_px=-2)
+    with pytest.raises(ValueError, match="reach_px"):
+        BrightSettings(reach_px=-2)
 
 
 def test_bad_planes_are_refused() -> None:
@@ -210,6 +214,35 @@ def test_centre_accuracy_unblurred_lossless() -> None:
 def test_centre_accuracy_motion_blur() -> None:
     # measured 0.051 px (9 ms exposure, 2.2 m/s)
     assert _rms_over_frames(0.009) < 0.15
+
+
+def test_skin_beside_a_ball_does_not_pull_its_centre() -> None:
+    """An 8 px orange ball on grey with skin from 1.5 px beside it (a head marker
+    beside the head). Skin has some of the ball's colour without passing the
+    thresholds; weighed over the whole ROI it pulled the centre 0.19 px towards
+    it (0.74 px on a rendered head marker); only the ball's pixels and the ring
+    touching them weigh now."""
+    from opticap.synth.render import ORANGE_BGR, SKIN_BGR
+
+    grey, skin, orange = np.full(3, 0.45), np.array(SKIN_BGR), np.array(ORANGE_BGR)
+    ss = 8
+    rms = {}
+    for reach in (-1, 1):
+        err = []
+        for k in range(12):
+            cx, cy = 30.0 + 0.37 * k, 30.0 + 0.21 * k
+            yy, xx = (np.mgrid[0 : 60 * ss, 0 : 60 * ss] + 0.5) / ss - 0.5
+            ball = ((xx - cx) ** 2 + (yy - cy) ** 2 <= 4.0**2)[..., None]
+            beside = (xx < cx - 5.5)[..., None]
+            img = np.where(ball, orange, np.where(beside, skin, grey))
+            img = img.reshape(60, ss, 60, ss, 3).mean(axis=(1, 3))
+            bgr = np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
+            fb = ColourDetector(ColourSettings(reach_px=reach)).detect_planes(*yuv444(bgr))
+            assert len(fb) == 1
+            err.append(np.hypot(fb.x[0] - cx, fb.y[0] - cy))
+        rms[reach] = float(np.sqrt(np.mean(np.square(err))))
+    assert rms[1] < 0.02  # measured 0.005 px
+    assert rms[-1] > 0.1  # the whole ROI: measured 0.19 px
 
 
 def test_frame_path_lossless_and_lossy_420(tmp_path: Path) -> None:

@@ -59,6 +59,9 @@ class BrightSettings:
         Automatic level: ``background + auto_fraction * (255 - background)``.
     pad_px : int
         ROI growth around a component's box, px.
+    reach_px : int
+        Only pixels within this many pixels of the blob's own weigh in its
+        centre; -1: the whole ROI (see :class:`~opticap.detect.colour.ColourSettings`).
     saturate : float
         Fraction of the blob's peak (above background) where the weight is
         clipped; 1 (no clipping) measured best (0.019 px RMS against 0.024 px at 0.85).
@@ -72,6 +75,7 @@ class BrightSettings:
     threshold: int | None = 128
     auto_fraction: float = 0.4
     pad_px: int = 2
+    reach_px: int = -1
     saturate: float = 1.0
     interlaced: bool = False
     filters: FilterSettings = field(default_factory=FilterSettings)
@@ -83,6 +87,8 @@ class BrightSettings:
             raise ValueError(f"auto_fraction must be in (0, 1), got {self.auto_fraction}")
         if self.pad_px < 0:
             raise ValueError(f"pad_px must be >= 0, got {self.pad_px}")
+        if self.reach_px < -1:
+            raise ValueError(f"reach_px must be >= 0, or -1 for the whole ROI, got {self.reach_px}")
         if not 0 < self.saturate <= 1:
             raise ValueError(f"saturate must be in (0, 1], got {self.saturate}")
 
@@ -180,6 +186,7 @@ class BrightDetector:
             (grey,),
             weight="intensity",
             pad=s.pad_px,
+            reach=s.reach_px,
             saturate=s.saturate,
             min_plane_area=max(1, int(f.min_area_px)),
             max_plane_area=int(largest_area_px(f, self.history)) + 1,

@@ -97,6 +97,14 @@ class ColourSettings:
         (the lighting sets a narrower one).
     pad_px : int
         ROI growth around a component's box, detection-plane pixels.
+    reach_px : int
+        Only pixels within this many detection-plane pixels of the blob's own
+        weigh in its centre; -1: the whole ROI. Skin beside an orange ball has
+        some of its colour without passing the thresholds, and over the whole
+        ROI it pulled the centre towards it: 0.74 px on a rendered head marker
+        beside the head, 0.26 px RMS over every isolated marker of a rendered
+        walk (0.072 px with 1; 0.098 px with 0, which drops the ball's own rim).
+        One more with ``interlaced``.
     saturate : float
         Fraction of the blob's peak weight where the weight is clipped; 1 (no
         clipping) measured best: the Lambert shading (0.7..1) biases less than
@@ -116,6 +124,7 @@ class ColourSettings:
     v_range: tuple[float, float] = (0.150, 0.436)
     y_range: tuple[float, float] = (0.0, 1.0)
     pad_px: int = 2
+    reach_px: int = 1
     saturate: float = 1.0
     interlaced: bool = False
     chroma_siting: ChromaSiting = "center"
@@ -126,6 +135,8 @@ class ColourSettings:
             object.__setattr__(self, name, _pair(getattr(self, name), name))
         if self.pad_px < 0:
             raise ValueError(f"pad_px must be >= 0, got {self.pad_px}")
+        if self.reach_px < -1:
+            raise ValueError(f"reach_px must be >= 0, or -1 for the whole ROI, got {self.reach_px}")
         if not 0 < self.saturate <= 1:
             raise ValueError(f"saturate must be in (0, 1], got {self.saturate}")
         if self.chroma_siting not in ("center", "left"):
@@ -274,6 +285,8 @@ class ColourDetector:
             offset=(ox, oy),
             pad=s.pad_px,
             saturate=s.saturate,
+            # An interlaced comb's outer rows lie one row beyond the closed binary.
+            reach=s.reach_px + 1 if s.interlaced and s.reach_px >= 0 else s.reach_px,
             min_plane_area=max(1, int(f.min_area_px // (sx * sy))),
             max_plane_area=int(largest_area_px(f, self.history) / (sx * sy)) + 1,
         )

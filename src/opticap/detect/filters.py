@@ -494,6 +494,7 @@ def collect_candidates(
     saturate: float = 1.0,
     min_plane_area: int = 1,
     max_plane_area: int | None = None,
+    reach: int = -1,
 ) -> Candidates:
     """Find ``binary``'s components and compute each component's weighted centre on a small ROI.
 
@@ -519,6 +520,11 @@ def collect_candidates(
         See :func:`weighted_centre`.
     min_plane_area, max_plane_area : int
         Components outside these plane-pixel areas are skipped before any ROI work.
+    reach : int
+        Only pixels within this many plane pixels of the component's own
+        (8-connected distance) weigh; -1: the whole ROI. Something of the
+        marker's colour beside it, but not in the binary (skin beside an orange
+        ball), otherwise pulls the centre towards it.
 
     Notes
     -----
@@ -548,6 +554,7 @@ def collect_candidates(
         float(direction[1]),
         int(min_plane_area),
         min(largest, np.iinfo(np.int32).max),
+        int(reach),
     )
     sx, sy = scale
     ox, oy = offset
@@ -701,6 +708,7 @@ def _measure_components(
     dv_default: float,
     min_area: int,
     max_area: int,
+    reach: int,
 ) -> NDArray[np.float64]:  # pragma: no cover - compiled
     """Every component's ``cx, cy`` (plane px), area, m00, mu20, mu11, mu02 and box
     ``left, top, width, height``; components outside the area limits are left out.
@@ -783,10 +791,23 @@ def _measure_components(
                     wgt[r, c] = np.float32(
                         du * plane_a[y0 + r, x0 + c] + dv * plane_b[y0 + r, x0 + c] + gamma
                     )
-        # Other components reaching into the ROI weigh nothing.
+        # Other components reaching into the ROI weigh nothing; with ``reach``, neither
+        # do pixels farther than that from the component's own.
+        if reach >= 0:
+            near = np.zeros((h, w), np.bool_)
+            for r in range(lo, hi):
+                ry0 = max(row[r] - y0 - reach, 0)
+                ry1 = min(row[r] - y0 + reach + 1, h)
+                cx0 = max(start[r] - x0 - reach, 0)
+                cx1 = min(end[r] - x0 + reach, w)
+                for rr in range(ry0, ry1):
+                    for c in range(cx0, cx1):
+                        near[rr, c] = True
         for r in range(h):
             for c in range(w):
-                if binary[y0 + r, x0 + c] != 0 and not mine[r, c]:
+                if (binary[y0 + r, x0 + c] != 0 and not mine[r, c]) or (
+                    reach >= 0 and not near[r, c]
+                ):
                     wgt[r, c] = 0.0
         cx, cy, m00, m20, m11, m02 = _moments(wgt, saturate)
         o = out[kept]
