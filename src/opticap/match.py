@@ -146,6 +146,11 @@ class MatchSettings:
         (smaller) or holds a neighbour too (larger), and its centre is off by
         up to half the marker's image; it still counts as this point's blob.
         0: off. Blobs of unknown area are not judged.
+    deblend : bool
+        A point that uses a blob of two merged markers, the other of which is
+        a point of the frame too, takes its own image out of the blob (the
+        blob's centre minus the other's projected image, each weighed by its
+        apparent size) instead of the blob's centre.
     """
 
     epipolar_px: float = 1.5
@@ -163,6 +168,7 @@ class MatchSettings:
     duplicate_m: float = 0.006
     hide_px: float = 1.5
     size_tol: float = 0.15
+    deblend: bool = True
 
     def __post_init__(self) -> None:
         for name in (
@@ -299,6 +305,8 @@ def _midpoints(
 
 #: Added to a merged-looking blob's residual when choosing which camera leaves a group.
 _MERGED_FIRST_PX = 1e6
+#: ... and to a blob whose size disagrees with the group's (after the merged ones).
+_SIZE_FIRST_PX = 1e5
 
 
 @dataclass(frozen=True)
@@ -473,7 +481,11 @@ class Matcher:
         A blob that may hold several markers goes first (the one of them with
         the largest residual): its centre lies between its markers, and with two
         such blobs among four cameras the least-squares point lies between them,
-        where a right camera can show the largest residual.
+        where a right camera can show the largest residual. Next, in a group of
+        three or more blobs of known area, the one whose size disagrees most
+        with the others' (more than ``size_tol``, as :meth:`_size_outliers`): a
+        blob cut by the body 2.5 px off pulled the point so that two right
+        cameras left first, and the marker came out as two points.
         """
         groups = groups.copy()
         for _ in range(len(self.rig) - 2):
@@ -485,8 +497,11 @@ class Matcher:
                 break
             merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
             ranked = np.where(merged & (per >= 0), per + _MERGED_FIRST_PX, per)
-            worst = np.argmax(ranked, axis=1)
             idx = np.flatnonzero(redo)
+            ranked[idx] += _SIZE_FIRST_PX * self._size_deviant(
+                fr, groups[idx], tri.points_world[idx]
+            )
+            worst = np.argmax(ranked, axis=1)
             groups[idx, worst[idx]] = -1
             sub = self._triangulate(fr, groups[idx])
             tri = _put(tri, idx, sub)
@@ -977,6 +992,33 @@ class Matcher:
             out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
         return out
 
+    def _size_deviant(
+        self, fr: _Frame, groups: NDArray[np.int64], points: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """(G, C): per group of three or more blobs of known area, the one whose size
+        is furthest from the group's median, where more than ``size_tol`` off."""
+        out = np.zeros(groups.shape, dtype=bool)
+        tol = self.settings.size_tol
+        if tol == 0 or not len(groups):
+            return out
+        _, depth = self.geometry.project(points)  # (C, G), NaN for invalid points
+        focal = self.geometry.K[:, 0, 0]
+        with np.errstate(invalid="ignore"):
+            size = depth.T * np.sqrt(fr.area[np.maximum(groups, 0)]) / focal[None, :]
+        size[groups < 0] = np.nan
+        known = np.isfinite(size)
+        judge = np.flatnonzero(np.count_nonzero(known, axis=1) >= 3)
+        if not len(judge):
+            return out
+        med = np.nanmedian(size[judge], axis=1)  # each judged row has three or more
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dev = np.abs(np.log(size[judge] / med[:, None]))
+        dev = np.where(np.isfinite(dev), dev, -1.0)
+        worst = np.argmax(dev, axis=1)
+        off = dev[np.arange(len(judge)), worst] > math.log1p(tol)
+        out[judge[off], worst[off]] = True
+        return out
+
     def _size_outliers(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation
     ) -> tuple[NDArray[np.int64], Triangulation]:
@@ -1041,6 +1083,62 @@ class Matcher:
         groups[many[rows[keep]]] = sub[rows[keep]]
         return groups, _put(tri, many[rows[keep]], _take(new, keep))
 
+    def _deblend(
+        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, camera_px: float
+    ) -> Triangulation:
+        """Each point's own image out of a blob it shares with one other point.
+
+        A blob of two merged markers is centred between their images, each
+        weighing by its apparent area (``1 / depth^2``): with the other
+        marker's image ``q`` (its point projected), this one's is
+        ``c + (w_q / w_p) (c - q)``. Two points on one blob are corrected in
+        turn, three rounds. A point keeps the correction when its solve stays
+        valid and its residual drops, or stays within ``camera_px``.
+        """
+        used = groups >= 0
+        merged = used & fr.merged_like[np.maximum(groups, 0)]
+        merged &= fr.capacity[np.maximum(groups, 0)] == 2
+        if len(groups) < 2 or not merged.any():
+            return tri
+        pts, cams = np.nonzero(merged)
+        blobs = groups[pts, cams]
+        with np.errstate(invalid="ignore"):
+            reach = np.fmax(self.settings.reproject_px, np.sqrt(fr.area[blobs] / np.pi))
+        xy = np.full((*groups.shape, 2), np.nan)
+        xy[used] = fr.xy[groups[used]]
+        current = tri
+        touched = np.unique(pts)
+        for _ in range(3):
+            proj, depth = self.geometry.project(current.points_world)  # (C, K, 2), (C, K)
+            new_xy = xy.copy()
+            moved = False
+            for i, c, b, r in zip(
+                pts.tolist(), cams.tolist(), blobs.tolist(), reach.tolist(), strict=True
+            ):
+                d = np.linalg.norm(proj[c] - fr.xy[b], axis=1)
+                d[i] = np.inf
+                near = np.flatnonzero(np.nan_to_num(d, nan=np.inf) <= r)
+                if len(near) != 1 or not depth[c, i] > 0:
+                    continue
+                j = int(near[0])
+                ratio = (depth[c, i] / depth[c, j]) ** 2  # w_q / w_p
+                new_xy[i, c] = fr.xy[b] + ratio * (fr.xy[b] - proj[c, j])
+                moved = True
+            if not moved:
+                break
+            xy = new_xy
+            sol = triangulate(
+                self.geometry,
+                xy[touched],
+                iterations=self.settings.iterations,
+                min_angle_deg=self.settings.min_angle_deg,
+            )
+            current = _put(current, touched, sol)
+        res_old = np.nan_to_num(tri.residual_px[touched], nan=np.inf)
+        res_new = np.nan_to_num(current.residual_px[touched], nan=np.inf)
+        keep = current.valid[touched] & ((res_new <= res_old) | (res_new <= camera_px))
+        return _put(tri, touched[keep], _take(current, touched[keep]))
+
     def _result(
         self,
         fr: _Frame,
@@ -1058,6 +1156,8 @@ class Matcher:
         tri = self._triangulate(fr, groups)
         explained = groups  # blobs left out of the solve for their size are still this point's
         groups, tri = self._size_outliers(fr, groups, tri)
+        if self.settings.deblend:
+            tri = self._deblend(fr, groups, tri, camera_px)
         ok = np.flatnonzero(tri.valid & (tri.n_cameras >= 2))
         groups, tri = groups[ok], _take(tri, ok)
         pred = pred_all[ok]
