@@ -144,6 +144,76 @@ def test_a_marker_split_in_two_points_gives_a_coasting_track_nothing() -> None:
     assert on_a[0.0] == [0, 1]  # without the rule B's track measures A
 
 
+def test_points_on_a_merged_blob_take_their_own_image_out_of_it() -> None:
+    """The CMU walk with 40 mm balls at 720x480 (3.5 % of the blobs hold two
+    markers): a point whose blob holds its neighbour too takes its own image out
+    of it (the blob's centre less the neighbour's projection, by their sizes).
+    Measured RMS 1.17 mm and 99.80 % found, against 1.34 mm and 99.58 % with the
+    blob's centre."""
+    from opticap.match import MatchSettings
+    from opticap.synth.observe import ObservationModel, real_motion_take
+
+    model = ObservationModel(marker_diameter_m=0.04)
+    rig, obs = real_motion_take(4, 300, seed=1, size=(720, 480), model=model)
+    score = {}
+    for deblend in (False, True):
+        tracks = track_take(obs.blobs, rig, 100.0, match_settings=MatchSettings(deblend=deblend))
+        score[deblend] = evaluate_trajectories(tracks, obs.truth, expected=obs.n_views >= 2)
+    assert score[True].n_swaps == 0
+    assert score[True].error_aligned.rms_mm < 0.92 * score[False].error_aligned.rms_mm
+    assert score[True].completeness >= score[False].completeness
+
+
+def test_a_single_camera_sample_sits_on_its_ray_where_its_neighbours_put_it() -> None:
+    """A marker moving on a circle is seen by one camera only for 6 frames. Along
+    that camera's ray the forward filter only guesses (it runs on straight);
+    moved along the ray to where the track's samples on both sides put it, the
+    samples are much closer to the truth."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    rng = np.random.default_rng(3)
+    n = 50
+    t = np.arange(n) / 100.0
+    path = np.column_stack([0.3 * np.cos(8 * t), 0.3 * np.sin(8 * t), 1.0 + 0 * t])
+    cams: list[str] = []
+    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
+    for f in range(n):
+        for c, cam in enumerate(rig.cameras):
+            if 20 <= f < 26 and c > 0:
+                continue
+            x, y = cam.project(path[f][None])[0] + rng.normal(0, 0.05, 2)
+            rows["frame"].append(f)
+            rows["x"].append(float(x))
+            rows["y"].append(float(y))
+            cams.append(cam.name)
+    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+    err = {}
+    for pin in (0.0, 0.1):
+        tracks = track_take(blobs, rig, 100.0, TrackSettings(ray_pin_s=pin))
+        assert tracks.n_markers == 1
+        assert np.all(tracks.n_cameras[20:26, 0] == 1)
+        err[pin] = np.linalg.norm(tracks.positions[20:26, 0] - path[20:26], axis=1).max()
+    assert err[0.1] < 0.002  # measured 0.75 mm (19 mm left to the forward filter)
+    assert err[0.0] > 3 * err[0.1]
+
+
+def test_two_tracks_on_one_marker_keep_one() -> None:
+    """Two tracks measured in the previous frame took points 4 mm apart: one marker
+    (a coasting track had re-identified on a second image of it, 22 mm off, and
+    then both followed it; on the lossy 8-camera walk that was a swap). The one
+    with the longer run of measured frames keeps its point; the other's point is a
+    second image, for no other track."""
+    from opticap.track import _one_track_a_marker, _second_images
+
+    points = np.array([[0.0, 0.0, 1.0], [0.004, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    point_track = np.array([0, 1, 2])
+    run = np.array([1, 40, 7])
+    _one_track_a_marker(points, point_track, run, 0.02)
+    assert point_track.tolist() == [-1, 1, 2]
+    assert _second_images(points, point_track, 0.02).tolist() == [True, False, False]
+
+
 def test_coasting_bridges_an_occlusion_and_loss_ends_it() -> None:
     from opticap.synth.rigs import ring_rig
 

@@ -105,9 +105,17 @@ class TrackSettings:
         A point left over within this distance of a point a track measured in
         the previous frame has just taken is a second image of that marker
         (its blobs split into two groups, each a few millimetres off): it
-        neither re-identifies a coasting track nor starts one. Markers are
-        never this close (a 20 mm gap is about the smallest between two real
+        neither re-identifies a coasting track nor starts one. Of two such
+        tracks whose points lie this close, the one measured the fewer frames
+        in a row lets its point go: they hold one marker. Markers are never
+        this close (a 20 mm gap is about the smallest between two real
         markers' centres). 0: off.
+    ray_pin_s : float
+        A sample of one camera's ray (``single_camera``) is known across the
+        ray only; along it the forward filter guesses. When the track has
+        samples of two cameras or more within this many seconds before and
+        after it, the sample moves along its ray to the point nearest to
+        where a polynomial through them puts the marker. 0: off.
     """
 
     model: MotionModel = "velocity"
@@ -126,6 +134,7 @@ class TrackSettings:
     ray_gate_px: float = 5.0
     warm_start_s: float = 0.2
     second_image_m: float = 0.02
+    ray_pin_s: float = 0.1
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -149,6 +158,8 @@ class TrackSettings:
             raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
         if not (np.isfinite(self.warm_start_s) and self.warm_start_s >= 0):
             raise ValueError(f"warm_start_s: expected >= 0 seconds, got {self.warm_start_s!r}")
+        if not (np.isfinite(self.ray_pin_s) and self.ray_pin_s >= 0):
+            raise ValueError(f"ray_pin_s: expected >= 0 seconds, got {self.ray_pin_s!r}")
         if not (np.isfinite(self.second_image_m) and self.second_image_m >= 0):
             raise ValueError(f"second_image_m: expected >= 0 metres, got {self.second_image_m!r}")
         if not self.reid_ratio >= 1:
@@ -169,6 +180,27 @@ class Ambiguity:
             "new_track": self.new_track,
             "candidates": list(self.candidates),
         }
+
+
+def _one_track_a_marker(
+    points: NDArray[np.float64],
+    point_track: NDArray[np.int64],
+    run: NDArray[np.int64],
+    within_m: float,
+) -> None:
+    """Two tracks that took points within ``within_m`` of each other hold one marker:
+    the track with the shorter current run of measured frames lets its point go
+    (``point_track`` changed in place; the point is then a second image)."""
+    claimed = np.flatnonzero(point_track >= 0)
+    if len(claimed) < 2:
+        return
+    d = np.linalg.norm(points[claimed, None, :] - points[None, claimed, :], axis=-1)
+    i_s, j_s = np.nonzero(np.triu(np.nan_to_num(d, nan=np.inf) < within_m, 1))
+    for i, j in zip(claimed[i_s].tolist(), claimed[j_s].tolist(), strict=True):
+        if point_track[i] < 0 or point_track[j] < 0:
+            continue
+        loser = i if run[point_track[i]] < run[point_track[j]] else j
+        point_track[loser] = -1
 
 
 def _second_images(
@@ -376,6 +408,7 @@ class Tracker:
                     point_track[free] = pt
                     new_ambiguous += [(int(free[i]), c) for i, c in ambiguous]
                 if first and s.second_image_m > 0:
+                    _one_track_a_marker(m.points_world, point_track, t.run, s.second_image_m)
                     second = _second_images(m.points_world, point_track, s.second_image_m)
 
         # Updates.
@@ -410,7 +443,13 @@ class Tracker:
             ti = np.array([a for a, _ in single_rows], dtype=np.int64)
             rec.append(
                 _samples(
-                    frame, t.ids[ti], t.X[ti, 0, :], Status.MEASURED, np.full(len(ti), np.nan), 1
+                    frame,
+                    t.ids[ti],
+                    t.X[ti, 0, :],
+                    Status.MEASURED,
+                    np.full(len(ti), np.nan),
+                    1,
+                    ray=self._rays_of(blobs, np.array([r for _, r in single_rows])),
                 )
             )
         t.last[measured] = frame
@@ -616,10 +655,20 @@ class Tracker:
             out.append((ti, row))
         return out
 
+    def _rays_of(self, blobs: Blobs, rows: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(n, 6) camera centre and unit direction of each blob's ray."""
+        rig_index = np.array([self.rig.index(n) for n in blobs.camera_names])
+        cam = rig_index[blobs.camera[rows]]
+        out = np.empty((len(rows), 6))
+        for k, (c, row) in enumerate(zip(cam.tolist(), rows.tolist(), strict=True)):
+            out[k, :3] = self._geo.centres[c]
+            out[k, 3:] = self._geo.rays(c, np.array([[blobs.xu[row], blobs.yu[row]]]))[0]
+        return out
+
     # ------------------------------------------------------------------ the result
     def result(self, first_frame: int, n_frames: int) -> Trajectories:
         """The trajectories of every confirmed track, frames ``first_frame .. + n_frames``."""
-        rows = np.concatenate(self._rows) if self._rows else np.zeros((0, 8))
+        rows = np.concatenate(self._rows) if self._rows else np.zeros((0, 15))
         frame = rows[:, 0].astype(np.int64)
         tid = rows[:, 1].astype(np.int64)
         status = rows[:, 5].astype(np.uint8)
@@ -653,6 +702,11 @@ class Tracker:
         res[r, c] = rows[inside, 6]
         res_mm[r, c] = rows[inside, 8]
         ncam[r, c] = rows[inside, 7].astype(np.int16)
+        if self.settings.ray_pin_s > 0:
+            rays = np.full((F, M, 6), np.nan)
+            rays[r, c] = rows[inside, 9:15]
+            reach = max(1, int(round(self.settings.ray_pin_s * self.frame_rate)))
+            _pin_to_rays(pos, ncam, rays, reach)
         names = [track_id(int(i)) for i in ids_sorted]
         return Trajectories(
             positions=pos,
@@ -680,9 +734,12 @@ def _samples(
     residual: NDArray[np.float64],
     ncam: NDArray[np.int16] | int,
     residual_mm: NDArray[np.float64] | float = np.nan,
+    ray: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
+    """Sample rows: frame, track id, x, y, z, status, residual px, cameras,
+    residual mm, and for a single-camera update its ray's origin and direction."""
     n = len(ids)
-    out = np.empty((n, 9))
+    out = np.empty((n, 15))
     out[:, 0] = frame
     out[:, 1] = ids
     out[:, 2:5] = xyz
@@ -690,7 +747,42 @@ def _samples(
     out[:, 6] = residual
     out[:, 7] = ncam
     out[:, 8] = residual_mm
+    out[:, 9:15] = np.nan if ray is None else ray
     return out
+
+
+def _pin_to_rays(
+    pos: NDArray[np.float64],
+    ncam: NDArray[np.int16],
+    rays: NDArray[np.float64],
+    reach: int,
+) -> int:
+    """Single-camera samples moved along their ray to where the track's neighbours put them.
+
+    Along its one ray a single-camera sample is only the forward filter's
+    guess. Where the track has samples of two cameras or more within
+    ``reach`` frames on both sides, a polynomial in time through up to three
+    of them on each side (cubic with four or more, else a line) gives the
+    position, and the sample takes the point of its ray nearest to it.
+    ``pos`` is changed in place; returns the number of samples moved.
+    """
+    moved = 0
+    single_r, single_c = np.nonzero(np.isfinite(rays[..., 0]))
+    for r, c in zip(single_r.tolist(), single_c.tolist(), strict=True):
+        lo = max(r - reach, 0)
+        multi = np.flatnonzero(ncam[lo : r + reach + 1, c] >= 2) + lo
+        before, after = multi[multi < r][-3:], multi[multi > r][:3]
+        if not len(before) or not len(after):
+            continue
+        t = np.concatenate([before, after])
+        x = pos[t, c]
+        deg = 3 if len(t) >= 4 else 1
+        coef = np.polynomial.polynomial.polyfit(t - r, x, deg)
+        at = coef[0]  # the polynomial at the sample's frame (t - r = 0)
+        o, d = rays[r, c, :3], rays[r, c, 3:]
+        pos[r, c] = o + d * float((at - o) @ d)
+        moved += 1
+    return moved
 
 
 def _confirmed_ids(frame: NDArray[np.int64], tid: NDArray[np.int64], run: int) -> NDArray[np.int64]:
