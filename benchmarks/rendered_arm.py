@@ -35,7 +35,7 @@ from opticap.evaluate import evaluate_labels, evaluate_trajectories  # noqa: E40
 from opticap.label import LabelSettings, label  # noqa: E402
 from opticap.markerset import builtin_markerset  # noqa: E402
 from opticap.rigfile import load_rig  # noqa: E402
-from opticap.synth.observe import real_motion_take  # noqa: E402
+from opticap.synth.observe import ObservationModel, real_motion_take  # noqa: E402
 from opticap.synth.trackscenes import HiddenEvent, TrackScene, render_track_scene  # noqa: E402
 from opticap.track import track_take  # noqa: E402
 from opticap.trajectories import Status, Trajectories  # noqa: E402
@@ -43,12 +43,16 @@ from opticap.trajectories import Status, Trajectories  # noqa: E402
 ARM = ("SHO", "UPA", "ELB", "FRM", "WRA", "WRB", "FIN")
 EVENTS = (("L", 100, 50), ("R", 220, 100), ("L", 420, 250))
 FRAMES = 796
+DIAMETER_M = 0.040
 
 
 def render(folder: Path) -> Path:
     if (folder / "manifest.json").is_file():
         return folder
-    rig, obs = real_motion_take(4, FRAMES, seed=1, size=(720, 480))
+    # The rendered chain's 40 mm balls (benchmarks/rendered_chain.py), not the
+    # observation model's 14 mm markers (under 3 px across at 720x480).
+    model = ObservationModel(marker_diameter_m=DIAMETER_M)
+    rig, obs = real_motion_take(4, FRAMES, seed=1, model=model, size=(720, 480))
     names = list(obs.truth.marker_ids)
     hidden = np.zeros((FRAMES, len(names)), dtype=bool)
     events = []
@@ -67,7 +71,7 @@ def render(folder: Path) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "renders" / "arm4-100fps"
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "renders" / "arm4-100fps-40mm"
     )
     args = parser.parse_args()
     t0 = time.perf_counter()

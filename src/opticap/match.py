@@ -145,7 +145,9 @@ class MatchSettings:
         ray angle). Such a blob is cut by something in front of the marker
         (smaller) or holds a neighbour too (larger), and its centre is off by
         up to half the marker's image; it still counts as this point's blob.
-        0: off. Blobs of unknown area are not judged.
+        0: off. Blobs of unknown area are not judged. 0.10 measured best on
+        the rendered walk (4 cameras, lossless: 0.95 mm RMS, 1.01 mm with
+        0.15; 8 cameras 0.73 and 0.80; lossy video alike).
     deblend : bool
         A point that uses a blob of two merged markers, the other of which is
         a point of the frame too, takes its own image out of the blob (the
@@ -167,7 +169,7 @@ class MatchSettings:
     iterations: int = 2
     duplicate_m: float = 0.006
     hide_px: float = 1.5
-    size_tol: float = 0.15
+    size_tol: float = 0.10
     deblend: bool = True
 
     def __post_init__(self) -> None:
