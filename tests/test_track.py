@@ -214,6 +214,31 @@ def test_two_tracks_on_one_marker_keep_one() -> None:
     assert _second_images(points, point_track, 0.02).tolist() == [True, False, False]
 
 
+def test_stitching_joins_a_track_to_the_one_that_continues_it() -> None:
+    """Track 0 ends at frame 19, track 1 starts at 25 on the same straight line,
+    track 2 starts at 25 half a metre away: 1 continues 0. With a second start
+    near the line (4 mm from the first), nothing is joined: both sides must be
+    unique."""
+    from opticap.track import _stitch
+
+    n = 50
+    f = np.arange(n)
+    line = np.column_stack([0.01 * f, 0.002 * f, 1.0 + 0 * f])  # 1 m/s at 100 Hz
+    pos = np.full((n, 4, 3), np.nan)
+    st = np.zeros((n, 4), dtype=np.uint8)
+    pos[:20, 0] = line[:20]
+    pos[25:, 1] = line[25:]
+    pos[25:, 2] = line[25:] + [0.0, 0.5, 0.0]
+    pos[25:, 3] = line[25:] + [0.0, 0.5, 0.3]
+    st[np.isfinite(pos[..., 0])] = Status.MEASURED
+    ncam = np.where(st == Status.MEASURED, 3, 0).astype(np.int16)
+    settings = TrackSettings()
+    assert _stitch(pos, st, ncam, 100.0, settings) == [(0, 1)]
+    pos[25:, 3] = line[25:] + [0.0, 0.004, 0.0]
+    assert _stitch(pos, st, ncam, 100.0, settings) == []
+    assert _stitch(pos, st, ncam, 100.0, TrackSettings(stitch_s=0.04)) == []  # gap too long
+
+
 def test_coasting_bridges_an_occlusion_and_loss_ends_it() -> None:
     from opticap.synth.rigs import ring_rig
 
@@ -260,6 +285,10 @@ def test_settings_are_checked() -> None:
         TrackSettings(coast_s=0.0)
     with pytest.raises(ValueError, match="warm_start_s"):
         TrackSettings(warm_start_s=-0.1)
+    with pytest.raises(ValueError, match="stitch_s"):
+        TrackSettings(stitch_s=-1.0)
+    with pytest.raises(ValueError, match="stitch_m"):
+        TrackSettings(stitch_m=0.0)
     with pytest.raises(ValueError, match="second_image_m"):
         TrackSettings(second_image_m=float("nan"))
 

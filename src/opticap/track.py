@@ -116,6 +116,14 @@ class TrackSettings:
         samples of two cameras or more within this many seconds before and
         after it, the sample moves along its ray to the point nearest to
         where a polynomial through them puts the marker. 0: off.
+    stitch_s, stitch_m : float
+        After the take: a track that starts up to ``stitch_s`` seconds after
+        another ended continues it when the lines through each one's samples
+        nearest the gap, carried across, land within ``stitch_m`` metres (plus
+        a quarter of the distance between the two ends) of the other's end,
+        and no other track's end or start comes within ``reid_ratio`` times
+        as close. Online the tracker sees only the side before the gap; here
+        both. ``stitch_s`` 0: off.
     """
 
     model: MotionModel = "velocity"
@@ -135,6 +143,8 @@ class TrackSettings:
     warm_start_s: float = 0.2
     second_image_m: float = 0.02
     ray_pin_s: float = 0.1
+    stitch_s: float = 0.3
+    stitch_m: float = 0.02
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -158,6 +168,10 @@ class TrackSettings:
             raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
         if not (np.isfinite(self.warm_start_s) and self.warm_start_s >= 0):
             raise ValueError(f"warm_start_s: expected >= 0 seconds, got {self.warm_start_s!r}")
+        if not (np.isfinite(self.stitch_s) and self.stitch_s >= 0):
+            raise ValueError(f"stitch_s: expected >= 0 seconds, got {self.stitch_s!r}")
+        if not (np.isfinite(self.stitch_m) and self.stitch_m > 0):
+            raise ValueError(f"stitch_m: expected a positive number, got {self.stitch_m!r}")
         if not (np.isfinite(self.ray_pin_s) and self.ray_pin_s >= 0):
             raise ValueError(f"ray_pin_s: expected >= 0 seconds, got {self.ray_pin_s!r}")
         if not (np.isfinite(self.second_image_m) and self.second_image_m >= 0):
@@ -707,6 +721,21 @@ class Tracker:
             rays[r, c] = rows[inside, 9:15]
             reach = max(1, int(round(self.settings.ray_pin_s * self.frame_rate)))
             _pin_to_rays(pos, ncam, rays, reach)
+        stitched: list[dict[str, str]] = []
+        if self.settings.stitch_s > 0:
+            joins = _stitch(pos, st, ncam, self.frame_rate, self.settings)
+            keep = np.ones(M, dtype=bool)
+            for a, b in joins:
+                put = st[:, b] != Status.MISSING
+                pos[put, a], st[put, a], ncam[put, a] = pos[put, b], st[put, b], ncam[put, b]
+                res[put, a], res_mm[put, a] = res[put, b], res_mm[put, b]
+                keep[b] = False
+                stitched.append(
+                    {"track": track_id(int(ids_sorted[a])), "joined": track_id(int(ids_sorted[b]))}
+                )
+            pos, st, ncam = pos[:, keep], st[:, keep], ncam[:, keep]
+            res, res_mm = res[:, keep], res_mm[:, keep]
+            ids_sorted = ids_sorted[keep]
         names = [track_id(int(i)) for i in ids_sorted]
         return Trajectories(
             positions=pos,
@@ -722,6 +751,7 @@ class Tracker:
                 "settings": asdict(self.settings),
                 "match_settings": asdict(self.matcher.settings),
                 "ambiguities": [a.as_dict() for a in self.ambiguities],
+                "stitched": stitched,
             },
         )
 
@@ -749,6 +779,82 @@ def _samples(
     out[:, 8] = residual_mm
     out[:, 9:15] = np.nan if ray is None else ray
     return out
+
+
+def _ends(
+    pos: NDArray[np.float64], good: NDArray[np.bool_], k: int, at_end: bool, n: int = 5
+) -> tuple[int, NDArray[np.float64], NDArray[np.float64]] | None:
+    """A track's last (or first) good frame, its position there and velocity (m a
+    frame) from a line through its ``n`` good samples nearest that end (within
+    ``3 n`` frames); None for a track with fewer than three."""
+    rows = np.flatnonzero(good[:, k])
+    if len(rows) < 3:
+        return None
+    edge = int(rows[-1] if at_end else rows[0])
+    near = rows[-n:] if at_end else rows[:n]
+    near = near[np.abs(near - edge) <= 3 * n]
+    if len(near) < 3:
+        return edge, pos[edge, k], np.zeros(3)
+    coef = np.polynomial.polynomial.polyfit(near - edge, pos[near, k], 1)
+    return edge, coef[0], coef[1]
+
+
+def _stitch(
+    pos: NDArray[np.float64],
+    st: NDArray[np.uint8],
+    ncam: NDArray[np.int16],
+    frame_rate: float,
+    settings: TrackSettings,
+) -> list[tuple[int, int]]:
+    """Pairs (a, b) of columns where track b continues track a after a gap.
+
+    With the whole take known, both sides of a gap are: a track that ends and
+    one that starts up to ``stitch_s`` later join when each one's line
+    through its samples nearest the gap, carried across it, lands within
+    ``stitch_m`` (plus a quarter of the distance between them) of the other's
+    end, and no other end or start comes within ``reid_ratio`` times as close
+    (or as half ``stitch_m``, for a close fit).
+    """
+    good = (st == Status.MEASURED) & (ncam >= 2)
+    n_cols = pos.shape[1]
+    max_gap = max(1, int(round(settings.stitch_s * frame_rate)))
+    ends = [_ends(pos, good, k, True) for k in range(n_cols)]
+    starts = [_ends(pos, good, k, False) for k in range(n_cols)]
+    a_s = [k for k in range(n_cols) if ends[k] is not None]
+    b_s = [k for k in range(n_cols) if starts[k] is not None]
+    cost = np.full((len(a_s), len(b_s)), np.inf)
+    for i, a in enumerate(a_s):
+        ea = ends[a]
+        assert ea is not None
+        for j, b in enumerate(b_s):
+            sb = starts[b]
+            assert sb is not None
+            gap = sb[0] - ea[0]
+            if a == b or not 0 < gap <= max_gap:
+                continue
+            forward = ea[1] + ea[2] * gap
+            backward = sb[1] - sb[2] * gap
+            miss = max(
+                float(np.linalg.norm(forward - sb[1])), float(np.linalg.norm(backward - ea[1]))
+            )
+            if miss <= settings.stitch_m + 0.25 * float(np.linalg.norm(sb[1] - ea[1])):
+                cost[i, j] = miss
+    joins: list[tuple[int, int]] = []
+    for i, j in zip(*np.nonzero(np.isfinite(cost)), strict=True):
+        c = cost[i, j]
+        rivals = np.concatenate([np.delete(cost[i], j), np.delete(cost[:, j], i)])
+        if (rivals < settings.reid_ratio * max(float(c), 0.5 * settings.stitch_m)).any():
+            continue
+        joins.append((a_s[int(i)], b_s[int(j)]))
+    # Chains (a -> b -> c) follow in order: each join moves b's samples into a's
+    # column, so a later join from b must read a's column.
+    where = {k: k for k in range(n_cols)}
+    ordered: list[tuple[int, int]] = []
+    end_frame = {a: e[0] for a, e in enumerate(ends) if e is not None}
+    for a, b in sorted(joins, key=lambda ab: end_frame[ab[0]]):
+        ordered.append((where[a], b))
+        where[b] = where[a]
+    return ordered
 
 
 def _pin_to_rays(
