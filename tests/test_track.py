@@ -228,13 +228,13 @@ def test_stitching_joins_a_track_to_the_one_that_continues_it() -> None:
     st = np.zeros((n, 4), dtype=np.uint8)
     pos[:20, 0] = line[:20]
     pos[25:, 1] = line[25:]
-    pos[25:, 2] = line[25:] + [0.0, 0.5, 0.0]
-    pos[25:, 3] = line[25:] + [0.0, 0.5, 0.3]
+    pos[25:, 2] = line[25:] + np.array([0.0, 0.5, 0.0])
+    pos[25:, 3] = line[25:] + np.array([0.0, 0.5, 0.3])
     st[np.isfinite(pos[..., 0])] = Status.MEASURED
     ncam = np.where(st == Status.MEASURED, 3, 0).astype(np.int16)
     settings = TrackSettings()
     assert _stitch(pos, st, ncam, 100.0, settings) == [(0, 1)]
-    pos[25:, 3] = line[25:] + [0.0, 0.004, 0.0]
+    pos[25:, 3] = line[25:] + np.array([0.0, 0.004, 0.0])
     assert _stitch(pos, st, ncam, 100.0, settings) == []
     assert _stitch(pos, st, ncam, 100.0, TrackSettings(stitch_s=0.04)) == []  # gap too long
 
