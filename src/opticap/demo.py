@@ -29,11 +29,13 @@ from opticap.synth.take import ProgressCallback, write_take
 
 __all__ = ["DEMO_SCENE", "run_demo"]
 
-#: The demo's scene: 4 cameras at 720x480, 25 fps, 4 s of the packaged CMU excerpt.
+#: The demo's scene: 4 cameras at 720x480, 50 fps, 2 s of the packaged CMU excerpt
+#: (100 frames; at 25 fps the walk's markers move about as far in a frame as their
+#: neighbours are apart: 4 s at 25 fps gave 5 identity swaps, these 2 s at 50 fps 1).
 DEMO_SCENE = Scene(
     seed=7,
-    rig=RigScene(preset="ring-4", fps=25.0),
-    motion=MotionScene(source="cmu", start_s=0.0, duration_s=4.0),
+    rig=RigScene(preset="ring-4", fps=50.0),
+    motion=MotionScene(source="cmu", start_s=0.0, duration_s=2.0),
     render=RenderScene(mode="colour", exposure_ms=8.0, blur_samples=3),
     video=VideoScene(kinds=("lossless", "lossy")),
     calibration=CalibrationScene(boards=True, views=12, wand=True, wand_duration_s=4.0),
