@@ -4,9 +4,10 @@
     .venv/bin/python benchmarks/rendered_arm.py --out /tmp/arm
 
 The CMU walk (41 markers) as in ``benchmarks/label_real.py``'s arm case: 4 cameras
-(ring, 720x480), 100 Hz, 796 frames, with a whole arm's seven markers (shoulder to
-finger) not drawn in three stretches: the left arm for 50 frames from frame 100,
-the right for 100 from 220, the left for 250 from 420. Rendered by
+(ring, 720x480, the rendered chain's 40 mm orange balls), 100 Hz, 796 frames,
+with a whole arm's seven markers (shoulder to finger) not drawn in three
+stretches: the left arm for 50 frames from frame 100, the right for 100 from
+220, the left for 250 from 420. Rendered by
 :func:`opticap.synth.trackscenes.render_track_scene` (orange balls, the body's
 capsules as occluders, lossless video, no motion blur), then the colour detector
 with the seed's thresholds, the tracker and the labelling with the CMU set (z up,
@@ -84,7 +85,9 @@ def main() -> None:
     image = np.load(take / "truth" / "image_truth.npz")
     seen = (image["visible_fraction"] >= 0.5).sum(axis=0) >= 2  # (F, M)
     score = evaluate_trajectories(tracks, truth, expected=seen)
+    t0 = time.perf_counter()
     named, _ = label(tracks, builtin_markerset("cmu41"), LabelSettings(up=(0.0, 0.0, 1.0)))
+    label_s = time.perf_counter() - t0
     names_score = evaluate_labels(named, truth)
     events = []
     for side, start, n in EVENTS:
@@ -112,9 +115,13 @@ def main() -> None:
         "tracks": tracks.n_markers,
         "completeness": round(float(score.completeness), 5),
         "swaps": int(score.n_swaps),
+        "fragments": int(score.n_fragments),
+        "rms_aligned_mm": round(float(score.error_aligned.rms_mm), 3),
         "label_agreement": round(float(names_score.agreement), 5),
         "label_wrong": int(names_score.n_wrong),
         "events": [{**e, "named_right": round(float(e["named_right"]), 5)} for e in events],
+        "named_right_min": round(min(float(e["named_right"]) for e in events), 5),
+        "label_s": round(label_s, 1),
     }
     print(json.dumps(row))
 

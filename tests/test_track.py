@@ -239,6 +239,32 @@ def test_stitching_joins_a_track_to_the_one_that_continues_it() -> None:
     assert _stitch(pos, st, ncam, 100.0, TrackSettings(stitch_s=0.04)) == []  # gap too long
 
 
+def test_a_ghost_of_two_cameras_needs_longer_to_count() -> None:
+    """A false point that only two cameras make, living 7 frames (100 Hz): longer
+    than the 4 frames a track of three cameras needs, shorter than two cameras'
+    0.1 s. It never becomes a trajectory; with the two-camera rule off it does."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, seed=0)
+    rng = np.random.default_rng(4)
+    n = 30
+    path = np.array([0.0, 0.0, 1.0]) + np.linspace(0, 0.3, n)[:, None] * np.array([1.0, 0.2, 0.0])
+    ghost = np.array([0.5, -0.4, 1.5]) + np.linspace(0, 0.05, n)[:, None] * np.array([0, 1.0, 0])
+    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
+    cams: list[str] = []
+    for f in range(n):
+        for c, cam in enumerate(rig.cameras):
+            pts = [path[f]] + ([ghost[f]] if 10 <= f < 17 and c < 2 else [])
+            for x, y in cam.project(np.array(pts)) + rng.normal(0, 0.1, (len(pts), 2)):
+                rows["frame"].append(f)
+                rows["x"].append(float(x))
+                rows["y"].append(float(y))
+                cams.append(cam.name)
+    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+    assert track_take(blobs, rig, 100.0).n_markers == 1
+    assert track_take(blobs, rig, 100.0, TrackSettings(confirm_two_s=0.0)).n_markers == 2
+
+
 def test_coasting_bridges_an_occlusion_and_loss_ends_it() -> None:
     from opticap.synth.rigs import ring_rig
 
@@ -285,6 +311,8 @@ def test_settings_are_checked() -> None:
         TrackSettings(coast_s=0.0)
     with pytest.raises(ValueError, match="warm_start_s"):
         TrackSettings(warm_start_s=-0.1)
+    with pytest.raises(ValueError, match="confirm_two_s"):
+        TrackSettings(confirm_two_s=-0.1)
     with pytest.raises(ValueError, match="stitch_s"):
         TrackSettings(stitch_s=-1.0)
     with pytest.raises(ValueError, match="stitch_m"):

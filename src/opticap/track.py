@@ -86,6 +86,11 @@ class TrackSettings:
     confirm_s : float
         A new track counts once measured (by two cameras or more) in every
         frame for this long, seconds; at least three frames.
+    confirm_two_s : float
+        ... and for this long (at least ``confirm_s``) while no point of
+        three cameras or more has measured it: a ghost, two cameras' blobs of
+        different markers that happen to meet, is a two-camera point, and one
+        may live several frames where the markers move alike.
     reid_ratio : float
         A reappearing point is undecidable between two coasting tracks when
         the second's prediction lies less than this many times as far from it
@@ -143,6 +148,7 @@ class TrackSettings:
     warm_start_s: float = 0.2
     second_image_m: float = 0.02
     ray_pin_s: float = 0.1
+    confirm_two_s: float = 0.1
     stitch_s: float = 0.3
     stitch_m: float = 0.02
 
@@ -164,6 +170,8 @@ class TrackSettings:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        if not (np.isfinite(self.confirm_two_s) and self.confirm_two_s >= 0):
+            raise ValueError(f"confirm_two_s: expected >= 0 seconds, got {self.confirm_two_s!r}")
         if not np.isfinite(self.confirm_s) or self.confirm_s < 0:
             raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
         if not (np.isfinite(self.warm_start_s) and self.warm_start_s >= 0):
@@ -265,6 +273,7 @@ class _Tracks:
     last: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     run: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     confirmed: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    wide: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))  # 3+ cameras once
 
     def __post_init__(self) -> None:
         self.X = np.zeros((0, self.k, 3))
@@ -276,6 +285,7 @@ class _Tracks:
     def keep(self, mask: NDArray[np.bool_]) -> None:
         self.ids, self.X, self.P = self.ids[mask], self.X[mask], self.P[mask]
         self.last, self.run, self.confirmed = self.last[mask], self.run[mask], self.confirmed[mask]
+        self.wide = self.wide[mask]
 
     def add(
         self, ids: NDArray[np.int64], X: NDArray[np.float64], P: NDArray[np.float64], frame: int
@@ -287,6 +297,7 @@ class _Tracks:
         self.last = np.concatenate([self.last, np.full(n, frame, np.int64)])
         self.run = np.concatenate([self.run, np.ones(n, np.int64)])
         self.confirmed = np.concatenate([self.confirmed, np.zeros(n, bool)])
+        self.wide = np.concatenate([self.wide, np.zeros(n, bool)])
 
 
 class Tracker:
@@ -320,6 +331,8 @@ class Tracker:
         self.R = s.measurement_m**2
         self.max_coast = max(1, int(round(s.coast_s * frame_rate)))
         self.confirm_frames = max(3, int(round(s.confirm_s * frame_rate)))
+        self.confirm_two_frames = max(self.confirm_frames, int(round(s.confirm_two_s * frame_rate)))
+        self._confirmed_log: list[NDArray[np.int64]] = []
         self.tracks = _Tracks(self.k)
         self.next_id = 1
         # Samples, appended per frame:
@@ -385,6 +398,8 @@ class Tracker:
         t.add(ids, X, P, frame - 1)
         t.run[-n:] = self.confirm_frames
         t.confirmed[-n:] = True
+        t.wide[-n:] = True
+        self._confirmed_log.append(ids)
 
     # ------------------------------------------------------------------ the frame
     def step(self, blobs: Blobs, rows: NDArray[np.int64], frame: int) -> FrameMatch:
@@ -469,7 +484,12 @@ class Tracker:
         t.last[measured] = frame
         t.run[measured] += 1
         t.run[~measured] = 0
-        t.confirmed |= t.run >= self.confirm_frames
+        t.wide[tr] |= m.n_cameras[idx] >= 3
+        newly = ~t.confirmed & (t.run >= self.confirm_frames)
+        newly &= t.wide | (t.run >= self.confirm_two_frames)
+        t.confirmed |= newly
+        if newly.any():
+            self._confirmed_log.append(t.ids[newly])
         single = np.zeros(len(t), dtype=bool)
         single[[a for a, _ in single_rows]] = True
         coasting = np.flatnonzero(~measured & ~single & t.confirmed)
@@ -686,9 +706,13 @@ class Tracker:
         frame = rows[:, 0].astype(np.int64)
         tid = rows[:, 1].astype(np.int64)
         status = rows[:, 5].astype(np.uint8)
-        measured = (status == Status.MEASURED) & (rows[:, 7] >= 2)
-        # Tracks that were ever confirmed: measured in confirm_frames frames in a row.
-        keep_ids = _confirmed_ids(frame[measured], tid[measured], self.confirm_frames)
+        # Tracks that were ever confirmed (measured in confirm_frames frames in a row,
+        # or confirm_two_frames where two cameras alone saw them).
+        keep_ids = (
+            np.unique(np.concatenate(self._confirmed_log))
+            if self._confirmed_log
+            else np.zeros(0, np.int64)
+        )
         sel = np.isin(tid, keep_ids)
         frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
         # Samples after a track's last measurement by two cameras or more are
@@ -889,20 +913,6 @@ def _pin_to_rays(
         pos[r, c] = o + d * float((at - o) @ d)
         moved += 1
     return moved
-
-
-def _confirmed_ids(frame: NDArray[np.int64], tid: NDArray[np.int64], run: int) -> NDArray[np.int64]:
-    """Track ids measured in ``run`` consecutive frames at least once."""
-    if not len(tid):
-        return np.zeros(0, dtype=np.int64)
-    order = np.lexsort((frame, tid))
-    f, i = frame[order], tid[order]
-    same = np.r_[False, (i[1:] == i[:-1]) & (f[1:] == f[:-1] + 1)]
-    # Length of the consecutive run ending at each sample.
-    length = np.ones(len(f), dtype=np.int64)
-    for k in np.flatnonzero(same):
-        length[k] = length[k - 1] + 1
-    return np.unique(i[length >= run])
 
 
 def track_take(
