@@ -240,9 +240,9 @@ def test_stitching_joins_a_track_to_the_one_that_continues_it() -> None:
 
 
 def test_a_ghost_of_two_cameras_needs_longer_to_count() -> None:
-    """A false point that only two cameras make, living 7 frames (100 Hz): longer
-    than the 4 frames a track of three cameras needs, shorter than two cameras'
-    0.1 s. It never becomes a trajectory; with the two-camera rule off it does."""
+    """A false point that only two cameras make, living 4 frames (100 Hz): as long
+    as a track of three cameras needs (``confirm_s``), shorter than two cameras'
+    0.05 s. It never becomes a trajectory; with the two-camera rule off it does."""
     from opticap.synth.rigs import ring_rig
 
     rig = ring_rig(4, (720, 480), focal_px=700.0, seed=0)
@@ -254,7 +254,7 @@ def test_a_ghost_of_two_cameras_needs_longer_to_count() -> None:
     cams: list[str] = []
     for f in range(n):
         for c, cam in enumerate(rig.cameras):
-            pts = [path[f]] + ([ghost[f]] if 10 <= f < 17 and c < 2 else [])
+            pts = [path[f]] + ([ghost[f]] if 10 <= f < 14 and c < 2 else [])
             for x, y in cam.project(np.array(pts)) + rng.normal(0, 0.1, (len(pts), 2)):
                 rows["frame"].append(f)
                 rows["x"].append(float(x))

@@ -90,7 +90,11 @@ class TrackSettings:
         ... and for this long (at least ``confirm_s``) while no point of
         three cameras or more has measured it: a ghost, two cameras' blobs of
         different markers that happen to meet, is a two-camera point, and one
-        may live several frames where the markers move alike.
+        may live several frames where the markers move alike. 0.05 s: on BTS
+        (250 Hz) 36 tracks against 41 without it; 0.1 s gave 35 but the
+        foot markers at the walk's start, seen by two cameras and dropping a
+        frame now and then, got their tracks too late for the labelling's
+        initial fit (the first 800 frames' labels 88.7 % against 97.9 %).
     reid_ratio : float
         A reappearing point is undecidable between two coasting tracks when
         the second's prediction lies less than this many times as far from it
@@ -148,7 +152,7 @@ class TrackSettings:
     warm_start_s: float = 0.2
     second_image_m: float = 0.02
     ray_pin_s: float = 0.1
-    confirm_two_s: float = 0.1
+    confirm_two_s: float = 0.05
     stitch_s: float = 0.3
     stitch_m: float = 0.02
 
