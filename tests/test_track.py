@@ -2,13 +2,41 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from opticap.blobs import Blobs
 from opticap.evaluate import evaluate_trajectories
+from opticap.rig import Rig
 from opticap.track import Tracker, TrackSettings, motion_matrices, track_take
 from opticap.trajectories import Status
+
+
+def seen_blobs(
+    rig: Rig,
+    n_frames: int,
+    points_of: Callable[[int, int], list[NDArray[np.float64]]],
+    rng: np.random.Generator,
+    noise_px: float,
+) -> Blobs:
+    """Blobs of ``n_frames`` frames: in frame ``f`` camera ``c`` sees ``points_of(f, c)``
+    (world points, projected, with ``noise_px`` of Gaussian noise each axis)."""
+    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
+    cams: list[str] = []
+    for f in range(n_frames):
+        for c, cam in enumerate(rig.cameras):
+            pts = points_of(f, c)
+            if not pts:
+                continue
+            for x, y in cam.project(np.array(pts)) + rng.normal(0, noise_px, (len(pts), 2)):
+                rows["frame"].append(f)
+                rows["x"].append(float(x))
+                rows["y"].append(float(y))
+                cams.append(cam.name)
+    return Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
 
 
 @pytest.fixture(scope="module")
@@ -84,18 +112,9 @@ def test_ghosts_do_not_start_tracks() -> None:
     start = np.array([0.0, 0.0, 1.0])
     path = start + np.linspace(0, 0.3, n)[:, None] * np.array([1.0, 0.2, 0.0])
     ghost = np.array([0.5, -0.4, 1.5])
-    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
-    cams: list[str] = []
-    for f in range(n):
-        pts = [path[f]] + ([ghost] if f in (10, 11) else [])
-        for cam in rig.cameras:
-            xy = cam.project(np.array(pts)) + rng.normal(0, 0.1, (len(pts), 2))
-            for x, y in xy:
-                rows["frame"].append(f)
-                rows["x"].append(float(x))
-                rows["y"].append(float(y))
-                cams.append(cam.name)
-    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+    blobs = seen_blobs(
+        rig, n, lambda f, c: [path[f]] + ([ghost] if f in (10, 11) else []), rng, 0.1
+    )
     tracks = track_take(blobs, rig, 100.0)
     assert tracks.n_markers == 1
     err = np.linalg.norm(tracks.positions[:, 0] - path, axis=1)
@@ -118,19 +137,12 @@ def test_a_marker_split_in_two_points_gives_a_coasting_track_nothing() -> None:
     a = np.column_stack([0.002 * f, 0 * f, 1.0 + 0 * f])
     b = np.column_stack([0.35 - 0.01 * f, 0.02 + 0 * f, 1.0 + 0 * f])
     off = np.array([0.0, 0.0, 0.009])
-    cams: list[str] = []
-    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
-    for k in range(n):
-        for c, cam in enumerate(rig.cameras):
-            pts = [a[k] + (off if c < 2 else -off) if 30 <= k < 33 else a[k]]
-            if k < 20:
-                pts.append(b[k])
-            for x, y in cam.project(np.array(pts)) + rng.normal(0, 0.05, (len(pts), 2)):
-                rows["frame"].append(k)
-                rows["x"].append(float(x))
-                rows["y"].append(float(y))
-                cams.append(cam.name)
-    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+
+    def seen(k: int, c: int) -> list[NDArray[np.float64]]:
+        pts = [a[k] + (off if c < 2 else -off) if 30 <= k < 33 else a[k]]
+        return [*pts, b[k]] if k < 20 else pts
+
+    blobs = seen_blobs(rig, n, seen, rng, 0.05)
     on_a = {}
     for within in (0.0, 0.02):
         tracks = track_take(
@@ -176,18 +188,7 @@ def test_a_single_camera_sample_sits_on_its_ray_where_its_neighbours_put_it() ->
     n = 50
     t = np.arange(n) / 100.0
     path = np.column_stack([0.3 * np.cos(8 * t), 0.3 * np.sin(8 * t), 1.0 + 0 * t])
-    cams: list[str] = []
-    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
-    for f in range(n):
-        for c, cam in enumerate(rig.cameras):
-            if 20 <= f < 26 and c > 0:
-                continue
-            x, y = cam.project(path[f][None])[0] + rng.normal(0, 0.05, 2)
-            rows["frame"].append(f)
-            rows["x"].append(float(x))
-            rows["y"].append(float(y))
-            cams.append(cam.name)
-    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+    blobs = seen_blobs(rig, n, lambda f, c: [] if 20 <= f < 26 and c > 0 else [path[f]], rng, 0.05)
     err = {}
     for pin in (0.0, 0.1):
         tracks = track_take(blobs, rig, 100.0, TrackSettings(ray_pin_s=pin))
@@ -250,17 +251,9 @@ def test_a_ghost_of_two_cameras_needs_longer_to_count() -> None:
     n = 30
     path = np.array([0.0, 0.0, 1.0]) + np.linspace(0, 0.3, n)[:, None] * np.array([1.0, 0.2, 0.0])
     ghost = np.array([0.5, -0.4, 1.5]) + np.linspace(0, 0.05, n)[:, None] * np.array([0, 1.0, 0])
-    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
-    cams: list[str] = []
-    for f in range(n):
-        for c, cam in enumerate(rig.cameras):
-            pts = [path[f]] + ([ghost[f]] if 10 <= f < 14 and c < 2 else [])
-            for x, y in cam.project(np.array(pts)) + rng.normal(0, 0.1, (len(pts), 2)):
-                rows["frame"].append(f)
-                rows["x"].append(float(x))
-                rows["y"].append(float(y))
-                cams.append(cam.name)
-    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+    blobs = seen_blobs(
+        rig, n, lambda f, c: [path[f]] + ([ghost[f]] if 10 <= f < 14 and c < 2 else []), rng, 0.1
+    )
     assert track_take(blobs, rig, 100.0).n_markers == 1
     assert track_take(blobs, rig, 100.0, TrackSettings(confirm_two_s=0.0)).n_markers == 2
 
@@ -274,18 +267,7 @@ def test_coasting_bridges_an_occlusion_and_loss_ends_it() -> None:
     t = np.arange(n) / 100.0
     path = np.column_stack([0.5 * t, 0.1 * np.sin(3 * t), 1.0 + 0 * t])
     hidden = set(range(30, 40)) | set(range(50, 80))
-    cams: list[str] = []
-    rows: dict[str, list[float]] = {"frame": [], "x": [], "y": []}
-    for f in range(n):
-        if f in hidden:
-            continue
-        for cam in rig.cameras:
-            x, y = cam.project(path[f][None])[0] + rng.normal(0, 0.1, 2)
-            rows["frame"].append(f)
-            rows["x"].append(float(x))
-            rows["y"].append(float(y))
-            cams.append(cam.name)
-    blobs = Blobs.from_camera_names(camera=cams, camera_names=rig.names, **rows)
+    blobs = seen_blobs(rig, n, lambda f, c: [] if f in hidden else [path[f]], rng, 0.1)
     tracks = track_take(blobs, rig, 100.0, TrackSettings(coast_s=0.2))
     assert tracks.n_markers == 1  # one identity through the 10-frame occlusion
     st = tracks.status[:, 0]

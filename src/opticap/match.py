@@ -994,6 +994,18 @@ class Matcher:
             out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
         return out
 
+    def _blob_sizes(
+        self, fr: _Frame, groups: NDArray[np.int64], points: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """(G, C) the marker's size each group's blob gives (``depth * sqrt(area) /
+        focal``, up to a constant); NaN for unused cameras and unknown areas."""
+        _, depth = self.geometry.project(points)  # (C, G), NaN for invalid points
+        focal = self.geometry.K[:, 0, 0]
+        with np.errstate(invalid="ignore"):
+            size = depth.T * np.sqrt(fr.area[np.maximum(groups, 0)]) / focal[None, :]
+        size[groups < 0] = np.nan
+        return size
+
     def _size_deviant(
         self, fr: _Frame, groups: NDArray[np.int64], points: NDArray[np.float64]
     ) -> NDArray[np.bool_]:
@@ -1003,19 +1015,9 @@ class Matcher:
         tol = self.settings.size_tol
         if tol == 0 or not len(groups):
             return out
-        _, depth = self.geometry.project(points)  # (C, G), NaN for invalid points
-        focal = self.geometry.K[:, 0, 0]
-        with np.errstate(invalid="ignore"):
-            size = depth.T * np.sqrt(fr.area[np.maximum(groups, 0)]) / focal[None, :]
-        size[groups < 0] = np.nan
-        known = np.isfinite(size)
-        judge = np.flatnonzero(np.count_nonzero(known, axis=1) >= 3)
+        judge, dev = _size_deviation(self._blob_sizes(fr, groups, points))
         if not len(judge):
             return out
-        med = np.nanmedian(size[judge], axis=1)  # each judged row has three or more
-        with np.errstate(invalid="ignore", divide="ignore"):
-            dev = np.abs(np.log(size[judge] / med[:, None]))
-        dev = np.where(np.isfinite(dev), dev, -1.0)
         worst = np.argmax(dev, axis=1)
         off = dev[np.arange(len(judge)), worst] > math.log1p(tol)
         out[judge[off], worst[off]] = True
@@ -1042,27 +1044,14 @@ class Matcher:
         if not len(many):
             return groups, tri
         sub = groups[many]
-        _, depth = self.geometry.project(tri.points_world[many])  # (C, P)
-        focal = self.geometry.K[:, 0, 0]
-        with np.errstate(invalid="ignore"):
-            size = depth.T * np.sqrt(fr.area[np.maximum(sub, 0)]) / focal[None, :]
-        size[sub < 0] = np.nan
+        size = self._blob_sizes(fr, sub, tri.points_world[many])
         limit = math.log1p(tol)
         changed = np.zeros(len(sub), dtype=bool)
         for _ in range(len(self.rig) - 2):
-            known = np.isfinite(size)
-            n_known = np.count_nonzero(known, axis=1)
-            judge = np.flatnonzero(n_known >= 3)
+            judge, dev = _size_deviation(size)
             if not len(judge):
                 break
-            # The median of each row's known sizes (NaN sort last).
-            srt = np.sort(size[judge], axis=1)
-            k = n_known[judge]
             j = np.arange(len(judge))
-            med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
-            with np.errstate(invalid="ignore", divide="ignore"):
-                dev = np.abs(np.log(size[judge] / med[:, None]))
-            dev = np.where(np.isfinite(dev), dev, -1.0)
             if not changed.any():
                 # The gate follows the sizes' noise (lossy video's chroma blocks
                 # make areas coarse): four times the frame's median deviation.
@@ -1419,6 +1408,21 @@ def _best_seeds(
         rank = np.arange(len(e)) - np.repeat(first, np.diff(np.r_[first, len(e)]))
         keep[order[rank < _SEEDS_PER_BLOB]] = True
     return np.flatnonzero(keep)
+
+
+def _size_deviation(size: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The rows of ``size`` (G, C) with three or more known sizes, and for them each
+    size's ``|log(size / row median)|``, -1 where unknown."""
+    n_known = np.count_nonzero(np.isfinite(size), axis=1)
+    judge = np.flatnonzero(n_known >= 3)
+    # The median of each row's known sizes (NaN sort last).
+    srt = np.sort(size[judge], axis=1)
+    k = n_known[judge]
+    j = np.arange(len(judge))
+    med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dev = np.abs(np.log(size[judge] / med[:, None]))
+    return judge, np.where(np.isfinite(dev), dev, -1.0)
 
 
 def _take(tri: Triangulation, idx: NDArray[np.int64]) -> Triangulation:

@@ -170,24 +170,22 @@ class TrackSettings:
             "reid_gate_m",
             "coast_s",
             "ray_gate_px",
+            "stitch_m",
         ):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        if not (np.isfinite(self.confirm_two_s) and self.confirm_two_s >= 0):
-            raise ValueError(f"confirm_two_s: expected >= 0 seconds, got {self.confirm_two_s!r}")
-        if not np.isfinite(self.confirm_s) or self.confirm_s < 0:
-            raise ValueError(f"confirm_s: expected >= 0 seconds, got {self.confirm_s!r}")
-        if not (np.isfinite(self.warm_start_s) and self.warm_start_s >= 0):
-            raise ValueError(f"warm_start_s: expected >= 0 seconds, got {self.warm_start_s!r}")
-        if not (np.isfinite(self.stitch_s) and self.stitch_s >= 0):
-            raise ValueError(f"stitch_s: expected >= 0 seconds, got {self.stitch_s!r}")
-        if not (np.isfinite(self.stitch_m) and self.stitch_m > 0):
-            raise ValueError(f"stitch_m: expected a positive number, got {self.stitch_m!r}")
-        if not (np.isfinite(self.ray_pin_s) and self.ray_pin_s >= 0):
-            raise ValueError(f"ray_pin_s: expected >= 0 seconds, got {self.ray_pin_s!r}")
-        if not (np.isfinite(self.second_image_m) and self.second_image_m >= 0):
-            raise ValueError(f"second_image_m: expected >= 0 metres, got {self.second_image_m!r}")
+        for name, unit in (
+            ("confirm_s", "seconds"),
+            ("confirm_two_s", "seconds"),
+            ("warm_start_s", "seconds"),
+            ("stitch_s", "seconds"),
+            ("ray_pin_s", "seconds"),
+            ("second_image_m", "metres"),
+        ):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: expected >= 0 {unit}, got {value!r}")
         if not self.reid_ratio >= 1:
             raise ValueError(f"reid_ratio: expected >= 1, got {self.reid_ratio!r}")
 
@@ -455,8 +453,9 @@ class Tracker:
         # refine the state but do not reset the loss clock: a track cannot live on one
         # camera's blobs alone for longer than it could coast.
         single_rows: list[tuple[int, int]] = []
+        single_rays = np.zeros((0, 6))
         if s.single_camera:
-            single_rows = self._ray_updates(blobs, m, measured)
+            single_rows, single_rays = self._ray_updates(blobs, m, measured)
 
         # Record samples of existing tracks (measured and coasting).
         rec: list[NDArray[np.float64]] = []
@@ -482,7 +481,7 @@ class Tracker:
                     Status.MEASURED,
                     np.full(len(ti), np.nan),
                     1,
-                    ray=self._rays_of(blobs, np.array([r for _, r in single_rows])),
+                    ray=single_rays,
                 )
             )
         t.last[measured] = frame
@@ -636,13 +635,16 @@ class Tracker:
 
     def _ray_updates(
         self, blobs: Blobs, m: FrameMatch, measured: NDArray[np.bool_]
-    ) -> list[tuple[int, int]]:
-        """Update unmeasured confirmed tracks from single blobs near their projections."""
+    ) -> tuple[list[tuple[int, int]], NDArray[np.float64]]:
+        """Update unmeasured confirmed tracks from single blobs near their projections.
+
+        Returns (track row, blob row) per update, and (n, 6) each update's ray:
+        camera centre and unit direction."""
         t = self.tracks
         cand = np.flatnonzero(~measured & t.confirmed)
         unused = m.unused_rows
         if not len(cand) or not len(unused):
-            return []
+            return [], np.zeros((0, 6))
         xu, yu = blobs.xu[unused], blobs.yu[unused]
         finite = np.isfinite(xu)
         unused, xu, yu = unused[finite], xu[finite], yu[finite]
@@ -680,6 +682,7 @@ class Tracker:
             if k not in chosen or score_ < chosen[k][0]:
                 chosen[k] = (score_, row, c)
         out: list[tuple[int, int]] = []
+        rays: list[NDArray[np.float64]] = []
         for k, (_, row, c) in chosen.items():
             ti = int(cand[k])
             origin = geo.centres[c]
@@ -691,17 +694,8 @@ class Tracker:
             )  # 0.5 px at that depth
             self._update(np.array([ti]), z[None, :], np.array([max(self.R, lateral**2)]))
             out.append((ti, row))
-        return out
-
-    def _rays_of(self, blobs: Blobs, rows: NDArray[np.int64]) -> NDArray[np.float64]:
-        """(n, 6) camera centre and unit direction of each blob's ray."""
-        rig_index = np.array([self.rig.index(n) for n in blobs.camera_names])
-        cam = rig_index[blobs.camera[rows]]
-        out = np.empty((len(rows), 6))
-        for k, (c, row) in enumerate(zip(cam.tolist(), rows.tolist(), strict=True)):
-            out[k, :3] = self._geo.centres[c]
-            out[k, 3:] = self._geo.rays(c, np.array([[blobs.xu[row], blobs.yu[row]]]))[0]
-        return out
+            rays.append(np.concatenate([origin, ray]))
+        return out, np.array(rays).reshape(-1, 6)
 
     # ------------------------------------------------------------------ the result
     def result(self, first_frame: int, n_frames: int) -> Trajectories:
@@ -890,7 +884,7 @@ def _pin_to_rays(
     ncam: NDArray[np.int16],
     rays: NDArray[np.float64],
     reach: int,
-) -> int:
+) -> None:
     """Single-camera samples moved along their ray to where the track's neighbours put them.
 
     Along its one ray a single-camera sample is only the forward filter's
@@ -898,9 +892,8 @@ def _pin_to_rays(
     ``reach`` frames on both sides, a polynomial in time through up to three
     of them on each side (cubic with four or more, else a line) gives the
     position, and the sample takes the point of its ray nearest to it.
-    ``pos`` is changed in place; returns the number of samples moved.
+    ``pos`` is changed in place.
     """
-    moved = 0
     single_r, single_c = np.nonzero(np.isfinite(rays[..., 0]))
     for r, c in zip(single_r.tolist(), single_c.tolist(), strict=True):
         lo = max(r - reach, 0)
@@ -915,8 +908,6 @@ def _pin_to_rays(
         at = coef[0]  # the polynomial at the sample's frame (t - r = 0)
         o, d = rays[r, c, :3], rays[r, c, 3:]
         pos[r, c] = o + d * float((at - o) @ d)
-        moved += 1
-    return moved
 
 
 def track_take(
