@@ -292,6 +292,42 @@ def test_two_merged_images_of_one_pair_make_no_ghost_between_them() -> None:
     assert found >= 40 * 6  # the other six markers, every time
 
 
+def test_blobs_held_for_two_tracks_make_no_ghost() -> None:
+    """Two tracked markers, each seen by one camera only, whose two blobs lie on
+    one epipolar line (the pelvis markers of a rendered walk, at one height, ring
+    cameras): they triangulate to a consistent point far from both predictions,
+    which took the blobs that should update each track along its ray and lived
+    long enough to become a track. Held for their predictions, they make no
+    point and stay unused for the tracker."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    ghosts = {True: 0, False: 0}
+    for trial in range(20):
+        rng = np.random.default_rng(500 + trial)
+        points = seed_markers(rng, 8)
+        ghost = points[0].copy()
+        for k, cam in ((0, rig.cameras[0]), (1, rig.cameras[1])):
+            ray = ghost - cam.center_world
+            points[k] = ghost + rng.uniform(0.12, 0.2) * ray / np.linalg.norm(ray)
+        hide = {
+            rig.names[0]: [1],
+            rig.names[1]: [0],
+            rig.names[2]: [0, 1],
+            rig.names[3]: [0, 1],
+        }
+        blobs, marker = frame_blobs(rig, points, rng, noise_px=0.05, hide=hide)
+        for hold in (True, False):
+            m = match(blobs, rig, Predictions(points, 0.004), MatchSettings(hold=hold))
+            made = [s == {0, 1} for s in markers_of_points(m, marker)]
+            ghosts[hold] += sum(made)
+            if hold:
+                lone = np.flatnonzero((marker == 0) | (marker == 1))
+                assert set(lone.tolist()) <= set(m.unused_rows.tolist())
+    assert ghosts[False] >= 15  # the ghost, nearly every time
+    assert ghosts[True] == 0
+
+
 # --------------------------------------------------------------------------- degenerate input
 
 

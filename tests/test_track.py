@@ -199,6 +199,42 @@ def test_a_single_camera_sample_sits_on_its_ray_where_its_neighbours_put_it() ->
     assert err[0.0] > 3 * err[0.1]
 
 
+def test_a_point_off_along_its_rays_pulls_its_track_less() -> None:
+    """For three frames two cameras see the marker, one blob off along the
+    epipolar line (a merged blob's centre), so the point lies 30 mm off along
+    the poorly known direction of its two rays; then one camera alone sees it.
+    Updated with its variance in the direction it moves the track, the point
+    turns the track's velocity less, and the single-camera samples that follow
+    (whose depth is the filter's) drift about half as far."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    c0 = rig.cameras[0].center_world
+    n = 60
+    t = np.arange(n) / 100.0
+    path = np.column_stack([0.3 + 0.5 * t, -0.1 + 0.2 * t, 1.0 + 0 * t])
+
+    def points_of(f: int, c: int) -> list[NDArray[np.float64]]:
+        if 20 <= f < 23 and c == 2:
+            ray = (path[f] - c0) / np.linalg.norm(path[f] - c0)
+            return [path[f] + 0.03 * ray]  # cam 0 sees no difference
+        if 20 <= f < 30 and c != 0:
+            return []
+        return [path[f]]
+
+    blobs = seen_blobs(rig, n, points_of, np.random.default_rng(1), 0.05)
+    drift = {}
+    for anisotropic in (True, False):
+        tracks = track_take(
+            blobs, rig, 100.0, TrackSettings(anisotropic=anisotropic, ray_pin_s=0.0)
+        )
+        assert tracks.n_markers == 1
+        assert tracks.n_cameras[20:23, 0].tolist() == [2, 2, 2]
+        err = np.linalg.norm(tracks.positions[:, 0] - path, axis=1)
+        drift[anisotropic] = err[29] - err[23]
+    assert drift[True] < 0.7 * drift[False]  # measured 4 against 8 mm
+
+
 def test_two_tracks_on_one_marker_keep_one() -> None:
     """Two tracks measured in the previous frame took points 4 mm apart: one marker
     (a coasting track had re-identified on a second image of it, 22 mm off, and

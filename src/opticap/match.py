@@ -153,6 +153,15 @@ class MatchSettings:
         a point of the frame too, takes its own image out of the blob (the
         blob's centre minus the other's projected image, each weighed by its
         apparent size) instead of the blob's centre.
+    hold : bool
+        A blob that lies on the projected prediction of a track that got no
+        point this frame (its nearest free blob in that camera, within the
+        prediction's gate) is held for that track: two such blobs of two
+        different tracks make no two-camera point. Two tracked markers each
+        seen by one camera only (a pelvis marker and its neighbour at the same
+        height, ring cameras) otherwise pair into a consistent ghost far from
+        both, which takes the blobs that should update each track along its
+        ray, and lives long enough to become a track.
     """
 
     epipolar_px: float = 1.5
@@ -171,6 +180,7 @@ class MatchSettings:
     hide_px: float = 1.5
     size_tol: float = 0.10
     deblend: bool = True
+    hold: bool = True
 
     def __post_init__(self) -> None:
         for name in (
@@ -586,26 +596,65 @@ class Matcher:
         taken += more
         taken_pred += more_pred
         self._explain_merged(fr, taken, remaining)
-        self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs)
-        self._merged_pairs(fr, taken, taken_pred, remaining, pair_px)
+        held = self._held(fr, predictions, taken_pred, remaining)
+        self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs, held)
+        self._merged_pairs(fr, taken, taken_pred, remaining, pair_px, held)
         return self._result(fr, frame, taken, taken_pred, camera_px)
 
     def _predicted_groups(
         self, fr: _Frame, predictions: Predictions
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Groups of the blobs nearest to each projected prediction (two cameras or more)."""
-        s = self.settings
         keep = np.flatnonzero(np.isfinite(predictions.positions_world).all(axis=1))
         pos = predictions.positions_world[keep]
-        _, depth = self.geometry.project(pos)
+        groups = self._nearest(fr, pos, self._radius(predictions, keep))
+        sel = np.count_nonzero(groups >= 0, axis=1) >= 2
+        return groups[sel], keep[sel]
+
+    def _radius(self, predictions: Predictions, keep: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(P, C) gate radius, px, around each of the ``keep`` predictions' projections."""
+        s = self.settings
+        _, depth = self.geometry.project(predictions.positions_world[keep])
         focal = self.geometry.K[:, 0, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
             sigma_px = (predictions.sigma_m[keep][None, :] * focal[:, None]) / depth  # (C, M)
         radius = s.predict_px + 3.0 * np.nan_to_num(sigma_px.T, nan=0.0, posinf=0.0)
-        radius = np.minimum(radius, s.predict_max_px)
-        groups = self._nearest(fr, pos, radius)
-        sel = np.count_nonzero(groups >= 0, axis=1) >= 2
-        return groups[sel], keep[sel]
+        return np.minimum(radius, s.predict_max_px)
+
+    def _held(
+        self,
+        fr: _Frame,
+        predictions: Predictions | None,
+        taken_pred: list[int],
+        remaining: NDArray[np.int64],
+    ) -> NDArray[np.int64]:
+        """Per blob, the prediction it is held for (``hold``), or -1.
+
+        Each prediction that got no point holds, in every camera, the free blob
+        nearest its projection within its gate; of two predictions on one
+        blob, the nearer (in gate radii) holds it.
+        """
+        held = np.full(len(fr.rows), -1, dtype=np.int64)
+        if not self.settings.hold or predictions is None or not len(predictions):
+            return held
+        unmet = np.ones(len(predictions), dtype=bool)
+        unmet[[p for p in taken_pred if p >= 0]] = False
+        unmet &= np.isfinite(predictions.positions_world).all(axis=1)
+        keep = np.flatnonzero(unmet)
+        if not len(keep) or not (remaining > 0).any():
+            return held
+        pos = predictions.positions_world[keep]
+        radius = self._radius(predictions, keep)
+        near = self._nearest(fr, pos, radius, remaining > 0)  # (P, C)
+        xy, _ = self.geometry.project(pos)
+        best = np.full(len(fr.rows), np.inf)
+        for k, c in zip(*np.nonzero(near >= 0), strict=True):
+            b = near[k, c]
+            score = float(np.linalg.norm(xy[c, k] - fr.xy[b])) / float(radius[k, c])
+            if score < best[b]:
+                best[b] = score
+                held[b] = keep[k]
+        return held
 
     def _near_predictions(
         self, tri: Triangulation, predictions: Predictions | None, index: NDArray[np.int64]
@@ -733,6 +782,7 @@ class Matcher:
         remaining: NDArray[np.int64],
         gate: float,
         seed_pairs: NDArray[np.int64],
+        held: NDArray[np.int64],
     ) -> None:
         """Two-camera points among the blobs no larger group explains (the seed's rules).
 
@@ -740,7 +790,8 @@ class Matcher:
         Pairs whose rays are nearly parallel come last, flagged, where their
         blobs are still free. Two merged-looking blobs make no pair: the images
         of the same two markers merged in two cameras triangulate to a
-        consistent point between them, a ghost.
+        consistent point between them, a ghost. Nor do two blobs held for two
+        different predictions (:meth:`_held`).
         """
         fresh = remaining == fr.capacity  # never used
         # Candidate pairs: every epipolar pair of free blobs, two-camera groups, and
@@ -757,7 +808,7 @@ class Matcher:
         if not pairs:
             return
         uv = np.array(list(pairs), dtype=np.int64)
-        uv = uv[~fr.merged_like[uv].all(axis=1)]
+        uv = uv[~fr.merged_like[uv].all(axis=1) & ~_held_apart(held, uv)]
         if not len(uv):
             return
         cand = np.full((len(uv), len(self.rig)), -1, dtype=np.int64)
@@ -866,11 +917,13 @@ class Matcher:
         taken_pred: list[int],
         remaining: NDArray[np.int64],
         gate: float,
+        held: NDArray[np.int64],
     ) -> None:
         """Leftover blobs against used, larger-than-usual blobs on their epipolar line.
 
         The leftover blob must not look merged itself: two merged images of the
         same two markers triangulate to a consistent point between them, a ghost.
+        Nor may the two be held for different predictions (:meth:`_held`).
         """
         fresh = np.flatnonzero((remaining == fr.capacity) & ~fr.merged_like)
         # Used merged blobs that may still explain one more marker: fewer uses than
@@ -896,6 +949,8 @@ class Matcher:
         single = np.isin(a_side, blob[count == 1]) & ~np.isin(a_side, u[both])
         single &= ~np.isin(a_side, v[both])
         a_side, b_side = a_side[single], b_side[single]
+        apart = _held_apart(held, np.column_stack([a_side, b_side]))
+        a_side, b_side = a_side[~apart], b_side[~apart]
         if not len(a_side):
             return
         groups = np.full((len(a_side), len(self.rig)), -1, dtype=np.int64)
@@ -1408,6 +1463,12 @@ def _best_seeds(
         rank = np.arange(len(e)) - np.repeat(first, np.diff(np.r_[first, len(e)]))
         keep[order[rank < _SEEDS_PER_BLOB]] = True
     return np.flatnonzero(keep)
+
+
+def _held_apart(held: NDArray[np.int64], uv: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """(K,) whether both blobs of each pair ``uv`` are held, for two different predictions."""
+    h = held[uv.reshape(-1, 2)]
+    return np.asarray((h >= 0).all(axis=1) & (h[:, 0] != h[:, 1]))
 
 
 def _size_deviation(size: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:

@@ -125,6 +125,15 @@ class TrackSettings:
         samples of two cameras or more within this many seconds before and
         after it, the sample moves along its ray to the point nearest to
         where a polynomial through them puts the marker. 0: off.
+    anisotropic : bool
+        A point updates its track with its variance in the direction in which
+        it moves the track (from its rays, as in the gate: a point of two
+        nearly parallel rays is poorly known along them) where that is larger
+        than its variance in general. A merged blob's centre 4 px off, with the
+        opposite camera of a ring, made a point 26 mm off in depth; taken as
+        known to a few millimetres it turned the track's velocity, and the
+        single-camera updates that followed drifted along their ray (180 mm in
+        five frames) onto a ghost.
     stitch_s, stitch_m : float
         After the take: a track that starts up to ``stitch_s`` seconds after
         another ended continues it when the lines through each one's samples
@@ -153,6 +162,7 @@ class TrackSettings:
     second_image_m: float = 0.02
     ray_pin_s: float = 0.1
     confirm_two_s: float = 0.05
+    anisotropic: bool = True
     stitch_s: float = 0.3
     stitch_m: float = 0.02
 
@@ -427,6 +437,7 @@ class Tracker:
         new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
         r_all = self._measurement_variance(m, np.arange(n_pts))
         second = np.zeros(n_pts, dtype=bool)  # second images of a marker a track took
+        axes = None
         if len(t) and n_pts:
             axes = self._measurement_axes(m)
             fresh = frame - t.last <= 1
@@ -445,7 +456,15 @@ class Tracker:
         # Updates.
         idx = np.flatnonzero(point_track >= 0)
         tr = point_track[idx]
-        self._update(tr, m.points_world[idx], r_all[idx])
+        r = r_all[idx]
+        if axes is not None and len(idx) and s.anisotropic:
+            innov = m.points_world[idx] - t.X[tr, 0, :]
+            norm = np.linalg.norm(innov, axis=1)
+            u = innov / np.where(norm > 0, norm, 1.0)[:, None]
+            along = np.einsum("kj,kjl->kl", u, axes[1][idx])
+            r_dir = np.einsum("kl,kl->k", along**2, axes[0][idx])
+            r = np.where(norm > 0, np.maximum(r, r_dir), r)
+        self._update(tr, m.points_world[idx], r)
         measured = np.zeros(len(t), dtype=bool)
         measured[tr] = True
 
