@@ -102,7 +102,7 @@ def same_as_library(folder: Path) -> dict[str, object]:
     from opticap.track import track_take
     from opticap.trajectories import Trajectories
 
-    rig = load_rig(folder / "rig-board.toml")
+    rig = load_rig(folder / "rig.toml")
     fps = float(json.loads((folder / "take" / "manifest.json").read_text())["fps"])
     blobs = detect_take(folder / "take" / "videos", dict.fromkeys(rig.names, ColourSettings()),
                         rig=rig, workers=2)  # fmt: skip

@@ -1,8 +1,9 @@
 """The built-in example: a synthetic 4-camera take of real human motion (CMU 01_01).
 
 The demo renders the take (videos, calibration imagery, wand, ground truth),
-calibrates every camera's intrinsics from the rendered chessboard images and
-the poses from the floor board (never from the true rig), detects the markers,
+calibrates every camera's intrinsics from the rendered chessboard images, the
+poses from the wand take and the world from the floor board (never from the
+true rig; the floor board alone is reported beside it), detects the markers,
 tracks them with the matcher in the loop, and reports each step against the
 truth; the later stages plug in here as they land. A second run reuses the rendered take when its
 scene is unchanged.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import json
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +97,7 @@ def _calibrate_extrinsics(take: Path, intrinsics: Any, true_rig: Any) -> list[st
 
     from opticap.calibrate.detect import detect_board
     from opticap.calibrate.extrinsics import BoardObservation, calibrate_extrinsics
+    from opticap.calibrate.floor import floor_from_board
     from opticap.rigfile import save_rig
     from opticap.synth.boards import load_calibration_truth
 
@@ -112,14 +115,48 @@ def _calibrate_extrinsics(take: Path, intrinsics: Any, true_rig: Any) -> list[st
     # centre: shift the truth by where the board lay (the axes are the same).
     t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
     lines = ["extrinsics from the floor board alone (one view per camera), against the truth:"]
+    lines += _pose_lines(result.rig, true_rig, t_board, result.rms_px)
+    # The guide's way: poses from the wand (a bundle adjustment over its frames, the
+    # scale from its length), the world from the same floor board.
+    wand = _calibrate_wand(take, intrinsics)
+    floor = floor_from_board(
+        wand.rig,
+        {o.camera_name: (o.ids, o.xy_px) for o in observations},
+        spec.object_points(),
+    )
+    save_rig(floor.rig, take.parent / "rig.toml")
+    lines.append(
+        f"extrinsics from the wand ({len(wand.frames_used)} frames, wand length error "
+        f"{wand.wand_length_error_rms_mm:.2f} mm RMS), world from the floor board, against "
+        "the truth (reconstruct uses this rig):"
+    )
+    return lines + _pose_lines(floor.rig, true_rig, t_board, wand.reprojection_rms_px)
+
+
+def _calibrate_wand(take: Path, intrinsics: Any) -> Any:
+    """The wand take's blobs (the colour detector) and the wand calibration."""
+    from opticap.calibrate.wand import WandSettings, calibrate_wand
+    from opticap.detect.colour import ColourSettings
+    from opticap.detect.run import detect_take
+
+    with np.load(take / "calibration" / "wand" / "truth.npz") as npz:
+        a, b, c = (float(v) for v in npz["offsets_m"])  # the wand as built (measured)
+    videos = take / "calibration" / "wand" / "videos"
+    blobs = detect_take(videos, dict.fromkeys(intrinsics.names, ColourSettings()), rig=intrinsics)
+    return calibrate_wand(blobs, intrinsics, WandSettings(offsets_m=(a, b, c)))
+
+
+def _pose_lines(rig: Any, true_rig: Any, t_board: Any, rms_px: Mapping[str, float]) -> list[str]:
+    """Each camera's pose against the true one (the truth shifted by the board's place)."""
+    lines = []
     for cam in true_rig:
-        found_cam = result.rig[cam.name]
+        found_cam = rig[cam.name]
         centre_mm = 1e3 * np.linalg.norm(found_cam.center_world - (cam.center_world - t_board))
         dR = found_cam.R_cam_from_world @ cam.R_cam_from_world.T
         angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)))
         lines.append(
             f"  {cam.name}: centre off by {centre_mm:.1f} mm, rotation by {angle:.3f} deg, "
-            f"reprojection {result.rms_px[cam.name]:.2f} px"
+            f"reprojection {rms_px[cam.name]:.2f} px"
         )
     return lines
 
@@ -187,8 +224,7 @@ def _tracking_lines(take: Path, tracks: Any, n_cameras: int) -> list[str]:
         f"seen by >= 2 cameras found within 15 mm; {score.n_swaps} identity swaps, "
         f"{score.n_fragments} fragments, {n_amb} undecidable re-identifications",
         f"  error {score.error_world.rms_mm:.2f} mm RMS in the calibrated world "
-        f"({score.error_aligned.rms_mm:.2f} mm after rigid alignment to the truth; "
-        "the floor board alone poses the cameras to about 15 mm)",
+        f"({score.error_aligned.rms_mm:.2f} mm after rigid alignment to the truth)",
     ]
 
 
@@ -216,7 +252,7 @@ def _reconstruct(take: Path, out: Path, progress: ProgressCallback | None) -> li
     from opticap.rigfile import load_rig
     from opticap.trajectories import Trajectories
 
-    rig = load_rig(out / "rig-board.toml")
+    rig = load_rig(out / "rig.toml")
     settings = settings_from_dict(
         {"label": {"markerset": "cmu41"}, "outputs": {"overlays": False}}, "the demo"
     )
