@@ -239,6 +239,42 @@ def test_a_cut_blob_leaves_the_solve_by_its_size() -> None:
     assert np.median(errors[0.0]) > 3 * np.median(errors[0.15])  # measured 7.7x
 
 
+def test_cut_blobs_are_judged_by_the_frames_marker_size() -> None:
+    """Three of twelve markers are hidden in one camera and cut in two of the
+    other three (70 % and 60 % of the area left). Against the median of the
+    point's own three blobs (a cut one), the whole blob looked furthest off and
+    left the solve: 75 % of the rendered walk's error in two-camera points was
+    such a point, made of two cut blobs while a whole one was there. The
+    markers are identical: judged against the frame's marker size, a cut blob
+    leaves and the whole one stays."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    kept = 0
+    for trial in range(10):
+        rng = np.random.default_rng(40 + trial)
+        points = seed_markers(rng, 12)
+        twice = np.array([0, 1, 2])
+        hide = {rig.names[(k + 2) % 4]: [int(k)] for k in twice}
+        blobs, marker = frame_blobs(rig, points, rng, noise_px=0.05, hide=hide)
+        cam = np.array([rig.index(n) for n in blobs.camera_of_rows])
+        depth = np.array(
+            [
+                np.linalg.norm(points[k] - rig.cameras[c].center_world)
+                for k, c in zip(marker, cam, strict=True)
+            ]
+        )
+        area = np.pi * (700.0 * 0.007 / depth) ** 2 * 4.0  # a 14 mm marker, 2x its pixels
+        area[np.isin(marker, twice) & (cam == (marker + 3) % 4)] *= 0.7
+        area[np.isin(marker, twice) & (cam == marker % 4)] *= 0.6
+        whole = np.flatnonzero(np.isin(marker, twice) & (cam == (marker + 1) % 4))
+        blobs = blobs.replace(area=area.astype(np.float32))
+        m = match(blobs, rig, Predictions(points, 0.004))  # tracked markers
+        assert len(m) == 12
+        kept += int(np.isin(whole, m.blob_rows).sum())
+    assert kept == 30  # every whole blob in its solve; 0 of 30 judged by the group's median
+
+
 def test_of_two_merged_blobs_around_a_marker_both_leave_its_group() -> None:
     """A marker 12 mm from a neighbour: two of four cameras see the pair as one
     merged blob centred between them. The predicted group takes all four; the

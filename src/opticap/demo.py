@@ -33,12 +33,14 @@ __all__ = ["DEMO_SCENE", "run_demo"]
 
 #: The demo's scene: 4 cameras at 720x480, 50 fps, 2 s of the packaged CMU excerpt
 #: (100 frames; at 25 fps the walk's markers move about as far in a frame as their
-#: neighbours are apart: 4 s at 25 fps gave 5 identity swaps, these 2 s at 50 fps 1).
+#: neighbours are apart: 4 s at 25 fps gave 5 identity swaps, these 2 s at 50 fps
+#: none), a 4 ms exposure as the guide asks (8 ms until 2026-12-17: 1.12 mm aligned
+#: RMS, 1.06 now).
 DEMO_SCENE = Scene(
     seed=7,
     rig=RigScene(preset="ring-4", fps=50.0),
     motion=MotionScene(source="cmu", start_s=0.0, duration_s=2.0),
-    render=RenderScene(mode="colour", exposure_ms=8.0, blur_samples=3),
+    render=RenderScene(mode="colour", exposure_ms=4.0, blur_samples=3),
     video=VideoScene(kinds=("lossless", "lossy")),
     calibration=CalibrationScene(boards=True, views=12, wand=True, wand_duration_s=4.0),
 )
@@ -192,7 +194,8 @@ def _detection_lines(take: Path, blobs: Any) -> list[str]:
     return [
         f"detection (colour, seed's thresholds) of {len(blobs)} blobs: "
         f"{100 * found / max(expected, 1):.1f} % of fully visible markers found within 1 px, "
-        f"centre RMS {rms:.3f} px (8 ms motion blur); {merged} blobs flagged as merged "
+        f"centre RMS {rms:.3f} px ({DEMO_SCENE.render.exposure_ms:g} ms motion blur); "
+        f"{merged} blobs flagged as merged "
         f"markers, {stray} other blobs more than 3 px from any marker",
     ]
 

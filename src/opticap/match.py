@@ -142,12 +142,19 @@ class MatchSettings:
         this fraction off the median of the point's cameras (or four times the
         frame's median deviation, where sizes are noisier) leaves the solve
         (one at a time, the worst first, while two or more remain at a usable
-        ray angle). Such a blob is cut by something in front of the marker
-        (smaller) or holds a neighbour too (larger), and its centre is off by
-        up to half the marker's image; it still counts as this point's blob.
-        0: off. Blobs of unknown area are not judged. 0.10 measured best on
-        the rendered walk (4 cameras, lossless: 0.95 mm RMS, 1.01 mm with
-        0.15; 8 cameras 0.73 and 0.80; lossy video alike).
+        ray angle). Where the frame has ten or more blobs in points of three
+        cameras or more, the reference is the frame's marker size instead (the
+        median over those blobs, merged-looking ones left out; the markers are
+        identical), and the gate at least four times their median deviation
+        from it: of three blobs two cut by the body made the group's median
+        a cut one, and the whole blob left (the rendered walk, 4 cameras: 0.93
+        -> 0.81 mm; 8 cameras 0.73 -> 0.51 mm). Such a blob is cut by
+        something in front of the marker (smaller) or holds a neighbour too
+        (larger), and its centre is off by up to half the marker's image; it
+        still counts as this point's blob. 0: off. Blobs of unknown area are
+        not judged. 0.10 measured best on the rendered walk (4 cameras,
+        lossless: 0.95 mm RMS, 1.01 mm with 0.15; 8 cameras 0.73 and 0.80;
+        lossy video alike; before the frame's reference).
     deblend : bool
         A point that uses a blob of two merged markers, the other of which is
         a point of the frame too, takes its own image out of the blob (the
@@ -486,7 +493,12 @@ class Matcher:
         return camera_px, pair_px
 
     def _refine(
-        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, reject: float
+        self,
+        fr: _Frame,
+        groups: NDArray[np.int64],
+        tri: Triangulation,
+        reject: float,
+        size_ref: tuple[float, float] | None = None,
     ) -> tuple[NDArray[np.int64], Triangulation]:
         """Drop each group's worst camera while its residual exceeds ``reject`` (px).
 
@@ -497,7 +509,11 @@ class Matcher:
         three or more blobs of known area, the one whose size disagrees most
         with the others' (more than ``size_tol``, as :meth:`_size_outliers`): a
         blob cut by the body 2.5 px off pulled the point so that two right
-        cameras left first, and the marker came out as two points.
+        cameras left first, and the marker came out as two points. With
+        ``size_ref`` (the frame's marker size and its spread,
+        :meth:`_size_reference`), sizes are judged against the frame's marker
+        instead of the group's median: of four cameras, two cut by the body
+        make a median half-way, and neither looked off.
         """
         groups = groups.copy()
         for _ in range(len(self.rig) - 2):
@@ -511,7 +527,7 @@ class Matcher:
             ranked = np.where(merged & (per >= 0), per + _MERGED_FIRST_PX, per)
             idx = np.flatnonzero(redo)
             ranked[idx] += _SIZE_FIRST_PX * self._size_deviant(
-                fr, groups[idx], tri.points_world[idx]
+                fr, groups[idx], tri.points_world[idx], size_ref
             )
             worst = np.argmax(ranked, axis=1)
             groups[idx, worst[idx]] = -1
@@ -540,6 +556,7 @@ class Matcher:
         n_cam = len(self.rig)
 
         remaining = fr.capacity.copy()
+        size_ref: tuple[float, float] | None = None
         taken: list[NDArray[np.int64]] = []
         taken_pred: list[int] = []
         gates: tuple[float, float] | None = None
@@ -550,7 +567,8 @@ class Matcher:
             tri = self._triangulate(fr, p_groups)
             gates = self._gates(p_groups, tri, fallback=False)
             camera_px = gates[0] if gates is not None else s.reject_px
-            p_groups, tri = self._refine(fr, p_groups, tri, camera_px)
+            size_ref = self._size_reference(fr, p_groups, tri)
+            p_groups, tri = self._refine(fr, p_groups, tri, camera_px, size_ref)
             ok = tri.valid & (tri.n_cameras >= s.min_cameras)
             ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
             near, fit = self._near_predictions(tri, predictions, p_index)
@@ -586,7 +604,9 @@ class Matcher:
             gates = self._gates(grown, tri, fallback=True)
         assert gates is not None
         camera_px, pair_px = gates
-        groups, tri = self._refine(fr, grown, tri, camera_px)
+        if size_ref is None:
+            size_ref = self._size_reference(fr, grown, tri)
+        groups, tri = self._refine(fr, grown, tri, camera_px, size_ref)
         ok = tri.valid & (tri.n_cameras >= s.min_cameras)
         ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
         sel = np.flatnonzero(ok)
@@ -599,7 +619,7 @@ class Matcher:
         held = self._held(fr, predictions, taken_pred, remaining)
         self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs, held)
         self._merged_pairs(fr, taken, taken_pred, remaining, pair_px, held)
-        return self._result(fr, frame, taken, taken_pred, camera_px)
+        return self._result(fr, frame, taken, taken_pred, camera_px, size_ref)
 
     def _predicted_groups(
         self, fr: _Frame, predictions: Predictions
@@ -1062,24 +1082,57 @@ class Matcher:
         return size
 
     def _size_deviant(
-        self, fr: _Frame, groups: NDArray[np.int64], points: NDArray[np.float64]
+        self,
+        fr: _Frame,
+        groups: NDArray[np.int64],
+        points: NDArray[np.float64],
+        size_ref: tuple[float, float] | None = None,
     ) -> NDArray[np.bool_]:
         """(G, C): per group of three or more blobs of known area, the one whose size
-        is furthest from the group's median, where more than ``size_tol`` off."""
+        is furthest from the group's median (or, with ``size_ref``, from the
+        frame's marker), where more than ``size_tol`` off (with ``size_ref``, at
+        least four times the frame's median deviation)."""
         out = np.zeros(groups.shape, dtype=bool)
         tol = self.settings.size_tol
         if tol == 0 or not len(groups):
             return out
-        judge, dev = _size_deviation(self._blob_sizes(fr, groups, points))
+        size = self._blob_sizes(fr, groups, points)
+        limit = math.log1p(tol)
+        judge, dev = _size_deviation(size, None if size_ref is None else size_ref[0])
+        if size_ref is not None:
+            limit = max(limit, 4.0 * size_ref[1])
         if not len(judge):
             return out
         worst = np.argmax(dev, axis=1)
-        off = dev[np.arange(len(judge)), worst] > math.log1p(tol)
+        off = dev[np.arange(len(judge)), worst] > limit
         out[judge[off], worst[off]] = True
         return out
 
-    def _size_outliers(
+    def _size_reference(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation
+    ) -> tuple[float, float] | None:
+        """The frame's marker size (the median size its blobs give, in groups of three
+        or more cameras, merged-looking blobs left out) and the median ``|log|``
+        deviation from it; None with fewer than 10 such blobs (or ``size_tol`` 0).
+
+        The markers are identical: the same physical size in every camera."""
+        if self.settings.size_tol == 0 or not len(groups):
+            return None
+        many = tri.valid & (np.count_nonzero(groups >= 0, axis=1) >= 3)
+        size = self._blob_sizes(fr, groups[many], tri.points_world[many])
+        size[fr.merged_like[np.maximum(groups[many], 0)]] = np.nan
+        size = size[np.isfinite(size)]
+        if len(size) < 10:
+            return None
+        ref = float(np.median(size))
+        return ref, float(np.median(np.abs(np.log(size / ref))))
+
+    def _size_outliers(
+        self,
+        fr: _Frame,
+        groups: NDArray[np.int64],
+        tri: Triangulation,
+        size_ref: tuple[float, float] | None = None,
     ) -> tuple[NDArray[np.int64], Triangulation]:
         """Leave out of each point's solve the blobs whose size disagrees (``size_tol``).
 
@@ -1103,11 +1156,13 @@ class Matcher:
         limit = math.log1p(tol)
         changed = np.zeros(len(sub), dtype=bool)
         for _ in range(len(self.rig) - 2):
-            judge, dev = _size_deviation(size)
+            judge, dev = _size_deviation(size, None if size_ref is None else size_ref[0])
             if not len(judge):
                 break
             j = np.arange(len(judge))
-            if not changed.any():
+            if size_ref is not None:
+                limit = max(math.log1p(tol), 4.0 * size_ref[1])
+            elif not changed.any():
                 # The gate follows the sizes' noise (lossy video's chroma blocks
                 # make areas coarse): four times the frame's median deviation.
                 spread = dev[dev >= 0]
@@ -1192,6 +1247,7 @@ class Matcher:
         taken: list[NDArray[np.int64]],
         taken_pred: list[int],
         camera_px: float,
+        size_ref: tuple[float, float] | None = None,
     ) -> FrameMatch:
         n_cam = len(self.rig)
         groups = np.array(taken, dtype=np.int64).reshape(-1, n_cam)
@@ -1201,7 +1257,7 @@ class Matcher:
         groups = self._polish(fr, groups, tri, camera_px)
         tri = self._triangulate(fr, groups)
         explained = groups  # blobs left out of the solve for their size are still this point's
-        groups, tri = self._size_outliers(fr, groups, tri)
+        groups, tri = self._size_outliers(fr, groups, tri, size_ref)
         if self.settings.deblend:
             tri = self._deblend(fr, groups, tri, camera_px)
         ok = np.flatnonzero(tri.valid & (tri.n_cameras >= 2))
@@ -1471,18 +1527,24 @@ def _held_apart(held: NDArray[np.int64], uv: NDArray[np.int64]) -> NDArray[np.bo
     return np.asarray((h >= 0).all(axis=1) & (h[:, 0] != h[:, 1]))
 
 
-def _size_deviation(size: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+def _size_deviation(
+    size: NDArray[np.float64], ref: float | None = None
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """The rows of ``size`` (G, C) with three or more known sizes, and for them each
-    size's ``|log(size / row median)|``, -1 where unknown."""
+    size's ``|log(size / row median)|`` (or ``|log(size / ref)|``), -1 where unknown."""
     n_known = np.count_nonzero(np.isfinite(size), axis=1)
     judge = np.flatnonzero(n_known >= 3)
-    # The median of each row's known sizes (NaN sort last).
-    srt = np.sort(size[judge], axis=1)
-    k = n_known[judge]
-    j = np.arange(len(judge))
-    med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
+    if ref is None:
+        # The median of each row's known sizes (NaN sort last).
+        srt = np.sort(size[judge], axis=1)
+        k = n_known[judge]
+        j = np.arange(len(judge))
+        med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
+        scale = med[:, None]
+    else:
+        scale = np.full((len(judge), 1), ref)
     with np.errstate(invalid="ignore", divide="ignore"):
-        dev = np.abs(np.log(size[judge] / med[:, None]))
+        dev = np.abs(np.log(size[judge] / scale))
     return judge, np.where(np.isfinite(dev), dev, -1.0)
 
 
