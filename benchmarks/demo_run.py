@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -118,6 +119,26 @@ def same_as_library(folder: Path) -> dict[str, object]:
     return {"same_as_library_calls": bool(same), "columns": ours.n_markers}
 
 
+def printed_figures(text: str) -> dict[str, float]:
+    """The demo's printed tracking and labelling figures against the truth."""
+    flat = " ".join(text.split())  # the console folds long lines
+    patterns = {
+        "completeness": r"([\d.]+) % of the marker-frames seen by >= 2 cameras",
+        "swaps": r"(\d+) identity swaps",
+        "rms_world_mm": r"error ([\d.]+) mm RMS in the calibrated world",
+        "rms_aligned_mm": r"\(([\d.]+) mm after rigid alignment",
+        "label_wrong": r"on their true marker, (\d+) on another",
+    }
+    out = {}
+    for key, pattern in patterns.items():
+        found = re.search(pattern, flat)
+        if found:
+            out[key] = float(found.group(1))
+    if "completeness" in out:
+        out["completeness"] = round(out["completeness"] / 100, 5)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, help="demo folder (default: a temporary one)")
@@ -146,6 +167,7 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d"),
         "first_run_s": round(first, 1),
         "second_run_s": round(second, 1),
+        "printed": printed_figures(text),
         "viewer": check,
         "reconstruct": library,
     }
