@@ -81,8 +81,17 @@ def bts() -> dict[str, object]:
         for e in score.swap_events
         if intact(labels.index(e.from_truth), e.frame) and intact(labels.index(e.to_truth), e.frame)
     ]
+    extra = short_tracks(tracks, raw, labels)
+    for e in extra:
+        print(
+            f"  short track {e['track']}: {e['samples']} samples, frames {e['frames']}, up to "
+            f"{e['max_cameras']} cameras; nearest vendor marker {e['vendor']}, within 15 mm "
+            f"of it in {e['within_15mm']} frames (the vendor has it in {e['vendor_frames']})"
+        )
     return {
         "take": "bts-gait9 (7 cameras, 250 Hz, 1686 frames)",
+        "short_tracks": extra,
+        "ghosts_dropped": len(tracks.metadata["ghosts"]),
         "vendor_samples_supported": int(np.isfinite(pos[:, :, 0]).sum()),
         "found_within_15mm": round(score.completeness, 5),
         "tracks": tracks.n_markers,
@@ -96,6 +105,36 @@ def bts() -> dict[str, object]:
         "seconds": round(seconds, 1),
         "frames_per_s": round(1686 / seconds, 1),
     }
+
+
+def short_tracks(tracks: Trajectories, raw: np.ndarray, labels: list[str]) -> list[dict]:  # type: ignore[type-arg]
+    """Tracks of fewer than 400 measured samples, each beside the vendor marker
+    nearest it (median over its samples) and how often it lies within 15 mm of it:
+    a piece of a real marker where the vendor's own track is missing or shorter."""
+    out = []
+    measured = tracks.status == 1
+    for j in range(tracks.n_markers):
+        f = np.flatnonzero(measured[:, j])
+        if not len(f) or len(f) >= 400:
+            continue
+        d = np.linalg.norm(raw[f] - tracks.positions[f, j][:, None, :], axis=2) * 1000
+        with np.errstate(all="ignore"):
+            median = np.array(
+                [np.nanmedian(col) if np.isfinite(col).any() else np.inf for col in d.T]
+            )
+        k = int(np.argmin(median))
+        out.append(
+            {
+                "track": tracks.marker_ids[j],
+                "samples": len(f),
+                "frames": f"{f.min()}-{f.max()}",
+                "max_cameras": int(tracks.n_cameras[:, j].max()),
+                "vendor": labels[k],
+                "within_15mm": int(np.sum(d[:, k] < 15)),
+                "vendor_frames": int(np.isfinite(raw[f, k, 0]).sum()),
+            }
+        )
+    return out
 
 
 def synthetic(n_cameras: int) -> dict[str, object]:
