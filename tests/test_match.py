@@ -275,6 +275,40 @@ def test_cut_blobs_are_judged_by_the_frames_marker_size() -> None:
     assert kept == 30  # every whole blob in its solve; 0 of 30 judged by the group's median
 
 
+def test_a_blob_flagged_merged_of_one_markers_size_serves_one_point() -> None:
+    """In camera 0 marker 1 lies behind marker 0, on its ray: one blob shows
+    marker 0, and the detector (lossy video's coarse areas) flags it MERGED. A
+    merged blob may serve two points, so marker 1's point took it too. At marker
+    0's depth its size is one marker's (the frame's marker size): it holds one,
+    and serves marker 0's point alone."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, distortion=False, seed=0)
+    rng = np.random.default_rng(21)
+    points = seed_markers(rng, 12)
+    c0 = rig.cameras[0].center_world
+    ray = (points[0] - c0) / np.linalg.norm(points[0] - c0)
+    points[1] = points[0] + 0.12 * ray  # behind marker 0 in camera 0
+    blobs, marker = frame_blobs(rig, points, rng, noise_px=0.05, hide={rig.names[0]: [1]})
+    cam = np.array([rig.index(n) for n in blobs.camera_of_rows])
+    depth = np.array(
+        [
+            np.linalg.norm(points[k] - rig.cameras[c].center_world)
+            for k, c in zip(marker, cam, strict=True)
+        ]
+    )
+    area = np.pi * (700.0 * 0.007 / depth) ** 2 * 4.0  # a 14 mm marker, 2x its pixels
+    front = int(np.flatnonzero((marker == 0) & (cam == 0))[0])
+    flags, count = blobs.flags.copy(), blobs.count.copy()
+    flags[front] |= int(BlobFlag.MERGED)
+    count[front] = 2
+    blobs = blobs.replace(area=area.astype(np.float32), flags=flags, count=count)
+    m = match(blobs, rig, Predictions(points, 0.004))
+    users = np.flatnonzero(m.blob_rows[:, 0] == front)
+    assert len(users) == 1  # 2 when the flag is trusted
+    assert markers_of_points(m, marker)[users[0]] == {0}
+
+
 def test_of_two_merged_blobs_around_a_marker_both_leave_its_group() -> None:
     """A marker 12 mm from a neighbour: two of four cameras see the pair as one
     merged blob centred between them. The predicted group takes all four; the

@@ -568,6 +568,8 @@ class Matcher:
             gates = self._gates(p_groups, tri, fallback=False)
             camera_px = gates[0] if gates is not None else s.reject_px
             size_ref = self._size_reference(fr, p_groups, tri)
+            if size_ref is not None:
+                self._single_by_size(fr, p_groups, tri, size_ref, remaining)
             p_groups, tri = self._refine(fr, p_groups, tri, camera_px, size_ref)
             ok = tri.valid & (tri.n_cameras >= s.min_cameras)
             ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
@@ -1107,6 +1109,37 @@ class Matcher:
         off = dev[np.arange(len(judge)), worst] > limit
         out[judge[off], worst[off]] = True
         return out
+
+    def _single_by_size(
+        self,
+        fr: _Frame,
+        groups: NDArray[np.int64],
+        tri: Triangulation,
+        size_ref: tuple[float, float],
+        remaining: NDArray[np.int64],
+    ) -> None:
+        """Merged-looking blobs whose size at their predicted point's depth is one
+        marker's (within ``size_tol`` of the frame's marker) hold one marker.
+
+        Lossy video's half-size chroma makes blob areas coarse, and the detector
+        flags about half its merged blobs on one marker (1,338 of 2,634 on the
+        rendered walk's 4-camera lossy take): such a blob may then serve two
+        points, a marker hidden behind its neighbour among them. Updates
+        ``fr.merged_like``, ``fr.capacity`` and ``remaining`` in place."""
+        size = self._blob_sizes(fr, groups, tri.points_world)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dev = np.abs(np.log(size / size_ref[0]))
+        used = (groups >= 0) & tri.valid[:, None]
+        cand = (
+            used
+            & fr.merged_like[np.maximum(groups, 0)]
+            & (dev < math.log1p(self.settings.size_tol))
+        )
+        blobs = np.unique(groups[cand])
+        if len(blobs):
+            fr.merged_like[blobs] = False
+            fr.capacity[blobs] = 1
+            remaining[blobs] = 1
 
     def _size_reference(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation
