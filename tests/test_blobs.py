@@ -477,3 +477,41 @@ def test_bts_undistortion_with_the_real_rig(bts_blobs: tuple[Blobs, float]) -> N
         d = np.concatenate(near)
         assert np.median(d[d < 3.0]) < 0.5, name  # px
         assert np.mean(d < 1.0) > 0.4, name
+
+
+def test_csv_read_in_blocks_is_the_same_table(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A long take's file is parsed a block of lines at a time (its text and fields
+    never all held); blocks of 3 lines give the table one block does, and errors
+    name the file's own line."""
+    import opticap.blobs as blobs_module
+
+    text = "frame,camera,x,y,area\n" + "".join(
+        f"{f},cam{1 + (k % 3) * 5},{10.0 + k},{20.5 + f},{4 + k % 2}\n"
+        for f in range(4)
+        for k in range(5)
+    )
+    path = tmp_path / "take.csv.gz"
+    path.write_bytes(gzip.compress(text.encode()))
+    whole = Blobs.from_csv(path)
+    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 3)
+    parts = Blobs.from_csv(path)
+    assert parts.camera_names == whole.camera_names == ("cam1", "cam6", "cam11")
+    for name in ("frame", "camera", "x", "y", "area"):
+        assert np.array_equal(getattr(parts, name), getattr(whole, name))
+    bad = tmp_path / "bad.csv"
+    bad.write_text(text.replace("2,cam6,11.0", "2,cam6,eleven"))
+    with pytest.raises(DataFileError, match="line 13, column 'x'"):  # in the fifth block
+        Blobs.from_csv(bad)
+    with pytest.raises(DataFileError, match="line 3, column 'camera'"):  # cam6's first line
+        Blobs.from_csv(path, camera_names=("cam1", "cam11"))
+
+
+def test_csv_broken_gzip_and_non_utf8_are_one_clear_error(tmp_path: Path) -> None:
+    broken = tmp_path / "broken.csv.gz"
+    broken.write_bytes(gzip.compress(b"frame,camera,x,y\n" + b"0,cam1,1,2\n" * 2000)[:-30])
+    with pytest.raises(DataFileError, match="broken gzip file"):
+        Blobs.from_csv(broken)
+    latin = tmp_path / "latin.csv"
+    latin.write_bytes("frame,camera,x,y\n0,cäm1,1,2\n".encode("latin-1"))
+    with pytest.raises(DataFileError, match="not UTF-8"):
+        Blobs.from_csv(latin)

@@ -33,11 +33,14 @@ and the NPZ reading and writing with a format version.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import enum
+import gzip
 import itertools
 import json
 import logging
+import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
@@ -55,7 +58,6 @@ from opticap.fileio import (
     natural_key,
     npz_column,
     npz_names,
-    open_text,
     save_npz,
     write_text,
 )
@@ -798,103 +800,56 @@ class Blobs(_FrameTable):
             frame, NaN or infinite coordinates, an unknown camera.
         """
         path = Path(path)
-        text = open_text(path)
-        lines = text.splitlines()
-        if not lines or not lines[0].strip():
-            raise DataFileError("empty file (expected a header line frame,camera,x,y)", path)
-        header = [h.strip() for h in next(csv.reader([lines[0]]))]
-        for name in _CSV_REQUIRED:
-            if name not in header:
-                raise DataFileError(
-                    f"line 1: header lacks column {name!r} (header: {','.join(header)})", path
-                )
-        dup = sorted({h for h in header if header.count(h) > 1})
-        if dup:
-            raise DataFileError(f"line 1: repeated column(s) {dup} in the header", path)
-        unknown = [h for h in header if h not in CSV_COLUMNS]
-        if unknown:
-            logger.warning("%s: ignoring unknown column(s) %s", path, unknown)
-        columns, line_of = _split_csv(lines, len(header), path)
-        col = {name: columns[i] for i, name in enumerate(header)}
-        n = len(columns[0]) if columns else 0
-
-        def parse(
-            name: str,
-            conv: Callable[[str], Any],
-            dtype: DTypeLike,
-            kind: str,
-            empty_is_nan: bool = False,
-        ) -> NDArray[Any]:
-            values = col[name]
-            if empty_is_nan and "" in values:
-                values = ["nan" if not v else v for v in values]
-            try:
-                return np.fromiter(map(conv, values), dtype=dtype, count=n)
-            except (ValueError, OverflowError, TypeError):
-                pass
-            for i, v in enumerate(values):
-                try:
-                    np.array(conv(v), dtype=dtype)
-                except (ValueError, OverflowError, TypeError):
-                    what = "empty" if not v.strip() else f"{v!r} is not {kind}"
+        blocks: list[dict[str, NDArray[Any]]] = []
+        raw_code: dict[str, int] = {}  # camera field as written -> code
+        raw_line: dict[str, int] = {}  # ... and the first file line holding it
+        with _csv_lines(path) as lines:
+            first = next(lines, None)
+            if first is None or not first.strip():
+                raise DataFileError("empty file (expected a header line frame,camera,x,y)", path)
+            header = [h.strip() for h in next(csv.reader([first]))]
+            for name in _CSV_REQUIRED:
+                if name not in header:
                     raise DataFileError(
-                        f"line {line_of(i)}, column {name!r}: {what}", path
-                    ) from None
-            raise DataFileError(f"column {name!r}: cannot be read", path)  # pragma: no cover
-
-        frame = parse("frame", int, np.int64, "an integer")
-        if n and frame.min() < 0:
-            i = int(np.flatnonzero(frame < 0)[0])
-            raise DataFileError(
-                f"line {line_of(i)}, column 'frame': negative frame {frame[i]}", path
-            )
-        data: dict[str, Any] = {"frame": frame}
-        for name in ("x", "y"):
-            v = parse(name, float, np.float64, "a number")
-            if not np.all(np.isfinite(v)):
-                i = int(np.flatnonzero(~np.isfinite(v))[0])
-                raise DataFileError(
-                    f"line {line_of(i)}, column {name!r}: {col[name][i]!r} is not finite", path
-                )
-            data[name] = v
-        for name in ("area", "xu", "yu"):
-            if name in col:
-                v = parse(name, float, np.float64, "a number", empty_is_nan=True)
-                if np.any(np.isinf(v)):
-                    i = int(np.flatnonzero(np.isinf(v))[0])
-                    raise DataFileError(f"line {line_of(i)}, column {name!r}: infinite", path)
-                data[name] = v
-        if "area" in data and np.any(data["area"] < 0):
-            i = int(np.flatnonzero(data["area"] < 0)[0])
-            raise DataFileError(f"line {line_of(i)}, column 'area': negative area", path)
-        for name, top in (("count", 255), ("flags", _KNOWN_BLOB_FLAGS)):
-            if name in col:
-                v = parse(name, int, np.int64, "an integer")
-                bad = (v < 0) | (v > top) if name == "count" else (v < 0) | ((v & ~top) != 0)
-                if np.any(bad):
-                    i = int(np.flatnonzero(bad)[0])
-                    raise DataFileError(
-                        f"line {line_of(i)}, column {name!r}: invalid value {v[i]}", path
+                        f"line 1: header lacks column {name!r} (header: {','.join(header)})", path
                     )
-                data[name] = v
-        if "xu" in data or "yu" in data:
-            xu = data.setdefault("xu", np.full(n, np.nan))
-            yu = data.setdefault("yu", np.full(n, np.nan))
-            if np.any(np.isnan(xu) != np.isnan(yu)):
-                i = int(np.flatnonzero(np.isnan(xu) != np.isnan(yu))[0])
-                raise DataFileError(
-                    f"line {line_of(i)}, column 'yu': xu and yu must both be given or both empty",
-                    path,
-                )
+            dup = sorted({h for h in header if header.count(h) > 1})
+            if dup:
+                raise DataFileError(f"line 1: repeated column(s) {dup} in the header", path)
+            unknown = [h for h in header if h not in CSV_COLUMNS]
+            if unknown:
+                logger.warning("%s: ignoring unknown column(s) %s", path, unknown)
+            # Blocks of lines, so that a long take's text and fields are never all
+            # held at once: only the arrays they become.
+            line_no = 2
+            while block := list(itertools.islice(lines, _CSV_BLOCK_LINES)):
+                columns, line_of = _split_csv(block, len(header), path, line_no)
+                line_no += len(block)
+                col = {name: columns[i] for i, name in enumerate(header)}
+                data = _parse_csv_block(col, line_of, path)
+                raw = col["camera"]
+                for v in dict.fromkeys(raw):
+                    if v not in raw_code:
+                        raw_code[v] = len(raw_code)
+                        raw_line[v] = line_of(raw.index(v))
+                data["camera"] = np.fromiter(map(raw_code.__getitem__, raw), np.int64, len(raw))
+                blocks.append(data)
+        keys = ["frame", "x", "y", "camera", *(k for k in _CSV_OPTIONAL if k in header)]
+        if "xu" in header or "yu" in header:
+            keys = [*keys, *(k for k in ("xu", "yu") if k not in keys)]
+        if blocks:
+            data = {k: np.concatenate([b[k] for b in blocks]) for k in keys}
+        else:
+            data = {k: np.zeros(0, np.int64 if k in ("frame", "camera") else np.float64)
+                    for k in keys}  # fmt: skip
+        del blocks
+        codes = data.pop("camera")
 
-        # Cameras: map the (few) distinct raw strings, then the rows through them.
-        raw = col["camera"]
-        distinct = list(dict.fromkeys(raw))
-        stripped = {s: s.strip() for s in distinct}
+        # Cameras: the (few) distinct raw strings, then the rows through them.
+        stripped = {s: s.strip() for s in raw_code}
         for s, name in stripped.items():
             if not name:
-                i = raw.index(s)
-                raise DataFileError(f"line {line_of(i)}, column 'camera': empty camera name", path)
+                raise DataFileError(f"line {raw_line[s]}, column 'camera': empty camera name", path)
         seen = sorted(set(stripped.values()), key=natural_key)
         if camera_names is None:
             order = tuple(seen)
@@ -903,15 +858,14 @@ class Blobs(_FrameTable):
             allowed = set(order)
             for s, name in stripped.items():
                 if name not in allowed:
-                    i = raw.index(s)
                     raise DataFileError(
-                        f"line {line_of(i)}, column 'camera': camera {name!r} is not in "
+                        f"line {raw_line[s]}, column 'camera': camera {name!r} is not in "
                         f"camera_names {list(order)}",
                         path,
                     )
         index = {name: i for i, name in enumerate(order)}
-        lut = {s: index[name] for s, name in stripped.items()}
-        camera = np.fromiter(map(lut.__getitem__, raw), dtype=np.int16, count=n)
+        lut = np.array([index[stripped[s]] for s in raw_code], dtype=np.int16)
+        camera = lut[codes] if len(codes) else np.zeros(0, np.int16)
         meta = {"source": path.name}
         try:
             return cls(camera=camera, camera_names=order, metadata=meta, **data)
@@ -947,23 +901,125 @@ class Blobs(_FrameTable):
         return write_text(path, csv_text(columns, out))
 
 
+#: Data lines parsed at a time by :meth:`Blobs.from_csv`.
+_CSV_BLOCK_LINES = 500_000
+_CSV_OPTIONAL = ("area", "xu", "yu", "count", "flags")
+
+
+@contextlib.contextmanager
+def _csv_lines(path: Path) -> Iterator[Iterator[str]]:
+    """The file's lines without their ends, gunzipped when it is gzip (by content);
+    a missing, unreadable, broken or non-UTF-8 file is a :class:`DataFileError`."""
+    try:
+        with path.open("rb") as probe:
+            gz = probe.read(2) == b"\x1f\x8b"
+        f = (
+            gzip.open(path, "rt", encoding="utf-8-sig", newline="")
+            if gz
+            else path.open("rt", encoding="utf-8-sig", newline="")
+        )
+    except FileNotFoundError:
+        raise DataFileError("file not found", path) from None
+    except OSError as exc:
+        raise DataFileError(f"cannot read: {exc.strerror or exc}", path) from None
+    try:
+        with f:
+            yield (line.rstrip("\r\n") for line in f)
+    except UnicodeDecodeError as exc:
+        raise DataFileError(f"not UTF-8 text (byte {exc.start})", path) from None
+    except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
+        raise DataFileError(f"broken gzip file: {exc}", path) from None
+
+
+def _parse_csv_block(
+    col: dict[str, list[str]], line_of: Callable[[int], int], path: Path
+) -> dict[str, NDArray[Any]]:
+    """The numeric columns of one block of CSV rows, checked (see :meth:`Blobs.from_csv`)."""
+    n = len(col["frame"])
+
+    def parse(
+        name: str,
+        conv: Callable[[str], Any],
+        dtype: DTypeLike,
+        kind: str,
+        empty_is_nan: bool = False,
+    ) -> NDArray[Any]:
+        values = col[name]
+        if empty_is_nan and "" in values:
+            values = ["nan" if not v else v for v in values]
+        try:
+            return np.fromiter(map(conv, values), dtype=dtype, count=n)
+        except (ValueError, OverflowError, TypeError):
+            pass
+        for i, v in enumerate(values):
+            try:
+                np.array(conv(v), dtype=dtype)
+            except (ValueError, OverflowError, TypeError):
+                what = "empty" if not v.strip() else f"{v!r} is not {kind}"
+                raise DataFileError(f"line {line_of(i)}, column {name!r}: {what}", path) from None
+        raise DataFileError(f"column {name!r}: cannot be read", path)  # pragma: no cover
+
+    frame = parse("frame", int, np.int64, "an integer")
+    if n and frame.min() < 0:
+        i = int(np.flatnonzero(frame < 0)[0])
+        raise DataFileError(f"line {line_of(i)}, column 'frame': negative frame {frame[i]}", path)
+    data: dict[str, NDArray[Any]] = {"frame": frame}
+    for name in ("x", "y"):
+        v = parse(name, float, np.float64, "a number")
+        if not np.all(np.isfinite(v)):
+            i = int(np.flatnonzero(~np.isfinite(v))[0])
+            raise DataFileError(
+                f"line {line_of(i)}, column {name!r}: {col[name][i]!r} is not finite", path
+            )
+        data[name] = v
+    for name in ("area", "xu", "yu"):
+        if name in col:
+            v = parse(name, float, np.float64, "a number", empty_is_nan=True)
+            if np.any(np.isinf(v)):
+                i = int(np.flatnonzero(np.isinf(v))[0])
+                raise DataFileError(f"line {line_of(i)}, column {name!r}: infinite", path)
+            data[name] = v
+    if "area" in data and np.any(data["area"] < 0):
+        i = int(np.flatnonzero(data["area"] < 0)[0])
+        raise DataFileError(f"line {line_of(i)}, column 'area': negative area", path)
+    for name, top in (("count", 255), ("flags", _KNOWN_BLOB_FLAGS)):
+        if name in col:
+            v = parse(name, int, np.int64, "an integer")
+            bad = (v < 0) | (v > top) if name == "count" else (v < 0) | ((v & ~top) != 0)
+            if np.any(bad):
+                i = int(np.flatnonzero(bad)[0])
+                raise DataFileError(
+                    f"line {line_of(i)}, column {name!r}: invalid value {v[i]}", path
+                )
+            data[name] = v
+    if "xu" in data or "yu" in data:
+        xu = data.setdefault("xu", np.full(n, np.nan))
+        yu = data.setdefault("yu", np.full(n, np.nan))
+        if np.any(np.isnan(xu) != np.isnan(yu)):
+            i = int(np.flatnonzero(np.isnan(xu) != np.isnan(yu))[0])
+            raise DataFileError(
+                f"line {line_of(i)}, column 'yu': xu and yu must both be given or both empty",
+                path,
+            )
+    return data
+
+
 def _split_csv(
-    lines: list[str], n_cols: int, path: Path
+    body: list[str], n_cols: int, path: Path, first_line: int = 2
 ) -> tuple[list[list[str]], Callable[[int], int]]:
-    """Split the data lines (after the header) into columns of strings.
+    """Split data lines (file lines ``first_line``...) into columns of strings.
 
     Returns the columns and a function from data row number to file line number.
     Blank lines are skipped. Fast path: plain ``str.split`` when no field is quoted.
     """
-    body = lines[1:]
     line_numbers: list[int] | None = None
     if "" in body:
         keep = [i for i, s in enumerate(body) if s]
-        line_numbers = [i + 2 for i in keep]
+        line_numbers = [i + first_line for i in keep]
         body = [body[i] for i in keep]
 
     def line_of(i: int) -> int:
-        return line_numbers[i] if line_numbers is not None else i + 2
+        return line_numbers[i] if line_numbers is not None else i + first_line
 
     if not body:
         return [[] for _ in range(n_cols)], line_of
