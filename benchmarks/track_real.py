@@ -91,7 +91,6 @@ def bts() -> dict[str, object]:
     return {
         "take": "bts-gait9 (7 cameras, 250 Hz, 1686 frames)",
         "short_tracks": extra,
-        "ghosts_dropped": len(tracks.metadata["ghosts"]),
         "vendor_samples_supported": int(np.isfinite(pos[:, :, 0]).sum()),
         "found_within_15mm": round(score.completeness, 5),
         "tracks": tracks.n_markers,

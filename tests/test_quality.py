@@ -136,14 +136,11 @@ def test_marker_figures_completeness_and_gaps() -> None:
     json.dumps(q.as_dict(), allow_nan=False)
 
 
-def test_the_trackers_joins_and_dropped_ghosts_are_events() -> None:
+def test_the_trackers_joins_are_events() -> None:
     traj = Trajectories.from_positions(np.zeros((5, 1, 3)), ["T0001"], 10.0)
-    traj = traj.replace(
-        metadata={"stitched": [{"track": "T0001", "joined": "T0007"}], "ghosts": ["T0003"]}
-    )
+    traj = traj.replace(metadata={"stitched": [{"track": "T0001", "joined": "T0007"}]})
     ev = assess(traj).events
-    assert (ev["n_stitched"], ev["n_ghosts"]) == (1, 1)
-    assert ev["stitched"] == [{"track": "T0001", "joined": "T0007"}] and ev["ghosts"] == ["T0003"]
+    assert ev["n_stitched"] == 1 and ev["stitched"] == [{"track": "T0001", "joined": "T0007"}]
 
 
 def test_a_camera_with_large_residuals_is_named() -> None:

@@ -291,30 +291,7 @@ def test_a_ghost_of_two_cameras_needs_longer_to_count() -> None:
         rig, n, lambda f, c: [path[f]] + ([ghost[f]] if 10 <= f < 14 and c < 2 else []), rng, 0.1
     )
     assert track_take(blobs, rig, 100.0).n_markers == 1
-    off = TrackSettings(confirm_two_s=0.0, ghost_views=0)  # the empty-views rule drops it too
-    assert track_take(blobs, rig, 100.0, off).n_markers == 2
-
-
-def test_a_long_two_camera_ghost_that_the_other_cameras_do_not_see_is_dropped() -> None:
-    """A false point that two cameras make for 0.3 s (longer than ``confirm_two_s``)
-    where the other two cameras look at its place and show nothing: a ghost, not
-    a marker they all miss. It is dropped after the take (BTS had such tracks at
-    the far end of its walkway); with the rule off it stays a track."""
-    from opticap.synth.rigs import ring_rig
-
-    rig = ring_rig(4, (720, 480), focal_px=700.0, seed=0)
-    rng = np.random.default_rng(5)
-    n = 60
-    path = np.array([0.0, 0.0, 1.0]) + np.linspace(0, 0.3, n)[:, None] * np.array([1.0, 0.2, 0.0])
-    ghost = np.array([0.3, -0.3, 1.2]) + np.linspace(0, 0.05, n)[:, None] * np.array([0, 1.0, 0])
-    blobs = seen_blobs(
-        rig, n, lambda f, c: [path[f]] + ([ghost[f]] if 10 <= f < 40 and c < 2 else []), rng, 0.1
-    )
-    tracks = track_take(blobs, rig, 100.0)
-    assert tracks.n_markers == 1 and len(tracks.metadata["ghosts"]) == 1
-    assert track_take(blobs, rig, 100.0, TrackSettings(ghost_views=0)).n_markers == 2
-    # Two cameras that follow it for longer than ghost_s follow a marker.
-    assert track_take(blobs, rig, 100.0, TrackSettings(ghost_s=0.2)).n_markers == 2
+    assert track_take(blobs, rig, 100.0, TrackSettings(confirm_two_s=0.0)).n_markers == 2
 
 
 def test_coasting_bridges_an_occlusion_and_loss_ends_it() -> None:
@@ -360,14 +337,6 @@ def test_settings_are_checked() -> None:
         TrackSettings(stitch_m=0.0)
     with pytest.raises(ValueError, match="second_image_m"):
         TrackSettings(second_image_m=float("nan"))
-    with pytest.raises(ValueError, match="ghost_views"):
-        TrackSettings(ghost_views=-1)
-    with pytest.raises(ValueError, match="ghost_share"):
-        TrackSettings(ghost_share=0.0)
-    with pytest.raises(ValueError, match="ghost_px"):
-        TrackSettings(ghost_px=-1.0)
-    with pytest.raises(ValueError, match="ghost_s"):
-        TrackSettings(ghost_s=-1.0)
 
 
 @pytest.mark.parametrize(

@@ -574,18 +574,15 @@ def _events(traj: Trajectories) -> dict[str, Any]:
         for a in meta.get("ambiguities") or []
     ]
     stitched = [{k: j.get(k) for k in ("track", "joined")} for j in meta.get("stitched") or []]
-    ghosts = [str(g) for g in meta.get("ghosts") or []]
     return {
         "n_splits": len(splits),
         "n_unlabelled": len(unlabelled),
         "n_ambiguities": len(ambiguities),
         "n_stitched": len(stitched),
-        "n_ghosts": len(ghosts),
         "splits": splits,
         "unlabelled": unlabelled,
         "ambiguities": ambiguities,
         "stitched": stitched,
-        "ghosts": ghosts,
     }
 
 

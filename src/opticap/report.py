@@ -161,10 +161,6 @@ def _tables(q: Quality) -> list[tuple[str, list[str], list[list[str]]]]:
         ["stitched", "", f"{j.get('joined')} continues {j.get('track')}"]
         for j in ev.get("stitched") or []
     ]
-    rows += [
-        ["ghost dropped", "", f"{g}: two cameras only, others saw nothing there"]
-        for g in ev.get("ghosts") or []
-    ]
     tables.append(("Identity events", ["event", "frame", "what"], rows))
     cal = q.calibration
     if cal:

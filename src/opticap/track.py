@@ -134,18 +134,6 @@ class TrackSettings:
         known to a few millimetres it turned the track's velocity, and the
         single-camera updates that followed drifted along their ray (180 mm in
         five frames) onto a ghost.
-    ghost_views, ghost_px, ghost_share, ghost_s : int, float, float, float
-        After the take, a track shorter than ``ghost_s`` that only two cameras
-        ever measured is a ghost (two cameras' blobs of different markers that
-        met, for longer than ``confirm_two_s``; such a meeting does not last:
-        a marker that two cameras alone follow for longer is one, the others
-        blocked, as a knee in the observation model's walk for 3 s) when, in
-        ``ghost_share`` of its samples or more,
-        ``ghost_views`` or more other cameras should have seen the point (in
-        front of them, inside the image) and showed no blob within
-        ``ghost_px`` of it; it is dropped (metadata ``ghosts``). A marker that
-        two cameras alone see is hidden from the rest, or outside their
-        images. ``ghost_views`` 0: off.
     stitch_s, stitch_m : float
         After the take: a track that starts up to ``stitch_s`` seconds after
         another ended continues it when the lines through each one's samples
@@ -175,10 +163,6 @@ class TrackSettings:
     ray_pin_s: float = 0.1
     confirm_two_s: float = 0.05
     anisotropic: bool = True
-    ghost_views: int = 2
-    ghost_px: float = 2.0
-    ghost_share: float = 0.8
-    ghost_s: float = 0.5
     stitch_s: float = 0.3
     stitch_m: float = 0.02
 
@@ -208,16 +192,10 @@ class TrackSettings:
             ("stitch_s", "seconds"),
             ("ray_pin_s", "seconds"),
             ("second_image_m", "metres"),
-            ("ghost_px", "pixels"),
-            ("ghost_s", "seconds"),
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected >= 0 {unit}, got {value!r}")
-        if not (isinstance(self.ghost_views, int) and self.ghost_views >= 0):
-            raise ValueError(f"ghost_views: expected a count >= 0, got {self.ghost_views!r}")
-        if not 0 < self.ghost_share <= 1:
-            raise ValueError(f"ghost_share: expected a share in (0, 1], got {self.ghost_share!r}")
         if not self.reid_ratio >= 1:
             raise ValueError(f"reid_ratio: expected >= 1, got {self.reid_ratio!r}")
 
@@ -458,7 +436,6 @@ class Tracker:
         point_track = np.full(n_pts, -1, dtype=np.int64)  # row in self.tracks
         new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
         r_all = self._measurement_variance(m, np.arange(n_pts))
-        empty = self._empty_views(blobs, rows, m) if s.ghost_views > 0 else np.full(n_pts, np.nan)
         second = np.zeros(n_pts, dtype=bool)  # second images of a marker a track took
         axes = None
         if len(t) and n_pts:
@@ -511,7 +488,6 @@ class Tracker:
                     m.residual_px[idx],
                     m.n_cameras[idx],
                     m.residual_mm[idx],
-                    empty=empty[idx],
                 )
             )
         if single_rows:
@@ -570,7 +546,6 @@ class Tracker:
                     m.residual_px[new],
                     m.n_cameras[new],
                     m.residual_mm[new],
-                    empty=empty[new],
                 )
             )
             for point, cands in new_ambiguous:
@@ -581,38 +556,6 @@ class Tracker:
         if rec:
             self._rows.append(np.concatenate(rec))
         return m
-
-    def _empty_views(
-        self, blobs: Blobs, rows: NDArray[np.int64], m: FrameMatch
-    ) -> NDArray[np.float64]:
-        """Per point of two cameras, the other cameras that should see it and show
-        nothing: it projects in front of them, inside the image, and no blob of
-        the frame lies within ``ghost_px``. NaN for the other points."""
-        out = np.full(len(m), np.nan)
-        two = np.flatnonzero(m.n_cameras == 2)
-        if not len(two):
-            return out
-        xy, depth = self._geo.project(m.points_world[two])  # (C, K, 2), (C, K)
-        names = blobs.camera_names
-        cam_of_row = np.array([self.rig.index(n) for n in names])[blobs.camera[rows]]
-        bxy = np.column_stack([blobs.xu[rows], blobs.yu[rows]])
-        count = np.zeros(len(two))
-        for c, cam in enumerate(self.rig.cameras):
-            with np.errstate(invalid="ignore"):
-                seen = (depth[c] > 0) & (xy[c, :, 0] >= 0) & (xy[c, :, 0] < cam.width)
-                seen &= (xy[c, :, 1] >= 0) & (xy[c, :, 1] < cam.height)
-            seen &= m.blob_rows[two, c] < 0
-            if not seen.any():
-                continue
-            q = bxy[cam_of_row == c]
-            if len(q):
-                d = np.linalg.norm(xy[c, seen][:, None, :] - q[None, :, :], axis=2).min(axis=1)
-                blank = d > self.settings.ghost_px
-            else:
-                blank = np.ones(int(seen.sum()), dtype=bool)
-            count[np.flatnonzero(seen)[blank]] += 1
-        out[two] = count
-        return out
 
     def _measurement_variance(self, m: FrameMatch, idx: NDArray[np.int64]) -> NDArray[np.float64]:
         """Variance (m^2) of triangulated points: lateral noise over the rays' angle.
@@ -776,7 +719,7 @@ class Tracker:
     # ------------------------------------------------------------------ the result
     def result(self, first_frame: int, n_frames: int) -> Trajectories:
         """The trajectories of every confirmed track, frames ``first_frame .. + n_frames``."""
-        rows = np.concatenate(self._rows) if self._rows else np.zeros((0, 16))
+        rows = np.concatenate(self._rows) if self._rows else np.zeros((0, 15))
         frame = rows[:, 0].astype(np.int64)
         tid = rows[:, 1].astype(np.int64)
         status = rows[:, 5].astype(np.uint8)
@@ -798,14 +741,6 @@ class Tracker:
         last_a = np.array([last.get(i, -1) for i in tid.tolist()], dtype=np.int64)
         sel = frame <= last_a
         frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
-        ghosts = (
-            _ghost_tracks(tid, frame, rows, self.settings, self.frame_rate)
-            if self.settings.ghost_views > 0
-            else []
-        )
-        if ghosts:
-            sel = ~np.isin(tid, ghosts)
-            frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
         ids_sorted = np.unique(tid)
         col = np.searchsorted(ids_sorted, tid)
         F, M = n_frames, len(ids_sorted)
@@ -858,7 +793,6 @@ class Tracker:
                 "match_settings": asdict(self.matcher.settings),
                 "ambiguities": [a.as_dict() for a in self.ambiguities],
                 "stitched": stitched,
-                "ghosts": [track_id(int(i)) for i in ghosts],
             },
         )
 
@@ -872,13 +806,11 @@ def _samples(
     ncam: NDArray[np.int16] | int,
     residual_mm: NDArray[np.float64] | float = np.nan,
     ray: NDArray[np.float64] | None = None,
-    empty: NDArray[np.float64] | float = np.nan,
 ) -> NDArray[np.float64]:
     """Sample rows: frame, track id, x, y, z, status, residual px, cameras,
-    residual mm, for a single-camera update its ray's origin and direction, and
-    for a point of two cameras its empty views (:meth:`Tracker._empty_views`)."""
+    residual mm, and for a single-camera update its ray's origin and direction."""
     n = len(ids)
-    out = np.empty((n, 16))
+    out = np.empty((n, 15))
     out[:, 0] = frame
     out[:, 1] = ids
     out[:, 2:5] = xyz
@@ -887,31 +819,6 @@ def _samples(
     out[:, 7] = ncam
     out[:, 8] = residual_mm
     out[:, 9:15] = np.nan if ray is None else ray
-    out[:, 15] = empty
-    return out
-
-
-def _ghost_tracks(
-    tid: NDArray[np.int64],
-    frame: NDArray[np.int64],
-    rows: NDArray[np.float64],
-    settings: TrackSettings,
-    frame_rate: float,
-) -> list[int]:
-    """Tracks shorter than ``ghost_s`` that only two cameras ever measured while
-    ``ghost_views`` or more others, which should have seen the point, showed
-    nothing, in ``ghost_share`` of those samples or more (sample rows as
-    :func:`_samples`)."""
-    two = (rows[:, 5] == Status.MEASURED) & (rows[:, 7] >= 2)
-    out = []
-    for i in np.unique(tid[two]).tolist():
-        mine = two & (tid == i)
-        span = (frame[mine].max() - frame[mine].min() + 1) / frame_rate
-        if rows[mine, 7].max() > 2 or span >= settings.ghost_s:
-            continue
-        blank = np.nan_to_num(rows[mine, 15], nan=0.0) >= settings.ghost_views
-        if blank.mean() >= settings.ghost_share:
-            out.append(int(i))
     return out
 
 
