@@ -147,6 +147,10 @@ def _assign_groups(
     return r[ok].astype(np.int64), c[ok].astype(np.int64)
 
 
+#: Frames matched at a time by :func:`reproject`.
+_REPROJECT_FRAMES = 2000
+
+
 def reproject(
     traj: Trajectories,
     rig: Rig,
@@ -180,11 +184,11 @@ def reproject(
 
     Notes
     -----
-    All samples go through one KD-tree query: each (frame, camera) is moved to its
-    own region of a plane, so a nearest neighbour never crosses a frame or a
-    camera. Where two markers claim the same blob, that frame and camera is solved
-    by ``linear_sum_assignment`` (the most pairs within the gate, then the least
-    total distance).
+    The samples of each chunk of frames go through one KD-tree query: each
+    (frame, camera) is moved to its own region of a plane, so a nearest
+    neighbour never crosses a frame or a camera. Where two markers claim the
+    same blob, that frame and camera is solved by ``linear_sum_assignment`` (the
+    most pairs within the gate, then the least total distance).
     """
     from scipy.spatial import cKDTree
 
@@ -208,6 +212,7 @@ def reproject(
     lo, hi = traj.first_frame, traj.first_frame + f_n
     keep = (blobs.frame >= lo) & (blobs.frame < hi)
     rows = np.flatnonzero(keep)
+    rows = rows[np.argsort(blobs.frame[rows], kind="stable")]  # by frame (the chunks below)
     to_rig = np.array([rig.index(n) for n in blobs.camera_names], dtype=np.int64)
     b_frame = blobs.frame[rows] - lo
     b_cam = to_rig[blobs.camera[rows]] if len(rows) else np.zeros(0, np.int64)
@@ -217,24 +222,33 @@ def reproject(
 
     blob_row = np.full((f_n, m_n, c_n), -1, np.int64)
     residual = np.full((f_n, m_n, c_n), np.nan)
-    qf, qm, qc = np.nonzero(np.isfinite(projected[..., 0]))
-    if len(qf) and len(rows):
-        spacing = 2.0 * max(max(cam.size) for cam in rig.cameras) + 10.0 * gate_px
-        b_key = b_frame * c_n + b_cam
+    # A merged blob (count k) may be the image of up to k markers.
+    capacity = np.maximum(blobs.count[rows].astype(np.int64), 1)
+    spacing = 2.0 * max(max(cam.size) for cam in rig.cameras) + 10.0 * gate_px
+    # Frames a chunk at a time (the blobs are sorted by frame): a long take's
+    # queries and KD-tree are never all held at once.
+    for lo_f in range(0, f_n, _REPROJECT_FRAMES):
+        hi_f = min(lo_f + _REPROJECT_FRAMES, f_n)
+        b = slice(int(np.searchsorted(b_frame, lo_f)), int(np.searchsorted(b_frame, hi_f)))
+        qf, qm, qc = np.nonzero(np.isfinite(projected[lo_f:hi_f, ..., 0]))
+        if not len(qf) or b.stop == b.start:
+            continue
+        qf += lo_f
+        c_xy, c_cap = b_xy[b], capacity[b]
+        b_key = b_frame[b] * c_n + b_cam[b]
         q_key = qf * c_n + qc
         q_xy = projected[qf, qm, qc]
-        tree = cKDTree(np.column_stack([b_xy[:, 0] + b_key * spacing, b_xy[:, 1]]))
+        tree = cKDTree(np.column_stack([c_xy[:, 0] + b_key * spacing, c_xy[:, 1]]))
         dist, idx = tree.query(
             np.column_stack([q_xy[:, 0] + q_key * spacing, q_xy[:, 1]]),
             distance_upper_bound=gate_px,
         )
+        del tree
         hit = np.isfinite(dist)
         q_hit = np.flatnonzero(hit)
         claimed = idx[q_hit]
-        # A merged blob (count k) may be the image of up to k markers.
-        capacity = np.maximum(blobs.count[rows].astype(np.int64), 1)
-        claims = np.bincount(claimed, minlength=len(rows))
-        over = claims[claimed] > capacity[claimed]
+        claims = np.bincount(claimed, minlength=len(c_xy))
+        over = claims[claimed] > c_cap[claimed]
         # Groups (frame, camera) where a blob is claimed too often: solve them exactly.
         bad_keys = np.unique(q_key[q_hit[over]])
         in_bad = np.isin(q_key[q_hit], bad_keys)
@@ -252,19 +266,19 @@ def reproject(
                 bs = b_order[
                     np.searchsorted(b_sorted, key) : np.searchsorted(b_sorted, key, "right")
                 ]
-                bs = np.repeat(bs, capacity[bs])
+                bs = np.repeat(bs, c_cap[bs])
                 d = np.hypot(
-                    q_xy[qs, 0][:, None] - b_xy[bs, 0][None],
-                    q_xy[qs, 1][:, None] - b_xy[bs, 1][None],
+                    q_xy[qs, 0][:, None] - c_xy[bs, 0][None],
+                    q_xy[qs, 1][:, None] - c_xy[bs, 1][None],
                 )
                 r, cc = _assign_groups(d, gate_px)
                 match_q.append(qs[r])
                 match_b.append(bs[cc])
         mq = np.concatenate(match_q)
         mb = np.concatenate(match_b)
-        blob_row[qf[mq], qm[mq], qc[mq]] = rows[mb]
+        blob_row[qf[mq], qm[mq], qc[mq]] = rows[b][mb]
         residual[qf[mq], qm[mq], qc[mq]] = np.hypot(
-            q_xy[mq, 0] - b_xy[mb, 0], q_xy[mq, 1] - b_xy[mb, 1]
+            q_xy[mq, 0] - c_xy[mb, 0], q_xy[mq, 1] - c_xy[mb, 1]
         )
     for a in (projected, blob_row, residual, n_blobs):
         a.setflags(write=False)
