@@ -34,7 +34,7 @@ from opticap.blobs import Blobs  # noqa: E402
 from opticap.evaluate import evaluate_trajectories  # noqa: E402
 from opticap.rig import load_rig  # noqa: E402
 from opticap.track import track_take  # noqa: E402
-from opticap.trajectories import Trajectories  # noqa: E402
+from opticap.trajectories import Status, Trajectories  # noqa: E402
 
 BTS = ROOT.parent / "shared" / "data" / "bts-gait9-7cam-ir"
 
@@ -111,7 +111,7 @@ def short_tracks(tracks: Trajectories, raw: np.ndarray, labels: list[str]) -> li
     nearest it (median over its samples) and how often it lies within 15 mm of it:
     a piece of a real marker where the vendor's own track is missing or shorter."""
     out = []
-    measured = tracks.status == 1
+    measured = tracks.status == Status.MEASURED
     for j in range(tracks.n_markers):
         f = np.flatnonzero(measured[:, j])
         if not len(f) or len(f) >= 400:

@@ -629,17 +629,20 @@ class Matcher:
         """Groups of the blobs nearest to each projected prediction (two cameras or more)."""
         keep = np.flatnonzero(np.isfinite(predictions.positions_world).all(axis=1))
         pos = predictions.positions_world[keep]
-        groups = self._nearest(fr, pos, self._radius(predictions, keep))
+        _, depth = self.geometry.project(pos)
+        groups = self._nearest(fr, pos, self._radius(predictions.sigma_m[keep], depth))
         sel = np.count_nonzero(groups >= 0, axis=1) >= 2
         return groups[sel], keep[sel]
 
-    def _radius(self, predictions: Predictions, keep: NDArray[np.int64]) -> NDArray[np.float64]:
-        """(P, C) gate radius, px, around each of the ``keep`` predictions' projections."""
+    def _radius(
+        self, sigma_m: NDArray[np.float64], depth: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """(P, C) gate radius, px, around projected predictions of uncertainty ``sigma_m``
+        (P,) at camera depths ``depth`` (C, P)."""
         s = self.settings
-        _, depth = self.geometry.project(predictions.positions_world[keep])
         focal = self.geometry.K[:, 0, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
-            sigma_px = (predictions.sigma_m[keep][None, :] * focal[:, None]) / depth  # (C, M)
+            sigma_px = (sigma_m[None, :] * focal[:, None]) / depth  # (C, P)
         radius = s.predict_px + 3.0 * np.nan_to_num(sigma_px.T, nan=0.0, posinf=0.0)
         return np.minimum(radius, s.predict_max_px)
 
@@ -666,9 +669,9 @@ class Matcher:
         if not len(keep) or not (remaining > 0).any():
             return held
         pos = predictions.positions_world[keep]
-        radius = self._radius(predictions, keep)
+        xy, depth = self.geometry.project(pos)
+        radius = self._radius(predictions.sigma_m[keep], depth)
         near = self._nearest(fr, pos, radius, remaining > 0)  # (P, C)
-        xy, _ = self.geometry.project(pos)
         best = np.full(len(fr.rows), np.inf)
         for k, c in zip(*np.nonzero(near >= 0), strict=True):
             b = near[k, c]
@@ -1099,10 +1102,8 @@ class Matcher:
         if tol == 0 or not len(groups):
             return out
         size = self._blob_sizes(fr, groups, points)
-        limit = math.log1p(tol)
+        limit = _size_limit(tol, size_ref)
         judge, dev = _size_deviation(size, None if size_ref is None else size_ref[0])
-        if size_ref is not None:
-            limit = max(limit, 4.0 * size_ref[1])
         if not len(judge):
             return out
         worst = np.argmax(dev, axis=1)
@@ -1186,16 +1187,14 @@ class Matcher:
             return groups, tri
         sub = groups[many]
         size = self._blob_sizes(fr, sub, tri.points_world[many])
-        limit = math.log1p(tol)
+        limit = _size_limit(tol, size_ref)
         changed = np.zeros(len(sub), dtype=bool)
         for _ in range(len(self.rig) - 2):
             judge, dev = _size_deviation(size, None if size_ref is None else size_ref[0])
             if not len(judge):
                 break
             j = np.arange(len(judge))
-            if size_ref is not None:
-                limit = max(math.log1p(tol), 4.0 * size_ref[1])
-            elif not changed.any():
+            if size_ref is None and not changed.any():
                 # The gate follows the sizes' noise (lossy video's chroma blocks
                 # make areas coarse): four times the frame's median deviation.
                 spread = dev[dev >= 0]
@@ -1560,6 +1559,12 @@ def _held_apart(held: NDArray[np.int64], uv: NDArray[np.int64]) -> NDArray[np.bo
     return np.asarray((h >= 0).all(axis=1) & (h[:, 0] != h[:, 1]))
 
 
+def _size_limit(tol: float, size_ref: tuple[float, float] | None) -> float:
+    """The ``|log|`` size deviation a blob may have: ``size_tol``, and with the frame's
+    marker size (:meth:`Matcher._size_reference`) at least four times its spread."""
+    return math.log1p(tol) if size_ref is None else max(math.log1p(tol), 4.0 * size_ref[1])
+
+
 def _size_deviation(
     size: NDArray[np.float64], ref: float | None = None
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -1573,9 +1578,9 @@ def _size_deviation(
         k = n_known[judge]
         j = np.arange(len(judge))
         med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
-        scale = med[:, None]
+        scale: NDArray[np.float64] | float = med[:, None]
     else:
-        scale = np.full((len(judge), 1), ref)
+        scale = ref
     with np.errstate(invalid="ignore", divide="ignore"):
         dev = np.abs(np.log(size[judge] / scale))
     return judge, np.where(np.isfinite(dev), dev, -1.0)

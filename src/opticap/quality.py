@@ -211,8 +211,7 @@ def reproject(
     # Blobs of the trajectories' frames, cameras in rig order.
     lo, hi = traj.first_frame, traj.first_frame + f_n
     keep = (blobs.frame >= lo) & (blobs.frame < hi)
-    rows = np.flatnonzero(keep)
-    rows = rows[np.argsort(blobs.frame[rows], kind="stable")]  # by frame (the chunks below)
+    rows = np.flatnonzero(keep)  # by frame, as every Blobs table (the chunks below)
     to_rig = np.array([rig.index(n) for n in blobs.camera_names], dtype=np.int64)
     b_frame = blobs.frame[rows] - lo
     b_cam = to_rig[blobs.camera[rows]] if len(rows) else np.zeros(0, np.int64)
