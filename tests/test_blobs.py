@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import itertools
 import time
 from pathlib import Path
 
@@ -515,3 +516,38 @@ def test_csv_broken_gzip_and_non_utf8_are_one_clear_error(tmp_path: Path) -> Non
     latin.write_bytes("frame,camera,x,y\n0,cäm1,1,2\n".encode("latin-1"))
     with pytest.raises(DataFileError, match="not UTF-8"):
         Blobs.from_csv(latin)
+
+
+def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """iter_csv gives a long file as tables of whole frames in order (a frame split
+    across blocks waits for the next), the same rows as the whole file; a file of
+    several blocks out of frame order, or with a camera the order lacks, is one
+    clear error naming its line."""
+    import opticap.blobs as blobs_module
+
+    text = "frame,camera,x,y,area\n" + "".join(
+        f"{f},cam{1 + (k % 3) * 5},{10.0 + k},{20.5 + f},{4 + k % 2}\n"
+        for f in range(6)
+        for k in range(5)
+    )
+    path = tmp_path / "take.csv.gz"
+    path.write_bytes(gzip.compress(text.encode()))
+    whole = Blobs.from_csv(path)
+    order = ("cam1", "cam6", "cam11")
+    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 7)  # frames cut across blocks
+    chunks = list(Blobs.iter_csv(path, order))
+    assert len(chunks) > 2
+    for a, b in itertools.pairwise(chunks):
+        assert a.frame.max() < b.frame.min()  # whole frames, in order
+    joined = Blobs.concat(chunks, camera_names=order)
+    for name in ("frame", "camera", "x", "y", "area"):
+        assert np.array_equal(getattr(joined, name), getattr(whole, name))
+    lines = text.splitlines(keepends=True)
+    shuffled = tmp_path / "shuffled.csv"
+    shuffled.write_text(lines[0] + "".join(lines[21:]) + "".join(lines[1:21]))
+    with pytest.raises(DataFileError, match=r"shuffled.csv: line 12: frame 0 after frame 5"):
+        list(Blobs.iter_csv(shuffled, order))
+    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 500)  # one block: any order
+    assert len(Blobs.concat(Blobs.iter_csv(shuffled, order), camera_names=order)) == len(whole)
+    with pytest.raises(DataFileError, match="line 3, column 'camera': camera 'cam6'"):
+        list(Blobs.iter_csv(path, ("cam1", "cam11")))

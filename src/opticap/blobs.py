@@ -800,43 +800,9 @@ class Blobs(_FrameTable):
             frame, NaN or infinite coordinates, an unknown camera.
         """
         path = Path(path)
-        blocks: list[dict[str, NDArray[Any]]] = []
-        raw_code: dict[str, int] = {}  # camera field as written -> code
-        raw_line: dict[str, int] = {}  # ... and the first file line holding it
-        with _csv_lines(path) as lines:
-            first = next(lines, None)
-            if first is None or not first.strip():
-                raise DataFileError("empty file (expected a header line frame,camera,x,y)", path)
-            header = [h.strip() for h in next(csv.reader([first]))]
-            for name in _CSV_REQUIRED:
-                if name not in header:
-                    raise DataFileError(
-                        f"line 1: header lacks column {name!r} (header: {','.join(header)})", path
-                    )
-            dup = sorted({h for h in header if header.count(h) > 1})
-            if dup:
-                raise DataFileError(f"line 1: repeated column(s) {dup} in the header", path)
-            unknown = [h for h in header if h not in CSV_COLUMNS]
-            if unknown:
-                logger.warning("%s: ignoring unknown column(s) %s", path, unknown)
-            # Blocks of lines, so that a long take's text and fields are never all
-            # held at once: only the arrays they become.
-            line_no = 2
-            while block := list(itertools.islice(lines, _CSV_BLOCK_LINES)):
-                columns, line_of = _split_csv(block, len(header), path, line_no)
-                line_no += len(block)
-                col = {name: columns[i] for i, name in enumerate(header)}
-                data = _parse_csv_block(col, line_of, path)
-                raw = col["camera"]
-                for v in dict.fromkeys(raw):
-                    if v not in raw_code:
-                        raw_code[v] = len(raw_code)
-                        raw_line[v] = line_of(raw.index(v))
-                data["camera"] = np.fromiter(map(raw_code.__getitem__, raw), np.int64, len(raw))
-                blocks.append(data)
-        keys = ["frame", "x", "y", "camera", *(k for k in _CSV_OPTIONAL if k in header)]
-        if "xu" in header or "yu" in header:
-            keys = [*keys, *(k for k in ("xu", "yu") if k not in keys)]
+        reader = _CsvReader(path)
+        blocks = list(reader.blocks())
+        keys = reader.keys
         if blocks:
             data = {k: np.concatenate([b[k] for b in blocks]) for k in keys}
         else:
@@ -844,33 +810,61 @@ class Blobs(_FrameTable):
                     for k in keys}  # fmt: skip
         del blocks
         codes = data.pop("camera")
-
-        # Cameras: the (few) distinct raw strings, then the rows through them.
-        stripped = {s: s.strip() for s in raw_code}
-        for s, name in stripped.items():
-            if not name:
-                raise DataFileError(f"line {raw_line[s]}, column 'camera': empty camera name", path)
-        seen = sorted(set(stripped.values()), key=natural_key)
-        if camera_names is None:
-            order = tuple(seen)
-        else:
-            order = _check_names(camera_names, "camera_names")
-            allowed = set(order)
-            for s, name in stripped.items():
-                if name not in allowed:
-                    raise DataFileError(
-                        f"line {raw_line[s]}, column 'camera': camera {name!r} is not in "
-                        f"camera_names {list(order)}",
-                        path,
-                    )
-        index = {name: i for i, name in enumerate(order)}
-        lut = np.array([index[stripped[s]] for s in raw_code], dtype=np.int16)
+        order = reader.camera_order(camera_names)
+        lut = reader.camera_lut(order)
         camera = lut[codes] if len(codes) else np.zeros(0, np.int16)
         meta = {"source": path.name}
         try:
             return cls(camera=camera, camera_names=order, metadata=meta, **data)
         except (ValueError, TypeError) as exc:  # pragma: no cover - checked above
             raise DataFileError(str(exc), path) from None
+
+    @classmethod
+    def iter_csv(cls, path: str | Path, camera_names: Sequence[str]) -> Iterator[Blobs]:
+        """Read a centroid CSV file (see :meth:`from_csv`) as tables of whole frames, in order.
+
+        A long take is never held: each table holds the frames of about one
+        block of :data:`_CSV_BLOCK_LINES` lines (the rows of a block's last
+        frame wait for the next block, in case the frame goes on there).
+
+        Parameters
+        ----------
+        camera_names : sequence of str
+            Camera order of every table; a row naming another camera is an error.
+
+        Raises
+        ------
+        DataFileError
+            As :meth:`from_csv`; also a frame that comes after a later frame's
+            block: a file longer than one block must be sorted by frame.
+        """
+        path = Path(path)
+        order = _check_names(camera_names, "camera_names")
+        reader = _CsvReader(path)
+        meta = {"source": path.name}
+        carry: dict[str, NDArray[Any]] | None = None
+        done = -1  # every frame up to this one has been given out
+        for data in reader.blocks():
+            frame = data["frame"]
+            if len(frame) and int(frame.min()) <= done:
+                i = int(np.flatnonzero(frame <= done)[0])
+                raise DataFileError(
+                    f"line {reader.line_of(i)}: frame {frame[i]} after frame {done + 1}: a "
+                    f"file longer than {_CSV_BLOCK_LINES:,} lines is read a block at a time "
+                    "and must be sorted by frame",
+                    path,
+                )
+            data["camera"] = reader.camera_lut(order)[data["camera"]]
+            if carry is not None:
+                data = {k: np.concatenate([carry[k], data[k]]) for k in data}
+            last = int(data["frame"].max()) if len(data["frame"]) else done
+            out = data["frame"] < last
+            carry = {k: v[~out] for k, v in data.items()}
+            if out.any():
+                yield cls(camera_names=order, metadata=meta, **{k: v[out] for k, v in data.items()})
+            done = last - 1
+        if carry is not None and len(carry["frame"]):
+            yield cls(camera_names=order, metadata=meta, **carry)
 
     def to_csv(self, path: str | Path, columns: Sequence[str] = _CSV_DEFAULT) -> Path:
         """Write the table as CSV (gzip-compressed if the name ends in ``.gz``), atomically.
@@ -904,6 +898,97 @@ class Blobs(_FrameTable):
 #: Data lines parsed at a time by :meth:`Blobs.from_csv`.
 _CSV_BLOCK_LINES = 500_000
 _CSV_OPTIONAL = ("area", "xu", "yu", "count", "flags")
+
+
+class _CsvReader:
+    """The checked blocks of a centroid CSV file (:meth:`Blobs.from_csv`), in file order.
+
+    Each block is a dict of columns; its ``camera`` column holds codes of the
+    camera fields as written (:attr:`raw_code`), turned into a table's camera
+    indices by :meth:`camera_lut`.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.header: list[str] = []
+        self.raw_code: dict[str, int] = {}  # camera field as written -> code
+        self.raw_line: dict[str, int] = {}  # ... and the first file line holding it
+        self.line_of: Callable[[int], int] = lambda i: i + 2
+
+    @property
+    def keys(self) -> list[str]:
+        """The columns of every block."""
+        header = self.header
+        keys = ["frame", "x", "y", "camera", *(k for k in _CSV_OPTIONAL if k in header)]
+        if "xu" in header or "yu" in header:
+            keys = [*keys, *(k for k in ("xu", "yu") if k not in keys)]
+        return keys
+
+    def blocks(self) -> Iterator[dict[str, NDArray[Any]]]:
+        path = self.path
+        with _csv_lines(path) as lines:
+            first = next(lines, None)
+            if first is None or not first.strip():
+                raise DataFileError("empty file (expected a header line frame,camera,x,y)", path)
+            header = [h.strip() for h in next(csv.reader([first]))]
+            for name in _CSV_REQUIRED:
+                if name not in header:
+                    raise DataFileError(
+                        f"line 1: header lacks column {name!r} (header: {','.join(header)})", path
+                    )
+            dup = sorted({h for h in header if header.count(h) > 1})
+            if dup:
+                raise DataFileError(f"line 1: repeated column(s) {dup} in the header", path)
+            unknown = [h for h in header if h not in CSV_COLUMNS]
+            if unknown:
+                logger.warning("%s: ignoring unknown column(s) %s", path, unknown)
+            self.header = header
+            # Blocks of lines, so that a long take's text and fields are never all
+            # held at once: only the arrays they become.
+            line_no = 2
+            while block := list(itertools.islice(lines, _CSV_BLOCK_LINES)):
+                columns, self.line_of = _split_csv(block, len(header), path, line_no)
+                line_no += len(block)
+                col = {name: columns[i] for i, name in enumerate(header)}
+                data = _parse_csv_block(col, self.line_of, path)
+                raw = col["camera"]
+                for v in dict.fromkeys(raw):
+                    if v not in self.raw_code:
+                        self.raw_code[v] = len(self.raw_code)
+                        self.raw_line[v] = self.line_of(raw.index(v))
+                data["camera"] = np.fromiter(
+                    map(self.raw_code.__getitem__, raw), np.int64, len(raw)
+                )
+                yield {k: data[k] for k in self.keys}
+
+    def _names(self) -> dict[str, str]:
+        stripped = {s: s.strip() for s in self.raw_code}
+        for s, name in stripped.items():
+            if not name:
+                raise DataFileError(
+                    f"line {self.raw_line[s]}, column 'camera': empty camera name", self.path
+                )
+        return stripped
+
+    def camera_order(self, camera_names: Sequence[str] | None) -> tuple[str, ...]:
+        """``camera_names`` checked, or the names seen so far in natural order."""
+        if camera_names is None:
+            return tuple(sorted(set(self._names().values()), key=natural_key))
+        return _check_names(camera_names, "camera_names")
+
+    def camera_lut(self, order: Sequence[str]) -> NDArray[np.int16]:
+        """Camera index in ``order`` of each raw code seen so far; a camera not in
+        ``order`` is a :class:`DataFileError` naming its first line."""
+        index = {name: i for i, name in enumerate(order)}
+        stripped = self._names()
+        for s, name in stripped.items():
+            if name not in index:
+                raise DataFileError(
+                    f"line {self.raw_line[s]}, column 'camera': camera {name!r} is not in "
+                    f"camera_names {list(order)}",
+                    self.path,
+                )
+        return np.array([index[stripped[s]] for s in self.raw_code], dtype=np.int16)
 
 
 @contextlib.contextmanager
