@@ -62,6 +62,27 @@ def test_real_motion_four_cameras_no_swap(walk4) -> None:  # type: ignore[no-unt
     assert tracks.metadata["stage"] == "track"
 
 
+def test_a_streamed_take_gives_the_same_trajectories(walk4, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A long take comes as tables of whole frames (Blobs.iter_csv): the same
+    trajectories as the whole table, with chunks shorter than the backward warm
+    start, a gap of empty frames between two chunks, and the samples packed
+    across chunk boundaries."""
+    import opticap.track as track_module
+
+    rig, obs, _ = walk4
+    f = obs.blobs.frame
+    blobs = obs.blobs.select((f < 150) & ((f < 63) | (f >= 74)))
+    whole = track_take(blobs, rig, 100.0)
+    monkeypatch.setattr(track_module, "_PACK_FRAMES", 13)
+    chunks = [blobs.for_frames(a, a + 7) for a in range(0, 150, 7)]
+    assert any(len(c) == 0 for c in chunks)
+    streamed = track_take(iter(chunks), rig, 100.0)
+    assert streamed.marker_ids == whole.marker_ids and streamed.n_frames == whole.n_frames == 150
+    for name in ("positions", "status", "residual_px", "residual_mm", "n_cameras"):
+        assert np.array_equal(getattr(streamed, name), getattr(whole, name), equal_nan=True), name
+    assert (whole.n_cameras == 1).any()  # single-camera samples, pinned to their rays
+
+
 def test_the_loop_groups_blobs_of_one_marker(walk4) -> None:  # type: ignore[no-untyped-def]
     """With the tracker's predictions the matcher groups nearly every marker seen twice.
 

@@ -31,10 +31,11 @@ is undecidable: the point starts a new track and the ambiguity is recorded in
 
 from __future__ import annotations
 
+import itertools
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -312,6 +313,51 @@ class _Tracks:
         self.wide = np.concatenate([self.wide, np.zeros(n, bool)])
 
 
+#: Frames of samples the tracker gathers before packing them (:class:`_Samples`).
+_PACK_FRAMES = 1000
+
+
+class _Samples:
+    """The tracker's samples, packed a thousand frames at a time.
+
+    Rows come a frame at a time as (n, 15) float64 (:func:`_samples`); each
+    pack keeps frame and track id as int32, position, residuals and camera
+    count, and the ray of the few single-camera samples alone: a long take's
+    samples take 51 bytes each instead of 120.
+    """
+
+    def __init__(self) -> None:
+        self._open: list[NDArray[np.float64]] = []
+        self._open_frames = 0
+        self.packs: list[dict[str, NDArray[Any]]] = []
+
+    def append(self, rows: NDArray[np.float64]) -> None:
+        self._open.append(rows)
+        self._open_frames += 1
+        if self._open_frames >= _PACK_FRAMES:
+            self.pack()
+
+    def pack(self) -> None:
+        if not self._open:
+            return
+        rows = np.concatenate(self._open)
+        self._open, self._open_frames = [], 0
+        has_ray = np.flatnonzero(np.isfinite(rows[:, 9]))
+        self.packs.append(
+            {
+                "frame": rows[:, 0].astype(np.int32),
+                "id": rows[:, 1].astype(np.int32),
+                "xyz": rows[:, 2:5].copy(),
+                "status": rows[:, 5].astype(np.uint8),
+                "residual_px": rows[:, 6].copy(),
+                "n_cameras": rows[:, 7].astype(np.int16),
+                "residual_mm": rows[:, 8].copy(),
+                "ray_row": has_ray.astype(np.int32),
+                "ray": rows[has_ray, 9:15].copy(),
+            }
+        )
+
+
 class Tracker:
     """The per-frame loop: predict, match with the predictions, update.
 
@@ -347,9 +393,9 @@ class Tracker:
         self._confirmed_log: list[NDArray[np.int64]] = []
         self.tracks = _Tracks(self.k)
         self.next_id = 1
-        # Samples, appended per frame:
-        # (frame, track id, x, y, z, status, residual_px, n_cameras, residual_mm)
-        self._rows: list[NDArray[np.float64]] = []
+        # Samples, appended per frame: (frame, track id, x, y, z, status, residual_px,
+        # n_cameras, residual_mm, and a single-camera sample's ray)
+        self._rows = _Samples()
         self.ambiguities: list[Ambiguity] = []
         self._geo = self.matcher.geometry
 
@@ -718,11 +764,14 @@ class Tracker:
 
     # ------------------------------------------------------------------ the result
     def result(self, first_frame: int, n_frames: int) -> Trajectories:
-        """The trajectories of every confirmed track, frames ``first_frame .. + n_frames``."""
-        rows = np.concatenate(self._rows) if self._rows else np.zeros((0, 15))
-        frame = rows[:, 0].astype(np.int64)
-        tid = rows[:, 1].astype(np.int64)
-        status = rows[:, 5].astype(np.uint8)
+        """The trajectories of every confirmed track, frames ``first_frame .. + n_frames``.
+
+        The tracker's samples are consumed: each pack is freed once it is in
+        the table, so a long take's samples and its table are never both held.
+        """
+        store = self._rows
+        store.pack()
+        packs = store.packs
         # Tracks that were ever confirmed (measured in confirm_frames frames in a row,
         # or confirm_two_frames where two cameras alone saw them).
         keep_ids = (
@@ -730,38 +779,58 @@ class Tracker:
             if self._confirmed_log
             else np.zeros(0, np.int64)
         )
-        sel = np.isin(tid, keep_ids)
-        frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
         # Samples after a track's last measurement by two cameras or more are
         # extrapolations (coasted, or along one camera's ray) into nothing.
-        last: dict[int, int] = {}
-        multi = (status == Status.MEASURED) & (rows[:, 7] >= 2)
-        for f, i in zip(frame[multi].tolist(), tid[multi].tolist(), strict=True):
-            last[i] = max(last.get(i, -1), f)
-        last_a = np.array([last.get(i, -1) for i in tid.tolist()], dtype=np.int64)
-        sel = frame <= last_a
-        frame, tid, status, rows = frame[sel], tid[sel], status[sel], rows[sel]
-        ids_sorted = np.unique(tid)
-        col = np.searchsorted(ids_sorted, tid)
+        last = np.full(self.next_id, -1, np.int64)
+        for pk in packs:
+            multi = (pk["status"] == Status.MEASURED) & (pk["n_cameras"] >= 2)
+            np.maximum.at(last, pk["id"][multi], pk["frame"][multi])
+        ids_sorted = keep_ids[last[keep_ids] >= 0]
+        col_of = np.full(self.next_id, -1, np.int64)
+        col_of[ids_sorted] = np.arange(len(ids_sorted))
         F, M = n_frames, len(ids_sorted)
-        pos = np.full((F, M, 3), np.nan)
-        st = np.zeros((F, M), dtype=np.uint8)
-        res = np.full((F, M), np.nan)
-        res_mm = np.full((F, M), np.nan)
-        ncam = np.zeros((F, M), dtype=np.int16)
-        r = frame - first_frame
-        inside = (r >= 0) & (r < F)
-        r, c = r[inside], col[inside]
-        pos[r, c] = rows[inside, 2:5]
-        st[r, c] = status[inside]
-        res[r, c] = rows[inside, 6]
-        res_mm[r, c] = rows[inside, 8]
-        ncam[r, c] = rows[inside, 7].astype(np.int16)
-        if self.settings.ray_pin_s > 0:
-            rays = np.full((F, M, 6), np.nan)
-            rays[r, c] = rows[inside, 9:15]
+        # Filled a pack's frames at a time (np.empty leaves the rest untouched).
+        pos = np.empty((F, M, 3))
+        st = np.empty((F, M), dtype=np.uint8)
+        res = np.empty((F, M))
+        res_mm = np.empty((F, M))
+        ncam = np.empty((F, M), dtype=np.int16)
+        ray_at: list[NDArray[np.int64]] = []
+        ray_of: list[NDArray[np.float64]] = []
+        done = 0
+
+        def blank(stop: int) -> None:
+            nonlocal done
+            if stop > done:
+                sl = slice(done, stop)
+                pos[sl], st[sl], res[sl], res_mm[sl], ncam[sl] = np.nan, 0, np.nan, np.nan, 0
+                done = stop
+
+        while packs:
+            pk = packs.pop(0)
+            frame = pk["frame"].astype(np.int64)
+            tid = pk["id"].astype(np.int64)
+            r = frame - first_frame
+            c = col_of[tid]
+            sel = (c >= 0) & (frame <= last[tid]) & (r >= 0) & (r < F)
+            if len(r):
+                blank(min(int(r.max()) + 1, F))
+            r, c = r[sel], c[sel]
+            pos[r, c] = pk["xyz"][sel]
+            st[r, c] = pk["status"][sel]
+            res[r, c] = pk["residual_px"][sel]
+            res_mm[r, c] = pk["residual_mm"][sel]
+            ncam[r, c] = pk["n_cameras"][sel]
+            on_ray = np.zeros(len(sel), dtype=bool)
+            on_ray[pk["ray_row"]] = True
+            ray_sel = sel[pk["ray_row"]]
+            ray_at.append(np.column_stack([frame - first_frame, col_of[tid]])[on_ray & sel])
+            ray_of.append(pk["ray"][ray_sel])
+            del pk
+        blank(F)
+        if self.settings.ray_pin_s > 0 and ray_at:
             reach = max(1, int(round(self.settings.ray_pin_s * self.frame_rate)))
-            _pin_to_rays(pos, ncam, rays, reach)
+            _pin_to_rays(pos, ncam, np.concatenate(ray_at), np.concatenate(ray_of), reach)
         stitched: list[dict[str, str]] = []
         if self.settings.stitch_s > 0:
             joins = _stitch(pos, st, ncam, self.frame_rate, self.settings)
@@ -778,6 +847,8 @@ class Tracker:
             res, res_mm = res[:, keep], res_mm[:, keep]
             ids_sorted = ids_sorted[keep]
         names = [track_id(int(i)) for i in ids_sorted]
+        for column in (pos, st, res, res_mm, ncam):
+            column.setflags(write=False)  # handed over, not copied
         return Trajectories(
             positions=pos,
             marker_ids=names,
@@ -901,6 +972,7 @@ def _stitch(
 def _pin_to_rays(
     pos: NDArray[np.float64],
     ncam: NDArray[np.int16],
+    at: NDArray[np.int64],
     rays: NDArray[np.float64],
     reach: int,
 ) -> None:
@@ -911,10 +983,10 @@ def _pin_to_rays(
     ``reach`` frames on both sides, a polynomial in time through up to three
     of them on each side (cubic with four or more, else a line) gives the
     position, and the sample takes the point of its ray nearest to it.
-    ``pos`` is changed in place.
+    ``at`` (n, 2) holds each single-camera sample's row and column, ``rays``
+    (n, 6) its ray (origin, unit direction). ``pos`` is changed in place.
     """
-    single_r, single_c = np.nonzero(np.isfinite(rays[..., 0]))
-    for r, c in zip(single_r.tolist(), single_c.tolist(), strict=True):
+    for k, (r, c) in enumerate(at.tolist()):
         lo = max(r - reach, 0)
         multi = np.flatnonzero(ncam[lo : r + reach + 1, c] >= 2) + lo
         before, after = multi[multi < r][-3:], multi[multi > r][:3]
@@ -924,29 +996,35 @@ def _pin_to_rays(
         x = pos[t, c]
         deg = 3 if len(t) >= 4 else 1
         coef = np.polynomial.polynomial.polyfit(t - r, x, deg)
-        at = coef[0]  # the polynomial at the sample's frame (t - r = 0)
-        o, d = rays[r, c, :3], rays[r, c, 3:]
-        pos[r, c] = o + d * float((at - o) @ d)
+        near = coef[0]  # the polynomial at the sample's frame (t - r = 0)
+        o, d = rays[k, :3], rays[k, 3:]
+        pos[r, c] = o + d * float((near - o) @ d)
 
 
 def track_take(
-    blobs: Blobs,
+    blobs: Blobs | Iterable[Blobs],
     rig: Rig,
     frame_rate: float,
     settings: TrackSettings | None = None,
     match_settings: MatchSettings | None = None,
     progress: Callable[[int, int], None] | None = None,
+    n_frames: int | None = None,
 ) -> Trajectories:
     """Track every marker of a take: blobs in, unlabelled trajectories out.
 
     Parameters
     ----------
-    blobs : Blobs
-        The take's blobs (undistorted here with ``rig`` when they are not yet).
+    blobs : Blobs, or an iterable of Blobs
+        The take's blobs (undistorted here with ``rig`` when they are not yet),
+        or the take as tables of whole frames in frame order (a long take
+        streamed, e.g. by :meth:`Blobs.iter_csv`): the same trajectories.
     rig : Rig
     frame_rate : float, Hz
     settings, match_settings : optional
     progress : callable(done, total), optional
+        ``total`` is the take's frames; for a stream, ``n_frames`` (0 when not given).
+    n_frames : int, optional
+        A stream's frames, for ``progress``.
 
     Returns
     -------
@@ -954,26 +1032,53 @@ def track_take(
         One column per confirmed track (ids ``T0001``...), frames from the
         first to the last frame of ``blobs``; MEASURED and PREDICTED samples.
     """
-    if len(blobs) and not np.isfinite(blobs.xu).any():
-        blobs = blobs.with_undistortion(rig)
     tracker = Tracker(rig, frame_rate, settings, match_settings)
-    frames = blobs.frames
-    if not len(frames):
+    warm = int(round(tracker.settings.warm_start_s * frame_rate))
+    if isinstance(blobs, Blobs):
+        chunks: Iterator[Blobs] = iter([blobs])
+        n_frames = int(blobs.frames[-1] - blobs.frames[0] + 1) if len(blobs) else 0
+    else:
+        chunks = iter(blobs)
+
+    def undistorted(b: Blobs) -> Blobs:
+        return b.with_undistortion(rig) if len(b) and not np.isfinite(b.xu).any() else b
+
+    # The take's first frames (warm_start_s), for the backward pass.
+    head: list[Blobs] = []
+    ended = True
+    for b in chunks:
+        if len(b):
+            head.append(undistorted(b))
+            if int(head[-1].frame[-1]) - int(head[0].frame[0]) + 1 >= warm:
+                ended = False
+                break
+    if not head:
         return tracker.result(0, 0)
-    all_rows = np.arange(len(blobs), dtype=np.int64)
-    slices = dict(blobs.frame_slices())
-    first, last = int(frames[0]), int(frames[-1])
+    first = int(head[0].frame[0])
+    start = Blobs.concat(head, camera_names=head[0].camera_names) if len(head) > 1 else head[0]
+    del head
+    span = int(start.frame[-1]) - first + 1
+    warm = min(span, warm) if ended else warm
+    total = n_frames or 0
     empty = np.zeros(0, dtype=np.int64)
-    warm = min(last - first + 1, int(round(tracker.settings.warm_start_s * frame_rate)))
     if warm > tracker.confirm_frames:
         backward = Tracker(rig, frame_rate, settings, match_settings)
+        rows = np.arange(len(start), dtype=np.int64)
+        slices = dict(start.frame_slices())
         for f in range(first + warm - 1, first - 1, -1):
             sl = slices.get(f)
-            backward.step(blobs, all_rows[sl] if sl is not None else empty, f)
+            backward.step(start, rows[sl] if sl is not None else empty, f)
         tracker.start_from(backward, first)
-    for k, f in enumerate(range(first, last + 1)):
-        sl = slices.get(f)
-        tracker.step(blobs, all_rows[sl] if sl is not None else empty, f)
-        if progress is not None:
-            progress(k + 1, last - first + 1)
-    return tracker.result(first, last - first + 1)
+    stop = first  # the next frame to track
+    for b in itertools.chain([start], (undistorted(c) for c in chunks)):
+        if not len(b):
+            continue
+        rows = np.arange(len(b), dtype=np.int64)
+        slices = dict(b.frame_slices())
+        for f in range(stop, int(b.frame[-1]) + 1):
+            sl = slices.get(f)
+            tracker.step(b, rows[sl] if sl is not None else empty, f)
+            if progress is not None:
+                progress(f - first + 1, total)
+        stop = int(b.frame[-1]) + 1
+    return tracker.result(first, stop - first)

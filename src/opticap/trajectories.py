@@ -115,9 +115,21 @@ def _array(name: str, value: ArrayLike, dtype: Any, shape: tuple[int, ...]) -> N
             info = np.iinfo(dtype)
             if arr.min() < info.min or arr.max() > info.max:
                 raise ValueError(f"{name}: values do not fit {np.dtype(dtype).name}")
+    if arr.dtype == np.dtype(dtype) and _frozen(arr):
+        return arr  # another table's column: nothing can change it, so shared (a long take's)
     out = np.array(arr, dtype=dtype, copy=True)
     out.setflags(write=False)
     return out
+
+
+def _frozen(arr: NDArray[Any]) -> bool:
+    """Whether no array in ``arr``'s chain of bases can be written."""
+    a: Any = arr
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return not isinstance(a, bytearray | memoryview)
 
 
 def _first_true(mask: NDArray[np.bool_]) -> tuple[int, ...]:
