@@ -109,6 +109,39 @@ def test_reproject_a_chunk_of_frames_at_a_time_is_the_same(monkeypatch) -> None:
     assert (whole.blob_row >= 0).sum() == whole.blob_row.size - 2
 
 
+def test_a_streamed_take_gives_the_same_figures() -> None:
+    """A long take's reprojection is reduced a table of frames at a time (its dense
+    arrays never held): the figures and warnings of the whole reprojection, the
+    residual median within half a histogram bin; the camera masks the same."""
+    from opticap.quality import RESIDUAL_BIN_PX, summarise, summarise_reprojection
+
+    rig, traj = _scene()
+    blobs, _ = _blobs(
+        rig, traj, drop={(2, 1, "cam2"), (0, 1, "cam3")}, extra_per_frame={"cam2": 3},
+        shift={"cam4": 1.2},
+    )  # fmt: skip
+    traj = traj.slice_frames(1, N_FRAMES)  # the blobs' first frame lies outside
+    chunks = [blobs.for_frames(a, a + 1) for a in range(N_FRAMES)]
+    chunks[3] = blobs.for_frames(0, 0)  # a frame without blobs
+    streamed = summarise_reprojection(traj, rig, iter(chunks))
+    kept = Blobs.concat(chunks, camera_names=blobs.camera_names)
+    whole = reproject(traj, rig, kept)
+    direct = summarise(whole, traj.present)
+    for name in ("matched", "n_blobs", "n_explained", "n_in_image", "n_in_view", "n_seen",
+                 "residual_hist"):  # fmt: skip
+        assert np.array_equal(getattr(streamed, name), getattr(direct, name)), name
+    np.testing.assert_allclose(streamed.residual_sq_sum, direct.residual_sq_sum)
+    a, b = assess(traj, rig, reprojection=whole), assess(traj, rig, reprojection=streamed)
+    assert a.warnings == b.warnings and a.warnings  # cam4's shift is named
+    for ca, cb in zip(a.cameras, b.cameras, strict=True):
+        assert abs(ca.residual_median_px - cb.residual_median_px) <= RESIDUAL_BIN_PX
+        assert abs(ca.residual_p95_px - cb.residual_p95_px) <= RESIDUAL_BIN_PX
+        assert ca.residual_rms_px == pytest.approx(cb.residual_rms_px, rel=1e-9)
+        assert (ca.blobs, ca.matched, ca.in_image, ca.marker_seen) == (
+            cb.blobs, cb.matched, cb.in_image, cb.marker_seen)  # fmt: skip
+    assert np.array_equal(cameras_seen(streamed), cameras_seen(whole))
+
+
 def test_reproject_one_blob_for_two_markers_goes_to_the_nearer() -> None:
     rig, traj = _scene()
     # Marker B's blob in cam3 frame 0 dropped; with a gate that takes in every blob the

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import enum
 import gzip
 import itertools
@@ -70,6 +71,7 @@ __all__ = [
     "CSV_COLUMNS",
     "BlobFlag",
     "Blobs",
+    "CsvScan",
     "FrameIndex",
 ]
 
@@ -866,6 +868,29 @@ class Blobs(_FrameTable):
         if carry is not None and len(carry["frame"]):
             yield cls(camera_names=order, metadata=meta, **carry)
 
+    @staticmethod
+    def scan_csv(path: str | Path) -> CsvScan:
+        """What a centroid CSV file holds, read quickly (frames and cameras only).
+
+        Raises
+        ------
+        DataFileError
+            As :meth:`from_csv`, for the header, the frame and camera fields.
+        """
+        path = Path(path)
+        reader = _CsvReader(path)
+        rows, lo, hi, in_order = 0, -1, -1, True
+        for data in reader.blocks(scan=True):
+            frame = data["frame"]
+            if not len(frame):
+                continue
+            if hi >= 0 and int(frame.min()) < hi:
+                in_order = False
+            lo = int(frame.min()) if lo < 0 else min(lo, int(frame.min()))
+            hi = max(hi, int(frame.max()))
+            rows += len(frame)
+        return CsvScan(reader.camera_order(None), rows, lo, hi, in_order)
+
     def to_csv(self, path: str | Path, columns: Sequence[str] = _CSV_DEFAULT) -> Path:
         """Write the table as CSV (gzip-compressed if the name ends in ``.gz``), atomically.
 
@@ -900,6 +925,29 @@ _CSV_BLOCK_LINES = 500_000
 _CSV_OPTIONAL = ("area", "xu", "yu", "count", "flags")
 
 
+@dataclasses.dataclass(frozen=True)
+class CsvScan:
+    """A centroid CSV file at a glance (:meth:`Blobs.scan_csv`).
+
+    Attributes
+    ----------
+    camera_names : tuple of str
+        The cameras named, in natural order.
+    n_rows : int
+    first_frame, last_frame : int
+        -1 for a file without rows.
+    streamable : bool
+        Whether :meth:`Blobs.iter_csv` can read it (each block's frames after
+        every earlier block's).
+    """
+
+    camera_names: tuple[str, ...]
+    n_rows: int
+    first_frame: int
+    last_frame: int
+    streamable: bool
+
+
 class _CsvReader:
     """The checked blocks of a centroid CSV file (:meth:`Blobs.from_csv`), in file order.
 
@@ -924,7 +972,9 @@ class _CsvReader:
             keys = [*keys, *(k for k in ("xu", "yu") if k not in keys)]
         return keys
 
-    def blocks(self) -> Iterator[dict[str, NDArray[Any]]]:
+    def blocks(self, scan: bool = False) -> Iterator[dict[str, NDArray[Any]]]:
+        """The blocks in file order; with ``scan``, only their frame and camera columns
+        (the other fields unread and unchecked)."""
         path = self.path
         with _csv_lines(path) as lines:
             first = next(lines, None)
@@ -950,7 +1000,7 @@ class _CsvReader:
                 columns, self.line_of = _split_csv(block, len(header), path, line_no)
                 line_no += len(block)
                 col = {name: columns[i] for i, name in enumerate(header)}
-                data = _parse_csv_block(col, self.line_of, path)
+                data = _parse_csv_block(col, self.line_of, path, scan)
                 raw = col["camera"]
                 for v in dict.fromkeys(raw):
                     if v not in self.raw_code:
@@ -959,7 +1009,7 @@ class _CsvReader:
                 data["camera"] = np.fromiter(
                     map(self.raw_code.__getitem__, raw), np.int64, len(raw)
                 )
-                yield {k: data[k] for k in self.keys}
+                yield data if scan else {k: data[k] for k in self.keys}
 
     def _names(self) -> dict[str, str]:
         stripped = {s: s.strip() for s in self.raw_code}
@@ -1017,9 +1067,10 @@ def _csv_lines(path: Path) -> Iterator[Iterator[str]]:
 
 
 def _parse_csv_block(
-    col: dict[str, list[str]], line_of: Callable[[int], int], path: Path
+    col: dict[str, list[str]], line_of: Callable[[int], int], path: Path, scan: bool = False
 ) -> dict[str, NDArray[Any]]:
-    """The numeric columns of one block of CSV rows, checked (see :meth:`Blobs.from_csv`)."""
+    """The numeric columns of one block of CSV rows, checked (see :meth:`Blobs.from_csv`);
+    with ``scan``, the frame column only."""
     n = len(col["frame"])
 
     def parse(
@@ -1049,6 +1100,8 @@ def _parse_csv_block(
         i = int(np.flatnonzero(frame < 0)[0])
         raise DataFileError(f"line {line_of(i)}, column 'frame': negative frame {frame[i]}", path)
     data: dict[str, NDArray[Any]] = {"frame": frame}
+    if scan:
+        return data
     for name in ("x", "y"):
         v = parse(name, float, np.float64, "a number")
         if not np.all(np.isfinite(v)):

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.fileio import write_bytes
-from opticap.quality import Quality, Reprojection
+from opticap.quality import RESIDUAL_BIN_PX, Quality, Reprojection, ReprojectionSummary
 from opticap.trajectories import Status, Trajectories
 
 if TYPE_CHECKING:
@@ -145,15 +145,17 @@ def plot_marker_xyz(
     return _save(fig, path, tight=False)
 
 
-def plot_residual_histograms(source: Reprojection | Quality, path: str | Path) -> Path:
+def plot_residual_histograms(
+    source: Reprojection | ReprojectionSummary | Quality, path: str | Path
+) -> Path:
     """Per-camera histograms of the reprojection residuals, px.
 
     Parameters
     ----------
-    source : Reprojection or Quality
-        A :class:`~opticap.quality.Reprojection` gives full histograms; a
-        :class:`~opticap.quality.Quality` (figures only) gives a bar chart of each
-        camera's median, 95th percentile and RMS.
+    source : Reprojection, ReprojectionSummary or Quality
+        A :class:`~opticap.quality.Reprojection` or its summary gives full
+        histograms; a :class:`~opticap.quality.Quality` (figures only) gives a
+        bar chart of each camera's median, 95th percentile and RMS.
     path : str or Path
 
     Returns
@@ -162,22 +164,30 @@ def plot_residual_histograms(source: Reprojection | Quality, path: str | Path) -
     """
     if isinstance(source, Quality):
         return _residual_summary(source, path)
-    res = source.residual_px
     names = list(source.camera_names)
-    data = [res[:, :, c][np.isfinite(res[:, :, c])] for c in range(res.shape[2])]
     gate = source.gate_px
+    bins = np.linspace(0.0, gate, 31)
+    if isinstance(source, Reprojection):
+        res = source.residual_px
+        values = [res[:, :, c][np.isfinite(res[:, :, c])] for c in range(res.shape[2])]
+        counts = [np.histogram(v, bins=bins)[0] for v in values]
+        medians = [float(np.median(v)) if len(v) else math.nan for v in values]
+    else:
+        fine = source.residual_hist
+        centres = (np.arange(fine.shape[1]) + 0.5) * RESIDUAL_BIN_PX
+        counts = [np.histogram(centres, bins=bins, weights=fine[c])[0] for c in range(len(names))]
+        medians = [source.residual_stat(c, "median") for c in range(len(names))]
     n = max(len(names), 1)
     ncol = min(n, 4)
     nrow = math.ceil(n / ncol)
     fig = _figure(3.0 * ncol, 2.2 * nrow + 0.3)
-    bins = np.linspace(0.0, gate, 31)
-    for k, (name, r) in enumerate(zip(names, data, strict=True)):
+    for k, (name, h, med) in enumerate(zip(names, counts, medians, strict=True)):
         ax = fig.add_subplot(nrow, ncol, k + 1)
-        ax.hist(r, bins=bins.tolist(), color="tab:blue")
-        if len(r):
-            med = float(np.median(r))
+        ax.stairs(h, bins, fill=True, color="tab:blue")
+        total = int(np.sum(h))
+        if total:
             ax.axvline(med, color="tab:red", lw=1)
-            ax.set_title(f"{name}: median {med:.2f} px (n={len(r)})", fontsize=8)
+            ax.set_title(f"{name}: median {med:.2f} px (n={total})", fontsize=8)
         else:
             ax.set_title(f"{name}: no matches", fontsize=8)
         ax.set_xlabel("residual (px)", fontsize=7)

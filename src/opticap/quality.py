@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -57,9 +57,12 @@ __all__ = [
     "QualitySettings",
     "QualityWarning",
     "Reprojection",
+    "ReprojectionSummary",
     "assess",
     "cameras_seen",
     "reproject",
+    "summarise",
+    "summarise_reprojection",
 ]
 
 logger = logging.getLogger(__name__)
@@ -294,13 +297,189 @@ def reproject(
     )
 
 
-def cameras_seen(reprojection: Reprojection) -> NDArray[np.bool_]:
+def cameras_seen(reprojection: Reprojection | ReprojectionSummary) -> NDArray[np.bool_]:
     """(F, M, C) bool: camera ``c`` has a blob for marker ``m`` in frame ``f``.
 
     Columns are ``reprojection.camera_names``; e.g. the camera mask of a C3D
     writer.
     """
-    return np.asarray(reprojection.blob_row >= 0)
+    return np.asarray(reprojection.matched)
+
+
+#: Width of the residual histogram's bins in a :class:`ReprojectionSummary`, px.
+RESIDUAL_BIN_PX = 1e-4
+
+
+@dataclass(frozen=True)
+class ReprojectionSummary:
+    """What :func:`assess` needs of a :class:`Reprojection`, without its dense floats.
+
+    A long take's reprojection is never held (an hour of 40 markers and 8
+    cameras is 4 GB of projections, blob rows and residuals):
+    :func:`summarise_reprojection` reduces it a chunk of frames at a time to
+    this. Residual figures come from a histogram of :data:`RESIDUAL_BIN_PX`
+    bins (the median within half a bin, 0.00005 px, of the exact one).
+
+    Attributes
+    ----------
+    matched : (F, M, C) bool
+        A blob was paired with the sample (:func:`cameras_seen`).
+    n_blobs : (F, C) int64
+    n_explained, n_in_image : (C,) int64
+        Blobs matched by a marker; present samples projected inside the image.
+    n_in_view, n_seen : (M, C) int64
+        Per marker and camera, present samples in the image, and those matched.
+    residual_hist : (C, B) int64
+        Counts of matched residuals in bins of ``RESIDUAL_BIN_PX`` from 0.
+    residual_sq_sum : (C,) float64
+        Sum of squared residuals, px^2 (for the RMS).
+    camera_names, marker_ids, first_frame, frame_rate, gate_px
+        As :class:`Reprojection`.
+    """
+
+    matched: NDArray[np.bool_]
+    n_blobs: NDArray[np.int64]
+    n_explained: NDArray[np.int64]
+    n_in_image: NDArray[np.int64]
+    n_in_view: NDArray[np.int64]
+    n_seen: NDArray[np.int64]
+    residual_hist: NDArray[np.int64]
+    residual_sq_sum: NDArray[np.float64]
+    camera_names: tuple[str, ...]
+    marker_ids: tuple[str, ...]
+    first_frame: int
+    frame_rate: float
+    gate_px: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.matched.shape[0])
+
+    def residual_stat(self, c: int, what: str) -> float:
+        """Median, ``"p95"`` or ``"rms"`` of camera ``c``'s residuals, px; NaN without any."""
+        hist = self.residual_hist[c]
+        n = int(hist.sum())
+        if not n:
+            return float("nan")
+        if what == "rms":
+            return float(np.sqrt(self.residual_sq_sum[c] / n))
+        q = 0.5 if what == "median" else 0.95
+        k = int(np.searchsorted(np.cumsum(hist), q * n))
+        return (k + 0.5) * RESIDUAL_BIN_PX
+
+
+def _summary_parts(
+    rep: Reprojection, present: NDArray[np.bool_], n_bins: int
+) -> dict[str, NDArray[Any]]:
+    """The sums of one (dense) reprojection that a :class:`ReprojectionSummary` adds up."""
+    matched, in_image = rep.matched, rep.in_image
+    c_n = len(rep.camera_names)
+    hist = np.zeros((c_n, n_bins), np.int64)
+    sq = np.zeros(c_n)
+    explained = np.zeros(c_n, np.int64)
+    for c in range(c_n):
+        res = rep.residual_px[:, :, c]
+        res = res[np.isfinite(res)]
+        k = np.minimum((res / RESIDUAL_BIN_PX).astype(np.int64), n_bins - 1)
+        hist[c] = np.bincount(k, minlength=n_bins)
+        sq[c] = float(np.sum(res * res))
+        rows = rep.blob_row[:, :, c]
+        explained[c] = len(np.unique(rows[rows >= 0]))
+    in_view = in_image & present[:, :, None]
+    return {
+        "n_explained": explained,
+        "n_in_image": in_image.sum(axis=(0, 1)).astype(np.int64),
+        "n_in_view": in_view.sum(axis=0).astype(np.int64),
+        "n_seen": (matched & in_view).sum(axis=0).astype(np.int64),
+        "residual_hist": hist,
+        "residual_sq_sum": sq,
+    }
+
+
+def _n_bins(gate_px: float) -> int:
+    return int(math.ceil(gate_px / RESIDUAL_BIN_PX)) + 1
+
+
+def summarise(rep: Reprojection, present: NDArray[np.bool_]) -> ReprojectionSummary:
+    """The :class:`ReprojectionSummary` of a dense reprojection (``present``: the
+    trajectories' present samples, (F, M))."""
+    parts = _summary_parts(rep, present, _n_bins(rep.gate_px))
+    return ReprojectionSummary(
+        matched=rep.matched,
+        n_blobs=rep.n_blobs,
+        camera_names=rep.camera_names,
+        marker_ids=rep.marker_ids,
+        first_frame=rep.first_frame,
+        frame_rate=rep.frame_rate,
+        gate_px=rep.gate_px,
+        **parts,
+    )
+
+
+def summarise_reprojection(
+    traj: Trajectories,
+    rig: Rig,
+    blobs: Iterable[Blobs],
+    *,
+    gate_px: float = 3.0,
+) -> ReprojectionSummary:
+    """:func:`reproject` a take streamed as tables of whole frames in frame order
+    (e.g. :meth:`~opticap.blobs.Blobs.iter_csv`), reduced a table at a time.
+
+    The same figures as :func:`summarise` of the whole take's reprojection
+    (each table's frames are reprojected alone: their blob rows count from the
+    table's first). Blob tables of frames outside the trajectories are skipped.
+    """
+    from opticap.blobs import Blobs
+
+    f_n, m_n, c_n = traj.n_frames, traj.n_markers, len(rig)
+    lo = traj.first_frame
+    n_bins = _n_bins(gate_px)
+    matched = np.zeros((f_n, m_n, c_n), dtype=bool)
+    n_blobs = np.zeros((f_n, c_n), np.int64)
+    sums: dict[str, NDArray[Any]] = {}
+    names: tuple[str, ...] | None = None
+    done = 0  # rows of the trajectories reprojected
+
+    def add(stop: int, table: Blobs) -> None:
+        nonlocal done
+        if stop <= done:
+            return
+        part = traj.slice_frames(lo + done, lo + stop)
+        rep = reproject(part, rig, table, gate_px=gate_px)
+        matched[done:stop] = rep.matched
+        n_blobs[done:stop] = rep.n_blobs
+        for key, value in _summary_parts(rep, part.present, n_bins).items():
+            sums[key] = sums[key] + value if key in sums else value
+        done = stop
+
+    last: Blobs | None = None
+    for table in blobs:
+        if names is None:
+            names = table.camera_names
+        if not len(table):
+            continue
+        last = table
+        stop = min(int(table.frame[-1]) - lo + 1, f_n)
+        add(stop, table.for_frames(lo + done, lo + stop))
+    if names is None:
+        raise QualityError("summarise_reprojection: no blob tables")
+    add(f_n, Blobs.empty(last.camera_names if last is not None else names))
+    for a in (matched, n_blobs):
+        a.setflags(write=False)
+    if not sums:  # no frames
+        empty = reproject(traj, rig, Blobs.empty(names), gate_px=gate_px)
+        sums = _summary_parts(empty, traj.present, n_bins)
+    return ReprojectionSummary(
+        matched=matched,
+        n_blobs=n_blobs,
+        camera_names=tuple(rig.names),
+        marker_ids=traj.marker_ids,
+        first_frame=lo,
+        frame_rate=traj.frame_rate,
+        gate_px=float(gate_px),
+        **sums,
+    )
 
 
 # ---------------------------------------------------------------------------- settings
@@ -536,21 +715,18 @@ def _marker_figures(traj: Trajectories) -> tuple[MarkerQuality, ...]:
     return tuple(out)
 
 
-def _camera_figures(rep: Reprojection, present: NDArray[np.bool_]) -> tuple[CameraQuality, ...]:
+def _camera_figures(
+    rep: ReprojectionSummary, present: NDArray[np.bool_]
+) -> tuple[CameraQuality, ...]:
     out = []
-    matched = rep.matched
-    in_image = rep.in_image
     n_present = present.sum(axis=0)  # (M,)
+    per_marker = rep.n_seen  # matched samples are present ones in the image
     for c, name in enumerate(rep.camera_names):
-        res = rep.residual_px[:, :, c]
         total = int(rep.n_blobs[:, c].sum())
-        n_matched = int(matched[:, :, c].sum())
-        rows_c = rep.blob_row[:, :, c]
-        n_explained = len(np.unique(rows_c[rows_c >= 0]))
-        n_in = int(in_image[:, :, c].sum())
-        per_marker = matched[:, :, c].sum(axis=0)
+        n_matched = int(rep.residual_hist[c].sum())
+        n_in = int(rep.n_in_image[c])
         seen = {
-            mid: (float(per_marker[j] / n_present[j]) if n_present[j] else float("nan"))
+            mid: (float(per_marker[j, c] / n_present[j]) if n_present[j] else float("nan"))
             for j, mid in enumerate(rep.marker_ids)
         }
         out.append(
@@ -560,11 +736,11 @@ def _camera_figures(rep: Reprojection, present: NDArray[np.bool_]) -> tuple[Came
                 blobs_per_frame_median=float(np.median(rep.n_blobs[:, c]))
                 if rep.n_blobs.shape[0]
                 else float("nan"),
-                explained_fraction=n_explained / total if total else float("nan"),
+                explained_fraction=int(rep.n_explained[c]) / total if total else float("nan"),
                 matched=n_matched,
-                residual_median_px=_nan_stat(res, "median"),
-                residual_p95_px=_nan_stat(res, "p95"),
-                residual_rms_px=_nan_stat(res, "rms"),
+                residual_median_px=rep.residual_stat(c, "median"),
+                residual_p95_px=rep.residual_stat(c, "p95"),
+                residual_rms_px=rep.residual_stat(c, "rms"),
                 in_image=n_in,
                 found_fraction=n_matched / n_in if n_in else float("nan"),
                 marker_seen=seen,
@@ -650,8 +826,7 @@ def _others_median(values: Sequence[float], i: int) -> float:
 
 def _camera_warnings(
     cams: tuple[CameraQuality, ...],
-    rep: Reprojection,
-    present: NDArray[np.bool_],
+    rep: ReprojectionSummary,
     labelled: NDArray[np.bool_],
     s: QualitySettings,
 ) -> list[QualityWarning]:
@@ -715,9 +890,7 @@ def _camera_warnings(
                 )
             )
     # A camera blind to one marker that every other camera sees.
-    in_view = rep.in_image & present[:, :, None]
-    n_view = in_view.sum(axis=0)  # (M, C)
-    n_seen = (rep.matched & in_view).sum(axis=0)
+    n_view, n_seen = rep.n_in_view, rep.n_seen  # (M, C)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(n_view >= s.min_in_view_frames, n_seen / np.maximum(n_view, 1), np.nan)
     n_cam = share.shape[1]
@@ -873,7 +1046,7 @@ def assess(
     rig: Rig | None = None,
     blobs: Blobs | None = None,
     *,
-    reprojection: Reprojection | None = None,
+    reprojection: Reprojection | ReprojectionSummary | None = None,
     calibration: Mapping[str, Any] | None = None,
     settings: QualitySettings | None = None,
     gate_px: float = 3.0,
@@ -887,8 +1060,9 @@ def assess(
     rig, blobs : optional
         With both (and no ``reprojection``), :func:`reproject` is run with
         ``gate_px``. Without a reprojection there are no camera figures.
-    reprojection : Reprojection, optional
-        Made by :func:`reproject` from these trajectories.
+    reprojection : Reprojection or ReprojectionSummary, optional
+        Made by :func:`reproject` (or :func:`summarise_reprojection`) from these
+        trajectories.
     calibration : mapping, optional
         Calibration figures; default ``rig.metadata["calibration"]``.
     settings : QualitySettings, optional
@@ -903,19 +1077,22 @@ def assess(
     if reprojection is not None and (
         reprojection.marker_ids != traj.marker_ids
         or reprojection.first_frame != traj.first_frame
-        or reprojection.blob_row.shape[0] != traj.n_frames
+        or reprojection.matched.shape[0] != traj.n_frames
     ):
         raise QualityError(
             "the reprojection was made from other trajectories (markers or frames differ)"
         )
     markers = _marker_figures(traj)
     present = traj.present
-    cameras = _camera_figures(reprojection, present) if reprojection is not None else ()
+    summary = (
+        summarise(reprojection, present) if isinstance(reprojection, Reprojection) else reprojection
+    )
+    cameras = _camera_figures(summary, present) if summary is not None else ()
     events = _events(traj)
     cal = _calibration_figures(rig, calibration)
     records: list[QualityWarning] = []
-    if reprojection is not None:
-        records += _camera_warnings(cameras, reprojection, present, traj.labelled, s)
+    if summary is not None:
+        records += _camera_warnings(cameras, summary, traj.labelled, s)
     records += _calibration_warnings(cal, s)
     records += _marker_warnings(markers, s, traj.frame_rate)
     records += _event_warnings(events, markers)

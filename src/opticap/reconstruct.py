@@ -35,7 +35,7 @@ import json
 import logging
 import time
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -68,6 +68,8 @@ logger = logging.getLogger(__name__)
 
 #: Suffixes of 2D-centroid files.
 CENTROID_SUFFIXES = (".csv", ".csv.gz", ".npz")
+#: Frames of a take held in memory at a time by the quality step.
+_STREAM_FRAMES = 2000
 _VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov")
 
 ProgressCallback = Callable[[str, int, int], None]
@@ -338,6 +340,10 @@ class TakeInput:
     camera_names: tuple[str, ...]
     rate_hz: float
     frames: range
+    #: A centroid CSV file that reconstruct reads a block at a time, never whole.
+    streamed: bool = False
+    #: Blobs of a centroid take (all its frames).
+    n_blobs: int = 0
 
 
 def _videos_folder(path: Path) -> Path:
@@ -398,11 +404,19 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
     if not path.exists():
         raise OpticapError(f"{path}: take not found")
     start, stop = settings.take.start, settings.take.stop or None
+    streamed, n_rows = False, 0
     if _is_centroids(path):
-        blobs = _load_centroids(path)
-        if len(blobs) == 0:
+        if path.name.lower().endswith(".npz"):
+            blobs = Blobs.load(path)
+            n_rows, names = len(blobs), tuple(blobs.camera_names)
+            lo, hi = (int(blobs.frame.min()), int(blobs.frame.max())) if n_rows else (-1, -1)
+        else:  # read quickly here; streamed by reconstruct, where it can be (never held)
+            scan = Blobs.scan_csv(path)
+            n_rows, names, streamed = scan.n_rows, scan.camera_names, scan.streamable
+            lo, hi = scan.first_frame, scan.last_frame
+        if n_rows == 0:
             raise OpticapError(f"{path}: the take is empty (no blobs)")
-        missing = [n for n in blobs.camera_names if n not in rig]
+        missing = [n for n in names if n not in rig]
         if missing:
             raise OpticapError(
                 f"{path}: camera {missing[0]!r} of the take is not in the rig "
@@ -412,12 +426,10 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
             raise OpticapError(
                 f"{path}: a 2D-centroid file has no frame rate: give --rate or [take] rate_hz"
             )
-        lo = int(blobs.frame.min())
-        hi = int(blobs.frame.max()) + 1
+        hi += 1
         frames = range(max(lo, start), min(hi, stop) if stop else hi)
         if not frames:
             raise OpticapError(f"{path}: no frames in [take] start..stop ({start}..{stop})")
-        names = tuple(blobs.camera_names)
         kind = "centroids"
         rate = settings.take.rate_hz
     elif path.is_dir():
@@ -458,7 +470,9 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
         )
     if len(names) < 2:
         raise OpticapError(f"{path}: one camera ({names[0]}); correspondence needs two or more")
-    return TakeInput(path, kind, _take_name(path), tuple(names), float(rate), frames)
+    return TakeInput(
+        path, kind, _take_name(path), tuple(names), float(rate), frames, streamed, n_rows
+    )
 
 
 # ---------------------------------------------------------------------------- caching
@@ -598,9 +612,24 @@ def reconstruct(
     t0 = time.perf_counter()
     detect_key = _key(_code_fingerprint(), "blobs", fingerprint, frames, rig_key,
                       settings.to_dict()["detect"] if take.kind == "videos" else None)  # fmt: skip
-    blobs = _cached(cache / "blobs.npz", detect_key, Blobs.load) if use_cache else None
+    blobs: Blobs | None = None
+    if take.streamed:
+        # A centroid CSV file is read a block at a time by each step that needs it
+        # (tracking, the reprojection): a long take is never held, nor copied to the cache.
+        path, names = take.path, take.camera_names
+        lo, hi = take.frames.start, take.frames.stop
+
+        def stream() -> Iterator[Blobs]:
+            for b in Blobs.iter_csv(path, names):
+                if len(b) and int(b.frame[-1]) >= lo and int(b.frame[0]) < hi:
+                    yield b.for_frames(lo, hi).with_undistortion(rig)
+
+        stages["load"] = {"seconds": time.perf_counter() - t0, "cached": False,
+                          "blobs": take.n_blobs, "streamed": True}  # fmt: skip
+    elif use_cache:
+        blobs = _cached(cache / "blobs.npz", detect_key, Blobs.load)
     cached = blobs is not None
-    if blobs is None:
+    if blobs is None and not take.streamed:
         if take.kind == "videos":
             synced = _synced(_videos_folder(take.path), settings, take.frames.start,
                              take.frames.stop)  # fmt: skip
@@ -615,10 +644,16 @@ def reconstruct(
             blobs = blobs.for_frames(take.frames.start, take.frames.stop).with_undistortion(rig)
         blobs = blobs.replace(metadata={**blobs.metadata, "cache_key": detect_key})
         blobs.save(cache / "blobs.npz")
-    blobs = blobs.with_undistortion(rig)
-    stages["detect" if take.kind == "videos" else "load"] = {
-        "seconds": time.perf_counter() - t0, "cached": cached, "blobs": len(blobs),
-    }  # fmt: skip
+    if blobs is not None:
+        blobs = blobs.with_undistortion(rig)
+        stages["detect" if take.kind == "videos" else "load"] = {
+            "seconds": time.perf_counter() - t0, "cached": cached, "blobs": len(blobs),
+        }  # fmt: skip
+        whole = blobs
+
+        def stream() -> Iterator[Blobs]:
+            for a in range(take.frames.start, take.frames.stop, _STREAM_FRAMES):
+                yield whole.for_frames(a, a + _STREAM_FRAMES)
 
     # 2. tracks
     t0 = time.perf_counter()
@@ -628,8 +663,9 @@ def reconstruct(
     cached = tracks is not None
     if tracks is None:
         tracks = track_take(
-            blobs, rig, take.rate_hz, settings.track, settings.match,
-            progress=lambda done, total: report("track", done, total),
+            blobs if blobs is not None else stream(), rig, take.rate_hz, settings.track,
+            settings.match, progress=lambda done, total: report("track", done, total),
+            n_frames=len(take.frames),
         )  # fmt: skip
         tracks = tracks.replace(metadata={**tracks.metadata, "cache_key": track_key})
         tracks.save(cache / "tracks.npz")
@@ -680,11 +716,12 @@ def reconstruct(
 
     # 5. outputs
     from opticap.io.c3d import c3d_camera_masks
-    from opticap.quality import assess, cameras_seen, reproject
+    from opticap.quality import assess, cameras_seen, summarise_reprojection
 
     t0 = time.perf_counter()
-    rep = reproject(traj, rig, blobs)
-    quality = assess(traj, rig, blobs, reprojection=rep)
+    # Reduced a chunk of frames at a time: a long take's reprojection is never held.
+    rep = summarise_reprojection(traj, rig, stream())
+    quality = assess(traj, rig, reprojection=rep)
     settings_text = tomli_w.dumps(settings.to_dict())
     write_text(out / "settings.toml", settings_text)
     done = export_trajectories(
@@ -710,7 +747,7 @@ def reconstruct(
         from opticap.report import write_report
 
         t0 = time.perf_counter()
-        paths = write_report(out / "report", traj, rig=rig, blobs=blobs, quality=quality,
+        paths = write_report(out / "report", traj, rig=rig, quality=quality,
                              reprojection=rep, title=take.name)  # fmt: skip
         files["report"] = str(paths.html)
         stages["report"] = {"seconds": time.perf_counter() - t0}

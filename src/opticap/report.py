@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from opticap.fileio import write_text
-from opticap.quality import Quality, Reprojection, assess, reproject
+from opticap.quality import Quality, Reprojection, ReprojectionSummary, assess, reproject
 from opticap.trajectories import Trajectories
 
 if TYPE_CHECKING:
@@ -211,7 +211,7 @@ def write_report(
     blobs: Blobs | None = None,
     quality: Quality | None = None,
     title: str | None = None,
-    reprojection: Reprojection | None = None,
+    reprojection: Reprojection | ReprojectionSummary | None = None,
 ) -> ReportPaths:
     """Write the quality report of a take into ``folder`` (created if missing).
 
@@ -226,8 +226,9 @@ def write_report(
         Default: :func:`opticap.quality.assess` of the above.
     title : str, optional
         Default ``"opticap quality report"``.
-    reprojection : Reprojection, optional
-        Reused instead of running :func:`opticap.quality.reproject` again.
+    reprojection : Reprojection or ReprojectionSummary, optional
+        Reused instead of running :func:`opticap.quality.reproject` again (a
+        summary for a long take, :func:`opticap.quality.summarise_reprojection`).
 
     Returns
     -------
