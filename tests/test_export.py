@@ -240,6 +240,30 @@ def test_csv_long_and_wide(tmp_path: Path) -> None:
         traj.to_wide_csv(tmp_path / "x.csv", units="inch")
 
 
+def test_text_exports_are_written_a_chunk_of_frames_at_a_time(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A long take's CSV and TRC text is never built whole: chunks of 7 frames
+    give the bytes one chunk gives (gzip included)."""
+    import opticap.fileio as fileio_module
+    import opticap.trajectories as traj_module
+
+    traj = take(40)
+    names = ("t.csv", "t.wide.csv", "t.trc", "t.csv.gz")
+
+    def write(folder: Path) -> list[bytes]:
+        folder.mkdir()
+        traj.to_csv(folder / names[0])
+        traj.to_wide_csv(folder / names[1])
+        write_trc(folder / names[2], traj)
+        traj.to_csv(folder / names[3], include_missing=True)
+        return [(folder / n).read_bytes() for n in names]
+
+    whole = write(tmp_path / "whole")
+    for module in (fileio_module, traj_module):
+        monkeypatch.setattr(module, "TEXT_CHUNK_FRAMES", 7)
+    assert write(tmp_path / "chunked") == whole
+    assert whole[0].count(b"\n") > 40  # more than one chunk's lines
+
+
 def test_export_writes_every_format_and_a_json_record(tmp_path: Path) -> None:
     traj = take(n_frames=100)
     rig: Rig = ring_rig(4)

@@ -18,7 +18,7 @@ import math
 import os
 import re
 import secrets
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -237,6 +237,28 @@ def write_text(path: str | Path, text: str) -> Path:
         f.write(data)
 
     return write_atomic(path, _write)
+
+
+def write_text_chunks(path: str | Path, chunks: Iterable[str]) -> Path:
+    """Write text given in pieces atomically, never holding it whole (a long take's
+    exports); gzip-compressed when the name ends in ``.gz`` (the bytes
+    :func:`write_text` writes for the joined text)."""
+    path = Path(path)
+
+    def _write(f: IO[bytes]) -> None:
+        if path.suffix == ".gz":
+            with gzip.GzipFile(filename="", mode="wb", fileobj=f, compresslevel=1, mtime=0) as gz:
+                for chunk in chunks:
+                    gz.write(chunk.encode("utf-8"))
+        else:
+            for chunk in chunks:
+                f.write(chunk.encode("utf-8"))
+
+    return write_atomic(path, _write)
+
+
+#: Frames of a table written at a time by the text exports.
+TEXT_CHUNK_FRAMES = 2000
 
 
 def format_floats(values: NDArray[Any], nan_as: str = "") -> list[str]:

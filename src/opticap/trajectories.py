@@ -32,7 +32,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,13 +45,14 @@ from opticap.blobs import (
 )
 from opticap.errors import DataFileError
 from opticap.fileio import (
+    TEXT_CHUNK_FRAMES,
     csv_text,
     format_floats,
     load_npz,
     npz_column,
     npz_names,
     save_npz,
-    write_text,
+    write_text_chunks,
 )
 
 __all__ = ["TRAJECTORIES_FORMAT_VERSION", "Status", "Trajectories", "track_id"]
@@ -585,28 +586,39 @@ class Trajectories:
         when the name ends in ``.gz``.
         """
         scale = _length_scale(units)
-        f, m = self.status.shape
-        keep = np.ones((f, m), dtype=bool) if include_missing else self.present
-        rows, cols = np.nonzero(keep)
-        frames = rows + self.first_frame
-        xyz = self.positions[rows, cols] * scale
-        columns = [
-            frames.astype(str).tolist(),
-            format_floats(frames / self.frame_rate),
-            np.asarray(self.marker_ids, dtype=str)[cols].tolist() if len(cols) else [],
-            format_floats(xyz[:, 0]),
-            format_floats(xyz[:, 1]),
-            format_floats(xyz[:, 2]),
-            format_floats(self.residual_px[rows, cols]),
-            format_floats(self.residual_mm[rows, cols]),
-            self.n_cameras[rows, cols].astype(str).tolist(),
-            _STATUS_NAMES[self.status[rows, cols]].tolist(),
-        ]
         header = (
             "frame", "time_s", "marker", "x", "y", "z",
             "residual_px", "residual_mm", "n_cameras", "status",
         )  # fmt: skip
-        return write_text(path, csv_text(header, columns))
+        ids = np.asarray(self.marker_ids, dtype=str)
+
+        def chunks() -> Iterator[str]:
+            yield ",".join(header) + "\n"
+            for a in range(0, self.n_frames, TEXT_CHUNK_FRAMES):
+                lo = self.first_frame + a
+                part = self.slice_frames(lo, lo + TEXT_CHUNK_FRAMES)
+                f, m = part.status.shape
+                keep = np.ones((f, m), dtype=bool) if include_missing else part.present
+                rows, cols = np.nonzero(keep)
+                if not len(rows):
+                    continue
+                frames = rows + part.first_frame
+                xyz = part.positions[rows, cols] * scale
+                columns = [
+                    frames.astype(str).tolist(),
+                    format_floats(frames / self.frame_rate),
+                    ids[cols].tolist(),
+                    format_floats(xyz[:, 0]),
+                    format_floats(xyz[:, 1]),
+                    format_floats(xyz[:, 2]),
+                    format_floats(part.residual_px[rows, cols]),
+                    format_floats(part.residual_mm[rows, cols]),
+                    part.n_cameras[rows, cols].astype(str).tolist(),
+                    _STATUS_NAMES[part.status[rows, cols]].tolist(),
+                ]
+                yield csv_text(header, columns).split("\n", 1)[1]
+
+        return write_text_chunks(path, chunks())
 
     def to_wide_csv(self, path: str | Path, *, units: str = "m") -> Path:
         """Write the wide CSV, one line per frame, atomically.
@@ -616,8 +628,16 @@ class Trajectories:
         three empty fields. Gzip-compressed when the name ends in ``.gz``.
         """
         scale = _length_scale(units)
-        xyz = (self.positions * scale).reshape(self.n_frames, 3 * self.n_markers)
-        columns = [self.frames.astype(str).tolist(), format_floats(self.times_s)]
-        columns += [format_floats(xyz[:, k]) for k in range(xyz.shape[1])]
         header = ["frame", "time_s"] + [f"{i}_{a}" for i in self.marker_ids for a in "xyz"]
-        return write_text(path, csv_text(header, columns))
+
+        def chunks() -> Iterator[str]:
+            yield csv_text(header, [[] for _ in header])
+            for a in range(0, self.n_frames, TEXT_CHUNK_FRAMES):
+                lo = self.first_frame + a
+                part = self.slice_frames(lo, lo + TEXT_CHUNK_FRAMES)
+                xyz = (part.positions * scale).reshape(part.n_frames, 3 * part.n_markers)
+                columns = [part.frames.astype(str).tolist(), format_floats(part.times_s)]
+                columns += [format_floats(xyz[:, k]) for k in range(xyz.shape[1])]
+                yield csv_text(header, columns).split("\n", 1)[1]
+
+        return write_text_chunks(path, chunks())

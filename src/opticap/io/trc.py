@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +84,7 @@ def write_trc(
         For trajectories without frames or markers, a marker id with a tab or
         a line break, or an unknown unit or axis.
     """
-    from opticap.fileio import write_text
+    from opticap.fileio import TEXT_CHUNK_FRAMES, write_text_chunks
     from opticap.io.axes import rotation_to_up
 
     path = Path(path)
@@ -97,10 +98,7 @@ def write_trc(
         raise OpticapError(f"{path}: marker id {bad[0]!r} holds a tab or a line break")
     R = rotation_to_up(world_up, up)
     scale = 1000.0 if units == "mm" else 1.0
-    xyz = (traj.positions @ R.T) * scale
     digits = 5 if units == "mm" else 8
-    text = np.char.mod(f"%.{digits}f", xyz.reshape(f, 3 * m))
-    text[np.isnan(xyz.reshape(f, 3 * m))] = ""
     frames = traj.frames + 1
     rate = f"{traj.frame_rate:.2f}"
     lines = [
@@ -111,10 +109,19 @@ def write_trc(
         "\t".join(["", "", *(f"X{k}\tY{k}\tZ{k}" for k in range(1, m + 1))]),
         "",
     ]
-    times = np.char.mod("%.6f", traj.times_s)
-    rows = np.column_stack([frames.astype(str), times, text])
-    body = "\n".join("\t".join(r) for r in rows.tolist())
-    return write_text(path, "\n".join(lines) + "\n" + body + "\n")
+
+    def chunks() -> Iterator[str]:
+        yield "\n".join(lines) + "\n"
+        for a in range(0, f, TEXT_CHUNK_FRAMES):  # a long take's text is never whole
+            b = min(a + TEXT_CHUNK_FRAMES, f)
+            xyz = ((traj.positions[a:b] @ R.T) * scale).reshape(b - a, 3 * m)
+            text = np.char.mod(f"%.{digits}f", xyz)
+            text[np.isnan(xyz)] = ""
+            times = np.char.mod("%.6f", traj.times_s[a:b])
+            rows = np.column_stack([frames[a:b].astype(str), times, text])
+            yield "\n".join("\t".join(r) for r in rows.tolist()) + "\n"
+
+    return write_text_chunks(path, chunks())
 
 
 def _number(field: str, path: Path, line: int, what: str) -> float:
