@@ -183,3 +183,31 @@ def test_reconstruct_of_the_bts_centroids_gives_the_library_result(
     assert_same(ours, expected)
     record = json.loads((out / "detections" / "detections.json").read_text())
     assert record["axes"]["world_up"] == [0.0, 1.0, 0.0]  # the BTS lab is y up
+
+
+@pytest.mark.skipif(not BTS.is_dir(), reason="../shared/data is absent")
+def test_a_centroid_file_is_streamed_when_sorted_and_read_whole_when_not(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sorted centroid file of several blocks is streamed (never held); one out of
+    frame order is read whole; both give the library's trajectories."""
+    import opticap.blobs as blobs_module
+    from opticap.reconstruct import check_take, reconstruct
+    from opticap.track import track_take
+
+    rig = load_rig(BTS / "calibration.toml")
+    blobs = Blobs.from_csv(BTS / "detections.csv.gz").for_frames(0, 60)
+    blobs.to_csv(tmp_path / "sorted.csv")
+    lines = (tmp_path / "sorted.csv").read_text().splitlines(keepends=True)
+    half = len(lines) // 2
+    (tmp_path / "shuffled.csv").write_text(lines[0] + "".join(lines[half:] + lines[1:half]))
+    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 1000)  # several blocks
+    settings = load_settings(None, {"take.rate_hz": 250.0, "outputs.report": False,
+                                    "outputs.viewer": False, "fill.max_gap_s": 0.0})  # fmt: skip
+    expected = track_take(blobs.with_undistortion(rig), rig, 250.0)
+    for name, streamed in (("sorted", True), ("shuffled", False)):
+        take = check_take(tmp_path / f"{name}.csv", rig, settings)
+        assert take.streamed is streamed and take.n_blobs == len(blobs)
+        result = reconstruct(take, rig, tmp_path / name, settings, use_cache=False)
+        assert_same(result.trajectories, expected)
+        assert result.stages["load"].get("streamed", False) is streamed

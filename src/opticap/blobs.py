@@ -921,7 +921,7 @@ class Blobs(_FrameTable):
 
 
 #: Data lines parsed at a time by :meth:`Blobs.from_csv`.
-_CSV_BLOCK_LINES = 500_000
+_CSV_BLOCK_LINES = 100_000
 _CSV_OPTIONAL = ("area", "xu", "yu", "count", "flags")
 
 

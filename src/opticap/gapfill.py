@@ -216,7 +216,30 @@ def _layout(
     return offsets, y, target_rows, cols
 
 
-def _fill_cubic(gaps: list[_Gap], positions: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+class _GapValues:
+    """The filled samples, gathered as ``values[rows, cols] = xyz`` (never a whole-take array)."""
+
+    def __init__(self) -> None:
+        self._parts: list[tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]] = []
+
+    def __setitem__(self, key: tuple[Any, Any], value: NDArray[np.float64]) -> None:
+        rows, cols = np.broadcast_arrays(*key)
+        self._parts.append((rows.ravel(), cols.ravel(), np.asarray(value).reshape(-1, 3)))
+
+    def samples(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """Rows, columns and (n, 3) positions; of a sample written twice, the last."""
+        if not self._parts:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 3))
+        rows = np.concatenate([p[0] for p in self._parts])
+        cols = np.concatenate([p[1] for p in self._parts])
+        xyz = np.concatenate([p[2] for p in self._parts])
+        key = rows.astype(np.int64) * (int(cols.max()) + 1) + cols
+        _, last = np.unique(key[::-1], return_index=True)
+        keep = np.sort(len(key) - 1 - last)
+        return rows[keep], cols[keep], xyz[keep]
+
+
+def _fill_cubic(gaps: list[_Gap], positions: NDArray[np.float64], out: _GapValues) -> None:
     """Interpolating cubic splines, one per layout of gaps (vectorised over its gaps)."""
     for key, members in _group(gaps).items():
         offsets, y, target_rows, cols = _layout(key, members, positions)
@@ -291,9 +314,7 @@ def _gcv_smooth(
     return np.asarray(u @ (keep * z)), lam
 
 
-def _fill_woltring(
-    gaps: list[_Gap], positions: NDArray[np.float64], out: NDArray[np.float64]
-) -> list[_Gap]:
+def _fill_woltring(gaps: list[_Gap], positions: NDArray[np.float64], out: _GapValues) -> list[_Gap]:
     """GCV smoothing splines, per gap and coordinate, vectorised per layout.
 
     Returns the gaps with too few anchors, which are left to :func:`_fill_cubic`.
@@ -353,7 +374,7 @@ def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Tr
     limit = settings.limit_frames(traj.frame_rate)
     gaps, gaps_left, samples_left = _find_gaps(anchor, limit, settings.context_frames)
 
-    values = np.full(traj.positions.shape, np.nan)
+    values = _GapValues()
     fallback: list[_Gap] = []
     if settings.method == "woltring":
         fallback = _fill_woltring(gaps, traj.positions, values)
@@ -361,18 +382,21 @@ def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Tr
     else:
         _fill_cubic(gaps, traj.positions, values)
 
-    in_gap = ~np.isnan(values[:, :, 0])
-    writable = status == Status.MISSING
+    rows, cols, xyz = values.samples()
+    writable = status[rows, cols] == Status.MISSING
     if settings.fill_predicted:
-        writable = writable | (status == Status.PREDICTED)
-    write = in_gap & writable
+        writable |= status[rows, cols] == Status.PREDICTED
+    put = writable & ~np.isnan(xyz[:, 0])
+    rows, cols, xyz = rows[put], cols[put], xyz[put]
+    write = np.zeros(status.shape, dtype=bool)
+    write[rows, cols] = True
     # A gap counts as filled when it wrote at least one sample.
     n_filled_gaps = sum(bool(write[g.start : g.start + g.length, g.marker].any()) for g in gaps)
     n_samples = int(np.count_nonzero(write))
     n_predicted = int(np.count_nonzero(write & (status == Status.PREDICTED)))
 
     positions = traj.positions.copy()
-    positions[write] = values[write]
+    positions[rows, cols] = xyz
     new_status = status.copy()
     new_status[write] = Status.FILLED_SPLINE
     residual = traj.residual_px.copy()
@@ -408,6 +432,8 @@ def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Tr
         n_samples,
         gaps_left,
     )
+    for column in (positions, new_status, residual, residual_mm, n_cameras):
+        column.setflags(write=False)  # handed over, not copied again
     return traj.replace(
         positions=positions,
         status=new_status,

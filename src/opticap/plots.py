@@ -31,6 +31,12 @@ __all__ = ["plot_coverage", "plot_marker_xyz", "plot_residual_histograms"]
 _DPI = 100
 #: Most markers drawn by :func:`plot_marker_xyz` in one figure.
 MAX_MARKERS_PER_FIGURE = 60
+#: Most frames drawn by a plot; a longer take is drawn every ``k``-th frame.
+MAX_PLOT_FRAMES = 20_000
+
+
+def _frame_step(n_frames: int) -> int:
+    return max(1, math.ceil(n_frames / MAX_PLOT_FRAMES))
 
 
 def _figure(width_in: float, height_in: float) -> Figure:
@@ -64,7 +70,8 @@ def plot_marker_xyz(
 
     Measured samples are lines (a gap is a break in the line); predicted samples
     are grey dots, filled samples (spline or rigid) orange dots; x, y, z are blue,
-    green and red. Metres against seconds.
+    green and red. Metres against seconds. A take of more than
+    :data:`MAX_PLOT_FRAMES` frames is drawn every ``k``-th frame.
 
     Parameters
     ----------
@@ -85,7 +92,8 @@ def plot_marker_xyz(
     ncol = 1 if n <= 4 else (2 if n <= 16 else 3)
     nrow = math.ceil(n / ncol)
     fig = _figure(5.0 * ncol, 1.6 * nrow + 0.8)
-    t = traj.times_s
+    step = _frame_step(traj.n_frames)  # a long take: every step-th frame
+    t = traj.times_s[::step]
     colours = ("tab:blue", "tab:green", "tab:red")
     handles: list[Any] = []
     from matplotlib.ticker import FixedLocator, MaxNLocator
@@ -95,8 +103,8 @@ def plot_marker_xyz(
         ax = fig.add_subplot(nrow, ncol, k + 1)
         ax.xaxis.set_major_locator(x_ticks)
         ax.yaxis.set_major_locator(MaxNLocator(3))
-        st = traj.status[:, j]
-        pos = traj.positions[:, j]
+        st = traj.status[::step, j]
+        pos = traj.positions[::step, j]
         measured = np.where((st == Status.MEASURED)[:, None], pos, np.nan)
         predicted = st == Status.PREDICTED
         filled = (st == Status.FILLED_SPLINE) | (st == Status.FILLED_RIGID)
@@ -254,8 +262,10 @@ def plot_coverage(rig: Rig, path: str | Path, traj: Trajectories | None = None) 
     half = float(np.max(np.abs(centres[:, :2]))) * 1.1 if len(centres) else 3.0
     half = max(half, 1.0)
     footprint: NDArray[np.float64] | None = None
-    if traj is not None and traj.present.any():
-        footprint = traj.positions[traj.present]
+    if traj is not None:
+        step = _frame_step(traj.n_frames)  # a long take: every step-th frame
+        footprint = traj.positions[::step][traj.present[::step]]
+    if footprint is not None and len(footprint):
         mid = float(np.median(footprint[:, 2]))
         heights = [max(mid - 0.3, 0.0), mid, mid + 0.3]
     else:

@@ -383,10 +383,12 @@ def _take_name(path: Path) -> str:
     return name
 
 
-def _load_centroids(path: Path) -> Blobs:
+def _load_centroids(path: Path, camera_names: tuple[str, ...]) -> Blobs:
+    """A centroid file whole; a CSV file's cameras in ``camera_names`` order (the rig's:
+    a camera that saw nothing is still one of the take's)."""
     if path.name.lower().endswith(".npz"):
         return Blobs.load(path)
-    return Blobs.from_csv(path, camera_names=None)
+    return Blobs.from_csv(path, camera_names=camera_names)
 
 
 def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> TakeInput:
@@ -616,7 +618,7 @@ def reconstruct(
     if take.streamed:
         # A centroid CSV file is read a block at a time by each step that needs it
         # (tracking, the reprojection): a long take is never held, nor copied to the cache.
-        path, names = take.path, take.camera_names
+        path, names = take.path, tuple(rig.names)  # a camera may have seen nothing
         lo, hi = take.frames.start, take.frames.stop
 
         def stream() -> Iterator[Blobs]:
@@ -640,7 +642,7 @@ def reconstruct(
                 progress=lambda stage, done, total: report("detect", done, total),
             )  # fmt: skip
         else:
-            blobs = _load_centroids(take.path)
+            blobs = _load_centroids(take.path, tuple(rig.names))
             blobs = blobs.for_frames(take.frames.start, take.frames.stop).with_undistortion(rig)
         blobs = blobs.replace(metadata={**blobs.metadata, "cache_key": detect_key})
         blobs.save(cache / "blobs.npz")
@@ -676,6 +678,7 @@ def reconstruct(
 
     # 3. fill, 4. label
     traj = tracks
+    del tracks  # a long take's table is held once, by traj
     if settings.fill.max_gap_s > 0:
         t0 = time.perf_counter()
         traj = fill_gaps(

@@ -774,10 +774,16 @@ def _c3d_writer_class() -> Any:
         block: NDArray[np.float32]
 
         def _write_frames(self, handle: Any) -> None:
-            handle.write(np.ascontiguousarray(self.block, dtype="<f4").tobytes())
+            block = np.ascontiguousarray(self.block, dtype="<f4")
+            for a in range(0, len(block), _BLOCK_FRAMES):  # never a second copy whole
+                handle.write(block[a : a + _BLOCK_FRAMES].tobytes())
             self._pad_block(handle)
 
     return _Writer
+
+
+#: Frames of the point block :func:`write_c3d` builds at a time.
+_BLOCK_FRAMES = 2000
 
 
 def c3d_camera_masks(cameras_seen: ArrayLike) -> NDArray[np.uint8]:
@@ -789,8 +795,10 @@ def c3d_camera_masks(cameras_seen: ArrayLike) -> NDArray[np.uint8]:
     seen = np.asarray(cameras_seen, dtype=bool)
     if seen.ndim != 3:
         raise ValueError(f"cameras_seen: expected shape (F, M, C), got {seen.shape}")
-    bits = (1 << np.arange(min(seen.shape[2], 7), dtype=np.uint16)).astype(np.uint16)
-    return (seen[:, :, : len(bits)].astype(np.uint16) @ bits).astype(np.uint8)
+    masks = np.zeros(seen.shape[:2], dtype=np.uint8)
+    for k in range(min(seen.shape[2], 7)):
+        masks |= seen[:, :, k].astype(np.uint8) << k
+    return masks
 
 
 def write_c3d(
@@ -852,24 +860,27 @@ def write_c3d(
     if f == 0 or m == 0:
         raise OpticapError(f"{path}: nothing to write ({f} frames, {m} markers)")
     R = rotation_to_up(world_up, up)
-    present = traj.present
-    xyz_mm = np.where(present[..., None], (traj.positions @ R.T) * 1000.0, 0.0)
-    measured = (traj.status == Status.MEASURED) & (traj.n_cameras >= 2)
     step = C3D_RESIDUAL_STEP_MM
-    with np.errstate(invalid="ignore"):
-        res_byte = np.clip(np.rint(traj.residual_mm / step), 1, 255)
-    res_byte = np.where(measured & np.isfinite(traj.residual_mm), res_byte, 0).astype(np.int64)
-    if camera_masks is None:
-        masks = np.zeros((f, m), dtype=np.int64)
-    else:
-        masks = np.asarray(camera_masks).astype(np.int64)
-        if masks.shape != (f, m):
-            raise ValueError(f"camera_masks: expected shape {(f, m)}, got {masks.shape}")
-        masks = np.where(measured, masks & 0x7F, 0)
-    word = np.where(present, (masks << 8) | res_byte, -1)
+    given = None if camera_masks is None else np.asarray(camera_masks)
+    if given is not None and given.shape != (f, m):
+        raise ValueError(f"camera_masks: expected shape {(f, m)}, got {given.shape}")
     block = np.empty((f, m, 4), dtype=np.float32)
-    block[..., :3] = xyz_mm
-    block[..., 3] = word
+    for a in range(0, f, _BLOCK_FRAMES):  # a chunk of frames at a time: a long take's
+        b = min(a + _BLOCK_FRAMES, f)  # temporaries stay small
+        st, res_mm = traj.status[a:b], traj.residual_mm[a:b]
+        present = st != Status.MISSING
+        xyz_mm = np.where(present[..., None], (traj.positions[a:b] @ R.T) * 1000.0, 0.0)
+        measured = (st == Status.MEASURED) & (traj.n_cameras[a:b] >= 2)
+        with np.errstate(invalid="ignore"):
+            res_byte = np.clip(np.rint(res_mm / step), 1, 255)
+        res_byte = np.where(measured & np.isfinite(res_mm), res_byte, 0).astype(np.int64)
+        if given is None:
+            masks = np.zeros((b - a, m), dtype=np.int64)
+        else:
+            masks = given[a:b].astype(np.int64)
+            masks = np.where(measured, masks & 0x7F, 0)
+        block[a:b, :, :3] = xyz_mm
+        block[a:b, :, 3] = np.where(present, (masks << 8) | res_byte, -1)
 
     writer = _c3d_writer_class()(point_rate=float(traj.frame_rate), point_scale=-step)
     writer.block = block
