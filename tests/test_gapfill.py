@@ -112,6 +112,22 @@ def test_spline_reproduces_cubics_exactly() -> None:
     np.testing.assert_allclose(woltring.positions[20:30], pos[20:30, None], atol=2e-4)
 
 
+def test_consume_fills_the_tables_own_arrays() -> None:
+    """With ``consume`` a long take's table is filled in its own arrays (held once):
+    the same result as a copy, nothing new allocated for the arrays."""
+    n = 60
+    t = np.arange(n, dtype=np.float64)
+    pos = np.stack([0.01 * t, 0.002 * t, np.full(n, 0.5)], axis=1)
+    gapped = with_missing(Trajectories.from_positions(pos[:, None], ["A"], 100.0), slice(20, 30))
+    copied = fill_gaps(gapped)
+    assert not np.shares_memory(copied.positions, gapped.positions)
+    filled = fill_gaps(gapped, consume=True)
+    assert np.shares_memory(filled.positions, gapped.positions)
+    for name in ("positions", "status", "residual_px", "residual_mm", "n_cameras"):
+        assert np.array_equal(getattr(filled, name), getattr(copied, name), equal_nan=True)
+        assert not getattr(filled, name).flags.writeable
+
+
 # --------------------------------------------------------------------------- which gaps
 
 

@@ -332,7 +332,17 @@ def _fill_woltring(gaps: list[_Gap], positions: NDArray[np.float64], out: _GapVa
     return fallback
 
 
-def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Trajectories:
+def _owned(a: NDArray[Any], consume: bool) -> NDArray[Any]:
+    """``a`` itself, made writable, when it may be consumed and owns its memory; else a copy."""
+    if consume and a.base is None:
+        a.setflags(write=True)
+        return a
+    return a.copy()
+
+
+def fill_gaps(
+    traj: Trajectories, settings: GapFillSettings | None = None, *, consume: bool = False
+) -> Trajectories:
     """Fill each marker's short interior gaps by a spline through the samples around them.
 
     See the module docstring for what an anchor, a gap and the context are.
@@ -344,15 +354,20 @@ def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Tr
     settings : GapFillSettings, optional
         Default ``GapFillSettings()``: cubic spline, gaps up to 0.1 s, 10
         anchors each side, PREDICTED samples re-filled.
+    consume : bool
+        Fill ``traj``'s own arrays where they own their memory instead of
+        copying them (a long take's table is then held once): ``traj``, and
+        any table sharing its arrays, must not be used afterwards.
 
     Returns
     -------
     Trajectories
-        A copy in which the filled samples have status FILLED_SPLINE, the
-        spline's position, ``residual_px`` NaN and ``n_cameras`` 0; every other
-        sample is unchanged. ``metadata["gap_fill"]`` (replacing any earlier
-        one) holds ``settings`` (the :class:`GapFillSettings` fields),
-        ``limit_frames`` (the effective limit, None for none), ``gaps_filled``,
+        A copy (or with ``consume``, the same arrays) in which the filled
+        samples have status FILLED_SPLINE, the spline's position,
+        ``residual_px`` NaN and ``n_cameras`` 0; every other sample is
+        unchanged. ``metadata["gap_fill"]`` (replacing any earlier one) holds
+        ``settings`` (the :class:`GapFillSettings` fields), ``limit_frames``
+        (the effective limit, None for none), ``gaps_filled``,
         ``samples_filled``, ``predicted_refilled`` (of those, samples that were
         PREDICTED), ``gaps_left`` and ``samples_left`` (interior gaps too long
         to fill, and their non-anchor samples) and ``woltring_fallback`` (gaps
@@ -395,16 +410,17 @@ def fill_gaps(traj: Trajectories, settings: GapFillSettings | None = None) -> Tr
     n_samples = int(np.count_nonzero(write))
     n_predicted = int(np.count_nonzero(write & (status == Status.PREDICTED)))
 
-    positions = traj.positions.copy()
+    # Copies, or with ``consume`` the input's own arrays (a long take's table held once).
+    positions = _owned(traj.positions, consume)
     positions[rows, cols] = xyz
-    new_status = status.copy()
-    new_status[write] = Status.FILLED_SPLINE
-    residual = traj.residual_px.copy()
-    residual[write] = np.nan
-    residual_mm = traj.residual_mm.copy()
-    residual_mm[write] = np.nan
-    n_cameras = traj.n_cameras.copy()
-    n_cameras[write] = 0
+    new_status = _owned(traj.status, consume)
+    new_status[rows, cols] = Status.FILLED_SPLINE
+    residual = _owned(traj.residual_px, consume)
+    residual[rows, cols] = np.nan
+    residual_mm = _owned(traj.residual_mm, consume)
+    residual_mm[rows, cols] = np.nan
+    n_cameras = _owned(traj.n_cameras, consume)
+    n_cameras[rows, cols] = 0
     record: dict[str, Any] = {
         "settings": {
             "max_gap_frames": None

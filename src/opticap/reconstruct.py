@@ -684,6 +684,7 @@ def reconstruct(
         traj = fill_gaps(
             traj,
             GapFillSettings(max_gap_s=settings.fill.max_gap_s, method=settings.fill.method),  # type: ignore[arg-type]
+            consume=True,  # saved in the cache already; held once
         )
         stages["fill"] = {
             "seconds": time.perf_counter() - t0,

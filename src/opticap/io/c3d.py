@@ -42,7 +42,7 @@ import os
 import struct
 import tempfile
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -765,18 +765,17 @@ def _c3d_writer_class() -> Any:
     py-c3d writes the header and the parameter section (the part of the format
     with the most rules). Its frame writer loops over frames in Python and leaves
     the coordinates of an invalid sample at their last valid value; this one
-    writes the prepared float32 block (invalid samples as zeros with word -1, as
-    the standard asks) in one call.
+    writes prepared float32 blocks of frames (invalid samples as zeros with word
+    -1, as the standard asks), a block at a time.
     """
     import c3d  # lazy: only exports need it
 
     class _Writer(c3d.Writer):
-        block: NDArray[np.float32]
+        blocks: Callable[[], Iterator[NDArray[np.float32]]]
 
         def _write_frames(self, handle: Any) -> None:
-            block = np.ascontiguousarray(self.block, dtype="<f4")
-            for a in range(0, len(block), _BLOCK_FRAMES):  # never a second copy whole
-                handle.write(block[a : a + _BLOCK_FRAMES].tobytes())
+            for block in self.blocks():  # a chunk of frames at a time
+                handle.write(np.ascontiguousarray(block, dtype="<f4").tobytes())
             self._pad_block(handle)
 
     return _Writer
@@ -864,26 +863,29 @@ def write_c3d(
     given = None if camera_masks is None else np.asarray(camera_masks)
     if given is not None and given.shape != (f, m):
         raise ValueError(f"camera_masks: expected shape {(f, m)}, got {given.shape}")
-    block = np.empty((f, m, 4), dtype=np.float32)
-    for a in range(0, f, _BLOCK_FRAMES):  # a chunk of frames at a time: a long take's
-        b = min(a + _BLOCK_FRAMES, f)  # temporaries stay small
-        st, res_mm = traj.status[a:b], traj.residual_mm[a:b]
-        present = st != Status.MISSING
-        xyz_mm = np.where(present[..., None], (traj.positions[a:b] @ R.T) * 1000.0, 0.0)
-        measured = (st == Status.MEASURED) & (traj.n_cameras[a:b] >= 2)
-        with np.errstate(invalid="ignore"):
-            res_byte = np.clip(np.rint(res_mm / step), 1, 255)
-        res_byte = np.where(measured & np.isfinite(res_mm), res_byte, 0).astype(np.int64)
-        if given is None:
-            masks = np.zeros((b - a, m), dtype=np.int64)
-        else:
-            masks = given[a:b].astype(np.int64)
-            masks = np.where(measured, masks & 0x7F, 0)
-        block[a:b, :, :3] = xyz_mm
-        block[a:b, :, 3] = np.where(present, (masks << 8) | res_byte, -1)
+
+    def blocks() -> Iterator[NDArray[np.float32]]:
+        """The frame section, a chunk of frames at a time (a long take's is never whole)."""
+        for a in range(0, f, _BLOCK_FRAMES):
+            b = min(a + _BLOCK_FRAMES, f)
+            st, res_mm = traj.status[a:b], traj.residual_mm[a:b]
+            present = st != Status.MISSING
+            xyz_mm = np.where(present[..., None], (traj.positions[a:b] @ R.T) * 1000.0, 0.0)
+            measured = (st == Status.MEASURED) & (traj.n_cameras[a:b] >= 2)
+            with np.errstate(invalid="ignore"):
+                res_byte = np.clip(np.rint(res_mm / step), 1, 255)
+            res_byte = np.where(measured & np.isfinite(res_mm), res_byte, 0).astype(np.int64)
+            if given is None:
+                masks = np.zeros((b - a, m), dtype=np.int64)
+            else:
+                masks = np.where(measured, given[a:b].astype(np.int64) & 0x7F, 0)
+            block = np.empty((b - a, m, 4), dtype=np.float32)
+            block[:, :, :3] = xyz_mm
+            block[:, :, 3] = np.where(present, (masks << 8) | res_byte, -1)
+            yield block
 
     writer = _c3d_writer_class()(point_rate=float(traj.frame_rate), point_scale=-step)
-    writer.block = block
+    writer.blocks = blocks
     ids = list(traj.marker_ids)
     width = max(len(i) for i in ids)
     descriptions = ["marker" if lab else "unlabelled track" for lab in traj.labelled.tolist()]
