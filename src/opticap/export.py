@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -137,6 +137,7 @@ def export_trajectories(
     camera_masks: ArrayLike | None = None,
     quality: Mapping[str, Any] | None = None,
     run_settings: Mapping[str, Any] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Exported:
     """Write ``traj`` in the formats of ``settings`` into ``folder``, then ``<name>.json``.
 
@@ -158,6 +159,8 @@ def export_trajectories(
         Quality figures to record (``Quality.as_dict()``).
     run_settings : mapping, optional
         The settings of the run that made ``traj``, recorded as they are.
+    progress : callable(done, total), optional
+        Called with the files written so far, of all of them.
 
     Returns
     -------
@@ -181,7 +184,9 @@ def export_trajectories(
         raise OpticapError(f"{folder}: cannot create the folder ({exc.strerror})") from None
     world_up = np.asarray(rig.world.up if rig is not None else (0.0, 0.0, 1.0), dtype=float)
     files: dict[str, Path] = {}
-    for fmt in settings.formats:
+    for k, fmt in enumerate(settings.formats):
+        if progress is not None:
+            progress(k, len(settings.formats) + 1)
         path = folder / f"{name}{_SUFFIX[fmt]}"
         if fmt == "c3d":
             files[fmt] = write_c3d(
@@ -231,6 +236,8 @@ def export_trajectories(
     }
     text = json.dumps(json_safe(record), indent=1, allow_nan=False)
     record_path = write_text(folder / f"{name}.json", text + "\n")
+    if progress is not None:
+        progress(len(settings.formats) + 1, len(settings.formats) + 1)
     return Exported(files=files, record=record_path)
 
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -422,6 +422,7 @@ def summarise_reprojection(
     blobs: Iterable[Blobs],
     *,
     gate_px: float = 3.0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ReprojectionSummary:
     """:func:`reproject` a take streamed as tables of whole frames in frame order
     (e.g. :meth:`~opticap.blobs.Blobs.iter_csv`), reduced a table at a time.
@@ -429,6 +430,7 @@ def summarise_reprojection(
     The same figures as :func:`summarise` of the whole take's reprojection
     (each table's frames are reprojected alone: their blob rows count from the
     table's first). Blob tables of frames outside the trajectories are skipped.
+    ``progress(done, total)`` is called with the trajectories' frames done.
     """
     from opticap.blobs import Blobs
 
@@ -452,6 +454,8 @@ def summarise_reprojection(
         for key, value in _summary_parts(rep, part.present, n_bins).items():
             sums[key] = sums[key] + value if key in sums else value
         done = stop
+        if progress is not None:
+            progress(done, f_n)
 
     last: Blobs | None = None
     for table in blobs:

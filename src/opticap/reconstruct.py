@@ -724,7 +724,9 @@ def reconstruct(
 
     t0 = time.perf_counter()
     # Reduced a chunk of frames at a time: a long take's reprojection is never held.
-    rep = summarise_reprojection(traj, rig, stream())
+    rep = summarise_reprojection(
+        traj, rig, stream(), progress=lambda done, total: report("quality", done, total)
+    )
     quality = assess(traj, rig, reprojection=rep)
     settings_text = tomli_w.dumps(settings.to_dict())
     write_text(out / "settings.toml", settings_text)
@@ -732,6 +734,7 @@ def reconstruct(
         traj, out, name=take.name, rig=rig, settings=settings.export,
         camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
         run_settings=settings.to_dict(),
+        progress=lambda done, total: report("export", done, total),
     )  # fmt: skip
     files = {k: str(v) for k, v in done.files.items()}
     files["record"] = str(done.record)
