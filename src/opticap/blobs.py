@@ -859,7 +859,9 @@ class Blobs(_FrameTable):
             data["camera"] = reader.camera_lut(order)[data["camera"]]
             if carry is not None:
                 data = {k: np.concatenate([carry[k], data[k]]) for k in data}
-            last = int(data["frame"].max()) if len(data["frame"]) else done
+            if not len(data["frame"]):
+                continue
+            last = int(data["frame"].max())
             out = data["frame"] < last
             carry = {k: v[~out] for k, v in data.items()}
             if out.any():

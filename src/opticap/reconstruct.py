@@ -623,7 +623,9 @@ def reconstruct(
 
         def stream() -> Iterator[Blobs]:
             for b in Blobs.iter_csv(path, names):
-                if len(b) and int(b.frame[-1]) >= lo and int(b.frame[0]) < hi:
+                if len(b) and int(b.frame[0]) >= hi:
+                    break  # [take] stop: the rest of the file is not read
+                if len(b) and int(b.frame[-1]) >= lo:
                     yield b.for_frames(lo, hi).with_undistortion(rig)
 
         stages["load"] = {"seconds": time.perf_counter() - t0, "cached": False,
