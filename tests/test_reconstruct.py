@@ -205,9 +205,15 @@ def test_a_centroid_file_is_streamed_when_sorted_and_read_whole_when_not(
     settings = load_settings(None, {"take.rate_hz": 250.0, "outputs.report": False,
                                     "outputs.viewer": False, "fill.max_gap_s": 0.0})  # fmt: skip
     expected = track_take(blobs.with_undistortion(rig), rig, 250.0)
+    whole_read = Blobs.from_csv
+
+    def never(*args: object, **kwargs: object) -> Blobs:
+        raise AssertionError("a streamed take was read whole")
+
     for name, streamed in (("sorted", True), ("shuffled", False)):
         take = check_take(tmp_path / f"{name}.csv", rig, settings)
         assert take.streamed is streamed and take.n_blobs == len(blobs)
+        monkeypatch.setattr(Blobs, "from_csv", never if streamed else whole_read)
         result = reconstruct(take, rig, tmp_path / name, settings, use_cache=False)
         assert_same(result.trajectories, expected)
         assert result.stages["load"].get("streamed", False) is streamed
