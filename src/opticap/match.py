@@ -64,6 +64,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from opticap._fast import flat_nonzero, nan_to_num
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
 from opticap.rig import Rig
@@ -392,7 +393,7 @@ class Matcher:
                 sel = (camera == c) & np.isfinite(area)
                 if np.count_nonzero(sel) >= 3:
                     big = area[sel] > self.settings.merged_area_ratio * np.median(area[sel])
-                    idx = np.flatnonzero(sel)
+                    idx = flat_nonzero(sel)
                     merged_like[idx[big]] = True
         capacity = np.where(merged | (count > 1), np.maximum(count, 2), 1)
         starts = np.searchsorted(camera, np.arange(len(self.rig) + 1)).astype(np.int64)
@@ -440,7 +441,7 @@ class Matcher:
                 idx_c = idx_c[avail[idx_c]]
             if not len(idx_c):
                 continue
-            ok = np.flatnonzero((depth[c] > 0) & np.isfinite(xy[c]).all(axis=1))
+            ok = flat_nonzero((depth[c] > 0) & np.isfinite(xy[c]).all(axis=1))
             if not len(ok):
                 continue
             r = radius[ok, c]
@@ -525,7 +526,7 @@ class Matcher:
                 break
             merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
             ranked = np.where(merged & (per >= 0), per + _MERGED_FIRST_PX, per)
-            idx = np.flatnonzero(redo)
+            idx = flat_nonzero(redo)
             ranked[idx] += _SIZE_FIRST_PX * self._size_deviant(
                 fr, groups[idx], tri.points_world[idx], size_ref
             )
@@ -572,10 +573,10 @@ class Matcher:
                 self._single_by_size(fr, p_groups, tri, size_ref, remaining)
             p_groups, tri = self._refine(fr, p_groups, tri, camera_px, size_ref)
             ok = tri.valid & (tri.n_cameras >= s.min_cameras)
-            ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
+            ok &= nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
             near, fit = self._near_predictions(tri, predictions, p_index)
             ok &= near
-            sel = np.flatnonzero(ok)
+            sel = flat_nonzero(ok)
             taken, taken_pred = self._assign(
                 fr, p_groups[sel], p_index[sel], _take(tri, sel), remaining, fit[sel]
             )
@@ -610,8 +611,8 @@ class Matcher:
             size_ref = self._size_reference(fr, grown, tri)
         groups, tri = self._refine(fr, grown, tri, camera_px, size_ref)
         ok = tri.valid & (tri.n_cameras >= s.min_cameras)
-        ok &= np.nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
-        sel = np.flatnonzero(ok)
+        ok &= nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
+        sel = flat_nonzero(ok)
         groups, tri = groups[sel], _take(tri, sel)
         pred = np.full(len(groups), -1, dtype=np.int64)
         more, more_pred = self._assign(fr, groups, pred, tri, remaining, np.zeros(len(groups)))
@@ -627,7 +628,7 @@ class Matcher:
         self, fr: _Frame, predictions: Predictions
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Groups of the blobs nearest to each projected prediction (two cameras or more)."""
-        keep = np.flatnonzero(np.isfinite(predictions.positions_world).all(axis=1))
+        keep = flat_nonzero(np.isfinite(predictions.positions_world).all(axis=1))
         pos = predictions.positions_world[keep]
         _, depth = self.geometry.project(pos)
         groups = self._nearest(fr, pos, self._radius(predictions.sigma_m[keep], depth))
@@ -643,7 +644,7 @@ class Matcher:
         focal = self.geometry.K[:, 0, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
             sigma_px = (sigma_m[None, :] * focal[:, None]) / depth  # (C, P)
-        radius = s.predict_px + 3.0 * np.nan_to_num(sigma_px.T, nan=0.0, posinf=0.0)
+        radius = s.predict_px + 3.0 * nan_to_num(sigma_px.T, nan=0.0, posinf=0.0)
         return np.minimum(radius, s.predict_max_px)
 
     def _held(
@@ -665,7 +666,7 @@ class Matcher:
         unmet = np.ones(len(predictions), dtype=bool)
         unmet[[p for p in taken_pred if p >= 0]] = False
         unmet &= np.isfinite(predictions.positions_world).all(axis=1)
-        keep = np.flatnonzero(unmet)
+        keep = flat_nonzero(unmet)
         if not len(keep) or not (remaining > 0).any():
             return held
         pos = predictions.positions_world[keep]
@@ -697,9 +698,9 @@ class Matcher:
         with np.errstate(invalid="ignore"):
             mean_depth = np.nanmean(np.where(depth > 0, depth, np.nan), axis=0)
         focal = float(np.mean(self.geometry.K[:, 0, 0]))
-        floor_m = self.settings.predict_px * np.nan_to_num(mean_depth) / focal
+        floor_m = self.settings.predict_px * nan_to_num(mean_depth) / focal
         gate_m = 3.0 * sigma + floor_m
-        dist_m = np.nan_to_num(np.linalg.norm(tri.points_world[:n] - pos, axis=1), nan=np.inf)
+        dist_m = nan_to_num(np.linalg.norm(tri.points_world[:n] - pos, axis=1), nan=np.inf)
         with np.errstate(divide="ignore", invalid="ignore"):
             fit = dist_m**2 / (sigma**2 + (floor_m / 3.0) ** 2)
         near = np.asarray(tri.valid[:n] & (dist_m <= gate_m))
@@ -723,7 +724,7 @@ class Matcher:
         s = self.settings
         n = np.count_nonzero(groups >= 0, axis=1)
         near = (tri.flags & int(PointFlag.NEAR_BASELINE)) != 0
-        per = np.nan_to_num(tri.per_camera_px, nan=0.0)
+        per = nan_to_num(tri.per_camera_px, nan=0.0)
         heap: list[tuple[int, int, float, int, float, int]] = []
         for i in range(len(groups)):
             if pred[i] >= 0 or n[i] >= 3:
@@ -781,7 +782,7 @@ class Matcher:
         ``reproject_px``) uses up one of its markers. Updates ``remaining``
         (below zero where more points lie on a blob than it was thought to hold).
         """
-        candidates = np.flatnonzero(fr.merged_like & (remaining > 0))
+        candidates = flat_nonzero(fr.merged_like & (remaining > 0))
         if not len(candidates) or not taken:
             return
         groups = np.array(taken, dtype=np.int64).reshape(-1, len(self.rig))
@@ -840,10 +841,10 @@ class Matcher:
         cand[np.arange(len(uv)), fr.camera[uv[:, 0]]] = uv[:, 0]
         cand[np.arange(len(uv)), fr.camera[uv[:, 1]]] = uv[:, 1]
         ctri = self._triangulate(fr, cand)
-        ok = ctri.valid & (np.nan_to_num(ctri.residual_px, nan=np.inf) <= gate)
+        ok = ctri.valid & (nan_to_num(ctri.residual_px, nan=np.inf) <= gate)
         near = (ctri.flags & int(PointFlag.NEAR_BASELINE)) != 0
         for sel in (ok & ~near, ok & near):
-            idx = np.flatnonzero(sel)
+            idx = flat_nonzero(sel)
             if len(idx) and len(idx) < len(uv):
                 idx = idx[(remaining[uv[idx]] > 0).all(axis=1)]
             for a, b in self._resolve_pairs(fr, uv[idx], _take(ctri, idx)):
@@ -880,7 +881,7 @@ class Matcher:
             # Only pairs whose blobs have no other candidate.
             _, inverse, counts = np.unique(edges.ravel(), return_inverse=True, return_counts=True)
             single = (counts[inverse] == 1).reshape(-1, 2).all(axis=1)
-            for k in np.flatnonzero(single):
+            for k in flat_nonzero(single):
                 yield int(edges[k, 0]), int(edges[k, 1])
             return
         if not self.order_ambiguous:
@@ -889,7 +890,7 @@ class Matcher:
         # The seed's rules: a blob with a single candidate takes it, then the ordering rule.
         alive = np.ones(len(edges), dtype=bool)
         while alive.any():
-            idx = np.flatnonzero(alive)
+            idx = flat_nonzero(alive)
             _, inverse, counts = np.unique(
                 edges[idx].ravel(), return_inverse=True, return_counts=True
             )
@@ -950,10 +951,10 @@ class Matcher:
         same two markers triangulate to a consistent point between them, a ghost.
         Nor may the two be held for different predictions (:meth:`_held`).
         """
-        fresh = np.flatnonzero((remaining == fr.capacity) & ~fr.merged_like)
+        fresh = flat_nonzero((remaining == fr.capacity) & ~fr.merged_like)
         # Used merged blobs that may still explain one more marker: fewer uses than
         # their count, or than two where the count is unknown (a large blob).
-        used_merged = np.flatnonzero((remaining < fr.capacity) & fr.merged_like)
+        used_merged = flat_nonzero((remaining < fr.capacity) & fr.merged_like)
         cap = fr.capacity[used_merged]
         used_merged = used_merged[remaining[used_merged] > cap - np.maximum(cap, 2)]
         if not len(fresh) or not len(used_merged):
@@ -982,7 +983,7 @@ class Matcher:
         groups[np.arange(len(a_side)), fr.camera[a_side]] = a_side
         groups[np.arange(len(b_side)), fr.camera[b_side]] = b_side
         tri = self._triangulate(fr, groups)
-        for k in np.flatnonzero(tri.valid & (np.nan_to_num(tri.residual_px, nan=np.inf) <= gate)):
+        for k in flat_nonzero(tri.valid & (nan_to_num(tri.residual_px, nan=np.inf) <= gate)):
             remaining[a_side[k]] -= 1
             taken.append(groups[k])
             taken_pred.append(-1)
@@ -1004,7 +1005,7 @@ class Matcher:
         n = len(groups)
         if n < 2:
             return groups, pred, tri
-        X = np.nan_to_num(tri.points_world, nan=1e9)
+        X = nan_to_num(tri.points_world, nan=1e9)
         d = np.linalg.norm(X[:, None, :] - X[None, :, :], axis=2)
         used = groups >= 0
         disjoint = ~(used[:, None, :] & used[None, :, :]).any(axis=2)
@@ -1023,7 +1024,7 @@ class Matcher:
             keep, drop = (i, j) if pred[i] >= 0 or pred[j] < 0 else (j, i)
             groups[keep] = union
             alive[drop] = False
-        idx = np.flatnonzero(alive)
+        idx = flat_nonzero(alive)
         groups, pred = groups[idx], pred[idx]
         return groups, pred, self._triangulate(fr, groups)
 
@@ -1045,7 +1046,7 @@ class Matcher:
         if not len(groups):
             return groups
         out = groups.copy()
-        xy, depth = self.geometry.project(np.nan_to_num(tri.points_world))
+        xy, depth = self.geometry.project(nan_to_num(tri.points_world))
         st = fr.starts
         n_used = np.count_nonzero(groups >= 0, axis=1)
         front = n_used[:, None] - (groups >= 0) >= 2  # (P, C): two other cameras place it
@@ -1066,8 +1067,8 @@ class Matcher:
             out[:, c] = -1
             if not rows_any.any():
                 continue
-            r_keep = np.flatnonzero(rows_any)
-            k_keep = np.flatnonzero(allowed.any(axis=0))
+            r_keep = flat_nonzero(rows_any)
+            k_keep = flat_nonzero(allowed.any(axis=0))
             sub = sub[np.ix_(r_keep, k_keep)]
             r, k = linear_sum_assignment(sub)
             good = sub[r, k] < _NOT_ALLOWED
@@ -1182,7 +1183,7 @@ class Matcher:
         if tol == 0 or not len(groups):
             return groups, tri
         used = groups >= 0
-        many = np.flatnonzero(tri.valid & (np.count_nonzero(used, axis=1) >= 3))
+        many = flat_nonzero(tri.valid & (np.count_nonzero(used, axis=1) >= 3))
         if not len(many):
             return groups, tri
         sub = groups[many]
@@ -1207,11 +1208,11 @@ class Matcher:
             sub[r, worst[off]] = -1
             size[r, worst[off]] = np.nan
             changed[r] = True
-        rows = np.flatnonzero(changed)
+        rows = flat_nonzero(changed)
         if not len(rows):
             return groups, tri
         new = self._triangulate(fr, sub[rows])
-        keep = np.flatnonzero(new.valid & ((new.flags & int(PointFlag.NEAR_BASELINE)) == 0))
+        keep = flat_nonzero(new.valid & ((new.flags & int(PointFlag.NEAR_BASELINE)) == 0))
         groups = groups.copy()
         groups[many[rows[keep]]] = sub[rows[keep]]
         return groups, _put(tri, many[rows[keep]], _take(new, keep))
@@ -1250,7 +1251,7 @@ class Matcher:
             ):
                 d = np.linalg.norm(proj[c] - fr.xy[b], axis=1)
                 d[i] = np.inf
-                near = np.flatnonzero(np.nan_to_num(d, nan=np.inf) <= r)
+                near = flat_nonzero(nan_to_num(d, nan=np.inf) <= r)
                 if len(near) != 1 or not depth[c, i] > 0:
                     continue
                 j = int(near[0])
@@ -1267,8 +1268,8 @@ class Matcher:
                 min_angle_deg=self.settings.min_angle_deg,
             )
             current = _put(current, touched, sol)
-        res_old = np.nan_to_num(tri.residual_px[touched], nan=np.inf)
-        res_new = np.nan_to_num(current.residual_px[touched], nan=np.inf)
+        res_old = nan_to_num(tri.residual_px[touched], nan=np.inf)
+        res_new = nan_to_num(current.residual_px[touched], nan=np.inf)
         keep = current.valid[touched] & ((res_new <= res_old) | (res_new <= camera_px))
         return _put(tri, touched[keep], _take(current, touched[keep]))
 
@@ -1292,7 +1293,7 @@ class Matcher:
         groups, tri = self._size_outliers(fr, groups, tri, size_ref)
         if self.settings.deblend:
             tri = self._deblend(fr, groups, tri, camera_px)
-        ok = np.flatnonzero(tri.valid & (tri.n_cameras >= 2))
+        ok = flat_nonzero(tri.valid & (tri.n_cameras >= 2))
         groups, tri = groups[ok], _take(tri, ok)
         pred = pred_all[ok]
         blob_rows = np.where(groups >= 0, fr.rows[np.maximum(groups, 0)], -1)
@@ -1547,10 +1548,10 @@ def _best_seeds(
     for end in (u, v):
         order = np.lexsort((gap, end))
         e = end[order]
-        first = np.r_[0, np.flatnonzero(e[1:] != e[:-1]) + 1]
+        first = np.r_[0, flat_nonzero(e[1:] != e[:-1]) + 1]
         rank = np.arange(len(e)) - np.repeat(first, np.diff(np.r_[first, len(e)]))
         keep[order[rank < _SEEDS_PER_BLOB]] = True
-    return np.flatnonzero(keep)
+    return flat_nonzero(keep)
 
 
 def _held_apart(held: NDArray[np.int64], uv: NDArray[np.int64]) -> NDArray[np.bool_]:
@@ -1571,7 +1572,7 @@ def _size_deviation(
     """The rows of ``size`` (G, C) with three or more known sizes, and for them each
     size's ``|log(size / row median)|`` (or ``|log(size / ref)|``), -1 where unknown."""
     n_known = np.count_nonzero(np.isfinite(size), axis=1)
-    judge = np.flatnonzero(n_known >= 3)
+    judge = flat_nonzero(n_known >= 3)
     if ref is None:
         # The median of each row's known sizes (NaN sort last).
         srt = np.sort(size[judge], axis=1)

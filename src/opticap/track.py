@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from opticap._fast import flat_nonzero, nan_to_num
 from opticap.blobs import Blobs
 from opticap.match import FrameMatch, Matcher, MatchSettings, Predictions
 from opticap.rig import Rig
@@ -226,11 +227,11 @@ def _one_track_a_marker(
     """Two tracks that took points within ``within_m`` of each other hold one marker:
     the track with the shorter current run of measured frames lets its point go
     (``point_track`` changed in place; the point is then a second image)."""
-    claimed = np.flatnonzero(point_track >= 0)
+    claimed = flat_nonzero(point_track >= 0)
     if len(claimed) < 2:
         return
     d = np.linalg.norm(points[claimed, None, :] - points[None, claimed, :], axis=-1)
-    i_s, j_s = np.nonzero(np.triu(np.nan_to_num(d, nan=np.inf) < within_m, 1))
+    i_s, j_s = np.nonzero(np.triu(nan_to_num(d, nan=np.inf) < within_m, 1))
     for i, j in zip(claimed[i_s].tolist(), claimed[j_s].tolist(), strict=True):
         if point_track[i] < 0 or point_track[j] < 0:
             continue
@@ -244,11 +245,11 @@ def _second_images(
     """Unclaimed points within ``within_m`` of a claimed one (the same marker again)."""
     out = np.zeros(len(points), dtype=bool)
     claimed = point_track >= 0
-    free = np.flatnonzero(~claimed)
+    free = flat_nonzero(~claimed)
     if not len(free) or not claimed.any():
         return out
     d = np.linalg.norm(points[free, None, :] - points[None, claimed, :], axis=-1)
-    out[free] = np.nan_to_num(d, nan=np.inf).min(axis=1) < within_m
+    out[free] = nan_to_num(d, nan=np.inf).min(axis=1) < within_m
     return out
 
 
@@ -342,7 +343,7 @@ class _Samples:
             return
         rows = np.concatenate(self._open)
         self._open, self._open_frames = [], 0
-        has_ray = np.flatnonzero(np.isfinite(rows[:, 9]))
+        has_ray = flat_nonzero(np.isfinite(rows[:, 9]))
         self.packs.append(
             {
                 "frame": rows[:, 0].astype(np.int32),
@@ -439,7 +440,7 @@ class Tracker:
         with new ids and no samples.
         """
         b = backward.tracks
-        sel = np.flatnonzero(b.confirmed & (b.last == frame))
+        sel = flat_nonzero(b.confirmed & (b.last == frame))
         if not len(sel):
             return
         flip = np.ones(self.k)
@@ -465,7 +466,7 @@ class Tracker:
         s = self.settings
         t = self.tracks
         self._predict()
-        confirmed = np.flatnonzero(t.confirmed)
+        confirmed = flat_nonzero(t.confirmed)
         pred = t.X[confirmed, 0, :]
         sigma = np.sqrt(t.P[confirmed, 0, 0])
         m = self.matcher.match_frame(
@@ -487,8 +488,8 @@ class Tracker:
         if len(t) and n_pts:
             axes = self._measurement_axes(m)
             fresh = frame - t.last <= 1
-            for first, group in ((True, np.flatnonzero(fresh)), (False, np.flatnonzero(~fresh))):
-                free = np.flatnonzero((point_track < 0) & ~second)
+            for first, group in ((True, flat_nonzero(fresh)), (False, flat_nonzero(~fresh))):
+                free = flat_nonzero((point_track < 0) & ~second)
                 if len(group) and len(free):
                     pt, ambiguous = self._assign(
                         group, m.points_world[free], (axes[0][free], axes[1][free]), frame
@@ -500,7 +501,7 @@ class Tracker:
                     second = _second_images(m.points_world, point_track, s.second_image_m)
 
         # Updates.
-        idx = np.flatnonzero(point_track >= 0)
+        idx = flat_nonzero(point_track >= 0)
         tr = point_track[idx]
         r = r_all[idx]
         if axes is not None and len(idx) and s.anisotropic:
@@ -560,7 +561,7 @@ class Tracker:
             self._confirmed_log.append(t.ids[newly])
         single = np.zeros(len(t), dtype=bool)
         single[[a for a, _ in single_rows]] = True
-        coasting = np.flatnonzero(~measured & ~single & t.confirmed)
+        coasting = flat_nonzero(~measured & ~single & t.confirmed)
         if len(coasting):
             rec.append(
                 _samples(
@@ -577,7 +578,7 @@ class Tracker:
         t.keep(alive)
 
         # New tracks from the points nobody claimed.
-        new = np.flatnonzero((point_track < 0) & ~second)
+        new = flat_nonzero((point_track < 0) & ~second)
         if len(new):
             ids = np.arange(self.next_id, self.next_id + len(new), dtype=np.int64)
             self.next_id += len(new)
@@ -595,7 +596,7 @@ class Tracker:
                 )
             )
             for point, cands in new_ambiguous:
-                k = int(np.flatnonzero(new == point)[0])
+                k = int(flat_nonzero(new == point)[0])
                 self.ambiguities.append(
                     Ambiguity(frame, track_id(int(ids[k])), tuple(track_id(c) for c in cands))
                 )
@@ -640,7 +641,7 @@ class Tracker:
             w = np.where(
                 used, (geo.K[:, 0, 0][None, :] / (self.settings.centroid_px * dist)) ** 2, 0.0
             )
-        u = np.nan_to_num(u)
+        u = nan_to_num(u)
         eye = np.eye(3)
         info = np.einsum("kc,kcij->kij", w, eye[None, None] - u[:, :, :, None] * u[:, :, None, :])
         info += eye[None] * 1.0  # a prior of 1 m in every direction keeps it invertible
@@ -686,7 +687,7 @@ class Tracker:
             if not allowed[i, j]:
                 continue
             # Undecidable: another candidate track, unmeasured for a while too, nearly as good.
-            others = np.flatnonzero(allowed[i] & (np.arange(len(tracks)) != j))
+            others = flat_nonzero(allowed[i] & (np.arange(len(tracks)) != j))
             gap = frame - t.last[tracks[j]]
             if gap > 1 and len(others):
                 dist = np.sqrt(d2_m[i])
@@ -706,7 +707,7 @@ class Tracker:
         Returns (track row, blob row) per update, and (n, 6) each update's ray:
         camera centre and unit direction."""
         t = self.tracks
-        cand = np.flatnonzero(~measured & t.confirmed)
+        cand = flat_nonzero(~measured & t.confirmed)
         unused = m.unused_rows
         if not len(cand) or not len(unused):
             return [], np.zeros((0, 6))
@@ -724,7 +725,7 @@ class Tracker:
         best: dict[int, tuple[float, int, int]] = {}  # blob row -> (score, track k, camera)
         gate_px = self.matcher.settings.predict_px
         for c in np.unique(cam):
-            sel = np.flatnonzero(cam == c)
+            sel = flat_nonzero(cam == c)
             q = np.column_stack([xu[sel], yu[sel]])
             ok = depth[c] > 0
             if not ok.any():
@@ -899,7 +900,7 @@ def _ends(
     """A track's last (or first) good frame, its position there and velocity (m a
     frame) from a line through its ``n`` good samples nearest that end (within
     ``3 n`` frames); None for a track with fewer than three."""
-    rows = np.flatnonzero(good[:, k])
+    rows = flat_nonzero(good[:, k])
     if len(rows) < 3:
         return None
     edge = int(rows[-1] if at_end else rows[0])
@@ -988,7 +989,7 @@ def _pin_to_rays(
     """
     for k, (r, c) in enumerate(at.tolist()):
         lo = max(r - reach, 0)
-        multi = np.flatnonzero(ncam[lo : r + reach + 1, c] >= 2) + lo
+        multi = flat_nonzero(ncam[lo : r + reach + 1, c] >= 2) + lo
         before, after = multi[multi < r][-3:], multi[multi > r][:3]
         if not len(before) or not len(after):
             continue
