@@ -1063,8 +1063,14 @@ class Matcher:
                 np.ascontiguousarray(groups[:, c]), float(gate), hide2,
             )  # fmt: skip
             allowed = sub < _NOT_ALLOWED
-            rows_any = allowed.any(axis=1)
             out[:, c] = -1
+            if (allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all():
+                # Each slot fits one point at most and each point one slot: the pairs
+                # are the assignment (each other one pairs slots it does not allow).
+                r, k = allowed.nonzero()
+                out[k, c] = blob[r]
+                continue
+            rows_any = allowed.any(axis=1)
             if not rows_any.any():
                 continue
             r_keep = flat_nonzero(rows_any)
@@ -1287,8 +1293,10 @@ class Matcher:
         pred_all = np.array(taken_pred, dtype=np.int64).reshape(-1)
         tri = self._triangulate(fr, groups)
         groups, pred_all, tri = self._merge_duplicates(fr, groups, pred_all, tri, camera_px)
-        groups = self._polish(fr, groups, tri, camera_px)
-        tri = self._triangulate(fr, groups)
+        polished = self._polish(fr, groups, tri, camera_px)
+        if not np.array_equal(polished, groups):  # else the same points
+            tri = self._triangulate(fr, polished)
+        groups = polished
         explained = groups  # blobs left out of the solve for their size are still this point's
         groups, tri = self._size_outliers(fr, groups, tri, size_ref)
         if self.settings.deblend:

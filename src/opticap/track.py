@@ -680,6 +680,12 @@ class Tracker:
         ambiguous: list[tuple[int, tuple[int, ...]]] = []
         if not allowed.any():
             return out, ambiguous
+        if (allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all():
+            # Each point fits one track at most and each track one point: the pairs are
+            # the assignment, and no point has another candidate (nothing undecidable).
+            i, j = allowed.nonzero()
+            out[i] = tracks[j]
+            return out, ambiguous
         big = 1e6
         cost = np.where(allowed, maha, big)
         rows, cols = linear_sum_assignment(cost)
