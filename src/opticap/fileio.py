@@ -258,7 +258,7 @@ def write_text_chunks(path: str | Path, chunks: Iterable[str]) -> Path:
 
 
 #: Frames of a table written at a time by the text exports.
-TEXT_CHUNK_FRAMES = 2000
+TEXT_CHUNK_FRAMES = 500
 
 
 def format_floats(values: NDArray[Any], nan_as: str = "") -> list[str]:
