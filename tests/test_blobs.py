@@ -551,3 +551,23 @@ def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # t
     assert len(Blobs.concat(Blobs.iter_csv(shuffled, order), camera_names=order)) == len(whole)
     with pytest.raises(DataFileError, match="line 3, column 'camera': camera 'cam6'"):
         list(Blobs.iter_csv(path, ("cam1", "cam11")))
+
+
+def test_csv_lines_split_from_large_reads(tmp_path: Path) -> None:
+    """Lines come from megabyte reads, split: \\n and \\r\\n ends, a line cut between
+    two reads, no final line end, a BOM, blank lines; the same table as line by line."""
+    rows = [
+        f"{f},cam{1 + k % 2},{100.0 + k * 0.125},{200.5 - f}"
+        for f in range(30000)
+        for k in range(3)
+    ]
+    text = (
+        "\ufeffframe,camera,x,y\r\n" + "\r\n".join(rows[:40000]) + "\n\n" + "\n".join(rows[40000:])
+    )
+    path = tmp_path / "t.csv"
+    path.write_text(text, encoding="utf-8", newline="")
+    assert path.stat().st_size > 1 << 21  # more than two reads
+    b = Blobs.from_csv(path)
+    assert len(b) == len(rows) and b.camera_names == ("cam1", "cam2")
+    last = b.for_frame(29999)
+    assert sorted(last.x.tolist()) == [100.0, 100.125, 100.25] and last.y[0] == 200.5 - 29999

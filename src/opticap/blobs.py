@@ -45,7 +45,7 @@ import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
+from typing import IO, TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
 import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
@@ -1061,11 +1061,31 @@ def _csv_lines(path: Path) -> Iterator[Iterator[str]]:
         raise DataFileError(f"cannot read: {exc.strerror or exc}", path) from None
     try:
         with f:
-            yield (line.rstrip("\r\n") for line in f)
+            yield _read_lines(f)
     except UnicodeDecodeError as exc:
         raise DataFileError(f"not UTF-8 text (byte {exc.start})", path) from None
     except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
         raise DataFileError(f"broken gzip file: {exc}", path) from None
+
+
+def _read_lines(f: IO[str]) -> Iterator[str]:
+    """The lines of a text file opened with ``newline=""``, without their ``\n`` or
+    ``\r\n`` ends: split from megabyte reads (a line at a time through the text
+    layer cost more than parsing them)."""
+    rest = ""
+    while chunk := f.read(1 << 20):
+        chunk = rest + chunk
+        cut = chunk.rfind("\n")
+        if cut < 0:
+            rest = chunk
+            continue
+        body, rest = chunk[:cut], chunk[cut + 1 :]
+        if "\r" in body:
+            yield from [line.rstrip("\r") for line in body.split("\n")]
+        else:
+            yield from body.split("\n")
+    if rest:
+        yield rest.rstrip("\r")
 
 
 def _parse_csv_block(
