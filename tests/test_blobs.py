@@ -551,6 +551,13 @@ def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # t
     assert len(Blobs.concat(Blobs.iter_csv(shuffled, order), camera_names=order)) == len(whole)
     with pytest.raises(DataFileError, match="line 3, column 'camera': camera 'cam6'"):
         list(Blobs.iter_csv(path, ("cam1", "cam11")))
+    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 7)
+    read: list[tuple[int, int]] = []
+    scan = Blobs.scan_csv(path, lambda done, size: read.append((done, size)))
+    assert (scan.n_rows, scan.first_frame, scan.last_frame, scan.streamable) == (30, 0, 5, True)
+    assert scan.camera_names == order and len(read) == 5  # one report a block
+    assert all(0 < d <= s == path.stat().st_size for d, s in read)
+    assert not Blobs.scan_csv(shuffled).streamable
 
 
 def test_csv_lines_split_from_large_reads(tmp_path: Path) -> None:

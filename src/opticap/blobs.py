@@ -38,6 +38,7 @@ import csv
 import dataclasses
 import enum
 import gzip
+import io
 import itertools
 import json
 import logging
@@ -871,8 +872,9 @@ class Blobs(_FrameTable):
             yield cls(camera_names=order, metadata=meta, **carry)
 
     @staticmethod
-    def scan_csv(path: str | Path) -> CsvScan:
-        """What a centroid CSV file holds, read quickly (frames and cameras only).
+    def scan_csv(path: str | Path, progress: Callable[[int, int], None] | None = None) -> CsvScan:
+        """What a centroid CSV file holds, read quickly (frames and cameras only);
+        ``progress(bytes read, file size)`` after each block.
 
         Raises
         ------
@@ -880,7 +882,7 @@ class Blobs(_FrameTable):
             As :meth:`from_csv`, for the header, the frame and camera fields.
         """
         path = Path(path)
-        reader = _CsvReader(path)
+        reader = _CsvReader(path, progress)
         rows, lo, hi, in_order = 0, -1, -1, True
         for data in reader.blocks(scan=True):
             frame = data["frame"]
@@ -958,8 +960,9 @@ class _CsvReader:
     indices by :meth:`camera_lut`.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, progress: Callable[[int, int], None] | None = None) -> None:
         self.path = path
+        self.progress = progress  # (bytes of the file read, its size) after each block
         self.header: list[str] = []
         self.raw_code: dict[str, int] = {}  # camera field as written -> code
         self.raw_line: dict[str, int] = {}  # ... and the first file line holding it
@@ -978,7 +981,8 @@ class _CsvReader:
         """The blocks in file order; with ``scan``, only their frame and camera columns
         (the other fields unread and unchecked)."""
         path = self.path
-        with _csv_lines(path) as lines:
+        with _csv_lines(path) as (lines, tell):
+            size = path.stat().st_size
             first = next(lines, None)
             if first is None or not first.strip():
                 raise DataFileError("empty file (expected a header line frame,camera,x,y)", path)
@@ -1011,6 +1015,8 @@ class _CsvReader:
                 data["camera"] = np.fromiter(
                     map(self.raw_code.__getitem__, raw), np.int64, len(raw)
                 )
+                if self.progress is not None:
+                    self.progress(tell(), size)
                 yield data if scan else {k: data[k] for k in self.keys}
 
     def _names(self) -> dict[str, str]:
@@ -1044,28 +1050,29 @@ class _CsvReader:
 
 
 @contextlib.contextmanager
-def _csv_lines(path: Path) -> Iterator[Iterator[str]]:
-    """The file's lines without their ends, gunzipped when it is gzip (by content);
-    a missing, unreadable, broken or non-UTF-8 file is a :class:`DataFileError`."""
+def _csv_lines(path: Path) -> Iterator[tuple[Iterator[str], Callable[[], int]]]:
+    """The file's lines without their ends, gunzipped when it is gzip (by content), and
+    a function giving the bytes of the file read so far; a missing, unreadable, broken
+    or non-UTF-8 file is a :class:`DataFileError`."""
     try:
-        with path.open("rb") as probe:
-            gz = probe.read(2) == b"\x1f\x8b"
-        f = (
-            gzip.open(path, "rt", encoding="utf-8-sig", newline="")
-            if gz
-            else path.open("rt", encoding="utf-8-sig", newline="")
-        )
+        raw = path.open("rb")
     except FileNotFoundError:
         raise DataFileError("file not found", path) from None
     except OSError as exc:
         raise DataFileError(f"cannot read: {exc.strerror or exc}", path) from None
     try:
-        with f:
-            yield _read_lines(f)
+        with raw:
+            gz = raw.read(2) == b"\x1f\x8b"
+            raw.seek(0)
+            binary: Any = gzip.GzipFile(fileobj=raw, mode="rb") if gz else raw
+            with io.TextIOWrapper(binary, encoding="utf-8-sig", newline="") as f:
+                yield _read_lines(f), raw.tell
     except UnicodeDecodeError as exc:
         raise DataFileError(f"not UTF-8 text (byte {exc.start})", path) from None
     except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
         raise DataFileError(f"broken gzip file: {exc}", path) from None
+    except OSError as exc:
+        raise DataFileError(f"cannot read: {exc.strerror or exc}", path) from None
 
 
 def _read_lines(f: IO[str]) -> Iterator[str]:

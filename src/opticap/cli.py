@@ -1228,7 +1228,15 @@ def reconstruct_command(
         overrides["take.rate_hz"] = float(rate)
     the_settings = load_settings(settings, overrides)
     the_rig = load_rig(rig)
-    checked = [check_take(t, the_rig, the_settings) for t in takes]  # all before any work
+    checked = []
+    with _progress(quiet or as_json) as bar:  # every take before any work
+        for t in takes:
+            task = bar.add_task(f"{Path(t).name}: check (bytes)", total=None)
+
+            def scanned(done: int, total: int, task: Any = task) -> None:
+                bar.update(task, completed=done, total=total)
+
+            checked.append(check_take(t, the_rig, the_settings, scanned))
     names = [c.name for c in checked]
     if len(set(names)) != len(names):
         raise OpticapError(f"two takes have the same name ({names}): rename one")

@@ -391,7 +391,12 @@ def _load_centroids(path: Path, camera_names: tuple[str, ...]) -> Blobs:
     return Blobs.from_csv(path, camera_names=camera_names)
 
 
-def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> TakeInput:
+def check_take(
+    path: str | Path,
+    rig: Rig,
+    settings: ReconstructSettings,
+    progress: Callable[[int, int], None] | None = None,
+) -> TakeInput:
     """Check a take against the rig before any long work; one clear error line if wrong.
 
     Raises
@@ -400,6 +405,8 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
         A missing path; a folder without videos (an empty take); a camera of the
         take that the rig lacks; a video whose image size differs from the rig's;
         a centroid file without a frame rate, or without blobs; fewer than two cameras.
+
+    ``progress(bytes read, file size)`` follows the scan of a centroid CSV file.
     """
 
     path = Path(path)
@@ -413,7 +420,7 @@ def check_take(path: str | Path, rig: Rig, settings: ReconstructSettings) -> Tak
             n_rows, names = len(blobs), tuple(blobs.camera_names)
             lo, hi = (int(blobs.frame.min()), int(blobs.frame.max())) if n_rows else (-1, -1)
         else:  # read quickly here; streamed by reconstruct, where it can be (never held)
-            scan = Blobs.scan_csv(path)
+            scan = Blobs.scan_csv(path, progress)
             n_rows, names, streamed = scan.n_rows, scan.camera_names, scan.streamable
             lo, hi = scan.first_frame, scan.last_frame
         if n_rows == 0:
