@@ -31,6 +31,8 @@ is undecidable: the point starts a new track and the ambiguity is recorded in
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import itertools
 import logging
 from collections.abc import Callable, Iterable, Iterator
@@ -316,6 +318,29 @@ class _Tracks:
 
 #: Frames of samples the tracker gathers before packing them (:class:`_Samples`).
 _PACK_FRAMES = 1000
+#: Packs moved into the table between two returns of freed memory to the system.
+_PACKS_PER_TRIM = 20
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim``, or None where the C library has none."""
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+def _release_freed_memory() -> None:
+    """Give the C heap's free pages back to the system (glibc; elsewhere nothing).
+
+    The packs are freed one by one as the table fills, but their memory stays
+    in the heap, held by the process, unless given back: a long take's packs and
+    its table would then both count (an hour of 40 markers: 0.9 and 0.7 GB).
+    """
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 class _Samples:
@@ -813,6 +838,7 @@ class Tracker:
                 pos[sl], st[sl], res[sl], res_mm[sl], ncam[sl] = np.nan, 0, np.nan, np.nan, 0
                 done = stop
 
+        n_moved = 0
         while packs:
             pk = packs.pop(0)
             frame = pk["frame"].astype(np.int64)
@@ -834,7 +860,11 @@ class Tracker:
             ray_at.append(np.column_stack([frame - first_frame, col_of[tid]])[on_ray & sel])
             ray_of.append(pk["ray"][ray_sel])
             del pk
+            n_moved += 1
+            if n_moved % _PACKS_PER_TRIM == 0:
+                _release_freed_memory()
         blank(F)
+        _release_freed_memory()
         if self.settings.ray_pin_s > 0 and ray_at:
             reach = max(1, int(round(self.settings.ray_pin_s * self.frame_rate)))
             _pin_to_rays(pos, ncam, np.concatenate(ray_at), np.concatenate(ray_of), reach)
