@@ -99,6 +99,29 @@ def write_take(folder: Path, minutes: float, rate: float, n_cameras: int, n_mark
     return {"frames": n_frames, "centroids": rows, "file_mb": round(path.stat().st_size / 1e6, 1)}
 
 
+def watch(child: subprocess.Popen[str], t0: float, every_s: float = 0.2) -> list[list[float]]:
+    """[seconds, VmRSS MB, VmHWM MB] of a running child: every change of its high-water
+    mark by 10 MB or more, and every 10 seconds."""
+    timeline: list[list[float]] = []
+    status = Path(f"/proc/{child.pid}/status")
+    last_hwm, last_t = 0.0, -1e9
+    while child.poll() is None:
+        try:
+            fields = dict(
+                line.split(":", 1) for line in status.read_text().splitlines() if ":" in line
+            )
+            rss = int(fields["VmRSS"].split()[0]) / 1024
+            hwm = int(fields["VmHWM"].split()[0]) / 1024
+        except (OSError, KeyError, ValueError):  # not Linux, or the child just ended
+            break
+        t = time.perf_counter() - t0
+        if hwm - last_hwm >= 10 or t - last_t >= 10:
+            timeline.append([round(t, 1), round(rss), round(hwm)])
+            last_hwm, last_t = hwm, t
+        time.sleep(every_s)
+    return timeline
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=60.0)
@@ -118,16 +141,28 @@ def main() -> None:
         "--out", str(folder / "out"), "--quiet", "--json", "--no-cache",
         str(folder / "take.csv.gz"),
     ]  # fmt: skip
+    wall0 = time.time()
     t0 = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        child = subprocess.Popen(command, stdout=out, stderr=err, text=True)
+        timeline = watch(child, t0)
+        returncode = child.wait()
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
     seconds = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # Linux: KiB
-    if done.returncode != 0:
-        sys.exit(f"reconstruct failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    if returncode != 0:
+        sys.exit(f"reconstruct failed ({returncode}): {stderr.strip()[-2000:]}")
     try:
-        summary = json.loads(done.stdout)
+        summary = json.loads(stdout)
     except ValueError:
-        summary = {"stdout": done.stdout[-2000:]}
+        summary = {"stdout": stdout[-2000:]}
+    files = {
+        p.relative_to(folder / "out").as_posix(): round(p.stat().st_mtime - wall0, 1)
+        for p in (folder / "out").rglob("*")
+        if p.is_file()
+    }
     print(
         json.dumps(
             {
@@ -140,6 +175,10 @@ def main() -> None:
                 "reconstruct_s": round(seconds, 1),
                 "frames_per_s": round(take["frames"] / seconds, 1),
                 "peak_memory_mb": round(peak_mb, 1),
+                # The child's resident memory (VmRSS) and its high-water mark (VmHWM),
+                # MB, every few seconds; and when each output file was last written.
+                "memory_timeline": timeline,
+                "files_written_s": files,
                 "summary": summary,
             }
         )
