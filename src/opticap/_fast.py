@@ -1,4 +1,4 @@
-"""Lean versions of two NumPy helpers that the per-frame loop calls tens of times a frame.
+"""Small helpers of the per-frame loop, which calls them tens of times a frame.
 
 ``np.flatnonzero`` and ``np.nan_to_num`` go through Python-level wrappers that cost
 more than the work on a frame's few dozen values; these give the same arrays.
@@ -32,3 +32,10 @@ def nan_to_num(
         out[inf & (out < 0)] = -_MAX if neginf is None else neginf
     out[np.isnan(out)] = nan
     return out
+
+
+def one_to_one(allowed: NDArray[np.bool_]) -> bool:
+    """Whether a (rows, columns) matrix of allowed pairs allows each row and each
+    column once at most: then the allowed pairs are the only assignment that a
+    solver preferring allowed pairs can return, and no solve is needed."""
+    return bool((allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all())

@@ -64,7 +64,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from opticap._fast import flat_nonzero, nan_to_num
+from opticap._fast import flat_nonzero, nan_to_num, one_to_one
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
 from opticap.rig import Rig
@@ -1064,7 +1064,7 @@ class Matcher:
             )  # fmt: skip
             allowed = sub < _NOT_ALLOWED
             out[:, c] = -1
-            if (allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all():
+            if one_to_one(allowed):
                 # Each slot fits one point at most and each point one slot: the pairs
                 # are the assignment (each other one pairs slots it does not allow).
                 r, k = allowed.nonzero()

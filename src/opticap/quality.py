@@ -457,18 +457,16 @@ def summarise_reprojection(
         if progress is not None:
             progress(done, f_n)
 
-    last: Blobs | None = None
     for table in blobs:
         if names is None:
             names = table.camera_names
         if not len(table):
             continue
-        last = table
         stop = min(int(table.frame[-1]) - lo + 1, f_n)
         add(stop, table.for_frames(lo + done, lo + stop))
     if names is None:
         raise QualityError("summarise_reprojection: no blob tables")
-    add(f_n, Blobs.empty(last.camera_names if last is not None else names))
+    add(f_n, Blobs.empty(names))  # the frames after the last blob
     for a in (matched, n_blobs):
         a.setflags(write=False)
     if not sums:  # no frames

@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from opticap._fast import flat_nonzero, nan_to_num
+from opticap._fast import flat_nonzero, nan_to_num, one_to_one
 from opticap.blobs import Blobs
 from opticap.match import FrameMatch, Matcher, MatchSettings, Predictions
 from opticap.rig import Rig
@@ -705,7 +705,7 @@ class Tracker:
         ambiguous: list[tuple[int, tuple[int, ...]]] = []
         if not allowed.any():
             return out, ambiguous
-        if (allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all():
+        if one_to_one(allowed):
             # Each point fits one track at most and each track one point: the pairs are
             # the assignment, and no point has another candidate (nothing undecidable).
             i, j = allowed.nonzero()
@@ -854,11 +854,10 @@ class Tracker:
             res[r, c] = pk["residual_px"][sel]
             res_mm[r, c] = pk["residual_mm"][sel]
             ncam[r, c] = pk["n_cameras"][sel]
-            on_ray = np.zeros(len(sel), dtype=bool)
-            on_ray[pk["ray_row"]] = True
-            ray_sel = sel[pk["ray_row"]]
-            ray_at.append(np.column_stack([frame - first_frame, col_of[tid]])[on_ray & sel])
-            ray_of.append(pk["ray"][ray_sel])
+            kept = sel[pk["ray_row"]]  # single-camera samples that are in the table
+            on_ray = pk["ray_row"][kept]
+            ray_at.append(np.column_stack([frame[on_ray] - first_frame, col_of[tid[on_ray]]]))
+            ray_of.append(pk["ray"][kept])
             del pk
             n_moved += 1
             if n_moved % _PACKS_PER_TRIM == 0:
