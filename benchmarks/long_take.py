@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/long_take.py --minutes 2          # measured in a few minutes
     .venv/bin/python benchmarks/long_take.py                      # the issue's hour (hours)
+    .venv/bin/python benchmarks/long_take.py --out /tmp/hour --reuse   # again, same take
 
 The Whole-job issue asks for one hour at 120 Hz from 8 cameras with 40 markers
 (432,000 frames, about 138 million centroids), peak memory under 2 GB. This
@@ -129,11 +130,23 @@ def main() -> None:
     parser.add_argument("--cameras", type=int, default=8)
     parser.add_argument("--markers", type=int, default=40)
     parser.add_argument("--out", type=Path, help="folder (default: a temporary one)")
+    parser.add_argument(
+        "--reuse", action="store_true",
+        help="use the take already in --out when it was made with the same settings "
+             "(the seeds are fixed, so it is the same file)",
+    )  # fmt: skip
     args = parser.parse_args()
     folder = args.out or Path(tempfile.mkdtemp(prefix="opticap-long-"))
     folder.mkdir(parents=True, exist_ok=True)
+    settings = {k: getattr(args, k) for k in ("minutes", "rate", "cameras", "markers")}
+    made = folder / "take.json"
     t0 = time.perf_counter()
-    take = write_take(folder, args.minutes, args.rate, args.cameras, args.markers)
+    if args.reuse and made.exists() and json.loads(made.read_text())["settings"] == settings:
+        take = json.loads(made.read_text())["take"]
+    else:
+        made.unlink(missing_ok=True)
+        take = write_take(folder, args.minutes, args.rate, args.cameras, args.markers)
+        made.write_text(json.dumps({"settings": settings, "take": take}))
     generate_s = time.perf_counter() - t0
     command = [
         str(Path(sys.executable).with_name("opticap")),
