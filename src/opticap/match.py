@@ -49,7 +49,6 @@ number of candidate groups.
 
 from __future__ import annotations
 
-import heapq
 import logging
 import math
 from collections.abc import Callable, Iterator
@@ -64,7 +63,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from opticap._fast import flat_nonzero, nan_to_num, one_to_one
+from opticap._fast import flat_nonzero, nan_to_num
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
 from opticap.rig import Rig
@@ -721,54 +720,14 @@ class Matcher:
         cameras (more first) and residual. ``remaining`` (per blob, how many
         more points it may explain) is updated in place.
         """
-        s = self.settings
         n = np.count_nonzero(groups >= 0, axis=1)
         near = (tri.flags & int(PointFlag.NEAR_BASELINE)) != 0
-        per = nan_to_num(tri.per_camera_px, nan=0.0)
-        heap: list[tuple[int, int, float, int, float, int]] = []
-        for i in range(len(groups)):
-            if pred[i] >= 0 or n[i] >= 3:
-                tier = 0 if pred[i] >= 0 else 1
-                key = (tier, int(near[i]), float(fit[i]), -int(n[i]), float(tri.residual_px[i]), i)
-                heap.append(key)
-        heapq.heapify(heap)
-        # Plain lists: a frame's few dozen groups of up to C cameras are cheaper so.
-        current = groups.tolist()
-        left = remaining.tolist()
-        per_l = per.tolist()
-        pred_l = pred.tolist()
-        n_cam = groups.shape[1]
-        taken: list[NDArray[np.int64]] = []
-        taken_pred: list[int] = []
-        claimed = [False] * len(pred_l)
-        used_pred: set[int] = set()
-        while heap:
-            tier, nb, f_i, _neg_n, _res, i = heapq.heappop(heap)
-            if claimed[i]:
-                continue
-            g = current[i]
-            p = pred_l[i]
-            if p >= 0 and p in used_pred:
-                continue
-            cams = [c for c in range(n_cam) if g[c] >= 0]
-            keep_cams = [c for c in cams if left[g[c]] > 0]
-            if len(keep_cams) == len(cams):
-                for c in cams:
-                    left[g[c]] -= 1
-                claimed[i] = True
-                taken.append(np.array(g, dtype=np.int64))
-                taken_pred.append(p)
-                if p >= 0:
-                    used_pred.add(p)
-                continue
-            floor = 2 if p >= 0 else 3
-            if len(keep_cams) < max(floor, s.min_cameras):
-                continue
-            current[i] = [g[c] if c in keep_cams else -1 for c in range(n_cam)]
-            rms = math.sqrt(sum(per_l[i][c] * per_l[i][c] for c in keep_cams) / len(keep_cams))
-            heapq.heappush(heap, (tier, nb, f_i, -len(keep_cams), rms, i))
-        remaining[:] = left
-        return taken, taken_pred
+        chosen, kept = _greedy_groups(
+            groups, pred, n, near, np.asarray(fit, dtype=np.float64),
+            np.asarray(tri.residual_px, dtype=np.float64),
+            nan_to_num(tri.per_camera_px, nan=0.0), remaining, int(self.settings.min_cameras),
+        )  # fmt: skip
+        return list(kept), pred[chosen].tolist()
 
     def _explain_merged(
         self, fr: _Frame, taken: list[NDArray[np.int64]], remaining: NDArray[np.int64]
@@ -1045,31 +1004,27 @@ class Matcher:
         """
         if not len(groups):
             return groups
-        out = groups.copy()
         xy, depth = self.geometry.project(nan_to_num(tri.points_world))
-        st = fr.starts
         n_used = np.count_nonzero(groups >= 0, axis=1)
         front = n_used[:, None] - (groups >= 0) >= 2  # (P, C): two other cameras place it
         hide2 = self.settings.hide_px**2
-        for c in range(len(self.rig)):
+        # Cameras whose allowed pairs are one-to-one are settled by the compiled pass;
+        # the others (a blob or a point with two allowed partners) by an assignment.
+        out, to_solve = _polish_pass(
+            fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups,
+            float(gate), hide2,
+        )  # fmt: skip
+        st = fr.starts
+        for c in flat_nonzero(to_solve):
             lo, hi = int(st[c]), int(st[c + 1])
-            ok = tri.valid & (depth[c] > 0)
-            if hi == lo or not ok.any():
-                continue
             blob = np.repeat(np.arange(lo, hi), fr.capacity[lo:hi])
+            ok = tri.valid & (depth[c] > 0)
             sub = _polish_costs(
                 fr.xy[blob], blob, fr.capacity[blob] > 1, np.ascontiguousarray(xy[c]),
                 np.ascontiguousarray(depth[c]), ok, np.ascontiguousarray(front[:, c]),
                 np.ascontiguousarray(groups[:, c]), float(gate), hide2,
             )  # fmt: skip
             allowed = sub < _NOT_ALLOWED
-            out[:, c] = -1
-            if one_to_one(allowed):
-                # Each slot fits one point at most and each point one slot: the pairs
-                # are the assignment (each other one pairs slots it does not allow).
-                r, k = allowed.nonzero()
-                out[k, c] = blob[r]
-                continue
             rows_any = allowed.any(axis=1)
             if not rows_any.any():
                 continue
@@ -1474,6 +1429,153 @@ def _polish_costs(
             if d <= gate or ((current[k] == blob[r] or given_up) and d <= 1.5 * gate):
                 cost[r, k] = d
     return cost
+
+
+@numba.njit(cache=True, nogil=True)
+def _polish_pass(
+    blob_xy: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    capacity: NDArray[np.int64],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    valid: NDArray[np.bool_],
+    front: NDArray[np.bool_],
+    groups: NDArray[np.int64],
+    gate: float,
+    hide2: float,
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
+    """:meth:`Matcher._polish` for every camera whose allowed (slot, point) pairs
+    (:func:`_polish_costs`) are one-to-one: then those pairs are the assignment.
+
+    ``xy`` (C, P, 2) and ``depth`` (C, P) are the points' projections, ``front``
+    and ``groups`` (P, C). Returns the polished groups and, per camera, whether
+    it still needs the assignment solve (its column then left at -1). A camera
+    without blobs or without a point in front of it keeps its column.
+    """
+    n_points, n_cam = groups.shape
+    out = groups.copy()
+    to_solve = np.zeros(n_cam, np.bool_)
+    for c in range(n_cam):
+        lo, hi = starts[c], starts[c + 1]
+        ok = valid & (depth[c] > 0)
+        if hi == lo or not ok.any():
+            continue
+        blob = np.repeat(np.arange(lo, hi), capacity[lo:hi])
+        cost = _polish_costs(
+            blob_xy[blob], blob, capacity[blob] > 1, np.ascontiguousarray(xy[c]),
+            np.ascontiguousarray(depth[c]), ok, np.ascontiguousarray(front[:, c]),
+            np.ascontiguousarray(groups[:, c]), gate, hide2,
+        )  # fmt: skip
+        allowed = cost < _NOT_ALLOWED
+        out[:, c] = -1
+        if len(blob) == 0:
+            continue
+        per_slot = allowed.sum(axis=1)
+        per_point = allowed.sum(axis=0)
+        if per_slot.max() > 1 or per_point.max() > 1:
+            to_solve[c] = True
+            continue
+        for r in range(len(blob)):
+            if per_slot[r]:
+                for k in range(n_points):
+                    if allowed[r, k]:
+                        out[k, c] = blob[r]
+    return out, to_solve
+
+
+@numba.njit(cache=True, nogil=True)
+def _greedy_groups(
+    groups: NDArray[np.int64],
+    pred: NDArray[np.int64],
+    n_used: NDArray[np.int64],
+    near: NDArray[np.bool_],
+    fit: NDArray[np.float64],
+    residual: NDArray[np.float64],
+    per_camera: NDArray[np.float64],
+    remaining: NDArray[np.int64],
+    min_cameras: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+    """:meth:`Matcher._assign`'s greedy pass: the chosen groups' indices and their blobs.
+
+    Candidates (predicted groups, and others of three cameras or more) are taken
+    best first by the key (predicted first, not near the baseline, fit, more
+    cameras, residual, index). A group whose blobs are all still free takes
+    them; one that lost some keeps the rest where enough cameras remain (two for
+    a prediction, three otherwise, at least ``min_cameras``) and competes again
+    with its new count and residual. A prediction is taken once. ``remaining`` is
+    updated in place.
+    """
+    n_groups, n_cam = groups.shape
+    current = groups.copy()
+    tier = np.where(pred >= 0, 0, 1)
+    nb = near.astype(np.int64)
+    neg_n = -n_used.astype(np.int64)
+    res = residual.copy()
+    live = (pred >= 0) | (n_used >= 3)
+    used_pred = np.zeros(max(pred.max() + 1, 1) if n_groups else 1, np.bool_)
+    chosen = np.empty(n_groups, np.int64)
+    n_chosen = 0
+    while True:
+        best = -1
+        for i in range(n_groups):
+            if not live[i]:
+                continue
+            if best < 0:
+                best = i
+                continue
+            # Lexicographic, as Python compares tuples (the index settles ties).
+            if tier[i] != tier[best]:
+                less = tier[i] < tier[best]
+            elif nb[i] != nb[best]:
+                less = nb[i] < nb[best]
+            elif fit[i] != fit[best]:
+                less = fit[i] < fit[best]
+            elif neg_n[i] != neg_n[best]:
+                less = neg_n[i] < neg_n[best]
+            elif res[i] != res[best]:
+                less = res[i] < res[best]
+            else:
+                less = i < best
+            if less:
+                best = i
+        if best < 0:
+            break
+        i = best
+        live[i] = False
+        p = pred[i]
+        if p >= 0 and used_pred[p]:
+            continue
+        n_cams, n_keep = 0, 0
+        for c in range(n_cam):
+            if current[i, c] >= 0:
+                n_cams += 1
+                if remaining[current[i, c]] > 0:
+                    n_keep += 1
+        if n_keep == n_cams:
+            for c in range(n_cam):
+                if current[i, c] >= 0:
+                    remaining[current[i, c]] -= 1
+            chosen[n_chosen] = i
+            n_chosen += 1
+            if p >= 0:
+                used_pred[p] = True
+            continue
+        floor = 2 if p >= 0 else 3
+        if n_keep < max(floor, min_cameras):
+            continue
+        total = 0.0
+        for c in range(n_cam):
+            b = current[i, c]
+            if b >= 0:
+                if remaining[b] > 0:
+                    total += per_camera[i, c] * per_camera[i, c]
+                else:
+                    current[i, c] = -1
+        neg_n[i] = -n_keep
+        res[i] = np.sqrt(total / n_keep)
+        live[i] = True
+    chosen = chosen[:n_chosen]
+    return chosen, current[chosen]
 
 
 #: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.
