@@ -39,6 +39,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
@@ -253,6 +254,40 @@ def _second_images(
     d = np.linalg.norm(points[free, None, :] - points[None, claimed, :], axis=-1)
     out[free] = nan_to_num(d, nan=np.inf).min(axis=1) < within_m
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _gate_distances(
+    z: NDArray[np.float64],
+    pred: NDArray[np.float64],
+    var_pred: NDArray[np.float64],
+    lam: NDArray[np.float64],
+    vec: NDArray[np.float64],
+    limit_m: NDArray[np.float64],
+    gate2: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:  # pragma: no cover
+    """:meth:`Tracker._assign`'s gate: (n, T) squared distances of points ``z`` from
+    predictions ``pred``, their Mahalanobis distances (the prediction's variance
+    ``var_pred`` in every direction plus the point's principal variances ``lam``
+    along its axes, the columns of ``vec``), and which pairs pass both the gate
+    ``gate2`` and each track's distance limit ``limit_m``."""
+    n, n_tracks = len(z), len(pred)
+    d2 = np.empty((n, n_tracks))
+    maha = np.empty((n, n_tracks))
+    allowed = np.empty((n, n_tracks), np.bool_)
+    for i in range(n):
+        for j in range(n_tracks):
+            dx = z[i, 0] - pred[j, 0]
+            dy = z[i, 1] - pred[j, 1]
+            dz = z[i, 2] - pred[j, 2]
+            d2[i, j] = dx * dx + dy * dy + dz * dz
+            m = 0.0
+            for a in range(3):
+                along = dx * vec[i, 0, a] + dy * vec[i, 1, a] + dz * vec[i, 2, a]
+                m += along * along * (1.0 / (var_pred[j] + lam[i, a]))
+            maha[i, j] = m
+            allowed[i, j] = m <= gate2 and d2[i, j] <= limit_m[j] * limit_m[j]
+    return d2, maha, allowed
 
 
 def motion_matrices(
@@ -690,17 +725,13 @@ class Tracker:
         """
         s = self.settings
         t = self.tracks
-        pred = t.X[tracks, 0, :]
-        diff = z[:, None, :] - pred[None, :, :]
-        d2_m = np.einsum("ijk,ijk->ij", diff, diff)
         lam, vec = axes
-        along = np.einsum("ijk,ikl->ijl", diff, vec)  # (n, T, 3) along each point's axes
-        maha = np.einsum(
-            "ijl,ijl->ij", along**2, 1.0 / (t.P[tracks, 0, 0][None, :, None] + lam[:, None, :])
-        )
         coasting = frame - t.last[tracks] > 1
         limit = np.where(coasting, s.reid_gate_m, s.max_gate_m)
-        allowed = (maha <= s.gate_sigma**2) & (d2_m <= limit[None, :] ** 2)
+        d2_m, maha, allowed = _gate_distances(
+            np.ascontiguousarray(z), t.X[tracks, 0, :], t.P[tracks, 0, 0], lam, vec, limit,
+            float(s.gate_sigma**2),
+        )  # fmt: skip
         out = np.full(len(z), -1, dtype=np.int64)
         ambiguous: list[tuple[int, tuple[int, ...]]] = []
         if not allowed.any():
