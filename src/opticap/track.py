@@ -290,6 +290,44 @@ def _gate_distances(
     return d2, maha, allowed
 
 
+_MAX_FLOAT = float(np.finfo(np.float64).max)
+
+
+@numba.njit(cache=True, nogil=True)
+def _ray_information(
+    points: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    focal: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    centroid_px: float,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    """:meth:`Tracker._measurement_axes`' (K, 3, 3) information of each point: per
+    used camera ``(focal / (centroid_px * distance))**2`` times the projector
+    across the camera's ray (``I - u u^T``), plus the identity (a 1 m prior)."""
+    n_points, n_cam = used.shape
+    info = np.zeros((n_points, 3, 3))
+    u = np.empty(3)
+    for k in range(n_points):
+        for c in range(n_cam):
+            d0 = points[k, 0] - centres[c, 0]
+            d1 = points[k, 1] - centres[c, 1]
+            d2 = points[k, 2] - centres[c, 2]
+            dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            w = (focal[c] / (centroid_px * dist)) ** 2 if used[k, c] else 0.0
+            u[0], u[1], u[2] = d0 / dist, d1 / dist, d2 / dist
+            for a in range(3):  # as nan_to_num
+                if np.isnan(u[a]):
+                    u[a] = 0.0
+                elif np.isinf(u[a]):
+                    u[a] = _MAX_FLOAT if u[a] > 0 else -_MAX_FLOAT
+            for i in range(3):
+                for j in range(3):
+                    info[k, i, j] += w * ((1.0 if i == j else 0.0) - u[i] * u[j])
+        for i in range(3):
+            info[k, i, i] += 1.0
+    return info
+
+
 def motion_matrices(
     model: MotionModel, dt: float, noise: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -692,19 +730,10 @@ class Tracker:
         direction. Columns of the axes are the directions.
         """
         geo = self._geo
-        X = m.points_world
-        used = m.blob_rows >= 0  # (K, C)
-        d = X[:, None, :] - geo.centres[None, :, :]  # (K, C, 3)
-        dist = np.linalg.norm(d, axis=2)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = d / dist[:, :, None]
-            w = np.where(
-                used, (geo.K[:, 0, 0][None, :] / (self.settings.centroid_px * dist)) ** 2, 0.0
-            )
-        u = nan_to_num(u)
-        eye = np.eye(3)
-        info = np.einsum("kc,kcij->kij", w, eye[None, None] - u[:, :, :, None] * u[:, :, None, :])
-        info += eye[None] * 1.0  # a prior of 1 m in every direction keeps it invertible
+        info = _ray_information(
+            m.points_world, geo.centres, geo.K[:, 0, 0].copy(), m.blob_rows >= 0,
+            float(self.settings.centroid_px),
+        )  # fmt: skip
         lam, vec = np.linalg.eigh(info)
         extra = self.R + (m.residual_mm / 1000.0) ** 2
         return 1.0 / lam + extra[:, None], vec
