@@ -230,16 +230,41 @@ def _one_track_a_marker(
     """Two tracks that took points within ``within_m`` of each other hold one marker:
     the track with the shorter current run of measured frames lets its point go
     (``point_track`` changed in place; the point is then a second image)."""
-    claimed = flat_nonzero(point_track >= 0)
-    if len(claimed) < 2:
-        return
-    d = np.linalg.norm(points[claimed, None, :] - points[None, claimed, :], axis=-1)
-    i_s, j_s = np.nonzero(np.triu(nan_to_num(d, nan=np.inf) < within_m, 1))
-    for i, j in zip(claimed[i_s].tolist(), claimed[j_s].tolist(), strict=True):
-        if point_track[i] < 0 or point_track[j] < 0:
-            continue
-        loser = i if run[point_track[i]] < run[point_track[j]] else j
-        point_track[loser] = -1
+    _release_one_of_two(np.ascontiguousarray(points), point_track, run, float(within_m))
+
+
+@numba.njit(cache=True, nogil=True)
+def _release_one_of_two(
+    points: NDArray[np.float64],
+    point_track: NDArray[np.int64],
+    run: NDArray[np.int64],
+    within_m: float,
+) -> None:  # pragma: no cover - compiled
+    """:func:`_one_track_a_marker`'s pass: claimed pairs in order (first point, then second)."""
+    n = len(points)
+    claimed = np.empty(n, np.int64)
+    n_claimed = 0
+    for i in range(n):
+        if point_track[i] >= 0:
+            claimed[n_claimed] = i
+            n_claimed += 1
+    close = np.zeros((n_claimed, n_claimed), np.bool_)  # as before any point lets go
+    for a in range(n_claimed):
+        i = claimed[a]
+        for b in range(a + 1, n_claimed):
+            j = claimed[b]
+            dx = points[i, 0] - points[j, 0]
+            dy = points[i, 1] - points[j, 1]
+            dz = points[i, 2] - points[j, 2]
+            close[a, b] = np.sqrt(dx * dx + dy * dy + dz * dz) < within_m
+    for a in range(n_claimed):
+        i = claimed[a]
+        for b in range(a + 1, n_claimed):
+            j = claimed[b]
+            if not close[a, b] or point_track[i] < 0 or point_track[j] < 0:
+                continue
+            loser = i if run[point_track[i]] < run[point_track[j]] else j
+            point_track[loser] = -1
 
 
 def _second_images(
