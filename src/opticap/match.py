@@ -965,15 +965,13 @@ class Matcher:
         if n < 2:
             return groups, pred, tri
         X = nan_to_num(tri.points_world, nan=1e9)
-        d = np.linalg.norm(X[:, None, :] - X[None, :, :], axis=2)
-        used = groups >= 0
-        disjoint = ~(used[:, None, :] & used[None, :, :]).any(axis=2)
-        i_s, j_s = np.nonzero(np.triu((d < self.settings.duplicate_m) & disjoint, 1))
+        i_s, j_s, d = _duplicate_pairs(X, groups, float(self.settings.duplicate_m))
         if not len(i_s):
             return groups, pred, tri
         groups = groups.copy()
         alive = np.ones(n, dtype=bool)
-        for i, j in sorted(zip(i_s.tolist(), j_s.tolist(), strict=True), key=lambda p: d[p]):
+        order = sorted(range(len(i_s)), key=lambda k: d[k])  # stable: nearest first
+        for i, j in zip(i_s[order].tolist(), j_s[order].tolist(), strict=True):
             if not (alive[i] and alive[j]) or (groups[i] >= 0)[groups[j] >= 0].any():
                 continue
             union = np.where(groups[i] >= 0, groups[i], groups[j])
@@ -1576,6 +1574,36 @@ def _greedy_groups(
         live[i] = True
     chosen = chosen[:n_chosen]
     return chosen, current[chosen]
+
+
+@numba.njit(cache=True, nogil=True)
+def _duplicate_pairs(
+    points: NDArray[np.float64], groups: NDArray[np.int64], within_m: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover
+    """:meth:`Matcher._merge_duplicates`' candidates: pairs ``i < j`` (in that order) of
+    points closer than ``within_m`` whose groups share no camera, and their distances."""
+    n, n_cam = groups.shape
+    i_s = np.empty(n * (n - 1) // 2, np.int64)
+    j_s = np.empty_like(i_s)
+    dist = np.empty(len(i_s))
+    k = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = points[i, 0] - points[j, 0]
+            dy = points[i, 1] - points[j, 1]
+            dz = points[i, 2] - points[j, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if not d < within_m:
+                continue
+            shared = False
+            for c in range(n_cam):
+                if groups[i, c] >= 0 and groups[j, c] >= 0:
+                    shared = True
+                    break
+            if not shared:
+                i_s[k], j_s[k], dist[k] = i, j, d
+                k += 1
+    return i_s[:k], j_s[:k], dist[:k]
 
 
 #: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.
