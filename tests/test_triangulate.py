@@ -14,6 +14,7 @@ from opticap.triangulate import (
     RigGeometry,
     TriangulationError,
     triangulate,
+    triangulate_groups,
     triangulate_midpoint,
     triangulate_rig,
 )
@@ -222,6 +223,31 @@ def test_mixed_camera_counts_in_one_call():
         alone = triangulate_rig(rig.subset([rig.names[c] for c in cams]), xy[g : g + 1, cams])
         assert np.allclose(alone.points_world[0], tri.points_world[g], atol=1e-10)
         assert alone.residual_px[0] == pytest.approx(tri.residual_px[g], rel=1e-9)
+
+
+def test_groups_of_rows_give_what_the_gathered_pixels_give():
+    rig = ring_rig(6, seed=4)
+    geo = RigGeometry.from_rig(rig)
+    X = volume_points(300, seed=3)
+    rng = np.random.default_rng(9)
+    xy = ideal_obs(geo, X) + rng.normal(0.0, 0.3, (len(X), 6, 2))
+    rows = np.arange(len(X) * 6).reshape(len(X), 6)  # observation (g, c) on row 6 g + c
+    groups = np.where(rng.random(rows.shape) < 0.3, -1, rows)
+    groups = groups[rng.permutation(len(groups))]  # rows in any order
+    gathered = np.full((len(groups), 6, 2), np.nan)
+    gathered[groups >= 0] = xy.reshape(-1, 2)[groups[groups >= 0]]
+    for iterations in (0, 2):
+        want = triangulate(geo, gathered, iterations=iterations, min_angle_deg=5.0)
+        got = triangulate_groups(
+            geo, xy.reshape(-1, 2), groups, iterations=iterations, min_angle_deg=5.0
+        )
+        for name in ("points_world", "residual_px", "per_camera_px", "residual_mm",
+                     "n_cameras", "ray_angle_deg", "flags", "valid"):  # fmt: skip
+            assert np.array_equal(getattr(got, name), getattr(want, name), equal_nan=True), name
+        assert not got.points_world.flags.writeable
+    assert triangulate_groups(geo, xy.reshape(-1, 2), groups[:0]).points_world.shape == (0, 3)
+    with pytest.raises(TriangulationError, match="expected 6 columns"):
+        triangulate_groups(geo, xy.reshape(-1, 2), groups[:, :5])
 
 
 def test_sixteen_cameras_two_hundred_markers():

@@ -67,7 +67,7 @@ from opticap._fast import flat_nonzero, nan_to_num
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
 from opticap.rig import Rig
-from opticap.triangulate import RigGeometry, Triangulation, triangulate
+from opticap.triangulate import RigGeometry, Triangulation, triangulate, triangulate_groups
 
 __all__ = [
     "FrameMatch",
@@ -456,12 +456,10 @@ class Matcher:
         return out
 
     def _triangulate(self, fr: _Frame, groups: NDArray[np.int64]) -> Triangulation:
-        xy = np.full((*groups.shape, 2), np.nan)
-        used = groups >= 0
-        xy[used] = fr.xy[groups[used]]
-        return triangulate(
+        return triangulate_groups(
             self.geometry,
-            xy,
+            fr.xy,
+            np.asarray(groups, dtype=np.int64).reshape(-1, len(self.rig)),
             iterations=self.settings.iterations,
             min_angle_deg=self.settings.min_angle_deg,
         )

@@ -60,6 +60,7 @@ __all__ = [
     "Triangulation",
     "TriangulationError",
     "triangulate",
+    "triangulate_groups",
     "triangulate_midpoint",
     "triangulate_rig",
 ]
@@ -567,6 +568,66 @@ def triangulate(
         int(PointFlag.NEAR_BASELINE),
     )
     return _result(out)
+
+
+def triangulate_groups(
+    geometry: RigGeometry,
+    xy_ideal_px: NDArray[np.float64],
+    groups: NDArray[np.int64],
+    *,
+    iterations: int = 2,
+    min_angle_deg: float = 1.0,
+) -> Triangulation:
+    """:func:`triangulate` of groups given as rows of observations.
+
+    ``xy_ideal_px`` (N, 2) holds every observation's ideal pixel; ``groups``
+    (G, C) the row of each group's observation in each camera, -1 for none.
+    The same result as :func:`triangulate` on the gathered (G, C, 2) pixels,
+    without building them in Python: the matcher triangulates a frame's
+    candidate groups this way several times a frame.
+    """
+    G, C = groups.shape
+    if C != geometry.n_cameras:
+        raise TriangulationError(
+            f"groups: expected {geometry.n_cameras} columns for the rig's cameras, got {C}"
+        )
+    if iterations < 0:
+        raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
+    out: dict[str, Any] = _empty(G, C)
+    _solve_kernel(
+        _gather_xy(np.ascontiguousarray(xy_ideal_px, dtype=np.float64), groups),
+        geometry.P,
+        geometry.K,
+        geometry.R,
+        int(iterations),
+        float(min_angle_deg),
+        out["points_world"],
+        out["residual_px"],
+        out["per_camera_px"],
+        out["residual_mm"],
+        out["n_cameras"],
+        out["ray_angle_deg"],
+        out["flags"],
+        out["valid"],
+        int(PointFlag.NEAR_BASELINE),
+    )
+    return _result(out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather_xy(
+    xy: NDArray[np.float64], groups: NDArray[np.int64]
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    """(G, C, 2) pixels of ``groups``' rows of ``xy``; NaN where a group has none."""
+    G, C = groups.shape
+    out = np.full((G, C, 2), np.nan)
+    for g in range(G):
+        for c in range(C):
+            r = groups[g, c]
+            if r >= 0:
+                out[g, c, 0] = xy[r, 0]
+                out[g, c, 1] = xy[r, 1]
+    return out
 
 
 def triangulate_rig(rig: Rig, xy_ideal_px: ArrayLike, **kw: Any) -> Triangulation:
