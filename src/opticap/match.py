@@ -369,11 +369,20 @@ class Matcher:
         mode = self.settings.ambiguous
         self.order_ambiguous = mode == "order" or (mode == "auto" and n == 2)
         self.skip_ambiguous = mode == "skip"
+        self._lut_key: tuple[str, ...] | None = None
+        self._lut = np.zeros(0, dtype=np.int64)
 
     # ------------------------------------------------------------------ frame set-up
+    def _camera_lut(self, camera_names: tuple[str, ...]) -> NDArray[np.int64]:
+        """Rig index of each of a blob table's cameras (the last table's kept)."""
+        if self._lut_key != camera_names:
+            names = self.rig.names
+            lut = np.array([names.index(n) for n in camera_names], dtype=np.int64)
+            self._lut_key, self._lut = camera_names, lut
+        return self._lut
+
     def _frame(self, blobs: Blobs, rows: NDArray[np.int64]) -> _Frame:
-        names = self.rig.names
-        cam_of_blob = np.array([names.index(n) for n in blobs.camera_names], dtype=np.int64)
+        cam_of_blob = self._camera_lut(blobs.camera_names)
         given = rows
         camera = cam_of_blob[blobs.camera[rows]]
         xy = np.column_stack([blobs.xu[rows], blobs.yu[rows]])
@@ -388,12 +397,9 @@ class Matcher:
         area = blobs.area[rows].astype(np.float64)
         merged_like = merged | (count > 1)
         if np.isfinite(area).any():
-            for c in np.unique(camera):
-                sel = (camera == c) & np.isfinite(area)
-                if np.count_nonzero(sel) >= 3:
-                    big = area[sel] > self.settings.merged_area_ratio * np.median(area[sel])
-                    idx = flat_nonzero(sel)
-                    merged_like[idx[big]] = True
+            merged_like |= _large_for_camera(
+                camera, area, len(self.rig), float(self.settings.merged_area_ratio)
+            )
         capacity = np.where(merged | (count > 1), np.maximum(count, 2), 1)
         starts = np.searchsorted(camera, np.arange(len(self.rig) + 1)).astype(np.int64)
         return _Frame(rows, camera, xy, rays, capacity, merged_like, area, starts, given)
@@ -1602,6 +1608,23 @@ def _duplicate_pairs(
                 i_s[k], j_s[k], dist[k] = i, j, d
                 k += 1
     return i_s[:k], j_s[:k], dist[:k]
+
+
+@numba.njit(cache=True, nogil=True)
+def _large_for_camera(
+    camera: NDArray[np.int64], area: NDArray[np.float64], n_cam: int, ratio: float
+) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    """Blobs larger than ``ratio`` times their camera's median area (of the finite
+    areas, in cameras with three or more)."""
+    out = np.zeros(len(camera), np.bool_)
+    for c in range(n_cam):
+        sel = (camera == c) & np.isfinite(area)
+        if np.count_nonzero(sel) >= 3:
+            limit = ratio * np.median(area[sel])
+            for i in range(len(camera)):
+                if sel[i] and area[i] > limit:
+                    out[i] = True
+    return out
 
 
 #: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.
