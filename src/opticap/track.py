@@ -353,6 +353,85 @@ def _ray_information(
     return info
 
 
+@numba.njit(cache=True, nogil=True)
+def _single_blob_picks(
+    cam: NDArray[np.int64],
+    xu: NDArray[np.float64],
+    yu: NDArray[np.float64],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    sigma_m: NDArray[np.float64],
+    focal: NDArray[np.float64],
+    gate_px: float,
+    gate_sigma: float,
+    ray_gate_px: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
+    """:meth:`Tracker._ray_updates`' choice of one free blob per unmeasured track.
+
+    Camera by camera, each track (projected at ``xy`` (C, T, 2), ``depth`` (C, T))
+    proposes its nearest blob in gate radii (``gate_px`` plus ``gate_sigma``
+    times its uncertainty ``sigma_m`` in px, at most ``ray_gate_px``); a blob
+    proposed by several tracks goes to the best score, and a track proposed
+    several blobs keeps its best. Returns (track, blob, camera) in the order the
+    choices were first made (the order of the dictionaries this replaced).
+    """
+    n_cam, n_tracks = depth.shape
+    n = len(cam)
+    score_b = np.full(n, np.inf)
+    track_b = np.full(n, -1, np.int64)
+    first = np.empty(n, np.int64)  # blobs in the order first proposed
+    n_first = 0
+    for c in range(n_cam):
+        sel = np.flatnonzero(cam == c)
+        if len(sel) == 0:
+            continue
+        ok = depth[c] > 0
+        if not ok.any():
+            continue
+        radius = np.empty(n_tracks)
+        for k in range(n_tracks):
+            r = gate_px + gate_sigma * sigma_m[k] * focal[c] / (depth[c, k] if ok[k] else 1.0)
+            radius[k] = min(r, ray_gate_px)
+        for k in range(n_tracks):
+            best_j, best_s = -1, np.inf
+            for j in range(len(sel)):
+                if ok[k]:
+                    dx = xu[sel[j]] - xy[c, k, 0]
+                    dy = yu[sel[j]] - xy[c, k, 1]
+                    sc = np.sqrt(dx * dx + dy * dy) / radius[k]
+                else:
+                    sc = np.inf
+                if np.isnan(sc):  # as argmin: the first NaN
+                    best_j, best_s = j, sc
+                    break
+                if best_j < 0 or sc < best_s:
+                    best_j, best_s = j, sc
+            if best_s <= 1.0:
+                b = sel[best_j]
+                if track_b[b] < 0:
+                    first[n_first] = b
+                    n_first += 1
+                    score_b[b], track_b[b] = best_s, k
+                elif best_s < score_b[b]:
+                    score_b[b], track_b[b] = best_s, k
+    score_t = np.full(n_tracks, np.inf)
+    blob_t = np.full(n_tracks, -1, np.int64)
+    order = np.empty(n_tracks, np.int64)  # tracks in the order first chosen
+    n_order = 0
+    for q in range(n_first):
+        b = first[q]
+        k = track_b[b]
+        if blob_t[k] < 0:
+            order[n_order] = k
+            n_order += 1
+            score_t[k], blob_t[k] = score_b[b], b
+        elif score_b[b] < score_t[k]:
+            score_t[k], blob_t[k] = score_b[b], b
+    ks = order[:n_order].copy()
+    picks = blob_t[ks]
+    return ks, picks, cam[picks]
+
+
 def motion_matrices(
     model: MotionModel, dt: float, noise: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -837,35 +916,15 @@ class Tracker:
         pred = t.X[cand, 0, :]
         xy, depth = geo.project(pred)  # (C, T, 2)
         sigma_m = np.sqrt(t.P[cand, 0, 0] + self.R)
-        focal = geo.K[:, 0, 0]
-        best: dict[int, tuple[float, int, int]] = {}  # blob row -> (score, track k, camera)
-        gate_px = self.matcher.settings.predict_px
-        for c in np.unique(cam):
-            sel = flat_nonzero(cam == c)
-            q = np.column_stack([xu[sel], yu[sel]])
-            ok = depth[c] > 0
-            if not ok.any():
-                continue
-            radius = gate_px + self.settings.gate_sigma * sigma_m * focal[c] / np.where(
-                ok, depth[c], 1.0
-            )
-            radius = np.minimum(radius, self.settings.ray_gate_px)
-            d = np.linalg.norm(q[:, None, :] - xy[c][None, :, :], axis=2)  # (n_blobs, T)
-            d[:, ~ok] = np.inf
-            score = d / radius[None, :]
-            for k in range(len(cand)):
-                j = int(np.argmin(score[:, k]))
-                if score[j, k] <= 1.0:
-                    row = int(unused[sel[j]])
-                    if row not in best or score[j, k] < best[row][0]:
-                        best[row] = (float(score[j, k]), k, int(c))
-        chosen: dict[int, tuple[float, int, int]] = {}
-        for row, (score_, k, c) in best.items():
-            if k not in chosen or score_ < chosen[k][0]:
-                chosen[k] = (score_, row, c)
+        focal = geo.K[:, 0, 0].copy()
+        ks, picks, cams = _single_blob_picks(
+            cam, xu, yu, xy, depth, sigma_m, focal, float(self.matcher.settings.predict_px),
+            float(self.settings.gate_sigma), float(self.settings.ray_gate_px),
+        )  # fmt: skip
+        chosen = zip(ks.tolist(), unused[picks].tolist(), cams.tolist(), strict=True)
         out: list[tuple[int, int]] = []
         rays: list[NDArray[np.float64]] = []
-        for k, (_, row, c) in chosen.items():
+        for k, row, c in chosen:
             ti = int(cand[k])
             origin = geo.centres[c]
             ray = geo.rays(c, np.array([[blobs.xu[row], blobs.yu[row]]]))[0]
