@@ -1,0 +1,119 @@
+"""opticap.track's compiled per-frame passes give what their plain-Python originals gave.
+
+The references below are the loops the compiled passes replaced, kept verbatim
+(the one-track-a-marker pass, the gate distances, the single-camera blob choice),
+run on random inputs with conflicts and ties.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap.track import _gate_distances, _one_track_a_marker, _single_blob_picks
+
+
+def one_track_reference(
+    points: NDArray[np.float64], point_track: NDArray[np.int64], run: NDArray[np.int64], w: float
+) -> None:
+    claimed = np.flatnonzero(point_track >= 0)
+    if len(claimed) < 2:
+        return
+    d = np.linalg.norm(points[claimed, None, :] - points[None, claimed, :], axis=-1)
+    i_s, j_s = np.nonzero(np.triu(np.nan_to_num(d, nan=np.inf) < w, 1))
+    for i, j in zip(claimed[i_s].tolist(), claimed[j_s].tolist(), strict=True):
+        if point_track[i] < 0 or point_track[j] < 0:
+            continue
+        loser = i if run[point_track[i]] < run[point_track[j]] else j
+        point_track[loser] = -1
+
+
+def test_one_track_a_marker_releases_as_before() -> None:
+    rng = np.random.default_rng(3)
+    released = 0
+    for _ in range(300):
+        n = int(rng.integers(0, 15))
+        points = rng.uniform(0, 0.05, (n, 3))  # many within 10 mm of another
+        points[rng.random(n) < 0.1] = np.nan
+        point_track = np.where(rng.random(n) < 0.8, rng.permutation(n), -1)
+        run = rng.integers(0, 4, max(n, 1))  # ties: the later point lets go
+        want, got = point_track.copy(), point_track.copy()
+        one_track_reference(points, want, run, 0.01)
+        _one_track_a_marker(points, got, run, 0.01)
+        assert np.array_equal(got, want)
+        released += int((got != point_track).sum())
+    assert released > 100
+
+
+def test_gate_distances_as_the_einsums_gave() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        n, t = int(rng.integers(0, 12)), int(rng.integers(0, 12))
+        z, pred = rng.normal(0, 0.02, (n, 3)), rng.normal(0, 0.02, (t, 3))
+        var_pred = rng.uniform(1e-6, 1e-4, t)
+        lam = rng.uniform(1e-7, 1e-4, (n, 3))
+        vec = np.linalg.qr(rng.normal(size=(max(n, 1), 3, 3)))[0][:n]
+        limit = rng.uniform(0.01, 0.05, t)
+        diff = z[:, None, :] - pred[None, :, :]
+        d2 = np.einsum("ijk,ijk->ij", diff, diff)
+        along = np.einsum("ijk,ikl->ijl", diff, vec)
+        maha = np.einsum("ijl,ijl->ij", along**2, 1.0 / (var_pred[None, :, None] + lam[:, None, :]))
+        allowed = (maha <= 9.0) & (d2 <= limit[None, :] ** 2)
+        got = _gate_distances(z, pred, var_pred, lam, np.ascontiguousarray(vec), limit, 9.0)
+        assert np.allclose(got[0], d2, rtol=1e-12, atol=0)
+        assert np.allclose(got[1], maha, rtol=1e-12, atol=0)
+        near_edge = np.isclose(maha, 9.0, rtol=1e-9) | np.isclose(d2, limit[None, :] ** 2)
+        assert np.array_equal(got[2][~near_edge], allowed[~near_edge])
+
+
+def picks_reference(cam, xu, yu, xy, depth, sigma_m, focal, gate_px, gate_sigma, ray_gate_px):  # type: ignore[no-untyped-def]
+    best: dict[int, tuple[float, int, int]] = {}
+    for c in np.unique(cam):
+        sel = np.flatnonzero(cam == c)
+        q = np.column_stack([xu[sel], yu[sel]])
+        ok = depth[c] > 0
+        if not ok.any():
+            continue
+        radius = gate_px + gate_sigma * sigma_m * focal[c] / np.where(ok, depth[c], 1.0)
+        radius = np.minimum(radius, ray_gate_px)
+        d = np.linalg.norm(q[:, None, :] - xy[c][None, :, :], axis=2)
+        d[:, ~ok] = np.inf
+        score = d / radius[None, :]
+        for k in range(xy.shape[1]):
+            j = int(np.argmin(score[:, k]))
+            if score[j, k] <= 1.0:
+                row = int(sel[j])
+                if row not in best or score[j, k] < best[row][0]:
+                    best[row] = (float(score[j, k]), k, int(c))
+    chosen: dict[int, tuple[float, int, int]] = {}
+    for row, (score_, k, c) in best.items():
+        if k not in chosen or score_ < chosen[k][0]:
+            chosen[k] = (score_, row, c)
+    return [(k, row, c) for k, (_, row, c) in chosen.items()]
+
+
+def test_single_blob_picks_choose_as_the_dictionaries_did() -> None:
+    rng = np.random.default_rng(6)
+    n_picks = 0
+    for _ in range(300):
+        n_cam, n_tracks, n = (
+            int(rng.integers(2, 8)),
+            int(rng.integers(1, 10)),
+            int(rng.integers(1, 25)),
+        )
+        cam = rng.integers(0, n_cam, n)
+        xy = rng.uniform(0, 40, (n_cam, n_tracks, 2))
+        depth = np.where(
+            rng.random((n_cam, n_tracks)) < 0.15, -1.0, rng.uniform(1, 5, (n_cam, n_tracks))
+        )
+        k_of = rng.integers(0, n_tracks, n)  # blobs near some track's projection
+        xu = xy[cam, k_of, 0] + rng.normal(0, 2.0, n)
+        yu = xy[cam, k_of, 1] + rng.normal(0, 2.0, n)
+        sigma_m = rng.uniform(0, 0.01, n_tracks)
+        focal = rng.uniform(800, 1200, n_cam)
+        args = (cam, xu, yu, xy, depth, sigma_m, focal, 2.0, 3.0, 8.0)
+        want = picks_reference(*args)
+        ks, picks, cams = _single_blob_picks(*args)
+        assert list(zip(ks.tolist(), picks.tolist(), cams.tolist(), strict=True)) == want
+        n_picks += len(want)
+    assert n_picks > 300
