@@ -123,6 +123,41 @@ def test_the_first_frames_start_with_velocities_from_a_backward_pass() -> None:
     assert swaps[0.0] >= 2
 
 
+def test_a_lost_track_is_stitched_to_the_one_that_continues_it() -> None:
+    """Marker A is hidden from every camera for 10 frames, longer than it may coast:
+    its track is lost and a new one starts when it returns; after the take the two
+    are joined (stitch) into A's column, the new one's column dropped from the
+    table in place, and B and C, tracked throughout, keep theirs."""
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(4, (720, 480), focal_px=700.0, seed=0)
+    rng = np.random.default_rng(3)
+    n = 90
+    f = np.arange(n)[:, None]
+    a = np.array([0.0, 0.0, 1.0]) + f * np.array([0.003, 0.001, 0.0])
+    b = np.array([0.3, 0.2, 1.2]) + f * np.array([-0.002, 0.0, 0.001])
+    c = np.array([-0.3, 0.1, 0.8]) + f * np.array([0.0, 0.002, 0.0])
+    blobs = seen_blobs(
+        rig, n, lambda k, _: ([] if 40 <= k < 50 else [a[k]]) + [b[k], c[k]], rng, 0.1
+    )
+    settings = TrackSettings(coast_s=0.03)
+    tracks = track_take(blobs, rig, 100.0, settings)
+    assert len(tracks.metadata["stitched"]) == 1
+    assert tracks.n_markers == 3
+    for truth in (a, b, c):
+        err = np.linalg.norm(tracks.positions - truth[:, None], axis=-1)
+        k = int(np.nanargmin(err[10]))  # its column
+        seen = tracks.status[:, k] == Status.MEASURED
+        assert seen.sum() >= (n - 10 if truth is a else n) - 2
+        assert np.nanmax(err[seen, k]) < 0.003
+    assert all(
+        arr.base is None and arr.flags.c_contiguous
+        for arr in (tracks.positions, tracks.status, tracks.residual_px, tracks.n_cameras)
+    )
+    unstitched = track_take(blobs, rig, 100.0, TrackSettings(coast_s=0.03, stitch_s=0.0))
+    assert unstitched.n_markers == 4
+
+
 def test_ghosts_do_not_start_tracks() -> None:
     """A false point that lives two frames never becomes a trajectory."""
     from opticap.synth.rigs import ring_rig

@@ -117,3 +117,22 @@ def test_single_blob_picks_choose_as_the_dictionaries_did() -> None:
         assert list(zip(ks.tolist(), picks.tolist(), cams.tolist(), strict=True)) == want
         n_picks += len(want)
     assert n_picks > 300
+
+
+def test_drop_columns_in_place_is_the_fancy_index() -> None:
+    from opticap import track
+
+    rng = np.random.default_rng(8)
+    for shape, dtype in (((1000, 7, 3), np.float64), ((1001, 9), np.uint8), ((5, 1), np.int16)):
+        for _ in range(5):
+            a = (rng.random(shape) * 100).astype(dtype)
+            keep = rng.random(shape[1]) < 0.6
+            want = a[:, keep]
+            old_step = track._DROP_BLOCK_VALUES
+            track._DROP_BLOCK_VALUES = 50  # many blocks
+            try:
+                track._drop_columns(a, keep)
+            finally:
+                track._DROP_BLOCK_VALUES = old_step
+            assert a.shape == want.shape and np.array_equal(a, want)
+            assert a.base is None and a.flags.c_contiguous  # its own memory, shrunk

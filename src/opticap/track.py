@@ -1023,8 +1023,9 @@ class Tracker:
                 stitched.append(
                     {"track": track_id(int(ids_sorted[a])), "joined": track_id(int(ids_sorted[b]))}
                 )
-            pos, st, ncam = pos[:, keep], st[:, keep], ncam[:, keep]
-            res, res_mm = res[:, keep], res_mm[:, keep]
+            # Joined columns dropped in place: a long take's table is not copied.
+            for column in (pos, st, ncam, res, res_mm):
+                _drop_columns(column, keep)
             ids_sorted = ids_sorted[keep]
         names = [track_id(int(i)) for i in ids_sorted]
         for column in (pos, st, res, res_mm, ncam):
@@ -1046,6 +1047,32 @@ class Tracker:
                 "stitched": stitched,
             },
         )
+
+
+#: :func:`_drop_columns` moves about this many values at a time.
+_DROP_BLOCK_VALUES = 1 << 22
+
+
+def _drop_columns(a: NDArray[Any], keep: NDArray[np.bool_]) -> None:
+    """``a = a[:, keep]`` in place, for a (F, M, ...) array that owns its memory.
+
+    The kept columns move forward in ``a``'s own buffer a block of frames at a
+    time, and the buffer is then shrunk (``ndarray.resize``): a long take's
+    table is never held twice.
+    """
+    if keep.all():
+        return
+    n_frames, n_keep = a.shape[0], int(np.count_nonzero(keep))
+    tail = a.shape[2:]
+    per = n_keep * int(np.prod(tail, dtype=np.int64))  # values a frame, kept
+    step = max(1, _DROP_BLOCK_VALUES // max(per, 1))
+    flat = a.reshape(-1)  # a view: a is C-contiguous
+    for lo in range(0, n_frames, step):
+        hi = min(lo + step, n_frames)
+        # The block is read (copied) before it is written: writes never pass reads.
+        flat[lo * per : hi * per] = a[lo:hi, keep].reshape(-1)
+    del flat
+    a.resize((n_frames, n_keep, *tail), refcheck=False)
 
 
 def _samples(
