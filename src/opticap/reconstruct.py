@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from opticap import __version__
+from opticap._memory import release_freed_memory
 from opticap.blobs import Blobs
 from opticap.errors import OpticapError
 from opticap.export import ExportSettings, export_trajectories
@@ -70,6 +71,11 @@ logger = logging.getLogger(__name__)
 CENTROID_SUFFIXES = (".csv", ".csv.gz", ".npz")
 #: Frames of a take held in memory at a time by the quality step.
 _STREAM_FRAMES = 2000
+
+#: A streamed centroid file's freed block memory is given back every this many blocks
+#: (100,000 lines each; see :mod:`opticap._memory`).
+_BLOCKS_PER_RELEASE = 10
+
 _VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov")
 
 ProgressCallback = Callable[[str, int, int], None]
@@ -629,11 +635,13 @@ def reconstruct(
         lo, hi = take.frames.start, take.frames.stop
 
         def stream() -> Iterator[Blobs]:
-            for b in Blobs.iter_csv(path, names):
+            for k, b in enumerate(Blobs.iter_csv(path, names)):
                 if len(b) and int(b.frame[0]) >= hi:
                     break  # [take] stop: the rest of the file is not read
                 if len(b) and int(b.frame[-1]) >= lo:
                     yield b.for_frames(lo, hi).with_undistortion(rig)
+                if k % _BLOCKS_PER_RELEASE == _BLOCKS_PER_RELEASE - 1:
+                    release_freed_memory()  # the blocks' freed columns
 
         stages["load"] = {"seconds": time.perf_counter() - t0, "cached": False,
                           "blobs": take.n_blobs, "streamed": True}  # fmt: skip
@@ -680,6 +688,7 @@ def reconstruct(
         )  # fmt: skip
         tracks = tracks.replace(metadata={**tracks.metadata, "cache_key": track_key})
         tracks.save(cache / "tracks.npz")
+        release_freed_memory()
     stages["track"] = {
         "seconds": time.perf_counter() - t0, "cached": cached, "tracks": tracks.n_markers,
         "frames_per_s": tracks.n_frames / max(time.perf_counter() - t0, 1e-9),
@@ -726,6 +735,7 @@ def reconstruct(
         report("label", 1, 1)
     traj = traj.replace(metadata={k: v for k, v in traj.metadata.items() if k != "cache_key"})
     traj.save(out / "trajectories.npz")
+    release_freed_memory()
 
     # 5. outputs
     from opticap.io.c3d import c3d_camera_masks
@@ -750,6 +760,7 @@ def reconstruct(
     files["trajectories"] = str(out / "trajectories.npz")
     files["settings"] = str(out / "settings.toml")
     stages["export"] = {"seconds": time.perf_counter() - t0}
+    release_freed_memory()
     if settings.outputs.viewer:
         from opticap.markerset import markerset as load_set
         from opticap.viewer import write_viewer

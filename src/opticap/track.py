@@ -31,8 +31,6 @@ is undecidable: the point starts a new track and the ambiguity is recorded in
 
 from __future__ import annotations
 
-import ctypes
-import functools
 import itertools
 import logging
 from collections.abc import Callable, Iterable, Iterator
@@ -45,6 +43,7 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from opticap._fast import flat_nonzero, nan_to_num, one_to_one
+from opticap._memory import release_freed_memory
 from opticap.blobs import Blobs
 from opticap.match import FrameMatch, Matcher, MatchSettings, Predictions
 from opticap.rig import Rig
@@ -497,27 +496,6 @@ class _Tracks:
 _PACK_FRAMES = 1000
 #: Packs moved into the table between two returns of freed memory to the system.
 _PACKS_PER_TRIM = 20
-
-
-@functools.cache
-def _malloc_trim() -> Callable[[int], int] | None:
-    """glibc's ``malloc_trim``, or None where the C library has none."""
-    try:
-        return ctypes.CDLL(None).malloc_trim
-    except (OSError, AttributeError):
-        return None
-
-
-def _release_freed_memory() -> None:
-    """Give the C heap's free pages back to the system (glibc; elsewhere nothing).
-
-    The packs are freed one by one as the table fills, but their memory stays
-    in the heap, held by the process, unless given back: a long take's packs and
-    its table would then both count (an hour of 40 markers: 0.9 and 0.7 GB).
-    """
-    trim = _malloc_trim()
-    if trim is not None:
-        trim(0)
 
 
 class _Samples:
@@ -1005,9 +983,9 @@ class Tracker:
             del pk
             n_moved += 1
             if n_moved % _PACKS_PER_TRIM == 0:
-                _release_freed_memory()
+                release_freed_memory()  # the freed packs: not held beside the table
         blank(F)
-        _release_freed_memory()
+        release_freed_memory()
         if self.settings.ray_pin_s > 0 and ray_at:
             reach = max(1, int(round(self.settings.ray_pin_s * self.frame_rate)))
             _pin_to_rays(pos, ncam, np.concatenate(ray_at), np.concatenate(ray_of), reach)
