@@ -974,7 +974,7 @@ class Matcher:
             return groups, pred, tri
         groups = groups.copy()
         alive = np.ones(n, dtype=bool)
-        order = sorted(range(len(i_s)), key=lambda k: d[k])  # stable: nearest first
+        order = np.argsort(d, kind="stable")  # nearest first
         for i, j in zip(i_s[order].tolist(), j_s[order].tolist(), strict=True):
             if not (alive[i] and alive[j]) or (groups[i] >= 0)[groups[j] >= 0].any():
                 continue
@@ -1016,15 +1016,10 @@ class Matcher:
             fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups,
             float(gate), hide2,
         )  # fmt: skip
-        st = fr.starts
         for c in flat_nonzero(to_solve):
-            lo, hi = int(st[c]), int(st[c + 1])
-            blob = np.repeat(np.arange(lo, hi), fr.capacity[lo:hi])
-            ok = tri.valid & (depth[c] > 0)
-            sub = _polish_costs(
-                fr.xy[blob], blob, fr.capacity[blob] > 1, np.ascontiguousarray(xy[c]),
-                np.ascontiguousarray(depth[c]), ok, np.ascontiguousarray(front[:, c]),
-                np.ascontiguousarray(groups[:, c]), float(gate), hide2,
+            blob, sub = _camera_slots(
+                fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups, int(c),
+                float(gate), hide2,
             )  # fmt: skip
             allowed = sub < _NOT_ALLOWED
             rows_any = allowed.any(axis=1)
@@ -1434,6 +1429,32 @@ def _polish_costs(
 
 
 @numba.njit(cache=True, nogil=True)
+def _camera_slots(
+    blob_xy: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    capacity: NDArray[np.int64],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    valid: NDArray[np.bool_],
+    front: NDArray[np.bool_],
+    groups: NDArray[np.int64],
+    c: int,
+    gate: float,
+    hide2: float,
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover - compiled
+    """Camera ``c``'s blob slots (a merged blob once per marker it may hold) and
+    their (slot, point) costs for :meth:`Matcher._polish` (:func:`_polish_costs`)."""
+    lo, hi = starts[c], starts[c + 1]
+    blob = np.repeat(np.arange(lo, hi), capacity[lo:hi])
+    cost = _polish_costs(
+        blob_xy[blob], blob, capacity[blob] > 1, np.ascontiguousarray(xy[c]),
+        np.ascontiguousarray(depth[c]), valid & (depth[c] > 0),
+        np.ascontiguousarray(front[:, c]), np.ascontiguousarray(groups[:, c]), gate, hide2,
+    )  # fmt: skip
+    return blob, cost
+
+
+@numba.njit(cache=True, nogil=True)
 def _polish_pass(
     blob_xy: NDArray[np.float64],
     starts: NDArray[np.int64],
@@ -1458,16 +1479,11 @@ def _polish_pass(
     out = groups.copy()
     to_solve = np.zeros(n_cam, np.bool_)
     for c in range(n_cam):
-        lo, hi = starts[c], starts[c + 1]
-        ok = valid & (depth[c] > 0)
-        if hi == lo or not ok.any():
+        if starts[c + 1] == starts[c] or not (valid & (depth[c] > 0)).any():
             continue
-        blob = np.repeat(np.arange(lo, hi), capacity[lo:hi])
-        cost = _polish_costs(
-            blob_xy[blob], blob, capacity[blob] > 1, np.ascontiguousarray(xy[c]),
-            np.ascontiguousarray(depth[c]), ok, np.ascontiguousarray(front[:, c]),
-            np.ascontiguousarray(groups[:, c]), gate, hide2,
-        )  # fmt: skip
+        blob, cost = _camera_slots(
+            blob_xy, starts, capacity, xy, depth, valid, front, groups, c, gate, hide2
+        )
         allowed = cost < _NOT_ALLOWED
         out[:, c] = -1
         if len(blob) == 0:

@@ -1040,6 +1040,7 @@ def _drop_columns(a: NDArray[Any], keep: NDArray[np.bool_]) -> None:
     """
     if keep.all():
         return
+    assert a.flags.owndata and a.flags.c_contiguous, "the table's own C-ordered buffer"
     n_frames, n_keep = a.shape[0], int(np.count_nonzero(keep))
     tail = a.shape[2:]
     per = n_keep * int(np.prod(tail, dtype=np.int64))  # values a frame, kept

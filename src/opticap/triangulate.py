@@ -545,29 +545,7 @@ def triangulate(
     >>> bool(np.allclose(tri.points_world, X)), int(tri.n_cameras[0]), bool(tri.valid[0])
     (True, 4, True)
     """
-    xy = _check_xy(xy_ideal_px, geometry.n_cameras)
-    if iterations < 0:
-        raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
-    G, C = xy.shape[:2]
-    out: dict[str, Any] = _empty(G, C)
-    _solve_kernel(
-        np.ascontiguousarray(xy),
-        geometry.P,
-        geometry.K,
-        geometry.R,
-        int(iterations),
-        float(min_angle_deg),
-        out["points_world"],
-        out["residual_px"],
-        out["per_camera_px"],
-        out["residual_mm"],
-        out["n_cameras"],
-        out["ray_angle_deg"],
-        out["flags"],
-        out["valid"],
-        int(PointFlag.NEAR_BASELINE),
-    )
-    return _result(out)
+    return _solve(geometry, _check_xy(xy_ideal_px, geometry.n_cameras), iterations, min_angle_deg)
 
 
 def triangulate_groups(
@@ -586,16 +564,23 @@ def triangulate_groups(
     without building them in Python: the matcher triangulates a frame's
     candidate groups this way several times a frame.
     """
-    G, C = groups.shape
-    if C != geometry.n_cameras:
+    if groups.shape[1] != geometry.n_cameras:
         raise TriangulationError(
-            f"groups: expected {geometry.n_cameras} columns for the rig's cameras, got {C}"
+            f"groups: expected {geometry.n_cameras} columns for the rig's cameras, "
+            f"got {groups.shape[1]}"
         )
+    xy = _gather_xy(np.ascontiguousarray(xy_ideal_px, dtype=np.float64), groups)
+    return _solve(geometry, xy, iterations, min_angle_deg)
+
+
+def _solve(geometry: RigGeometry, xy: _F8, iterations: int, min_angle_deg: float) -> Triangulation:
+    """The compiled solver on (G, C, 2) ideal pixels, NaN where a camera has none."""
     if iterations < 0:
         raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
+    G, C = xy.shape[:2]
     out: dict[str, Any] = _empty(G, C)
     _solve_kernel(
-        _gather_xy(np.ascontiguousarray(xy_ideal_px, dtype=np.float64), groups),
+        np.ascontiguousarray(xy),
         geometry.P,
         geometry.K,
         geometry.R,
