@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from opticap.match import _NOT_ALLOWED, _greedy_groups, _polish_costs, _polish_pass
+from opticap.match import _NOT_ALLOWED, Matcher, _greedy_groups, _polish_costs, _polish_pass
 
 
 def greedy_reference(
@@ -158,3 +158,106 @@ def test_polish_pass_settles_one_to_one_cameras_as_the_solve_did() -> None:
         n_direct += int(settled.sum())
         n_solve += int(to_solve.sum())
     assert n_direct > 200 and n_solve > 50
+
+
+# --------------------------------------------------------------------------- refinement
+
+
+def size_deviant_reference(matcher, fr, groups, points, size_ref):  # type: ignore[no-untyped-def]
+    """``Matcher._size_deviant`` before it was compiled."""
+    from opticap.match import _size_deviation, _size_limit
+
+    out = np.zeros(groups.shape, dtype=bool)
+    tol = matcher.settings.size_tol
+    if tol == 0 or not len(groups):
+        return out
+    _, depth = matcher.geometry.project(points)
+    focal = matcher.geometry.K[:, 0, 0]
+    with np.errstate(invalid="ignore"):
+        size = depth.T * np.sqrt(fr.area[np.maximum(groups, 0)]) / focal[None, :]
+    size[groups < 0] = np.nan
+    limit = _size_limit(tol, size_ref)
+    judge, dev = _size_deviation(size, None if size_ref is None else size_ref[0])
+    if not len(judge):
+        return out
+    worst = np.argmax(dev, axis=1)
+    off = dev[np.arange(len(judge)), worst] > limit
+    out[judge[off], worst[off]] = True
+    return out
+
+
+def refine_reference(matcher, fr, groups, tri, reject, size_ref):  # type: ignore[no-untyped-def]
+    """``Matcher._refine`` before it was compiled."""
+    from opticap.match import _MERGED_FIRST_PX, _SIZE_FIRST_PX, _put
+
+    groups = groups.copy()
+    for _ in range(len(matcher.rig) - 2):
+        per = np.where(np.isfinite(tri.per_camera_px), tri.per_camera_px, -1.0)
+        worst_px = per.max(axis=1, initial=-1.0)
+        n = np.count_nonzero(groups >= 0, axis=1)
+        redo = (worst_px > reject) & (n > 2)
+        if not redo.any():
+            break
+        merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
+        ranked = np.where(merged & (per >= 0), per + _MERGED_FIRST_PX, per)
+        idx = np.flatnonzero(redo)
+        ranked[idx] += _SIZE_FIRST_PX * size_deviant_reference(
+            matcher, fr, groups[idx], tri.points_world[idx], size_ref
+        )
+        worst = np.argmax(ranked, axis=1)
+        groups[idx, worst[idx]] = -1
+        sub = matcher._triangulate(fr, groups[idx])
+        tri = _put(tri, idx, sub)
+    return groups, tri
+
+
+def candidate_frames(n_cameras: int, n_frames: int, seed: int):  # type: ignore[no-untyped-def]
+    """Frames of a rendered real-motion take with candidate groups: each marker's
+    true blobs, some of them swapped for a neighbour's or dropped, and some blobs'
+    areas cut or doubled (as a body's edge or a neighbour make them)."""
+    from opticap.synth.observe import real_motion_take
+
+    rig, obs = real_motion_take(n_cameras, n_frames, seed=seed)
+    matcher = Matcher(rig)
+    rng = np.random.default_rng(seed)
+    all_rows = np.arange(len(obs.blobs), dtype=np.int64)
+    for f in range(n_frames):
+        rows = all_rows[obs.blobs.frame_rows(f)]
+        fr = matcher._frame(obs.blobs, rows)
+        fr.area[:] *= np.where(rng.random(len(fr.area)) < 0.15, rng.uniform(0.4, 2.5), 1.0)
+        fr.area[rng.random(len(fr.area)) < 0.05] = np.nan
+        marker = obs.marker[fr.rows]
+        ids = np.unique(marker[marker >= 0])
+        groups = np.full((len(ids), n_cameras), -1, np.int64)
+        for k, m in enumerate(ids):
+            for b in np.flatnonzero(marker == m):
+                groups[k, fr.camera[b]] = b
+        for k, c in zip(*np.nonzero(rng.random(groups.shape) < 0.15), strict=True):
+            lo, hi = fr.starts[c], fr.starts[c + 1]
+            groups[k, c] = rng.integers(lo, hi) if hi > lo and rng.random() < 0.7 else -1
+        yield matcher, fr, groups, matcher._triangulate(fr, groups)
+
+
+def same_triangulation(a, b) -> bool:  # type: ignore[no-untyped-def]
+    return all(
+        np.array_equal(getattr(a, k), getattr(b, k), equal_nan=getattr(a, k).dtype.kind == "f")
+        for k in a.__dataclass_fields__
+    )
+
+
+def test_refine_drops_the_cameras_the_numpy_loop_dropped() -> None:
+    rng = np.random.default_rng(3)
+    n_changed = n_sized = 0
+    for n_cam, seed in ((4, 1), (8, 2)):
+        for matcher, fr, groups, tri in candidate_frames(n_cam, 12, seed):
+            ref = (0.01 * float(rng.uniform(0.8, 1.2)), float(rng.uniform(0.01, 0.05)))
+            for size_ref in (None, ref):
+                reject = float(rng.uniform(0.3, 2.0))
+                want_g, want_t = refine_reference(matcher, fr, groups, tri, reject, size_ref)
+                got_g, got_t = matcher._refine(fr, groups, tri, reject, size_ref)
+                assert np.array_equal(got_g, want_g) and same_triangulation(got_t, want_t)
+                n_changed += int((want_g != groups).any(axis=1).sum())
+                n_sized += int(size_deviant_reference(
+                    matcher, fr, groups, tri.points_world, size_ref
+                ).any())  # fmt: skip
+    assert n_changed > 100 and n_sized > 10

@@ -53,7 +53,7 @@ import logging
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numba
 import numpy as np
@@ -63,6 +63,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from opticap import _match_kernels as _kernels
 from opticap._fast import flat_nonzero, nan_to_num
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
@@ -323,9 +324,9 @@ def _midpoints(
 
 
 #: Added to a merged-looking blob's residual when choosing which camera leaves a group.
-_MERGED_FIRST_PX = 1e6
+_MERGED_FIRST_PX = _kernels.MERGED_FIRST_PX
 #: ... and to a blob whose size disagrees with the group's (after the merged ones).
-_SIZE_FIRST_PX = 1e5
+_SIZE_FIRST_PX = _kernels.SIZE_FIRST_PX
 
 
 @dataclass(frozen=True)
@@ -370,6 +371,7 @@ class Matcher:
         self.order_ambiguous = mode == "order" or (mode == "auto" and n == 2)
         self.skip_ambiguous = mode == "skip"
         self._lut_key: tuple[str, ...] | None = None
+        self._focal = np.ascontiguousarray(self.geometry.K[:, 0, 0])
         self._lut = np.zeros(0, dtype=np.int64)
 
     # ------------------------------------------------------------------ frame set-up
@@ -519,25 +521,16 @@ class Matcher:
         instead of the group's median: of four cameras, two cut by the body
         make a median half-way, and neither looked off.
         """
-        groups = groups.copy()
-        for _ in range(len(self.rig) - 2):
-            per = np.where(np.isfinite(tri.per_camera_px), tri.per_camera_px, -1.0)
-            worst_px = per.max(axis=1, initial=-1.0)
-            n = np.count_nonzero(groups >= 0, axis=1)
-            redo = (worst_px > reject) & (n > 2)
-            if not redo.any():
-                break
-            merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
-            ranked = np.where(merged & (per >= 0), per + _MERGED_FIRST_PX, per)
-            idx = flat_nonzero(redo)
-            ranked[idx] += _SIZE_FIRST_PX * self._size_deviant(
-                fr, groups[idx], tri.points_world[idx], size_ref
-            )
-            worst = np.argmax(ranked, axis=1)
-            groups[idx, worst[idx]] = -1
-            sub = self._triangulate(fr, groups[idx])
-            tri = _put(tri, idx, sub)
-        return groups, tri
+        has_ref = size_ref is not None
+        ref, spread = size_ref if size_ref is not None else (0.0, 0.0)
+        geo = self.geometry
+        groups, out = _kernels.refine(
+            fr.xy, fr.merged_like, fr.area, np.asarray(groups, dtype=np.int64), _arrays(tri),
+            geo.P, geo.K, geo.R, self._focal, int(self.settings.iterations),
+            float(self.settings.min_angle_deg), _NEAR, float(reject),
+            float(self.settings.size_tol), has_ref, float(ref), float(spread),
+        )  # fmt: skip
+        return groups, _triangulation(out)
 
     # ------------------------------------------------------------------ the frame
     def match_frame(
@@ -1760,6 +1753,22 @@ def _size_deviation(
     with np.errstate(invalid="ignore", divide="ignore"):
         dev = np.abs(np.log(size[judge] / scale))
     return judge, np.where(np.isfinite(dev), dev, -1.0)
+
+
+#: The near-baseline bit, as the compiled steps take it.
+_NEAR = int(PointFlag.NEAR_BASELINE)
+
+_TRI_FIELDS = tuple(Triangulation.__dataclass_fields__)
+
+
+def _arrays(tri: Triangulation) -> tuple[Any, ...]:
+    """A triangulation's eight arrays, in field order, as the compiled steps take them."""
+    return tuple(getattr(tri, k) for k in _TRI_FIELDS)
+
+
+def _triangulation(arrays: tuple[NDArray[Any], ...]) -> Triangulation:
+    """A :class:`Triangulation` of eight arrays in field order (:func:`_arrays`)."""
+    return Triangulation(**dict(zip(_TRI_FIELDS, arrays, strict=True)))
 
 
 def _take(tri: Triangulation, idx: NDArray[np.int64]) -> Triangulation:
