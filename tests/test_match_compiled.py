@@ -15,7 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from opticap.match import _NOT_ALLOWED, Matcher, _greedy_groups, _polish_costs, _polish_pass
+from opticap._match_kernels import NOT_ALLOWED, greedy_groups, polish_costs, polish_pass
+from opticap.match import Matcher
 
 
 def greedy_reference(
@@ -83,7 +84,7 @@ def test_greedy_groups_chooses_as_the_heap_did() -> None:
             groups, pred, near, fit, residual, per, want_left, trial % 3 + 1
         )
         got_left = remaining.copy()
-        chosen, kept = _greedy_groups(
+        chosen, kept = greedy_groups(
             groups, pred, np.count_nonzero(groups >= 0, axis=1), near, fit, residual, per,
             got_left, trial % 3 + 1,
         )  # fmt: skip
@@ -103,20 +104,20 @@ def polish_reference(
         if hi == lo or not ok.any():
             continue
         blob = np.repeat(np.arange(lo, hi), capacity[lo:hi])
-        sub = _polish_costs(
+        sub = polish_costs(
             blob_xy[blob], blob, capacity[blob] > 1, np.ascontiguousarray(xy[c]),
             np.ascontiguousarray(depth[c]), ok, np.ascontiguousarray(front[:, c]),
             np.ascontiguousarray(groups[:, c]), gate, hide2,
         )  # fmt: skip
         out[:, c] = -1
-        rows_any = (sub < _NOT_ALLOWED).any(axis=1)
+        rows_any = (sub < NOT_ALLOWED).any(axis=1)
         if not rows_any.any():
             continue
         r_keep = np.flatnonzero(rows_any)
-        k_keep = np.flatnonzero((sub < _NOT_ALLOWED).any(axis=0))
+        k_keep = np.flatnonzero((sub < NOT_ALLOWED).any(axis=0))
         sub = sub[np.ix_(r_keep, k_keep)]
         r, k = linear_sum_assignment(sub)
-        good = sub[r, k] < _NOT_ALLOWED
+        good = sub[r, k] < NOT_ALLOWED
         out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
     return out
 
@@ -149,7 +150,7 @@ def test_polish_pass_settles_one_to_one_cameras_as_the_solve_did() -> None:
         want = polish_reference(
             blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2
         )
-        got, to_solve = _polish_pass(
+        got, to_solve = polish_pass(
             blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2
         )
         settled = ~to_solve

@@ -55,7 +55,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
@@ -399,7 +398,7 @@ class Matcher:
         area = blobs.area[rows].astype(np.float64)
         merged_like = merged | (count > 1)
         if np.isfinite(area).any():
-            merged_like |= _large_for_camera(
+            merged_like |= _kernels.large_for_camera(
                 camera, area, len(self.rig), float(self.settings.merged_area_ratio)
             )
         capacity = np.where(merged | (count > 1), np.maximum(count, 2), 1)
@@ -414,7 +413,7 @@ class Matcher:
         if not len(self.pairs):
             empty = np.zeros(0, np.int64)
             return empty, empty.copy()
-        return _epipolar_candidates(
+        return _kernels.epipolar_candidates(
             fr.xy, np.asarray(fr.starts, dtype=np.int64), np.asarray(avail, dtype=np.bool_),
             self._pair_index, self._pair_F, float(self.settings.epipolar_px),
         )  # fmt: skip
@@ -438,7 +437,7 @@ class Matcher:
         total = np.concatenate([[0], np.cumsum(avail_all)])
         per_camera = total[st[1:]] - total[st[:-1]]  # available blobs per camera
         if int(per_camera.max(initial=0)) * len(points_world) <= _BRUTE_FORCE_PAIRS:
-            return _nearest_blobs(
+            return _kernels.nearest_blobs(
                 xy, depth, np.ascontiguousarray(radius, dtype=np.float64), fr.xy,
                 np.asarray(st, dtype=np.int64), avail_all,
             )  # fmt: skip
@@ -719,7 +718,7 @@ class Matcher:
         """
         n = np.count_nonzero(groups >= 0, axis=1)
         near = (tri.flags & int(PointFlag.NEAR_BASELINE)) != 0
-        chosen, kept = _greedy_groups(
+        chosen, kept = _kernels.greedy_groups(
             groups, pred, n, near, np.asarray(fit, dtype=np.float64),
             np.asarray(tri.residual_px, dtype=np.float64),
             nan_to_num(tri.per_camera_px, nan=0.0), remaining, int(self.settings.min_cameras),
@@ -962,7 +961,7 @@ class Matcher:
         if n < 2:
             return groups, pred, tri
         X = nan_to_num(tri.points_world, nan=1e9)
-        i_s, j_s, d = _duplicate_pairs(X, groups, float(self.settings.duplicate_m))
+        i_s, j_s, d = _kernels.duplicate_pairs(X, groups, float(self.settings.duplicate_m))
         if not len(i_s):
             return groups, pred, tri
         groups = groups.copy()
@@ -1005,16 +1004,16 @@ class Matcher:
         hide2 = self.settings.hide_px**2
         # Cameras whose allowed pairs are one-to-one are settled by the compiled pass;
         # the others (a blob or a point with two allowed partners) by an assignment.
-        out, to_solve = _polish_pass(
+        out, to_solve = _kernels.polish_pass(
             fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups,
             float(gate), hide2,
         )  # fmt: skip
         for c in flat_nonzero(to_solve):
-            blob, sub = _camera_slots(
+            blob, sub = _kernels.camera_slots(
                 fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups, int(c),
                 float(gate), hide2,
             )  # fmt: skip
-            allowed = sub < _NOT_ALLOWED
+            allowed = sub < _kernels.NOT_ALLOWED
             rows_any = allowed.any(axis=1)
             if not rows_any.any():
                 continue
@@ -1022,7 +1021,7 @@ class Matcher:
             k_keep = flat_nonzero(allowed.any(axis=0))
             sub = sub[np.ix_(r_keep, k_keep)]
             r, k = linear_sum_assignment(sub)
-            good = sub[r, k] < _NOT_ALLOWED
+            good = sub[r, k] < _kernels.NOT_ALLOWED
             out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
         return out
 
@@ -1269,371 +1268,6 @@ class Matcher:
             prediction=pred,
             unused_rows=fr.given[~used],
         )
-
-
-@numba.njit(cache=True, nogil=True)
-def _epipolar_scan(
-    xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    avail: NDArray[np.bool_],
-    pairs: NDArray[np.int64],
-    fundamental: NDArray[np.float64],
-    eps: float,
-    us: NDArray[np.int64],
-    vs: NDArray[np.int64],
-    write: bool,
-) -> int:  # pragma: no cover - compiled
-    """The pairs of :func:`_epipolar_candidates`, counted (and written when ``write``)."""
-    n = 0
-    for q in range(pairs.shape[0]):
-        F = fundamental[q]
-        for u in range(starts[pairs[q, 0]], starts[pairs[q, 0] + 1]):
-            if not avail[u]:
-                continue
-            xa, ya = xy[u, 0], xy[u, 1]
-            lb0 = xa * F[0, 0] + ya * F[0, 1] + F[0, 2]
-            lb1 = xa * F[1, 0] + ya * F[1, 1] + F[1, 2]
-            lb2 = xa * F[2, 0] + ya * F[2, 1] + F[2, 2]
-            norm_b = eps * np.hypot(lb0, lb1)
-            for v in range(starts[pairs[q, 1]], starts[pairs[q, 1] + 1]):
-                if not avail[v]:
-                    continue
-                xb, yb = xy[v, 0], xy[v, 1]
-                alg = abs(lb0 * xb + lb1 * yb + lb2)
-                if not alg < norm_b:
-                    continue
-                la0 = xb * F[0, 0] + yb * F[1, 0] + F[2, 0]
-                la1 = xb * F[0, 1] + yb * F[1, 1] + F[2, 1]
-                if alg < eps * np.hypot(la0, la1):
-                    if write:
-                        us[n] = u
-                        vs[n] = v
-                    n += 1
-    return n
-
-
-def _epipolar_candidates(
-    xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    avail: NDArray[np.bool_],
-    pairs: NDArray[np.int64],
-    fundamental: NDArray[np.float64],
-    eps: float,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """:meth:`Matcher._epipolar_pairs`: blob pairs within ``eps`` px of each other's epipolar line.
-
-    For each camera pair ``(a, b)`` (``x_b^T F x_a = 0``), every available
-    blob ``u`` of ``a`` and ``v`` of ``b``, in that order, whose algebraic
-    error is under ``eps`` times the length of both lines' normals.
-    """
-    empty = np.zeros(0, np.int64)
-    n = _epipolar_scan(xy, starts, avail, pairs, fundamental, eps, empty, empty, False)
-    us, vs = np.empty(n, np.int64), np.empty(n, np.int64)
-    _epipolar_scan(xy, starts, avail, pairs, fundamental, eps, us, vs, True)
-    return us, vs
-
-
-@numba.njit(cache=True, nogil=True)
-def _nearest_blobs(
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    radius: NDArray[np.float64],
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    avail: NDArray[np.bool_],
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
-    """:meth:`Matcher._nearest` by brute force: (P, C) nearest available blob within radius, or -1.
-
-    ``xy`` (C, P, 2) and ``depth`` (C, P) are the points' projections,
-    ``radius`` (P, C) px; camera ``c``'s blobs are ``starts[c]:starts[c + 1]``.
-    The first of equally near blobs wins.
-    """
-    n_cam, n_points = depth.shape
-    out = np.full((n_points, n_cam), -1, np.int64)
-    for c in range(n_cam):
-        for p in range(n_points):
-            x, y = xy[c, p, 0], xy[c, p, 1]
-            if not (depth[c, p] > 0 and np.isfinite(x) and np.isfinite(y)):
-                continue
-            best, best_d2 = -1, np.inf
-            for b in range(starts[c], starts[c + 1]):
-                if avail[b]:
-                    dx, dy = x - blob_xy[b, 0], y - blob_xy[b, 1]
-                    d2 = dx * dx + dy * dy
-                    if d2 < best_d2:
-                        best, best_d2 = b, d2
-            if best >= 0 and np.sqrt(best_d2) <= radius[p, c]:
-                out[p, c] = best
-    return out
-
-
-#: The cost of a (blob, point) pair :meth:`Matcher._polish` does not allow.
-_NOT_ALLOWED = 1e6
-
-
-@numba.njit(cache=True, nogil=True)
-def _polish_costs(
-    blob_xy: NDArray[np.float64],
-    blob: NDArray[np.int64],
-    may_merge: NDArray[np.bool_],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    ok: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    current: NDArray[np.int64],
-    gate: float,
-    hide2: float,
-) -> NDArray[np.float64]:  # pragma: no cover - compiled
-    """One camera's (blob slot, point) costs for :meth:`Matcher._polish`: px, or _NOT_ALLOWED.
-
-    ``blob`` holds each slot's blob (a merged blob once per marker it may hold),
-    ``xy`` / ``depth`` the points' projections, ``current`` each point's blob
-    in this camera (-1: none). A point (of ``ok``) within ``sqrt(hide2)`` px of
-    a nearer ``front`` point is hidden: it may take only slots of blobs that
-    ``may_merge``; the blobs hidden points held are allowed to every point
-    within 1.5 gates, as a point's own blob is.
-    """
-    n_slots, n_points = len(blob), len(xy)
-    hidden = np.zeros(n_points, np.bool_)
-    for i in range(n_points):
-        if not ok[i]:
-            continue
-        for j in range(n_points):
-            if ok[j] and front[j] and depth[j] < depth[i]:
-                dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
-                if dx * dx + dy * dy < hide2:
-                    hidden[i] = True
-                    break
-    cost = np.full((n_slots, n_points), _NOT_ALLOWED)
-    for r in range(n_slots):
-        given_up = False
-        for k in range(n_points):
-            if hidden[k] and current[k] == blob[r]:
-                given_up = True
-                break
-        for k in range(n_points):
-            if not ok[k] or (hidden[k] and not may_merge[r]):
-                continue
-            dx, dy = blob_xy[r, 0] - xy[k, 0], blob_xy[r, 1] - xy[k, 1]
-            d = np.sqrt(dx * dx + dy * dy)
-            if d <= gate or ((current[k] == blob[r] or given_up) and d <= 1.5 * gate):
-                cost[r, k] = d
-    return cost
-
-
-@numba.njit(cache=True, nogil=True)
-def _camera_slots(
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    capacity: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    valid: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    groups: NDArray[np.int64],
-    c: int,
-    gate: float,
-    hide2: float,
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover - compiled
-    """Camera ``c``'s blob slots (a merged blob once per marker it may hold) and
-    their (slot, point) costs for :meth:`Matcher._polish` (:func:`_polish_costs`)."""
-    lo, hi = starts[c], starts[c + 1]
-    blob = np.repeat(np.arange(lo, hi), capacity[lo:hi])
-    cost = _polish_costs(
-        blob_xy[blob], blob, capacity[blob] > 1, np.ascontiguousarray(xy[c]),
-        np.ascontiguousarray(depth[c]), valid & (depth[c] > 0),
-        np.ascontiguousarray(front[:, c]), np.ascontiguousarray(groups[:, c]), gate, hide2,
-    )  # fmt: skip
-    return blob, cost
-
-
-@numba.njit(cache=True, nogil=True)
-def _polish_pass(
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    capacity: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    valid: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    groups: NDArray[np.int64],
-    gate: float,
-    hide2: float,
-) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
-    """:meth:`Matcher._polish` for every camera whose allowed (slot, point) pairs
-    (:func:`_polish_costs`) are one-to-one: then those pairs are the assignment.
-
-    ``xy`` (C, P, 2) and ``depth`` (C, P) are the points' projections, ``front``
-    and ``groups`` (P, C). Returns the polished groups and, per camera, whether
-    it still needs the assignment solve (its column then left at -1). A camera
-    without blobs or without a point in front of it keeps its column.
-    """
-    n_points, n_cam = groups.shape
-    out = groups.copy()
-    to_solve = np.zeros(n_cam, np.bool_)
-    for c in range(n_cam):
-        if starts[c + 1] == starts[c] or not (valid & (depth[c] > 0)).any():
-            continue
-        blob, cost = _camera_slots(
-            blob_xy, starts, capacity, xy, depth, valid, front, groups, c, gate, hide2
-        )
-        allowed = cost < _NOT_ALLOWED
-        out[:, c] = -1
-        if len(blob) == 0:
-            continue
-        per_slot = allowed.sum(axis=1)
-        per_point = allowed.sum(axis=0)
-        if per_slot.max() > 1 or per_point.max() > 1:
-            to_solve[c] = True
-            continue
-        for r in range(len(blob)):
-            if per_slot[r]:
-                for k in range(n_points):
-                    if allowed[r, k]:
-                        out[k, c] = blob[r]
-    return out, to_solve
-
-
-@numba.njit(cache=True, nogil=True)
-def _greedy_groups(
-    groups: NDArray[np.int64],
-    pred: NDArray[np.int64],
-    n_used: NDArray[np.int64],
-    near: NDArray[np.bool_],
-    fit: NDArray[np.float64],
-    residual: NDArray[np.float64],
-    per_camera: NDArray[np.float64],
-    remaining: NDArray[np.int64],
-    min_cameras: int,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
-    """:meth:`Matcher._assign`'s greedy pass: the chosen groups' indices and their blobs.
-
-    Candidates (predicted groups, and others of three cameras or more) are taken
-    best first by the key (predicted first, not near the baseline, fit, more
-    cameras, residual, index). A group whose blobs are all still free takes
-    them; one that lost some keeps the rest where enough cameras remain (two for
-    a prediction, three otherwise, at least ``min_cameras``) and competes again
-    with its new count and residual. A prediction is taken once. ``remaining`` is
-    updated in place.
-    """
-    n_groups, n_cam = groups.shape
-    current = groups.copy()
-    tier = np.where(pred >= 0, 0, 1)
-    nb = near.astype(np.int64)
-    neg_n = -n_used.astype(np.int64)
-    res = residual.copy()
-    live = (pred >= 0) | (n_used >= 3)
-    used_pred = np.zeros(max(pred.max() + 1, 1) if n_groups else 1, np.bool_)
-    chosen = np.empty(n_groups, np.int64)
-    n_chosen = 0
-    while True:
-        best = -1
-        for i in range(n_groups):
-            if not live[i]:
-                continue
-            if best < 0:
-                best = i
-                continue
-            # Lexicographic, as Python compares tuples (the index settles ties).
-            if tier[i] != tier[best]:
-                less = tier[i] < tier[best]
-            elif nb[i] != nb[best]:
-                less = nb[i] < nb[best]
-            elif fit[i] != fit[best]:
-                less = fit[i] < fit[best]
-            elif neg_n[i] != neg_n[best]:
-                less = neg_n[i] < neg_n[best]
-            elif res[i] != res[best]:
-                less = res[i] < res[best]
-            else:
-                less = i < best
-            if less:
-                best = i
-        if best < 0:
-            break
-        i = best
-        live[i] = False
-        p = pred[i]
-        if p >= 0 and used_pred[p]:
-            continue
-        n_cams, n_keep = 0, 0
-        for c in range(n_cam):
-            if current[i, c] >= 0:
-                n_cams += 1
-                if remaining[current[i, c]] > 0:
-                    n_keep += 1
-        if n_keep == n_cams:
-            for c in range(n_cam):
-                if current[i, c] >= 0:
-                    remaining[current[i, c]] -= 1
-            chosen[n_chosen] = i
-            n_chosen += 1
-            if p >= 0:
-                used_pred[p] = True
-            continue
-        floor = 2 if p >= 0 else 3
-        if n_keep < max(floor, min_cameras):
-            continue
-        total = 0.0
-        for c in range(n_cam):
-            b = current[i, c]
-            if b >= 0:
-                if remaining[b] > 0:
-                    total += per_camera[i, c] * per_camera[i, c]
-                else:
-                    current[i, c] = -1
-        neg_n[i] = -n_keep
-        res[i] = np.sqrt(total / n_keep)
-        live[i] = True
-    chosen = chosen[:n_chosen]
-    return chosen, current[chosen]
-
-
-@numba.njit(cache=True, nogil=True)
-def _duplicate_pairs(
-    points: NDArray[np.float64], groups: NDArray[np.int64], within_m: float
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover
-    """:meth:`Matcher._merge_duplicates`' candidates: pairs ``i < j`` (in that order) of
-    points closer than ``within_m`` whose groups share no camera, and their distances."""
-    n, n_cam = groups.shape
-    i_s = np.empty(n * (n - 1) // 2, np.int64)
-    j_s = np.empty_like(i_s)
-    dist = np.empty(len(i_s))
-    k = 0
-    for i in range(n):
-        for j in range(i + 1, n):
-            dx = points[i, 0] - points[j, 0]
-            dy = points[i, 1] - points[j, 1]
-            dz = points[i, 2] - points[j, 2]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            if not d < within_m:
-                continue
-            shared = False
-            for c in range(n_cam):
-                if groups[i, c] >= 0 and groups[j, c] >= 0:
-                    shared = True
-                    break
-            if not shared:
-                i_s[k], j_s[k], dist[k] = i, j, d
-                k += 1
-    return i_s[:k], j_s[:k], dist[:k]
-
-
-@numba.njit(cache=True, nogil=True)
-def _large_for_camera(
-    camera: NDArray[np.int64], area: NDArray[np.float64], n_cam: int, ratio: float
-) -> NDArray[np.bool_]:  # pragma: no cover - compiled
-    """Blobs larger than ``ratio`` times their camera's median area (of the finite
-    areas, in cameras with three or more)."""
-    out = np.zeros(len(camera), np.bool_)
-    for c in range(n_cam):
-        sel = (camera == c) & np.isfinite(area)
-        if np.count_nonzero(sel) >= 3:
-            limit = ratio * np.median(area[sel])
-            for i in range(len(camera)):
-                if sel[i] and area[i] > limit:
-                    out[i] = True
-    return out
 
 
 #: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.
