@@ -9,13 +9,13 @@ A triangulation is carried as a tuple of its eight arrays (:data:`Tri`).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.triangulate import _solve_kernel
+from opticap.triangulate import _project_kernel, _solve_kernel
 
 __all__: list[str] = []
 
@@ -576,3 +576,299 @@ def large_for_camera(
                 if sel[i] and area[i] > limit:
                     out[i] = True
     return out
+
+
+# --------------------------------------------------------------------------- the frame's stages
+
+
+class Settings(NamedTuple):
+    """What the compiled stages need of :class:`opticap.match.MatchSettings` and the rig."""
+
+    iterations: int
+    min_angle_deg: float
+    near_flag: int
+    reject_px: float
+    reject_sigma: float
+    has_pair_px: bool
+    pair_px: float
+    predict_px: float
+    predict_max_px: float
+    size_tol: float
+    min_cameras: int
+    mean_focal: float
+
+
+_MAX = float(np.finfo(np.float64).max)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _finite_or(x: float, nan: float, posinf: float, neginf: float) -> float:  # pragma: no cover
+    """``np.nan_to_num`` of one value."""
+    if np.isnan(x):
+        return nan
+    if x == np.inf:
+        return posinf
+    if x == -np.inf:
+        return neginf
+    return x
+
+
+@numba.njit(cache=True, nogil=True)
+def empty_tri(G: int, C: int) -> Tri:  # pragma: no cover - compiled
+    """A triangulation of ``G`` groups, every row to be solved."""
+    return (
+        np.full((G, 3), np.nan), np.full(G, np.nan), np.full((G, C), np.nan),
+        np.full(G, np.nan), np.zeros(G, np.int16), np.full(G, np.nan),
+        np.zeros(G, np.uint8), np.zeros(G, np.bool_),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def solve(
+    blob_xy: _F8, groups: NDArray[np.int64], P: _F8, K: _F8, R: _F8, s: Settings
+) -> Tri:  # pragma: no cover - compiled
+    """``Matcher._triangulate``: every group triangulated."""
+    tri = empty_tri(groups.shape[0], groups.shape[1])
+    solve_rows(
+        blob_xy, groups, np.arange(groups.shape[0]), P, K, R, s.iterations, s.min_angle_deg,
+        s.near_flag, tri[0], tri[1], tri[2], tri[3], tri[4], tri[5], tri[6], tri[7],
+    )  # fmt: skip
+    return tri
+
+
+@numba.njit(cache=True, nogil=True)
+def take(tri: Tri, idx: NDArray[np.int64]) -> Tri:  # pragma: no cover - compiled
+    """Rows ``idx`` of a triangulation."""
+    return (
+        tri[0][idx], tri[1][idx], tri[2][idx], tri[3][idx], tri[4][idx], tri[5][idx],
+        tri[6][idx], tri[7][idx],
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _n_used(groups: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    n = np.zeros(groups.shape[0], np.int64)
+    for g in range(groups.shape[0]):
+        for c in range(groups.shape[1]):
+            if groups[g, c] >= 0:
+                n[g] += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def gates(
+    groups: NDArray[np.int64], tri: Tri, fallback: bool, s: Settings
+) -> tuple[bool, float, float]:  # pragma: no cover - compiled
+    """``Matcher._gates``: (found, per camera, two-camera point) px."""
+    n = _n_used(groups)
+    per = tri[2]
+    values = np.empty(per.size)
+    res = np.empty(groups.shape[0])
+    n_values = n_res = 0
+    res_nan = False
+    for g in range(groups.shape[0]):
+        if n[g] >= 3:
+            for c in range(groups.shape[1]):
+                if np.isfinite(per[g, c]):
+                    values[n_values] = per[g, c]
+                    n_values += 1
+            res[n_res] = tri[1][g]
+            res_nan |= np.isnan(tri[1][g])
+            n_res += 1
+    if n_values < 10:
+        if not fallback:
+            return False, s.reject_px, s.reject_px
+        camera_px = pair_px = s.reject_px
+    else:
+        camera_px = min(s.reject_px, s.reject_sigma * np.median(values[:n_values]))
+        # Python's min(a, NaN) is a (the median of residuals with a NaN is NaN).
+        pair_px = s.reject_px if res_nan else min(s.reject_px, 3.5 * np.median(res[:n_res]))
+    if s.has_pair_px:
+        pair_px = s.pair_px
+    return True, camera_px, pair_px
+
+
+@numba.njit(cache=True, nogil=True)
+def blob_size(
+    P: _F8, focal: _F8, c: int, point: _F8, area: float
+) -> float:  # pragma: no cover - compiled
+    """The marker's size a blob of ``area`` gives in camera ``c`` at ``point``'s depth
+    (``depth * sqrt(area) / focal``, up to a constant)."""
+    return _depth(P, c, point[0], point[1], point[2]) * np.sqrt(area) / focal[c]
+
+
+@numba.njit(cache=True, nogil=True)
+def size_reference(
+    groups: NDArray[np.int64], tri: Tri, merged_like: NDArray[np.bool_], area: _F8, P: _F8,
+    focal: _F8, s: Settings,
+) -> tuple[bool, float, float]:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher._size_reference``: (found, the frame's marker size, its median ``|log|``
+    deviation)."""
+    if s.size_tol == 0 or groups.shape[0] == 0:
+        return False, 0.0, 0.0
+    n = _n_used(groups)
+    sizes = np.empty(groups.size)
+    k = 0
+    for g in range(groups.shape[0]):
+        if not (tri[7][g] and n[g] >= 3):
+            continue
+        for c in range(groups.shape[1]):
+            b = groups[g, c]
+            if merged_like[max(b, 0)] or b < 0:
+                continue
+            v = blob_size(P, focal, c, tri[0][g], area[b])
+            if np.isfinite(v):
+                sizes[k] = v
+                k += 1
+    if k < 10:
+        return False, 0.0, 0.0
+    sizes = sizes[:k]
+    ref = np.median(sizes)
+    return True, ref, np.median(np.abs(np.log(sizes / ref)))
+
+
+@numba.njit(cache=True, nogil=True)
+def single_by_size(
+    groups: NDArray[np.int64], tri: Tri, ref: float, merged_like: NDArray[np.bool_],
+    capacity: NDArray[np.int64], remaining: NDArray[np.int64], area: _F8, P: _F8,
+    focal: _F8, size_tol: float,
+) -> None:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher._single_by_size``: merged-looking blobs of one marker's size at their
+    predicted point's depth hold one marker (``merged_like``, ``capacity`` and
+    ``remaining`` updated in place)."""
+    limit = math.log1p(size_tol)
+    one = np.zeros(len(merged_like), np.bool_)
+    for g in range(groups.shape[0]):
+        if not tri[7][g]:
+            continue
+        for c in range(groups.shape[1]):
+            b = groups[g, c]
+            if b < 0 or not merged_like[b]:
+                continue
+            if np.abs(np.log(blob_size(P, focal, c, tri[0][g], area[b]) / ref)) < limit:
+                one[b] = True
+    for b in range(len(one)):
+        if one[b]:
+            merged_like[b] = False
+            capacity[b] = 1
+            remaining[b] = 1
+
+
+@numba.njit(cache=True, nogil=True)
+def assign(
+    groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, remaining: NDArray[np.int64],
+    fit: _F8, s: Settings,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher._assign``: the groups taken (their blobs) and their predictions."""
+    G, C = groups.shape
+    near = np.empty(G, np.bool_)
+    per = np.empty((G, C))
+    for g in range(G):
+        near[g] = (tri[6][g] & s.near_flag) != 0
+        for c in range(C):
+            per[g, c] = _finite_or(tri[2][g, c], 0.0, _MAX, -_MAX)
+    chosen, kept = greedy_groups(
+        groups, pred, _n_used(groups), near, fit, tri[1], per, remaining, s.min_cameras
+    )
+    return kept, pred[chosen]
+
+
+@numba.njit(cache=True, nogil=True)
+def _accepted(tri: Tri, camera_px: float, s: Settings) -> NDArray[np.bool_]:  # pragma: no cover
+    """Valid points of ``min_cameras`` or more within ``camera_px``."""
+    G = len(tri[1])
+    ok = np.empty(G, np.bool_)
+    for g in range(G):
+        ok[g] = tri[7][g] and tri[4][g] >= s.min_cameras and tri[1][g] <= camera_px
+    return ok
+
+
+@numba.njit(cache=True, nogil=True)
+def predicted_stage(
+    blob_xy: _F8,
+    starts: NDArray[np.int64],
+    merged_like: NDArray[np.bool_],
+    capacity: NDArray[np.int64],
+    area: _F8,
+    remaining: NDArray[np.int64],
+    positions: _F8,
+    sigma_m: _F8,
+    P: _F8,
+    K: _F8,
+    R: _F8,
+    focal: _F8,
+    s: Settings,
+) -> tuple[
+    NDArray[np.int64], NDArray[np.int64], bool, float, float, bool, float, float
+]:  # fmt: skip  # pragma: no cover - compiled
+    """Step 1 of ``Matcher.match_frame``: the predictions' groups, settled first.
+
+    Each finite prediction takes, per camera, the nearest blob within its gate
+    (``Matcher._radius``); groups of two or more cameras are triangulated and
+    refined at the frame's gate, and kept where their point lies near the
+    prediction (``Matcher._near_predictions``); then the greedy assignment.
+    ``merged_like``, ``capacity`` (blobs of one marker's size) and
+    ``remaining`` are updated in place. Returns the groups taken, their
+    predictions, the gates (found, per camera, two-camera) and the frame's
+    marker size (found, size, spread).
+    """
+    n_cam = P.shape[0]
+    keep = np.empty(len(positions), np.int64)
+    n_keep = 0
+    for p in range(len(positions)):
+        if np.isfinite(positions[p, 0]) and np.isfinite(positions[p, 1]):
+            if np.isfinite(positions[p, 2]):
+                keep[n_keep] = p
+                n_keep += 1
+    keep = keep[:n_keep]
+    pos = positions[keep]
+    sigma = sigma_m[keep]
+    xy, depth = _project_kernel(P, pos)
+    radius = np.empty((n_keep, n_cam))
+    for p in range(n_keep):
+        for c in range(n_cam):
+            sigma_px = (sigma[p] * focal[c]) / depth[c, p]
+            r = s.predict_px + 3.0 * _finite_or(sigma_px, 0.0, 0.0, -_MAX)
+            radius[p, c] = min(r, s.predict_max_px)
+    near_blob = nearest_blobs(xy, depth, radius, blob_xy, starts, np.ones(len(blob_xy), np.bool_))
+    two = _n_used(near_blob) >= 2
+    groups = near_blob[two]
+    index = keep[two]
+    tri = solve(blob_xy, groups, P, K, R, s)
+    has_gates, camera_px, pair_px = gates(groups, tri, False, s)
+    has_ref, ref, spread = size_reference(groups, tri, merged_like, area, P, focal, s)
+    if has_ref:
+        single_by_size(
+            groups, tri, ref, merged_like, capacity, remaining, area, P, focal, s.size_tol
+        )
+    groups, tri = refine(
+        blob_xy, merged_like, area, groups, tri, P, K, R, focal, s.iterations,
+        s.min_angle_deg, s.near_flag, camera_px, s.size_tol, has_ref, ref, spread,
+    )  # fmt: skip
+    ok = _accepted(tri, camera_px, s)
+    fit = np.empty(len(index))
+    for k in range(len(index)):
+        p = index[k]
+        x0, x1, x2 = positions[p, 0], positions[p, 1], positions[p, 2]
+        total, count = 0.0, 0
+        for c in range(n_cam):
+            d = _depth(P, c, x0, x1, x2)
+            if d > 0:
+                total += d
+                count += 1
+        mean_depth = total / count if count else 0.0
+        floor_m = s.predict_px * mean_depth / s.mean_focal
+        gate_m = 3.0 * sigma_m[p] + floor_m
+        dx = tri[0][k, 0] - x0
+        dy = tri[0][k, 1] - x1
+        dz = tri[0][k, 2] - x2
+        dist_m = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if np.isnan(dist_m):
+            dist_m = np.inf
+        near = tri[7][k] and dist_m <= gate_m
+        ok[k] &= near
+        f3 = floor_m / 3.0
+        fit[k] = dist_m * dist_m / (sigma_m[p] * sigma_m[p] + f3 * f3) if near else np.inf
+    sel = np.flatnonzero(ok)
+    kept, kept_pred = assign(groups[sel], index[sel], take(tri, sel), remaining, fit[sel], s)
+    return kept, kept_pred, has_gates, camera_px, pair_px, has_ref, ref, spread

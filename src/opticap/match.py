@@ -311,9 +311,9 @@ def _midpoints(
     along each ray, metres) and the sine of the angle between the rays.
     """
     w = c_a - c_b
-    b = np.einsum("ij,ij->i", d_a, d_b)
-    d = np.einsum("ij,ij->i", d_a, w)
-    e = np.einsum("ij,ij->i", d_b, w)
+    b = (d_a * d_b).sum(axis=1)
+    d = (d_a * w).sum(axis=1)
+    e = (d_b * w).sum(axis=1)
     denom = 1.0 - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
         s_a = (b * e - d) / denom
@@ -371,6 +371,21 @@ class Matcher:
         self.skip_ambiguous = mode == "skip"
         self._lut_key: tuple[str, ...] | None = None
         self._focal = np.ascontiguousarray(self.geometry.K[:, 0, 0])
+        st = self.settings
+        self._kernel_settings = _kernels.Settings(
+            iterations=int(st.iterations),
+            min_angle_deg=float(st.min_angle_deg),
+            near_flag=_NEAR,
+            reject_px=float(st.reject_px),
+            reject_sigma=float(st.reject_sigma),
+            has_pair_px=st.pair_px is not None,
+            pair_px=float(st.pair_px) if st.pair_px is not None else 0.0,
+            predict_px=float(st.predict_px),
+            predict_max_px=float(st.predict_max_px),
+            size_tol=float(st.size_tol),
+            min_cameras=int(st.min_cameras),
+            mean_focal=float(np.mean(self.geometry.K[:, 0, 0])),
+        )
         self._lut = np.zeros(0, dtype=np.int64)
 
     # ------------------------------------------------------------------ frame set-up
@@ -559,22 +574,17 @@ class Matcher:
 
         # 1. predictions: their groups are settled first, and their blobs leave the search.
         if predictions is not None and len(predictions) and len(fr.rows):
-            p_groups, p_index = self._predicted_groups(fr, predictions)
-            tri = self._triangulate(fr, p_groups)
-            gates = self._gates(p_groups, tri, fallback=False)
-            camera_px = gates[0] if gates is not None else s.reject_px
-            size_ref = self._size_reference(fr, p_groups, tri)
-            if size_ref is not None:
-                self._single_by_size(fr, p_groups, tri, size_ref, remaining)
-            p_groups, tri = self._refine(fr, p_groups, tri, camera_px, size_ref)
-            ok = tri.valid & (tri.n_cameras >= s.min_cameras)
-            ok &= nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
-            near, fit = self._near_predictions(tri, predictions, p_index)
-            ok &= near
-            sel = flat_nonzero(ok)
-            taken, taken_pred = self._assign(
-                fr, p_groups[sel], p_index[sel], _take(tri, sel), remaining, fit[sel]
-            )
+            geo = self.geometry
+            kept, kept_pred, found, camera_px, pair_px, has_ref, ref, spread = (
+                _kernels.predicted_stage(
+                    fr.xy, fr.starts, fr.merged_like, fr.capacity, fr.area, remaining,
+                    predictions.positions_world, predictions.sigma_m, geo.P, geo.K, geo.R,
+                    self._focal, self._kernel_settings,
+                )
+            )  # fmt: skip
+            gates = (camera_px, pair_px) if found else None
+            size_ref = (ref, spread) if has_ref else None
+            taken, taken_pred = list(kept), kept_pred.tolist()
 
         # 2-3. epipolar candidates among the blobs left, grown into groups
         avail = remaining > 0
