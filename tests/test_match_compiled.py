@@ -189,7 +189,8 @@ def size_deviant_reference(matcher, fr, groups, points, size_ref):  # type: igno
 
 def refine_reference(matcher, fr, groups, tri, reject, size_ref):  # type: ignore[no-untyped-def]
     """``Matcher._refine`` before it was compiled."""
-    from opticap.match import _MERGED_FIRST_PX, _SIZE_FIRST_PX, _put
+    from opticap._match_kernels import MERGED_FIRST_PX, SIZE_FIRST_PX
+    from opticap.match import _put
 
     groups = groups.copy()
     for _ in range(len(matcher.rig) - 2):
@@ -200,9 +201,9 @@ def refine_reference(matcher, fr, groups, tri, reject, size_ref):  # type: ignor
         if not redo.any():
             break
         merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
-        ranked = np.where(merged & (per >= 0), per + _MERGED_FIRST_PX, per)
+        ranked = np.where(merged & (per >= 0), per + MERGED_FIRST_PX, per)
         idx = np.flatnonzero(redo)
-        ranked[idx] += _SIZE_FIRST_PX * size_deviant_reference(
+        ranked[idx] += SIZE_FIRST_PX * size_deviant_reference(
             matcher, fr, groups[idx], tri.points_world[idx], size_ref
         )
         worst = np.argmax(ranked, axis=1)

@@ -103,11 +103,12 @@ def deviant_camera(
     ref: float,
     limit: float,
 ) -> int:  # pragma: no cover - compiled
-    """Group ``g``'s camera whose blob's size disagrees most (``Matcher._size_deviant``), or -1.
+    """Group ``g``'s camera whose blob's size disagrees most, or -1.
 
     The size camera ``c``'s blob gives is ``depth * sqrt(area) / focal``; with
-    three or more known, the one furthest (``|log|``) from their median (or from
-    ``ref``) when more than ``limit`` off.
+    three or more known, the one furthest (``|log|``) from their median (or,
+    with ``has_ref``, from the frame's marker ``ref``) when more than ``limit``
+    off.
     """
     C = groups.shape[1]
     size = np.full(C, np.nan)
@@ -448,7 +449,7 @@ def greedy_groups(
     remaining: NDArray[np.int64],
     min_cameras: int,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
-    """``Matcher._assign``'s greedy pass: the chosen groups' indices and their blobs.
+    """:func:`assign`'s greedy pass: the chosen groups' indices and their blobs.
 
     Candidates (predicted groups, and others of three cameras or more) are taken
     best first by the key (predicted first, not near the baseline, fit, more
@@ -659,7 +660,13 @@ def _n_used(groups: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover
 def gates(
     groups: NDArray[np.int64], tri: Tri, fallback: bool, s: Settings
 ) -> tuple[bool, float, float]:  # pragma: no cover - compiled
-    """``Matcher._gates``: (found, per camera, two-camera point) px."""
+    """The frame's residual gates: (found, per camera, two-camera point), ideal px.
+
+    Both follow the noise: from the median residual of the frame's candidate
+    groups of three or more cameras (robust to the few wrong ones), capped by
+    ``reject_px``; ``pair_px`` overrides the second. With fewer than ten such
+    residuals: ``reject_px`` if ``fallback``, else not found.
+    """
     n = _n_used(groups)
     per = tri[2]
     values = np.empty(per.size)
@@ -702,8 +709,14 @@ def size_reference(
     groups: NDArray[np.int64], tri: Tri, merged_like: NDArray[np.bool_], area: _F8, P: _F8,
     focal: _F8, s: Settings,
 ) -> tuple[bool, float, float]:  # fmt: skip  # pragma: no cover - compiled
-    """``Matcher._size_reference``: (found, the frame's marker size, its median ``|log|``
-    deviation)."""
+    """The frame's marker size: (found, size, spread).
+
+    The median size its blobs give (:func:`blob_size`), in valid groups of
+    three or more cameras, merged-looking blobs left out, and the median
+    ``|log|`` deviation from it; not found with fewer than 10 such blobs (or
+    ``size_tol`` 0). The markers are identical: the same physical size in
+    every camera.
+    """
     if s.size_tol == 0 or groups.shape[0] == 0:
         return False, 0.0, 0.0
     n = _n_used(groups)
@@ -733,9 +746,15 @@ def single_by_size(
     capacity: NDArray[np.int64], remaining: NDArray[np.int64], area: _F8, P: _F8,
     focal: _F8, size_tol: float,
 ) -> None:  # fmt: skip  # pragma: no cover - compiled
-    """``Matcher._single_by_size``: merged-looking blobs of one marker's size at their
-    predicted point's depth hold one marker (``merged_like``, ``capacity`` and
-    ``remaining`` updated in place)."""
+    """Merged-looking blobs whose size at their predicted point's depth is one
+    marker's (within ``size_tol`` of the frame's marker ``ref``) hold one marker.
+
+    Lossy video's half-size chroma makes blob areas coarse, and the detector
+    flags about half its merged blobs on one marker (1,338 of 2,634 on the
+    rendered walk's 4-camera lossy take): such a blob may then serve two
+    points, a marker hidden behind its neighbour among them. Updates
+    ``merged_like``, ``capacity`` and ``remaining`` in place.
+    """
     limit = math.log1p(size_tol)
     one = np.zeros(len(merged_like), np.bool_)
     for g in range(groups.shape[0]):
@@ -759,7 +778,13 @@ def assign(
     groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, remaining: NDArray[np.int64],
     fit: _F8, s: Settings,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip  # pragma: no cover - compiled
-    """``Matcher._assign``: the groups taken (their blobs) and their predictions."""
+    """Greedy global assignment of groups of three or more cameras (and predicted ones).
+
+    Predicted groups come first, the best-fitting prediction first; then by
+    cameras (more first) and residual (:func:`greedy_groups`). ``remaining``
+    (per blob, how many more points it may explain) is updated in place.
+    Returns the groups taken (their blobs) and their predictions.
+    """
     G, C = groups.shape
     near = np.empty(G, np.bool_)
     per = np.empty((G, C))
@@ -804,9 +829,13 @@ def predicted_stage(
     """Step 1 of ``Matcher.match_frame``: the predictions' groups, settled first.
 
     Each finite prediction takes, per camera, the nearest blob within its gate
-    (``Matcher._radius``); groups of two or more cameras are triangulated and
+    (``predict_px`` plus three times its projected uncertainty, at most
+    ``predict_max_px``); groups of two or more cameras are triangulated and
     refined at the frame's gate, and kept where their point lies near the
-    prediction (``Matcher._near_predictions``); then the greedy assignment.
+    prediction (within three sigma plus ``predict_px`` at the cameras' mean
+    depth; else the blobs were wrong). How near ranks them in the greedy
+    assignment: the squared distance over the gate's variance, so that of
+    several predictions that found the same blobs the nearest wins.
     ``merged_like``, ``capacity`` (blobs of one marker's size) and
     ``remaining`` are updated in place. Returns the groups taken, their
     predictions, the gates (found, per camera, two-camera) and the frame's
@@ -872,3 +901,174 @@ def predicted_stage(
     sel = np.flatnonzero(ok)
     kept, kept_pred = assign(groups[sel], index[sel], take(tri, sel), remaining, fit[sel], s)
     return kept, kept_pred, has_gates, camera_px, pair_px, has_ref, ref, spread
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _off_ray(point: _F8, centre: _F8, ray: _F8) -> float:  # pragma: no cover - compiled
+    """Distance (metres) of ``point`` from the ray ``centre + t ray`` (unit ``ray``)."""
+    a0, a1, a2 = point[0] - centre[0], point[1] - centre[1], point[2] - centre[2]
+    along = a0 * ray[0] + a1 * ray[1] + a2 * ray[2]
+    e0, e1, e2 = a0 - along * ray[0], a1 - along * ray[1], a2 - along * ray[2]
+    return np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+
+
+#: Each blob seeds groups from at most this many of its best epipolar candidates.
+SEEDS_PER_BLOB = 3
+
+
+@numba.njit(cache=True, nogil=True)
+def _stable_order(keys: _F8, order: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover
+    """``order`` sorted stably by ``keys[order]``."""
+    return order[np.argsort(keys[order], kind="mergesort")]
+
+
+@numba.njit(cache=True, nogil=True)
+def best_seeds(
+    u: NDArray[np.int64], v: NDArray[np.int64], gap: _F8
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """Seeds among the ``SEEDS_PER_BLOB`` closest-meeting ones of either of their blobs.
+
+    A marker seen by C cameras yields C(C-1)/2 seed pairs that all grow into the
+    same group; a few per blob find it, and the cost stops growing with the
+    square of C. Of equally close ones, the first.
+    """
+    n = len(u)
+    if n <= SEEDS_PER_BLOB * 2:
+        return np.arange(n)
+    keep = np.zeros(n, np.bool_)
+    by_gap = _stable_order(gap, np.arange(n))
+    for end in (u, v):
+        order = _stable_order(end.astype(np.float64), by_gap)
+        rank = 0
+        for k in range(n):
+            if k > 0 and end[order[k]] != end[order[k - 1]]:
+                rank = 0
+            if rank < SEEDS_PER_BLOB:
+                keep[order[k]] = True
+            rank += 1
+    return np.flatnonzero(keep)
+
+
+@numba.njit(cache=True, nogil=True)
+def unique_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """``np.unique(a, axis=0)``: the distinct rows, in lexicographic order."""
+    n, C = a.shape
+    order = np.arange(n)
+    for c in range(C - 1, -1, -1):
+        order = order[np.argsort(a[order, c], kind="mergesort")]
+    out = np.empty_like(a)
+    k = 0
+    for i in range(n):
+        r = order[i]
+        if k > 0:
+            same = True
+            for c in range(C):
+                if a[r, c] != out[k - 1, c]:
+                    same = False
+                    break
+            if same:
+                continue
+        out[k] = a[r]
+        k += 1
+    return out[:k]
+
+
+@numba.njit(cache=True, nogil=True)
+def geometry_stage(
+    blob_xy: _F8,
+    camera: NDArray[np.int64],
+    rays: _F8,
+    starts: NDArray[np.int64],
+    merged_like: NDArray[np.bool_],
+    area: _F8,
+    remaining: NDArray[np.int64],
+    pairs: NDArray[np.int64],
+    fundamental: _F8,
+    epipolar_px: float,
+    reproject_px: float,
+    centres: _F8,
+    P: _F8,
+    K: _F8,
+    R: _F8,
+    focal: _F8,
+    s: Settings,
+    has_gates: bool,
+    camera_px: float,
+    pair_px: float,
+    has_ref: bool,
+    ref: float,
+    spread: float,
+) -> tuple[
+    NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], float, float,
+    bool, float, float,
+]:  # fmt: skip  # pragma: no cover - compiled
+    """Steps 2-4 of ``Matcher.match_frame`` among the blobs left (``remaining > 0``).
+
+    Epipolar candidate pairs, their mid-points (in front of both cameras) grown
+    into groups by the nearest free blob of every other camera within
+    ``reproject_px``, the groups triangulated and refined, and the greedy
+    assignment (``remaining`` updated in place). The gates and the frame's
+    marker size are found here where step 1 had none. Returns the groups
+    taken and their predictions (-1), the refined groups that passed (for the
+    two-camera step), the candidate pairs, the gates and the marker size.
+    """
+    n_cam = P.shape[0]
+    avail = remaining > 0
+    empty = np.zeros(0, np.int64)
+    n_pairs = epipolar_scan(
+        blob_xy, starts, avail, pairs, fundamental, epipolar_px, empty, empty, False
+    )
+    u = np.empty(n_pairs, np.int64)
+    v = np.empty(n_pairs, np.int64)
+    epipolar_scan(blob_xy, starts, avail, pairs, fundamental, epipolar_px, u, v, True)
+    # Mid-points of the rays' shortest segments, in front of both cameras.
+    seeds = np.empty((n_pairs, 3))
+    front = np.zeros(n_pairs, np.bool_)
+    for k in range(n_pairs):
+        ca, cb = centres[camera[u[k]]], centres[camera[v[k]]]
+        da, db = rays[u[k]], rays[v[k]]
+        w0, w1, w2 = ca[0] - cb[0], ca[1] - cb[1], ca[2] - cb[2]
+        b = da[0] * db[0] + da[1] * db[1] + da[2] * db[2]
+        d = da[0] * w0 + da[1] * w1 + da[2] * w2
+        e = db[0] * w0 + db[1] * w1 + db[2] * w2
+        denom = 1.0 - b * b
+        s_a = (b * e - d) / denom
+        s_b = (e - b * d) / denom
+        finite = True
+        for j in range(3):
+            seeds[k, j] = 0.5 * (ca[j] + s_a * da[j] + cb[j] + s_b * db[j])
+            finite &= np.isfinite(seeds[k, j])
+        front[k] = s_a > 0 and s_b > 0 and finite
+    sel = np.flatnonzero(front)
+    u, v, seeds = u[sel], v[sel], seeds[sel]
+    all_pairs = np.empty((len(u), 2), np.int64)
+    all_pairs[:, 0] = u
+    all_pairs[:, 1] = v
+    # How far apart the two rays pass at the mid-point: the best few seeds per blob.
+    gap = np.empty(len(u))
+    for k in range(len(u)):
+        seed = seeds[k]
+        a = _off_ray(seed, centres[camera[u[k]]], rays[u[k]])
+        gap[k] = a + _off_ray(seed, centres[camera[v[k]]], rays[v[k]])
+    keep = best_seeds(u, v, gap)
+    u, v, seeds = u[keep], v[keep], seeds[keep]
+    xy, depth = _project_kernel(P, seeds)
+    grown = nearest_blobs(xy, depth, np.full((len(u), n_cam), reproject_px), blob_xy, starts, avail)
+    for k in range(len(u)):
+        grown[k, camera[u[k]]] = u[k]
+        grown[k, camera[v[k]]] = v[k]
+    grown = unique_rows(grown)
+    tri = solve(blob_xy, grown, P, K, R, s)
+    if not has_gates:
+        _, camera_px, pair_px = gates(grown, tri, True, s)
+    if not has_ref:
+        has_ref, ref, spread = size_reference(grown, tri, merged_like, area, P, focal, s)
+    groups, tri = refine(
+        blob_xy, merged_like, area, grown, tri, P, K, R, focal, s.iterations,
+        s.min_angle_deg, s.near_flag, camera_px, s.size_tol, has_ref, ref, spread,
+    )  # fmt: skip
+    sel = np.flatnonzero(_accepted(tri, camera_px, s))
+    groups, tri = groups[sel], take(tri, sel)
+    pred = np.full(len(groups), -1, np.int64)
+    kept, kept_pred = assign(groups, pred, tri, remaining, np.zeros(len(groups)), s)
+    return kept, kept_pred, groups, all_pairs, camera_px, pair_px, has_ref, ref, spread

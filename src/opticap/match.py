@@ -296,38 +296,6 @@ class FrameMatch:
         )
 
 
-# --------------------------------------------------------------------------- geometry
-
-
-def _midpoints(
-    c_a: NDArray[np.float64],
-    d_a: NDArray[np.float64],
-    c_b: NDArray[np.float64],
-    d_b: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Mid-points of the shortest segments between rays ``c + s d`` (unit ``d``).
-
-    Returns the points (N, 3), the ray parameters ``s_a``, ``s_b`` (N,) (depth
-    along each ray, metres) and the sine of the angle between the rays.
-    """
-    w = c_a - c_b
-    b = (d_a * d_b).sum(axis=1)
-    d = (d_a * w).sum(axis=1)
-    e = (d_b * w).sum(axis=1)
-    denom = 1.0 - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_a = (b * e - d) / denom
-        s_b = (e - b * d) / denom
-    points = 0.5 * (c_a + s_a[:, None] * d_a + c_b + s_b[:, None] * d_b)
-    return points, s_a, s_b, np.sqrt(np.clip(denom, 0.0, 1.0))
-
-
-#: Added to a merged-looking blob's residual when choosing which camera leaves a group.
-_MERGED_FIRST_PX = _kernels.MERGED_FIRST_PX
-#: ... and to a blob whose size disagrees with the group's (after the merged ones).
-_SIZE_FIRST_PX = _kernels.SIZE_FIRST_PX
-
-
 @dataclass(frozen=True)
 class _Frame:
     """One frame's usable blobs, in local indices 0..N-1 sorted by camera."""
@@ -486,32 +454,6 @@ class Matcher:
             min_angle_deg=self.settings.min_angle_deg,
         )
 
-    def _gates(
-        self, groups: NDArray[np.int64], tri: Triangulation, fallback: bool
-    ) -> tuple[float, float] | None:
-        """The frame's residual gates: (per camera, two-camera point), ideal px.
-
-        Both follow the noise: from the median residual of the frame's
-        candidate groups of three or more cameras (robust to the few wrong
-        ones), capped by ``reject_px``; ``pair_px`` overrides the second.
-        With too few such groups: ``reject_px`` if ``fallback``, else None.
-        """
-        s = self.settings
-        many = np.count_nonzero(groups >= 0, axis=1) >= 3
-        per = tri.per_camera_px[many]
-        per = per[np.isfinite(per)]
-        if len(per) < 10:
-            if not fallback:
-                return None
-            camera_px = s.reject_px
-            pair_px = s.reject_px
-        else:
-            camera_px = min(s.reject_px, s.reject_sigma * float(np.median(per)))
-            pair_px = min(s.reject_px, 3.5 * float(np.median(tri.residual_px[many])))
-        if s.pair_px is not None:
-            pair_px = s.pair_px
-        return camera_px, pair_px
-
     def _refine(
         self,
         fr: _Frame,
@@ -564,17 +506,15 @@ class Matcher:
             frame = int(blobs.frame[rows_a[0]]) if len(rows_a) else 0
         fr = self._frame(blobs, rows_a)
         s = self.settings
-        n_cam = len(self.rig)
-
         remaining = fr.capacity.copy()
         size_ref: tuple[float, float] | None = None
         taken: list[NDArray[np.int64]] = []
         taken_pred: list[int] = []
         gates: tuple[float, float] | None = None
 
+        geo = self.geometry
         # 1. predictions: their groups are settled first, and their blobs leave the search.
         if predictions is not None and len(predictions) and len(fr.rows):
-            geo = self.geometry
             kept, kept_pred, found, camera_px, pair_px, has_ref, ref, spread = (
                 _kernels.predicted_stage(
                     fr.xy, fr.starts, fr.merged_like, fr.capacity, fr.area, remaining,
@@ -586,59 +526,24 @@ class Matcher:
             size_ref = (ref, spread) if has_ref else None
             taken, taken_pred = list(kept), kept_pred.tolist()
 
-        # 2-3. epipolar candidates among the blobs left, grown into groups
-        avail = remaining > 0
-        grown = np.zeros((0, n_cam), dtype=np.int64)
-        all_pairs = np.zeros((0, 2), dtype=np.int64)
-        u, v = self._epipolar_pairs(fr, avail)
-        if len(u):
-            seeds, s_a, s_b, _ = _midpoints(
-                self.geometry.centres[fr.camera[u]],
-                fr.rays[u],
-                self.geometry.centres[fr.camera[v]],
-                fr.rays[v],
+        # 2-4. epipolar candidates among the blobs left, grown into groups, assigned.
+        more, more_pred, groups, all_pairs, camera_px, pair_px, has_ref, ref, spread = (
+            _kernels.geometry_stage(
+                fr.xy, fr.camera, fr.rays, fr.starts, fr.merged_like, fr.area, remaining,
+                self._pair_index, self._pair_F, float(s.epipolar_px), float(s.reproject_px),
+                geo.centres, geo.P, geo.K, geo.R, self._focal, self._kernel_settings,
+                gates is not None, *(gates or (0.0, 0.0)), size_ref is not None,
+                *(size_ref or (0.0, 0.0)),
             )
-            front = (s_a > 0) & (s_b > 0) & np.isfinite(seeds).all(axis=1)
-            u, v, seeds = u[front], v[front], seeds[front]
-            all_pairs = np.column_stack([u, v])
-            keep = _best_seeds(u, v, _ray_gap(self.geometry, fr, u, v, seeds))
-            u, v, seeds = u[keep], v[keep], seeds[keep]
-            grown = self._nearest(fr, seeds, np.full(n_cam, s.reproject_px), avail)
-            grown[np.arange(len(u)), fr.camera[u]] = u
-            grown[np.arange(len(v)), fr.camera[v]] = v
-            grown = np.unique(grown, axis=0)
-        tri = self._triangulate(fr, grown)
-        if gates is None:
-            gates = self._gates(grown, tri, fallback=True)
-        assert gates is not None
-        camera_px, pair_px = gates
-        if size_ref is None:
-            size_ref = self._size_reference(fr, grown, tri)
-        groups, tri = self._refine(fr, grown, tri, camera_px, size_ref)
-        ok = tri.valid & (tri.n_cameras >= s.min_cameras)
-        ok &= nan_to_num(tri.residual_px, nan=np.inf) <= camera_px
-        sel = flat_nonzero(ok)
-        groups, tri = groups[sel], _take(tri, sel)
-        pred = np.full(len(groups), -1, dtype=np.int64)
-        more, more_pred = self._assign(fr, groups, pred, tri, remaining, np.zeros(len(groups)))
-        taken += more
-        taken_pred += more_pred
+        )  # fmt: skip
+        size_ref = (ref, spread) if has_ref else None
+        taken += list(more)
+        taken_pred += more_pred.tolist()
         self._explain_merged(fr, taken, remaining)
         held = self._held(fr, predictions, taken_pred, remaining)
         self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs, held)
         self._merged_pairs(fr, taken, taken_pred, remaining, pair_px, held)
         return self._result(fr, frame, taken, taken_pred, camera_px, size_ref)
-
-    def _predicted_groups(
-        self, fr: _Frame, predictions: Predictions
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Groups of the blobs nearest to each projected prediction (two cameras or more)."""
-        keep = flat_nonzero(np.isfinite(predictions.positions_world).all(axis=1))
-        pos = predictions.positions_world[keep]
-        _, depth = self.geometry.project(pos)
-        groups = self._nearest(fr, pos, self._radius(predictions.sigma_m[keep], depth))
-        sel = np.count_nonzero(groups >= 0, axis=1) >= 2
-        return groups[sel], keep[sel]
 
     def _radius(
         self, sigma_m: NDArray[np.float64], depth: NDArray[np.float64]
@@ -686,54 +591,6 @@ class Matcher:
                 best[b] = score
                 held[b] = keep[k]
         return held
-
-    def _near_predictions(
-        self, tri: Triangulation, predictions: Predictions | None, index: NDArray[np.int64]
-    ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
-        """Whether each predicted group's point lies near its prediction (else wrong blobs).
-
-        Also how well: the squared distance over the gate's variance, so that of
-        several predictions that found the same blobs the nearest wins.
-        """
-        assert predictions is not None
-        n = len(index)
-        pos = predictions.positions_world[index]
-        sigma = predictions.sigma_m[index]
-        _, depth = self.geometry.project(pos)
-        with np.errstate(invalid="ignore"):
-            mean_depth = np.nanmean(np.where(depth > 0, depth, np.nan), axis=0)
-        focal = float(np.mean(self.geometry.K[:, 0, 0]))
-        floor_m = self.settings.predict_px * nan_to_num(mean_depth) / focal
-        gate_m = 3.0 * sigma + floor_m
-        dist_m = nan_to_num(np.linalg.norm(tri.points_world[:n] - pos, axis=1), nan=np.inf)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            fit = dist_m**2 / (sigma**2 + (floor_m / 3.0) ** 2)
-        near = np.asarray(tri.valid[:n] & (dist_m <= gate_m))
-        return near, np.where(near, fit, np.inf)
-
-    def _assign(
-        self,
-        fr: _Frame,
-        groups: NDArray[np.int64],
-        pred: NDArray[np.int64],
-        tri: Triangulation,
-        remaining: NDArray[np.int64],
-        fit: NDArray[np.float64],
-    ) -> tuple[list[NDArray[np.int64]], list[int]]:
-        """Greedy global assignment of groups of three or more cameras (and predicted ones).
-
-        Predicted groups come first, the best-fitting prediction first; then by
-        cameras (more first) and residual. ``remaining`` (per blob, how many
-        more points it may explain) is updated in place.
-        """
-        n = np.count_nonzero(groups >= 0, axis=1)
-        near = (tri.flags & int(PointFlag.NEAR_BASELINE)) != 0
-        chosen, kept = _kernels.greedy_groups(
-            groups, pred, n, near, np.asarray(fit, dtype=np.float64),
-            np.asarray(tri.residual_px, dtype=np.float64),
-            nan_to_num(tri.per_camera_px, nan=0.0), remaining, int(self.settings.min_cameras),
-        )  # fmt: skip
-        return list(kept), pred[chosen].tolist()
 
     def _explain_merged(
         self, fr: _Frame, taken: list[NDArray[np.int64]], remaining: NDArray[np.int64]
@@ -1047,81 +904,6 @@ class Matcher:
         size[groups < 0] = np.nan
         return size
 
-    def _size_deviant(
-        self,
-        fr: _Frame,
-        groups: NDArray[np.int64],
-        points: NDArray[np.float64],
-        size_ref: tuple[float, float] | None = None,
-    ) -> NDArray[np.bool_]:
-        """(G, C): per group of three or more blobs of known area, the one whose size
-        is furthest from the group's median (or, with ``size_ref``, from the
-        frame's marker), where more than ``size_tol`` off (with ``size_ref``, at
-        least four times the frame's median deviation)."""
-        out = np.zeros(groups.shape, dtype=bool)
-        tol = self.settings.size_tol
-        if tol == 0 or not len(groups):
-            return out
-        size = self._blob_sizes(fr, groups, points)
-        limit = _size_limit(tol, size_ref)
-        judge, dev = _size_deviation(size, None if size_ref is None else size_ref[0])
-        if not len(judge):
-            return out
-        worst = np.argmax(dev, axis=1)
-        off = dev[np.arange(len(judge)), worst] > limit
-        out[judge[off], worst[off]] = True
-        return out
-
-    def _single_by_size(
-        self,
-        fr: _Frame,
-        groups: NDArray[np.int64],
-        tri: Triangulation,
-        size_ref: tuple[float, float],
-        remaining: NDArray[np.int64],
-    ) -> None:
-        """Merged-looking blobs whose size at their predicted point's depth is one
-        marker's (within ``size_tol`` of the frame's marker) hold one marker.
-
-        Lossy video's half-size chroma makes blob areas coarse, and the detector
-        flags about half its merged blobs on one marker (1,338 of 2,634 on the
-        rendered walk's 4-camera lossy take): such a blob may then serve two
-        points, a marker hidden behind its neighbour among them. Updates
-        ``fr.merged_like``, ``fr.capacity`` and ``remaining`` in place."""
-        size = self._blob_sizes(fr, groups, tri.points_world)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            dev = np.abs(np.log(size / size_ref[0]))
-        used = (groups >= 0) & tri.valid[:, None]
-        cand = (
-            used
-            & fr.merged_like[np.maximum(groups, 0)]
-            & (dev < math.log1p(self.settings.size_tol))
-        )
-        blobs = np.unique(groups[cand])
-        if len(blobs):
-            fr.merged_like[blobs] = False
-            fr.capacity[blobs] = 1
-            remaining[blobs] = 1
-
-    def _size_reference(
-        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation
-    ) -> tuple[float, float] | None:
-        """The frame's marker size (the median size its blobs give, in groups of three
-        or more cameras, merged-looking blobs left out) and the median ``|log|``
-        deviation from it; None with fewer than 10 such blobs (or ``size_tol`` 0).
-
-        The markers are identical: the same physical size in every camera."""
-        if self.settings.size_tol == 0 or not len(groups):
-            return None
-        many = tri.valid & (np.count_nonzero(groups >= 0, axis=1) >= 3)
-        size = self._blob_sizes(fr, groups[many], tri.points_world[many])
-        size[fr.merged_like[np.maximum(groups[many], 0)]] = np.nan
-        size = size[np.isfinite(size)]
-        if len(size) < 10:
-            return None
-        ref = float(np.median(size))
-        return ref, float(np.median(np.abs(np.log(size / ref))))
-
     def _size_outliers(
         self,
         fr: _Frame,
@@ -1283,9 +1065,6 @@ class Matcher:
 #: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.
 _BRUTE_FORCE_PAIRS = 20_000
 
-#: Each blob seeds groups from at most this many of its best epipolar candidates.
-_SEEDS_PER_BLOB = 3
-
 #: Residual (px) below which two pairings fit equally well, for the ordering rule.
 _ORDER_FLOOR_PX = 0.1
 
@@ -1329,41 +1108,6 @@ def _best_matching(
     search(0, frozenset(), (), 0.0)
     for k in best[2]:
         yield e[k]
-
-
-def _ray_gap(
-    geometry: RigGeometry,
-    fr: _Frame,
-    u: NDArray[np.int64],
-    v: NDArray[np.int64],
-    seeds: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """How far apart (metres) the two rays of each seed pass at their mid-point."""
-    a = seeds - geometry.centres[fr.camera[u]]
-    b = seeds - geometry.centres[fr.camera[v]]
-    da = a - (a * fr.rays[u]).sum(axis=1, keepdims=True) * fr.rays[u]
-    db = b - (b * fr.rays[v]).sum(axis=1, keepdims=True) * fr.rays[v]
-    return np.asarray(np.linalg.norm(da, axis=1) + np.linalg.norm(db, axis=1))
-
-
-def _best_seeds(
-    u: NDArray[np.int64], v: NDArray[np.int64], gap: NDArray[np.float64]
-) -> NDArray[np.int64]:
-    """Seeds among the ``_SEEDS_PER_BLOB`` closest-meeting ones of either of their blobs.
-
-    A marker seen by C cameras yields C(C-1)/2 seed pairs that all grow into the same
-    group; a few per blob find it, and the cost stops growing with the square of C.
-    """
-    if len(u) <= _SEEDS_PER_BLOB * 2:
-        return np.arange(len(u))
-    keep = np.zeros(len(u), dtype=bool)
-    for end in (u, v):
-        order = np.lexsort((gap, end))
-        e = end[order]
-        first = np.r_[0, flat_nonzero(e[1:] != e[:-1]) + 1]
-        rank = np.arange(len(e)) - np.repeat(first, np.diff(np.r_[first, len(e)]))
-        keep[order[rank < _SEEDS_PER_BLOB]] = True
-    return flat_nonzero(keep)
 
 
 def _held_apart(held: NDArray[np.int64], uv: NDArray[np.int64]) -> NDArray[np.bool_]:
