@@ -1072,3 +1072,220 @@ def geometry_stage(
     pred = np.full(len(groups), -1, np.int64)
     kept, kept_pred = assign(groups, pred, tri, remaining, np.zeros(len(groups)), s)
     return kept, kept_pred, groups, all_pairs, camera_px, pair_px, has_ref, ref, spread
+
+
+@numba.njit(cache=True, nogil=True)
+def size_outliers(
+    blob_xy: _F8, groups: NDArray[np.int64], tri: Tri, area: _F8, P: _F8, K: _F8, R: _F8,
+    focal: _F8, s: Settings, has_ref: bool, ref: float, spread: float,
+) -> tuple[NDArray[np.int64], Tri]:  # fmt: skip  # pragma: no cover - compiled
+    """Leave out of each point's solve the blobs whose size disagrees (``size_tol``).
+
+    The marker's diameter seen by camera c is ``depth * sqrt(area) / focal``
+    up to a constant (:func:`blob_size`); the camera whose estimate is
+    furthest from the median of the point's cameras (or, with ``has_ref``,
+    from the frame's marker ``ref``) leaves while it is more than ``size_tol``
+    off (or four times the sizes' median deviation, where they are noisier:
+    lossy video's chroma blocks make areas coarse; with ``has_ref``, four
+    times ``spread``) and three or more cameras are left before it goes. A
+    drop that would leave the point invalid or at a near-baseline angle is
+    undone. Returns the groups and their triangulation (the same arrays where
+    nothing changed).
+    """
+    G, C = groups.shape
+    if s.size_tol == 0 or G == 0:
+        return groups, tri
+    n = _n_used(groups)
+    many = np.flatnonzero(tri[7] & (n >= 3))
+    if len(many) == 0:
+        return groups, tri
+    sub = groups[many]
+    size = np.full((len(many), C), np.nan)
+    for k in range(len(many)):
+        for c in range(C):
+            b = sub[k, c]
+            if b >= 0:
+                size[k, c] = blob_size(P, focal, c, tri[0][many[k]], area[b])
+    limit = math.log1p(s.size_tol)
+    if has_ref:
+        limit = max(limit, 4.0 * spread)
+    changed = np.zeros(len(many), np.bool_)
+    dev = np.empty((len(many), C))
+    judge = np.empty(len(many), np.int64)
+    known = np.empty(C)
+    first = True
+    for _ in range(C - 2):
+        n_judge = 0
+        for k in range(len(many)):
+            n_known = 0
+            for c in range(C):
+                if np.isfinite(size[k, c]):
+                    known[n_known] = size[k, c]
+                    n_known += 1
+            if n_known < 3:
+                continue
+            if has_ref:
+                scale = ref
+            else:
+                row = np.sort(known[:n_known])
+                scale = 0.5 * (row[(n_known - 1) // 2] + row[n_known // 2])
+            for c in range(C):
+                d = np.abs(np.log(size[k, c] / scale))
+                dev[n_judge, c] = d if np.isfinite(d) else -1.0
+            judge[n_judge] = k
+            n_judge += 1
+        if n_judge == 0:
+            break
+        if not has_ref and first:
+            spread_now = dev[:n_judge].ravel()
+            spread_now = spread_now[spread_now >= 0]
+            if len(spread_now) >= 10:
+                limit = max(limit, 4.0 * np.median(spread_now))
+        first = False
+        any_off = False
+        for j in range(n_judge):
+            worst = np.argmax(dev[j])
+            if dev[j, worst] > limit:
+                any_off = True
+                k = judge[j]
+                sub[k, worst] = -1
+                size[k, worst] = np.nan
+                changed[k] = True
+        if not any_off:
+            break
+    rows = np.flatnonzero(changed)
+    if len(rows) == 0:
+        return groups, tri
+    new = solve(blob_xy, sub[rows], P, K, R, s)
+    groups = groups.copy()
+    out = (
+        tri[0].copy(), tri[1].copy(), tri[2].copy(), tri[3].copy(), tri[4].copy(),
+        tri[5].copy(), tri[6].copy(), tri[7].copy(),
+    )  # fmt: skip
+    for k in range(len(rows)):
+        if not new[7][k] or (new[6][k] & s.near_flag) != 0:
+            continue
+        g = many[rows[k]]
+        groups[g] = sub[rows[k]]
+        out[0][g] = new[0][k]
+        out[1][g] = new[1][k]
+        out[2][g] = new[2][k]
+        out[3][g] = new[3][k]
+        out[4][g] = new[4][k]
+        out[5][g] = new[5][k]
+        out[6][g] = new[6][k]
+        out[7][g] = new[7][k]
+    return groups, out
+
+
+@numba.njit(cache=True, nogil=True)
+def needs_deblend(
+    groups: NDArray[np.int64], merged_like: NDArray[np.bool_], capacity: NDArray[np.int64]
+) -> bool:  # pragma: no cover - compiled
+    """Whether a point uses a blob of two merged markers (and another point is there)."""
+    if groups.shape[0] < 2:
+        return False
+    for g in range(groups.shape[0]):
+        for c in range(groups.shape[1]):
+            b = groups[g, c]
+            if b >= 0 and merged_like[b] and capacity[b] == 2:
+                return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def assemble(
+    groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, explained: NDArray[np.int64],
+    rows: NDArray[np.int64], given: NDArray[np.int64], merged_like: NDArray[np.bool_],
+    from_merged: int, predicted_aid: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]]:  # fmt: skip
+    """The frame's points: valid ones of two cameras or more, their blobs' rows, flags
+    (``from_merged``, ``predicted_aid``), predictions, and the rows given that no
+    point explains (``explained``: every point's blobs, those left out of its
+    solve for their size included)."""
+    C = groups.shape[1]
+    ok = np.flatnonzero(tri[7] & (tri[4] >= 2))
+    out = take(tri, ok)
+    blob_rows = np.full((len(ok), C), -1, np.int64)
+    for k in range(len(ok)):
+        merged = False
+        for c in range(C):
+            b = groups[ok[k], c]
+            if b >= 0:
+                blob_rows[k, c] = rows[b]
+                merged |= merged_like[b]
+        if merged:
+            out[6][k] |= from_merged
+        if pred[ok[k]] >= 0:
+            out[6][k] |= predicted_aid
+    used = np.zeros(len(rows), np.bool_)
+    for g in range(explained.shape[0]):
+        for c in range(C):
+            if explained[g, c] >= 0:
+                used[explained[g, c]] = True
+    used_rows = np.sort(rows[used])
+    unused = np.empty(len(given), np.int64)
+    n = 0
+    for r in given:
+        k = np.searchsorted(used_rows, r)
+        if not (k < len(used_rows) and used_rows[k] == r):
+            unused[n] = r
+            n += 1
+    return blob_rows, pred[ok], out, unused[:n]
+
+
+@numba.njit(cache=True, nogil=True)
+def result_stage(
+    blob_xy: _F8, starts: NDArray[np.int64], capacity: NDArray[np.int64],
+    merged_like: NDArray[np.bool_], area: _F8, rows: NDArray[np.int64],
+    given: NDArray[np.int64], groups: NDArray[np.int64], pred: NDArray[np.int64], P: _F8,
+    K: _F8, R: _F8, focal: _F8, s: Settings, camera_px: float, has_ref: bool, ref: float,
+    spread: float, duplicate_m: float, hide2: float, deblend: bool, from_merged: int,
+    predicted_aid: int,
+) -> tuple[
+    bool, NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]
+]:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher._result`` where the frame needs none of its rarer steps: no two
+    points close enough to be one marker, no camera whose polish pairs conflict,
+    no blob of two merged markers to deblend. Returns whether it was so (else
+    nothing is changed and the rest is empty) and :func:`assemble`'s arrays."""
+    G, C = groups.shape
+    none, no_rows = np.zeros(0, np.int64), np.zeros((0, C), np.int64)
+    tri = solve(blob_xy, groups, P, K, R, s)
+    if G >= 2:
+        X = tri[0].copy()
+        for g in range(G):
+            for j in range(3):
+                if np.isnan(X[g, j]):
+                    X[g, j] = 1e9
+        i_s, _, _ = duplicate_pairs(X, groups, duplicate_m)
+        if len(i_s):
+            return False, no_rows, none, take(tri, none), none
+    polished = groups
+    if G:
+        X = tri[0].copy()
+        for g in range(G):
+            for j in range(3):
+                X[g, j] = _finite_or(X[g, j], 0.0, _MAX, -_MAX)
+        xy, depth = _project_kernel(P, X)
+        n = _n_used(groups)
+        front = np.empty((G, C), np.bool_)
+        for g in range(G):
+            for c in range(C):
+                front[g, c] = n[g] - (1 if groups[g, c] >= 0 else 0) >= 2
+        polished, to_solve = polish_pass(
+            blob_xy, starts, capacity, xy, depth, tri[7], front, groups, camera_px, hide2
+        )
+        if to_solve.any():
+            return False, no_rows, none, take(tri, none), none
+        if not (polished == groups).all():
+            tri = solve(blob_xy, polished, P, K, R, s)
+    final, tri = size_outliers(
+        blob_xy, polished, tri, area, P, K, R, focal, s, has_ref, ref, spread
+    )
+    if deblend and needs_deblend(final, merged_like, capacity):
+        return False, no_rows, none, take(tri, none), none
+    blob_rows, kept_pred, out, unused = assemble(
+        final, pred, tri, polished, rows, given, merged_like, from_merged, predicted_aid
+    )
+    return True, blob_rows, kept_pred, out, unused

@@ -892,73 +892,6 @@ class Matcher:
             out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
         return out
 
-    def _blob_sizes(
-        self, fr: _Frame, groups: NDArray[np.int64], points: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        """(G, C) the marker's size each group's blob gives (``depth * sqrt(area) /
-        focal``, up to a constant); NaN for unused cameras and unknown areas."""
-        _, depth = self.geometry.project(points)  # (C, G), NaN for invalid points
-        focal = self.geometry.K[:, 0, 0]
-        with np.errstate(invalid="ignore"):
-            size = depth.T * np.sqrt(fr.area[np.maximum(groups, 0)]) / focal[None, :]
-        size[groups < 0] = np.nan
-        return size
-
-    def _size_outliers(
-        self,
-        fr: _Frame,
-        groups: NDArray[np.int64],
-        tri: Triangulation,
-        size_ref: tuple[float, float] | None = None,
-    ) -> tuple[NDArray[np.int64], Triangulation]:
-        """Leave out of each point's solve the blobs whose size disagrees (``size_tol``).
-
-        The marker's diameter seen by camera c is ``depth * sqrt(area) / focal``
-        up to a constant; the camera whose estimate is furthest from the
-        median of the point's cameras leaves while it is more than
-        ``size_tol`` off (or four times the frame's median deviation, where the
-        sizes are noisier) and three or more cameras are left before it goes.
-        A drop that would leave the point invalid or at a near-baseline
-        angle is undone.
-        """
-        tol = self.settings.size_tol
-        if tol == 0 or not len(groups):
-            return groups, tri
-        used = groups >= 0
-        many = flat_nonzero(tri.valid & (np.count_nonzero(used, axis=1) >= 3))
-        if not len(many):
-            return groups, tri
-        sub = groups[many]
-        size = self._blob_sizes(fr, sub, tri.points_world[many])
-        limit = _size_limit(tol, size_ref)
-        changed = np.zeros(len(sub), dtype=bool)
-        for _ in range(len(self.rig) - 2):
-            judge, dev = _size_deviation(size, None if size_ref is None else size_ref[0])
-            if not len(judge):
-                break
-            j = np.arange(len(judge))
-            if size_ref is None and not changed.any():
-                # The gate follows the sizes' noise (lossy video's chroma blocks
-                # make areas coarse): four times the frame's median deviation.
-                spread = dev[dev >= 0]
-                limit = max(limit, 4.0 * float(np.median(spread)) if len(spread) >= 10 else 0.0)
-            worst = np.argmax(dev, axis=1)
-            off = dev[j, worst] > limit
-            if not off.any():
-                break
-            r = judge[off]
-            sub[r, worst[off]] = -1
-            size[r, worst[off]] = np.nan
-            changed[r] = True
-        rows = flat_nonzero(changed)
-        if not len(rows):
-            return groups, tri
-        new = self._triangulate(fr, sub[rows])
-        keep = flat_nonzero(new.valid & ((new.flags & int(PointFlag.NEAR_BASELINE)) == 0))
-        groups = groups.copy()
-        groups[many[rows[keep]]] = sub[rows[keep]]
-        return groups, _put(tri, many[rows[keep]], _take(new, keep))
-
     def _deblend(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, camera_px: float
     ) -> Triangulation:
@@ -1024,41 +957,54 @@ class Matcher:
         camera_px: float,
         size_ref: tuple[float, float] | None = None,
     ) -> FrameMatch:
+        """The frame's points from the groups taken: duplicates joined, blobs polished,
+        off-size blobs left out of the solve, merged blobs deblended."""
         n_cam = len(self.rig)
         groups = np.array(taken, dtype=np.int64).reshape(-1, n_cam)
         pred_all = np.array(taken_pred, dtype=np.int64).reshape(-1)
-        tri = self._triangulate(fr, groups)
-        groups, pred_all, tri = self._merge_duplicates(fr, groups, pred_all, tri, camera_px)
-        polished = self._polish(fr, groups, tri, camera_px)
-        if not np.array_equal(polished, groups):  # else the same points
-            tri = self._triangulate(fr, polished)
-        groups = polished
-        explained = groups  # blobs left out of the solve for their size are still this point's
-        groups, tri = self._size_outliers(fr, groups, tri, size_ref)
-        if self.settings.deblend:
-            tri = self._deblend(fr, groups, tri, camera_px)
-        ok = flat_nonzero(tri.valid & (tri.n_cameras >= 2))
-        groups, tri = groups[ok], _take(tri, ok)
-        pred = pred_all[ok]
-        blob_rows = np.where(groups >= 0, fr.rows[np.maximum(groups, 0)], -1)
-        flags = tri.flags.astype(np.uint8)
-        merged = (groups >= 0) & fr.merged_like[np.maximum(groups, 0)]
-        flags |= np.where(merged.any(axis=1), int(PointFlag.FROM_MERGED), 0).astype(np.uint8)
-        flags |= np.where(pred >= 0, int(PointFlag.PREDICTED_AID), 0).astype(np.uint8)
-        used = np.isin(fr.given, fr.rows[explained[explained >= 0]])
+        s = self.settings
+        geo = self.geometry
+        has_ref, (ref, spread) = size_ref is not None, size_ref or (0.0, 0.0)
+        # Most frames need none of the rarer steps (duplicates, conflicting polish
+        # pairs, deblending): one compiled call.
+        done, blob_rows, pred, out, unused = _kernels.result_stage(
+            fr.xy, fr.starts, fr.capacity, fr.merged_like, fr.area, fr.rows, fr.given, groups,
+            pred_all, geo.P, geo.K, geo.R, self._focal, self._kernel_settings, float(camera_px),
+            has_ref, float(ref), float(spread), float(s.duplicate_m), float(s.hide_px) ** 2,
+            bool(s.deblend), _FROM_MERGED, _PREDICTED_AID,
+        )  # fmt: skip
+        if not done:
+            tri = self._triangulate(fr, groups)
+            groups, pred_all, tri = self._merge_duplicates(fr, groups, pred_all, tri, camera_px)
+            polished = self._polish(fr, groups, tri, camera_px)
+            if not np.array_equal(polished, groups):  # else the same points
+                tri = self._triangulate(fr, polished)
+            # Blobs left out of the solve for their size are still the point's (explained).
+            groups, arrays = _kernels.size_outliers(
+                fr.xy, polished, _arrays(tri), fr.area, geo.P, geo.K, geo.R, self._focal,
+                self._kernel_settings, has_ref, float(ref), float(spread),
+            )  # fmt: skip
+            tri = _triangulation(arrays)
+            if s.deblend:
+                tri = self._deblend(fr, groups, tri, camera_px)
+            blob_rows, pred, out, unused = _kernels.assemble(
+                groups, pred_all, _arrays(tri), polished, fr.rows, fr.given, fr.merged_like,
+                _FROM_MERGED, _PREDICTED_AID,
+            )  # fmt: skip
+        points, residual_px, per_camera_px, residual_mm, n_cameras, angle, flags, _ = out
         return FrameMatch(
             frame=frame,
             camera_names=self.rig.names,
-            points_world=tri.points_world,
-            residual_px=tri.residual_px,
-            residual_mm=tri.residual_mm,
-            per_camera_px=tri.per_camera_px,
-            ray_angle_deg=tri.ray_angle_deg,
+            points_world=points,
+            residual_px=residual_px,
+            residual_mm=residual_mm,
+            per_camera_px=per_camera_px,
+            ray_angle_deg=angle,
             blob_rows=blob_rows,
-            n_cameras=tri.n_cameras.astype(np.int16),
+            n_cameras=n_cameras,
             flags=flags,
             prediction=pred,
-            unused_rows=fr.given[~used],
+            unused_rows=unused,
         )
 
 
@@ -1143,8 +1089,10 @@ def _size_deviation(
     return judge, np.where(np.isfinite(dev), dev, -1.0)
 
 
-#: The near-baseline bit, as the compiled steps take it.
+#: Point flags, as the compiled steps take them.
 _NEAR = int(PointFlag.NEAR_BASELINE)
+_FROM_MERGED = int(PointFlag.FROM_MERGED)
+_PREDICTED_AID = int(PointFlag.PREDICTED_AID)
 
 _TRI_FIELDS = tuple(Triangulation.__dataclass_fields__)
 
