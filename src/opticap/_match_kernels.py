@@ -1289,3 +1289,284 @@ def result_stage(
         final, pred, tri, polished, rows, given, merged_like, from_merged, predicted_aid
     )
     return True, blob_rows, kept_pred, out, unused
+
+
+# --------------------------------------------------------------------------- blobs left over
+
+
+@numba.njit(cache=True, nogil=True)
+def prediction_radius(sigma: _F8, depth: _F8, focal: _F8, s: Settings) -> _F8:  # pragma: no cover
+    """(P, C) gate radius, px, around projected predictions of uncertainty ``sigma``
+    (P,) metres at camera depths ``depth`` (C, P): ``predict_px`` plus three times
+    the projected uncertainty, at most ``predict_max_px``."""
+    n_cam, n = depth.shape
+    radius = np.empty((n, n_cam))
+    for p in range(n):
+        for c in range(n_cam):
+            sigma_px = (sigma[p] * focal[c]) / depth[c, p]
+            r = s.predict_px + 3.0 * _finite_or(sigma_px, 0.0, 0.0, -_MAX)
+            radius[p, c] = min(r, s.predict_max_px)
+    return radius
+
+
+@numba.njit(cache=True, nogil=True)
+def explain_merged(
+    blob_xy: _F8, camera: NDArray[np.int64], merged_like: NDArray[np.bool_], area: _F8,
+    remaining: NDArray[np.int64], taken: NDArray[np.int64], P: _F8, K: _F8, R: _F8,
+    s: Settings, reproject_px: float,
+) -> None:  # fmt: skip  # pragma: no cover - compiled
+    """Count a merged blob as used by the points taken so far that lie on it.
+
+    A merged blob's centre lies between its markers, so their points often
+    leave it out (its residual is too large) although it is their image; it
+    must not then pair with some other blob into a ghost. Each taken point
+    that does not use it but projects within the blob's radius (at least
+    ``reproject_px``) uses up one of its markers. Updates ``remaining`` (below
+    zero where more points lie on a blob than it was thought to hold).
+    """
+    candidates = np.flatnonzero(merged_like & (remaining > 0))
+    if len(candidates) == 0 or taken.shape[0] == 0:
+        return
+    tri = solve(blob_xy, taken, P, K, R, s)
+    xy, _ = _project_kernel(P, tri[0])  # NaN where invalid or behind
+    for b in candidates:
+        reach = reproject_px
+        r = np.sqrt(area[b] / np.pi)
+        if r > reach:  # fmax: NaN (unknown area) keeps reproject_px
+            reach = r
+        c = camera[b]
+        on = 0
+        for g in range(taken.shape[0]):
+            dx, dy = xy[c, g, 0] - blob_xy[b, 0], xy[c, g, 1] - blob_xy[b, 1]
+            if np.sqrt(dx * dx + dy * dy) <= reach and taken[g, c] != b:
+                on += 1
+        remaining[b] -= on
+
+
+@numba.njit(cache=True, nogil=True)
+def held_blobs(
+    blob_xy: _F8, starts: NDArray[np.int64], remaining: NDArray[np.int64], positions: _F8,
+    sigma_m: _F8, met: NDArray[np.int64], P: _F8, focal: _F8, s: Settings,
+) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
+    """Per blob, the prediction it is held for (``MatchSettings.hold``), or -1.
+
+    Each finite prediction that got no point (not in ``met``) holds, in every
+    camera, the free blob nearest its projection within its gate; of two
+    predictions on one blob, the nearer (in gate radii) holds it.
+    """
+    n = len(blob_xy)
+    held = np.full(n, -1, np.int64)
+    unmet = np.ones(len(positions), np.bool_)
+    for p in met:
+        if p >= 0:
+            unmet[p] = False
+    for p in range(len(positions)):
+        for j in range(3):
+            if not np.isfinite(positions[p, j]):
+                unmet[p] = False
+    keep = np.flatnonzero(unmet)
+    free = remaining > 0
+    if len(keep) == 0 or not free.any():
+        return held
+    pos = positions[keep]
+    xy, depth = _project_kernel(P, pos)
+    radius = prediction_radius(sigma_m[keep], depth, focal, s)
+    near = nearest_blobs(xy, depth, radius, blob_xy, starts, free)
+    best = np.full(n, np.inf)
+    for k in range(len(keep)):
+        for c in range(P.shape[0]):
+            b = near[k, c]
+            if b < 0:
+                continue
+            dx, dy = xy[c, k, 0] - blob_xy[b, 0], xy[c, k, 1] - blob_xy[b, 1]
+            score = np.sqrt(dx * dx + dy * dy) / radius[k, c]
+            if score < best[b]:
+                best[b] = score
+                held[b] = keep[k]
+    return held
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _held_apart(held: NDArray[np.int64], a: int, b: int) -> bool:  # pragma: no cover
+    """Whether blobs ``a`` and ``b`` are held for two different predictions."""
+    return held[a] >= 0 and held[b] >= 0 and held[a] != held[b]
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_groups(
+    a: NDArray[np.int64], b: NDArray[np.int64], camera: NDArray[np.int64], n_cam: int
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """(K, C) groups of the blob pairs ``a``, ``b``."""
+    out = np.full((len(a), n_cam), -1, np.int64)
+    for k in range(len(a)):
+        out[k, camera[a[k]]] = a[k]
+        out[k, camera[b[k]]] = b[k]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def leftover_pairs(
+    blob_xy: _F8, camera: NDArray[np.int64], capacity: NDArray[np.int64],
+    merged_like: NDArray[np.bool_], remaining: NDArray[np.int64], groups: NDArray[np.int64],
+    seed_pairs: NDArray[np.int64], held: NDArray[np.int64], gate: float, P: _F8, K: _F8,
+    R: _F8, s: Settings,
+) -> tuple[bool, NDArray[np.int64]]:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher._leftover_pairs`` where no two candidate pairs share a blob.
+
+    Candidates: every epipolar pair of never-used blobs, and the groups of
+    steps 2-4 cut down to two never-used blobs (first seen first); not two
+    merged-looking blobs, nor two held for different predictions. Those within
+    ``gate`` (px) are taken, pairs near a baseline after the others (where
+    their blobs are still free). Returns whether every candidate was
+    unambiguous (else nothing is changed: the frame is left to the NumPy
+    rules) and the pairs' groups; ``remaining`` is updated in place.
+    """
+    n_cam = P.shape[0]
+    fresh = remaining == capacity
+    cap = len(seed_pairs) + groups.shape[0]
+    ua = np.empty(cap, np.int64)
+    ub = np.empty(cap, np.int64)
+    n = 0
+    idx = np.empty(n_cam, np.int64)
+    for k in range(len(seed_pairs) + groups.shape[0]):
+        if k < len(seed_pairs):
+            a, b = seed_pairs[k, 0], seed_pairs[k, 1]
+            if not (fresh[a] and fresh[b]):
+                continue
+        else:
+            g = k - len(seed_pairs)
+            m = 0
+            for c in range(n_cam):
+                x = groups[g, c]
+                if x >= 0 and fresh[x]:
+                    idx[m] = x
+                    m += 1
+            if m != 2:
+                continue
+            a, b = idx[0], idx[1]
+        seen = False
+        for j in range(n):
+            if ua[j] == a and ub[j] == b:
+                seen = True
+                break
+        if not seen:
+            ua[n], ub[n] = a, b
+            n += 1
+    none = np.zeros((0, n_cam), np.int64)
+    if n == 0:
+        return True, none
+    keep = np.zeros(n, np.bool_)
+    for k in range(n):
+        keep[k] = not (merged_like[ua[k]] and merged_like[ub[k]]) and not _held_apart(
+            held, ua[k], ub[k]
+        )
+    ua, ub = ua[:n][keep], ub[:n][keep]
+    if len(ua) == 0:
+        return True, none
+    ctri = solve(blob_xy, _pair_groups(ua, ub, camera, n_cam), P, K, R, s)
+    left = remaining.copy()
+    out_a = np.empty(len(ua), np.int64)
+    out_b = np.empty(len(ua), np.int64)
+    n_out = 0
+    uses = np.zeros(len(remaining), np.int64)
+    for near_pass in (False, True):
+        sel = np.empty(len(ua), np.int64)
+        n_sel = 0
+        for k in range(len(ua)):
+            ok = ctri[7][k] and ctri[1][k] <= gate
+            if ok and ((ctri[6][k] & s.near_flag) != 0) == near_pass:
+                sel[n_sel] = k
+                n_sel += 1
+        if 0 < n_sel < len(ua):
+            m = 0
+            for j in range(n_sel):
+                k = sel[j]
+                if left[ua[k]] > 0 and left[ub[k]] > 0:
+                    sel[m] = k
+                    m += 1
+            n_sel = m
+        sel = sel[:n_sel]
+        # Every pair its own component (no blob in two pairs): taken in order of
+        # their first blob, as the components are numbered.
+        for e in sel:
+            uses[ua[e]] += 1
+            uses[ub[e]] += 1
+        for e in sel:
+            if uses[ua[e]] > 1 or uses[ub[e]] > 1:
+                return False, none
+        for e in sel:
+            uses[ua[e]] = 0
+            uses[ub[e]] = 0
+        for k in sel[np.argsort(ua[sel], kind="mergesort")]:
+            left[ua[k]] -= 1
+            left[ub[k]] -= 1
+            out_a[n_out], out_b[n_out] = ua[k], ub[k]
+            n_out += 1
+    remaining[:] = left
+    return True, _pair_groups(out_a[:n_out], out_b[:n_out], camera, n_cam)
+
+
+@numba.njit(cache=True, nogil=True)
+def merged_pairs(
+    blob_xy: _F8, starts: NDArray[np.int64], camera: NDArray[np.int64],
+    capacity: NDArray[np.int64], merged_like: NDArray[np.bool_], remaining: NDArray[np.int64],
+    held: NDArray[np.int64], gate: float, pairs: NDArray[np.int64], fundamental: _F8,
+    epipolar_px: float, P: _F8, K: _F8, R: _F8, s: Settings,
+) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
+    """Leftover blobs against used, larger-than-usual blobs on their epipolar line.
+
+    The leftover blob must not look merged itself: two merged images of the
+    same two markers triangulate to a consistent point between them, a ghost.
+    Nor may the two be held for different predictions. A fresh blob with
+    exactly one such candidate takes it, unless it could also pair with another
+    fresh blob: the two-camera rules left that one open, and a merged blob is
+    no surer partner. Returns the points' groups; ``remaining`` is updated in
+    place.
+    """
+    n_cam = P.shape[0]
+    N = len(blob_xy)
+    none = np.zeros((0, n_cam), np.int64)
+    is_fresh = (remaining == capacity) & ~merged_like
+    # Used merged blobs that may still explain one more marker: fewer uses than
+    # their count, or than two where the count is unknown (a large blob).
+    mask = is_fresh.copy()
+    any_used = False
+    for b in range(N):
+        if remaining[b] < capacity[b] and merged_like[b]:
+            if remaining[b] > capacity[b] - max(capacity[b], 2):
+                mask[b] = True
+                any_used = True
+    if not is_fresh.any() or not any_used:
+        return none
+    empty = np.zeros(0, np.int64)
+    n = epipolar_scan(blob_xy, starts, mask, pairs, fundamental, epipolar_px, empty, empty, False)
+    u = np.empty(n, np.int64)
+    v = np.empty(n, np.int64)
+    epipolar_scan(blob_xy, starts, mask, pairs, fundamental, epipolar_px, u, v, True)
+    count = np.zeros(N, np.int64)
+    paired_fresh = np.zeros(N, np.bool_)
+    for k in range(n):
+        if is_fresh[u[k]] != is_fresh[v[k]]:
+            count[u[k] if is_fresh[u[k]] else v[k]] += 1
+        elif is_fresh[u[k]]:
+            paired_fresh[u[k]] = paired_fresh[v[k]] = True
+    a_side = np.empty(n, np.int64)
+    b_side = np.empty(n, np.int64)
+    m = 0
+    for k in range(n):
+        if is_fresh[u[k]] == is_fresh[v[k]]:
+            continue
+        a, b = (u[k], v[k]) if is_fresh[u[k]] else (v[k], u[k])
+        if count[a] == 1 and not paired_fresh[a] and not _held_apart(held, a, b):
+            a_side[m], b_side[m] = a, b
+            m += 1
+    if m == 0:
+        return none
+    groups = _pair_groups(a_side[:m], b_side[:m], camera, n_cam)
+    tri = solve(blob_xy, groups, P, K, R, s)
+    ok = np.zeros(m, np.bool_)
+    for k in range(m):
+        if tri[7][k] and tri[1][k] <= gate:
+            remaining[a_side[k]] -= 1
+            ok[k] = True
+    return groups[ok]

@@ -60,7 +60,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from opticap import _match_kernels as _kernels
 from opticap._fast import flat_nonzero, nan_to_num
@@ -389,62 +388,6 @@ class Matcher:
         return _Frame(rows, camera, xy, rays, capacity, merged_like, area, starts, given)
 
     # ------------------------------------------------------------------ candidates
-    def _epipolar_pairs(
-        self, fr: _Frame, avail: NDArray[np.bool_]
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Candidate pairs among ``avail`` blobs (local indices, camera of ``u`` < of ``v``)."""
-        if not len(self.pairs):
-            empty = np.zeros(0, np.int64)
-            return empty, empty.copy()
-        return _kernels.epipolar_candidates(
-            fr.xy, np.asarray(fr.starts, dtype=np.int64), np.asarray(avail, dtype=np.bool_),
-            self._pair_index, self._pair_F, float(self.settings.epipolar_px),
-        )  # fmt: skip
-
-    def _nearest(
-        self,
-        fr: _Frame,
-        points_world: NDArray[np.float64],
-        radius_px: NDArray[np.float64],
-        avail: NDArray[np.bool_] | None = None,
-    ) -> NDArray[np.int64]:
-        """(P, C) nearest ``avail`` blob (local index) per camera to each projected point, or -1."""
-        n_cam = len(self.rig)
-        out = np.full((len(points_world), n_cam), -1, dtype=np.int64)
-        if not len(points_world):
-            return out
-        xy, depth = self.geometry.project(points_world)
-        radius = np.broadcast_to(radius_px, (len(points_world), n_cam))
-        st = fr.starts
-        avail_all = np.ones(len(fr.xy), dtype=bool) if avail is None else avail
-        total = np.concatenate([[0], np.cumsum(avail_all)])
-        per_camera = total[st[1:]] - total[st[:-1]]  # available blobs per camera
-        if int(per_camera.max(initial=0)) * len(points_world) <= _BRUTE_FORCE_PAIRS:
-            return _kernels.nearest_blobs(
-                xy, depth, np.ascontiguousarray(radius, dtype=np.float64), fr.xy,
-                np.asarray(st, dtype=np.int64), avail_all,
-            )  # fmt: skip
-        for c in range(n_cam):
-            idx_c = np.arange(st[c], st[c + 1])
-            if avail is not None:
-                idx_c = idx_c[avail[idx_c]]
-            if not len(idx_c):
-                continue
-            ok = flat_nonzero((depth[c] > 0) & np.isfinite(xy[c]).all(axis=1))
-            if not len(ok):
-                continue
-            r = radius[ok, c]
-            if len(idx_c) * len(ok) <= _BRUTE_FORCE_PAIRS:
-                d2 = ((xy[c][ok][:, None, :] - fr.xy[idx_c][None, :, :]) ** 2).sum(axis=2)
-                j = np.argmin(d2, axis=1)
-                dist = np.sqrt(d2[np.arange(len(ok)), j])
-            else:
-                tree = cKDTree(fr.xy[idx_c])
-                dist, j = tree.query(xy[c][ok], k=1, distance_upper_bound=float(np.max(r)))
-            hit = np.isfinite(dist) & (dist <= r)
-            out[ok[hit], c] = idx_c[j[hit]]
-        return out
-
     def _triangulate(self, fr: _Frame, groups: NDArray[np.int64]) -> Triangulation:
         return triangulate_groups(
             self.geometry,
@@ -539,87 +482,37 @@ class Matcher:
         size_ref = (ref, spread) if has_ref else None
         taken += list(more)
         taken_pred += more_pred.tolist()
-        self._explain_merged(fr, taken, remaining)
-        held = self._held(fr, predictions, taken_pred, remaining)
-        self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs, held)
-        self._merged_pairs(fr, taken, taken_pred, remaining, pair_px, held)
+        # 5-6. the blobs left: merged ones explained, two-camera points, merged pairs.
+        ks = self._kernel_settings
+        _kernels.explain_merged(
+            fr.xy, fr.camera, fr.merged_like, fr.area, remaining,
+            np.array(taken, dtype=np.int64).reshape(-1, len(self.rig)), geo.P, geo.K, geo.R,
+            ks, float(s.reproject_px),
+        )  # fmt: skip
+        if s.hold and predictions is not None and len(predictions):
+            held = _kernels.held_blobs(
+                fr.xy, fr.starts, remaining, predictions.positions_world, predictions.sigma_m,
+                np.array(taken_pred, dtype=np.int64), geo.P, self._focal, ks,
+            )  # fmt: skip
+        else:
+            held = np.full(len(fr.rows), -1, dtype=np.int64)
+        done, pairs = _kernels.leftover_pairs(
+            fr.xy, fr.camera, fr.capacity, fr.merged_like, remaining, groups, all_pairs, held,
+            float(pair_px), geo.P, geo.K, geo.R, ks,
+        )  # fmt: skip
+        if done:
+            taken += list(pairs)
+            taken_pred += [-1] * len(pairs)
+        else:  # blobs with several candidate partners: the seed's rules
+            self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs, held)
+        more = _kernels.merged_pairs(
+            fr.xy, fr.starts, fr.camera, fr.capacity, fr.merged_like, remaining, held,
+            float(pair_px), self._pair_index, self._pair_F, float(s.epipolar_px), geo.P, geo.K,
+            geo.R, ks,
+        )  # fmt: skip
+        taken += list(more)
+        taken_pred += [-1] * len(more)
         return self._result(fr, frame, taken, taken_pred, camera_px, size_ref)
-
-    def _radius(
-        self, sigma_m: NDArray[np.float64], depth: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        """(P, C) gate radius, px, around projected predictions of uncertainty ``sigma_m``
-        (P,) at camera depths ``depth`` (C, P)."""
-        s = self.settings
-        focal = self.geometry.K[:, 0, 0]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            sigma_px = (sigma_m[None, :] * focal[:, None]) / depth  # (C, P)
-        radius = s.predict_px + 3.0 * nan_to_num(sigma_px.T, nan=0.0, posinf=0.0)
-        return np.minimum(radius, s.predict_max_px)
-
-    def _held(
-        self,
-        fr: _Frame,
-        predictions: Predictions | None,
-        taken_pred: list[int],
-        remaining: NDArray[np.int64],
-    ) -> NDArray[np.int64]:
-        """Per blob, the prediction it is held for (``hold``), or -1.
-
-        Each prediction that got no point holds, in every camera, the free blob
-        nearest its projection within its gate; of two predictions on one
-        blob, the nearer (in gate radii) holds it.
-        """
-        held = np.full(len(fr.rows), -1, dtype=np.int64)
-        if not self.settings.hold or predictions is None or not len(predictions):
-            return held
-        unmet = np.ones(len(predictions), dtype=bool)
-        unmet[[p for p in taken_pred if p >= 0]] = False
-        unmet &= np.isfinite(predictions.positions_world).all(axis=1)
-        keep = flat_nonzero(unmet)
-        if not len(keep) or not (remaining > 0).any():
-            return held
-        pos = predictions.positions_world[keep]
-        xy, depth = self.geometry.project(pos)
-        radius = self._radius(predictions.sigma_m[keep], depth)
-        near = self._nearest(fr, pos, radius, remaining > 0)  # (P, C)
-        best = np.full(len(fr.rows), np.inf)
-        for k, c in zip(*np.nonzero(near >= 0), strict=True):
-            b = near[k, c]
-            score = float(np.linalg.norm(xy[c, k] - fr.xy[b])) / float(radius[k, c])
-            if score < best[b]:
-                best[b] = score
-                held[b] = keep[k]
-        return held
-
-    def _explain_merged(
-        self, fr: _Frame, taken: list[NDArray[np.int64]], remaining: NDArray[np.int64]
-    ) -> None:
-        """Count a merged blob as used by the points taken so far that lie on it.
-
-        A merged blob's centre lies between its markers, so their points often
-        leave it out (its residual is too large) although it is their image; it
-        must not then pair with some other blob into a ghost. Each taken point
-        that does not use it but projects within the blob's radius (at least
-        ``reproject_px``) uses up one of its markers. Updates ``remaining``
-        (below zero where more points lie on a blob than it was thought to hold).
-        """
-        candidates = flat_nonzero(fr.merged_like & (remaining > 0))
-        if not len(candidates) or not taken:
-            return
-        groups = np.array(taken, dtype=np.int64).reshape(-1, len(self.rig))
-        tri = self._triangulate(fr, groups)
-        xy, _ = self.geometry.project(tri.points_world)  # NaN where invalid or behind
-        reach = np.full(len(candidates), self.settings.reproject_px)
-        area = fr.area[candidates]
-        with np.errstate(invalid="ignore"):
-            reach = np.fmax(reach, np.sqrt(area / np.pi))
-        for k, b in enumerate(candidates.tolist()):
-            c = int(fr.camera[b])
-            d = np.linalg.norm(xy[c] - fr.xy[b], axis=1)
-            with np.errstate(invalid="ignore"):
-                on = (d <= reach[k]) & (groups[:, c] != b)
-            remaining[b] -= int(np.count_nonzero(on))
 
     def _leftover_pairs(
         self,
@@ -757,58 +650,6 @@ class Matcher:
         for a, b in zip(a_sorted.tolist(), b_sorted.tolist(), strict=True):
             if (a, b) in allowed:
                 yield a, b
-
-    def _merged_pairs(
-        self,
-        fr: _Frame,
-        taken: list[NDArray[np.int64]],
-        taken_pred: list[int],
-        remaining: NDArray[np.int64],
-        gate: float,
-        held: NDArray[np.int64],
-    ) -> None:
-        """Leftover blobs against used, larger-than-usual blobs on their epipolar line.
-
-        The leftover blob must not look merged itself: two merged images of the
-        same two markers triangulate to a consistent point between them, a ghost.
-        Nor may the two be held for different predictions (:meth:`_held`).
-        """
-        fresh = flat_nonzero((remaining == fr.capacity) & ~fr.merged_like)
-        # Used merged blobs that may still explain one more marker: fewer uses than
-        # their count, or than two where the count is unknown (a large blob).
-        used_merged = flat_nonzero((remaining < fr.capacity) & fr.merged_like)
-        cap = fr.capacity[used_merged]
-        used_merged = used_merged[remaining[used_merged] > cap - np.maximum(cap, 2)]
-        if not len(fresh) or not len(used_merged):
-            return
-        # Epipolar candidates between a fresh blob and a used merged one.
-        mask = np.zeros(len(fr.rows), dtype=bool)
-        mask[fresh] = mask[used_merged] = True
-        u, v = self._epipolar_pairs(fr, mask)
-        is_fresh = (remaining == fr.capacity) & ~fr.merged_like
-        cross = is_fresh[u] != is_fresh[v]
-        a_side = np.where(is_fresh[u], u, v)[cross]  # the fresh blob
-        b_side = np.where(is_fresh[u], v, u)[cross]
-        # A fresh blob with exactly one such candidate takes it, unless it could also
-        # pair with another fresh blob: the two-camera rules left that one open, and a
-        # merged blob is no surer partner.
-        both = is_fresh[u] & is_fresh[v]
-        blob, count = np.unique(a_side, return_counts=True)
-        single = np.isin(a_side, blob[count == 1]) & ~np.isin(a_side, u[both])
-        single &= ~np.isin(a_side, v[both])
-        a_side, b_side = a_side[single], b_side[single]
-        apart = _held_apart(held, np.column_stack([a_side, b_side]))
-        a_side, b_side = a_side[~apart], b_side[~apart]
-        if not len(a_side):
-            return
-        groups = np.full((len(a_side), len(self.rig)), -1, dtype=np.int64)
-        groups[np.arange(len(a_side)), fr.camera[a_side]] = a_side
-        groups[np.arange(len(b_side)), fr.camera[b_side]] = b_side
-        tri = self._triangulate(fr, groups)
-        for k in flat_nonzero(tri.valid & (nan_to_num(tri.residual_px, nan=np.inf) <= gate)):
-            remaining[a_side[k]] -= 1
-            taken.append(groups[k])
-            taken_pred.append(-1)
 
     def _merge_duplicates(
         self,
@@ -1007,9 +848,6 @@ class Matcher:
             unused_rows=unused,
         )
 
-
-#: Up to this many (point, blob) distances a camera is searched by brute force, not a k-d tree.
-_BRUTE_FORCE_PAIRS = 20_000
 
 #: Residual (px) below which two pairings fit equally well, for the ordering rule.
 _ORDER_FLOOR_PX = 0.1
