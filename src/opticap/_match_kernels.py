@@ -1570,3 +1570,64 @@ def merged_pairs(
             remaining[a_side[k]] -= 1
             ok[k] = True
     return groups[ok]
+
+
+# --------------------------------------------------------------------------- the frame's blobs
+
+
+@numba.njit(cache=True, nogil=True)
+def frame_blobs(
+    rows: NDArray[np.int64], rig_index: NDArray[np.int64], blob_camera: NDArray[Any],
+    xu: _F8, yu: _F8, count: NDArray[Any], flags: NDArray[Any], blob_area: NDArray[Any],
+    ray_matrices: _F8, n_cam: int, merged_flag: int, merged_area_ratio: float,
+) -> tuple[
+    NDArray[np.int64], NDArray[np.int64], _F8, _F8, NDArray[np.int64], NDArray[np.bool_], _F8,
+    NDArray[np.int64],
+]:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher._frame``: the usable blobs of ``rows`` (finite ideal pixels), sorted by
+    camera (stable). Returns their rows, rig camera, ideal pixels, unit world rays,
+    capacity (markers a blob may explain: its count, at least two where merged),
+    whether it may hold several markers (merged, a count above one, or an area
+    ``merged_area_ratio`` times its camera's median), area (px^2, NaN where
+    unknown) and each camera's first local index (C + 1)."""
+    n0 = len(rows)
+    ok = np.empty(n0, np.bool_)
+    cam_all = np.empty(n0, np.int64)
+    for k in range(n0):
+        r = rows[k]
+        ok[k] = np.isfinite(xu[r]) and np.isfinite(yu[r])
+        cam_all[k] = rig_index[blob_camera[r]]
+    kept = np.flatnonzero(ok)
+    kept = kept[np.argsort(cam_all[kept], kind="mergesort")]
+    n = len(kept)
+    out_rows = rows[kept]
+    camera = cam_all[kept]
+    xy = np.empty((n, 2))
+    capacity = np.empty(n, np.int64)
+    merged_like = np.empty(n, np.bool_)
+    area = np.empty(n)
+    any_area = False
+    for k in range(n):
+        r = out_rows[k]
+        xy[k, 0] = xu[r]
+        xy[k, 1] = yu[r]
+        c = max(int(count[r]), 1)
+        merged = (int(flags[r]) & merged_flag) != 0
+        merged_like[k] = merged or c > 1
+        capacity[k] = max(c, 2) if merged or c > 1 else 1
+        area[k] = np.float64(blob_area[r])
+        any_area |= np.isfinite(area[k])
+    if any_area:
+        merged_like |= large_for_camera(camera, area, n_cam, merged_area_ratio)
+    rays = np.empty((n, 3))
+    for k in range(n):
+        m = ray_matrices[camera[k]]
+        d0 = m[0, 0] * xy[k, 0] + m[0, 1] * xy[k, 1] + m[0, 2]
+        d1 = m[1, 0] * xy[k, 0] + m[1, 1] * xy[k, 1] + m[1, 2]
+        d2 = m[2, 0] * xy[k, 0] + m[2, 1] * xy[k, 1] + m[2, 2]
+        norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        rays[k, 0] = d0 / norm
+        rays[k, 1] = d1 / norm
+        rays[k, 2] = d2 / norm
+    starts = np.searchsorted(camera, np.arange(n_cam + 1))
+    return out_rows, camera, xy, rays, capacity, merged_like, area, starts

@@ -365,27 +365,12 @@ class Matcher:
         return self._lut
 
     def _frame(self, blobs: Blobs, rows: NDArray[np.int64]) -> _Frame:
-        cam_of_blob = self._camera_lut(blobs.camera_names)
-        given = rows
-        camera = cam_of_blob[blobs.camera[rows]]
-        xy = np.column_stack([blobs.xu[rows], blobs.yu[rows]])
-        keep = np.isfinite(xy).all(axis=1)
-        order = np.argsort(camera[keep], kind="stable")
-        rows = rows[keep][order]
-        camera = camera[keep][order]
-        xy = xy[keep][order]
-        rays = self.geometry.rays(camera, xy)
-        count = np.maximum(blobs.count[rows].astype(np.int64), 1)
-        merged = (blobs.flags[rows] & int(BlobFlag.MERGED)) != 0
-        area = blobs.area[rows].astype(np.float64)
-        merged_like = merged | (count > 1)
-        if np.isfinite(area).any():
-            merged_like |= _kernels.large_for_camera(
-                camera, area, len(self.rig), float(self.settings.merged_area_ratio)
-            )
-        capacity = np.where(merged | (count > 1), np.maximum(count, 2), 1)
-        starts = np.searchsorted(camera, np.arange(len(self.rig) + 1)).astype(np.int64)
-        return _Frame(rows, camera, xy, rays, capacity, merged_like, area, starts, given)
+        out = _kernels.frame_blobs(
+            rows, self._camera_lut(blobs.camera_names), blobs.camera, blobs.xu, blobs.yu,
+            blobs.count, blobs.flags, blobs.area, self.geometry._ray_matrices, len(self.rig),
+            int(BlobFlag.MERGED), float(self.settings.merged_area_ratio),
+        )  # fmt: skip
+        return _Frame(*out, rows)
 
     # ------------------------------------------------------------------ candidates
     def _triangulate(self, fr: _Frame, groups: NDArray[np.int64]) -> Triangulation:
