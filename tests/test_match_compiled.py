@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from opticap._match_kernels import NOT_ALLOWED, greedy_groups, polish_costs, polish_pass
+from opticap._match_kernels import NOT_ALLOWED, greedy_groups, polish, polish_costs, polish_pass
 from opticap.match import Matcher
 
 
@@ -156,6 +156,8 @@ def test_polish_pass_settles_one_to_one_cameras_as_the_solve_did() -> None:
         settled = ~to_solve
         assert np.array_equal(got[:, settled], want[:, settled])
         assert (got[:, to_solve] == -1).all()  # left for the solve
+        full = polish(blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2)
+        assert np.array_equal(full, want)  # the compiled solve where pairs conflict
         n_direct += int(settled.sum())
         n_solve += int(to_solve.sum())
     assert n_direct > 200 and n_solve > 50

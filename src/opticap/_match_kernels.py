@@ -15,6 +15,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from opticap._assignment import assign_min_cost
 from opticap.triangulate import _project_kernel, _solve_kernel
 
 __all__: list[str] = []
@@ -435,6 +436,46 @@ def polish_pass(
                     if allowed[r, k]:
                         out[k, c] = blob[r]
     return out, to_solve
+
+
+@numba.njit(cache=True, nogil=True)
+def polish(
+    blob_xy: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    capacity: NDArray[np.int64],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    valid: NDArray[np.bool_],
+    front: NDArray[np.bool_],
+    groups: NDArray[np.int64],
+    gate: float,
+    hide2: float,
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """``Matcher._polish``: each camera's blobs given to the points that predict them
+    best. Cameras whose allowed pairs are one-to-one are settled by
+    :func:`polish_pass`; the others (a blob or a point with two allowed partners)
+    by the minimum-cost assignment of their allowed slots and points."""
+    out, to_solve = polish_pass(
+        blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2
+    )
+    for c in np.flatnonzero(to_solve):
+        blob, cost = camera_slots(
+            blob_xy, starts, capacity, xy, depth, valid, front, groups, int(c), gate, hide2
+        )
+        allowed = cost < NOT_ALLOWED
+        r_keep = np.flatnonzero(allowed.sum(axis=1) > 0)
+        k_keep = np.flatnonzero(allowed.sum(axis=0) > 0)
+        if len(r_keep) == 0:
+            continue
+        sub = np.empty((len(r_keep), len(k_keep)))
+        for a in range(len(r_keep)):
+            for b in range(len(k_keep)):
+                sub[a, b] = cost[r_keep[a], k_keep[b]]
+        r, k = assign_min_cost(sub)
+        for q in range(len(r)):
+            if sub[r[q], k[q]] < NOT_ALLOWED:
+                out[k_keep[k[q]], c] = blob[r_keep[r[q]]]
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1246,8 +1287,8 @@ def result_stage(
     bool, NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]
 ]:  # fmt: skip  # pragma: no cover - compiled
     """``Matcher._result`` where the frame needs none of its rarer steps: no two
-    points close enough to be one marker, no camera whose polish pairs conflict,
-    no blob of two merged markers to deblend. Returns whether it was so (else
+    points close enough to be one marker, no blob of two merged markers to
+    deblend. Returns whether it was so (else
     nothing is changed and the rest is empty) and :func:`assemble`'s arrays."""
     G, C = groups.shape
     none, no_rows = np.zeros(0, np.int64), np.zeros((0, C), np.int64)
@@ -1273,11 +1314,9 @@ def result_stage(
         for g in range(G):
             for c in range(C):
                 front[g, c] = n[g] - (1 if groups[g, c] >= 0 else 0) >= 2
-        polished, to_solve = polish_pass(
+        polished = polish(
             blob_xy, starts, capacity, xy, depth, tri[7], front, groups, camera_px, hide2
         )
-        if to_solve.any():
-            return False, no_rows, none, take(tri, none), none
         if not (polished == groups).all():
             tri = solve(blob_xy, polished, P, K, R, s)
     final, tri = size_outliers(

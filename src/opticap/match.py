@@ -57,7 +57,6 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -695,28 +694,9 @@ class Matcher:
         n_used = np.count_nonzero(groups >= 0, axis=1)
         front = n_used[:, None] - (groups >= 0) >= 2  # (P, C): two other cameras place it
         hide2 = self.settings.hide_px**2
-        # Cameras whose allowed pairs are one-to-one are settled by the compiled pass;
-        # the others (a blob or a point with two allowed partners) by an assignment.
-        out, to_solve = _kernels.polish_pass(
-            fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups,
-            float(gate), hide2,
-        )  # fmt: skip
-        for c in flat_nonzero(to_solve):
-            blob, sub = _kernels.camera_slots(
-                fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups, int(c),
-                float(gate), hide2,
-            )  # fmt: skip
-            allowed = sub < _kernels.NOT_ALLOWED
-            rows_any = allowed.any(axis=1)
-            if not rows_any.any():
-                continue
-            r_keep = flat_nonzero(rows_any)
-            k_keep = flat_nonzero(allowed.any(axis=0))
-            sub = sub[np.ix_(r_keep, k_keep)]
-            r, k = linear_sum_assignment(sub)
-            good = sub[r, k] < _kernels.NOT_ALLOWED
-            out[k_keep[k[good]], c] = blob[r_keep[r[good]]]
-        return out
+        return _kernels.polish(
+            fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups, float(gate), hide2
+        )
 
     def _deblend(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, camera_px: float

@@ -1,0 +1,120 @@
+"""The linear sum assignment, compiled, for the per-frame loop's compiled steps.
+
+The shortest augmenting path method of Crouse (On implementing 2D rectangular
+assignment algorithms, IEEE Transactions on Aerospace and Electronic Systems
+52(4), 2016, pp. 1685-1686), which :func:`scipy.optimize.linear_sum_assignment`
+implements: rows are added one at a time, each by the cheapest path from it to
+a free column (Dijkstra's search on reduced costs), then the duals are updated
+and the path flipped. It makes SciPy's choices where optima tie (columns
+searched from the last, a free column preferred at equal cost), so that the
+compiled steps pick the same pairs as the NumPy code they replace;
+``tests/test_assignment.py`` compares the two on random and tied matrices.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["assign_min_cost"]
+
+
+@numba.njit(cache=True, nogil=True)
+def _cheapest_path(
+    cost: NDArray[np.float64],
+    u: NDArray[np.float64],
+    v: NDArray[np.float64],
+    row: int,
+    row_of_col: NDArray[np.int64],
+    path: NDArray[np.int64],
+    dist: NDArray[np.float64],
+    seen_row: NDArray[np.bool_],
+    seen_col: NDArray[np.bool_],
+) -> tuple[int, float]:  # pragma: no cover - compiled
+    """From ``row``, the free column reached at the least reduced cost: (column, cost).
+
+    ``path[j]`` is left holding the row each column was reached from; -1 as
+    the column if no column can be reached at a finite cost.
+    """
+    n_cols = cost.shape[1]
+    todo = np.empty(n_cols, np.int64)
+    for k in range(n_cols):
+        todo[k] = n_cols - 1 - k
+    n_todo = n_cols
+    seen_row[:] = False
+    seen_col[:] = False
+    dist[:] = np.inf
+    reached = 0.0
+    i = row
+    while True:
+        seen_row[i] = True
+        best_k, best = -1, np.inf
+        for k in range(n_todo):
+            j = todo[k]
+            r = reached + cost[i, j] - u[i] - v[j]
+            if r < dist[j]:
+                path[j] = i
+                dist[j] = r
+            # Of equally cheap columns, one not yet assigned ends the search.
+            if dist[j] < best or (dist[j] == best and row_of_col[j] == -1):
+                best, best_k = dist[j], k
+        reached = best
+        if reached == np.inf:
+            return -1, reached
+        j = todo[best_k]
+        seen_col[j] = True
+        n_todo -= 1
+        todo[best_k] = todo[n_todo]
+        if row_of_col[j] == -1:
+            return j, reached
+        i = row_of_col[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def assign_min_cost(
+    cost_in: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+    """``scipy.optimize.linear_sum_assignment(cost_in)``: (rows, columns) of the
+    minimum-cost assignment of the smaller side, rows ascending.
+
+    The costs must be finite (the callers give not-allowed pairs a large cost).
+    """
+    n_rows, n_cols = cost_in.shape
+    if n_rows == 0 or n_cols == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    flip = n_cols < n_rows
+    cost = np.ascontiguousarray(cost_in.T) if flip else cost_in.copy()
+    if flip:
+        n_rows, n_cols = n_cols, n_rows
+    cost -= cost.min()
+    u = np.zeros(n_rows)
+    v = np.zeros(n_cols)
+    dist = np.empty(n_cols)
+    path = np.full(n_cols, -1, np.int64)
+    col_of_row = np.full(n_rows, -1, np.int64)
+    row_of_col = np.full(n_cols, -1, np.int64)
+    seen_row = np.zeros(n_rows, np.bool_)
+    seen_col = np.zeros(n_cols, np.bool_)
+    for row in range(n_rows):
+        sink, reached = _cheapest_path(cost, u, v, row, row_of_col, path, dist, seen_row, seen_col)
+        if sink < 0:
+            raise ValueError("cost matrix is infeasible")
+        u[row] += reached
+        for i in range(n_rows):
+            if seen_row[i] and i != row:
+                u[i] += reached - dist[col_of_row[i]]
+        for j in range(n_cols):
+            if seen_col[j]:
+                v[j] -= reached - dist[j]
+        j = sink
+        while True:
+            i = path[j]
+            row_of_col[j] = i
+            j, col_of_row[i] = col_of_row[i], j
+            if i == row:
+                break
+    if flip:
+        order = np.argsort(col_of_row)
+        return col_of_row[order], order.astype(np.int64)
+    return np.arange(n_rows), col_of_row

@@ -1,0 +1,30 @@
+"""The compiled assignment chooses what SciPy's linear_sum_assignment chooses."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from opticap._assignment import assign_min_cost
+
+
+def test_the_same_pairs_as_scipy_on_random_and_tied_costs() -> None:
+    rng = np.random.default_rng(4)
+    n_tied = 0
+    for trial in range(3000):
+        n_rows, n_cols = int(rng.integers(0, 9)), int(rng.integers(0, 9))
+        cost = rng.random((n_rows, n_cols)) * 10
+        if trial % 3 == 0:  # few distinct values: many tied optima
+            cost = np.round(cost / 5)
+        if trial % 4 == 1:  # pairs not allowed, as the tracker marks them
+            cost[rng.random(cost.shape) < 0.6] = 1e6
+        want_r, want_c = linear_sum_assignment(cost)
+        got_r, got_c = assign_min_cost(cost)
+        assert got_r.tolist() == want_r.tolist() and got_c.tolist() == want_c.tolist()
+        n_tied += trial % 3 == 0 and n_rows > 1 and n_cols > 1
+    assert n_tied > 500
+
+
+def test_a_constant_matrix_gives_the_identity() -> None:
+    rows, cols = assign_min_cost(np.ones((4, 4)))
+    assert rows.tolist() == [0, 1, 2, 3] and cols.tolist() == [0, 1, 2, 3]
