@@ -297,7 +297,8 @@ def test_two_tracks_on_one_marker_keep_one() -> None:
     then both followed it; on the lossy 8-camera walk that was a swap). The one
     with the longer run of measured frames keeps its point; the other's point is a
     second image, for no other track."""
-    from opticap.track import _one_track_a_marker, _second_images
+    from opticap._track_kernels import second_images as _second_images
+    from opticap.track import _one_track_a_marker
 
     points = np.array([[0.0, 0.0, 1.0], [0.004, 0.0, 1.0], [0.5, 0.0, 1.0]])
     point_track = np.array([0, 1, 2])

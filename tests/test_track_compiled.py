@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.track import _gate_distances, _one_track_a_marker, _single_blob_picks
+from opticap._track_kernels import gate_distances, single_blob_picks
+from opticap.track import _one_track_a_marker
 
 
 def one_track_reference(
@@ -59,7 +60,7 @@ def test_gate_distances_as_the_einsums_gave() -> None:
         along = np.einsum("ijk,ikl->ijl", diff, vec)
         maha = np.einsum("ijl,ijl->ij", along**2, 1.0 / (var_pred[None, :, None] + lam[:, None, :]))
         allowed = (maha <= 9.0) & (d2 <= limit[None, :] ** 2)
-        got = _gate_distances(z, pred, var_pred, lam, np.ascontiguousarray(vec), limit, 9.0)
+        got = gate_distances(z, pred, var_pred, lam, np.ascontiguousarray(vec), limit, 9.0)
         assert np.allclose(got[0], d2, rtol=1e-12, atol=0)
         assert np.allclose(got[1], maha, rtol=1e-12, atol=0)
         near_edge = np.isclose(maha, 9.0, rtol=1e-9) | np.isclose(d2, limit[None, :] ** 2)
@@ -113,7 +114,7 @@ def test_single_blob_picks_choose_as_the_dictionaries_did() -> None:
         focal = rng.uniform(800, 1200, n_cam)
         args = (cam, xu, yu, xy, depth, sigma_m, focal, 2.0, 3.0, 8.0)
         want = picks_reference(*args)
-        ks, picks, cams = _single_blob_picks(*args)
+        ks, picks, cams = single_blob_picks(*args)
         assert list(zip(ks.tolist(), picks.tolist(), cams.tolist(), strict=True)) == want
         n_picks += len(want)
     assert n_picks > 300

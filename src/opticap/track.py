@@ -37,12 +37,11 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import linear_sum_assignment
 
-from opticap._fast import flat_nonzero, nan_to_num, one_to_one
+from opticap import _track_kernels as _kernels
+from opticap._fast import flat_nonzero
 from opticap._memory import release_freed_memory
 from opticap.blobs import Blobs
 from opticap.match import FrameMatch, Matcher, MatchSettings, Predictions
@@ -229,206 +228,7 @@ def _one_track_a_marker(
     """Two tracks that took points within ``within_m`` of each other hold one marker:
     the track with the shorter current run of measured frames lets its point go
     (``point_track`` changed in place; the point is then a second image)."""
-    _release_one_of_two(np.ascontiguousarray(points), point_track, run, float(within_m))
-
-
-@numba.njit(cache=True, nogil=True)
-def _release_one_of_two(
-    points: NDArray[np.float64],
-    point_track: NDArray[np.int64],
-    run: NDArray[np.int64],
-    within_m: float,
-) -> None:  # pragma: no cover - compiled
-    """:func:`_one_track_a_marker`'s pass: claimed pairs in order (first point, then second)."""
-    n = len(points)
-    claimed = np.empty(n, np.int64)
-    n_claimed = 0
-    for i in range(n):
-        if point_track[i] >= 0:
-            claimed[n_claimed] = i
-            n_claimed += 1
-    close = np.zeros((n_claimed, n_claimed), np.bool_)  # as before any point lets go
-    for a in range(n_claimed):
-        i = claimed[a]
-        for b in range(a + 1, n_claimed):
-            j = claimed[b]
-            dx = points[i, 0] - points[j, 0]
-            dy = points[i, 1] - points[j, 1]
-            dz = points[i, 2] - points[j, 2]
-            close[a, b] = np.sqrt(dx * dx + dy * dy + dz * dz) < within_m
-    for a in range(n_claimed):
-        i = claimed[a]
-        for b in range(a + 1, n_claimed):
-            j = claimed[b]
-            if not close[a, b] or point_track[i] < 0 or point_track[j] < 0:
-                continue
-            loser = i if run[point_track[i]] < run[point_track[j]] else j
-            point_track[loser] = -1
-
-
-def _second_images(
-    points: NDArray[np.float64], point_track: NDArray[np.int64], within_m: float
-) -> NDArray[np.bool_]:
-    """Unclaimed points within ``within_m`` of a claimed one (the same marker again)."""
-    out = np.zeros(len(points), dtype=bool)
-    claimed = point_track >= 0
-    free = flat_nonzero(~claimed)
-    if not len(free) or not claimed.any():
-        return out
-    d = np.linalg.norm(points[free, None, :] - points[None, claimed, :], axis=-1)
-    out[free] = nan_to_num(d, nan=np.inf).min(axis=1) < within_m
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _gate_distances(
-    z: NDArray[np.float64],
-    pred: NDArray[np.float64],
-    var_pred: NDArray[np.float64],
-    lam: NDArray[np.float64],
-    vec: NDArray[np.float64],
-    limit_m: NDArray[np.float64],
-    gate2: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:  # pragma: no cover
-    """:meth:`Tracker._assign`'s gate: (n, T) squared distances of points ``z`` from
-    predictions ``pred``, their Mahalanobis distances (the prediction's variance
-    ``var_pred`` in every direction plus the point's principal variances ``lam``
-    along its axes, the columns of ``vec``), and which pairs pass both the gate
-    ``gate2`` and each track's distance limit ``limit_m``."""
-    n, n_tracks = len(z), len(pred)
-    d2 = np.empty((n, n_tracks))
-    maha = np.empty((n, n_tracks))
-    allowed = np.empty((n, n_tracks), np.bool_)
-    for i in range(n):
-        for j in range(n_tracks):
-            dx = z[i, 0] - pred[j, 0]
-            dy = z[i, 1] - pred[j, 1]
-            dz = z[i, 2] - pred[j, 2]
-            d2[i, j] = dx * dx + dy * dy + dz * dz
-            m = 0.0
-            for a in range(3):
-                along = dx * vec[i, 0, a] + dy * vec[i, 1, a] + dz * vec[i, 2, a]
-                m += along * along * (1.0 / (var_pred[j] + lam[i, a]))
-            maha[i, j] = m
-            allowed[i, j] = m <= gate2 and d2[i, j] <= limit_m[j] * limit_m[j]
-    return d2, maha, allowed
-
-
-_MAX_FLOAT = float(np.finfo(np.float64).max)
-
-
-@numba.njit(cache=True, nogil=True)
-def _ray_information(
-    points: NDArray[np.float64],
-    centres: NDArray[np.float64],
-    focal: NDArray[np.float64],
-    used: NDArray[np.bool_],
-    centroid_px: float,
-) -> NDArray[np.float64]:  # pragma: no cover - compiled
-    """:meth:`Tracker._measurement_axes`' (K, 3, 3) information of each point: per
-    used camera ``(focal / (centroid_px * distance))**2`` times the projector
-    across the camera's ray (``I - u u^T``), plus the identity (a 1 m prior)."""
-    n_points, n_cam = used.shape
-    info = np.zeros((n_points, 3, 3))
-    u = np.empty(3)
-    for k in range(n_points):
-        for c in range(n_cam):
-            d0 = points[k, 0] - centres[c, 0]
-            d1 = points[k, 1] - centres[c, 1]
-            d2 = points[k, 2] - centres[c, 2]
-            dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            w = (focal[c] / (centroid_px * dist)) ** 2 if used[k, c] else 0.0
-            u[0], u[1], u[2] = d0 / dist, d1 / dist, d2 / dist
-            for a in range(3):  # as nan_to_num
-                if np.isnan(u[a]):
-                    u[a] = 0.0
-                elif np.isinf(u[a]):
-                    u[a] = _MAX_FLOAT if u[a] > 0 else -_MAX_FLOAT
-            for i in range(3):
-                for j in range(3):
-                    info[k, i, j] += w * ((1.0 if i == j else 0.0) - u[i] * u[j])
-        for i in range(3):
-            info[k, i, i] += 1.0
-    return info
-
-
-@numba.njit(cache=True, nogil=True)
-def _single_blob_picks(
-    cam: NDArray[np.int64],
-    xu: NDArray[np.float64],
-    yu: NDArray[np.float64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    sigma_m: NDArray[np.float64],
-    focal: NDArray[np.float64],
-    gate_px: float,
-    gate_sigma: float,
-    ray_gate_px: float,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
-    """:meth:`Tracker._ray_updates`' choice of one free blob per unmeasured track.
-
-    Camera by camera, each track (projected at ``xy`` (C, T, 2), ``depth`` (C, T))
-    proposes its nearest blob in gate radii (``gate_px`` plus ``gate_sigma``
-    times its uncertainty ``sigma_m`` in px, at most ``ray_gate_px``); a blob
-    proposed by several tracks goes to the best score, and a track proposed
-    several blobs keeps its best. Returns (track, blob, camera) in the order the
-    choices were first made (the order of the dictionaries this replaced).
-    """
-    n_cam, n_tracks = depth.shape
-    n = len(cam)
-    score_b = np.full(n, np.inf)
-    track_b = np.full(n, -1, np.int64)
-    first = np.empty(n, np.int64)  # blobs in the order first proposed
-    n_first = 0
-    for c in range(n_cam):
-        sel = np.flatnonzero(cam == c)
-        if len(sel) == 0:
-            continue
-        ok = depth[c] > 0
-        if not ok.any():
-            continue
-        radius = np.empty(n_tracks)
-        for k in range(n_tracks):
-            r = gate_px + gate_sigma * sigma_m[k] * focal[c] / (depth[c, k] if ok[k] else 1.0)
-            radius[k] = min(r, ray_gate_px)
-        for k in range(n_tracks):
-            best_j, best_s = -1, np.inf
-            for j in range(len(sel)):
-                if ok[k]:
-                    dx = xu[sel[j]] - xy[c, k, 0]
-                    dy = yu[sel[j]] - xy[c, k, 1]
-                    sc = np.sqrt(dx * dx + dy * dy) / radius[k]
-                else:
-                    sc = np.inf
-                if np.isnan(sc):  # as argmin: the first NaN
-                    best_j, best_s = j, sc
-                    break
-                if best_j < 0 or sc < best_s:
-                    best_j, best_s = j, sc
-            if best_s <= 1.0:
-                b = sel[best_j]
-                if track_b[b] < 0:
-                    first[n_first] = b
-                    n_first += 1
-                    score_b[b], track_b[b] = best_s, k
-                elif best_s < score_b[b]:
-                    score_b[b], track_b[b] = best_s, k
-    score_t = np.full(n_tracks, np.inf)
-    blob_t = np.full(n_tracks, -1, np.int64)
-    order = np.empty(n_tracks, np.int64)  # tracks in the order first chosen
-    n_order = 0
-    for q in range(n_first):
-        b = first[q]
-        k = track_b[b]
-        if blob_t[k] < 0:
-            order[n_order] = k
-            n_order += 1
-            score_t[k], blob_t[k] = score_b[b], b
-        elif score_b[b] < score_t[k]:
-            score_t[k], blob_t[k] = score_b[b], b
-    ks = order[:n_order].copy()
-    picks = blob_t[ks]
-    return ks, picks, cam[picks]
+    _kernels.release_one_of_two(np.ascontiguousarray(points), point_track, run, float(within_m))
 
 
 def motion_matrices(
@@ -501,7 +301,9 @@ _PACKS_PER_TRIM = 20
 class _Samples:
     """The tracker's samples, packed a thousand frames at a time.
 
-    Rows come a frame at a time as (n, 15) float64 (:func:`_samples`); each
+    Rows come a frame at a time as (n, 15) float64 (frame, track id, x, y, z,
+    status, residual px, cameras, residual mm, and for a single-camera update
+    its ray's origin and direction: ``_track_kernels.frame_update``); each
     pack keeps frame and track id as int32, position, residuals and camera
     count, and the ray of the few single-camera samples alone: a long take's
     samples take 51 bytes each instead of 120.
@@ -579,6 +381,28 @@ class Tracker:
         self._rows = _Samples()
         self.ambiguities: list[Ambiguity] = []
         self._geo = self.matcher.geometry
+        self._focal = np.ascontiguousarray(self._geo.K[:, 0, 0])
+        ms = self.matcher.settings
+        self._kernel_settings = _kernels.Settings(
+            measurement_var=self.R,
+            centroid_px=float(s.centroid_px),
+            mean_focal=float(np.mean(self._geo.K[:, 0, 0])),
+            gate2=float(s.gate_sigma**2),
+            gate_sigma=float(s.gate_sigma),
+            max_gate_m=float(s.max_gate_m),
+            reid_gate_m=float(s.reid_gate_m),
+            reid_ratio=float(s.reid_ratio),
+            second_image_m=float(s.second_image_m),
+            anisotropic=bool(s.anisotropic),
+            single_camera=bool(s.single_camera),
+            predict_px=float(ms.predict_px),
+            ray_gate_px=float(s.ray_gate_px),
+            confirm_frames=int(self.confirm_frames),
+            confirm_two_frames=int(self.confirm_two_frames),
+            max_coast=int(self.max_coast),
+            speed_var=float(s.initial_speed_m_s**2),
+            accel_var=float((s.initial_speed_m_s * self.frame_rate / 4) ** 2),
+        )
 
     # ------------------------------------------------------------------ Kalman steps
     def _predict(self) -> None:
@@ -587,29 +411,6 @@ class Tracker:
             return
         t.X = np.einsum("ij,tjc->tic", self.F, t.X)
         t.P = self.F @ t.P @ self.F.T + self.Q
-
-    def _update(
-        self, idx: NDArray[np.int64], z: NDArray[np.float64], r: NDArray[np.float64]
-    ) -> None:
-        """Kalman update of tracks ``idx`` with positions ``z`` (K, 3) of variance ``r`` (K,)."""
-        t = self.tracks
-        P = t.P[idx]
-        S = P[:, 0, 0] + r
-        K = P[:, :, 0] / S[:, None]  # (K, k)
-        innov = z - t.X[idx, 0, :]
-        t.X[idx] += K[:, :, None] * innov[:, None, :]
-        t.P[idx] = P - K[:, :, None] * K[:, None, :] * S[:, None, None]
-
-    def _new_state(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        n = len(z)
-        X = np.zeros((n, self.k, 3))
-        X[:, 0, :] = z
-        P0 = np.zeros((self.k, self.k))
-        P0[0, 0] = self.R
-        P0[1, 1] = self.settings.initial_speed_m_s**2
-        if self.k == 3:
-            P0[2, 2] = (self.settings.initial_speed_m_s * self.frame_rate / 4) ** 2
-        return X, np.broadcast_to(P0, (n, self.k, self.k)).copy()
 
     def start_from(self, backward: Tracker, frame: int) -> None:
         """Begin with the tracks a tracker run backwards carried confirmed through ``frame``.
@@ -643,7 +444,6 @@ class Tracker:
     # ------------------------------------------------------------------ the frame
     def step(self, blobs: Blobs, rows: NDArray[np.int64], frame: int) -> FrameMatch:
         """Process one frame's blobs (``rows`` of ``blobs``); returns the frame's match."""
-        s = self.settings
         t = self.tracks
         self._predict()
         confirmed = flat_nonzero(t.confirmed)
@@ -655,266 +455,25 @@ class Tracker:
             predictions=Predictions(pred, sigma) if len(confirmed) else None,
             frame=frame,
         )
-        n_pts = len(m)
         # Gated global assignment of the points to the tracks (Mahalanobis distance from
         # each prediction); the matcher's predictions picked the blobs, this picks identities.
-        # Tracks measured in the previous frame go first; coasting tracks may then claim
-        # what is left (re-identification), where the choice is decidable.
-        point_track = np.full(n_pts, -1, dtype=np.int64)  # row in self.tracks
-        new_ambiguous: list[tuple[int, tuple[int, ...]]] = []
-        r_all = self._measurement_variance(m, np.arange(n_pts))
-        second = np.zeros(n_pts, dtype=bool)  # second images of a marker a track took
-        axes = None
-        if len(t) and n_pts:
-            axes = self._measurement_axes(m)
-            fresh = frame - t.last <= 1
-            for first, group in ((True, flat_nonzero(fresh)), (False, flat_nonzero(~fresh))):
-                free = flat_nonzero((point_track < 0) & ~second)
-                if len(group) and len(free):
-                    pt, ambiguous = self._assign(
-                        group, m.points_world[free], (axes[0][free], axes[1][free]), frame
-                    )
-                    point_track[free] = pt
-                    new_ambiguous += [(int(free[i]), c) for i, c in ambiguous]
-                if first and s.second_image_m > 0:
-                    _one_track_a_marker(m.points_world, point_track, t.run, s.second_image_m)
-                    second = _second_images(m.points_world, point_track, s.second_image_m)
-
-        # Updates.
-        idx = flat_nonzero(point_track >= 0)
-        tr = point_track[idx]
-        r = r_all[idx]
-        if axes is not None and len(idx) and s.anisotropic:
-            innov = m.points_world[idx] - t.X[tr, 0, :]
-            norm = np.linalg.norm(innov, axis=1)
-            u = innov / np.where(norm > 0, norm, 1.0)[:, None]
-            along = np.einsum("kj,kjl->kl", u, axes[1][idx])
-            r_dir = np.einsum("kl,kl->k", along**2, axes[0][idx])
-            r = np.where(norm > 0, np.maximum(r, r_dir), r)
-        self._update(tr, m.points_world[idx], r)
-        measured = np.zeros(len(t), dtype=bool)
-        measured[tr] = True
-
-        # Single-camera updates along rays for the confirmed tracks still unmeasured. They
-        # refine the state but do not reset the loss clock: a track cannot live on one
-        # camera's blobs alone for longer than it could coast.
-        single_rows: list[tuple[int, int]] = []
-        single_rays = np.zeros((0, 6))
-        if s.single_camera:
-            single_rows, single_rays = self._ray_updates(blobs, m, measured)
-
-        # Record samples of existing tracks (measured and coasting).
-        rec: list[NDArray[np.float64]] = []
-        if len(idx):
-            rec.append(
-                _samples(
-                    frame,
-                    t.ids[tr],
-                    m.points_world[idx],
-                    Status.MEASURED,
-                    m.residual_px[idx],
-                    m.n_cameras[idx],
-                    m.residual_mm[idx],
-                )
-            )
-        if single_rows:
-            ti = np.array([a for a, _ in single_rows], dtype=np.int64)
-            rec.append(
-                _samples(
-                    frame,
-                    t.ids[ti],
-                    t.X[ti, 0, :],
-                    Status.MEASURED,
-                    np.full(len(ti), np.nan),
-                    1,
-                    ray=single_rays,
-                )
-            )
-        t.last[measured] = frame
-        t.run[measured] += 1
-        t.run[~measured] = 0
-        t.wide[tr] |= m.n_cameras[idx] >= 3
-        newly = ~t.confirmed & (t.run >= self.confirm_frames)
-        newly &= t.wide | (t.run >= self.confirm_two_frames)
-        t.confirmed |= newly
-        if newly.any():
-            self._confirmed_log.append(t.ids[newly])
-        single = np.zeros(len(t), dtype=bool)
-        single[[a for a, _ in single_rows]] = True
-        coasting = flat_nonzero(~measured & ~single & t.confirmed)
-        if len(coasting):
-            rec.append(
-                _samples(
-                    frame,
-                    t.ids[coasting],
-                    t.X[coasting, 0, :],
-                    Status.PREDICTED,
-                    np.full(len(coasting), np.nan),
-                    0,
-                )
-            )
-        # Tentative tracks that missed a frame die; confirmed ones are lost after coasting too long.
-        alive = (measured | t.confirmed) & (frame - t.last <= self.max_coast)
-        t.keep(alive)
-
-        # New tracks from the points nobody claimed.
-        new = flat_nonzero((point_track < 0) & ~second)
-        if len(new):
-            ids = np.arange(self.next_id, self.next_id + len(new), dtype=np.int64)
-            self.next_id += len(new)
-            X, P = self._new_state(m.points_world[new])
-            t.add(ids, X, P, frame)
-            rec.append(
-                _samples(
-                    frame,
-                    ids,
-                    m.points_world[new],
-                    Status.MEASURED,
-                    m.residual_px[new],
-                    m.n_cameras[new],
-                    m.residual_mm[new],
-                )
-            )
-            for point, cands in new_ambiguous:
-                k = int(flat_nonzero(new == point)[0])
-                self.ambiguities.append(
-                    Ambiguity(frame, track_id(int(ids[k])), tuple(track_id(c) for c in cands))
-                )
-        if rec:
-            self._rows.append(np.concatenate(rec))
+        geo = self._geo
+        tracks, samples, self.next_id, newly, amb_new, amb_ids = _kernels.frame_update(
+            t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide, m.points_world, m.residual_px,
+            m.residual_mm, m.n_cameras, m.ray_angle_deg, m.blob_rows >= 0, m.unused_rows,
+            blobs.xu, blobs.yu, blobs.camera, self.matcher._camera_lut(blobs.camera_names),
+            geo.centres, geo.P, geo._ray_matrices, self._focal, self._kernel_settings, frame,
+            self.next_id, int(Status.MEASURED), int(Status.PREDICTED),
+        )  # fmt: skip
+        t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide = tracks
+        if len(newly):
+            self._confirmed_log.append(newly)
+        for new_id, cands in zip(amb_new.tolist(), amb_ids.tolist(), strict=True):
+            candidates = tuple(track_id(c) for c in cands if c >= 0)
+            self.ambiguities.append(Ambiguity(frame, track_id(new_id), candidates))
+        if len(samples):
+            self._rows.append(samples)
         return m
-
-    def _measurement_variance(self, m: FrameMatch, idx: NDArray[np.int64]) -> NDArray[np.float64]:
-        """Variance (m^2) of triangulated points: lateral noise over the rays' angle.
-
-        A point from two nearly parallel rays is poorly known in depth; from many
-        well-spread rays it is known to about the lateral noise.
-        """
-        if not len(idx):
-            return np.zeros(0)
-        geo = self._geo
-        X = m.points_world[idx]
-        depth = np.linalg.norm(X[:, None, :] - geo.centres[None, :, :], axis=2).mean(axis=1)
-        lateral = self.settings.centroid_px * depth / float(np.mean(geo.K[:, 0, 0]))
-        sin = np.maximum(np.sin(np.radians(m.ray_angle_deg[idx])), 0.05)
-        n = np.maximum(m.n_cameras[idx].astype(np.float64) - 1.0, 1.0)
-        spread = (lateral / sin) ** 2 / n
-        return np.asarray(self.R + spread + (m.residual_mm[idx] / 1000.0) ** 2)
-
-    def _measurement_axes(self, m: FrameMatch) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Each point's covariance (m^2) as principal variances (K, 3) and axes (K, 3, 3).
-
-        Every used camera's ray pins the point in the two directions across it,
-        to ``centroid_px`` over the focal length times the distance; along the
-        rays a point is known only as well as their spread allows (two nearly
-        parallel rays: poorly in depth, well sideways). The inverse of the summed
-        information, plus ``measurement_m`` and the point's own residual in every
-        direction. Columns of the axes are the directions.
-        """
-        geo = self._geo
-        info = _ray_information(
-            m.points_world, geo.centres, geo.K[:, 0, 0].copy(), m.blob_rows >= 0,
-            float(self.settings.centroid_px),
-        )  # fmt: skip
-        lam, vec = np.linalg.eigh(info)
-        extra = self.R + (m.residual_mm / 1000.0) ** 2
-        return 1.0 / lam + extra[:, None], vec
-
-    def _assign(
-        self,
-        tracks: NDArray[np.int64],
-        z: NDArray[np.float64],
-        axes: tuple[NDArray[np.float64], NDArray[np.float64]],
-        frame: int,
-    ) -> tuple[NDArray[np.int64], list[tuple[int, tuple[int, ...]]]]:
-        """Points ``z`` (n, 3) to rows of ``tracks``; -1 for none. Also the undecidable ones.
-
-        The gate's covariance is the prediction's (the same in every direction)
-        plus the point's (``axes``: principal variances and directions, as
-        :meth:`_measurement_axes`): a point from nearly parallel rays may lie far
-        from a prediction along them, not across them.
-        """
-        s = self.settings
-        t = self.tracks
-        lam, vec = axes
-        coasting = frame - t.last[tracks] > 1
-        limit = np.where(coasting, s.reid_gate_m, s.max_gate_m)
-        d2_m, maha, allowed = _gate_distances(
-            np.ascontiguousarray(z), t.X[tracks, 0, :], t.P[tracks, 0, 0], lam, vec, limit,
-            float(s.gate_sigma**2),
-        )  # fmt: skip
-        out = np.full(len(z), -1, dtype=np.int64)
-        ambiguous: list[tuple[int, tuple[int, ...]]] = []
-        if not allowed.any():
-            return out, ambiguous
-        if one_to_one(allowed):
-            # Each point fits one track at most and each track one point: the pairs are
-            # the assignment, and no point has another candidate (nothing undecidable).
-            i, j = allowed.nonzero()
-            out[i] = tracks[j]
-            return out, ambiguous
-        big = 1e6
-        cost = np.where(allowed, maha, big)
-        rows, cols = linear_sum_assignment(cost)
-        for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
-            if not allowed[i, j]:
-                continue
-            # Undecidable: another candidate track, unmeasured for a while too, nearly as good.
-            others = flat_nonzero(allowed[i] & (np.arange(len(tracks)) != j))
-            gap = frame - t.last[tracks[j]]
-            if gap > 1 and len(others):
-                dist = np.sqrt(d2_m[i])
-                close = others[dist[others] < s.reid_ratio * dist[j]]
-                close = close[frame - t.last[tracks[close]] > 1]
-                if len(close):
-                    ambiguous.append((i, tuple(int(t.ids[tracks[c]]) for c in [j, *close])))
-                    continue
-            out[i] = tracks[j]
-        return out, ambiguous
-
-    def _ray_updates(
-        self, blobs: Blobs, m: FrameMatch, measured: NDArray[np.bool_]
-    ) -> tuple[list[tuple[int, int]], NDArray[np.float64]]:
-        """Update unmeasured confirmed tracks from single blobs near their projections.
-
-        Returns (track row, blob row) per update, and (n, 6) each update's ray:
-        camera centre and unit direction."""
-        t = self.tracks
-        cand = flat_nonzero(~measured & t.confirmed)
-        unused = m.unused_rows
-        if not len(cand) or not len(unused):
-            return [], np.zeros((0, 6))
-        xu, yu = blobs.xu[unused], blobs.yu[unused]
-        finite = np.isfinite(xu)
-        unused, xu, yu = unused[finite], xu[finite], yu[finite]
-        cam_names = blobs.camera_names
-        rig_index = np.array([self.rig.index(n) for n in cam_names])
-        cam = rig_index[blobs.camera[unused]]
-        geo = self._geo
-        pred = t.X[cand, 0, :]
-        xy, depth = geo.project(pred)  # (C, T, 2)
-        sigma_m = np.sqrt(t.P[cand, 0, 0] + self.R)
-        focal = geo.K[:, 0, 0].copy()
-        ks, picks, cams = _single_blob_picks(
-            cam, xu, yu, xy, depth, sigma_m, focal, float(self.matcher.settings.predict_px),
-            float(self.settings.gate_sigma), float(self.settings.ray_gate_px),
-        )  # fmt: skip
-        chosen = zip(ks.tolist(), unused[picks].tolist(), cams.tolist(), strict=True)
-        out: list[tuple[int, int]] = []
-        rays: list[NDArray[np.float64]] = []
-        for k, row, c in chosen:
-            ti = int(cand[k])
-            origin = geo.centres[c]
-            ray = geo.rays(c, np.array([[blobs.xu[row], blobs.yu[row]]]))[0]
-            x = t.X[ti, 0, :]
-            z = origin + ray * float((x - origin) @ ray)
-            lateral = (
-                0.5 * float(np.linalg.norm(x - origin)) / float(focal[c])
-            )  # 0.5 px at that depth
-            self._update(np.array([ti]), z[None, :], np.array([max(self.R, lateral**2)]))
-            out.append((ti, row))
-            rays.append(np.concatenate([origin, ray]))
-        return out, np.array(rays).reshape(-1, 6)
 
     # ------------------------------------------------------------------ the result
     def result(self, first_frame: int, n_frames: int) -> Trajectories:
@@ -1052,31 +611,6 @@ def _drop_columns(a: NDArray[Any], keep: NDArray[np.bool_]) -> None:
         flat[lo * per : hi * per] = a[lo:hi, keep].reshape(-1)
     del flat
     a.resize((n_frames, n_keep, *tail), refcheck=False)
-
-
-def _samples(
-    frame: int,
-    ids: NDArray[np.int64],
-    xyz: NDArray[np.float64],
-    status: Status,
-    residual: NDArray[np.float64],
-    ncam: NDArray[np.int16] | int,
-    residual_mm: NDArray[np.float64] | float = np.nan,
-    ray: NDArray[np.float64] | None = None,
-) -> NDArray[np.float64]:
-    """Sample rows: frame, track id, x, y, z, status, residual px, cameras,
-    residual mm, and for a single-camera update its ray's origin and direction."""
-    n = len(ids)
-    out = np.empty((n, 15))
-    out[:, 0] = frame
-    out[:, 1] = ids
-    out[:, 2:5] = xyz
-    out[:, 5] = int(status)
-    out[:, 6] = residual
-    out[:, 7] = ncam
-    out[:, 8] = residual_mm
-    out[:, 9:15] = np.nan if ray is None else ray
-    return out
 
 
 def _ends(

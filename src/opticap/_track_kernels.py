@@ -1,0 +1,615 @@
+"""Compiled steps of :meth:`opticap.track.Tracker.step` (``Tracker`` below).
+
+Each makes the choices of the NumPy code it replaced, in the same arithmetic
+order (where NumPy's own order differs from a plain loop, as in ``einsum``'s
+sums of three products or the pairwise sum of eight, it is kept, so that the
+tracks come out bit for bit the same); ``tests/test_track_compiled.py``
+checks the passes against their originals, kept there.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap._assignment import assign_min_cost
+from opticap.triangulate import _project_kernel as _project
+
+__all__: list[str] = []
+
+_F8 = NDArray[np.float64]
+
+
+@numba.njit(cache=True, nogil=True)
+def release_one_of_two(
+    points: NDArray[np.float64],
+    point_track: NDArray[np.int64],
+    run: NDArray[np.int64],
+    within_m: float,
+) -> None:  # pragma: no cover - compiled
+    """``_one_track_a_marker``'s pass: claimed pairs in order (first point, then second)."""
+    n = len(points)
+    claimed = np.empty(n, np.int64)
+    n_claimed = 0
+    for i in range(n):
+        if point_track[i] >= 0:
+            claimed[n_claimed] = i
+            n_claimed += 1
+    close = np.zeros((n_claimed, n_claimed), np.bool_)  # as before any point lets go
+    for a in range(n_claimed):
+        i = claimed[a]
+        for b in range(a + 1, n_claimed):
+            j = claimed[b]
+            dx = points[i, 0] - points[j, 0]
+            dy = points[i, 1] - points[j, 1]
+            dz = points[i, 2] - points[j, 2]
+            close[a, b] = np.sqrt(dx * dx + dy * dy + dz * dz) < within_m
+    for a in range(n_claimed):
+        i = claimed[a]
+        for b in range(a + 1, n_claimed):
+            j = claimed[b]
+            if not close[a, b] or point_track[i] < 0 or point_track[j] < 0:
+                continue
+            loser = i if run[point_track[i]] < run[point_track[j]] else j
+            point_track[loser] = -1
+
+
+@numba.njit(cache=True, nogil=True)
+def gate_distances(
+    z: NDArray[np.float64],
+    pred: NDArray[np.float64],
+    var_pred: NDArray[np.float64],
+    lam: NDArray[np.float64],
+    vec: NDArray[np.float64],
+    limit_m: NDArray[np.float64],
+    gate2: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:  # pragma: no cover
+    """:func:`assign_points`' gate: (n, T) squared distances of points ``z`` from
+    predictions ``pred``, their Mahalanobis distances (the prediction's variance
+    ``var_pred`` in every direction plus the point's principal variances ``lam``
+    along its axes, the columns of ``vec``), and which pairs pass both the gate
+    ``gate2`` and each track's distance limit ``limit_m``."""
+    n, n_tracks = len(z), len(pred)
+    d2 = np.empty((n, n_tracks))
+    maha = np.empty((n, n_tracks))
+    allowed = np.empty((n, n_tracks), np.bool_)
+    for i in range(n):
+        for j in range(n_tracks):
+            dx = z[i, 0] - pred[j, 0]
+            dy = z[i, 1] - pred[j, 1]
+            dz = z[i, 2] - pred[j, 2]
+            d2[i, j] = dx * dx + dy * dy + dz * dz
+            m = 0.0
+            for a in range(3):
+                along = dx * vec[i, 0, a] + dy * vec[i, 1, a] + dz * vec[i, 2, a]
+                m += along * along * (1.0 / (var_pred[j] + lam[i, a]))
+            maha[i, j] = m
+            allowed[i, j] = m <= gate2 and d2[i, j] <= limit_m[j] * limit_m[j]
+    return d2, maha, allowed
+
+
+MAX_FLOAT = float(np.finfo(np.float64).max)
+
+
+@numba.njit(cache=True, nogil=True)
+def ray_information(
+    points: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    focal: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    centroid_px: float,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    """:func:`measurement_axes`' (K, 3, 3) information of each point: per
+    used camera ``(focal / (centroid_px * distance))**2`` times the projector
+    across the camera's ray (``I - u u^T``), plus the identity (a 1 m prior)."""
+    n_points, n_cam = used.shape
+    info = np.zeros((n_points, 3, 3))
+    u = np.empty(3)
+    for k in range(n_points):
+        for c in range(n_cam):
+            d0 = points[k, 0] - centres[c, 0]
+            d1 = points[k, 1] - centres[c, 1]
+            d2 = points[k, 2] - centres[c, 2]
+            dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            w = (focal[c] / (centroid_px * dist)) ** 2 if used[k, c] else 0.0
+            u[0], u[1], u[2] = d0 / dist, d1 / dist, d2 / dist
+            for a in range(3):  # as nan_to_num
+                if np.isnan(u[a]):
+                    u[a] = 0.0
+                elif np.isinf(u[a]):
+                    u[a] = MAX_FLOAT if u[a] > 0 else -MAX_FLOAT
+            for i in range(3):
+                for j in range(3):
+                    info[k, i, j] += w * ((1.0 if i == j else 0.0) - u[i] * u[j])
+        for i in range(3):
+            info[k, i, i] += 1.0
+    return info
+
+
+@numba.njit(cache=True, nogil=True)
+def single_blob_picks(
+    cam: NDArray[np.int64],
+    xu: NDArray[np.float64],
+    yu: NDArray[np.float64],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    sigma_m: NDArray[np.float64],
+    focal: NDArray[np.float64],
+    gate_px: float,
+    gate_sigma: float,
+    ray_gate_px: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
+    """:func:`frame_update`'s choice of one free blob per unmeasured confirmed track.
+
+    Camera by camera, each track (projected at ``xy`` (C, T, 2), ``depth`` (C, T))
+    proposes its nearest blob in gate radii (``gate_px`` plus ``gate_sigma``
+    times its uncertainty ``sigma_m`` in px, at most ``ray_gate_px``); a blob
+    proposed by several tracks goes to the best score, and a track proposed
+    several blobs keeps its best. Returns (track, blob, camera) in the order the
+    choices were first made (the order of the dictionaries this replaced).
+    """
+    n_cam, n_tracks = depth.shape
+    n = len(cam)
+    score_b = np.full(n, np.inf)
+    track_b = np.full(n, -1, np.int64)
+    first = np.empty(n, np.int64)  # blobs in the order first proposed
+    n_first = 0
+    for c in range(n_cam):
+        sel = np.flatnonzero(cam == c)
+        if len(sel) == 0:
+            continue
+        ok = depth[c] > 0
+        if not ok.any():
+            continue
+        radius = np.empty(n_tracks)
+        for k in range(n_tracks):
+            r = gate_px + gate_sigma * sigma_m[k] * focal[c] / (depth[c, k] if ok[k] else 1.0)
+            radius[k] = min(r, ray_gate_px)
+        for k in range(n_tracks):
+            best_j, best_s = -1, np.inf
+            for j in range(len(sel)):
+                if ok[k]:
+                    dx = xu[sel[j]] - xy[c, k, 0]
+                    dy = yu[sel[j]] - xy[c, k, 1]
+                    sc = np.sqrt(dx * dx + dy * dy) / radius[k]
+                else:
+                    sc = np.inf
+                if np.isnan(sc):  # as argmin: the first NaN
+                    best_j, best_s = j, sc
+                    break
+                if best_j < 0 or sc < best_s:
+                    best_j, best_s = j, sc
+            if best_s <= 1.0:
+                b = sel[best_j]
+                if track_b[b] < 0:
+                    first[n_first] = b
+                    n_first += 1
+                    score_b[b], track_b[b] = best_s, k
+                elif best_s < score_b[b]:
+                    score_b[b], track_b[b] = best_s, k
+    score_t = np.full(n_tracks, np.inf)
+    blob_t = np.full(n_tracks, -1, np.int64)
+    order = np.empty(n_tracks, np.int64)  # tracks in the order first chosen
+    n_order = 0
+    for q in range(n_first):
+        b = first[q]
+        k = track_b[b]
+        if blob_t[k] < 0:
+            order[n_order] = k
+            n_order += 1
+            score_t[k], blob_t[k] = score_b[b], b
+        elif score_b[b] < score_t[k]:
+            score_t[k], blob_t[k] = score_b[b], b
+    ks = order[:n_order].copy()
+    picks = blob_t[ks]
+    return ks, picks, cam[picks]
+
+
+# --------------------------------------------------------------------------- the frame's update
+
+
+class Settings(NamedTuple):
+    """What the compiled frame update needs of the tracker and its settings."""
+
+    measurement_var: float  # measurement_m squared, m^2
+    centroid_px: float
+    mean_focal: float  # px
+    gate2: float  # gate_sigma squared
+    gate_sigma: float
+    max_gate_m: float
+    reid_gate_m: float
+    reid_ratio: float
+    second_image_m: float
+    anisotropic: bool
+    single_camera: bool
+    predict_px: float
+    ray_gate_px: float
+    confirm_frames: int
+    confirm_two_frames: int
+    max_coast: int
+    speed_var: float  # initial_speed_m_s squared
+    accel_var: float  # (initial_speed_m_s * frame_rate / 4) squared
+
+
+#: Sample columns: frame, track id, x, y, z, status, residual px, cameras, residual mm,
+#: and for a single-camera update its ray's origin and direction.
+N_SAMPLE_COLUMNS = 15
+
+
+@numba.njit(cache=True, nogil=True)
+def numpy_sum(a: _F8) -> float:  # pragma: no cover - compiled
+    """``a.sum()`` of a short vector (up to 128 values) in NumPy's order: in turn below
+    eight values, else eight running sums joined pairwise, then the rest."""
+    n = len(a)
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += a[i]
+        return total
+    r = a[:8].copy()
+    i = 8
+    while i < n - n % 8:
+        for j in range(8):
+            r[j] += a[i + j]
+        i += 8
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        total += a[i]
+        i += 1
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def measurement_variance(
+    points: _F8, ray_angle_deg: _F8, n_cameras: NDArray[np.int16], residual_mm: _F8,
+    centres: _F8, s: Settings,
+) -> _F8:  # fmt: skip  # pragma: no cover - compiled
+    """Each point's variance (m^2): the lateral noise at its mean camera distance
+    over the sine of its rays' angle (at least 0.05), shared among its cameras,
+    plus ``measurement_m`` and its residual. A point from two nearly parallel
+    rays is poorly known in depth; from many well-spread rays, to about the
+    lateral noise."""
+    n_cam = len(centres)
+    out = np.empty(len(points))
+    dist = np.empty(n_cam)
+    for k in range(len(points)):
+        for c in range(n_cam):
+            d0 = points[k, 0] - centres[c, 0]
+            d1 = points[k, 1] - centres[c, 1]
+            d2 = points[k, 2] - centres[c, 2]
+            dist[c] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        lateral = s.centroid_px * (numpy_sum(dist) / n_cam) / s.mean_focal
+        sin = max(np.sin(np.radians(ray_angle_deg[k])), 0.05)
+        if np.isnan(ray_angle_deg[k]):
+            sin = np.nan
+        n = max(np.float64(n_cameras[k]) - 1.0, 1.0)
+        q = lateral / sin
+        e = residual_mm[k] / 1000.0
+        out[k] = s.measurement_var + q * q / n + e * e
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def measurement_axes(
+    points: _F8, used: NDArray[np.bool_], residual_mm: _F8, centres: _F8, focal: _F8,
+    s: Settings,
+) -> tuple[_F8, _F8]:  # fmt: skip  # pragma: no cover - compiled
+    """Each point's covariance as principal variances (K, 3), m^2, and axes
+    (K, 3, 3), the columns. Every used camera's ray pins the point in the two
+    directions across it (:func:`ray_information`); along the rays it is known
+    only as well as their spread allows. The inverse of the summed information
+    (LAPACK's eigen-decomposition, as NumPy's ``eigh``), plus ``measurement_m``
+    and the point's own residual in every direction."""
+    info = ray_information(points, centres, focal, used, s.centroid_px)
+    lam = np.empty((len(points), 3))
+    vec = np.empty((len(points), 3, 3))
+    for k in range(len(points)):
+        w, v = np.linalg.eigh(info[k])
+        e = residual_mm[k] / 1000.0
+        extra = s.measurement_var + e * e
+        for a in range(3):
+            lam[k, a] = 1.0 / w[a] + extra
+        vec[k] = v
+    return lam, vec
+
+
+@numba.njit(cache=True, nogil=True)
+def _kalman_update(
+    X: _F8, P: _F8, i: int, z0: float, z1: float, z2: float, r: float
+) -> None:  # pragma: no cover - compiled
+    """Kalman update of track ``i`` with a position ``z`` of variance ``r`` (m^2)."""
+    k = X.shape[1]
+    S = P[i, 0, 0] + r
+    gain = np.empty(k)
+    for a in range(k):
+        gain[a] = P[i, a, 0] / S
+    innov0, innov1, innov2 = z0 - X[i, 0, 0], z1 - X[i, 0, 1], z2 - X[i, 0, 2]
+    for a in range(k):
+        X[i, a, 0] += gain[a] * innov0
+        X[i, a, 1] += gain[a] * innov1
+        X[i, a, 2] += gain[a] * innov2
+    for a in range(k):
+        for b in range(k):
+            P[i, a, b] = P[i, a, b] - gain[a] * gain[b] * S
+
+
+@numba.njit(cache=True, nogil=True)
+def assign_points(
+    tracks: NDArray[np.int64], z: _F8, lam: _F8, vec: _F8, X: _F8, P: _F8,
+    last: NDArray[np.int64], ids: NDArray[np.int64], frame: int, s: Settings,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip
+    """Points ``z`` to rows of ``tracks`` (-1 for none), by the
+    minimum-cost assignment of Mahalanobis distances inside the gates.
+
+    A point whose track was unmeasured for a while, with another such candidate
+    track nearly as near (``reid_ratio``), is undecidable: it takes no track.
+    Returns the rows, and per undecidable point its index and its candidates'
+    ids (-1 padded), the chosen first.
+    """
+    n, T = len(z), len(tracks)
+    pred = np.empty((T, 3))
+    var_pred = np.empty(T)
+    limit = np.empty(T)
+    for j in range(T):
+        for a in range(3):
+            pred[j, a] = X[tracks[j], 0, a]
+        var_pred[j] = P[tracks[j], 0, 0]
+        limit[j] = s.reid_gate_m if frame - last[tracks[j]] > 1 else s.max_gate_m
+    d2, maha, allowed = gate_distances(z, pred, var_pred, lam, vec, limit, s.gate2)
+    out = np.full(n, -1, np.int64)
+    amb_point = np.empty(n, np.int64)
+    amb_ids = np.full((n, T), -1, np.int64)
+    n_amb = 0
+    if not allowed.any():
+        return out, amb_point[:0], amb_ids[:0]
+    if (allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all():
+        # Each point fits one track at most and each track one point: the pairs are
+        # the assignment, and no point has another candidate (nothing undecidable).
+        for i in range(n):
+            for j in range(T):
+                if allowed[i, j]:
+                    out[i] = tracks[j]
+        return out, amb_point[:0], amb_ids[:0]
+    cost = np.where(allowed, maha, 1e6)
+    rows, cols = assign_min_cost(cost)
+    for q in range(len(rows)):
+        i, j = rows[q], cols[q]
+        if not allowed[i, j]:
+            continue
+        if frame - last[tracks[j]] > 1:
+            dist = np.sqrt(d2[i])
+            n_close = 0
+            for o in range(T):
+                if o != j and allowed[i, o] and dist[o] < s.reid_ratio * dist[j]:
+                    if frame - last[tracks[o]] > 1:
+                        n_close += 1
+                        amb_ids[n_amb, n_close] = ids[tracks[o]]
+            if n_close:
+                amb_ids[n_amb, 0] = ids[tracks[j]]
+                amb_point[n_amb] = i
+                n_amb += 1
+                continue
+            amb_ids[n_amb, :] = -1
+        out[i] = tracks[j]
+    return out, amb_point[:n_amb], amb_ids[:n_amb]
+
+
+@numba.njit(cache=True, nogil=True)
+def second_images(
+    points: _F8, point_track: NDArray[np.int64], within_m: float
+) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    """Unclaimed points within ``within_m`` of a claimed one (the same marker again)."""
+    n = len(points)
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        if point_track[i] >= 0:
+            continue
+        for j in range(n):
+            if point_track[j] < 0:
+                continue
+            dx = points[i, 0] - points[j, 0]
+            dy = points[i, 1] - points[j, 1]
+            dz = points[i, 2] - points[j, 2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < within_m:
+                out[i] = True
+                break
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_rows(
+    out: _F8, n: int, frame: int, track_ids: NDArray[np.int64], xyz: _F8, status: int,
+    residual_px: _F8, n_cameras: NDArray[Any], residual_mm: _F8,
+) -> int:  # fmt: skip  # pragma: no cover - compiled
+    """Sample rows (:data:`N_SAMPLE_COLUMNS`) from row ``n`` of ``out``; the next row."""
+    for k in range(len(track_ids)):
+        out[n, 0] = frame
+        out[n, 1] = track_ids[k]
+        out[n, 2:5] = xyz[k]
+        out[n, 5] = status
+        out[n, 6] = residual_px[k]
+        out[n, 7] = n_cameras[k]
+        out[n, 8] = residual_mm[k]
+        out[n, 9:15] = np.nan
+        n += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def frame_update(
+    ids: NDArray[np.int64], X: _F8, P: _F8, last: NDArray[np.int64], run: NDArray[np.int64],
+    confirmed: NDArray[np.bool_], wide: NDArray[np.bool_], points: _F8, residual_px: _F8,
+    residual_mm: _F8, n_cameras: NDArray[np.int16], ray_angle_deg: _F8, used: NDArray[np.bool_],
+    unused_rows: NDArray[np.int64], xu: _F8, yu: _F8, blob_camera: NDArray[Any],
+    rig_index: NDArray[np.int64], centres: _F8, P_cam: _F8, ray_matrices: _F8, focal: _F8,
+    s: Settings, frame: int, next_id: int, measured_status: int, predicted_status: int,
+) -> tuple[
+    tuple[NDArray[np.int64], _F8, _F8, NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_],
+          NDArray[np.bool_]],
+    _F8, int, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+]:  # fmt: skip  # pragma: no cover - compiled
+    """``Tracker.step`` after the frame's match: points to tracks, the Kalman updates
+    (along single cameras' rays for the confirmed tracks left), samples, and the
+    tracks confirmed, lost and started.
+
+    Tracks measured in the previous frame claim points first; two of them on one
+    marker keep the longer run, and the other's point is a second image; the
+    tracks coasting may then claim what is left (re-identification), where
+    decidable. ``X`` and ``P`` are updated in place. Returns the tracks' arrays
+    after the frame, the samples (n, 15), the next id, the ids newly confirmed,
+    and the undecidable re-identifications: their new tracks' ids and their
+    candidates' (-1 padded).
+    """
+    n_pts, T = len(points), len(ids)
+    point_track = np.full(n_pts, -1, np.int64)
+    r_all = measurement_variance(points, ray_angle_deg, n_cameras, residual_mm, centres, s)
+    second = np.zeros(n_pts, np.bool_)
+    amb_point = np.zeros(0, np.int64)
+    amb_ids = np.zeros((0, max(T, 1)), np.int64)
+    lam = np.zeros((0, 3))
+    vec = np.zeros((0, 3, 3))
+    if T and n_pts:
+        lam, vec = measurement_axes(points, used, residual_mm, centres, focal, s)
+        for first in (True, False):
+            group = np.flatnonzero((frame - last <= 1) == first)
+            free = np.flatnonzero((point_track < 0) & ~second)
+            if len(group) and len(free):
+                pt, a_pt, a_ids = assign_points(
+                    group, points[free], lam[free], vec[free], X, P, last, ids, frame, s
+                )
+                point_track[free] = pt
+                if len(a_pt):
+                    amb_point = np.concatenate((amb_point, free[a_pt]))
+                    pad = np.full((len(a_pt), amb_ids.shape[1]), -1, np.int64)
+                    pad[:, : a_ids.shape[1]] = a_ids
+                    amb_ids = np.concatenate((amb_ids, pad))
+            if first and s.second_image_m > 0:
+                release_one_of_two(points, point_track, run, s.second_image_m)
+                second = second_images(points, point_track, s.second_image_m)
+    # Updates from the points; a point from nearly parallel rays is known only
+    # to its covariance along the innovation.
+    idx = np.flatnonzero(point_track >= 0)
+    tr = point_track[idx]
+    measured = np.zeros(T, np.bool_)
+    for q in range(len(idx)):
+        k, i = idx[q], tr[q]
+        r = r_all[k]
+        if s.anisotropic:
+            d0 = points[k, 0] - X[i, 0, 0]
+            d1 = points[k, 1] - X[i, 0, 1]
+            d2 = points[k, 2] - X[i, 0, 2]
+            norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if norm > 0:
+                u0, u1, u2 = d0 / norm, d1 / norm, d2 / norm
+                along = np.empty(3)
+                for a in range(3):
+                    along[a] = (u0 * vec[k, 0, a] + u1 * vec[k, 1, a]) + u2 * vec[k, 2, a]
+                    along[a] *= along[a]
+                # As NumPy's einsum sums three products: the first and third, then the second.
+                r_dir = (along[0] * lam[k, 0] + along[2] * lam[k, 2]) + along[1] * lam[k, 1]
+                r = max(r, r_dir)
+        _kalman_update(X, P, i, points[k, 0], points[k, 1], points[k, 2], r)
+        measured[i] = True
+    # Single-camera updates along rays for the confirmed tracks still unmeasured. They
+    # refine the state but do not reset the loss clock.
+    single_t = np.zeros(0, np.int64)
+    single_ray = np.zeros((0, 6))
+    cand = np.flatnonzero(~measured & confirmed)
+    if s.single_camera and len(cand) and len(unused_rows):
+        free_rows = unused_rows[np.isfinite(xu[unused_rows])]
+        cam = rig_index[blob_camera[free_rows].astype(np.int64)]
+        pred = np.empty((len(cand), 3))
+        sigma = np.empty(len(cand))
+        for q in range(len(cand)):
+            pred[q] = X[cand[q], 0]
+            sigma[q] = np.sqrt(P[cand[q], 0, 0] + s.measurement_var)
+        xy, depth = _project(P_cam, pred)
+        ks, picks, cams = single_blob_picks(
+            cam, xu[free_rows], yu[free_rows], xy, depth, sigma, focal, s.predict_px,
+            s.gate_sigma, s.ray_gate_px,
+        )  # fmt: skip
+        single_t = cand[ks]
+        single_ray = np.empty((len(ks), 6))
+        for q in range(len(ks)):
+            ti, row, c = cand[ks[q]], free_rows[picks[q]], cams[q]
+            m = ray_matrices[c]
+            e0 = m[0, 0] * xu[row] + m[0, 1] * yu[row] + m[0, 2]
+            e1 = m[1, 0] * xu[row] + m[1, 1] * yu[row] + m[1, 2]
+            e2 = m[2, 0] * xu[row] + m[2, 1] * yu[row] + m[2, 2]
+            en = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            ray = (e0 / en, e1 / en, e2 / en)
+            o = centres[c]
+            w0, w1, w2 = X[ti, 0, 0] - o[0], X[ti, 0, 1] - o[1], X[ti, 0, 2] - o[2]
+            t = (w0 * ray[0] + w1 * ray[1]) + w2 * ray[2]
+            lateral = 0.5 * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2) / focal[c]  # 0.5 px there
+            # As Python's float power (the C library's pow), not a product.
+            var = max(s.measurement_var, math.pow(lateral, 2.0))
+            _kalman_update(X, P, ti, o[0] + ray[0] * t, o[1] + ray[1] * t, o[2] + ray[2] * t, var)
+            single_ray[q, 0], single_ray[q, 1], single_ray[q, 2] = o[0], o[1], o[2]
+            single_ray[q, 3], single_ray[q, 4], single_ray[q, 5] = ray[0], ray[1], ray[2]
+    # Samples of existing tracks (measured, along a ray, coasting), then the new ones.
+    new = np.flatnonzero((point_track < 0) & ~second)
+    single = np.zeros(T, np.bool_)
+    single[single_t] = True
+    for i in range(T):
+        if measured[i]:
+            last[i] = frame
+            run[i] += 1
+        else:
+            run[i] = 0
+    for q in range(len(idx)):
+        wide[tr[q]] |= n_cameras[idx[q]] >= 3
+    newly = ~confirmed & (run >= s.confirm_frames) & (wide | (run >= s.confirm_two_frames))
+    confirmed |= newly
+    coasting = np.flatnonzero(~measured & ~single & confirmed)
+    rows = np.empty((len(idx) + len(single_t) + len(coasting) + len(new), N_SAMPLE_COLUMNS))
+    n = _sample_rows(
+        rows, 0, frame, ids[tr], points[idx], measured_status, residual_px[idx],
+        n_cameras[idx], residual_mm[idx],
+    )  # fmt: skip
+    for q in range(len(single_t)):
+        rows[n, 0], rows[n, 1] = frame, ids[single_t[q]]
+        rows[n, 2:5] = X[single_t[q], 0]
+        rows[n, 5], rows[n, 6], rows[n, 7], rows[n, 8] = measured_status, np.nan, 1, np.nan
+        rows[n, 9:15] = single_ray[q]
+        n += 1
+    nan = np.full(len(coasting), np.nan)
+    n = _sample_rows(
+        rows, n, frame, ids[coasting], X[coasting, 0], predicted_status, nan,
+        np.zeros(len(coasting), np.int64), nan,
+    )  # fmt: skip
+    # Tentative tracks that missed a frame die; confirmed ones are lost after coasting
+    # too long. New tracks from the points nobody claimed.
+    alive = np.flatnonzero((measured | confirmed) & (frame - last <= s.max_coast))
+    new_ids = np.arange(next_id, next_id + len(new))
+    n = _sample_rows(
+        rows, n, frame, new_ids, points[new], measured_status, residual_px[new],
+        n_cameras[new], residual_mm[new],
+    )  # fmt: skip
+    k = X.shape[1]
+    X0 = np.zeros((len(new), k, 3))
+    P0 = np.zeros((len(new), k, k))
+    for q in range(len(new)):
+        X0[q, 0] = points[new[q]]
+        P0[q, 0, 0] = s.measurement_var
+        P0[q, 1, 1] = s.speed_var
+        if k == 3:
+            P0[q, 2, 2] = s.accel_var
+    tracks = (
+        np.concatenate((ids[alive], new_ids)),
+        np.concatenate((X[alive], X0)),
+        np.concatenate((P[alive], P0)),
+        np.concatenate((last[alive], np.full(len(new), frame, np.int64))),
+        np.concatenate((run[alive], np.ones(len(new), np.int64))),
+        np.concatenate((confirmed[alive], np.zeros(len(new), np.bool_))),
+        np.concatenate((wide[alive], np.zeros(len(new), np.bool_))),
+    )
+    # Undecidable re-identifications: the new track each such point started.
+    amb_new = np.empty(len(amb_point), np.int64)
+    for q in range(len(amb_point)):
+        amb_new[q] = new_ids[np.flatnonzero(new == amb_point[q])[0]]
+    return tracks, rows, next_id + len(new), ids[newly], amb_new, amb_ids
