@@ -240,6 +240,17 @@ class Predictions:
         object.__setattr__(self, "positions_world", pos)
         object.__setattr__(self, "sigma_m", sigma)
 
+    @classmethod
+    def _trusted(
+        cls, positions_world: NDArray[np.float64], sigma_m: NDArray[np.float64]
+    ) -> Predictions:
+        """Predictions of (M, 3) float64 positions and (M,) finite sigmas >= 0, unchecked
+        (the tracker's own, every frame)."""
+        out = object.__new__(cls)
+        object.__setattr__(out, "positions_world", positions_world)
+        object.__setattr__(out, "sigma_m", sigma_m)
+        return out
+
     def __len__(self) -> int:
         return len(self.positions_world)
 
@@ -433,50 +444,51 @@ class Matcher:
             frame = int(blobs.frame[rows_a[0]]) if len(rows_a) else 0
         fr = self._frame(blobs, rows_a)
         s = self.settings
+        n_cam = len(self.rig)
         remaining = fr.capacity.copy()
         size_ref: tuple[float, float] | None = None
-        taken: list[NDArray[np.int64]] = []
-        taken_pred: list[int] = []
         gates: tuple[float, float] | None = None
+        # The groups taken (their blobs, C columns) and the prediction of each (-1: none).
+        taken = [np.zeros((0, n_cam), dtype=np.int64)]
+        taken_pred = [np.zeros(0, dtype=np.int64)]
 
         geo = self.geometry
+        ks = self._kernel_settings
         # 1. predictions: their groups are settled first, and their blobs leave the search.
         if predictions is not None and len(predictions) and len(fr.rows):
             kept, kept_pred, found, camera_px, pair_px, has_ref, ref, spread = (
                 _kernels.predicted_stage(
                     fr.xy, fr.starts, fr.merged_like, fr.capacity, fr.area, remaining,
                     predictions.positions_world, predictions.sigma_m, geo.P, geo.K, geo.R,
-                    self._focal, self._kernel_settings,
+                    self._focal, ks,
                 )
             )  # fmt: skip
             gates = (camera_px, pair_px) if found else None
             size_ref = (ref, spread) if has_ref else None
-            taken, taken_pred = list(kept), kept_pred.tolist()
+            taken, taken_pred = [kept], [kept_pred]
 
         # 2-4. epipolar candidates among the blobs left, grown into groups, assigned.
         more, more_pred, groups, all_pairs, camera_px, pair_px, has_ref, ref, spread = (
             _kernels.geometry_stage(
                 fr.xy, fr.camera, fr.rays, fr.starts, fr.merged_like, fr.area, remaining,
                 self._pair_index, self._pair_F, float(s.epipolar_px), float(s.reproject_px),
-                geo.centres, geo.P, geo.K, geo.R, self._focal, self._kernel_settings,
-                gates is not None, *(gates or (0.0, 0.0)), size_ref is not None,
-                *(size_ref or (0.0, 0.0)),
+                geo.centres, geo.P, geo.K, geo.R, self._focal, ks, gates is not None,
+                *(gates or (0.0, 0.0)), size_ref is not None, *(size_ref or (0.0, 0.0)),
             )
         )  # fmt: skip
         size_ref = (ref, spread) if has_ref else None
-        taken += list(more)
-        taken_pred += more_pred.tolist()
+        taken.append(more)
+        taken_pred.append(more_pred)
         # 5-6. the blobs left: merged ones explained, two-camera points, merged pairs.
-        ks = self._kernel_settings
+        so_far = np.concatenate(taken)
         _kernels.explain_merged(
-            fr.xy, fr.camera, fr.merged_like, fr.area, remaining,
-            np.array(taken, dtype=np.int64).reshape(-1, len(self.rig)), geo.P, geo.K, geo.R,
+            fr.xy, fr.camera, fr.merged_like, fr.area, remaining, so_far, geo.P, geo.K, geo.R,
             ks, float(s.reproject_px),
         )  # fmt: skip
         if s.hold and predictions is not None and len(predictions):
             held = _kernels.held_blobs(
                 fr.xy, fr.starts, remaining, predictions.positions_world, predictions.sigma_m,
-                np.array(taken_pred, dtype=np.int64), geo.P, self._focal, ks,
+                np.concatenate(taken_pred), geo.P, self._focal, ks,
             )  # fmt: skip
         else:
             held = np.full(len(fr.rows), -1, dtype=np.int64)
@@ -484,34 +496,29 @@ class Matcher:
             fr.xy, fr.camera, fr.capacity, fr.merged_like, remaining, groups, all_pairs, held,
             float(pair_px), geo.P, geo.K, geo.R, ks,
         )  # fmt: skip
-        if done:
-            taken += list(pairs)
-            taken_pred += [-1] * len(pairs)
-        else:  # blobs with several candidate partners: the seed's rules
-            self._leftover_pairs(fr, taken, taken_pred, groups, remaining, pair_px, all_pairs, held)
+        if not done:  # blobs with several candidate partners: the seed's rules
+            pairs = self._leftover_pairs(fr, groups, remaining, pair_px, all_pairs, held)
         more = _kernels.merged_pairs(
             fr.xy, fr.starts, fr.camera, fr.capacity, fr.merged_like, remaining, held,
             float(pair_px), self._pair_index, self._pair_F, float(s.epipolar_px), geo.P, geo.K,
             geo.R, ks,
         )  # fmt: skip
-        taken += list(more)
-        taken_pred += [-1] * len(more)
-        return self._result(fr, frame, taken, taken_pred, camera_px, size_ref)
+        groups_all = np.concatenate([so_far, pairs, more])
+        pred_all = np.concatenate([*taken_pred, np.full(len(pairs) + len(more), -1, np.int64)])
+        return self._result(fr, frame, groups_all, pred_all, camera_px, size_ref)
 
     def _leftover_pairs(
         self,
         fr: _Frame,
-        taken: list[NDArray[np.int64]],
-        taken_pred: list[int],
         groups: NDArray[np.int64],
         remaining: NDArray[np.int64],
         gate: float,
         seed_pairs: NDArray[np.int64],
         held: NDArray[np.int64],
-    ) -> None:
+    ) -> NDArray[np.int64]:
         """Two-camera points among the blobs no larger group explains (the seed's rules).
 
-        Appends to ``taken`` and ``taken_pred``; updates ``remaining`` in place.
+        Returns their groups (C columns); updates ``remaining`` in place.
         Pairs whose rays are nearly parallel come last, flagged, where their
         blobs are still free. Two merged-looking blobs make no pair: the images
         of the same two markers merged in two cameras triangulate to a
@@ -530,12 +537,13 @@ class Matcher:
             idx = idx[fresh[idx]]
             if len(idx) == 2:
                 pairs[(int(idx[0]), int(idx[1]))] = None
+        taken: list[NDArray[np.int64]] = []
         if not pairs:
-            return
+            return np.zeros((0, len(self.rig)), dtype=np.int64)
         uv = np.array(list(pairs), dtype=np.int64)
         uv = uv[~fr.merged_like[uv].all(axis=1) & ~_held_apart(held, uv)]
         if not len(uv):
-            return
+            return np.zeros((0, len(self.rig)), dtype=np.int64)
         cand = np.full((len(uv), len(self.rig)), -1, dtype=np.int64)
         cand[np.arange(len(uv)), fr.camera[uv[:, 0]]] = uv[:, 0]
         cand[np.arange(len(uv)), fr.camera[uv[:, 1]]] = uv[:, 1]
@@ -552,7 +560,7 @@ class Matcher:
                 g[fr.camera[b]] = b
                 remaining[[a, b]] -= 1
                 taken.append(g)
-                taken_pred.append(-1)
+        return np.array(taken, dtype=np.int64).reshape(-1, len(self.rig))
 
     def _resolve_pairs(
         self, fr: _Frame, uv: NDArray[np.int64], tri: Triangulation
@@ -758,16 +766,14 @@ class Matcher:
         self,
         fr: _Frame,
         frame: int,
-        taken: list[NDArray[np.int64]],
-        taken_pred: list[int],
+        groups: NDArray[np.int64],
+        pred_all: NDArray[np.int64],
         camera_px: float,
         size_ref: tuple[float, float] | None = None,
     ) -> FrameMatch:
-        """The frame's points from the groups taken: duplicates joined, blobs polished,
-        off-size blobs left out of the solve, merged blobs deblended."""
-        n_cam = len(self.rig)
-        groups = np.array(taken, dtype=np.int64).reshape(-1, n_cam)
-        pred_all = np.array(taken_pred, dtype=np.int64).reshape(-1)
+        """The frame's points from the groups taken (``pred_all``: each one's
+        prediction, -1 for none): duplicates joined, blobs polished, off-size blobs
+        left out of the solve, merged blobs deblended."""
         s = self.settings
         geo = self.geometry
         has_ref, (ref, spread) = size_ref is not None, size_ref or (0.0, 0.0)

@@ -452,7 +452,7 @@ class Tracker:
         m = self.matcher.match_frame(
             blobs,
             rows,
-            predictions=Predictions(pred, sigma) if len(confirmed) else None,
+            predictions=Predictions._trusted(pred, sigma) if len(confirmed) else None,
             frame=frame,
         )
         # Gated global assignment of the points to the tracks (Mahalanobis distance from
