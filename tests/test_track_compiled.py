@@ -11,7 +11,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap._track_kernels import gate_distances, single_blob_picks
-from opticap.track import _one_track_a_marker
+from opticap.synth.rigs import seed_rig
+from opticap.track import Tracker, _one_track_a_marker
 
 
 def one_track_reference(
@@ -46,25 +47,55 @@ def test_one_track_a_marker_releases_as_before() -> None:
     assert released > 100
 
 
-def test_gate_distances_as_the_einsums_gave() -> None:
+def test_gate_distances_as_the_eigen_decomposition_gave() -> None:
+    """The gate's covariance (prediction's plus point's) inverted by its adjugate gives
+    the Mahalanobis distance the principal axes gave (``eigh``, as before)."""
     rng = np.random.default_rng(4)
+    n_inside = 0
     for _ in range(100):
         n, t = int(rng.integers(0, 12)), int(rng.integers(0, 12))
         z, pred = rng.normal(0, 0.02, (n, 3)), rng.normal(0, 0.02, (t, 3))
         var_pred = rng.uniform(1e-6, 1e-4, t)
-        lam = rng.uniform(1e-7, 1e-4, (n, 3))
-        vec = np.linalg.qr(rng.normal(size=(max(n, 1), 3, 3)))[0][:n]
+        # Point covariances of two to eight rays: long along nearly parallel rays.
+        axes = np.linalg.qr(rng.normal(size=(max(n, 1), 3, 3)))[0][:n]
+        lam = rng.uniform(1e-8, 1e-4, (n, 3)) * np.where(rng.random((n, 1)) < 0.3, [1, 1, 1e3], 1)
+        cov = np.einsum("kia,ka,kja->kij", axes, lam, axes)
+        extra = rng.uniform(1e-8, 1e-6, n)
         limit = rng.uniform(0.01, 0.05, t)
         diff = z[:, None, :] - pred[None, :, :]
         d2 = np.einsum("ijk,ijk->ij", diff, diff)
-        along = np.einsum("ijk,ikl->ijl", diff, vec)
-        maha = np.einsum("ijl,ijl->ij", along**2, 1.0 / (var_pred[None, :, None] + lam[:, None, :]))
-        allowed = (maha <= 9.0) & (d2 <= limit[None, :] ** 2)
-        got = gate_distances(z, pred, var_pred, lam, np.ascontiguousarray(vec), limit, 9.0)
+        along = np.einsum("ijk,ikl->ijl", diff, axes)
+        total = var_pred[None, :, None] + lam[:, None, :] + extra[:, None, None]
+        maha = np.einsum("ijl,ijl->ij", along**2, 1.0 / total)
+        inside = d2 <= limit[None, :] ** 2
+        allowed = (maha <= 9.0) & inside
+        got = gate_distances(z, pred, var_pred, cov, extra, limit, 9.0)
         assert np.allclose(got[0], d2, rtol=1e-12, atol=0)
-        assert np.allclose(got[1], maha, rtol=1e-12, atol=0)
-        near_edge = np.isclose(maha, 9.0, rtol=1e-9) | np.isclose(d2, limit[None, :] ** 2)
+        assert np.allclose(got[1][inside], maha[inside], rtol=1e-8, atol=0)
+        assert np.all(np.isinf(got[1][~inside]))
+        near_edge = np.isclose(maha, 9.0, rtol=1e-7) | np.isclose(d2, limit[None, :] ** 2)
         assert np.array_equal(got[2][~near_edge], allowed[~near_edge])
+        n_inside += int(allowed.sum())
+    assert n_inside > 50
+
+
+def test_measurement_covariance_inverts_the_ray_information() -> None:
+    from opticap._track_kernels import measurement_covariance, ray_information
+    from opticap.track import TrackSettings
+
+    rng = np.random.default_rng(8)
+    centres = rng.uniform(-3, 3, (6, 3))
+    points = rng.uniform(-1, 1, (40, 3))
+    used = rng.random((40, 6)) < 0.6
+    used[:, :2] = True
+    focal = rng.uniform(800, 1500, 6)
+    residual_mm = rng.uniform(0, 0.5, 40)
+    tracker = Tracker(seed_rig(), 100.0, TrackSettings(centroid_px=0.2))
+    s = tracker._kernel_settings
+    cov, extra = measurement_covariance(points, used, residual_mm, centres, focal, s)
+    info = ray_information(points, centres, focal, used, 0.2)
+    assert np.allclose(cov, np.linalg.inv(info), rtol=1e-9, atol=1e-15)
+    assert np.allclose(extra, s.measurement_var + (residual_mm / 1000) ** 2, rtol=1e-14)
 
 
 def picks_reference(cam, xu, yu, xy, depth, sigma_m, focal, gate_px, gate_sigma, ray_gate_px):  # type: ignore[no-untyped-def]

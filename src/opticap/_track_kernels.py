@@ -58,37 +58,61 @@ def release_one_of_two(
             point_track[loser] = -1
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _solve_sym3(
+    a00: float, a01: float, a02: float, a11: float, a12: float, a22: float, b0: float,
+    b1: float, b2: float,
+) -> tuple[float, float, float]:  # fmt: skip  # pragma: no cover - compiled
+    """``A x = b`` for a symmetric positive definite 3x3 ``A`` (by its adjugate)."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    return (
+        (c00 * b0 + c01 * b1 + c02 * b2) * inv,
+        (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+        (c02 * b0 + c12 * b1 + c22 * b2) * inv,
+    )
+
+
 @numba.njit(cache=True, nogil=True)
 def gate_distances(
     z: NDArray[np.float64],
     pred: NDArray[np.float64],
     var_pred: NDArray[np.float64],
-    lam: NDArray[np.float64],
-    vec: NDArray[np.float64],
+    cov: NDArray[np.float64],
+    extra: NDArray[np.float64],
     limit_m: NDArray[np.float64],
     gate2: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:  # pragma: no cover
     """:func:`assign_points`' gate: (n, T) squared distances of points ``z`` from
-    predictions ``pred``, their Mahalanobis distances (the prediction's variance
-    ``var_pred`` in every direction plus the point's principal variances ``lam``
-    along its axes, the columns of ``vec``), and which pairs pass both the gate
-    ``gate2`` and each track's distance limit ``limit_m``."""
+    predictions ``pred``, and which pairs pass both each track's distance limit
+    ``limit_m`` and the gate ``gate2`` on the Mahalanobis distance: the
+    prediction's variance ``var_pred`` in every direction plus the point's
+    covariance (``cov`` from its rays, plus ``extra`` in every direction). The
+    Mahalanobis distances, where within the distance limit (else infinite)."""
     n, n_tracks = len(z), len(pred)
     d2 = np.empty((n, n_tracks))
-    maha = np.empty((n, n_tracks))
-    allowed = np.empty((n, n_tracks), np.bool_)
+    maha = np.full((n, n_tracks), np.inf)
+    allowed = np.zeros((n, n_tracks), np.bool_)
     for i in range(n):
+        c = cov[i]
         for j in range(n_tracks):
             dx = z[i, 0] - pred[j, 0]
             dy = z[i, 1] - pred[j, 1]
             dz = z[i, 2] - pred[j, 2]
             d2[i, j] = dx * dx + dy * dy + dz * dz
-            m = 0.0
-            for a in range(3):
-                along = dx * vec[i, 0, a] + dy * vec[i, 1, a] + dz * vec[i, 2, a]
-                m += along * along * (1.0 / (var_pred[j] + lam[i, a]))
-            maha[i, j] = m
-            allowed[i, j] = m <= gate2 and d2[i, j] <= limit_m[j] * limit_m[j]
+            if not d2[i, j] <= limit_m[j] * limit_m[j]:
+                continue
+            v = var_pred[j] + extra[i]
+            x0, x1, x2 = _solve_sym3(
+                c[0, 0] + v, c[0, 1], c[0, 2], c[1, 1] + v, c[1, 2], c[2, 2] + v, dx, dy, dz
+            )
+            maha[i, j] = dx * x0 + dy * x1 + dz * x2
+            allowed[i, j] = maha[i, j] <= gate2
     return d2, maha, allowed
 
 
@@ -294,27 +318,36 @@ def measurement_variance(
 
 
 @numba.njit(cache=True, nogil=True)
-def measurement_axes(
+def measurement_covariance(
     points: _F8, used: NDArray[np.bool_], residual_mm: _F8, centres: _F8, focal: _F8,
     s: Settings,
 ) -> tuple[_F8, _F8]:  # fmt: skip  # pragma: no cover - compiled
-    """Each point's covariance as principal variances (K, 3), m^2, and axes
-    (K, 3, 3), the columns. Every used camera's ray pins the point in the two
-    directions across it (:func:`ray_information`); along the rays it is known
-    only as well as their spread allows. The inverse of the summed information
-    (LAPACK's eigen-decomposition, as NumPy's ``eigh``), plus ``measurement_m``
-    and the point's own residual in every direction."""
+    """Each point's covariance from its rays (K, 3, 3), m^2, and the variance it has
+    besides in every direction (K,): ``measurement_m`` and its own residual.
+
+    Every used camera's ray pins the point in the two directions across it
+    (:func:`ray_information`); along the rays it is known only as well as their
+    spread allows (two nearly parallel rays: poorly in depth, well sideways).
+    The covariance is the inverse of the summed information (whose 1 m prior
+    keeps it invertible).
+    """
     info = ray_information(points, centres, focal, used, s.centroid_px)
-    lam = np.empty((len(points), 3))
-    vec = np.empty((len(points), 3, 3))
+    cov = np.empty((len(points), 3, 3))
+    extra = np.empty(len(points))
     for k in range(len(points)):
-        w, v = np.linalg.eigh(info[k])
-        e = residual_mm[k] / 1000.0
-        extra = s.measurement_var + e * e
-        for a in range(3):
-            lam[k, a] = 1.0 / w[a] + extra
-        vec[k] = v
-    return lam, vec
+        m = info[k]
+        for j in range(3):
+            e0, e1, e2 = (
+                (1.0 if j == 0 else 0.0),
+                (1.0 if j == 1 else 0.0),
+                (1.0 if j == 2 else 0.0),
+            )
+            col = _solve_sym3(m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2], e0, e1, e2)
+            for i in range(3):
+                cov[k, i, j] = col[i]
+        e_m = residual_mm[k] / 1000.0
+        extra[k] = s.measurement_var + e_m * e_m
+    return cov, extra
 
 
 @numba.njit(cache=True, nogil=True)
@@ -339,7 +372,7 @@ def _kalman_update(
 
 @numba.njit(cache=True, nogil=True)
 def assign_points(
-    tracks: NDArray[np.int64], z: _F8, lam: _F8, vec: _F8, X: _F8, P: _F8,
+    tracks: NDArray[np.int64], z: _F8, cov: _F8, extra: _F8, X: _F8, P: _F8,
     last: NDArray[np.int64], ids: NDArray[np.int64], frame: int, s: Settings,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip
     """Points ``z`` to rows of ``tracks`` (-1 for none), by the
@@ -359,7 +392,7 @@ def assign_points(
             pred[j, a] = X[tracks[j], 0, a]
         var_pred[j] = P[tracks[j], 0, 0]
         limit[j] = s.reid_gate_m if frame - last[tracks[j]] > 1 else s.max_gate_m
-    d2, maha, allowed = gate_distances(z, pred, var_pred, lam, vec, limit, s.gate2)
+    d2, maha, allowed = gate_distances(z, pred, var_pred, cov, extra, limit, s.gate2)
     out = np.full(n, -1, np.int64)
     amb_point = np.empty(n, np.int64)
     amb_ids = np.full((n, T), -1, np.int64)
@@ -470,16 +503,16 @@ def frame_update(
     second = np.zeros(n_pts, np.bool_)
     amb_point = np.zeros(0, np.int64)
     amb_ids = np.zeros((0, max(T, 1)), np.int64)
-    lam = np.zeros((0, 3))
-    vec = np.zeros((0, 3, 3))
+    cov = np.zeros((0, 3, 3))
+    extra = np.zeros(0)
     if T and n_pts:
-        lam, vec = measurement_axes(points, used, residual_mm, centres, focal, s)
+        cov, extra = measurement_covariance(points, used, residual_mm, centres, focal, s)
         for first in (True, False):
             group = np.flatnonzero((frame - last <= 1) == first)
             free = np.flatnonzero((point_track < 0) & ~second)
             if len(group) and len(free):
                 pt, a_pt, a_ids = assign_points(
-                    group, points[free], lam[free], vec[free], X, P, last, ids, frame, s
+                    group, points[free], cov[free], extra[free], X, P, last, ids, frame, s
                 )
                 point_track[free] = pt
                 if len(a_pt):
@@ -505,12 +538,12 @@ def frame_update(
             norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if norm > 0:
                 u0, u1, u2 = d0 / norm, d1 / norm, d2 / norm
-                along = np.empty(3)
-                for a in range(3):
-                    along[a] = (u0 * vec[k, 0, a] + u1 * vec[k, 1, a]) + u2 * vec[k, 2, a]
-                    along[a] *= along[a]
-                # As NumPy's einsum sums three products: the first and third, then the second.
-                r_dir = (along[0] * lam[k, 0] + along[2] * lam[k, 2]) + along[1] * lam[k, 1]
+                c = cov[k]
+                r_dir = (
+                    u0 * (c[0, 0] * u0 + c[0, 1] * u1 + c[0, 2] * u2)
+                    + u1 * (c[1, 0] * u0 + c[1, 1] * u1 + c[1, 2] * u2)
+                    + u2 * (c[2, 0] * u0 + c[2, 1] * u1 + c[2, 2] * u2)
+                ) + extra[k]
                 r = max(r, r_dir)
         _kalman_update(X, P, i, points[k, 0], points[k, 1], points[k, 2], r)
         measured[i] = True
@@ -613,3 +646,41 @@ def frame_update(
     for q in range(len(amb_point)):
         amb_new[q] = new_ids[np.flatnonzero(new == amb_point[q])[0]]
     return tracks, rows, next_id + len(new), ids[newly], amb_new, amb_ids
+
+
+@numba.njit(cache=True, nogil=True)
+def predict(
+    X: _F8, P: _F8, F: _F8, Q: _F8, confirmed: NDArray[np.bool_]
+) -> tuple[_F8, _F8, _F8, _F8]:  # pragma: no cover - compiled
+    """The tracks' states and covariances one frame on (``F X``, ``F P F^T + Q``),
+    and the confirmed ones' predicted positions (M, 3) and one-sigma radii (M,)."""
+    T, k = X.shape[0], X.shape[1]
+    Xn = np.empty_like(X)
+    Pn = np.empty_like(P)
+    FP = np.empty((k, k))
+    for t in range(T):
+        for i in range(k):
+            for c in range(3):
+                total = 0.0
+                for j in range(k):
+                    total += F[i, j] * X[t, j, c]
+                Xn[t, i, c] = total
+        for i in range(k):
+            for j in range(k):
+                total = 0.0
+                for m in range(k):
+                    total += F[i, m] * P[t, m, j]
+                FP[i, j] = total
+        for i in range(k):
+            for j in range(k):
+                total = 0.0
+                for m in range(k):
+                    total += FP[i, m] * F[j, m]
+                Pn[t, i, j] = total + Q[i, j]
+    sel = np.flatnonzero(confirmed)
+    pred = np.empty((len(sel), 3))
+    sigma = np.empty(len(sel))
+    for q in range(len(sel)):
+        pred[q] = Xn[sel[q], 0]
+        sigma[q] = np.sqrt(Pn[sel[q], 0, 0])
+    return Xn, Pn, pred, sigma

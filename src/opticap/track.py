@@ -405,13 +405,6 @@ class Tracker:
         )
 
     # ------------------------------------------------------------------ Kalman steps
-    def _predict(self) -> None:
-        t = self.tracks
-        if not len(t):
-            return
-        t.X = np.einsum("ij,tjc->tic", self.F, t.X)
-        t.P = self.F @ t.P @ self.F.T + self.Q
-
     def start_from(self, backward: Tracker, frame: int) -> None:
         """Begin with the tracks a tracker run backwards carried confirmed through ``frame``.
 
@@ -445,14 +438,11 @@ class Tracker:
     def step(self, blobs: Blobs, rows: NDArray[np.int64], frame: int) -> FrameMatch:
         """Process one frame's blobs (``rows`` of ``blobs``); returns the frame's match."""
         t = self.tracks
-        self._predict()
-        confirmed = flat_nonzero(t.confirmed)
-        pred = t.X[confirmed, 0, :]
-        sigma = np.sqrt(t.P[confirmed, 0, 0])
+        t.X, t.P, pred, sigma = _kernels.predict(t.X, t.P, self.F, self.Q, t.confirmed)
         m = self.matcher.match_frame(
             blobs,
             rows,
-            predictions=Predictions._trusted(pred, sigma) if len(confirmed) else None,
+            predictions=Predictions._trusted(pred, sigma) if len(pred) else None,
             frame=frame,
         )
         # Gated global assignment of the points to the tracks (Mahalanobis distance from
