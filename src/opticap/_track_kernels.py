@@ -684,3 +684,81 @@ def predict(
         pred[q] = Xn[sel[q], 0]
         sigma[q] = np.sqrt(Pn[sel[q], 0, 0])
     return Xn, Pn, pred, sigma
+
+
+@numba.njit(cache=True, nogil=True)
+def _polyfit_at_zero(t: _F8, x: _F8, deg: int) -> _F8:  # pragma: no cover - compiled
+    """The least-squares polynomial of degree ``deg`` through ``x`` (n, 3) at times
+    ``t`` (n,), at time 0: as ``numpy.polynomial.polynomial.polyfit`` computes it
+    (columns of the Vandermonde matrix scaled to unit length, LAPACK's ``gelsd``)."""
+    n = len(t)
+    van = np.empty((n, deg + 1))
+    for i in range(n):
+        van[i, 0] = 1.0
+        for d in range(1, deg + 1):
+            van[i, d] = van[i, d - 1] * t[i]
+    scl = np.empty(deg + 1)
+    for d in range(deg + 1):
+        total = 0.0
+        for i in range(n):
+            total += van[i, d] * van[i, d]
+        scl[d] = np.sqrt(total) if total != 0 else 1.0
+    for i in range(n):
+        for d in range(deg + 1):
+            van[i, d] /= scl[d]
+    coef = np.linalg.lstsq(van, x, n * np.finfo(np.float64).eps)[0]
+    return coef[0] / scl[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def pin_to_rays(
+    pos: _F8, ncam: NDArray[np.int16], at: NDArray[np.int64], rays: _F8, reach: int
+) -> None:  # pragma: no cover - compiled
+    """Single-camera samples moved along their ray to where the track's neighbours put them.
+
+    Along its one ray a single-camera sample is only the forward filter's
+    guess. Where the track has samples of two cameras or more within
+    ``reach`` frames on both sides, a polynomial in time through up to three
+    of them on each side (cubic with four or more, else a line) gives the
+    position, and the sample takes the point of its ray nearest to it.
+    ``at`` (n, 2) holds each single-camera sample's row and column, ``rays``
+    (n, 6) its ray (origin, unit direction). ``pos`` is changed in place.
+    """
+    F = pos.shape[0]
+    for k in range(len(at)):
+        r, c = at[k, 0], at[k, 1]
+        before = np.empty(3, np.int64)
+        n_before = 0
+        for q in range(r - 1, max(r - reach, 0) - 1, -1):  # the nearest three, latest first
+            if ncam[q, c] >= 2:
+                before[n_before] = q
+                n_before += 1
+                if n_before == 3:
+                    break
+        after = np.empty(3, np.int64)
+        n_after = 0
+        for q in range(r + 1, min(r + reach + 1, F)):
+            if ncam[q, c] >= 2:
+                after[n_after] = q
+                n_after += 1
+                if n_after == 3:
+                    break
+        if n_before == 0 or n_after == 0:
+            continue
+        n = n_before + n_after
+        t = np.empty(n)
+        x = np.empty((n, 3))
+        for q in range(n_before):  # in time order
+            row = before[n_before - 1 - q]
+            t[q] = row - r
+            x[q] = pos[row, c]
+        for q in range(n_after):
+            t[n_before + q] = after[q] - r
+            x[n_before + q] = pos[after[q], c]
+        near = _polyfit_at_zero(t, x, 3 if n >= 4 else 1)
+        o0, o1, o2 = rays[k, 0], rays[k, 1], rays[k, 2]
+        d0, d1, d2 = rays[k, 3], rays[k, 4], rays[k, 5]
+        along = ((near[0] - o0) * d0 + (near[1] - o1) * d1) + (near[2] - o2) * d2
+        pos[r, c, 0] = o0 + d0 * along
+        pos[r, c, 1] = o1 + d1 * along
+        pos[r, c, 2] = o2 + d2 * along

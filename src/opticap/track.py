@@ -537,7 +537,7 @@ class Tracker:
         release_freed_memory()
         if self.settings.ray_pin_s > 0 and ray_at:
             reach = max(1, int(round(self.settings.ray_pin_s * self.frame_rate)))
-            _pin_to_rays(pos, ncam, np.concatenate(ray_at), np.concatenate(ray_of), reach)
+            _kernels.pin_to_rays(pos, ncam, np.concatenate(ray_at), np.concatenate(ray_of), reach)
         stitched: list[dict[str, str]] = []
         if self.settings.stitch_s > 0:
             joins = _stitch(pos, st, ncam, self.frame_rate, self.settings)
@@ -677,38 +677,6 @@ def _stitch(
         ordered.append((where[a], b))
         where[b] = where[a]
     return ordered
-
-
-def _pin_to_rays(
-    pos: NDArray[np.float64],
-    ncam: NDArray[np.int16],
-    at: NDArray[np.int64],
-    rays: NDArray[np.float64],
-    reach: int,
-) -> None:
-    """Single-camera samples moved along their ray to where the track's neighbours put them.
-
-    Along its one ray a single-camera sample is only the forward filter's
-    guess. Where the track has samples of two cameras or more within
-    ``reach`` frames on both sides, a polynomial in time through up to three
-    of them on each side (cubic with four or more, else a line) gives the
-    position, and the sample takes the point of its ray nearest to it.
-    ``at`` (n, 2) holds each single-camera sample's row and column, ``rays``
-    (n, 6) its ray (origin, unit direction). ``pos`` is changed in place.
-    """
-    for k, (r, c) in enumerate(at.tolist()):
-        lo = max(r - reach, 0)
-        multi = flat_nonzero(ncam[lo : r + reach + 1, c] >= 2) + lo
-        before, after = multi[multi < r][-3:], multi[multi > r][:3]
-        if not len(before) or not len(after):
-            continue
-        t = np.concatenate([before, after])
-        x = pos[t, c]
-        deg = 3 if len(t) >= 4 else 1
-        coef = np.polynomial.polynomial.polyfit(t - r, x, deg)
-        near = coef[0]  # the polynomial at the sample's frame (t - r = 0)
-        o, d = rays[k, :3], rays[k, 3:]
-        pos[r, c] = o + d * float((near - o) @ d)
 
 
 def track_take(
