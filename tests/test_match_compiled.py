@@ -10,12 +10,20 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Iterator
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from opticap._match_kernels import NOT_ALLOWED, greedy_groups, polish, polish_costs, polish_pass
+from opticap._match_kernels import (
+    EXHAUSTIVE_EDGES,
+    NOT_ALLOWED,
+    greedy_groups,
+    polish,
+    polish_costs,
+    polish_pass,
+)
 from opticap.match import Matcher
 
 
@@ -265,3 +273,64 @@ def test_refine_drops_the_cameras_the_numpy_loop_dropped() -> None:
                     matcher, fr, groups, tri.points_world, size_ref
                 ).any())  # fmt: skip
     assert n_changed > 100 and n_sized > 10
+
+
+# --------------------------------------------------------------------------- two-camera pairs
+
+
+def best_matching_reference(
+    edges: NDArray[np.int64], cost: NDArray[np.float64]
+) -> Iterator[tuple[int, int]]:
+    """``Matcher``'s ``_best_matching`` before it was compiled: the most pairs with no
+    blob twice, then the lowest total residual.
+
+    Exhaustive for small components (the usual case: a few blobs sharing
+    candidates); greedy, lowest residual first, for larger ones.
+    """
+    order = np.argsort(cost, kind="stable")
+    e = [(int(edges[k, 0]), int(edges[k, 1])) for k in order]
+    c = [float(cost[k]) for k in order]
+    if len(e) > EXHAUSTIVE_EDGES:
+        used: set[int] = set()
+        for a, b in e:
+            if a not in used and b not in used:
+                used |= {a, b}
+                yield a, b
+        return
+    best: tuple[int, float, tuple[int, ...]] = (0, 0.0, ())
+
+    def search(k: int, used: frozenset[int], chosen: tuple[int, ...], total: float) -> None:
+        nonlocal best
+        if len(chosen) + (len(e) - k) < best[0]:
+            return  # cannot beat the best count
+        if k == len(e):
+            if len(chosen) > best[0] or (len(chosen) == best[0] and total < best[1]):
+                best = (len(chosen), total, chosen)
+            return
+        a, b = e[k]
+        if a not in used and b not in used:
+            search(k + 1, used | {a, b}, (*chosen, k), total + c[k])
+        search(k + 1, used, chosen, total)
+
+    search(0, frozenset(), (), 0.0)
+    for k in best[2]:
+        yield e[k]
+
+
+def test_best_matching_chooses_as_the_python_search_did() -> None:
+    from opticap._match_kernels import EXHAUSTIVE_EDGES, best_matching
+
+    rng = np.random.default_rng(12)
+    n_big = 0
+    for trial in range(600):
+        n_nodes = int(rng.integers(2, 12))
+        m = int(rng.integers(1, 30))
+        a = rng.integers(0, n_nodes // 2 + 1, m)
+        b = rng.integers(n_nodes // 2 + 1, n_nodes + 1, m)
+        edges = np.unique(np.column_stack([a, b]), axis=0)
+        cost = rng.random(len(edges)).round(1 if trial % 2 else 6)  # ties, then none
+        want = list(best_matching_reference(edges, cost))
+        got = best_matching(edges[:, 0].copy(), edges[:, 1].copy(), cost, n_nodes + 1)
+        assert [(int(edges[k, 0]), int(edges[k, 1])) for k in got] == want
+        n_big += len(edges) > EXHAUSTIVE_EDGES
+    assert n_big > 20

@@ -51,14 +51,12 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from opticap import _match_kernels as _kernels
 from opticap._fast import flat_nonzero, nan_to_num
@@ -346,6 +344,13 @@ class Matcher:
         mode = self.settings.ambiguous
         self.order_ambiguous = mode == "order" or (mode == "auto" and n == 2)
         self.skip_ambiguous = mode == "skip"
+        self._rule = (
+            _kernels.RULE_SKIP
+            if self.skip_ambiguous
+            else _kernels.RULE_ORDER
+            if self.order_ambiguous
+            else _kernels.RULE_RESIDUAL
+        )
         self._lut_key: tuple[str, ...] | None = None
         self._focal = np.ascontiguousarray(self.geometry.K[:, 0, 0])
         st = self.settings
@@ -492,12 +497,10 @@ class Matcher:
             )  # fmt: skip
         else:
             held = np.full(len(fr.rows), -1, dtype=np.int64)
-        done, pairs = _kernels.leftover_pairs(
+        pairs = _kernels.leftover_pairs(
             fr.xy, fr.camera, fr.capacity, fr.merged_like, remaining, groups, all_pairs, held,
-            float(pair_px), geo.P, geo.K, geo.R, ks,
+            float(pair_px), geo.P, geo.K, geo.R, ks, fr.rays, geo.centres, self._rule,
         )  # fmt: skip
-        if not done:  # blobs with several candidate partners: the seed's rules
-            pairs = self._leftover_pairs(fr, groups, remaining, pair_px, all_pairs, held)
         more = _kernels.merged_pairs(
             fr.xy, fr.starts, fr.camera, fr.capacity, fr.merged_like, remaining, held,
             float(pair_px), self._pair_index, self._pair_F, float(s.epipolar_px), geo.P, geo.K,
@@ -506,142 +509,6 @@ class Matcher:
         groups_all = np.concatenate([so_far, pairs, more])
         pred_all = np.concatenate([*taken_pred, np.full(len(pairs) + len(more), -1, np.int64)])
         return self._result(fr, frame, groups_all, pred_all, camera_px, size_ref)
-
-    def _leftover_pairs(
-        self,
-        fr: _Frame,
-        groups: NDArray[np.int64],
-        remaining: NDArray[np.int64],
-        gate: float,
-        seed_pairs: NDArray[np.int64],
-        held: NDArray[np.int64],
-    ) -> NDArray[np.int64]:
-        """Two-camera points among the blobs no larger group explains (the seed's rules).
-
-        Returns their groups (C columns); updates ``remaining`` in place.
-        Pairs whose rays are nearly parallel come last, flagged, where their
-        blobs are still free. Two merged-looking blobs make no pair: the images
-        of the same two markers merged in two cameras triangulate to a
-        consistent point between them, a ghost. Nor do two blobs held for two
-        different predictions (:meth:`_held`).
-        """
-        fresh = remaining == fr.capacity  # never used
-        # Candidate pairs: every epipolar pair of free blobs, two-camera groups, and
-        # larger groups cut down to their free blobs.
-        pairs: dict[tuple[int, int], None] = {}
-        both = fresh[seed_pairs].all(axis=1) if len(seed_pairs) else np.zeros(0, dtype=bool)
-        for a, b in seed_pairs[both].tolist():
-            pairs[(a, b)] = None
-        for g in groups:
-            idx = g[g >= 0]
-            idx = idx[fresh[idx]]
-            if len(idx) == 2:
-                pairs[(int(idx[0]), int(idx[1]))] = None
-        taken: list[NDArray[np.int64]] = []
-        if not pairs:
-            return np.zeros((0, len(self.rig)), dtype=np.int64)
-        uv = np.array(list(pairs), dtype=np.int64)
-        uv = uv[~fr.merged_like[uv].all(axis=1) & ~_held_apart(held, uv)]
-        if not len(uv):
-            return np.zeros((0, len(self.rig)), dtype=np.int64)
-        cand = np.full((len(uv), len(self.rig)), -1, dtype=np.int64)
-        cand[np.arange(len(uv)), fr.camera[uv[:, 0]]] = uv[:, 0]
-        cand[np.arange(len(uv)), fr.camera[uv[:, 1]]] = uv[:, 1]
-        ctri = self._triangulate(fr, cand)
-        ok = ctri.valid & (nan_to_num(ctri.residual_px, nan=np.inf) <= gate)
-        near = (ctri.flags & int(PointFlag.NEAR_BASELINE)) != 0
-        for sel in (ok & ~near, ok & near):
-            idx = flat_nonzero(sel)
-            if len(idx) and len(idx) < len(uv):
-                idx = idx[(remaining[uv[idx]] > 0).all(axis=1)]
-            for a, b in self._resolve_pairs(fr, uv[idx], _take(ctri, idx)):
-                g = np.full(len(self.rig), -1, dtype=np.int64)
-                g[fr.camera[a]] = a
-                g[fr.camera[b]] = b
-                remaining[[a, b]] -= 1
-                taken.append(g)
-        return np.array(taken, dtype=np.int64).reshape(-1, len(self.rig))
-
-    def _resolve_pairs(
-        self, fr: _Frame, uv: NDArray[np.int64], tri: Triangulation
-    ) -> Iterator[tuple[int, int]]:
-        """Unambiguous pairs, forced pairs, then the seed's ordering rule per component."""
-        if not len(uv):
-            return
-        n = len(fr.rows)
-        graph = coo_matrix((np.ones(len(uv)), (uv[:, 0], uv[:, 1])), shape=(n, n))
-        _, label = connected_components(graph, directed=False)
-        comp = label[uv[:, 0]]
-        for c in np.unique(comp):
-            edges = uv[comp == c]
-            res = tri.residual_px[comp == c]
-            if len(edges) == 1:
-                yield int(edges[0, 0]), int(edges[0, 1])
-                continue
-            yield from self._resolve_component(fr, edges, res)
-
-    def _resolve_component(
-        self, fr: _Frame, edges: NDArray[np.int64], res: NDArray[np.float64]
-    ) -> Iterator[tuple[int, int]]:
-        """Pairs of one ambiguous component (blobs sharing candidates)."""
-        if self.skip_ambiguous:
-            # Only pairs whose blobs have no other candidate.
-            _, inverse, counts = np.unique(edges.ravel(), return_inverse=True, return_counts=True)
-            single = (counts[inverse] == 1).reshape(-1, 2).all(axis=1)
-            for k in flat_nonzero(single):
-                yield int(edges[k, 0]), int(edges[k, 1])
-            return
-        if not self.order_ambiguous:
-            yield from _best_matching(edges, res)
-            return
-        # The seed's rules: a blob with a single candidate takes it, then the ordering rule.
-        alive = np.ones(len(edges), dtype=bool)
-        while alive.any():
-            idx = flat_nonzero(alive)
-            _, inverse, counts = np.unique(
-                edges[idx].ravel(), return_inverse=True, return_counts=True
-            )
-            single = (counts[inverse] == 1).reshape(-1, 2).any(axis=1)
-            if not single.any():
-                break
-            k = idx[single][np.argmin(res[idx[single]])]
-            a, b = int(edges[k, 0]), int(edges[k, 1])
-            yield a, b
-            alive &= ~np.isin(edges, [a, b]).any(axis=1)
-        rest, rest_res = edges[alive], res[alive]
-        if not len(rest):
-            return
-        best = list(_best_matching(rest, rest_res))
-        cams = {(int(fr.camera[a]), int(fr.camera[b])) for a, b in rest}
-        ordered = list(self._ordered(fr, rest, *cams.pop())) if len(cams) == 1 else []
-        # The ordering rule decides where the residuals cannot: when its pairs fit
-        # about as well as the best-fitting ones (blobs on one epipolar line).
-        cost = {(int(a), int(b)): float(r) ** 2 for (a, b), r in zip(rest, rest_res, strict=True)}
-        best_cost = sum(cost[e] for e in best)
-        tol = len(best) * _ORDER_FLOOR_PX**2 + 9.0 * best_cost  # 3 sigma of the best fit
-        if len(ordered) == len(best) and sum(cost[e] for e in ordered) <= best_cost + tol:
-            yield from ordered
-        else:
-            yield from best
-
-    def _ordered(
-        self, fr: _Frame, rest: NDArray[np.int64], ca: int, cb: int
-    ) -> Iterator[tuple[int, int]]:
-        """Seed's ordering rule: k-th along the epipolar line of one image to k-th of the other."""
-        a_nodes = np.unique(rest[:, 0])
-        b_nodes = np.unique(rest[:, 1])
-        base = self.geometry.centres[cb] - self.geometry.centres[ca]
-        base /= np.linalg.norm(base)
-        alpha = np.arccos(np.clip(fr.rays[a_nodes] @ base, -1.0, 1.0))
-        beta = np.arccos(np.clip(fr.rays[b_nodes] @ base, -1.0, 1.0))
-        a_sorted = a_nodes[np.argsort(alpha)]
-        b_sorted = b_nodes[np.argsort(beta)]
-        if len(a_sorted) != len(b_sorted):
-            return  # unequal counts: left to the merged-blob step and the tracker
-        allowed = {(int(a), int(b)) for a, b in rest}
-        for a, b in zip(a_sorted.tolist(), b_sorted.tolist(), strict=True):
-            if (a, b) in allowed:
-                yield a, b
 
     def _merge_duplicates(
         self,
@@ -818,57 +685,6 @@ class Matcher:
             prediction=pred,
             unused_rows=unused,
         )
-
-
-#: Residual (px) below which two pairings fit equally well, for the ordering rule.
-_ORDER_FLOOR_PX = 0.1
-
-#: Components with more candidate pairs than this are matched greedily, not exhaustively.
-_EXHAUSTIVE_EDGES = 12
-
-
-def _best_matching(
-    edges: NDArray[np.int64], cost: NDArray[np.float64]
-) -> Iterator[tuple[int, int]]:
-    """The most pairs with no blob twice, then the lowest total residual.
-
-    Exhaustive for small components (the usual case: a few blobs sharing
-    candidates); greedy, lowest residual first, for larger ones.
-    """
-    order = np.argsort(cost, kind="stable")
-    e = [(int(edges[k, 0]), int(edges[k, 1])) for k in order]
-    c = [float(cost[k]) for k in order]
-    if len(e) > _EXHAUSTIVE_EDGES:
-        used: set[int] = set()
-        for a, b in e:
-            if a not in used and b not in used:
-                used |= {a, b}
-                yield a, b
-        return
-    best: tuple[int, float, tuple[int, ...]] = (0, 0.0, ())
-
-    def search(k: int, used: frozenset[int], chosen: tuple[int, ...], total: float) -> None:
-        nonlocal best
-        if len(chosen) + (len(e) - k) < best[0]:
-            return  # cannot beat the best count
-        if k == len(e):
-            if len(chosen) > best[0] or (len(chosen) == best[0] and total < best[1]):
-                best = (len(chosen), total, chosen)
-            return
-        a, b = e[k]
-        if a not in used and b not in used:
-            search(k + 1, used | {a, b}, (*chosen, k), total + c[k])
-        search(k + 1, used, chosen, total)
-
-    search(0, frozenset(), (), 0.0)
-    for k in best[2]:
-        yield e[k]
-
-
-def _held_apart(held: NDArray[np.int64], uv: NDArray[np.int64]) -> NDArray[np.bool_]:
-    """(K,) whether both blobs of each pair ``uv`` are held, for two different predictions."""
-    h = held[uv.reshape(-1, 2)]
-    return np.asarray((h >= 0).all(axis=1) & (h[:, 0] != h[:, 1]))
 
 
 def _size_limit(tol: float, size_ref: tuple[float, float] | None) -> float:
