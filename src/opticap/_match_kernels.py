@@ -1276,6 +1276,54 @@ def assemble(
 
 
 @numba.njit(cache=True, nogil=True)
+def merge_duplicates(
+    blob_xy: _F8, groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, gate: float,
+    within_m: float, P: _F8, K: _F8, R: _F8, s: Settings,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], Tri]:  # fmt: skip  # pragma: no cover
+    """Join points closer than ``within_m`` seen by different cameras: one marker.
+
+    A marker whose blobs split between a group and a leftover pair would
+    otherwise give two points a few millimetres apart. Nearest first, joined
+    when the union still fits (residual within ``gate``); the joined point
+    keeps a prediction either had. Returns the groups, their predictions and
+    their triangulation (the same where nothing was joined).
+    """
+    G = groups.shape[0]
+    if G < 2:
+        return groups, pred, tri
+    X = tri[0].copy()
+    for g in range(G):
+        for j in range(3):
+            if np.isnan(X[g, j]):
+                X[g, j] = 1e9
+    i_s, j_s, d = duplicate_pairs(X, groups, within_m)
+    if len(i_s) == 0:
+        return groups, pred, tri
+    groups = groups.copy()
+    alive = np.ones(G, np.bool_)
+    for q in np.argsort(d, kind="mergesort"):  # nearest first
+        i, j = i_s[q], j_s[q]
+        if not (alive[i] and alive[j]):
+            continue
+        shared = False
+        for c in range(groups.shape[1]):
+            if groups[i, c] >= 0 and groups[j, c] >= 0:
+                shared = True
+        if shared:
+            continue
+        union = np.where(groups[i] >= 0, groups[i], groups[j]).reshape(1, -1)
+        t = solve(blob_xy, union, P, K, R, s)
+        if not t[7][0] or t[1][0] > gate:
+            continue
+        keep, drop = (i, j) if pred[i] >= 0 or pred[j] < 0 else (j, i)
+        groups[keep] = union[0]
+        alive[drop] = False
+    idx = np.flatnonzero(alive)
+    groups, pred = groups[idx], pred[idx]
+    return groups, pred, solve(blob_xy, groups, P, K, R, s)
+
+
+@numba.njit(cache=True, nogil=True)
 def result_stage(
     blob_xy: _F8, starts: NDArray[np.int64], capacity: NDArray[np.int64],
     merged_like: NDArray[np.bool_], area: _F8, rows: NDArray[np.int64],
@@ -1286,22 +1334,16 @@ def result_stage(
 ) -> tuple[
     bool, NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]
 ]:  # fmt: skip  # pragma: no cover - compiled
-    """``Matcher._result`` where the frame needs none of its rarer steps: no two
-    points close enough to be one marker, no blob of two merged markers to
-    deblend. Returns whether it was so (else
+    """``Matcher._result`` where the frame has no blob of two merged markers to
+    deblend (its one step left to NumPy). Returns whether it was so (else
     nothing is changed and the rest is empty) and :func:`assemble`'s arrays."""
-    G, C = groups.shape
+    C = groups.shape[1]
     none, no_rows = np.zeros(0, np.int64), np.zeros((0, C), np.int64)
     tri = solve(blob_xy, groups, P, K, R, s)
-    if G >= 2:
-        X = tri[0].copy()
-        for g in range(G):
-            for j in range(3):
-                if np.isnan(X[g, j]):
-                    X[g, j] = 1e9
-        i_s, _, _ = duplicate_pairs(X, groups, duplicate_m)
-        if len(i_s):
-            return False, no_rows, none, take(tri, none), none
+    groups, pred, tri = merge_duplicates(
+        blob_xy, groups, pred, tri, camera_px, duplicate_m, P, K, R, s
+    )
+    G = groups.shape[0]
     polished = groups
     if G:
         X = tri[0].copy()

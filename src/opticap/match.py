@@ -510,44 +510,6 @@ class Matcher:
         pred_all = np.concatenate([*taken_pred, np.full(len(pairs) + len(more), -1, np.int64)])
         return self._result(fr, frame, groups_all, pred_all, camera_px, size_ref)
 
-    def _merge_duplicates(
-        self,
-        fr: _Frame,
-        groups: NDArray[np.int64],
-        pred: NDArray[np.int64],
-        tri: Triangulation,
-        gate: float,
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64], Triangulation]:
-        """Join points closer than ``duplicate_m`` seen by different cameras: one marker.
-
-        A marker whose blobs split between a group and a leftover pair would
-        otherwise give two points a few millimetres apart. Joined when the
-        union still fits (residual within ``gate``).
-        """
-        n = len(groups)
-        if n < 2:
-            return groups, pred, tri
-        X = nan_to_num(tri.points_world, nan=1e9)
-        i_s, j_s, d = _kernels.duplicate_pairs(X, groups, float(self.settings.duplicate_m))
-        if not len(i_s):
-            return groups, pred, tri
-        groups = groups.copy()
-        alive = np.ones(n, dtype=bool)
-        order = np.argsort(d, kind="stable")  # nearest first
-        for i, j in zip(i_s[order].tolist(), j_s[order].tolist(), strict=True):
-            if not (alive[i] and alive[j]) or (groups[i] >= 0)[groups[j] >= 0].any():
-                continue
-            union = np.where(groups[i] >= 0, groups[i], groups[j])
-            t = self._triangulate(fr, union[None, :])
-            if not t.valid[0] or t.residual_px[0] > gate:
-                continue
-            keep, drop = (i, j) if pred[i] >= 0 or pred[j] < 0 else (j, i)
-            groups[keep] = union
-            alive[drop] = False
-        idx = flat_nonzero(alive)
-        groups, pred = groups[idx], pred[idx]
-        return groups, pred, self._triangulate(fr, groups)
-
     def _polish(
         self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, gate: float
     ) -> NDArray[np.int64]:
@@ -644,8 +606,7 @@ class Matcher:
         s = self.settings
         geo = self.geometry
         has_ref, (ref, spread) = size_ref is not None, size_ref or (0.0, 0.0)
-        # Most frames need none of the rarer steps (duplicates, conflicting polish
-        # pairs, deblending): one compiled call.
+        # Most frames have no merged blob to deblend: one compiled call.
         done, blob_rows, pred, out, unused = _kernels.result_stage(
             fr.xy, fr.starts, fr.capacity, fr.merged_like, fr.area, fr.rows, fr.given, groups,
             pred_all, geo.P, geo.K, geo.R, self._focal, self._kernel_settings, float(camera_px),
@@ -653,8 +614,11 @@ class Matcher:
             bool(s.deblend), _FROM_MERGED, _PREDICTED_AID,
         )  # fmt: skip
         if not done:
-            tri = self._triangulate(fr, groups)
-            groups, pred_all, tri = self._merge_duplicates(fr, groups, pred_all, tri, camera_px)
+            groups, pred_all, arrays = _kernels.merge_duplicates(
+                fr.xy, groups, pred_all, _arrays(self._triangulate(fr, groups)), float(camera_px),
+                float(s.duplicate_m), geo.P, geo.K, geo.R, self._kernel_settings,
+            )  # fmt: skip
+            tri = _triangulation(arrays)
             polished = self._polish(fr, groups, tri, camera_px)
             if not np.array_equal(polished, groups):  # else the same points
                 tri = self._triangulate(fr, polished)
