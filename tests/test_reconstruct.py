@@ -217,3 +217,11 @@ def test_a_centroid_file_is_streamed_when_sorted_and_read_whole_when_not(
         result = reconstruct(take, rig, tmp_path / name, settings, use_cache=False)
         assert_same(result.trajectories, expected)
         assert result.stages["load"].get("streamed", False) is streamed
+
+
+def test_the_loops_compiled_functions_are_cached_for_the_job() -> None:
+    """reconstruct builds them in a child where numba's cache is cold (the compiler's
+    memory, about 500 MiB, is then never the job's); here they are cached."""
+    from opticap._warmup import build_in_child, is_cached
+
+    assert build_in_child() and is_cached()

@@ -42,6 +42,7 @@ from typing import Any
 
 from opticap import __version__
 from opticap._memory import release_freed_memory
+from opticap._warmup import build_in_child
 from opticap.blobs import Blobs
 from opticap.errors import OpticapError
 from opticap.export import ExportSettings, export_trajectories
@@ -681,6 +682,7 @@ def reconstruct(
     tracks = _cached(cache / "tracks.npz", track_key, Trajectories.load) if use_cache else None
     cached = tracks is not None
     if tracks is None:
+        build_in_child()  # the compiler's memory is then the child's, not this job's
         tracks = track_take(
             blobs if blobs is not None else stream(), rig, take.rate_hz, settings.track,
             settings.match, progress=lambda done, total: report("track", done, total),
