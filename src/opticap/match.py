@@ -42,9 +42,10 @@ The method, per frame:
 Points whose rays are nearly parallel (near a camera baseline, blobs at the
 epipoles) carry :attr:`PointFlag.NEAR_BASELINE` and are taken last.
 
-The per-frame cost is dominated by the epipolar test, which is quadratic in the
-blobs of a camera pair but vectorised; everything after it is linear in the
-number of candidate groups.
+Each step runs compiled (:mod:`opticap._match_kernels`, numba): a frame is a
+handful of calls, with NumPy left only for deblending merged blobs. The epipolar
+test is quadratic in the free blobs of a camera pair, and the polish in a
+camera's blobs and points; everything else is linear in the candidate groups.
 """
 
 from __future__ import annotations
