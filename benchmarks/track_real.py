@@ -13,7 +13,10 @@ supported and move under 20 mm a frame for 5 frames either side.
 
 Synthetic: the CMU walk (41 markers) seen by 4 and 8 cameras through the
 documented observation model (:mod:`opticap.synth.observe`), 100 Hz, 796 frames.
-Times: seconds for the whole take on one core, and frames a second.
+Times: seconds for the whole take on one core, and frames a second; for BTS
+the take is tracked twice in the process, and the figures are the second run's
+(``first_seconds``: the first, which also loads the loop's compiled functions
+from numba's cache, about 0.3 s once a process).
 """
 
 from __future__ import annotations
@@ -65,6 +68,9 @@ def bts() -> dict[str, object]:
     pos[support < 2] = np.nan
     truth = Trajectories.from_positions(pos, labels, 250.0)
     t0 = time.perf_counter()
+    track_take(blobs, rig, 250.0)
+    first_seconds = time.perf_counter() - t0
+    t0 = time.perf_counter()
     tracks = track_take(blobs, rig, 250.0)
     seconds = time.perf_counter() - t0
     score = evaluate_trajectories(tracks, truth)
@@ -101,8 +107,9 @@ def bts() -> dict[str, object]:
         "false_samples": round(score.false_rate, 5),
         "ambiguities": len(tracks.metadata["ambiguities"]),
         "median_residual_px": round(float(np.nanmedian(tracks.residual_px)), 4),
-        "seconds": round(seconds, 1),
+        "seconds": round(seconds, 2),
         "frames_per_s": round(1686 / seconds, 1),
+        "first_seconds": round(first_seconds, 2),
     }
 
 
