@@ -174,10 +174,51 @@ def test_polish_pass_settles_one_to_one_cameras_as_the_solve_did() -> None:
 # --------------------------------------------------------------------------- refinement
 
 
+def _size_limit(tol: float, size_ref: tuple[float, float] | None) -> float:
+    """The ``|log|`` size deviation a blob may have: ``size_tol``, and with the frame's
+    marker size (:meth:`Matcher._size_reference`) at least four times its spread."""
+    return math.log1p(tol) if size_ref is None else max(math.log1p(tol), 4.0 * size_ref[1])
+
+
+def _size_deviation(
+    size: NDArray[np.float64], ref: float | None = None
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The rows of ``size`` (G, C) with three or more known sizes, and for them each
+    size's ``|log(size / row median)|`` (or ``|log(size / ref)|``), -1 where unknown."""
+    n_known = np.count_nonzero(np.isfinite(size), axis=1)
+    judge = np.flatnonzero(n_known >= 3)
+    if ref is None:
+        # The median of each row's known sizes (NaN sort last).
+        srt = np.sort(size[judge], axis=1)
+        k = n_known[judge]
+        j = np.arange(len(judge))
+        med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
+        scale: NDArray[np.float64] | float = med[:, None]
+    else:
+        scale = ref
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dev = np.abs(np.log(size[judge] / scale))
+    return judge, np.where(np.isfinite(dev), dev, -1.0)
+
+
+def refine_compiled(matcher, fr, groups, tri, reject, size_ref):  # type: ignore[no-untyped-def]
+    """The compiled refinement, called as the matcher calls it."""
+    from opticap._match_kernels import refine
+    from opticap.match import _NEAR, _arrays, _triangulation
+
+    geo = matcher.geometry
+    ref, spread = size_ref if size_ref is not None else (0.0, 0.0)
+    s = matcher.settings
+    out_g, out = refine(
+        fr.xy, fr.merged_like, fr.area, groups, _arrays(tri), geo.P, geo.K, geo.R,
+        matcher._focal, s.iterations, float(s.min_angle_deg), _NEAR, float(reject),
+        float(s.size_tol), size_ref is not None, float(ref), float(spread),
+    )  # fmt: skip
+    return out_g, _triangulation(out)
+
+
 def size_deviant_reference(matcher, fr, groups, points, size_ref):  # type: ignore[no-untyped-def]
     """``Matcher._size_deviant`` before it was compiled."""
-    from opticap.match import _size_deviation, _size_limit
-
     out = np.zeros(groups.shape, dtype=bool)
     tol = matcher.settings.size_tol
     if tol == 0 or not len(groups):
@@ -266,7 +307,7 @@ def test_refine_drops_the_cameras_the_numpy_loop_dropped() -> None:
             for size_ref in (None, ref):
                 reject = float(rng.uniform(0.3, 2.0))
                 want_g, want_t = refine_reference(matcher, fr, groups, tri, reject, size_ref)
-                got_g, got_t = matcher._refine(fr, groups, tri, reject, size_ref)
+                got_g, got_t = refine_compiled(matcher, fr, groups, tri, reject, size_ref)
                 assert np.array_equal(got_g, want_g) and same_triangulation(got_t, want_t)
                 n_changed += int((want_g != groups).any(axis=1).sum())
                 n_sized += int(size_deviant_reference(

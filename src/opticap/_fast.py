@@ -32,10 +32,3 @@ def nan_to_num(
         out[inf & (out < 0)] = -_MAX if neginf is None else neginf
     out[np.isnan(out)] = nan
     return out
-
-
-def one_to_one(allowed: NDArray[np.bool_]) -> bool:
-    """Whether a (rows, columns) matrix of allowed pairs allows each row and each
-    column once at most: then the allowed pairs are the only assignment that a
-    solver preferring allowed pairs can return, and no solve is needed."""
-    return bool((allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all())

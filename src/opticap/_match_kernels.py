@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap._assignment import assign_min_cost
-from opticap.triangulate import _project_kernel, _solve_kernel
+from opticap.triangulate import _project_kernel, _rays_kernel, _solve_kernel
 
 __all__: list[str] = []
 
@@ -164,8 +164,21 @@ def refine(
     ref: float,
     ref_spread: float,
 ) -> tuple[NDArray[np.int64], Tri]:  # pragma: no cover - compiled
-    """``Matcher._refine``: each group's worst camera dropped while its
-    residual exceeds ``reject``; returns the groups and their triangulation (copies)."""
+    """Drop each group's worst camera while its residual exceeds ``reject`` (px);
+    returns the groups and their triangulation (copies).
+
+    A blob that may hold several markers goes first (the one of them with the
+    largest residual): its centre lies between its markers, and with two such
+    blobs among four cameras the least-squares point lies between them, where
+    a right camera can show the largest residual. Next, in a group of three or
+    more blobs of known area, the one whose size disagrees most
+    (:func:`deviant_camera`): a blob cut by the body 2.5 px off pulled the point
+    so that two right cameras left first, and the marker came out as two
+    points. With ``has_ref`` (the frame's marker size and spread,
+    :func:`size_reference`), sizes are judged against the frame's marker instead
+    of the group's median: of four cameras, two cut by the body make a median
+    half-way, and neither looked off.
+    """
     groups = groups.copy()
     points, residual_px, per_camera_px = tri[0].copy(), tri[1].copy(), tri[2].copy()
     residual_mm, n_cameras, ray_angle_deg = tri[3].copy(), tri[4].copy(), tri[5].copy()
@@ -392,6 +405,68 @@ def camera_slots(
 
 
 @numba.njit(cache=True, nogil=True)
+def _settle_one_to_one(
+    blob: NDArray[np.int64], allowed: NDArray[np.bool_], out: NDArray[np.int64], c: int
+) -> bool:  # pragma: no cover - compiled
+    """Camera ``c``'s column of ``out`` from its allowed (slot, point) pairs where they
+    are one-to-one (then they are the assignment); False, the column untouched, if not."""
+    per_slot = allowed.sum(axis=1)
+    per_point = allowed.sum(axis=0)
+    if per_slot.max() > 1 or per_point.max() > 1:
+        return False
+    for r in range(len(blob)):
+        if per_slot[r]:
+            for k in range(allowed.shape[1]):
+                if allowed[r, k]:
+                    out[k, c] = blob[r]
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _polish_cameras(
+    blob_xy: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    capacity: NDArray[np.int64],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    valid: NDArray[np.bool_],
+    front: NDArray[np.bool_],
+    groups: NDArray[np.int64],
+    gate: float,
+    hide2: float,
+    solve: bool,
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
+    """:func:`polish_pass`, and with ``solve`` :func:`polish`: each camera's slots and
+    costs made once, settled one-to-one or by the assignment solve."""
+    out = groups.copy()
+    to_solve = np.zeros(groups.shape[1], np.bool_)
+    for c in range(groups.shape[1]):
+        if starts[c + 1] == starts[c] or not (valid & (depth[c] > 0)).any():
+            continue
+        blob, cost = camera_slots(
+            blob_xy, starts, capacity, xy, depth, valid, front, groups, c, gate, hide2
+        )
+        allowed = cost < NOT_ALLOWED
+        out[:, c] = -1
+        if len(blob) == 0 or _settle_one_to_one(blob, allowed, out, c):
+            continue
+        to_solve[c] = True
+        if not solve:
+            continue
+        r_keep = np.flatnonzero(allowed.sum(axis=1) > 0)
+        k_keep = np.flatnonzero(allowed.sum(axis=0) > 0)
+        sub = np.empty((len(r_keep), len(k_keep)))
+        for a in range(len(r_keep)):
+            for b in range(len(k_keep)):
+                sub[a, b] = cost[r_keep[a], k_keep[b]]
+        r, k = assign_min_cost(sub)
+        for q in range(len(r)):
+            if sub[r[q], k[q]] < NOT_ALLOWED:
+                out[k_keep[k[q]], c] = blob[r_keep[r[q]]]
+    return out, to_solve
+
+
+@numba.njit(cache=True, nogil=True)
 def polish_pass(
     blob_xy: NDArray[np.float64],
     starts: NDArray[np.int64],
@@ -412,30 +487,9 @@ def polish_pass(
     it still needs the assignment solve (its column then left at -1). A camera
     without blobs or without a point in front of it keeps its column.
     """
-    n_points, n_cam = groups.shape
-    out = groups.copy()
-    to_solve = np.zeros(n_cam, np.bool_)
-    for c in range(n_cam):
-        if starts[c + 1] == starts[c] or not (valid & (depth[c] > 0)).any():
-            continue
-        blob, cost = camera_slots(
-            blob_xy, starts, capacity, xy, depth, valid, front, groups, c, gate, hide2
-        )
-        allowed = cost < NOT_ALLOWED
-        out[:, c] = -1
-        if len(blob) == 0:
-            continue
-        per_slot = allowed.sum(axis=1)
-        per_point = allowed.sum(axis=0)
-        if per_slot.max() > 1 or per_point.max() > 1:
-            to_solve[c] = True
-            continue
-        for r in range(len(blob)):
-            if per_slot[r]:
-                for k in range(n_points):
-                    if allowed[r, k]:
-                        out[k, c] = blob[r]
-    return out, to_solve
+    return _polish_cameras(
+        blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2, False
+    )
 
 
 @numba.njit(cache=True, nogil=True)
@@ -452,30 +506,13 @@ def polish(
     hide2: float,
 ) -> NDArray[np.int64]:  # pragma: no cover - compiled
     """``Matcher._polish``: each camera's blobs given to the points that predict them
-    best. Cameras whose allowed pairs are one-to-one are settled by
-    :func:`polish_pass`; the others (a blob or a point with two allowed partners)
-    by the minimum-cost assignment of their allowed slots and points."""
-    out, to_solve = polish_pass(
-        blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2
-    )
-    for c in np.flatnonzero(to_solve):
-        blob, cost = camera_slots(
-            blob_xy, starts, capacity, xy, depth, valid, front, groups, int(c), gate, hide2
-        )
-        allowed = cost < NOT_ALLOWED
-        r_keep = np.flatnonzero(allowed.sum(axis=1) > 0)
-        k_keep = np.flatnonzero(allowed.sum(axis=0) > 0)
-        if len(r_keep) == 0:
-            continue
-        sub = np.empty((len(r_keep), len(k_keep)))
-        for a in range(len(r_keep)):
-            for b in range(len(k_keep)):
-                sub[a, b] = cost[r_keep[a], k_keep[b]]
-        r, k = assign_min_cost(sub)
-        for q in range(len(r)):
-            if sub[r[q], k[q]] < NOT_ALLOWED:
-                out[k_keep[k[q]], c] = blob[r_keep[r[q]]]
-    return out
+    best. Cameras whose allowed pairs are one-to-one are settled as
+    :func:`polish_pass` settles them; the others (a blob or a point with two
+    allowed partners) by the minimum-cost assignment of their allowed slots and
+    points."""
+    return _polish_cameras(
+        blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2, True
+    )[0]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -894,12 +931,7 @@ def predicted_stage(
     pos = positions[keep]
     sigma = sigma_m[keep]
     xy, depth = _project_kernel(P, pos)
-    radius = np.empty((n_keep, n_cam))
-    for p in range(n_keep):
-        for c in range(n_cam):
-            sigma_px = (sigma[p] * focal[c]) / depth[c, p]
-            r = s.predict_px + 3.0 * _finite_or(sigma_px, 0.0, 0.0, -_MAX)
-            radius[p, c] = min(r, s.predict_max_px)
+    radius = prediction_radius(sigma, depth, focal, s)
     near_blob = nearest_blobs(xy, depth, radius, blob_xy, starts, np.ones(len(blob_xy), np.bool_))
     two = _n_used(near_blob) >= 2
     groups = near_blob[two]
@@ -1941,15 +1973,6 @@ def frame_blobs(
         any_area |= np.isfinite(area[k])
     if any_area:
         merged_like |= large_for_camera(camera, area, n_cam, merged_area_ratio)
-    rays = np.empty((n, 3))
-    for k in range(n):
-        m = ray_matrices[camera[k]]
-        d0 = m[0, 0] * xy[k, 0] + m[0, 1] * xy[k, 1] + m[0, 2]
-        d1 = m[1, 0] * xy[k, 0] + m[1, 1] * xy[k, 1] + m[1, 2]
-        d2 = m[2, 0] * xy[k, 0] + m[2, 1] * xy[k, 1] + m[2, 2]
-        norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        rays[k, 0] = d0 / norm
-        rays[k, 1] = d1 / norm
-        rays[k, 2] = d2 / norm
+    rays = _rays_kernel(ray_matrices, camera, xy)
     starts = np.searchsorted(camera, np.arange(n_cam + 1))
     return out_rows, camera, xy, rays, capacity, merged_like, area, starts

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from opticap._assignment import assign_min_cost
 from opticap.triangulate import _project_kernel as _project
+from opticap.triangulate import _rays_kernel
 
 __all__: list[str] = []
 
@@ -567,14 +568,13 @@ def frame_update(
         )  # fmt: skip
         single_t = cand[ks]
         single_ray = np.empty((len(ks), 6))
+        rows_xy = np.empty((len(ks), 2))
+        rows_xy[:, 0] = xu[free_rows[picks]]
+        rows_xy[:, 1] = yu[free_rows[picks]]
+        rays = _rays_kernel(ray_matrices, cams, rows_xy)
         for q in range(len(ks)):
-            ti, row, c = cand[ks[q]], free_rows[picks[q]], cams[q]
-            m = ray_matrices[c]
-            e0 = m[0, 0] * xu[row] + m[0, 1] * yu[row] + m[0, 2]
-            e1 = m[1, 0] * xu[row] + m[1, 1] * yu[row] + m[1, 2]
-            e2 = m[2, 0] * xu[row] + m[2, 1] * yu[row] + m[2, 2]
-            en = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            ray = (e0 / en, e1 / en, e2 / en)
+            ti, c = cand[ks[q]], cams[q]
+            ray = rays[q]
             o = centres[c]
             w0, w1, w2 = X[ti, 0, 0] - o[0], X[ti, 0, 1] - o[1], X[ti, 0, 2] - o[2]
             t = (w0 * ray[0] + w1 * ray[1]) + w2 * ray[2]

@@ -51,7 +51,6 @@ camera's blobs and points; everything else is linear in the candidate groups.
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
@@ -398,40 +397,6 @@ class Matcher:
             min_angle_deg=self.settings.min_angle_deg,
         )
 
-    def _refine(
-        self,
-        fr: _Frame,
-        groups: NDArray[np.int64],
-        tri: Triangulation,
-        reject: float,
-        size_ref: tuple[float, float] | None = None,
-    ) -> tuple[NDArray[np.int64], Triangulation]:
-        """Drop each group's worst camera while its residual exceeds ``reject`` (px).
-
-        A blob that may hold several markers goes first (the one of them with
-        the largest residual): its centre lies between its markers, and with two
-        such blobs among four cameras the least-squares point lies between them,
-        where a right camera can show the largest residual. Next, in a group of
-        three or more blobs of known area, the one whose size disagrees most
-        with the others' (more than ``size_tol``, as :meth:`_size_outliers`): a
-        blob cut by the body 2.5 px off pulled the point so that two right
-        cameras left first, and the marker came out as two points. With
-        ``size_ref`` (the frame's marker size and its spread,
-        :meth:`_size_reference`), sizes are judged against the frame's marker
-        instead of the group's median: of four cameras, two cut by the body
-        make a median half-way, and neither looked off.
-        """
-        has_ref = size_ref is not None
-        ref, spread = size_ref if size_ref is not None else (0.0, 0.0)
-        geo = self.geometry
-        groups, out = _kernels.refine(
-            fr.xy, fr.merged_like, fr.area, np.asarray(groups, dtype=np.int64), _arrays(tri),
-            geo.P, geo.K, geo.R, self._focal, int(self.settings.iterations),
-            float(self.settings.min_angle_deg), _NEAR, float(reject),
-            float(self.settings.size_tol), has_ref, float(ref), float(spread),
-        )  # fmt: skip
-        return groups, _triangulation(out)
-
     # ------------------------------------------------------------------ the frame
     def match_frame(
         self,
@@ -650,33 +615,6 @@ class Matcher:
             prediction=pred,
             unused_rows=unused,
         )
-
-
-def _size_limit(tol: float, size_ref: tuple[float, float] | None) -> float:
-    """The ``|log|`` size deviation a blob may have: ``size_tol``, and with the frame's
-    marker size (:meth:`Matcher._size_reference`) at least four times its spread."""
-    return math.log1p(tol) if size_ref is None else max(math.log1p(tol), 4.0 * size_ref[1])
-
-
-def _size_deviation(
-    size: NDArray[np.float64], ref: float | None = None
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """The rows of ``size`` (G, C) with three or more known sizes, and for them each
-    size's ``|log(size / row median)|`` (or ``|log(size / ref)|``), -1 where unknown."""
-    n_known = np.count_nonzero(np.isfinite(size), axis=1)
-    judge = flat_nonzero(n_known >= 3)
-    if ref is None:
-        # The median of each row's known sizes (NaN sort last).
-        srt = np.sort(size[judge], axis=1)
-        k = n_known[judge]
-        j = np.arange(len(judge))
-        med = 0.5 * (srt[j, (k - 1) // 2] + srt[j, k // 2])
-        scale: NDArray[np.float64] | float = med[:, None]
-    else:
-        scale = ref
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dev = np.abs(np.log(size[judge] / scale))
-    return judge, np.where(np.isfinite(dev), dev, -1.0)
 
 
 #: Point flags, as the compiled steps take them.
