@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -425,3 +427,31 @@ def test_two_markers_crossing_do_not_swap() -> None:
     tracks = track_take(obs.blobs, scene.rig, scene.fps)
     score = evaluate_trajectories(tracks, obs.truth, expected=obs.n_views >= 2)
     assert score.n_swaps == 0 and score.completeness > 0.999
+
+
+BTS_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "bts-gait9-7cam-ir"
+
+
+@pytest.mark.skipif(
+    not (BTS_DATA / "detections.csv.gz").is_file(), reason=f"no BTS data in {BTS_DATA}"
+)
+def test_real_bts_take_against_the_vendors_tracks() -> None:
+    """Issue #6 on the real take: 99 % of the vendor's supported samples within 15 mm,
+    no verified swap, the vendor's residual or better, and no track beyond one a
+    vendor marker that is not shown to lie on a real marker (benchmarks/track_real.py
+    scores it; the vendor's own label trades make its raw swap count not ours)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "track_real.py"
+    spec = importlib.util.spec_from_file_location("_bench_track_real", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    ref = bench.bts_reference()
+    figures = bench.bts_figures(track_take(ref["blobs"], ref["rig"], 250.0), ref)
+    assert figures["found_within_15mm"] >= 0.99
+    assert figures["swaps_verified"] == 0
+    assert figures["median_residual_px"] <= 0.131  # the vendor's own median
+    # 35 tracks: one on each of the vendor's 30 markers, and 5 short ones on a
+    # real marker where the vendor has none or its label is on another marker.
+    assert figures["tracks_not_shown"] == 0, figures["short_tracks"]
+    assert figures["tracks"] <= figures["vendor_tracks"] + figures["tracks_shown_real"]
+    assert figures["ambiguities"] <= 1e-3 * figures["vendor_samples_supported"]
