@@ -21,7 +21,7 @@ from opticap._match_kernels import (
     NOT_ALLOWED,
     greedy_groups,
     polish,
-    polish_costs,
+    polish_edges,
     polish_pass,
 )
 from opticap.match import Matcher
@@ -102,6 +102,35 @@ def test_greedy_groups_chooses_as_the_heap_did() -> None:
     assert n_requeued > 50  # groups that lost a blob and were taken with the rest
 
 
+def polish_costs(
+    blob_xy, blob, may_merge, xy, depth, ok, front, current, gate, hide2
+) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
+    """One camera's dense (blob slot, point) costs, px, or NOT_ALLOWED: the
+    all-pairs loops the compiled polish replaced with its x windows."""
+    n_slots, n_points = len(blob), len(xy)
+    hidden = np.zeros(n_points, np.bool_)
+    for i in range(n_points):
+        if not ok[i]:
+            continue
+        for j in range(n_points):
+            if ok[j] and front[j] and depth[j] < depth[i]:
+                dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
+                if dx * dx + dy * dy < hide2:
+                    hidden[i] = True
+                    break
+    cost = np.full((n_slots, n_points), NOT_ALLOWED)
+    for r in range(n_slots):
+        given_up = any(hidden[k] and current[k] == blob[r] for k in range(n_points))
+        for k in range(n_points):
+            if not ok[k] or (hidden[k] and not may_merge[r]):
+                continue
+            dx, dy = blob_xy[r, 0] - xy[k, 0], blob_xy[r, 1] - xy[k, 1]
+            d = np.sqrt(dx * dx + dy * dy)
+            if d <= gate or ((current[k] == blob[r] or given_up) and d <= 1.5 * gate):
+                cost[r, k] = d
+    return cost
+
+
 def polish_reference(
     blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2
 ) -> NDArray[np.int64]:  # type: ignore[no-untyped-def]
@@ -169,6 +198,37 @@ def test_polish_pass_settles_one_to_one_cameras_as_the_solve_did() -> None:
         n_direct += int(settled.sum())
         n_solve += int(to_solve.sum())
     assert n_direct > 200 and n_solve > 50
+
+
+def test_polish_edges_are_the_dense_costs_allowed_pairs() -> None:
+    """The x windows find every pair the all-pairs loops allowed, at the same cost,
+    on sparse and on crowded cameras (every point within a gate of every slot)."""
+    rng = np.random.default_rng(8)
+    for trial in range(200):
+        n_points, n_slots = int(rng.integers(0, 40)), int(rng.integers(0, 40))
+        spread = 2.0 if trial % 4 == 0 else 300.0  # crowded: many pairs a slot
+        xy = rng.uniform(0, spread, (n_points, 2))
+        depth = rng.uniform(1, 5, n_points)
+        blob = np.sort(rng.integers(10, 10 + max(n_slots, 1), n_slots))
+        blob_xy = rng.uniform(0, spread, (n_slots, 2))
+        near = rng.random(n_slots) < 0.5  # most slots on a point
+        if n_points:
+            blob_xy[near] = xy[rng.integers(0, n_points, near.sum())] + rng.normal(
+                0, 1, (near.sum(), 2)
+            )
+        may_merge = rng.random(n_slots) < 0.3
+        ok, front = rng.random(n_points) < 0.9, rng.random(n_points) < 0.6
+        current = np.where(
+            rng.random(n_points) < 0.5, rng.integers(10, 10 + max(n_slots, 1), n_points), -1
+        )
+        gate, hide2 = float(rng.uniform(0.5, 4.0)), float(rng.uniform(0.0, 9.0))
+        args = (blob_xy, blob, may_merge, xy, depth, ok, front, current, gate, hide2)
+        dense = polish_costs(*args)
+        e_r, e_k, e_d = polish_edges(*args)
+        got = np.full((n_slots, n_points), NOT_ALLOWED)
+        got[e_r, e_k] = e_d
+        assert len(set(zip(e_r.tolist(), e_k.tolist(), strict=True))) == len(e_r)  # each pair once
+        assert np.array_equal(got, dense)
 
 
 # --------------------------------------------------------------------------- refinement

@@ -328,54 +328,102 @@ def nearest_blobs(
 NOT_ALLOWED = 1e6
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _reach(r: float) -> float:  # pragma: no cover - compiled
+    """A window's half-width in x that holds every pair within ``r`` px, the
+    rounding of the exact test that follows included."""
+    return r * (1.0 + 1e-9) + 1e-9
+
+
 @numba.njit(cache=True, nogil=True)
-def polish_costs(
-    blob_xy: NDArray[np.float64],
+def hidden_points(
+    xy: _F8, depth: _F8, ok: NDArray[np.bool_], front: NDArray[np.bool_], hide2: float
+) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    """Points (of ``ok``) within ``sqrt(hide2)`` px of a nearer ``front`` point of
+    ``ok``: hidden behind it in this camera. The ``front`` points are sorted
+    by x, so that a point looks only at those in its x window."""
+    n_points = len(xy)
+    hidden = np.zeros(n_points, np.bool_)
+    cand = np.flatnonzero(ok & front)
+    order = cand[np.argsort(xy[cand, 0], kind="mergesort")]
+    xs = xy[order, 0]
+    reach = _reach(np.sqrt(hide2))
+    for i in range(n_points):
+        if not ok[i]:
+            continue
+        q = np.searchsorted(xs, xy[i, 0] - reach)
+        while q < len(xs) and xs[q] <= xy[i, 0] + reach:
+            j = order[q]
+            q += 1
+            if depth[j] < depth[i]:
+                dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
+                if dx * dx + dy * dy < hide2:
+                    hidden[i] = True
+                    break
+    return hidden
+
+
+@numba.njit(cache=True, nogil=True)
+def polish_edges(
+    blob_xy: _F8,
     blob: NDArray[np.int64],
     may_merge: NDArray[np.bool_],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
+    xy: _F8,
+    depth: _F8,
     ok: NDArray[np.bool_],
     front: NDArray[np.bool_],
     current: NDArray[np.int64],
     gate: float,
     hide2: float,
-) -> NDArray[np.float64]:  # pragma: no cover - compiled
-    """One camera's (blob slot, point) costs for ``Matcher._polish``: px, or NOT_ALLOWED.
+) -> tuple[NDArray[np.int64], NDArray[np.int64], _F8]:  # pragma: no cover - compiled
+    """One camera's allowed (blob slot, point) pairs for ``Matcher._polish`` and
+    their costs, px: slot, point and cost arrays, by slot.
 
     ``blob`` holds each slot's blob (a merged blob once per marker it may hold),
-    ``xy`` / ``depth`` the points' projections, ``current`` each point's blob
-    in this camera (-1: none). A point (of ``ok``) within ``sqrt(hide2)`` px of
-    a nearer ``front`` point is hidden: it may take only slots of blobs that
-    ``may_merge``; the blobs hidden points held are allowed to every point
-    within 1.5 gates, as a point's own blob is.
+    ``blob_xy`` each slot's position, ``xy`` / ``depth`` the points'
+    projections, ``current`` each point's blob in this camera (-1: none). A
+    point (of ``ok``) hidden behind a nearer ``front`` point
+    (:func:`hidden_points`) may take only slots of blobs that ``may_merge``; the
+    blobs hidden points held are allowed to every point within 1.5 gates, as a
+    point's own blob is; other pairs within a gate. The points are sorted by x,
+    so that a slot looks only at those in its x window: the work grows with
+    the pairs near each other, not with all pairs.
     """
     n_slots, n_points = len(blob), len(xy)
-    hidden = np.zeros(n_points, np.bool_)
-    for i in range(n_points):
-        if not ok[i]:
-            continue
-        for j in range(n_points):
-            if ok[j] and front[j] and depth[j] < depth[i]:
-                dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
-                if dx * dx + dy * dy < hide2:
-                    hidden[i] = True
-                    break
-    cost = np.full((n_slots, n_points), NOT_ALLOWED)
+    hidden = hidden_points(xy, depth, ok, front, hide2)
+    given_up = np.zeros(n_slots, np.bool_)
+    if n_slots:
+        held = np.zeros(blob.max() + 1, np.bool_)  # blobs that hidden points held
+        for k in range(n_points):
+            if hidden[k] and 0 <= current[k] < len(held):
+                held[current[k]] = True
+        for r in range(n_slots):
+            given_up[r] = held[blob[r]]
+    cand = np.flatnonzero(ok)
+    order = cand[np.argsort(xy[cand, 0], kind="mergesort")]
+    xs = xy[order, 0]
+    reach = _reach(1.5 * gate)
+    size = 4 * (n_slots + 1)
+    e_r, e_k, e_d = np.empty(size, np.int64), np.empty(size, np.int64), np.empty(size)
+    n = 0
     for r in range(n_slots):
-        given_up = False
-        for k in range(n_points):
-            if hidden[k] and current[k] == blob[r]:
-                given_up = True
-                break
-        for k in range(n_points):
-            if not ok[k] or (hidden[k] and not may_merge[r]):
+        q = np.searchsorted(xs, blob_xy[r, 0] - reach)
+        while q < len(xs) and xs[q] <= blob_xy[r, 0] + reach:
+            k = order[q]
+            q += 1
+            if hidden[k] and not may_merge[r]:
                 continue
             dx, dy = blob_xy[r, 0] - xy[k, 0], blob_xy[r, 1] - xy[k, 1]
             d = np.sqrt(dx * dx + dy * dy)
-            if d <= gate or ((current[k] == blob[r] or given_up) and d <= 1.5 * gate):
-                cost[r, k] = d
-    return cost
+            if d <= gate or ((current[k] == blob[r] or given_up[r]) and d <= 1.5 * gate):
+                if n == size:
+                    size *= 2
+                    e_r = np.concatenate((e_r, np.empty(size - n, np.int64)))
+                    e_k = np.concatenate((e_k, np.empty(size - n, np.int64)))
+                    e_d = np.concatenate((e_d, np.empty(size - n)))
+                e_r[n], e_k[n], e_d[n] = r, k, d
+                n += 1
+    return e_r[:n], e_k[:n], e_d[:n]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -391,35 +439,83 @@ def camera_slots(
     c: int,
     gate: float,
     hide2: float,
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover - compiled
+) -> tuple[
+    NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]
+]:  # fmt: skip  # pragma: no cover - compiled
     """Camera ``c``'s blob slots (a merged blob once per marker it may hold) and
-    their (slot, point) costs for ``Matcher._polish`` (:func:`polish_costs`)."""
+    their allowed (slot, point) pairs with costs for ``Matcher._polish``
+    (:func:`polish_edges`)."""
     lo, hi = starts[c], starts[c + 1]
     blob = np.repeat(np.arange(lo, hi), capacity[lo:hi])
-    cost = polish_costs(
+    e_r, e_k, e_d = polish_edges(
         blob_xy[blob], blob, capacity[blob] > 1, np.ascontiguousarray(xy[c]),
         np.ascontiguousarray(depth[c]), valid & (depth[c] > 0),
         np.ascontiguousarray(front[:, c]), np.ascontiguousarray(groups[:, c]), gate, hide2,
     )  # fmt: skip
-    return blob, cost
+    return blob, e_r, e_k, e_d
 
 
 @numba.njit(cache=True, nogil=True)
-def _settle_one_to_one(
-    blob: NDArray[np.int64], allowed: NDArray[np.bool_], out: NDArray[np.int64], c: int
-) -> bool:  # pragma: no cover - compiled
-    """Camera ``c``'s column of ``out`` from its allowed (slot, point) pairs where they
-    are one-to-one (then they are the assignment); False, the column untouched, if not."""
-    per_slot = allowed.sum(axis=1)
-    per_point = allowed.sum(axis=0)
-    if per_slot.max() > 1 or per_point.max() > 1:
-        return False
-    for r in range(len(blob)):
-        if per_slot[r]:
-            for k in range(allowed.shape[1]):
-                if allowed[r, k]:
-                    out[k, c] = blob[r]
-    return True
+def _root(parent: NDArray[np.int64], a: int) -> int:  # pragma: no cover - compiled
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_pieces(
+    blob: NDArray[np.int64],
+    n_points: int,
+    e_r: NDArray[np.int64],
+    e_k: NDArray[np.int64],
+    e_d: _F8,
+    out: NDArray[np.int64],
+    c: int,
+) -> None:  # pragma: no cover - compiled
+    """Camera ``c``'s column of ``out`` by the minimum-cost assignment of its allowed
+    (slot, point) pairs: as one solve over every slot and point with a pair
+    (disallowed pairs at NOT_ALLOWED, so that the solve first takes as many
+    allowed pairs as it can, then the cheapest), but solved for each connected
+    piece of the pairs apart, which has the same optimum; a piece of one pair
+    is that pair."""
+    n_slots = len(blob)
+    parent = np.arange(n_slots + n_points)
+    for q in range(len(e_r)):
+        a, b = _root(parent, e_r[q]), _root(parent, n_slots + e_k[q])
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    root = np.empty(len(e_r), np.int64)
+    for q in range(len(e_r)):
+        root[q] = _root(parent, e_r[q])
+    by_piece = np.argsort(root, kind="mergesort")
+    rank = np.full(n_slots + n_points, -1, np.int64)
+    lo = 0
+    while lo < len(by_piece):
+        hi = lo
+        while hi < len(by_piece) and root[by_piece[hi]] == root[by_piece[lo]]:
+            hi += 1
+        if hi - lo == 1:
+            q = by_piece[lo]
+            out[e_k[q], c] = blob[e_r[q]]
+            lo = hi
+            continue
+        # The piece's slots and points in ascending order, as the one solve has them.
+        rows = np.unique(e_r[by_piece[lo:hi]])
+        cols = np.unique(e_k[by_piece[lo:hi]])
+        for a in range(len(rows)):
+            rank[rows[a]] = a
+        for b in range(len(cols)):
+            rank[n_slots + cols[b]] = b
+        sub = np.full((len(rows), len(cols)), NOT_ALLOWED)
+        for i in range(lo, hi):
+            q = by_piece[i]
+            sub[rank[e_r[q]], rank[n_slots + e_k[q]]] = e_d[q]
+        r, k = assign_min_cost(sub)
+        for i in range(len(r)):
+            if sub[r[i], k[i]] < NOT_ALLOWED:
+                out[cols[k[i]], c] = blob[rows[r[i]]]
+        lo = hi
 
 
 @numba.njit(cache=True, nogil=True)
@@ -437,32 +533,28 @@ def _polish_cameras(
     solve: bool,
 ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
     """:func:`polish_pass`, and with ``solve`` :func:`polish`: each camera's slots and
-    costs made once, settled one-to-one or by the assignment solve."""
+    allowed pairs made once, settled one-to-one or by the assignment solve."""
     out = groups.copy()
+    n_points = groups.shape[0]
     to_solve = np.zeros(groups.shape[1], np.bool_)
     for c in range(groups.shape[1]):
         if starts[c + 1] == starts[c] or not (valid & (depth[c] > 0)).any():
             continue
-        blob, cost = camera_slots(
+        blob, e_r, e_k, e_d = camera_slots(
             blob_xy, starts, capacity, xy, depth, valid, front, groups, c, gate, hide2
         )
-        allowed = cost < NOT_ALLOWED
         out[:, c] = -1
-        if len(blob) == 0 or _settle_one_to_one(blob, allowed, out, c):
+        if len(blob) == 0:
+            continue
+        per_slot = np.bincount(e_r, minlength=len(blob))
+        per_point = np.bincount(e_k, minlength=n_points)
+        if len(e_r) == 0 or (per_slot.max() <= 1 and per_point.max() <= 1):
+            for q in range(len(e_r)):  # one-to-one: the pairs are the assignment
+                out[e_k[q], c] = blob[e_r[q]]
             continue
         to_solve[c] = True
-        if not solve:
-            continue
-        r_keep = np.flatnonzero(allowed.sum(axis=1) > 0)
-        k_keep = np.flatnonzero(allowed.sum(axis=0) > 0)
-        sub = np.empty((len(r_keep), len(k_keep)))
-        for a in range(len(r_keep)):
-            for b in range(len(k_keep)):
-                sub[a, b] = cost[r_keep[a], k_keep[b]]
-        r, k = assign_min_cost(sub)
-        for q in range(len(r)):
-            if sub[r[q], k[q]] < NOT_ALLOWED:
-                out[k_keep[k[q]], c] = blob[r_keep[r[q]]]
+        if solve:
+            _solve_pieces(blob, n_points, e_r, e_k, e_d, out, c)
     return out, to_solve
 
 
