@@ -20,6 +20,7 @@ from opticap._match_kernels import (
     EXHAUSTIVE_EDGES,
     NOT_ALLOWED,
     greedy_groups,
+    nearest_blobs,
     polish,
     polish_edges,
     polish_pass,
@@ -229,6 +230,43 @@ def test_polish_edges_are_the_dense_costs_allowed_pairs() -> None:
         got[e_r, e_k] = e_d
         assert len(set(zip(e_r.tolist(), e_k.tolist(), strict=True))) == len(e_r)  # each pair once
         assert np.array_equal(got, dense)
+
+
+def nearest_reference(xy, depth, radius, blob_xy, starts, avail) -> NDArray[np.int64]:  # type: ignore[no-untyped-def]
+    """The nearest available blob within radius by brute force, the first of equals."""
+    n_cam, n_points = depth.shape
+    out = np.full((n_points, n_cam), -1, np.int64)
+    for c in range(n_cam):
+        for p in range(n_points):
+            x, y = xy[c, p]
+            if not (depth[c, p] > 0 and np.isfinite(x) and np.isfinite(y)):
+                continue
+            best, best_d2 = -1, np.inf
+            for b in range(starts[c], starts[c + 1]):
+                if avail[b]:
+                    d2 = (x - blob_xy[b, 0]) ** 2 + (y - blob_xy[b, 1]) ** 2
+                    if d2 < best_d2:
+                        best, best_d2 = b, d2
+            if best >= 0 and np.sqrt(best_d2) <= radius[p, c]:
+                out[p, c] = best
+    return out
+
+
+def test_nearest_blobs_as_brute_force() -> None:
+    """Windows in x give the brute-force choice, ties (blobs at one place) included."""
+    rng = np.random.default_rng(21)
+    for trial in range(200):
+        n_cam, n_points = int(rng.integers(1, 5)), int(rng.integers(0, 30))
+        counts = rng.integers(0, 30, n_cam)
+        starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        blob_xy = rng.uniform(0, 100, (int(starts[-1]), 2)).round(0 if trial % 3 == 0 else 6)
+        xy = rng.uniform(0, 100, (n_cam, n_points, 2)).round(0 if trial % 3 == 0 else 6)
+        xy[rng.random((n_cam, n_points)) < 0.05] = np.nan
+        depth = np.where(rng.random((n_cam, n_points)) < 0.1, -1.0, 2.0)
+        radius = rng.choice([0.0, 1.0, 5.0, 30.0, np.inf], (n_points, n_cam))
+        avail = rng.random(int(starts[-1])) < 0.8
+        args = (xy, depth, radius, blob_xy, starts, avail)
+        assert np.array_equal(nearest_blobs(*args), nearest_reference(*args))
 
 
 # --------------------------------------------------------------------------- refinement

@@ -290,6 +290,13 @@ def epipolar_candidates(
     return us, vs
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _reach(r: float) -> float:  # pragma: no cover - compiled
+    """A window's half-width in x that holds every pair within ``r`` px, the
+    rounding of the exact test that follows included."""
+    return r * (1.0 + 1e-9) + 1e-9
+
+
 @numba.njit(cache=True, nogil=True)
 def nearest_blobs(
     xy: NDArray[np.float64],
@@ -299,26 +306,33 @@ def nearest_blobs(
     starts: NDArray[np.int64],
     avail: NDArray[np.bool_],
 ) -> NDArray[np.int64]:  # pragma: no cover - compiled
-    """``Matcher._nearest`` by brute force: (P, C) nearest available blob within radius, or -1.
+    """``Matcher._nearest``: (P, C) nearest available blob within radius, or -1.
 
     ``xy`` (C, P, 2) and ``depth`` (C, P) are the points' projections,
     ``radius`` (P, C) px; camera ``c``'s blobs are ``starts[c]:starts[c + 1]``.
-    The first of equally near blobs wins.
+    The first of equally near blobs wins. Each camera's available blobs are
+    sorted by x, and a point looks only at those within its radius in x.
     """
     n_cam, n_points = depth.shape
     out = np.full((n_points, n_cam), -1, np.int64)
     for c in range(n_cam):
+        cand = starts[c] + np.flatnonzero(avail[starts[c] : starts[c + 1]])
+        order = cand[np.argsort(blob_xy[cand, 0], kind="mergesort")]
+        xs = blob_xy[order, 0]
         for p in range(n_points):
             x, y = xy[c, p, 0], xy[c, p, 1]
             if not (depth[c, p] > 0 and np.isfinite(x) and np.isfinite(y)):
                 continue
+            reach = _reach(radius[p, c])
             best, best_d2 = -1, np.inf
-            for b in range(starts[c], starts[c + 1]):
-                if avail[b]:
-                    dx, dy = x - blob_xy[b, 0], y - blob_xy[b, 1]
-                    d2 = dx * dx + dy * dy
-                    if d2 < best_d2:
-                        best, best_d2 = b, d2
+            q = np.searchsorted(xs, x - reach)
+            while q < len(xs) and xs[q] <= x + reach:
+                b = order[q]
+                q += 1
+                dx, dy = x - blob_xy[b, 0], y - blob_xy[b, 1]
+                d2 = dx * dx + dy * dy
+                if d2 < best_d2 or (d2 == best_d2 and b < best):
+                    best, best_d2 = b, d2
             if best >= 0 and np.sqrt(best_d2) <= radius[p, c]:
                 out[p, c] = best
     return out
@@ -326,13 +340,6 @@ def nearest_blobs(
 
 #: The cost of a (blob, point) pair ``Matcher._polish`` does not allow.
 NOT_ALLOWED = 1e6
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _reach(r: float) -> float:  # pragma: no cover - compiled
-    """A window's half-width in x that holds every pair within ``r`` px, the
-    rounding of the exact test that follows included."""
-    return r * (1.0 + 1e-9) + 1e-9
 
 
 @numba.njit(cache=True, nogil=True)
