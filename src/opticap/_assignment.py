@@ -17,7 +17,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["assign_min_cost"]
+__all__ = ["assign_allowed", "assign_min_cost"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -118,3 +118,73 @@ def assign_min_cost(
         order = np.argsort(col_of_row)
         return col_of_row[order], order.astype(np.int64)
     return np.arange(n_rows), col_of_row
+
+
+@numba.njit(cache=True, nogil=True)
+def _root(parent: NDArray[np.int64], a: int) -> int:  # pragma: no cover - compiled
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def assign_allowed(
+    n_rows: int,
+    n_cols: int,
+    e_row: NDArray[np.int64],
+    e_col: NDArray[np.int64],
+    e_cost: NDArray[np.float64],
+    not_allowed: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+    """The allowed pairs that :func:`assign_min_cost` chooses on the dense matrix
+    of ``n_rows`` x ``n_cols`` with the pairs' costs and ``not_allowed`` elsewhere
+    (rows and columns without a pair left out): (rows, columns), by row.
+
+    Where ``not_allowed`` exceeds the sum of any assignment's allowed costs,
+    that solve takes as many allowed pairs as it can, then the cheapest; so
+    does each connected piece of the pairs solved apart, and together they
+    make the same optimum. Solved so: the work grows with the pieces' sizes,
+    not with the whole matrix. A piece of one pair is that pair. Each pair
+    (row, column) is given once.
+    """
+    n_pairs = len(e_row)
+    parent = np.arange(n_rows + n_cols)
+    for q in range(n_pairs):
+        a, b = _root(parent, e_row[q]), _root(parent, n_rows + e_col[q])
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    root = np.empty(n_pairs, np.int64)
+    for q in range(n_pairs):
+        root[q] = _root(parent, e_row[q])
+    by_piece = np.argsort(root, kind="mergesort")
+    rank = np.full(n_rows + n_cols, -1, np.int64)
+    col_of_row = np.full(n_rows, -1, np.int64)
+    lo = 0
+    while lo < n_pairs:
+        hi = lo
+        while hi < n_pairs and root[by_piece[hi]] == root[by_piece[lo]]:
+            hi += 1
+        if hi - lo == 1:
+            q = by_piece[lo]
+            col_of_row[e_row[q]] = e_col[q]
+            lo = hi
+            continue
+        # The piece's rows and columns in ascending order, as the one solve has them.
+        rows = np.unique(e_row[by_piece[lo:hi]])
+        cols = np.unique(e_col[by_piece[lo:hi]])
+        for a in range(len(rows)):
+            rank[rows[a]] = a
+        for b in range(len(cols)):
+            rank[n_rows + cols[b]] = b
+        sub = np.full((len(rows), len(cols)), not_allowed)
+        for i in range(lo, hi):
+            q = by_piece[i]
+            sub[rank[e_row[q]], rank[n_rows + e_col[q]]] = e_cost[q]
+        r, k = assign_min_cost(sub)
+        for i in range(len(r)):
+            if sub[r[i], k[i]] < not_allowed:
+                col_of_row[rows[r[i]]] = cols[k[i]]
+        lo = hi
+    chosen = np.flatnonzero(col_of_row >= 0)
+    return chosen, col_of_row[chosen]

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap._assignment import assign_min_cost
+from opticap._assignment import assign_allowed
 from opticap.triangulate import _project_kernel, _rays_kernel, _solve_kernel
 
 __all__: list[str] = []
@@ -463,69 +463,6 @@ def camera_slots(
 
 
 @numba.njit(cache=True, nogil=True)
-def _root(parent: NDArray[np.int64], a: int) -> int:  # pragma: no cover - compiled
-    while parent[a] != a:
-        parent[a] = parent[parent[a]]
-        a = parent[a]
-    return a
-
-
-@numba.njit(cache=True, nogil=True)
-def _solve_pieces(
-    blob: NDArray[np.int64],
-    n_points: int,
-    e_r: NDArray[np.int64],
-    e_k: NDArray[np.int64],
-    e_d: _F8,
-    out: NDArray[np.int64],
-    c: int,
-) -> None:  # pragma: no cover - compiled
-    """Camera ``c``'s column of ``out`` by the minimum-cost assignment of its allowed
-    (slot, point) pairs: as one solve over every slot and point with a pair
-    (disallowed pairs at NOT_ALLOWED, so that the solve first takes as many
-    allowed pairs as it can, then the cheapest), but solved for each connected
-    piece of the pairs apart, which has the same optimum; a piece of one pair
-    is that pair."""
-    n_slots = len(blob)
-    parent = np.arange(n_slots + n_points)
-    for q in range(len(e_r)):
-        a, b = _root(parent, e_r[q]), _root(parent, n_slots + e_k[q])
-        if a != b:
-            parent[max(a, b)] = min(a, b)
-    root = np.empty(len(e_r), np.int64)
-    for q in range(len(e_r)):
-        root[q] = _root(parent, e_r[q])
-    by_piece = np.argsort(root, kind="mergesort")
-    rank = np.full(n_slots + n_points, -1, np.int64)
-    lo = 0
-    while lo < len(by_piece):
-        hi = lo
-        while hi < len(by_piece) and root[by_piece[hi]] == root[by_piece[lo]]:
-            hi += 1
-        if hi - lo == 1:
-            q = by_piece[lo]
-            out[e_k[q], c] = blob[e_r[q]]
-            lo = hi
-            continue
-        # The piece's slots and points in ascending order, as the one solve has them.
-        rows = np.unique(e_r[by_piece[lo:hi]])
-        cols = np.unique(e_k[by_piece[lo:hi]])
-        for a in range(len(rows)):
-            rank[rows[a]] = a
-        for b in range(len(cols)):
-            rank[n_slots + cols[b]] = b
-        sub = np.full((len(rows), len(cols)), NOT_ALLOWED)
-        for i in range(lo, hi):
-            q = by_piece[i]
-            sub[rank[e_r[q]], rank[n_slots + e_k[q]]] = e_d[q]
-        r, k = assign_min_cost(sub)
-        for i in range(len(r)):
-            if sub[r[i], k[i]] < NOT_ALLOWED:
-                out[cols[k[i]], c] = blob[rows[r[i]]]
-        lo = hi
-
-
-@numba.njit(cache=True, nogil=True)
 def _polish_cameras(
     blob_xy: NDArray[np.float64],
     starts: NDArray[np.int64],
@@ -560,8 +497,10 @@ def _polish_cameras(
                 out[e_k[q], c] = blob[e_r[q]]
             continue
         to_solve[c] = True
-        if solve:
-            _solve_pieces(blob, n_points, e_r, e_k, e_d, out, c)
+        if solve:  # each connected piece of the pairs solved apart
+            r, k = assign_allowed(len(blob), n_points, e_r, e_k, e_d, NOT_ALLOWED)
+            for q in range(len(r)):
+                out[k[q], c] = blob[r[q]]
     return out, to_solve
 
 

@@ -16,7 +16,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap._assignment import assign_min_cost
+from opticap._assignment import assign_allowed
 from opticap.triangulate import _project_kernel as _project
 from opticap.triangulate import _rays_kernel
 
@@ -408,12 +408,15 @@ def assign_points(
                 if allowed[i, j]:
                     out[i] = tracks[j]
         return out, amb_point[:0], amb_ids[:0]
-    cost = np.where(allowed, maha, 1e6)
-    rows, cols = assign_min_cost(cost)
+    # The minimum-cost assignment with 1e6 outside the gates, solved for each
+    # connected piece of the allowed pairs apart (the same pairs, by point).
+    e_i, e_j = np.nonzero(allowed)
+    e_cost = np.empty(len(e_i))
+    for q in range(len(e_i)):
+        e_cost[q] = maha[e_i[q], e_j[q]]
+    rows, cols = assign_allowed(n, T, e_i, e_j, e_cost, 1e6)
     for q in range(len(rows)):
         i, j = rows[q], cols[q]
-        if not allowed[i, j]:
-            continue
         if frame - last[tracks[j]] > 1:
             dist = np.sqrt(d2[i])
             n_close = 0
