@@ -339,7 +339,6 @@ def size_deviant_reference(matcher, fr, groups, points, size_ref):  # type: igno
 def refine_reference(matcher, fr, groups, tri, reject, size_ref):  # type: ignore[no-untyped-def]
     """``Matcher._refine`` before it was compiled."""
     from opticap._match_kernels import MERGED_FIRST_PX, SIZE_FIRST_PX
-    from opticap.match import _put
 
     groups = groups.copy()
     for _ in range(len(matcher.rig) - 2):
@@ -360,6 +359,18 @@ def refine_reference(matcher, fr, groups, tri, reject, size_ref):  # type: ignor
         sub = matcher._triangulate(fr, groups[idx])
         tri = _put(tri, idx, sub)
     return groups, tri
+
+
+def _put(tri, idx, sub):  # type: ignore[no-untyped-def]
+    """``tri`` with rows ``idx`` replaced by ``sub``'s (a copy)."""
+    from opticap.triangulate import Triangulation
+
+    values = {}
+    for k in tri.__dataclass_fields__:
+        a = getattr(tri, k).copy()
+        a[idx] = getattr(sub, k)
+        values[k] = a
+    return Triangulation(**values)
 
 
 def candidate_frames(n_cameras: int, n_frames: int, seed: int):  # type: ignore[no-untyped-def]
@@ -412,6 +423,91 @@ def test_refine_drops_the_cameras_the_numpy_loop_dropped() -> None:
                     matcher, fr, groups, tri.points_world, size_ref
                 ).any())  # fmt: skip
     assert n_changed > 100 and n_sized > 10
+
+
+def deblend_reference(matcher, fr, groups, tri, camera_px):  # type: ignore[no-untyped-def]
+    """``Matcher._deblend`` before it was compiled."""
+    from opticap.triangulate import Triangulation, triangulate
+
+    used = groups >= 0
+    merged = used & fr.merged_like[np.maximum(groups, 0)]
+    merged &= fr.capacity[np.maximum(groups, 0)] == 2
+    if len(groups) < 2 or not merged.any():
+        return tri
+    pts, cams = np.nonzero(merged)
+    blobs = groups[pts, cams]
+    with np.errstate(invalid="ignore"):
+        reach = np.fmax(matcher.settings.reproject_px, np.sqrt(fr.area[blobs] / np.pi))
+    xy = np.full((*groups.shape, 2), np.nan)
+    xy[used] = fr.xy[groups[used]]
+    current = tri
+    touched = np.unique(pts)
+    for _ in range(3):
+        proj, depth = matcher.geometry.project(current.points_world)
+        new_xy = xy.copy()
+        moved = False
+        for i, c, b, r in zip(
+            pts.tolist(), cams.tolist(), blobs.tolist(), reach.tolist(), strict=True
+        ):
+            d = np.linalg.norm(proj[c] - fr.xy[b], axis=1)
+            d[i] = np.inf
+            near = np.flatnonzero(np.nan_to_num(d, nan=np.inf) <= r)
+            if len(near) != 1 or not depth[c, i] > 0:
+                continue
+            j = int(near[0])
+            ratio = (depth[c, i] / depth[c, j]) ** 2
+            new_xy[i, c] = fr.xy[b] + ratio * (fr.xy[b] - proj[c, j])
+            moved = True
+        if not moved:
+            break
+        xy = new_xy
+        sol = triangulate(
+            matcher.geometry, xy[touched], iterations=matcher.settings.iterations,
+            min_angle_deg=matcher.settings.min_angle_deg,
+        )  # fmt: skip
+        current = _put(current, touched, sol)
+    res_old = np.nan_to_num(tri.residual_px[touched], nan=np.inf)
+    res_new = np.nan_to_num(current.residual_px[touched], nan=np.inf)
+    keep = current.valid[touched] & ((res_new <= res_old) | (res_new <= camera_px))
+    kept = touched[keep]
+    return _put(
+        tri, kept, Triangulation(**{k: getattr(current, k)[kept] for k in tri.__dataclass_fields__})
+    )
+
+
+def test_deblend_corrects_the_points_the_numpy_loop_corrected() -> None:
+    """Markers merged in a camera (one blob for two groups, as near markers give):
+    the compiled deblending moves and keeps the points the NumPy loop did."""
+    from opticap._match_kernels import deblend_points
+    from opticap.match import _arrays, _triangulation
+
+    rng = np.random.default_rng(12)
+    n_merged = n_kept = 0
+    for matcher, fr, groups, _ in candidate_frames(4, 30, 5):
+        groups = groups.copy()
+        xy, _ = matcher.geometry.project(matcher._triangulate(fr, groups).points_world)
+        for c in range(groups.shape[1]):  # the nearest two points' blobs merged into one
+            have = np.flatnonzero(groups[:, c] >= 0)
+            if len(have) < 2:
+                continue
+            d = np.linalg.norm(xy[c, have][:, None] - xy[c, have][None], axis=2)
+            d[np.arange(len(have)), np.arange(len(have))] = np.inf
+            a, b = np.unravel_index(np.nanargmin(np.nan_to_num(d, nan=np.inf)), d.shape)
+            keep_blob = groups[have[a], c]
+            groups[have[b], c] = keep_blob
+            fr.merged_like[keep_blob], fr.capacity[keep_blob] = True, 2
+            n_merged += 1
+        tri = matcher._triangulate(fr, groups)
+        camera_px = float(rng.uniform(0.3, 3.0))
+        want = deblend_reference(matcher, fr, groups, tri, camera_px)
+        got = _triangulation(deblend_points(
+            fr.xy, fr.merged_like, fr.capacity, fr.area, groups, _arrays(tri), matcher.geometry.P,
+            matcher.geometry.K, matcher.geometry.R, matcher._kernel_settings,
+            float(matcher.settings.reproject_px), camera_px,
+        ))  # fmt: skip
+        assert same_triangulation(got, want)
+        n_kept += int(not same_triangulation(want, tri))
+    assert n_merged > 60 and n_kept > 10
 
 
 # --------------------------------------------------------------------------- two-camera pairs

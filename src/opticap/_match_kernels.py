@@ -1305,6 +1305,116 @@ def needs_deblend(
 
 
 @numba.njit(cache=True, nogil=True)
+def deblend_points(
+    blob_xy: _F8, merged_like: NDArray[np.bool_], capacity: NDArray[np.int64], area: _F8,
+    groups: NDArray[np.int64], tri: Tri, P: _F8, K: _F8, R: _F8, s: Settings,
+    reproject_px: float, camera_px: float,
+) -> Tri:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher._deblend``: each point's own image out of a blob it shares with
+    one other point.
+
+    A blob of two merged markers is centred between their images, each
+    weighing by its apparent area (``1 / depth^2``): with the other marker's
+    image ``q`` (its point projected), this one's is ``c + (w_q / w_p) (c - q)``.
+    The other point is the one projected within the blob's reach (its radius
+    from its area, at least ``reproject_px``), if only one is. Two points on
+    one blob are corrected in turn, three rounds. A point keeps the correction
+    when its solve stays valid and its residual drops, or stays within
+    ``camera_px``. Returns the triangulation (the same where nothing was kept).
+    """
+    G, C = groups.shape
+    if not needs_deblend(groups, merged_like, capacity):
+        return tri
+    n_merged = 0
+    for g in range(G):
+        for c in range(C):
+            b = groups[g, c]
+            if b >= 0 and merged_like[b] and capacity[b] == 2:
+                n_merged += 1
+    pts = np.empty(n_merged, np.int64)
+    cams = np.empty(n_merged, np.int64)
+    reach = np.empty(n_merged)
+    q = 0
+    for g in range(G):
+        for c in range(C):
+            b = groups[g, c]
+            if b >= 0 and merged_like[b] and capacity[b] == 2:
+                pts[q], cams[q] = g, c
+                r = np.sqrt(area[b] / np.pi)
+                reach[q] = reproject_px if np.isnan(r) or r < reproject_px else r
+                q += 1
+    xy = np.full((G, C, 2), np.nan)
+    for g in range(G):
+        for c in range(C):
+            if groups[g, c] >= 0:
+                xy[g, c, 0] = blob_xy[groups[g, c], 0]
+                xy[g, c, 1] = blob_xy[groups[g, c], 1]
+    touched = np.unique(pts)
+    cur = (
+        tri[0].copy(), tri[1].copy(), tri[2].copy(), tri[3].copy(), tri[4].copy(),
+        tri[5].copy(), tri[6].copy(), tri[7].copy(),
+    )  # fmt: skip
+    for _ in range(3):
+        proj, depth = _project_kernel(P, cur[0])
+        new_xy = xy.copy()
+        moved = False
+        for q in range(n_merged):
+            i, c, b = pts[q], cams[q], groups[pts[q], cams[q]]
+            j, n_near = -1, 0
+            for k in range(G):
+                if k == i:
+                    continue
+                dx, dy = proj[c, k, 0] - blob_xy[b, 0], proj[c, k, 1] - blob_xy[b, 1]
+                if _finite_or(np.sqrt(dx * dx + dy * dy), np.inf, _MAX, -_MAX) <= reach[q]:
+                    j = k
+                    n_near += 1
+            if n_near != 1 or not depth[c, i] > 0:
+                continue
+            ratio = math.pow(depth[c, i] / depth[c, j], 2.0)  # w_q / w_p
+            new_xy[i, c, 0] = blob_xy[b, 0] + ratio * (blob_xy[b, 0] - proj[c, j, 0])
+            new_xy[i, c, 1] = blob_xy[b, 1] + ratio * (blob_xy[b, 1] - proj[c, j, 1])
+            moved = True
+        if not moved:
+            break
+        xy = new_xy
+        n = len(touched)
+        sol = empty_tri(n, C)
+        _solve_kernel(
+            np.ascontiguousarray(xy[touched]), P, K, R, s.iterations, s.min_angle_deg,
+            sol[0], sol[1], sol[2], sol[3], sol[4], sol[5], sol[6], sol[7], s.near_flag,
+        )  # fmt: skip
+        _put_rows(cur, touched, sol)
+    keep = np.zeros(len(touched), np.bool_)
+    for a in range(len(touched)):
+        t = touched[a]
+        old = _finite_or(tri[1][t], np.inf, _MAX, -_MAX)
+        new = _finite_or(cur[1][t], np.inf, _MAX, -_MAX)
+        keep[a] = cur[7][t] and (new <= old or new <= camera_px)
+    kept = touched[keep]
+    out = (
+        tri[0].copy(), tri[1].copy(), tri[2].copy(), tri[3].copy(), tri[4].copy(),
+        tri[5].copy(), tri[6].copy(), tri[7].copy(),
+    )  # fmt: skip
+    _put_rows(out, kept, take(cur, kept))
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _put_rows(tri: Tri, rows: NDArray[np.int64], sub: Tri) -> None:  # pragma: no cover
+    """Rows ``rows`` of the triangulation's arrays set to ``sub``'s, in place."""
+    for a in range(len(rows)):
+        g = rows[a]
+        tri[0][g] = sub[0][a]
+        tri[1][g] = sub[1][a]
+        tri[2][g] = sub[2][a]
+        tri[3][g] = sub[3][a]
+        tri[4][g] = sub[4][a]
+        tri[5][g] = sub[5][a]
+        tri[6][g] = sub[6][a]
+        tri[7][g] = sub[7][a]
+
+
+@numba.njit(cache=True, nogil=True)
 def assemble(
     groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, explained: NDArray[np.int64],
     rows: NDArray[np.int64], given: NDArray[np.int64], merged_like: NDArray[np.bool_],
@@ -1399,16 +1509,15 @@ def result_stage(
     merged_like: NDArray[np.bool_], area: _F8, rows: NDArray[np.int64],
     given: NDArray[np.int64], groups: NDArray[np.int64], pred: NDArray[np.int64], P: _F8,
     K: _F8, R: _F8, focal: _F8, s: Settings, camera_px: float, has_ref: bool, ref: float,
-    spread: float, duplicate_m: float, hide2: float, deblend: bool, from_merged: int,
-    predicted_aid: int,
+    spread: float, duplicate_m: float, hide2: float, deblend: bool, reproject_px: float,
+    from_merged: int, predicted_aid: int,
 ) -> tuple[
-    bool, NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]
+    NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]
 ]:  # fmt: skip  # pragma: no cover - compiled
-    """``Matcher._result`` where the frame has no blob of two merged markers to
-    deblend (its one step left to NumPy). Returns whether it was so (else
-    nothing is changed and the rest is empty) and :func:`assemble`'s arrays."""
+    """``Matcher._result``: the frame's points from the groups taken, duplicates
+    joined, blobs polished, off-size blobs left out of the solve and (with
+    ``deblend``) merged blobs deblended. Returns :func:`assemble`'s arrays."""
     C = groups.shape[1]
-    none, no_rows = np.zeros(0, np.int64), np.zeros((0, C), np.int64)
     tri = solve(blob_xy, groups, P, K, R, s)
     groups, pred, tri = merge_duplicates(
         blob_xy, groups, pred, tri, camera_px, duplicate_m, P, K, R, s
@@ -1434,12 +1543,14 @@ def result_stage(
     final, tri = size_outliers(
         blob_xy, polished, tri, area, P, K, R, focal, s, has_ref, ref, spread
     )
-    if deblend and needs_deblend(final, merged_like, capacity):
-        return False, no_rows, none, take(tri, none), none
-    blob_rows, kept_pred, out, unused = assemble(
+    if deblend:
+        tri = deblend_points(
+            blob_xy, merged_like, capacity, area, final, tri, P, K, R, s, reproject_px,
+            camera_px,
+        )  # fmt: skip
+    return assemble(
         final, pred, tri, polished, rows, given, merged_like, from_merged, predicted_aid
     )
-    return True, blob_rows, kept_pred, out, unused
 
 
 # --------------------------------------------------------------------------- blobs left over

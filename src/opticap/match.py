@@ -59,11 +59,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap import _match_kernels as _kernels
-from opticap._fast import flat_nonzero, nan_to_num
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
 from opticap.rig import Rig
-from opticap.triangulate import RigGeometry, Triangulation, triangulate, triangulate_groups
+from opticap.triangulate import RigGeometry, Triangulation, triangulate_groups
 
 __all__ = [
     "FrameMatch",
@@ -476,87 +475,6 @@ class Matcher:
         pred_all = np.concatenate([*taken_pred, np.full(len(pairs) + len(more), -1, np.int64)])
         return self._result(fr, frame, groups_all, pred_all, camera_px, size_ref)
 
-    def _polish(
-        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, gate: float
-    ) -> NDArray[np.int64]:
-        """Give each blob to the point that predicts it best, camera by camera.
-
-        A blob taken by one point may be nearer another point's projection, and
-        a blob left over may fit a point that missed it. Per camera, an
-        assignment of blobs to the accepted points' projections (within
-        ``gate`` px, merged blobs as often as their capacity) settles both. Of
-        two points in line with a camera (projections within ``hide_px``), the
-        blob shows the nearer (where two other cameras place that point): the
-        one behind is hidden there and takes a blob
-        only where it may hold two markers; the one in front may take the blob
-        it gives up within the looser gate of a point's own blob.
-        """
-        if not len(groups):
-            return groups
-        xy, depth = self.geometry.project(nan_to_num(tri.points_world))
-        n_used = np.count_nonzero(groups >= 0, axis=1)
-        front = n_used[:, None] - (groups >= 0) >= 2  # (P, C): two other cameras place it
-        hide2 = self.settings.hide_px**2
-        return _kernels.polish(
-            fr.xy, fr.starts, fr.capacity, xy, depth, tri.valid, front, groups, float(gate), hide2
-        )
-
-    def _deblend(
-        self, fr: _Frame, groups: NDArray[np.int64], tri: Triangulation, camera_px: float
-    ) -> Triangulation:
-        """Each point's own image out of a blob it shares with one other point.
-
-        A blob of two merged markers is centred between their images, each
-        weighing by its apparent area (``1 / depth^2``): with the other
-        marker's image ``q`` (its point projected), this one's is
-        ``c + (w_q / w_p) (c - q)``. Two points on one blob are corrected in
-        turn, three rounds. A point keeps the correction when its solve stays
-        valid and its residual drops, or stays within ``camera_px``.
-        """
-        used = groups >= 0
-        merged = used & fr.merged_like[np.maximum(groups, 0)]
-        merged &= fr.capacity[np.maximum(groups, 0)] == 2
-        if len(groups) < 2 or not merged.any():
-            return tri
-        pts, cams = np.nonzero(merged)
-        blobs = groups[pts, cams]
-        with np.errstate(invalid="ignore"):
-            reach = np.fmax(self.settings.reproject_px, np.sqrt(fr.area[blobs] / np.pi))
-        xy = np.full((*groups.shape, 2), np.nan)
-        xy[used] = fr.xy[groups[used]]
-        current = tri
-        touched = np.unique(pts)
-        for _ in range(3):
-            proj, depth = self.geometry.project(current.points_world)  # (C, K, 2), (C, K)
-            new_xy = xy.copy()
-            moved = False
-            for i, c, b, r in zip(
-                pts.tolist(), cams.tolist(), blobs.tolist(), reach.tolist(), strict=True
-            ):
-                d = np.linalg.norm(proj[c] - fr.xy[b], axis=1)
-                d[i] = np.inf
-                near = flat_nonzero(nan_to_num(d, nan=np.inf) <= r)
-                if len(near) != 1 or not depth[c, i] > 0:
-                    continue
-                j = int(near[0])
-                ratio = (depth[c, i] / depth[c, j]) ** 2  # w_q / w_p
-                new_xy[i, c] = fr.xy[b] + ratio * (fr.xy[b] - proj[c, j])
-                moved = True
-            if not moved:
-                break
-            xy = new_xy
-            sol = triangulate(
-                self.geometry,
-                xy[touched],
-                iterations=self.settings.iterations,
-                min_angle_deg=self.settings.min_angle_deg,
-            )
-            current = _put(current, touched, sol)
-        res_old = nan_to_num(tri.residual_px[touched], nan=np.inf)
-        res_new = nan_to_num(current.residual_px[touched], nan=np.inf)
-        keep = current.valid[touched] & ((res_new <= res_old) | (res_new <= camera_px))
-        return _put(tri, touched[keep], _take(current, touched[keep]))
-
     def _result(
         self,
         fr: _Frame,
@@ -572,34 +490,12 @@ class Matcher:
         s = self.settings
         geo = self.geometry
         has_ref, (ref, spread) = size_ref is not None, size_ref or (0.0, 0.0)
-        # Most frames have no merged blob to deblend: one compiled call.
-        done, blob_rows, pred, out, unused = _kernels.result_stage(
+        blob_rows, pred, out, unused = _kernels.result_stage(
             fr.xy, fr.starts, fr.capacity, fr.merged_like, fr.area, fr.rows, fr.given, groups,
             pred_all, geo.P, geo.K, geo.R, self._focal, self._kernel_settings, float(camera_px),
             has_ref, float(ref), float(spread), float(s.duplicate_m), float(s.hide_px) ** 2,
-            bool(s.deblend), _FROM_MERGED, _PREDICTED_AID,
+            bool(s.deblend), float(s.reproject_px), _FROM_MERGED, _PREDICTED_AID,
         )  # fmt: skip
-        if not done:
-            groups, pred_all, arrays = _kernels.merge_duplicates(
-                fr.xy, groups, pred_all, _arrays(self._triangulate(fr, groups)), float(camera_px),
-                float(s.duplicate_m), geo.P, geo.K, geo.R, self._kernel_settings,
-            )  # fmt: skip
-            tri = _triangulation(arrays)
-            polished = self._polish(fr, groups, tri, camera_px)
-            if not np.array_equal(polished, groups):  # else the same points
-                tri = self._triangulate(fr, polished)
-            # Blobs left out of the solve for their size are still the point's (explained).
-            groups, arrays = _kernels.size_outliers(
-                fr.xy, polished, _arrays(tri), fr.area, geo.P, geo.K, geo.R, self._focal,
-                self._kernel_settings, has_ref, float(ref), float(spread),
-            )  # fmt: skip
-            tri = _triangulation(arrays)
-            if s.deblend:
-                tri = self._deblend(fr, groups, tri, camera_px)
-            blob_rows, pred, out, unused = _kernels.assemble(
-                groups, pred_all, _arrays(tri), polished, fr.rows, fr.given, fr.merged_like,
-                _FROM_MERGED, _PREDICTED_AID,
-            )  # fmt: skip
         points, residual_px, per_camera_px, residual_mm, n_cameras, angle, flags, _ = out
         return FrameMatch(
             frame=frame,
