@@ -16,6 +16,12 @@ thread, and is timed whole (its set-up included).
 Reported per case: frames a second, ms per frame, us per marker-frame, and the
 share of true marker-frames seen by two or more cameras that a track holds within
 15 mm (:func:`opticap.evaluate.evaluate_trajectories`), with its identity swaps.
+Also the start apart: the take's first ``START_FRAMES`` frames tracked alone
+(``start_ms``: until the first tracks exist every blob is free and matched from
+geometry alone, all pairs of blobs of every camera pair, a one-off that grows
+with the square of the blobs), and the frames after it (``steady_ms_per_frame``:
+the whole take's time less the start's, over the other frames), which run on
+the predictions.
 A baseline (triangulating every marker's true blobs with
 :func:`opticap.triangulate.triangulate`, one call per frame) is timed in the same
 run, and each case's time is also given as a ratio to it. One JSON line per case.
@@ -42,6 +48,8 @@ from opticap.track import track_take  # noqa: E402
 from opticap.triangulate import RigGeometry, triangulate  # noqa: E402
 
 RATE = 100.0
+#: Frames tracked alone to time the start (see :func:`run_case`).
+START_FRAMES = 20
 SIZE = (1280, 1024)
 
 
@@ -66,6 +74,14 @@ def run_case(n_cameras: int, n_markers: int, n_frames: int, seed: int) -> dict[s
     t0 = time.perf_counter()
     tracks = track_take(obs.blobs, rig, RATE)
     seconds = time.perf_counter() - t0
+    # The start (every blob free until the first tracks are made: geometry alone,
+    # all pairs of blobs of every camera pair) is a one-off; the frames after it
+    # run on the predictions. Their time: the whole take's less that of its
+    # first START_FRAMES frames alone.
+    t0 = time.perf_counter()
+    track_take(obs.blobs.for_frames(0, START_FRAMES), rig, RATE)
+    start_seconds = time.perf_counter() - t0
+    steady_ms = 1000 * (seconds - start_seconds) / (n_frames - START_FRAMES)
     truth = obs.truth
     expected = np.asarray(obs.n_views) >= 2
     score = evaluate_trajectories(tracks, truth, expected=expected)
@@ -77,6 +93,9 @@ def run_case(n_cameras: int, n_markers: int, n_frames: int, seed: int) -> dict[s
         "frames": n_frames,
         "frames_per_s": round(n_frames / seconds, 1),
         "ms_per_frame": round(ms, 2),
+        "start_ms": round(1000 * start_seconds, 1),
+        "steady_ms_per_frame": round(steady_ms, 3),
+        "steady_us_per_marker_frame": round(1000 * steady_ms / n_markers, 1),
         "us_per_marker_frame": round(1000 * ms / n_markers, 1),
         "baseline_ms_per_frame": round(base, 3),
         "ratio_to_baseline": round(ms / base, 1),
@@ -94,14 +113,18 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     rows = []
+    run_case(2, 5, START_FRAMES + 5, args.seed)  # loads the compiled loop (once a process)
     print(f"{'cams':>4} {'markers':>7} {'fps':>8} {'ms/frame':>9} {'us/m-f':>7} "
-          f"{'x base':>7} {'complete':>9} {'swaps':>5} {'tracks':>6}")  # fmt: skip
+          f"{'x base':>7} {'start ms':>8} {'steady':>7} {'us/m-f':>7} {'complete':>9} "
+          f"{'swaps':>5} {'tracks':>6}")  # fmt: skip
     for c in args.cameras:
         for m in args.markers:
             r = run_case(c, m, args.frames, args.seed)
             rows.append(r)
             print(f"{c:>4} {m:>7} {r['frames_per_s']:>8} {r['ms_per_frame']:>9} "
                   f"{r['us_per_marker_frame']:>7} {r['ratio_to_baseline']:>7} "
+                  f"{r['start_ms']:>8} {r['steady_ms_per_frame']:>7} "
+                  f"{r['steady_us_per_marker_frame']:>7} "
                   f"{100 * float(r['completeness']):>8.2f}% {r['swaps']:>5} {r['tracks']:>6}",
                   flush=True)  # fmt: skip
     for r in rows:

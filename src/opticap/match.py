@@ -43,9 +43,12 @@ Points whose rays are nearly parallel (near a camera baseline, blobs at the
 epipoles) carry :attr:`PointFlag.NEAR_BASELINE` and are taken last.
 
 Each step runs compiled (:mod:`opticap._match_kernels`, numba): a frame is a
-handful of calls, with NumPy left only for deblending merged blobs. The epipolar
-test is quadratic in the free blobs of a camera pair, and the polish in a
-camera's blobs and points; everything else is linear in the candidate groups.
+handful of calls. The epipolar test is quadratic in the free blobs of a camera
+pair (all of them in a take's first frames, before there are predictions; few
+after); the searches for blobs near a point and for points near a blob look
+only within the radius in x (each camera's blobs or points sorted by x), and
+each assignment is solved per connected piece of its allowed pairs, so that
+the rest grows with the candidate groups and with the pairs near each other.
 """
 
 from __future__ import annotations
