@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap._track_kernels import gate_distances, single_blob_picks
+from opticap._track_kernels import gate_pairs, single_blob_picks
 from opticap.synth.rigs import seed_rig
 from opticap.track import Tracker, _one_track_a_marker
 
@@ -47,14 +47,15 @@ def test_one_track_a_marker_releases_as_before() -> None:
     assert released > 100
 
 
-def test_gate_distances_as_the_eigen_decomposition_gave() -> None:
+def test_gate_pairs_as_the_eigen_decomposition_gave() -> None:
     """The gate's covariance (prediction's plus point's) inverted by its adjugate gives
     the Mahalanobis distance the principal axes gave (``eigh``, as before)."""
     rng = np.random.default_rng(4)
     n_inside = 0
-    for _ in range(100):
-        n, t = int(rng.integers(0, 12)), int(rng.integers(0, 12))
-        z, pred = rng.normal(0, 0.02, (n, 3)), rng.normal(0, 0.02, (t, 3))
+    for trial in range(200):
+        n, t = int(rng.integers(0, 30)), int(rng.integers(0, 30))
+        spread = 0.02 if trial % 2 else 0.2  # the x windows then leave most tracks out
+        z, pred = rng.normal(0, spread, (n, 3)), rng.normal(0, spread, (t, 3))
         var_pred = rng.uniform(1e-6, 1e-4, t)
         # Point covariances of two to eight rays: long along nearly parallel rays.
         axes = np.linalg.qr(rng.normal(size=(max(n, 1), 3, 3)))[0][:n]
@@ -69,12 +70,15 @@ def test_gate_distances_as_the_eigen_decomposition_gave() -> None:
         maha = np.einsum("ijl,ijl->ij", along**2, 1.0 / total)
         inside = d2 <= limit[None, :] ** 2
         allowed = (maha <= 9.0) & inside
-        got = gate_distances(z, pred, var_pred, cov, extra, limit, 9.0)
-        assert np.allclose(got[0], d2, rtol=1e-12, atol=0)
-        assert np.allclose(got[1][inside], maha[inside], rtol=1e-8, atol=0)
-        assert np.all(np.isinf(got[1][~inside]))
+        e_i, e_j, e_maha, e_d2 = gate_pairs(z, pred, var_pred, cov, extra, limit, 9.0)
+        assert np.lexsort((e_j, e_i)).tolist() == list(range(len(e_i)))  # by point, track
+        got = np.zeros((n, t), bool)
+        got[e_i, e_j] = True
+        assert len(e_i) == got.sum()  # each pair once
+        assert np.allclose(e_d2, d2[e_i, e_j], rtol=1e-12, atol=0)
+        assert np.allclose(e_maha, maha[e_i, e_j], rtol=1e-8, atol=0)
         near_edge = np.isclose(maha, 9.0, rtol=1e-7) | np.isclose(d2, limit[None, :] ** 2)
-        assert np.array_equal(got[2][~near_edge], allowed[~near_edge])
+        assert np.array_equal(got[~near_edge], allowed[~near_edge])
         n_inside += int(allowed.sum())
     assert n_inside > 50
 

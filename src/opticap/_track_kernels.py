@@ -79,8 +79,15 @@ def _solve_sym3(
     )
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _reach(r: float) -> float:  # pragma: no cover - compiled
+    """A window's half-width in x that holds every pair within ``r``, the rounding
+    of the exact test that follows included."""
+    return r * (1.0 + 1e-9) + 1e-12
+
+
 @numba.njit(cache=True, nogil=True)
-def gate_distances(
+def gate_pairs(
     z: NDArray[np.float64],
     pred: NDArray[np.float64],
     var_pred: NDArray[np.float64],
@@ -88,33 +95,59 @@ def gate_distances(
     extra: NDArray[np.float64],
     limit_m: NDArray[np.float64],
     gate2: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:  # pragma: no cover
-    """:func:`assign_points`' gate: (n, T) squared distances of points ``z`` from
-    predictions ``pred``, and which pairs pass both each track's distance limit
-    ``limit_m`` and the gate ``gate2`` on the Mahalanobis distance: the
-    prediction's variance ``var_pred`` in every direction plus the point's
-    covariance (``cov`` from its rays, plus ``extra`` in every direction). The
-    Mahalanobis distances, where within the distance limit (else infinite)."""
+) -> tuple[
+    NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]
+]:  # fmt: skip  # pragma: no cover - compiled
+    """:func:`assign_points`' gate: the (point, track) pairs of points ``z`` and
+    predictions ``pred`` that pass both the track's distance limit ``limit_m``
+    and the gate ``gate2`` on the Mahalanobis distance (the prediction's
+    variance ``var_pred`` in every direction plus the point's covariance:
+    ``cov`` from its rays, plus ``extra`` in every direction), by point and
+    then track. Returns points, tracks, Mahalanobis and squared distances.
+
+    The predictions are sorted by x, so that a point looks only at those within
+    the largest limit in x: the work grows with the pairs near each other.
+    """
     n, n_tracks = len(z), len(pred)
-    d2 = np.empty((n, n_tracks))
-    maha = np.full((n, n_tracks), np.inf)
-    allowed = np.zeros((n, n_tracks), np.bool_)
+    order = np.argsort(pred[:, 0], kind="mergesort")
+    xs = pred[order, 0]
+    reach = _reach(limit_m.max()) if n_tracks else 0.0
+    size = 4 * (n + 1)
+    e_i, e_j = np.empty(size, np.int64), np.empty(size, np.int64)
+    e_maha, e_d2 = np.empty(size), np.empty(size)
+    found = np.empty(n_tracks, np.int64)
+    m = 0
     for i in range(n):
         c = cov[i]
-        for j in range(n_tracks):
+        n_found = 0
+        q = np.searchsorted(xs, z[i, 0] - reach)
+        while q < n_tracks and xs[q] <= z[i, 0] + reach:
+            found[n_found] = order[q]
+            n_found += 1
+            q += 1
+        for j in np.sort(found[:n_found]):
             dx = z[i, 0] - pred[j, 0]
             dy = z[i, 1] - pred[j, 1]
             dz = z[i, 2] - pred[j, 2]
-            d2[i, j] = dx * dx + dy * dy + dz * dz
-            if not d2[i, j] <= limit_m[j] * limit_m[j]:
+            d2 = dx * dx + dy * dy + dz * dz
+            if not d2 <= limit_m[j] * limit_m[j]:
                 continue
             v = var_pred[j] + extra[i]
             x0, x1, x2 = _solve_sym3(
                 c[0, 0] + v, c[0, 1], c[0, 2], c[1, 1] + v, c[1, 2], c[2, 2] + v, dx, dy, dz
             )
-            maha[i, j] = dx * x0 + dy * x1 + dz * x2
-            allowed[i, j] = maha[i, j] <= gate2
-    return d2, maha, allowed
+            maha = dx * x0 + dy * x1 + dz * x2
+            if not maha <= gate2:
+                continue
+            if m == size:
+                size *= 2
+                e_i = np.concatenate((e_i, np.empty(size - m, np.int64)))
+                e_j = np.concatenate((e_j, np.empty(size - m, np.int64)))
+                e_maha = np.concatenate((e_maha, np.empty(size - m)))
+                e_d2 = np.concatenate((e_d2, np.empty(size - m)))
+            e_i[m], e_j[m], e_maha[m], e_d2[m] = i, j, maha, d2
+            m += 1
+    return e_i[:m], e_j[:m], e_maha[:m], e_d2[:m]
 
 
 MAX_FLOAT = float(np.finfo(np.float64).max)
@@ -393,35 +426,39 @@ def assign_points(
             pred[j, a] = X[tracks[j], 0, a]
         var_pred[j] = P[tracks[j], 0, 0]
         limit[j] = s.reid_gate_m if frame - last[tracks[j]] > 1 else s.max_gate_m
-    d2, maha, allowed = gate_distances(z, pred, var_pred, cov, extra, limit, s.gate2)
+    e_i, e_j, e_maha, e_d2 = gate_pairs(z, pred, var_pred, cov, extra, limit, s.gate2)
     out = np.full(n, -1, np.int64)
-    amb_point = np.empty(n, np.int64)
-    amb_ids = np.full((n, T), -1, np.int64)
-    n_amb = 0
-    if not allowed.any():
-        return out, amb_point[:0], amb_ids[:0]
-    if (allowed.sum(axis=0) <= 1).all() and (allowed.sum(axis=1) <= 1).all():
+    if len(e_i) == 0:
+        return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
+    per_point = np.bincount(e_i, minlength=n)
+    if per_point.max() <= 1 and np.bincount(e_j, minlength=T).max() <= 1:
         # Each point fits one track at most and each track one point: the pairs are
         # the assignment, and no point has another candidate (nothing undecidable).
-        for i in range(n):
-            for j in range(T):
-                if allowed[i, j]:
-                    out[i] = tracks[j]
-        return out, amb_point[:0], amb_ids[:0]
+        for q in range(len(e_i)):
+            out[e_i[q]] = tracks[e_j[q]]
+        return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
     # The minimum-cost assignment with 1e6 outside the gates, solved for each
     # connected piece of the allowed pairs apart (the same pairs, by point).
-    e_i, e_j = np.nonzero(allowed)
-    e_cost = np.empty(len(e_i))
-    for q in range(len(e_i)):
-        e_cost[q] = maha[e_i[q], e_j[q]]
-    rows, cols = assign_allowed(n, T, e_i, e_j, e_cost, 1e6)
+    rows, cols = assign_allowed(n, T, e_i, e_j, e_maha, 1e6)
+    first = np.zeros(n + 1, np.int64)  # point i's pairs: first[i]:first[i + 1]
+    first[1:] = np.cumsum(per_point)
+    n_coasting = 0
+    for q in range(len(rows)):
+        n_coasting += frame - last[tracks[cols[q]]] > 1
+    amb_point = np.empty(n_coasting, np.int64)
+    amb_ids = np.full((n_coasting, T), -1, np.int64)
+    n_amb = 0
     for q in range(len(rows)):
         i, j = rows[q], cols[q]
         if frame - last[tracks[j]] > 1:
-            dist = np.sqrt(d2[i])
+            dist_j = 0.0
+            for e in range(first[i], first[i + 1]):
+                if e_j[e] == j:
+                    dist_j = np.sqrt(e_d2[e])
             n_close = 0
-            for o in range(T):
-                if o != j and allowed[i, o] and dist[o] < s.reid_ratio * dist[j]:
+            for e in range(first[i], first[i + 1]):
+                o = e_j[e]
+                if o != j and np.sqrt(e_d2[e]) < s.reid_ratio * dist_j:
                     if frame - last[tracks[o]] > 1:
                         n_close += 1
                         amb_ids[n_amb, n_close] = ids[tracks[o]]
@@ -430,7 +467,6 @@ def assign_points(
                 amb_point[n_amb] = i
                 n_amb += 1
                 continue
-            amb_ids[n_amb, :] = -1
         out[i] = tracks[j]
     return out, amb_point[:n_amb], amb_ids[:n_amb]
 
