@@ -25,6 +25,13 @@ __all__: list[str] = []
 _F8 = NDArray[np.float64]
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _reach(r: float) -> float:  # pragma: no cover - compiled
+    """A window's half-width in x that holds every pair within ``r``, the rounding
+    of the exact test that follows included."""
+    return r * (1.0 + 1e-9) + 1e-12
+
+
 @numba.njit(cache=True, nogil=True)
 def release_one_of_two(
     points: NDArray[np.float64],
@@ -32,31 +39,37 @@ def release_one_of_two(
     run: NDArray[np.int64],
     within_m: float,
 ) -> None:  # pragma: no cover - compiled
-    """``_one_track_a_marker``'s pass: claimed pairs in order (first point, then second)."""
+    """``_one_track_a_marker``'s pass: claimed pairs in order (first point, then second).
+
+    Which pairs are close is settled before any point lets go; the claimed points
+    are sorted by x, so that a point looks only at those within ``within_m`` in x.
+    """
     n = len(points)
-    claimed = np.empty(n, np.int64)
-    n_claimed = 0
-    for i in range(n):
-        if point_track[i] >= 0:
-            claimed[n_claimed] = i
-            n_claimed += 1
-    close = np.zeros((n_claimed, n_claimed), np.bool_)  # as before any point lets go
-    for a in range(n_claimed):
-        i = claimed[a]
-        for b in range(a + 1, n_claimed):
-            j = claimed[b]
+    claimed = np.flatnonzero(point_track >= 0)
+    order = claimed[np.argsort(points[claimed, 0], kind="mergesort")]
+    xs = points[order, 0]
+    reach = _reach(within_m)
+    pair_i, pair_j = [0], [0]  # typed; the first entries dropped below
+    for i in claimed:
+        q = np.searchsorted(xs, points[i, 0] - reach)
+        while q < len(xs) and xs[q] <= points[i, 0] + reach:
+            j = order[q]
+            q += 1
+            if j <= i:
+                continue
             dx = points[i, 0] - points[j, 0]
             dy = points[i, 1] - points[j, 1]
             dz = points[i, 2] - points[j, 2]
-            close[a, b] = np.sqrt(dx * dx + dy * dy + dz * dz) < within_m
-    for a in range(n_claimed):
-        i = claimed[a]
-        for b in range(a + 1, n_claimed):
-            j = claimed[b]
-            if not close[a, b] or point_track[i] < 0 or point_track[j] < 0:
-                continue
-            loser = i if run[point_track[i]] < run[point_track[j]] else j
-            point_track[loser] = -1
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < within_m:
+                pair_i.append(int(i))
+                pair_j.append(int(j))
+    a_s, b_s = np.array(pair_i[1:], np.int64), np.array(pair_j[1:], np.int64)
+    for q in np.argsort(a_s * n + b_s, kind="mergesort"):  # by first point, then second
+        i, j = a_s[q], b_s[q]
+        if point_track[i] < 0 or point_track[j] < 0:
+            continue
+        loser = i if run[point_track[i]] < run[point_track[j]] else j
+        point_track[loser] = -1
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -77,13 +90,6 @@ def _solve_sym3(
         (c01 * b0 + c11 * b1 + c12 * b2) * inv,
         (c02 * b0 + c12 * b1 + c22 * b2) * inv,
     )
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _reach(r: float) -> float:  # pragma: no cover - compiled
-    """A window's half-width in x that holds every pair within ``r``, the rounding
-    of the exact test that follows included."""
-    return r * (1.0 + 1e-9) + 1e-12
 
 
 @numba.njit(cache=True, nogil=True)
