@@ -19,6 +19,7 @@ from scipy.optimize import linear_sum_assignment
 from opticap._match_kernels import (
     EXHAUSTIVE_EDGES,
     NOT_ALLOWED,
+    duplicate_pairs,
     greedy_groups,
     nearest_blobs,
     polish,
@@ -267,6 +268,30 @@ def test_nearest_blobs_as_brute_force() -> None:
         avail = rng.random(int(starts[-1])) < 0.8
         args = (xy, depth, radius, blob_xy, starts, avail)
         assert np.array_equal(nearest_blobs(*args), nearest_reference(*args))
+
+
+def test_duplicate_pairs_as_all_pairs() -> None:
+    """The x windows give the all-pairs loop's candidates, in its order (i, then j)."""
+    rng = np.random.default_rng(17)
+    n_found = 0
+    for trial in range(300):
+        n, n_cam = int(rng.integers(0, 40)), int(rng.integers(2, 6))
+        spread = 0.02 if trial % 2 else 1.0
+        points = rng.uniform(0, spread, (n, 3))
+        points[rng.random(n) < 0.1] = 1e9  # as the merge puts the invalid ones
+        groups = np.where(rng.random((n, n_cam)) < 0.4, rng.integers(0, 50, (n, n_cam)), -1)
+        want = [
+            (i, j, float(np.sqrt(np.sum((points[i] - points[j]) ** 2))))
+            for i in range(n)
+            for j in range(i + 1, n)
+            if np.sqrt(np.sum((points[i] - points[j]) ** 2)) < 0.01
+            and not ((groups[i] >= 0) & (groups[j] >= 0)).any()
+        ]
+        i_s, j_s, d = duplicate_pairs(points, groups, 0.01)
+        assert list(zip(i_s.tolist(), j_s.tolist(), strict=True)) == [(i, j) for i, j, _ in want]
+        assert np.allclose(d, [w[2] for w in want], rtol=1e-15, atol=0)
+        n_found += len(want)
+    assert n_found > 300
 
 
 # --------------------------------------------------------------------------- refinement

@@ -653,14 +653,21 @@ def duplicate_pairs(
     points: NDArray[np.float64], groups: NDArray[np.int64], within_m: float
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover
     """``Matcher._merge_duplicates``' candidates: pairs ``i < j`` (in that order) of
-    points closer than ``within_m`` whose groups share no camera, and their distances."""
+    points closer than ``within_m`` whose groups share no camera, and their
+    distances. The points are sorted by x, so that a point looks only at those
+    within ``within_m`` in x."""
     n, n_cam = groups.shape
-    i_s = np.empty(n * (n - 1) // 2, np.int64)
-    j_s = np.empty_like(i_s)
-    dist = np.empty(len(i_s))
-    k = 0
+    order = np.argsort(points[:, 0], kind="mergesort")
+    xs = points[order, 0]
+    reach = _reach(within_m)
+    i_l, j_l, d_l = [0], [0], [0.0]  # typed; the first entries dropped below
     for i in range(n):
-        for j in range(i + 1, n):
+        q = np.searchsorted(xs, points[i, 0] - reach)
+        while q < n and xs[q] <= points[i, 0] + reach:
+            j = order[q]
+            q += 1
+            if j <= i:
+                continue
             dx = points[i, 0] - points[j, 0]
             dy = points[i, 1] - points[j, 1]
             dz = points[i, 2] - points[j, 2]
@@ -673,9 +680,13 @@ def duplicate_pairs(
                     shared = True
                     break
             if not shared:
-                i_s[k], j_s[k], dist[k] = i, j, d
-                k += 1
-    return i_s[:k], j_s[:k], dist[:k]
+                i_l.append(i)
+                j_l.append(int(j))
+                d_l.append(d)
+    i_s, j_s = np.array(i_l[1:], np.int64), np.array(j_l[1:], np.int64)
+    dist = np.array(d_l[1:])
+    by_pair = np.argsort(i_s * n + j_s, kind="mergesort")
+    return i_s[by_pair], j_s[by_pair], dist[by_pair]
 
 
 @numba.njit(cache=True, nogil=True)
