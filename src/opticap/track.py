@@ -29,8 +29,11 @@ is undecidable: the point starts a new track and the ambiguity is recorded in
 ``metadata["ambiguities"]``. Identities never change silently.
 
 A frame's prediction and update run compiled (:mod:`opticap._track_kernels`,
-numba): with the matcher's steps, the loop takes about 0.4 ms a frame for 30
-markers and 7 cameras (BTS, one core).
+numba): with the matcher's steps, the loop takes about 0.3-0.4 ms a frame for
+30 markers and 7 cameras (BTS, one core). The searches for points near
+predictions and near each other look only within their radius in x (sorted
+by x), and the assignment is solved per connected piece of its allowed
+pairs, so that a frame's time grows about linearly with the markers.
 """
 
 from __future__ import annotations
