@@ -21,10 +21,12 @@ Also the start apart: the take's first ``START_FRAMES`` frames tracked alone
 geometry alone, all pairs of blobs of every camera pair, a one-off that grows
 with the square of the blobs), and the frames after it (``steady_ms_per_frame``:
 the whole take's time less the start's, over the other frames), which run on
-the predictions.
-A baseline (triangulating every marker's true blobs with
+the predictions. A baseline (triangulating every marker's true blobs with
 :func:`opticap.triangulate.triangulate`, one call per frame) is timed in the same
-run, and each case's time is also given as a ratio to it. One JSON line per case.
+run, and each case's time is also given as a ratio to it. One JSON line per case;
+last, per camera count, ``steady_growth``: the time a marker-frame after the
+start at the most markers over that at the fewest (1 where the time a frame is
+linear in the markers).
 """
 
 from __future__ import annotations
@@ -129,6 +131,19 @@ def main() -> None:
                   flush=True)  # fmt: skip
     for r in rows:
         print(json.dumps(r))
+    # How the time a marker-frame after the start grows from the fewest markers to
+    # the most, per camera count (1: linear in the markers).
+    for c in args.cameras:
+        mine = sorted((r for r in rows if r["cameras"] == c), key=lambda r: int(r["markers"]))
+        if len(mine) >= 2:
+            lo, hi = mine[0], mine[-1]
+            growth = float(hi["steady_us_per_marker_frame"]) / float(
+                lo["steady_us_per_marker_frame"]
+            )
+            print(json.dumps({
+                "cameras": c, "markers": f"{lo['markers']}-{hi['markers']}",
+                "steady_growth": round(growth, 3),
+            }))  # fmt: skip
 
 
 if __name__ == "__main__":
