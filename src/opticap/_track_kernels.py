@@ -49,7 +49,9 @@ def release_one_of_two(
     order = claimed[np.argsort(points[claimed, 0], kind="mergesort")]
     xs = points[order, 0]
     reach = _reach(within_m)
-    pair_i, pair_j = [0], [0]  # typed; the first entries dropped below
+    size = 2 * len(claimed) + 1
+    a_s, b_s = np.empty(size, np.int64), np.empty(size, np.int64)
+    m = 0
     for i in claimed:
         q = np.searchsorted(xs, points[i, 0] - reach)
         while q < len(xs) and xs[q] <= points[i, 0] + reach:
@@ -61,9 +63,13 @@ def release_one_of_two(
             dy = points[i, 1] - points[j, 1]
             dz = points[i, 2] - points[j, 2]
             if np.sqrt(dx * dx + dy * dy + dz * dz) < within_m:
-                pair_i.append(int(i))
-                pair_j.append(int(j))
-    a_s, b_s = np.array(pair_i[1:], np.int64), np.array(pair_j[1:], np.int64)
+                if m == size:
+                    size *= 2
+                    a_s = np.concatenate((a_s, np.empty(size - m, np.int64)))
+                    b_s = np.concatenate((b_s, np.empty(size - m, np.int64)))
+                a_s[m], b_s[m] = i, j
+                m += 1
+    a_s, b_s = a_s[:m], b_s[:m]
     for q in np.argsort(a_s * n + b_s, kind="mergesort"):  # by first point, then second
         i, j = a_s[q], b_s[q]
         if point_track[i] < 0 or point_track[j] < 0:
@@ -128,10 +134,16 @@ def gate_pairs(
         n_found = 0
         q = np.searchsorted(xs, z[i, 0] - reach)
         while q < n_tracks and xs[q] <= z[i, 0] + reach:
-            found[n_found] = order[q]
+            j = order[q]
+            k = n_found  # insertion, so that the tracks come in index order
+            while k > 0 and found[k - 1] > j:
+                found[k] = found[k - 1]
+                k -= 1
+            found[k] = j
             n_found += 1
             q += 1
-        for j in np.sort(found[:n_found]):
+        for f in range(n_found):
+            j = found[f]
             dx = z[i, 0] - pred[j, 0]
             dy = z[i, 1] - pred[j, 1]
             dz = z[i, 2] - pred[j, 2]
