@@ -764,6 +764,19 @@ def solve(
     return tri
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _copy_row(dst: Tri, g: int, src: Tri, k: int) -> None:  # pragma: no cover - compiled
+    """Row ``g`` of a triangulation's arrays set to row ``k`` of another's."""
+    dst[0][g] = src[0][k]
+    dst[1][g] = src[1][k]
+    dst[2][g] = src[2][k]
+    dst[3][g] = src[3][k]
+    dst[4][g] = src[4][k]
+    dst[5][g] = src[5][k]
+    dst[6][g] = src[6][k]
+    dst[7][g] = src[7][k]
+
+
 @numba.njit(cache=True, nogil=True)
 def take(tri: Tri, idx: NDArray[np.int64]) -> Tri:  # pragma: no cover - compiled
     """Rows ``idx`` of a triangulation."""
@@ -1289,14 +1302,7 @@ def size_outliers(
             continue
         g = many[rows[k]]
         groups[g] = sub[rows[k]]
-        out[0][g] = new[0][k]
-        out[1][g] = new[1][k]
-        out[2][g] = new[2][k]
-        out[3][g] = new[3][k]
-        out[4][g] = new[4][k]
-        out[5][g] = new[5][k]
-        out[6][g] = new[6][k]
-        out[7][g] = new[7][k]
+        _copy_row(out, g, new, k)
     return groups, out
 
 
@@ -1414,15 +1420,7 @@ def deblend_points(
 def _put_rows(tri: Tri, rows: NDArray[np.int64], sub: Tri) -> None:  # pragma: no cover
     """Rows ``rows`` of the triangulation's arrays set to ``sub``'s, in place."""
     for a in range(len(rows)):
-        g = rows[a]
-        tri[0][g] = sub[0][a]
-        tri[1][g] = sub[1][a]
-        tri[2][g] = sub[2][a]
-        tri[3][g] = sub[3][a]
-        tri[4][g] = sub[4][a]
-        tri[5][g] = sub[5][a]
-        tri[6][g] = sub[6][a]
-        tri[7][g] = sub[7][a]
+        _copy_row(tri, rows[a], sub, a)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -534,19 +534,6 @@ def _triangulation(arrays: tuple[NDArray[Any], ...]) -> Triangulation:
     return Triangulation(**dict(zip(_TRI_FIELDS, arrays, strict=True)))
 
 
-def _take(tri: Triangulation, idx: NDArray[np.int64]) -> Triangulation:
-    return Triangulation(**{k: getattr(tri, k)[idx] for k in tri.__dataclass_fields__})
-
-
-def _put(tri: Triangulation, idx: NDArray[np.int64], sub: Triangulation) -> Triangulation:
-    values = {}
-    for k in tri.__dataclass_fields__:
-        a = getattr(tri, k).copy()
-        a[idx] = getattr(sub, k)
-        values[k] = a
-    return Triangulation(**values)
-
-
 # --------------------------------------------------------------------------- public API
 
 
