@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap._assignment import assign_allowed
+from opticap._windows import by_x, window
 from opticap.triangulate import _project_kernel, _rays_kernel, _solve_kernel
 
 __all__: list[str] = []
@@ -290,13 +291,6 @@ def epipolar_candidates(
     return us, vs
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _reach(r: float) -> float:  # pragma: no cover - compiled
-    """A window's half-width in x that holds every pair within ``r`` px, the
-    rounding of the exact test that follows included."""
-    return r * (1.0 + 1e-9) + 1e-9
-
-
 @numba.njit(cache=True, nogil=True)
 def nearest_blobs(
     xy: NDArray[np.float64],
@@ -317,18 +311,14 @@ def nearest_blobs(
     out = np.full((n_points, n_cam), -1, np.int64)
     for c in range(n_cam):
         cand = starts[c] + np.flatnonzero(avail[starts[c] : starts[c + 1]])
-        order = cand[np.argsort(blob_xy[cand, 0], kind="mergesort")]
-        xs = blob_xy[order, 0]
+        order, xs = by_x(blob_xy[:, 0], cand)
         for p in range(n_points):
             x, y = xy[c, p, 0], xy[c, p, 1]
             if not (depth[c, p] > 0 and np.isfinite(x) and np.isfinite(y)):
                 continue
-            reach = _reach(radius[p, c])
             best, best_d2 = -1, np.inf
-            q = np.searchsorted(xs, x - reach)
-            while q < len(xs) and xs[q] <= x + reach:
-                b = order[q]
-                q += 1
+            lo, hi = window(xs, x, radius[p, c])
+            for b in order[lo:hi]:
                 dx, dy = x - blob_xy[b, 0], y - blob_xy[b, 1]
                 d2 = dx * dx + dy * dy
                 if d2 < best_d2 or (d2 == best_d2 and b < best):
@@ -351,17 +341,12 @@ def hidden_points(
     by x, so that a point looks only at those in its x window."""
     n_points = len(xy)
     hidden = np.zeros(n_points, np.bool_)
-    cand = np.flatnonzero(ok & front)
-    order = cand[np.argsort(xy[cand, 0], kind="mergesort")]
-    xs = xy[order, 0]
-    reach = _reach(np.sqrt(hide2))
+    order, xs = by_x(xy[:, 0], np.flatnonzero(ok & front))
     for i in range(n_points):
         if not ok[i]:
             continue
-        q = np.searchsorted(xs, xy[i, 0] - reach)
-        while q < len(xs) and xs[q] <= xy[i, 0] + reach:
-            j = order[q]
-            q += 1
+        lo, hi = window(xs, xy[i, 0], np.sqrt(hide2))
+        for j in order[lo:hi]:
             if depth[j] < depth[i]:
                 dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
                 if dx * dx + dy * dy < hide2:
@@ -406,18 +391,13 @@ def polish_edges(
                 held[current[k]] = True
         for r in range(n_slots):
             given_up[r] = held[blob[r]]
-    cand = np.flatnonzero(ok)
-    order = cand[np.argsort(xy[cand, 0], kind="mergesort")]
-    xs = xy[order, 0]
-    reach = _reach(1.5 * gate)
+    order, xs = by_x(xy[:, 0], np.flatnonzero(ok))
     size = 4 * (n_slots + 1)
     e_r, e_k, e_d = np.empty(size, np.int64), np.empty(size, np.int64), np.empty(size)
     n = 0
     for r in range(n_slots):
-        q = np.searchsorted(xs, blob_xy[r, 0] - reach)
-        while q < len(xs) and xs[q] <= blob_xy[r, 0] + reach:
-            k = order[q]
-            q += 1
+        lo, hi = window(xs, blob_xy[r, 0], 1.5 * gate)
+        for k in order[lo:hi]:
             if hidden[k] and not may_merge[r]:
                 continue
             dx, dy = blob_xy[r, 0] - xy[k, 0], blob_xy[r, 1] - xy[k, 1]
@@ -492,7 +472,7 @@ def _polish_cameras(
             continue
         per_slot = np.bincount(e_r, minlength=len(blob))
         per_point = np.bincount(e_k, minlength=n_points)
-        if len(e_r) == 0 or (per_slot.max() <= 1 and per_point.max() <= 1):
+        if per_slot.max() <= 1 and per_point.max() <= 1:
             for q in range(len(e_r)):  # one-to-one: the pairs are the assignment
                 out[e_k[q], c] = blob[e_r[q]]
             continue
@@ -657,15 +637,11 @@ def duplicate_pairs(
     distances. The points are sorted by x, so that a point looks only at those
     within ``within_m`` in x."""
     n, n_cam = groups.shape
-    order = np.argsort(points[:, 0], kind="mergesort")
-    xs = points[order, 0]
-    reach = _reach(within_m)
+    order, xs = by_x(points[:, 0], np.arange(n))
     i_l, j_l, d_l = [0], [0], [0.0]  # typed; the first entries dropped below
     for i in range(n):
-        q = np.searchsorted(xs, points[i, 0] - reach)
-        while q < n and xs[q] <= points[i, 0] + reach:
-            j = order[q]
-            q += 1
+        lo, hi = window(xs, points[i, 0], within_m)
+        for j in order[lo:hi]:
             if j <= i:
                 continue
             dx = points[i, 0] - points[j, 0]

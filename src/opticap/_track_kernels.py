@@ -17,19 +17,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap._assignment import assign_allowed
+from opticap._windows import by_x, window
 from opticap.triangulate import _project_kernel as _project
 from opticap.triangulate import _rays_kernel
 
 __all__: list[str] = []
 
 _F8 = NDArray[np.float64]
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _reach(r: float) -> float:  # pragma: no cover - compiled
-    """A window's half-width in x that holds every pair within ``r``, the rounding
-    of the exact test that follows included."""
-    return r * (1.0 + 1e-9) + 1e-12
 
 
 @numba.njit(cache=True, nogil=True)
@@ -46,17 +40,13 @@ def release_one_of_two(
     """
     n = len(points)
     claimed = np.flatnonzero(point_track >= 0)
-    order = claimed[np.argsort(points[claimed, 0], kind="mergesort")]
-    xs = points[order, 0]
-    reach = _reach(within_m)
+    order, xs = by_x(points[:, 0], claimed)
     size = 2 * len(claimed) + 1
     a_s, b_s = np.empty(size, np.int64), np.empty(size, np.int64)
     m = 0
     for i in claimed:
-        q = np.searchsorted(xs, points[i, 0] - reach)
-        while q < len(xs) and xs[q] <= points[i, 0] + reach:
-            j = order[q]
-            q += 1
+        lo, hi = window(xs, points[i, 0], within_m)
+        for j in order[lo:hi]:
             if j <= i:
                 continue
             dx = points[i, 0] - points[j, 0]
@@ -121,9 +111,8 @@ def gate_pairs(
     the largest limit in x: the work grows with the pairs near each other.
     """
     n, n_tracks = len(z), len(pred)
-    order = np.argsort(pred[:, 0], kind="mergesort")
-    xs = pred[order, 0]
-    reach = _reach(limit_m.max()) if n_tracks else 0.0
+    order, xs = by_x(pred[:, 0], np.arange(n_tracks))
+    widest = limit_m.max() if n_tracks else 0.0
     size = 4 * (n + 1)
     e_i, e_j = np.empty(size, np.int64), np.empty(size, np.int64)
     e_maha, e_d2 = np.empty(size), np.empty(size)
@@ -132,16 +121,14 @@ def gate_pairs(
     for i in range(n):
         c = cov[i]
         n_found = 0
-        q = np.searchsorted(xs, z[i, 0] - reach)
-        while q < n_tracks and xs[q] <= z[i, 0] + reach:
-            j = order[q]
+        lo, hi = window(xs, z[i, 0], widest)
+        for j in order[lo:hi]:
             k = n_found  # insertion, so that the tracks come in index order
             while k > 0 and found[k - 1] > j:
                 found[k] = found[k - 1]
                 k -= 1
             found[k] = j
             n_found += 1
-            q += 1
         for f in range(n_found):
             j = found[f]
             dx = z[i, 0] - pred[j, 0]
