@@ -62,6 +62,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap import _match_kernels as _kernels
+from opticap._records import RigArrays
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
 from opticap.rig import Rig
@@ -371,9 +372,14 @@ class Matcher:
             mean_focal=float(np.mean(self.geometry.K[:, 0, 0])),
         )
         self._lut = np.zeros(0, dtype=np.int64)
+        geo = self.geometry
+        self.arrays = RigArrays(
+            P=geo.P, K=geo.K, R=geo.R, centres=geo.centres, focal=self._focal,
+            ray_matrices=geo.ray_matrices, pair_index=self._pair_index, pair_F=self._pair_F,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ frame set-up
-    def _camera_lut(self, camera_names: tuple[str, ...]) -> NDArray[np.int64]:
+    def camera_index(self, camera_names: tuple[str, ...]) -> NDArray[np.int64]:
         """Rig index of each of a blob table's cameras (the last table's kept)."""
         if self._lut_key != camera_names:
             names = self.rig.names
@@ -383,8 +389,8 @@ class Matcher:
 
     def _frame(self, blobs: Blobs, rows: NDArray[np.int64]) -> _Frame:
         out = _kernels.frame_blobs(
-            rows, self._camera_lut(blobs.camera_names), blobs.camera, blobs.xu, blobs.yu,
-            blobs.count, blobs.flags, blobs.area, self.geometry._ray_matrices, len(self.rig),
+            rows, self.camera_index(blobs.camera_names), blobs.camera, blobs.xu, blobs.yu,
+            blobs.count, blobs.flags, blobs.area, self.geometry.ray_matrices, len(self.rig),
             int(BlobFlag.MERGED), float(self.settings.merged_area_ratio),
         )  # fmt: skip
         return _Frame(*out, rows)

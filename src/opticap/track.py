@@ -458,8 +458,8 @@ class Tracker:
         tracks, samples, self.next_id, newly, amb_new, amb_ids = _kernels.frame_update(
             t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide, m.points_world, m.residual_px,
             m.residual_mm, m.n_cameras, m.ray_angle_deg, m.blob_rows >= 0, m.unused_rows,
-            blobs.xu, blobs.yu, blobs.camera, self.matcher._camera_lut(blobs.camera_names),
-            geo.centres, geo.P, geo._ray_matrices, self._focal, self._kernel_settings, frame,
+            blobs.xu, blobs.yu, blobs.camera, self.matcher.camera_index(blobs.camera_names),
+            geo.centres, geo.P, geo.ray_matrices, self._focal, self._kernel_settings, frame,
             self.next_id, int(Status.MEASURED), int(Status.PREDICTED),
         )  # fmt: skip
         t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide = tracks

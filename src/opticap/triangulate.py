@@ -153,7 +153,7 @@ class RigGeometry:
         c = np.ascontiguousarray(np.broadcast_to(np.asarray(cam, dtype=np.int64), (len(xy),)))
         if len(c) and (c.min() < 0 or c.max() >= self.n_cameras):
             raise IndexError(f"camera index out of range 0..{self.n_cameras - 1}")
-        return _rays_kernel(self._ray_matrices, c, xy)
+        return _rays_kernel(self.ray_matrices, c, xy)
 
     def project(self, points_world: ArrayLike) -> tuple[_F8, _F8]:
         """Project world points into every camera, in ideal pixels.
@@ -173,7 +173,7 @@ class RigGeometry:
         return _project_kernel(self.P, X)
 
     @cached_property
-    def _ray_matrices(self) -> _F8:
+    def ray_matrices(self) -> _F8:
         """(C, 3, 3) ``R^T K^-1``: ideal pixel (x, y, 1) to a world direction."""
         return np.ascontiguousarray(np.einsum("cji,cjk->cik", self.R, self.K_inv))
 
