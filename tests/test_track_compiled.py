@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap._track_kernels import gate_pairs, single_blob_picks
+from opticap._track_kernels import RayGate, gate_pairs, single_blob_picks
 from opticap.synth.rigs import seed_rig
 from opticap.track import Tracker, _one_track_a_marker
 
@@ -149,7 +149,7 @@ def test_single_blob_picks_choose_as_the_dictionaries_did() -> None:
         focal = rng.uniform(800, 1200, n_cam)
         args = (cam, xu, yu, xy, depth, sigma_m, focal, 2.0, 3.0, 8.0)
         want = picks_reference(*args)
-        ks, picks, cams = single_blob_picks(*args)
+        ks, picks, cams = single_blob_picks(*args[:7], RayGate(*args[7:]))
         assert list(zip(ks.tolist(), picks.tolist(), cams.tolist(), strict=True)) == want
         n_picks += len(want)
     assert n_picks > 300

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap._assignment import assign_allowed
+from opticap._records import RigArrays
 from opticap._windows import by_x, window
 from opticap.triangulate import _project_kernel as _project
 from opticap.triangulate import _rays_kernel
@@ -70,10 +71,12 @@ def release_one_of_two(
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _solve_sym3(
-    a00: float, a01: float, a02: float, a11: float, a12: float, a22: float, b0: float,
-    b1: float, b2: float,
-) -> tuple[float, float, float]:  # fmt: skip  # pragma: no cover - compiled
-    """``A x = b`` for a symmetric positive definite 3x3 ``A`` (by its adjugate)."""
+    a: tuple[float, float, float, float, float, float], b: tuple[float, float, float]
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """``A x = b`` for a symmetric positive definite 3x3 ``A`` (by its adjugate);
+    ``a`` is ``A``'s upper triangle (a00, a01, a02, a11, a12, a22)."""
+    a00, a01, a02, a11, a12, a22 = a
+    b0, b1, b2 = b
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
@@ -139,7 +142,7 @@ def gate_pairs(
                 continue
             v = var_pred[j] + extra[i]
             x0, x1, x2 = _solve_sym3(
-                c[0, 0] + v, c[0, 1], c[0, 2], c[1, 1] + v, c[1, 2], c[2, 2] + v, dx, dy, dz
+                (c[0, 0] + v, c[0, 1], c[0, 2], c[1, 1] + v, c[1, 2], c[2, 2] + v), (dx, dy, dz)
             )
             maha = dx * x0 + dy * x1 + dz * x2
             if not maha <= gate2:
@@ -193,6 +196,15 @@ def ray_information(
     return info
 
 
+class RayGate(NamedTuple):
+    """The gate of a single-camera update: ``px`` plus ``sigma`` times the track's
+    uncertainty in px, at most ``max_px``."""
+
+    px: float
+    sigma: float
+    max_px: float
+
+
 @numba.njit(cache=True, nogil=True)
 def single_blob_picks(
     cam: NDArray[np.int64],
@@ -202,19 +214,18 @@ def single_blob_picks(
     depth: NDArray[np.float64],
     sigma_m: NDArray[np.float64],
     focal: NDArray[np.float64],
-    gate_px: float,
-    gate_sigma: float,
-    ray_gate_px: float,
+    gate: RayGate,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
     """:func:`frame_update`'s choice of one free blob per unmeasured confirmed track.
 
     Camera by camera, each track (projected at ``xy`` (C, T, 2), ``depth`` (C, T))
-    proposes its nearest blob in gate radii (``gate_px`` plus ``gate_sigma``
-    times its uncertainty ``sigma_m`` in px, at most ``ray_gate_px``); a blob
-    proposed by several tracks goes to the best score, and a track proposed
+    proposes its nearest blob (camera ``cam``, ideal px ``xu``, ``yu``) in its
+    :class:`RayGate` (its uncertainty ``sigma_m`` in px at focal ``focal``); a
+    blob proposed by several tracks goes to the best score, and a track proposed
     several blobs keeps its best. Returns (track, blob, camera) in the order the
     choices were first made (the order of the dictionaries this replaced).
     """
+    gate_px, gate_sigma, ray_gate_px = gate.px, gate.sigma, gate.max_px
     n_cam, n_tracks = depth.shape
     n = len(cam)
     score_b = np.full(n, np.inf)
@@ -296,6 +307,105 @@ class Settings(NamedTuple):
     max_coast: int
     speed_var: float  # initial_speed_m_s squared
     accel_var: float  # (initial_speed_m_s * frame_rate / 4) squared
+    measured_status: int  # the samples' Status codes
+    predicted_status: int
+
+
+class TrackState(NamedTuple):
+    """The active tracks, one row each (a struct of arrays).
+
+    Fields
+    ------
+    ids : (T,) int64
+    X : (T, k, 3) float64
+        Kalman state: position (m), velocity (m/frame) and, with ``k == 3``,
+        acceleration (m/frame^2).
+    P : (T, k, k) float64
+        State covariance (the same for x, y and z).
+    last : (T,) int64
+        Frame last measured.
+    run : (T,) int64
+        Frames measured in a row, up to ``last``.
+    confirmed : (T,) bool
+    wide : (T,) bool
+        Seen by three or more cameras at least once.
+    """
+
+    ids: NDArray[np.int64]
+    X: _F8
+    P: _F8
+    last: NDArray[np.int64]
+    run: NDArray[np.int64]
+    confirmed: NDArray[np.bool_]
+    wide: NDArray[np.bool_]
+
+
+class FramePoints(NamedTuple):
+    """A frame's match as the update takes it (fields of :class:`opticap.match.FrameMatch`).
+
+    Fields
+    ------
+    points : (K, 3) float64, world, metres
+    residual_px, residual_mm, ray_angle_deg : (K,) float64
+    n_cameras : (K,) int16
+    used : (K, C) bool
+        Cameras whose blob the point uses.
+    unused_rows : (U,) int64
+        Rows of the blob table that no point used.
+    """
+
+    points: _F8
+    residual_px: _F8
+    residual_mm: _F8
+    n_cameras: NDArray[np.int16]
+    ray_angle_deg: _F8
+    used: NDArray[np.bool_]
+    unused_rows: NDArray[np.int64]
+
+
+class BlobColumns(NamedTuple):
+    """The blob table's columns that the single-camera updates read.
+
+    Fields
+    ------
+    xu, yu : (N,) float64
+        Ideal (undistorted) px.
+    camera : (N,) int
+        The table's camera codes.
+    rig_index : (n_codes,) int64
+        Each code's camera in rig order.
+    """
+
+    xu: _F8
+    yu: _F8
+    camera: NDArray[Any]
+    rig_index: NDArray[np.int64]
+
+
+class FrameUpdate(NamedTuple):
+    """What :func:`frame_update` returns.
+
+    Fields
+    ------
+    tracks : TrackState
+        The tracks after the frame (lost ones gone, new ones added).
+    samples : (n, N_SAMPLE_COLUMNS) float64
+        The frame's samples.
+    next_id : int
+    newly_confirmed : (m,) int64
+        Ids of the tracks confirmed in this frame.
+    undecidable_new : (a,) int64
+        Ids of the new tracks started at undecidable re-identifications.
+    undecidable_candidates : (a, T') int64
+        Each one's candidates' ids, the chosen first, -1 padded.
+    """
+
+    tracks: TrackState
+    samples: _F8
+    next_id: int
+    newly_confirmed: NDArray[np.int64]
+    undecidable_new: NDArray[np.int64]
+    undecidable_candidates: NDArray[np.int64]
 
 
 #: Sample columns: frame, track id, x, y, z, status, residual px, cameras, residual mm,
@@ -381,7 +491,7 @@ def measurement_covariance(
                 (1.0 if j == 1 else 0.0),
                 (1.0 if j == 2 else 0.0),
             )
-            col = _solve_sym3(m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2], e0, e1, e2)
+            col = _solve_sym3((m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]), (e0, e1, e2))
             for i in range(3):
                 cov[k, i, j] = col[i]
         e_m = residual_mm[k] / 1000.0
@@ -411,10 +521,10 @@ def _kalman_update(
 
 @numba.njit(cache=True, nogil=True)
 def assign_points(
-    tracks: NDArray[np.int64], z: _F8, cov: _F8, extra: _F8, X: _F8, P: _F8,
-    last: NDArray[np.int64], ids: NDArray[np.int64], frame: int, s: Settings,
+    tracks: NDArray[np.int64], z: _F8, cov: _F8, extra: _F8, state: TrackState, frame: int,
+    s: Settings,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip
-    """Points ``z`` to rows of ``tracks`` (-1 for none), by the
+    """Points ``z`` to the rows ``tracks`` of ``state`` (-1 for none), by the
     minimum-cost assignment of Mahalanobis distances inside the gates.
 
     A point whose track was unmeasured for a while, with another such candidate
@@ -422,6 +532,7 @@ def assign_points(
     Returns the rows, and per undecidable point its index and its candidates'
     ids (-1 padded), the chosen first.
     """
+    X, P, last, ids = state.X, state.P, state.last, state.ids
     n, T = len(z), len(tracks)
     pred = np.empty((T, 3))
     var_pred = np.empty(T)
@@ -500,36 +611,32 @@ def second_images(
 
 @numba.njit(cache=True, nogil=True)
 def _sample_rows(
-    out: _F8, n: int, frame: int, track_ids: NDArray[np.int64], xyz: _F8, status: int,
+    out: _F8, frame: int, track_ids: NDArray[np.int64], xyz: _F8, status: int,
     residual_px: _F8, n_cameras: NDArray[Any], residual_mm: _F8,
 ) -> int:  # fmt: skip  # pragma: no cover - compiled
-    """Sample rows (:data:`N_SAMPLE_COLUMNS`) from row ``n`` of ``out``; the next row."""
+    """Sample rows (:data:`N_SAMPLE_COLUMNS`) at the start of ``out``; how many."""
     for k in range(len(track_ids)):
-        out[n, 0] = frame
-        out[n, 1] = track_ids[k]
-        out[n, 2:5] = xyz[k]
-        out[n, 5] = status
-        out[n, 6] = residual_px[k]
-        out[n, 7] = n_cameras[k]
-        out[n, 8] = residual_mm[k]
-        out[n, 9:15] = np.nan
-        n += 1
-    return n
+        out[k, 0] = frame
+        out[k, 1] = track_ids[k]
+        out[k, 2:5] = xyz[k]
+        out[k, 5] = status
+        out[k, 6] = residual_px[k]
+        out[k, 7] = n_cameras[k]
+        out[k, 8] = residual_mm[k]
+        out[k, 9:15] = np.nan
+    return len(track_ids)
 
 
 @numba.njit(cache=True, nogil=True)
 def frame_update(
-    ids: NDArray[np.int64], X: _F8, P: _F8, last: NDArray[np.int64], run: NDArray[np.int64],
-    confirmed: NDArray[np.bool_], wide: NDArray[np.bool_], points: _F8, residual_px: _F8,
-    residual_mm: _F8, n_cameras: NDArray[np.int16], ray_angle_deg: _F8, used: NDArray[np.bool_],
-    unused_rows: NDArray[np.int64], xu: _F8, yu: _F8, blob_camera: NDArray[Any],
-    rig_index: NDArray[np.int64], centres: _F8, P_cam: _F8, ray_matrices: _F8, focal: _F8,
-    s: Settings, frame: int, next_id: int, measured_status: int, predicted_status: int,
-) -> tuple[
-    tuple[NDArray[np.int64], _F8, _F8, NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_],
-          NDArray[np.bool_]],
-    _F8, int, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-]:  # fmt: skip  # pragma: no cover - compiled
+    state: TrackState,
+    m: FramePoints,
+    blobs: BlobColumns,
+    rig: RigArrays,
+    s: Settings,
+    frame: int,
+    next_id: int,
+) -> FrameUpdate:  # pragma: no cover - compiled
     """``Tracker.step`` after the frame's match: points to tracks, the Kalman updates
     (along single cameras' rays for the confirmed tracks left), samples, and the
     tracks confirmed, lost and started.
@@ -537,11 +644,15 @@ def frame_update(
     Tracks measured in the previous frame claim points first; two of them on one
     marker keep the longer run, and the other's point is a second image; the
     tracks coasting may then claim what is left (re-identification), where
-    decidable. ``X`` and ``P`` are updated in place. Returns the tracks' arrays
-    after the frame, the samples (n, 15), the next id, the ids newly confirmed,
-    and the undecidable re-identifications: their new tracks' ids and their
-    candidates' (-1 padded).
+    decidable. ``state``'s arrays are updated in place (``X``, ``P``, ``last``,
+    ``run``, ``confirmed``, ``wide``), and the tracks after the frame returned
+    (:class:`FrameUpdate`).
     """
+    ids, X, P, last, run, confirmed, wide = state
+    points, residual_px, residual_mm, n_cameras, ray_angle_deg, used, unused_rows = m
+    xu, yu, blob_camera, rig_index = blobs
+    centres, P_cam, ray_matrices, focal = rig.centres, rig.P, rig.ray_matrices, rig.focal
+    measured_status, predicted_status = s.measured_status, s.predicted_status
     n_pts, T = len(points), len(ids)
     point_track = np.full(n_pts, -1, np.int64)
     r_all = measurement_variance(points, ray_angle_deg, n_cameras, residual_mm, centres, s)
@@ -557,7 +668,7 @@ def frame_update(
             free = np.flatnonzero((point_track < 0) & ~second)
             if len(group) and len(free):
                 pt, a_pt, a_ids = assign_points(
-                    group, points[free], cov[free], extra[free], X, P, last, ids, frame, s
+                    group, points[free], cov[free], extra[free], state, frame, s
                 )
                 point_track[free] = pt
                 if len(a_pt):
@@ -606,10 +717,10 @@ def frame_update(
             pred[q] = X[cand[q], 0]
             sigma[q] = np.sqrt(P[cand[q], 0, 0] + s.measurement_var)
         xy, depth = _project(P_cam, pred)
+        gate = RayGate(s.predict_px, s.gate_sigma, s.ray_gate_px)
         ks, picks, cams = single_blob_picks(
-            cam, xu[free_rows], yu[free_rows], xy, depth, sigma, focal, s.predict_px,
-            s.gate_sigma, s.ray_gate_px,
-        )  # fmt: skip
+            cam, xu[free_rows], yu[free_rows], xy, depth, sigma, focal, gate
+        )
         single_t = cand[ks]
         single_ray = np.empty((len(ks), 6))
         rows_xy = np.empty((len(ks), 2))
@@ -645,8 +756,8 @@ def frame_update(
     coasting = np.flatnonzero(~measured & ~single & confirmed)
     rows = np.empty((len(idx) + len(single_t) + len(coasting) + len(new), N_SAMPLE_COLUMNS))
     n = _sample_rows(
-        rows, 0, frame, ids[tr], points[idx], measured_status, residual_px[idx],
-        n_cameras[idx], residual_mm[idx],
+        rows, frame, ids[tr], points[idx], measured_status, residual_px[idx], n_cameras[idx],
+        residual_mm[idx],
     )  # fmt: skip
     for q in range(len(single_t)):
         rows[n, 0], rows[n, 1] = frame, ids[single_t[q]]
@@ -655,16 +766,16 @@ def frame_update(
         rows[n, 9:15] = single_ray[q]
         n += 1
     nan = np.full(len(coasting), np.nan)
-    n = _sample_rows(
-        rows, n, frame, ids[coasting], X[coasting, 0], predicted_status, nan,
+    n += _sample_rows(
+        rows[n:], frame, ids[coasting], X[coasting, 0], predicted_status, nan,
         np.zeros(len(coasting), np.int64), nan,
     )  # fmt: skip
     # Tentative tracks that missed a frame die; confirmed ones are lost after coasting
     # too long. New tracks from the points nobody claimed.
     alive = np.flatnonzero((measured | confirmed) & (frame - last <= s.max_coast))
     new_ids = np.arange(next_id, next_id + len(new))
-    n = _sample_rows(
-        rows, n, frame, new_ids, points[new], measured_status, residual_px[new],
+    n += _sample_rows(
+        rows[n:], frame, new_ids, points[new], measured_status, residual_px[new],
         n_cameras[new], residual_mm[new],
     )  # fmt: skip
     k = X.shape[1]
@@ -676,7 +787,7 @@ def frame_update(
         P0[q, 1, 1] = s.speed_var
         if k == 3:
             P0[q, 2, 2] = s.accel_var
-    tracks = (
+    tracks = TrackState(
         np.concatenate((ids[alive], new_ids)),
         np.concatenate((X[alive], X0)),
         np.concatenate((P[alive], P0)),
@@ -689,7 +800,7 @@ def frame_update(
     amb_new = np.empty(len(amb_point), np.int64)
     for q in range(len(amb_point)):
         amb_new[q] = new_ids[np.flatnonzero(new == amb_point[q])[0]]
-    return tracks, rows, next_id + len(new), ids[newly], amb_new, amb_ids
+    return FrameUpdate(tracks, rows, next_id + len(new), ids[newly], amb_new, amb_ids)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -387,13 +387,11 @@ class Tracker:
         # n_cameras, residual_mm, and a single-camera sample's ray)
         self._rows = _Samples()
         self.ambiguities: list[Ambiguity] = []
-        self._geo = self.matcher.geometry
-        self._focal = np.ascontiguousarray(self._geo.K[:, 0, 0])
         ms = self.matcher.settings
         self._kernel_settings = _kernels.Settings(
             measurement_var=self.R,
             centroid_px=float(s.centroid_px),
-            mean_focal=float(np.mean(self._geo.K[:, 0, 0])),
+            mean_focal=float(np.mean(self.matcher.geometry.K[:, 0, 0])),
             gate2=float(s.gate_sigma**2),
             gate_sigma=float(s.gate_sigma),
             max_gate_m=float(s.max_gate_m),
@@ -409,6 +407,8 @@ class Tracker:
             max_coast=int(self.max_coast),
             speed_var=float(s.initial_speed_m_s**2),
             accel_var=float((s.initial_speed_m_s * self.frame_rate / 4) ** 2),
+            measured_status=int(Status.MEASURED),
+            predicted_status=int(Status.PREDICTED),
         )
 
     # ------------------------------------------------------------------ Kalman steps
@@ -454,22 +454,28 @@ class Tracker:
         )
         # Gated global assignment of the points to the tracks (Mahalanobis distance from
         # each prediction); the matcher's predictions picked the blobs, this picks identities.
-        geo = self._geo
-        tracks, samples, self.next_id, newly, amb_new, amb_ids = _kernels.frame_update(
-            t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide, m.points_world, m.residual_px,
-            m.residual_mm, m.n_cameras, m.ray_angle_deg, m.blob_rows >= 0, m.unused_rows,
-            blobs.xu, blobs.yu, blobs.camera, self.matcher.camera_index(blobs.camera_names),
-            geo.centres, geo.P, geo.ray_matrices, self._focal, self._kernel_settings, frame,
-            self.next_id, int(Status.MEASURED), int(Status.PREDICTED),
+        state = _kernels.TrackState(t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide)
+        points = _kernels.FramePoints(
+            m.points_world, m.residual_px, m.residual_mm, m.n_cameras, m.ray_angle_deg,
+            m.blob_rows >= 0, m.unused_rows,
         )  # fmt: skip
-        t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide = tracks
-        if len(newly):
-            self._confirmed_log.append(newly)
-        for new_id, cands in zip(amb_new.tolist(), amb_ids.tolist(), strict=True):
+        columns = _kernels.BlobColumns(
+            blobs.xu, blobs.yu, blobs.camera, self.matcher.camera_index(blobs.camera_names)
+        )
+        out = _kernels.frame_update(
+            state, points, columns, self.matcher.arrays, self._kernel_settings, frame, self.next_id
+        )
+        t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide = out.tracks
+        self.next_id = out.next_id
+        if len(out.newly_confirmed):
+            self._confirmed_log.append(out.newly_confirmed)
+        for new_id, cands in zip(
+            out.undecidable_new.tolist(), out.undecidable_candidates.tolist(), strict=True
+        ):
             candidates = tuple(track_id(c) for c in cands if c >= 0)
             self.ambiguities.append(Ambiguity(frame, track_id(new_id), candidates))
-        if len(samples):
-            self._rows.append(samples)
+        if len(out.samples):
+            self._rows.append(out.samples)
         return m
 
     # ------------------------------------------------------------------ the result
