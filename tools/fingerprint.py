@@ -42,6 +42,39 @@ def _lines(name: str, obj: object) -> list[str]:
     return out
 
 
+def detection_lines() -> list[str]:
+    """Blobs the colour and bright detectors find on rendered seed-rig frames, and
+    pixels undistorted through the OpenCV model."""
+    import cv2
+
+    from opticap.detect.bright import BrightDetector
+    from opticap.detect.colour import ColourDetector
+    from opticap.synth.render import CameraRenderer, RenderSettings, camera_style
+    from opticap.synth.rigs import preset_rig
+
+    camera = preset_rig("seed-2cam")["left"]
+    rng = np.random.default_rng(5)
+    markers = np.column_stack(
+        [rng.uniform(-0.8, 0.8, 40), rng.uniform(-0.3, 0.3, 40), rng.uniform(0.3, 1.8, 40)]
+    )
+    body = np.array([[[0.0, 0.5, 1.65], [0.0, 0.5, 1.8]], [[0.0, 0.5, 0.9], [0.0, 0.5, 1.45]]])
+    lines = []
+    for mode in ("colour", "ir"):
+        settings = RenderSettings(mode=mode, noise_sigma=2.0, distractors=3)  # type: ignore[arg-type]
+        r = CameraRenderer(camera, settings, camera_style(camera, settings, 3), seed=1)
+        img, _ = r.render(markers[None], body[None], np.array([0.1, 0.15]), np.array([True, False]))
+        if mode == "colour":
+            y, u, v = cv2.split(cv2.cvtColor(img, cv2.COLOR_BGR2YUV))
+            fb = ColourDetector().detect_planes(y, u, v)
+        else:
+            grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            fb = BrightDetector().detect_grey(grey)
+        lines += _lines(f"detect {mode}", fb)
+    xy = rng.uniform(0, 720, (500, 2))
+    lines.append(f"undistort {_digest(camera.undistort_px(xy))}")
+    return lines
+
+
 def fingerprints() -> list[str]:
     """Every line the script prints, from the code on ``sys.path``."""
     from opticap.match import match_take
@@ -50,7 +83,7 @@ def fingerprints() -> list[str]:
     from opticap.synth.rigs import ring_rig
     from opticap.track import track_take
 
-    lines: list[str] = []
+    lines: list[str] = detection_lines()
     for n_cam, seed in ((2, 11), (4, 12), (8, 13)):
         rig, obs = real_motion_take(n_cam, 150, seed=seed)
         lines += _lines(f"cmu{n_cam} match", match_take(obs.blobs, rig))

@@ -13,11 +13,22 @@ compiled steps pick the same pairs as the NumPy code they replace;
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["assign_allowed", "assign_min_cost"]
+
+
+class _Search(NamedTuple):
+    """One cheapest-path search's working arrays, reused from row to row."""
+
+    path: NDArray[np.int64]  # (n_cols,) the row each column was reached from
+    dist: NDArray[np.float64]  # (n_cols,) reduced cost at which it was reached
+    seen_row: NDArray[np.bool_]  # (n_rows,) rows the search went through
+    seen_col: NDArray[np.bool_]  # (n_cols,) columns it settled
 
 
 @numba.njit(cache=True, nogil=True)
@@ -27,16 +38,15 @@ def _cheapest_path(
     v: NDArray[np.float64],
     row: int,
     row_of_col: NDArray[np.int64],
-    path: NDArray[np.int64],
-    dist: NDArray[np.float64],
-    seen_row: NDArray[np.bool_],
-    seen_col: NDArray[np.bool_],
+    search: _Search,
 ) -> tuple[int, float]:  # pragma: no cover - compiled
-    """From ``row``, the free column reached at the least reduced cost: (column, cost).
+    """From ``row``, the free column reached at the least reduced cost (duals ``u``,
+    ``v``): (column, cost).
 
-    ``path[j]`` is left holding the row each column was reached from; -1 as
-    the column if no column can be reached at a finite cost.
+    ``search.path[j]`` is left holding the row each column was reached from; -1
+    as the column if no column can be reached at a finite cost.
     """
+    path, dist, seen_row, seen_col = search
     n_cols = cost.shape[1]
     todo = np.empty(n_cols, np.int64)
     for k in range(n_cols):
@@ -96,8 +106,9 @@ def assign_min_cost(
     row_of_col = np.full(n_cols, -1, np.int64)
     seen_row = np.zeros(n_rows, np.bool_)
     seen_col = np.zeros(n_cols, np.bool_)
+    search = _Search(path, dist, seen_row, seen_col)
     for row in range(n_rows):
-        sink, reached = _cheapest_path(cost, u, v, row, row_of_col, path, dist, seen_row, seen_col)
+        sink, reached = _cheapest_path(cost, u, v, row, row_of_col, search)
         if sink < 0:
             raise ValueError("cost matrix is infeasible")
         u[row] += reached

@@ -352,17 +352,8 @@ class Camera:
         """
         k1, k2, p1, p2, k3 = (float(v) for v in self.dist)
         out = np.empty_like(target)
-        _newton_opencv(
-            np.ascontiguousarray(target),
-            k1,
-            k2,
-            p1,
-            p2,
-            k3,
-            float(self.K[0, 0]) ** 2,
-            float(self.K[1, 1]) ** 2,
-            out,
-        )
+        focal2 = (float(self.K[0, 0]) ** 2, float(self.K[1, 1]) ** 2)
+        _newton_opencv(np.ascontiguousarray(target), (k1, k2, p1, p2, k3), focal2, out)
         return out
 
     # ------------------------------------------------------------------ pixels and points
@@ -461,20 +452,18 @@ class Camera:
 @numba.njit(cache=True, nogil=True)
 def _newton_opencv(
     target: NDArray[np.float64],
-    k1: float,
-    k2: float,
-    p1: float,
-    p2: float,
-    k3: float,
-    fx2: float,
-    fy2: float,
+    dist: tuple[float, float, float, float, float],
+    focal2: tuple[float, float],
     out: NDArray[np.float64],
 ) -> None:  # pragma: no cover - compiled
     """Undistort normalised ``target`` (N, 2) into ``out`` (N, 2): Newton per point, NaN if not.
 
-    The Jacobian of the OpenCV model is symmetric; ``fx2, fy2`` are the squared
-    focal lengths, for the residual in pixels.
+    ``dist`` is (k1, k2, p1, p2, k3). The Jacobian of the OpenCV model is
+    symmetric; ``focal2`` holds the squared focal lengths (fx^2, fy^2), for the
+    residual in pixels.
     """
+    k1, k2, p1, p2, k3 = dist
+    fx2, fy2 = focal2
     tol2 = _RESIDUAL_TOL_PX * _RESIDUAL_TOL_PX
     for i in range(target.shape[0]):
         tx, ty = target[i, 0], target[i, 1]

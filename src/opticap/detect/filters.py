@@ -33,7 +33,7 @@ from __future__ import annotations
 import logging
 from collections import deque
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numba
 import numpy as np
@@ -376,25 +376,22 @@ def filter_candidates(
             col = np.clip(np.rint(c.x).astype(np.int64), 0, width - 1)
             row = np.clip(np.rint(c.y).astype(np.int64), 0, height - 1)
             masked = mask[row, col]
-    count, flags, ok, clear = _classify(
-        c.area,
-        c.box,
-        c.mu,
-        joined,
-        masked,
-        float(ref),
-        settings.min_area_ratio,
-        settings.max_markers + 0.5,
-        settings.merge_ratio,
-        settings.merge_elongation,
-        settings.min_fill,
-        settings.max_elongation,
-        int(settings.border_px),
-        int(width),
-        int(height),
-        (int(BlobFlag.MERGED), int(BlobFlag.SPLIT_JOINED)),
-        (int(BlobFlag.AT_BORDER), int(BlobFlag.MASKED)),
+    rules = _ClassifyRules(
+        min_ratio=settings.min_area_ratio,
+        max_ratio=settings.max_markers + 0.5,
+        merge_ratio=settings.merge_ratio,
+        merge_elongation=settings.merge_elongation,
+        min_fill=settings.min_fill,
+        max_elongation=settings.max_elongation,
+        border=int(settings.border_px),
+        width=int(width),
+        height=int(height),
+        merged_flag=int(BlobFlag.MERGED),
+        joined_flag=int(BlobFlag.SPLIT_JOINED),
+        border_flag=int(BlobFlag.AT_BORDER),
+        masked_flag=int(BlobFlag.MASKED),
     )
+    count, flags, ok, clear = _classify(c.area, c.box, c.mu, joined, masked, float(ref), rules)
     if history is not None:
         history.update(c.area[clear])
     idx = np.flatnonzero(ok)
@@ -409,6 +406,24 @@ def filter_candidates(
     )
 
 
+class _ClassifyRules(NamedTuple):
+    """What :func:`_classify` judges a candidate by (from :class:`FilterSettings`)."""
+
+    min_ratio: float  # area over the reference: at least
+    max_ratio: float  # ... and at most (max_markers + 0.5)
+    merge_ratio: float  # from this ratio, round(ratio) markers
+    merge_elongation: float  # from ratio 1.25 with this elongation: two markers
+    min_fill: float  # area over the box's, unless joined
+    max_elongation: float  # of a single marker
+    border: int  # px from the image's edge
+    width: int  # image size, px
+    height: int
+    merged_flag: int  # the BlobFlag bits set
+    joined_flag: int
+    border_flag: int
+    masked_flag: int
+
+
 @numba.njit(cache=True, nogil=True)
 def _classify(
     area: NDArray[np.float64],
@@ -417,22 +432,17 @@ def _classify(
     joined: NDArray[np.bool_],
     masked: NDArray[np.bool_],
     ref: float,
-    min_ratio: float,
-    max_ratio: float,
-    merge_ratio: float,
-    merge_elongation: float,
-    min_fill: float,
-    max_elongation: float,
-    border: int,
-    width: int,
-    height: int,
-    merged_joined: tuple[int, int],
-    border_masked: tuple[int, int],
+    rules: _ClassifyRules,
 ) -> tuple[NDArray[np.int64], NDArray[np.uint8], NDArray[np.bool_], NDArray[np.bool_]]:
     # pragma: no cover - compiled
     """Per candidate: the marker count (from the area over ``ref`` and the elongation),
     the flags, whether it is kept (area ratio, fill, shape), and whether it is kept
     and clear of the border and the mask (for the area history)."""
+    min_ratio, max_ratio, merge_ratio, merge_elongation = (
+        rules.min_ratio, rules.max_ratio, rules.merge_ratio, rules.merge_elongation
+    )  # fmt: skip
+    min_fill, max_elongation = rules.min_fill, rules.max_elongation
+    border, width, height = rules.border, rules.width, rules.height
     n = len(area)
     count = np.ones(n, np.int64)
     flags = np.zeros(n, np.uint8)
@@ -458,9 +468,9 @@ def _classify(
         )
         f = 0
         if k > 1:
-            f |= merged_joined[0]
+            f |= rules.merged_flag
         if joined[i]:
-            f |= merged_joined[1]
+            f |= rules.joined_flag
         at_border = (
             box[i, 0] < border
             or box[i, 1] < border
@@ -468,9 +478,9 @@ def _classify(
             or box[i, 1] + box[i, 3] > height - border
         )
         if at_border:
-            f |= border_masked[0]
+            f |= rules.border_flag
         if masked[i]:
-            f |= border_masked[1]
+            f |= rules.masked_flag
         flags[i] = f
         clear[i] = ok[i] and not at_border and not masked[i]
     return count, flags, ok, clear
@@ -541,21 +551,20 @@ def collect_candidates(
     largest = np.iinfo(np.int32).max if max_plane_area is None else int(max_plane_area)
     binary = np.ascontiguousarray(binary)
     chunks, chunk = _nonzero_chunks(binary)
-    t = _measure_components(
-        binary,
-        chunks,
-        chunk,
-        np.ascontiguousarray(planes[0]),
-        np.ascontiguousarray(planes[-1]),
-        n_planes,
-        int(pad),
-        float(saturate),
-        float(direction[0]),
-        float(direction[1]),
-        int(min_plane_area),
-        min(largest, np.iinfo(np.int32).max),
-        int(reach),
+    rules = _MeasureRules(
+        n_planes=n_planes,
+        pad=int(pad),
+        saturate=float(saturate),
+        du_default=float(direction[0]),
+        dv_default=float(direction[1]),
+        min_area=int(min_plane_area),
+        max_area=min(largest, np.iinfo(np.int32).max),
+        reach=int(reach),
     )
+    t = _measure_components(
+        binary, chunks, chunk, np.ascontiguousarray(planes[0]), np.ascontiguousarray(planes[-1]),
+        rules,
+    )  # fmt: skip
     sx, sy = scale
     ox, oy = offset
     return Candidates(
@@ -694,6 +703,19 @@ def _components(
     return row[order], start[order], end[order], first
 
 
+class _MeasureRules(NamedTuple):
+    """How :func:`_measure_components` weighs and measures (see :func:`collect_candidates`)."""
+
+    n_planes: int  # 1: intensity, 2: chroma (Cb, Cr)
+    pad: int  # plane px the ROI grows beyond the component's box
+    saturate: float
+    du_default: float  # the chroma direction where a component has none of its own
+    dv_default: float
+    min_area: int  # plane px
+    max_area: int
+    reach: int  # -1: the whole ROI weighs
+
+
 @numba.njit(cache=True, nogil=True)
 def _measure_components(
     binary: NDArray[np.uint8],
@@ -701,14 +723,7 @@ def _measure_components(
     chunk: int,
     plane_a: NDArray[np.uint8],
     plane_b: NDArray[np.uint8],
-    n_planes: int,
-    pad: int,
-    saturate: float,
-    du_default: float,
-    dv_default: float,
-    min_area: int,
-    max_area: int,
-    reach: int,
+    rules: _MeasureRules,
 ) -> NDArray[np.float64]:  # pragma: no cover - compiled
     """Every component's ``cx, cy`` (plane px), area, m00, mu20, mu11, mu02 and box
     ``left, top, width, height``; components outside the area limits are left out.
@@ -718,6 +733,7 @@ def _measure_components(
     minus the ring's medians projected on the component's mean direction
     (float32, as the weights are stored). Other components' pixels weigh nothing.
     """
+    n_planes, pad, saturate, du_default, dv_default, min_area, max_area, reach = rules
     row, start, end, first = _components(binary, chunks, chunk)
     plane_h, plane_w = binary.shape
     n_comp = len(first) - 1
