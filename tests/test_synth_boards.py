@@ -23,6 +23,7 @@ from opticap.synth.boards import (
     CharucoSpec,
     ChessboardSpec,
     board_pose_in_camera,
+    board_texture,
     board_truth,
     floor_board_pose,
     load_calibration_truth,
@@ -112,15 +113,18 @@ def test_charuco_object_points_are_opencvs_by_id():
 def test_textures_black_white_margin_and_off_sheet():
     chess = ChessboardSpec()
     # top-left square black, its neighbours white, the paper margin white, off-sheet NaN
-    values = chess.texture([[-0.02, -0.02], [0.02, -0.02], [-0.02, 0.02], [-0.06, 0.1], [-0.09, 0]])
+    uv = [[-0.02, -0.02], [0.02, -0.02], [-0.02, 0.02], [-0.06, 0.1], [-0.09, 0]]
+    values = board_texture(chess, uv)
     assert values[:4].tolist() == [0.0, 1.0, 1.0, 1.0] and np.isnan(values[4])
     normal, inverted = CharucoSpec(), CharucoSpec(inverted=True)
     rng = np.random.default_rng(0)
     on_squares = rng.uniform([0.0, 0.0], [0.2, 0.28], size=(500, 2))
-    assert np.array_equal(inverted.texture(on_squares), 1.0 - normal.texture(on_squares))
-    assert normal.texture([[0.02, 0.02]])[0] == 0.0  # square (0, 0) is black in OpenCV's board
+    normal_on, inverted_on = board_texture(normal, on_squares), board_texture(inverted, on_squares)
+    assert np.array_equal(inverted_on, 1.0 - normal_on)
+    assert board_texture(normal, [[0.02, 0.02]])[0] == 0.0  # square (0, 0) is black in OpenCV's
     margin = [[-0.02, 0.1], [0.22, 0.1]]
-    assert np.all(normal.texture(margin) == 1) and np.all(inverted.texture(margin) == 1)
+    assert np.all(board_texture(normal, margin) == 1)
+    assert np.all(board_texture(inverted, margin) == 1)
 
 
 def test_specs_validate_and_round_trip():

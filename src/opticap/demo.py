@@ -59,11 +59,11 @@ def _same_scene(take: Path, scene: Scene) -> bool:
 
 def _calibrate_intrinsics(take: Path, progress: ProgressCallback | None) -> list[str]:
     """Intrinsics from the rendered chessboards, compared with the true rig."""
+    from opticap.calibrate.boards import ChessboardSpec
     from opticap.calibrate.detect import detect_folder
     from opticap.calibrate.intrinsics import calibrate_intrinsics
     from opticap.fileio import natural_key
     from opticap.rigfile import load_rig, save_rig
-    from opticap.synth.boards import ChessboardSpec
 
     true_rig = load_rig(take / "rig.toml")
     spec = ChessboardSpec()  # what write_calibration_images renders: 9x6 inner corners, 40 mm

@@ -46,9 +46,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from opticap.calibrate.boards import BoardSpec, CharucoSpec, ChessboardSpec
 from opticap.calibrate.errors import CalibrationError
 from opticap.errors import FrameSourceError
-from opticap.synth.boards import BoardSpec, CharucoSpec, ChessboardSpec
 
 __all__ = [
     "BoardDetection",
