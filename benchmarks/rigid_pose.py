@@ -45,11 +45,11 @@ from opticap.detect.bright import BrightSettings
 from opticap.detect.run import detect_take
 from opticap.rig import Rig
 from opticap.rigid import RigidBody, RigidPoses, kabsch, rigid_poses
+from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
 from opticap.synth.observe import ObservationModel, observe
 from opticap.synth.render import RenderSettings
 from opticap.synth.rigs import ring_rig
 from opticap.synth.scene import Scene
-from opticap.synth.take import _render_camera, _run_jobs, frame_sample_times
 from opticap.track import track_take
 from opticap.trajectories import Status, Trajectories
 
@@ -146,7 +146,7 @@ def render_prop(
         }
         for i, camera in enumerate(rig.cameras)
     ]
-    _run_jobs(_render_camera, jobs, max(1, min(workers, len(jobs))), None, "render")
+    run_jobs(render_camera, jobs, max(1, min(workers, len(jobs))), None, "render")
     return folder
 
 

@@ -234,9 +234,9 @@ def _render_markers(
     workers: int,
 ) -> NDArray[np.float64]:
     """Lossless colour videos ``folder/<cam>.mkv`` of the still markers; true centroids back."""
+    from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
     from opticap.synth.render import RenderSettings
     from opticap.synth.scene import MarkerScene, RenderScene, RigScene, Scene, VideoScene
-    from opticap.synth.take import _render_camera, _run_jobs, frame_sample_times
 
     settings = RenderSettings(
         mode="colour",
@@ -271,7 +271,7 @@ def _render_markers(
         }
         for i, camera in enumerate(true_rig.cameras)
     ]
-    results = {r["camera"]: r for r in _run_jobs(_render_camera, jobs, workers, None, "render")}
+    results = {r["camera"]: r for r in run_jobs(render_camera, jobs, workers, None, "render")}
     return np.stack([results[name]["xy_px"] for name in true_rig.names])
 
 

@@ -619,9 +619,9 @@ def render_track_scene(
     """
     from opticap.fileio import save_npz, write_bytes
     from opticap.rigfile import save_rig
+    from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
     from opticap.synth.render import RenderSettings
     from opticap.synth.scene import Scene
-    from opticap.synth.take import _render_camera, _run_jobs, frame_sample_times
 
     if not isinstance(scene, TrackScene):
         raise SceneError(f"scene: expected a TrackScene, got {type(scene).__name__}")
@@ -664,8 +664,8 @@ def render_track_scene(
         }
         for i, camera in enumerate(scene.rig.cameras)
     ]
-    results = _run_jobs(
-        _render_camera, jobs, max(1, min(int(workers), len(jobs))), progress, "render"
+    results = run_jobs(
+        render_camera, jobs, max(1, min(int(workers), len(jobs))), progress, "render"
     )
     by_name = {r["camera"]: r for r in results}
     rig_names = scene.rig.names

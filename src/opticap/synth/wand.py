@@ -99,7 +99,7 @@ def write_wand_take(
     from dataclasses import replace
 
     from opticap.fileio import save_npz
-    from opticap.synth.take import _render_camera, _run_jobs, frame_sample_times
+    from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
 
     folder = Path(folder)
     (folder / "videos").mkdir(parents=True, exist_ok=True)
@@ -126,7 +126,7 @@ def write_wand_take(
         }
         for i, camera in enumerate(rig.cameras)
     ]
-    results = {r["camera"]: r for r in _run_jobs(_render_camera, jobs, workers, None, "wand")}
+    results = {r["camera"]: r for r in run_jobs(render_camera, jobs, workers, None, "wand")}
     save_npz(
         folder / "truth.npz",
         "wand-truth",
