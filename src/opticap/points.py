@@ -36,14 +36,6 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.blobs import (
-    _as_float_column,
-    _as_int_column,
-    _check_metadata,
-    _check_names,
-    _FrameTable,
-    _readonly,
-)
 from opticap.errors import DataFileError
 from opticap.fileio import (
     csv_text,
@@ -53,6 +45,14 @@ from opticap.fileio import (
     npz_names,
     save_npz,
     write_text,
+)
+from opticap.table import (
+    FrameTable,
+    as_float_column,
+    as_int_column,
+    check_metadata,
+    check_names,
+    readonly,
 )
 
 if TYPE_CHECKING:
@@ -90,7 +90,7 @@ class PointFlag(enum.IntFlag):
 _KNOWN_POINT_FLAGS = int(PointFlag.NEAR_BASELINE | PointFlag.FROM_MERGED | PointFlag.PREDICTED_AID)
 
 
-class Points(_FrameTable):
+class Points(FrameTable):
     """3D points of a take, one row per point, sorted by frame.
 
     Parameters
@@ -157,8 +157,8 @@ class Points(_FrameTable):
         flags: ArrayLike | None = None,
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
-        names = _check_names(camera_names, "camera_names")
-        frame_a = _as_int_column("frame", frame, np.int64, None)
+        names = check_names(camera_names, "camera_names")
+        frame_a = as_int_column("frame", frame, np.int64, None)
         n = len(frame_a)
         if n and frame_a.min() < 0:
             bad = int(np.flatnonzero(frame_a < 0)[0])
@@ -166,12 +166,12 @@ class Points(_FrameTable):
         pts = np.asarray(points_world)
         if pts.size == 0 and n == 0:
             pts = np.zeros((0, 3))
-        points = _as_float_column("points_world", pts, np.float64, n, (3,), finite=True)
+        points = as_float_column("points_world", pts, np.float64, n, (3,), finite=True)
         nan = np.full(n, np.nan)
-        res_px = _as_float_column(
+        res_px = as_float_column(
             "residual_px", nan if residual_px is None else residual_px, np.float64, n
         )
-        res_mm = _as_float_column(
+        res_mm = as_float_column(
             "residual_mm", nan if residual_mm is None else residual_mm, np.float64, n
         )
         for col_name, col in (("residual_px", res_px), ("residual_mm", res_mm)):
@@ -179,7 +179,7 @@ class Points(_FrameTable):
                 bad = int(np.flatnonzero(col < 0)[0])
                 raise ValueError(f"column {col_name!r}: row {bad} is negative")
         if blob_rows is None:
-            rows = _readonly(np.full((n, len(names)), -1, dtype=np.int64))
+            rows = readonly(np.full((n, len(names)), -1, dtype=np.int64))
         else:
             br = np.asarray(blob_rows)
             if br.size == 0 and n == 0:
@@ -189,15 +189,15 @@ class Points(_FrameTable):
                     f"column 'blob_rows': expected shape ({n}, {len(names)}) (rows, cameras), "
                     f"got {br.shape}"
                 )
-            rows = _as_int_column("blob_rows", br, np.int64, n, ndim=2)
+            rows = as_int_column("blob_rows", br, np.int64, n, ndim=2)
             if np.any(rows < -1):
                 bad = int(np.flatnonzero((rows < -1).any(axis=1))[0])
                 raise ValueError(f"column 'blob_rows': row {bad} holds a value below -1")
         recorded = np.count_nonzero(rows >= 0, axis=1)
         if n_cameras is None:
-            ncam = _readonly(recorded.astype(np.int16))
+            ncam = readonly(recorded.astype(np.int16))
         else:
-            ncam = _as_int_column("n_cameras", n_cameras, np.int16, n)
+            ncam = as_int_column("n_cameras", n_cameras, np.int16, n)
             if np.any(ncam < 0):
                 bad = int(np.flatnonzero(ncam < 0)[0])
                 raise ValueError(f"column 'n_cameras': row {bad} is negative")
@@ -208,7 +208,7 @@ class Points(_FrameTable):
                     f"column 'n_cameras': row {bad} says {ncam[bad]} cameras but "
                     f"'blob_rows' records {recorded[bad]}"
                 )
-        flags_a = _as_int_column(
+        flags_a = as_int_column(
             "flags", np.zeros(n, np.uint8) if flags is None else flags, np.uint8, n
         )
         unknown = int(np.bitwise_or.reduce(flags_a)) & ~_KNOWN_POINT_FLAGS if n else 0
@@ -227,9 +227,9 @@ class Points(_FrameTable):
         }
         if n > 1 and np.any(frame_a[1:] < frame_a[:-1]):
             order = np.argsort(frame_a, kind="stable")
-            values = {key: _readonly(v[order]) for key, v in values.items()}
+            values = {key: readonly(v[order]) for key, v in values.items()}
         values["camera_names"] = names
-        values["metadata"] = _check_metadata(metadata)
+        values["metadata"] = check_metadata(metadata)
         for key, value in values.items():
             object.__setattr__(self, key, value)
 
@@ -268,7 +268,7 @@ class Points(_FrameTable):
                 seen.update(dict.fromkeys(t.camera_names))
             names = tuple(seen)
         else:
-            names = _check_names(camera_names, "camera_names")
+            names = check_names(camera_names, "camera_names")
         if not tables:
             return cls.empty(names)
         lut = {name: i for i, name in enumerate(names)}

@@ -39,10 +39,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.blobs import (
-    _check_metadata,
-    _check_names,
-)
 from opticap.errors import DataFileError
 from opticap.fileio import (
     TEXT_CHUNK_FRAMES,
@@ -54,6 +50,7 @@ from opticap.fileio import (
     save_npz,
     write_text_chunks,
 )
+from opticap.table import check_metadata, check_names
 
 __all__ = ["TRAJECTORIES_FORMAT_VERSION", "Status", "Trajectories", "track_id"]
 
@@ -206,7 +203,7 @@ class Trajectories:
         metadata: Mapping[str, Any] | None = None,
         residual_mm: ArrayLike | None = None,
     ) -> None:
-        ids = _check_names(marker_ids, "marker_ids")
+        ids = check_names(marker_ids, "marker_ids")
         m = len(ids)
         pos = np.asarray(positions)
         if pos.ndim != 3 or pos.shape[1:] != (m, 3):
@@ -275,7 +272,7 @@ class Trajectories:
             "frame_rate": rate,
             "first_frame": int(first_frame),
             "labelled": lab,
-            "metadata": _check_metadata(metadata),
+            "metadata": check_metadata(metadata),
         }
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -465,7 +462,7 @@ class Trajectories:
         for old in mapping:
             self.index(old)
         ids = tuple(mapping.get(i, i) for i in self.marker_ids)
-        ids = _check_names(ids, "marker_ids after rename")
+        ids = check_names(ids, "marker_ids after rename")
         lab = self.labelled.copy()
         if mark_labelled:
             for old in mapping:
