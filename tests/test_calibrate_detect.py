@@ -24,7 +24,8 @@ from opticap.calibrate.detect import (
     list_images,
 )
 from opticap.calibrate.errors import CalibrationError
-from opticap.camera import Camera, rotation_from_rodrigues
+from opticap.camera import Camera
+from opticap.geometry import rotation_from_rodrigues
 from opticap.synth.boards import (
     CharucoSpec,
     ChessboardSpec,

@@ -9,13 +9,14 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from opticap import plots
 from opticap.blobs import Blobs
-from opticap.camera import rotation_from_rodrigues
+from opticap.geometry import rotation_from_rodrigues
 from opticap.quality import QualityWarning, reproject
 from opticap.report import write_report
 from opticap.rig import Rig
@@ -226,20 +227,31 @@ def test_output_commands_on_the_rendered_take(rendered: tuple[Rig, Blobs], tmp_p
             check=False,
         )
 
+    def printed(run: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+        """What a command printed with ``--json``: one JSON object."""
+        assert run.returncode == 0, run.stderr
+        return dict(json.loads(run.stdout))
+
     common = ("--rig", "rig.toml", "--blobs", "blobs.npz")
-    run = opticap("export", "tracks.npz", "--out", "out", "--name", "walk", *common)
-    assert run.returncode == 0, run.stderr
+    run = opticap("export", "tracks.npz", "--out", "out", "--name", "walk", *common, "--json")
+    done = printed(run)
     names = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert names == ["walk.c3d", "walk.csv", "walk.json", "walk.trc", "walk.wide.csv"]
+    assert done["files"] == {
+        "c3d": "out/walk.c3d", "trc": "out/walk.trc", "csv": "out/walk.csv",
+        "csv-wide": "out/walk.wide.csv",
+    }  # fmt: skip
+    assert done["record"] == "out/walk.json" and done["markers"] == tracks.n_markers
     record = json.loads((tmp_path / "out" / "walk.json").read_text())
     assert record["quality"]["warnings"] == [] and record["c3d_camera_mask_cameras"] == list(
         rig.names
     )
-    run = opticap("report", "tracks.npz", "--out", "report", *common)
-    assert run.returncode == 0, run.stderr
+    assert done["warnings"] == []
+    run = opticap("report", "tracks.npz", "--out", "report", *common, "--json")
+    assert printed(run)["html"] == "report/report.html"
     assert (tmp_path / "report" / "report.html").stat().st_size > 10_000
-    run = opticap("view", "out/walk.c3d", "--out", "view.html", "--rig", "rig.toml")
-    assert run.returncode == 0, run.stderr
+    run = opticap("view", "out/walk.c3d", "--out", "view.html", "--rig", "rig.toml", "--json")
+    assert printed(run)["wrote"] == "view.html"
     assert (tmp_path / "view.html").stat().st_size > 700_000
     # User errors: one line, exit 2, nothing written.
     for args, message in [

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from opticap.camera import Camera
-from opticap.rig import Rig, skew
+from opticap.geometry import skew
+from opticap.rig import Rig
 
 # A realistic lens of a 720x480 camera (barrel, small tangential terms).
 SEED_DIST = (-0.28, 0.09, 0.0012, -0.0008, -0.012)

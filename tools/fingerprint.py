@@ -7,7 +7,9 @@
 One line per take and array: the SHA-256 of the array's bytes (positions,
 statuses, camera counts, residuals, blob rows, ...) of :func:`opticap.match.match_take`
 and :func:`opticap.track.track_take` on the packaged CMU walk seen by 2, 4 and 8
-cameras (the observation model), 30 and 200 random markers on 8 cameras and,
+cameras (the observation model), the 4-camera take labelled with the ``cmu41``
+marker set, 30 and 200 random markers on 8 cameras, the colour and bright
+detectors on rendered frames, the undistortion and,
 where ../shared is beside the checkout, the BTS take with its undecidable
 re-identifications (in the trajectories' metadata).
 """
@@ -77,6 +79,8 @@ def detection_lines() -> list[str]:
 
 def fingerprints() -> list[str]:
     """Every line the script prints, from the code on ``sys.path``."""
+    from opticap.label import label
+    from opticap.markerset import builtin_markerset
     from opticap.match import match_take
     from opticap.synth.motion import random_smooth
     from opticap.synth.observe import ObservationModel, observe, real_motion_take
@@ -87,7 +91,12 @@ def fingerprints() -> list[str]:
     for n_cam, seed in ((2, 11), (4, 12), (8, 13)):
         rig, obs = real_motion_take(n_cam, 150, seed=seed)
         lines += _lines(f"cmu{n_cam} match", match_take(obs.blobs, rig))
-        lines += _lines(f"cmu{n_cam} track", track_take(obs.blobs, rig, 100.0))
+        tracks = track_take(obs.blobs, rig, 100.0)
+        lines += _lines(f"cmu{n_cam} track", tracks)
+        if n_cam == 4:
+            labelled, _ = label(tracks, builtin_markerset("cmu41"))
+            lines += _lines(f"cmu{n_cam} label", labelled)
+            lines.append(f"cmu{n_cam} label ids {_digest(list(labelled.marker_ids))}")
     for n_markers in (30, 200):
         rig = ring_rig(8, (1280, 720), focal_px=0.8 * 1280, seed=0)
         motion = random_smooth(n_markers, 60 / 100.0, 100.0, 3, extent_m=1.6)
@@ -96,7 +105,7 @@ def fingerprints() -> list[str]:
         lines += _lines(f"random{n_markers} track", track_take(obs.blobs, rig, 100.0))
     if BTS.is_dir():
         from opticap.blobs import Blobs
-        from opticap.rig import load_rig
+        from opticap.rigfile import load_rig
 
         rig = load_rig(BTS / "calibration.toml")
         blobs = Blobs.from_csv(BTS / "detections.csv.gz").with_undistortion(rig)

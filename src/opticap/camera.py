@@ -28,7 +28,9 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Camera", "CameraModelError", "DistortionModel", "rodrigues", "rotation_from_rodrigues"]
+from opticap.geometry import fisheye_theta_d, opencv_distort
+
+__all__ = ["Camera", "CameraModelError", "DistortionModel", "rodrigues"]
 
 DistortionModel = Literal["opencv", "fisheye"]
 
@@ -62,27 +64,6 @@ def _as_array(value: ArrayLike, field: str, shape: tuple[int, ...]) -> NDArray[n
         raise CameraModelError(field, "contains non-finite numbers")
     array.setflags(write=False)
     return array
-
-
-def rotation_from_rodrigues(rvec: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrix from a Rodrigues (axis times angle) vector, radians.
-
-    Parameters
-    ----------
-    rvec : (3,) float
-        Axis-angle vector.
-
-    Returns
-    -------
-    (3, 3) float64 rotation matrix.
-    """
-    r = np.asarray(rvec, dtype=np.float64).reshape(3)
-    angle = float(np.linalg.norm(r))
-    if angle < 1e-300:
-        return np.eye(3)
-    k = r / angle
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)
 
 
 def rodrigues(R: ArrayLike) -> NDArray[np.float64]:
@@ -243,18 +224,11 @@ class Camera:
         if self.model == "fisheye":
             k1, k2, k3, k4 = self.dist
             r = np.hypot(x, y)
-            theta = np.arctan(r)
-            t2 = theta * theta
-            theta_d = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+            theta_d = fisheye_theta_d(np.arctan(r), k1, k2, k3, k4)
             scale = np.divide(theta_d, r, out=np.ones_like(r), where=r > 1e-300)
             return x * scale, y * scale
         k1, k2, p1, p2, k3 = self.dist
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xy2 = 2 * x * y
-        xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
-        return xd, yd
+        return opencv_distort(x, y, k1, k2, p1, p2, k3)
 
     def distortion_jacobian(self, xy_norm: ArrayLike) -> NDArray[np.float64]:
         """Derivative of distorted normalised coordinates by undistorted ones.

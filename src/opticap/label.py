@@ -73,6 +73,7 @@ from scipy.optimize import linear_sum_assignment
 
 from opticap.errors import OpticapError
 from opticap.fileio import write_text
+from opticap.geometry import rotation_about, rotation_between
 from opticap.markerset import MarkerSet
 from opticap.rigid import kabsch, learn_shape
 from opticap.trajectories import Status, Trajectories
@@ -249,26 +250,6 @@ def _similarity(
     return rotation, translation, scale
 
 
-def _rotation_between(a: FloatArray, b: FloatArray) -> FloatArray:
-    """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if c < -1 + 1e-12:
-        # Opposite: half a turn about any axis perpendicular to a.
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
-
-
-def _about(axis: FloatArray, angle: float) -> FloatArray:
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
-
-
 def _capped_assignment(
     points: FloatArray, predicted: FloatArray, cap: float
 ) -> tuple[IntArray, IntArray, float]:
@@ -391,11 +372,11 @@ class _Fitter:
         best: tuple[float, FloatArray, FloatArray, float] | None = None
         centroid = points.mean(axis=0)
         for up in self.ups:
-            to_up = _rotation_between(np.array([0.0, 0.0, 1.0]), up)
+            to_up = rotation_between(np.array([0.0, 0.0, 1.0]), up)
             extent = float(np.ptp(points @ up))
             scale0 = float(np.clip(extent / self.height, 0.75, 1.35))
             for h in range(self.settings.headings):
-                rotation = _about(up, 2 * math.pi * h / self.settings.headings) @ to_up
+                rotation = rotation_about(up, 2 * math.pi * h / self.settings.headings) @ to_up
                 translation = centroid - scale0 * rotation @ self.centre
                 r, t, s, cost, _, _ = self._refine(points, rotation, translation, scale0, 4)
                 if best is None or cost < best[0]:

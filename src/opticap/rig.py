@@ -18,15 +18,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.camera import Camera
+from opticap.geometry import skew
 
-__all__ = ["R_WORLD_FROM_FLOOR_BOARD", "Rig", "WorldFrame", "load_rig", "save_rig", "skew"]
+__all__ = ["R_WORLD_FROM_FLOOR_BOARD", "Rig", "WorldFrame"]
 
 #: Orientation of a calibration board lying face up on the floor: board x along world
 #: +x, board y along world -y, board z (into the printed face) down into the floor.
@@ -61,12 +61,6 @@ class WorldFrame:
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     units: str = "m"
     origin: str = ""
-
-
-def skew(v: ArrayLike) -> NDArray[np.float64]:
-    """The (3, 3) cross-product matrix ``[v]x`` with ``[v]x @ w == cross(v, w)``."""
-    x, y, z = np.asarray(v, dtype=np.float64).reshape(3)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 @dataclass(frozen=True, eq=False)
@@ -200,17 +194,3 @@ class Rig:
 
     def __repr__(self) -> str:
         return f"Rig({len(self)} cameras: {', '.join(self.names)}; world={self.world.definition})"
-
-
-def load_rig(path: str | Path) -> Rig:
-    """Read a rig file (see :func:`opticap.rigfile.load_rig`)."""
-    from opticap.rigfile import load_rig as _load
-
-    return _load(path)
-
-
-def save_rig(rig: Rig, path: str | Path) -> Path:
-    """Write a rig file (see :func:`opticap.rigfile.save_rig`)."""
-    from opticap.rigfile import save_rig as _save
-
-    return _save(rig, path)

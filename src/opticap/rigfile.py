@@ -38,9 +38,10 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from opticap.camera import Camera, CameraModelError, rotation_from_rodrigues
+from opticap.camera import Camera, CameraModelError
 from opticap.errors import RigFileError
 from opticap.fileio import write_bytes
+from opticap.geometry import rotation_from_rodrigues
 from opticap.rig import Rig, WorldFrame
 
 __all__ = ["RIG_FORMAT_VERSION", "import_caliscope", "load_rig", "rig_to_toml", "save_rig"]

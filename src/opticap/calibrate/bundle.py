@@ -37,7 +37,8 @@ import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
-from opticap.camera import Camera, rodrigues, rotation_from_rodrigues
+from opticap.camera import Camera, rodrigues
+from opticap.geometry import fisheye_theta_d, opencv_distort, rotation_from_rodrigues
 
 __all__ = [
     "INTRINSIC_NAMES",
@@ -314,20 +315,14 @@ def _distort(
     fisheye: NDArray[np.bool_],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Distorted normalised coordinates, per observation coefficients (M, 5)."""
-    r2 = x * x + y * y
     k1, k2, p1, p2, k3 = dist.T
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xy2 = 2 * x * y
-    xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
+    xd, yd = opencv_distort(x, y, k1, k2, p1, p2, k3)
     if np.any(fisheye):
         f = fisheye
         # fisheye coefficients are (k1, k2, k3, k4) in the first four slots
         c1, c2, c3, c4 = dist[f, 0], dist[f, 1], dist[f, 2], dist[f, 3]
-        r = np.sqrt(r2[f])
-        theta = np.arctan(r)
-        t2 = theta * theta
-        theta_d = theta * (1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4))))
+        r = np.sqrt(x[f] * x[f] + y[f] * y[f])
+        theta_d = fisheye_theta_d(np.arctan(r), c1, c2, c3, c4)
         scale = np.divide(theta_d, r, out=np.ones_like(r), where=r > 1e-300)
         xd[f] = x[f] * scale
         yd[f] = y[f] * scale

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import OpticapError
+from opticap.geometry import rotation_between
 
 __all__ = ["UP_AXES", "UP_DIRECTIONS", "rotation_to_up"]
 
@@ -62,17 +63,4 @@ def rotation_to_up(world_up: ArrayLike, up: str) -> NDArray[np.float64]:
     if not np.isfinite(norm) or norm == 0.0:
         raise OpticapError(f"world up {a.tolist()} is not a direction")
     a = a / norm
-    b = np.asarray(UP_AXES[up])
-    axis = np.cross(a, b)
-    s, c = float(np.linalg.norm(axis)), float(a @ b)
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        # Opposite: a half turn about an axis at right angles to up (x unless up is x).
-        k = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        k = k - (k @ a) * a
-        k /= np.linalg.norm(k)
-        return np.asarray(2.0 * np.outer(k, k) - np.eye(3))
-    k = axis / s
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.asarray(np.eye(3) + s * K + (1.0 - c) * (K @ K))
+    return rotation_between(a, np.asarray(UP_AXES[up], dtype=np.float64))

@@ -700,7 +700,7 @@ def _shade(
 
 # ---------------------------------------------------------------------- pose generators
 def _rotation_about(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
-    from opticap.camera import rotation_from_rodrigues
+    from opticap.geometry import rotation_from_rodrigues
 
     n = np.linalg.norm(axis)
     return rotation_from_rodrigues(axis / n * angle) if n > 0 else np.eye(3)
