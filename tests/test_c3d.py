@@ -27,6 +27,9 @@ READ = {
     "btkdata/c3d.org/sample01/Eb015vi.c3d": (26, 50.0, 450),
     "btkdata/c3d.org/sample01/Eb015vr.c3d": (26, 50.0, 450),
     "btkdata/c3d.org/sample20/phasespace_sample.c3d": (40, 30.0, 701),
+    "btkdata/gait/Analysis.c3d": (24, 100.0, 101),
+    "btkdata/gait/FunctionalWalk.c3d": (146, 120.0, 438),
+    "btkdata/gait/PiG_Motion3_FF.c3d": (97, 100.0, 293),
     "btkdata/others/Gait.c3d": (33, 100.0, 487),
     "btkdata/others/Res16bits.c3d": (44, 100.0, 100),
     "cmu/01_01.c3d": (42, 120.0, 2751),
@@ -36,6 +39,13 @@ REFUSED = {
     "btkdata/c3d.org/sample13/Dance.c3d": "OFFSET parameter is not an INT",
     "btkdata/c3d.org/sample13/golfswing.c3d": "OFFSET parameter is not an INT",
     "btkdata/others/mocap36.c3d": "overruns the next record",
+}
+
+#: The header's first frame where it is not 1 (trials cut from a longer recording).
+FIRST_FRAME = {
+    "cmu/01_01.c3d": 40,
+    "btkdata/gait/FunctionalWalk.c3d": 480,
+    "btkdata/gait/PiG_Motion3_FF.c3d": 725,
 }
 
 needs_shared = pytest.mark.skipif(
@@ -100,7 +110,7 @@ def test_every_shared_c3d_is_read_or_refused_cleanly() -> None:
                 n_frames,
             ), relative
             assert motion.points_world.shape == (n_frames, n_markers, 3)
-            assert motion.first_frame == 1 or relative == "cmu/01_01.c3d"
+            assert motion.first_frame == FIRST_FRAME.get(relative, 1), relative
             assert len(set(motion.names)) == n_markers
         else:
             with pytest.raises(DataFileError) as info:
