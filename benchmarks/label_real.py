@@ -50,7 +50,7 @@ from opticap.blobs import Blobs  # noqa: E402
 from opticap.evaluate import LabelScore, evaluate_labels, label_breaks  # noqa: E402
 from opticap.label import LabelSettings, label  # noqa: E402
 from opticap.markerset import SEED10_FROM_CMU41, MarkerSet, builtin_markerset  # noqa: E402
-from opticap.rig import load_rig  # noqa: E402
+from opticap.rigfile import load_rig  # noqa: E402
 from opticap.synth.motion import cmu_excerpt  # noqa: E402
 from opticap.synth.observe import real_motion_take  # noqa: E402
 from opticap.track import track_take  # noqa: E402

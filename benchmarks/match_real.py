@@ -38,7 +38,7 @@ from opticap.blobs import Blobs  # noqa: E402
 from opticap.evaluate import evaluate_points, match_frame  # noqa: E402
 from opticap.match import Matcher, MatchSettings  # noqa: E402
 from opticap.points import Points  # noqa: E402
-from opticap.rig import load_rig  # noqa: E402
+from opticap.rigfile import load_rig  # noqa: E402
 from opticap.trajectories import Trajectories  # noqa: E402
 
 BTS = ROOT.parent / "shared" / "data" / "bts-gait9-7cam-ir"

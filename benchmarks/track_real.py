@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from opticap.blobs import Blobs  # noqa: E402
 from opticap.evaluate import evaluate_trajectories  # noqa: E402
-from opticap.rig import load_rig  # noqa: E402
+from opticap.rigfile import load_rig  # noqa: E402
 from opticap.rigid import kabsch  # noqa: E402
 from opticap.track import track_take  # noqa: E402
 from opticap.trajectories import Status, Trajectories  # noqa: E402

@@ -453,7 +453,7 @@ def test_bts_detections_load_fast_with_right_counts(bts_blobs: tuple[Blobs, floa
 def test_bts_undistortion_with_the_real_rig(bts_blobs: tuple[Blobs, float]) -> None:
     from scipy.spatial import cKDTree
 
-    from opticap.rig import load_rig
+    from opticap.rigfile import load_rig
 
     blobs = bts_blobs[0]
     rig = load_rig(BTS / "calibration.toml")

@@ -16,8 +16,6 @@ import pytest
 from opticap.camera import Camera
 from opticap.errors import OpticapError, RigFileError
 from opticap.rig import Rig, WorldFrame
-from opticap.rig import load_rig as rig_load_rig
-from opticap.rig import save_rig as rig_save_rig
 from opticap.rigfile import RIG_FORMAT_VERSION, import_caliscope, load_rig, save_rig
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -124,7 +122,7 @@ def test_world_definition_and_calibration_metadata_round_trip(saved, tmp_path):
     again = load_rig(save_rig(vendor, tmp_path / "vendor.toml"))
     assert again.world == WorldFrame("vendor", (0.0, 1.0, 0.0), "m", "lab, y up")
     # the wrappers in opticap.rig are the same functions
-    assert rig_load_rig(rig_save_rig(vendor, tmp_path / "v2.toml")).world == again.world
+    assert load_rig(save_rig(vendor, tmp_path / "v2.toml")).world == again.world
 
 
 def test_file_layout_is_aniposelib_tables_plus_metadata(saved):
