@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,6 +20,14 @@ def opticap(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "opticap", *args], capture_output=True, text=True, timeout=300
     )
+
+
+def as_json(result: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    """The one JSON object a command printed with ``--json``."""
+    assert result.returncode == 0, result.stderr
+    record = json.loads(result.stdout)
+    assert isinstance(record, dict)
+    return record
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +65,19 @@ def test_intrinsics_from_a_folder_of_camera_folders(boards: Path, tmp_path: Path
         assert (tmp_path / "intrinsics-coverage" / f"{name}.png").is_file()
     assert rig.metadata["calibration"]["stage"] == "intrinsics"
     assert "RMS px" in result.stdout
+    # --json: the same figures, one object (one camera here, to keep it short).
+    record = as_json(
+        opticap(
+            "calibrate", "intrinsics", f"left={boards / 'intrinsics' / 'left'}",
+            "--pattern", "chessboard_*.png", "--out", str(tmp_path / "left.toml"), "--json",
+        )
+    )  # fmt: skip
+    left = load_rig(tmp_path / "left.toml")["left"]
+    figures = record["cameras"]["left"]
+    assert list(record["cameras"]) == ["left"] and figures["views"] == 8
+    assert figures["fx_px"] == left.K[0, 0] and figures["cx_px"] == left.K[0, 2]
+    assert 0 < figures["rms_px"] < 1 and 0 < figures["coverage"] <= 1
+    assert record["coverage_images"] == str(tmp_path / "left-coverage")
 
 
 def test_square_count_mistake_is_one_clear_line(boards: Path, tmp_path: Path) -> None:
@@ -109,18 +132,22 @@ def test_wand_then_floor_board(tmp_path: Path) -> None:
         [cam.replace(R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3)) for cam in truth]
     )
     save_rig(posed_not, tmp_path / "intrinsics.toml")
-    result = opticap(
-        "calibrate",
-        "wand",
-        "--intrinsics",
-        str(tmp_path / "intrinsics.toml"),
-        "--blobs",
-        str(tmp_path / "wand.npz"),
-        "--out",
-        str(tmp_path / "wand.toml"),
+    wand = as_json(
+        opticap(
+            "calibrate",
+            "wand",
+            "--intrinsics",
+            str(tmp_path / "intrinsics.toml"),
+            "--blobs",
+            str(tmp_path / "wand.npz"),
+            "--out",
+            str(tmp_path / "wand.toml"),
+            "--json",
+        )
     )
-    assert result.returncode == 0, result.stderr
-    assert "wand length error" in result.stdout
+    assert list(wand["cameras"]) == list(truth.names) and wand["frames_used"] > 100
+    assert wand["wand_length_error_rms_mm"] < 1.0
+    assert all(c["reprojection_rms_px"] < 0.2 for c in wand["cameras"].values())
     spec = CharucoSpec(squares=(4, 5), square_m=0.2, marker_m=0.15)
     R_wb, t_wb = floor_board_pose(truth, spec)
     (tmp_path / "floor").mkdir()
@@ -145,6 +172,7 @@ def test_wand_then_floor_board(tmp_path: Path) -> None:
         str(tmp_path / "rig.toml"),
     )
     assert result.returncode == 0, result.stderr
+    assert "floor fit RMS" in result.stdout and "reprojection RMS px" in result.stdout
     rig = load_rig(tmp_path / "rig.toml")
     assert rig.world.definition == "floor" and rig.world.up == (0.0, 0.0, 1.0)
     # The world's origin is the board's origin corner: the true centres shifted by it.
@@ -180,9 +208,12 @@ def test_extrinsics_from_the_floor_board(boards: Path, tmp_path: Path) -> None:
         "150",
         "--out",
         str(tmp_path / "rig.toml"),
+        "--json",
     )
-    assert result.returncode == 0, result.stderr
+    record = as_json(result)
     rig = load_rig(tmp_path / "rig.toml")
     assert rig.world.definition == "floor"
+    assert list(record["cameras"]) == list(rig.names) and record["views_left_out"] == 0
+    assert record["world_origin"] == rig.world.origin
     for name in rig.names:  # heights above the floor do not depend on where the board's origin is
         assert abs(rig[name].center_world[2] - truth[name].center_world[2]) < 0.03

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,6 +20,14 @@ def opticap(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "opticap", *args], capture_output=True, text=True, timeout=300
     )
+
+
+def as_json(result: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    """The one JSON object a command printed with ``--json``."""
+    assert result.returncode == 0, result.stderr
+    record = json.loads(result.stdout)
+    assert isinstance(record, dict)
+    return record
 
 
 @pytest.fixture(scope="module")
@@ -49,11 +59,16 @@ def test_run_with_automatic_static_masks(take: Path, tmp_path: Path) -> None:
         str(take / "rig.toml"),
         "--out",
         str(out),
+        "--json",
     )
-    assert result.returncode == 0, result.stderr
+    record = as_json(result)
     from opticap.detect.mask import load_mask_png
 
     blobs = Blobs.load(out)
+    assert record["blobs"] == len(blobs) and record["frames"] == len(blobs.frames)
+    assert record["static_masks"] == str(tmp_path / "out" / "blobs-masks")
+    counts = blobs.counts_per_camera()
+    assert record["blobs_per_frame"] == {n: c / record["frames"] for n, c in counts.items()}
     truth = np.load(take / "truth" / "image_truth.npz")
     expected = 0
     for c, name in enumerate(("left", "right")):
@@ -83,6 +98,34 @@ def test_preview_and_suggest(take: Path, tmp_path: Path) -> None:
     )
     assert result.returncode == 0, result.stderr
     assert 'kind = "bright"' in result.stdout
+    record = as_json(
+        opticap(
+            "detect", "suggest", str(take / "videos" / "left.mkv"), "--markers", str(n),
+            "--kind", "ir", "--json",
+        )
+    )  # fmt: skip
+    assert record["markers"] == n and record["settings"]["kind"] == "bright"
+    shown = as_json(
+        opticap(
+            "detect", "preview", str(take / "videos"), "--kind", "ir", "--frame", "1",
+            "--out", str(tmp_path / "p1"), "--json",
+        )
+    )  # fmt: skip
+    assert shown["frame"] == 1 and list(shown["cameras"]) == ["left", "right"]
+    assert shown["cameras"]["left"]["image"] == str(tmp_path / "p1" / "left.png")
+    assert all(c["blobs"] > 0 for c in shown["cameras"].values())
+
+
+def test_overlay_json(take: Path, tmp_path: Path) -> None:
+    record = as_json(
+        opticap(
+            "overlay", str(take / "videos"), "--rig", str(take / "rig.toml"),
+            "--traj", str(take / "truth" / "trajectories.npz"), "--camera", "left",
+            "--scale", "0.5", "--out", str(tmp_path / "o"), "--json",
+        )
+    )  # fmt: skip
+    assert list(record["files"]) == ["left"]
+    assert Path(record["files"]["left"]).is_file()
 
 
 def test_missing_take_folder_is_one_line(tmp_path: Path) -> None:

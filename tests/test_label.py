@@ -7,6 +7,7 @@ model and the tracker, with body occluders, as a user's take would.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from opticap.label import (
     learn_model,
 )
 from opticap.markerset import SEED10_FROM_CMU41, builtin_markerset
-from opticap.rig import load_rig
+from opticap.rigfile import load_rig
 from opticap.synth.motion import MotionSampler, cmu_excerpt, place_in_volume
 from opticap.synth.observe import real_motion_take
 from opticap.track import track_take
@@ -213,6 +214,10 @@ def test_label_command(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def
     labelled = Trajectories.load(out)
     assert labelled.marker_ids[:41] == CMU41.markers
     assert model.exists()
+    main(["label", str(src), "--markerset", "cmu41", "--out", str(out), "--json"])
+    record = json.loads(capsys.readouterr().out)
+    assert record["named"] == record["markers"] == 41 and record["markerset"] == "cmu41"
+    assert record["wrote"] == str(out) and record["model"] is None and record["csv"] is None
     with pytest.raises(SystemExit) as exc:
         main(["label", str(src), "--markerset", "nosuchset", "--out", str(out)])
     assert exc.value.code == 2
@@ -296,6 +301,13 @@ def test_poses_command_writes_one_csv_per_rigid_segment(tmp_path, capsys) -> Non
     head = (tmp_path / "poses" / "head.csv").read_text().splitlines()
     assert head[0] == "frame,x,y,z,qx,qy,qz,qw,rms_residual_mm,n_markers"
     assert len(head) == 201
+    main(["poses", str(src), "--markerset", "cmu41", "--out", str(tmp_path / "j"), "--json"])
+    record = json.loads(capsys.readouterr().out)
+    assert list(record["segments"]) == rigid
+    head_pose = record["segments"]["head"]
+    assert head_pose["posed_frames"] == head_pose["frames"] == 200
+    assert head_pose["wrote"] == str(tmp_path / "j" / "head.csv")
+    assert head_pose["median_residual_mm"] < 2.0
     with pytest.raises(SystemExit) as exc:
         main(
             ["poses", str(src), "--markerset", "cmu41", "--out", str(tmp_path), "--segment", "tail"]

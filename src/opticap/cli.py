@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -89,18 +90,49 @@ def _progress(quiet: bool) -> Progress:
     )
 
 
+#: ``--json`` of every command that reports: one JSON object on stdout instead of the text.
+JsonFlag = Annotated[
+    bool,
+    typer.Option("--json", help="Print one JSON object (the same figures) instead of the text."),
+]
+
+
+def _print_json(record: dict[str, Any]) -> None:
+    """The one JSON object of a command's ``--json``: its record, with the version."""
+    import json
+
+    from opticap.fileio import json_safe
+
+    print(json.dumps(json_safe({"opticap_version": __version__, **record}), indent=1))
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        out.print(f"opticap {__version__}", highlight=False)
+        raise typer.Exit()
+
+
 @app.callback()
 def _main(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log more.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only errors.")] = False,
+    show_version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_show_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
 ) -> None:
     _setup_logging(verbose, quiet)
 
 
 @app.command()
-def version() -> None:
+def version(as_json: JsonFlag = False) -> None:
     """Print the version."""
-    out.print(f"opticap {__version__}")
+    if as_json:
+        _print_json({})
+        return
+    out.print(f"opticap {__version__}", highlight=False)
 
 
 @app.command()
@@ -112,14 +144,17 @@ def synth(
         "synthetic-take"
     ),
     workers: Annotated[int, typer.Option(help="Processes (0: one per core).")] = 0,
+    as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Render a synthetic take with ground truth from a scene description."""
     from opticap.synth.scene import Scene, load_scene
 
     description = load_scene(scene) if scene is not None else Scene().validate()
-    manifest = _write_take_with_progress(description, out_dir, workers, quiet)
-    if not quiet:
+    manifest = _write_take_with_progress(description, out_dir, workers, quiet or as_json)
+    if as_json:
+        _print_json({"folder": out_dir, "manifest": manifest})
+    elif not quiet:
         _print_manifest(manifest, out_dir)
 
 
@@ -173,21 +208,42 @@ def demo(
 
 
 @rig_app.command("show")
-def rig_show(path: Annotated[Path, typer.Argument(help="Rig file (calibration.toml).")]) -> None:
+def rig_show(
+    path: Annotated[Path, typer.Argument(help="Rig file (calibration.toml).")],
+    as_json: JsonFlag = False,
+) -> None:
     """List a rig's cameras: size, focal length, distortion, position."""
     from opticap.rigfile import load_rig
 
     rig = load_rig(path)
+    record: dict[str, Any] = {
+        "rig": path,
+        "world": rig.world.definition,
+        "cameras": {
+            cam.name: {
+                "size": [cam.width, cam.height],
+                "model": cam.model,
+                "fx_px": cam.K[0, 0],
+                "fy_px": cam.K[1, 1],
+                "dist": cam.dist,
+                "centre_world_m": cam.center_world,
+            }
+            for cam in rig
+        },
+    }
+    if as_json:
+        _print_json(record)
+        return
     table = Table(title=f"{path}: {len(rig)} cameras, world: {rig.world.definition}")
     for col in ("camera", "size", "fx, fy (px)", "k1, k2", "centre (m)"):
         table.add_column(col)
-    for cam in rig:
-        c = cam.center_world
+    for name, cam in record["cameras"].items():
+        c = cam["centre_world_m"]
         table.add_row(
-            cam.name,
-            f"{cam.width}x{cam.height}",
-            f"{cam.K[0, 0]:.1f}, {cam.K[1, 1]:.1f}",
-            f"{cam.dist[0]:+.4f}, {cam.dist[1]:+.4f}",
+            name,
+            "x".join(str(v) for v in cam["size"]),
+            f"{cam['fx_px']:.1f}, {cam['fy_px']:.1f}",
+            f"{cam['dist'][0]:+.4f}, {cam['dist'][1]:+.4f}",
             f"{c[0]:+.3f}, {c[1]:+.3f}, {c[2]:+.3f}",
         )
     out.print(table)
@@ -197,13 +253,18 @@ def rig_show(path: Annotated[Path, typer.Argument(help="Rig file (calibration.to
 def rig_import_caliscope(
     path: Annotated[Path, typer.Argument(help="caliscope camera_array.toml")],
     output: Annotated[Path, typer.Argument(help="Rig file to write.")],
+    as_json: JsonFlag = False,
 ) -> None:
     """Convert caliscope's camera_array.toml into an opticap rig file."""
     from opticap.rigfile import import_caliscope, save_rig
 
     rig = import_caliscope(path)
     save_rig(rig, output)
-    out.print(f"wrote {output} ({len(rig)} cameras)")
+    record: dict[str, Any] = {"wrote": output, "cameras": list(rig.names)}
+    if as_json:
+        _print_json(record)
+        return
+    out.print(f"wrote {output} ({len(record['cameras'])} cameras)")
 
 
 @blobs_app.command("import")
@@ -211,6 +272,7 @@ def blobs_import(
     csv_path: Annotated[Path, typer.Argument(help="CSV with frame,camera,x,y[,area].")],
     output: Annotated[Path, typer.Argument(help="Blobs file to write (.npz).")],
     rig: Annotated[Path | None, typer.Option(help="Rig file: also undistort the centres.")] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """Import 2D centroids from another system into a Blobs table."""
     from opticap.blobs import Blobs
@@ -221,9 +283,19 @@ def blobs_import(
     if the_rig is not None:
         blobs = blobs.with_undistortion(the_rig)
     blobs.save(output)
+    record: dict[str, Any] = {
+        "wrote": output,
+        "blobs": len(blobs),
+        "cameras": list(blobs.camera_names),
+        "frames": len(blobs.frames),
+        "undistorted": the_rig is not None,
+    }
+    if as_json:
+        _print_json(record)
+        return
     out.print(
-        f"wrote {output}: {len(blobs)} blobs, {len(blobs.camera_names)} cameras, "
-        f"{len(blobs.frames)} frames"
+        f"wrote {output}: {record['blobs']} blobs, {len(record['cameras'])} cameras, "
+        f"{record['frames']} frames"
     )
 
 
@@ -241,7 +313,7 @@ def _board_spec(
     inverted: bool,
 ) -> Any:
     """A board description from command-line options (sizes like ``9x6``)."""
-    from opticap.synth.boards import CharucoSpec, ChessboardSpec
+    from opticap.calibrate.boards import CharucoSpec, ChessboardSpec
 
     try:
         cols, rows = (int(v) for v in size.lower().split("x"))
@@ -319,6 +391,7 @@ def calibrate_intrinsics_command(
     pattern: Annotated[str, typer.Option(help="Which files of each folder (glob).")] = "*",
     model: Annotated[str, typer.Option(help="opencv5, k1k2 or fisheye.")] = "opencv5",
     step: Annotated[int, typer.Option(help="Use every n-th image or video frame.")] = 1,
+    as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Intrinsics of every camera from board images (Zhang's method), with a coverage PNG each."""
@@ -333,7 +406,7 @@ def calibrate_intrinsics_command(
     spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
     cameras = _camera_sources(sources, pattern)
     results = {}
-    with _progress(quiet) as progress:
+    with _progress(quiet or as_json) as progress:
         for name, where in cameras.items():
             task = progress.add_task(f"{name}: finding the board", total=None)
 
@@ -361,19 +434,42 @@ def calibrate_intrinsics_command(
         },
     )
     save_rig(rig, out_path)
+    record: dict[str, Any] = {
+        "wrote": out_path,
+        "coverage_images": report_dir,
+        "cameras": {
+            name: {
+                "views": len(r.sources),
+                "dropped": len(r.dropped),
+                "rms_px": r.rms_px,
+                "fx_px": r.K[0, 0],
+                "fx_std_px": r.std.get("fx", float("nan")),
+                "fy_px": r.K[1, 1],
+                "cx_px": r.K[0, 2],
+                "cy_px": r.K[1, 2],
+                "dist": r.dist,
+                "coverage": r.coverage.fraction,
+                "corner_cells_covered": int(r.coverage.corners.sum()),
+            }
+            for name, r in results.items()
+        },
+    }
+    if as_json:
+        _print_json(record)
+        return
     table = Table(title=f"intrinsics written to {out_path}")
     for col in ("camera", "views", "dropped", "RMS px", "fx ± std", "cx, cy", "k1", "coverage"):
         table.add_column(col)
-    for name, r in results.items():
+    for name, r in record["cameras"].items():
         table.add_row(
             name,
-            str(len(r.sources)),
-            str(len(r.dropped)),
-            f"{r.rms_px:.3f}",
-            f"{r.K[0, 0]:.1f} ± {r.std.get('fx', float('nan')):.2f}",
-            f"{r.K[0, 2]:.1f}, {r.K[1, 2]:.1f}",
-            f"{r.dist[0]:+.4f}",
-            f"{100 * r.coverage.fraction:.0f} %, corners {int(r.coverage.corners.sum())}/4",
+            str(r["views"]),
+            str(r["dropped"]),
+            f"{r['rms_px']:.3f}",
+            f"{r['fx_px']:.1f} ± {r['fx_std_px']:.2f}",
+            f"{r['cx_px']:.1f}, {r['cy_px']:.1f}",
+            f"{r['dist'][0]:+.4f}",
+            f"{100 * r['coverage']:.0f} %, corners {r['corner_cells_covered']}/4",
         )
     out.print(table)
     out.print(f"corner coverage images: {report_dir}/")
@@ -387,16 +483,25 @@ def _load_blobs(path: Path, camera_names: tuple[str, ...] | None = None) -> Any:
     return Blobs.from_csv(path, camera_names=camera_names)
 
 
-def _print_rig_summary(title: str, rig: Any, rms: dict[str, float]) -> None:
+def _posed_cameras(rig: Any, rms: Mapping[str, float]) -> dict[str, dict[str, Any]]:
+    """Each posed camera's centre (m) and reprojection RMS (px), for the calibrate reports."""
+    return {
+        cam.name: {
+            "centre_world_m": cam.center_world,
+            "reprojection_rms_px": rms.get(cam.name, float("nan")),
+        }
+        for cam in rig
+    }
+
+
+def _print_rig_summary(title: str, cameras: Mapping[str, Mapping[str, Any]]) -> None:
     table = Table(title=title)
     for col in ("camera", "centre (m)", "reprojection RMS px"):
         table.add_column(col)
-    for cam in rig:
-        c = cam.center_world
+    for name, cam in cameras.items():
+        c = cam["centre_world_m"]
         table.add_row(
-            cam.name,
-            f"{c[0]:+.4f}, {c[1]:+.4f}, {c[2]:+.4f}",
-            f"{rms.get(cam.name, float('nan')):.3f}",
+            name, f"{c[0]:+.4f}, {c[1]:+.4f}, {c[2]:+.4f}", f"{cam['reprojection_rms_px']:.3f}"
         )
     out.print(table)
 
@@ -430,6 +535,7 @@ def calibrate_extrinsics_command(
         typer.Option(help="The image name (or frame number) whose board defines the world."),
     ] = None,
     step: Annotated[int, typer.Option(help="Use every n-th image or video frame.")] = 1,
+    as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Camera poses and the world from boards seen by the cameras (the board method)."""
@@ -440,7 +546,7 @@ def calibrate_extrinsics_command(
     rig = load_rig(intrinsics)
     spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
     observations = []
-    with _progress(quiet) as progress:
+    with _progress(quiet or as_json) as progress:
         for name, where in _camera_sources(sources, pattern).items():
             if name not in rig:
                 raise OpticapError(f"camera {name!r} is not in the intrinsics", intrinsics)
@@ -466,8 +572,19 @@ def calibrate_extrinsics_command(
         rig, observations, world="upright" if upright else "floor", world_view=world_view
     )
     save_rig(result.rig, out_path)
-    _print_rig_summary(f"extrinsics written to {out_path}", result.rig, dict(result.rms_px))
-    out.print(f"world from view {result.world_view!r}: {result.rig.world.origin}")
+    record: dict[str, Any] = {
+        "wrote": out_path,
+        "cameras": _posed_cameras(result.rig, result.rms_px),
+        "world_view": result.world_view,
+        "world_origin": result.rig.world.origin,
+        "weak_cameras": list(result.weak_cameras),
+        "views_left_out": len(result.rejected),
+    }
+    if as_json:
+        _print_json(record)
+        return
+    _print_rig_summary(f"extrinsics written to {out_path}", record["cameras"])
+    out.print(f"world from view {result.world_view!r}: {record['world_origin']}")
     if result.weak_cameras:
         out.print(f"weakly connected cameras: {', '.join(result.weak_cameras)}")
     if result.rejected:
@@ -487,6 +604,7 @@ def calibrate_wand_command(
     refine_intrinsics: Annotated[
         bool, typer.Option(help="Also refine fx, fy, cx, cy in the bundle adjustment.")
     ] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Camera poses from a wand waved through the volume; scale from the wand length."""
     from dataclasses import replace
@@ -511,12 +629,21 @@ def calibrate_wand_command(
     )
     result = calibrate_wand(table, rig, settings, progress=lambda line: console.log(line))
     save_rig(result.rig, out_path)
-    _print_rig_summary(
-        f"wand calibration written to {out_path}", result.rig, result.reprojection_rms_px
-    )
+    record: dict[str, Any] = {
+        "wrote": out_path,
+        "cameras": _posed_cameras(result.rig, result.reprojection_rms_px),
+        "wand_length_error_mean_mm": result.wand_length_error_mean_mm,
+        "wand_length_error_rms_mm": result.wand_length_error_rms_mm,
+        "frames_used": len(result.frames_used),
+        "weak_cameras": list(result.weak_cameras),
+    }
+    if as_json:
+        _print_json(record)
+        return
+    _print_rig_summary(f"wand calibration written to {out_path}", record["cameras"])
     out.print(
-        f"wand length error: mean {result.wand_length_error_mean_mm:.3f} mm, "
-        f"RMS {result.wand_length_error_rms_mm:.3f} mm over {len(result.frames_used)} frames"
+        f"wand length error: mean {record['wand_length_error_mean_mm']:.3f} mm, "
+        f"RMS {record['wand_length_error_rms_mm']:.3f} mm over {record['frames_used']} frames"
     )
     if result.weak_cameras:
         out.print(f"weakly connected cameras: {', '.join(result.weak_cameras)}")
@@ -545,6 +672,7 @@ def calibrate_floor_command(
     marker_mm: Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")] = None,
     dictionary: Annotated[str, typer.Option(help="ChArUco dictionary.")] = "DICT_4X4_50",
     inverted: Annotated[bool, typer.Option(help="ChArUco board printed inverted.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Set the world (z up, floor z = 0) from a board on the floor or floor markers."""
     import cv2
@@ -592,12 +720,21 @@ def calibrate_floor_command(
             raise OpticapError("the floor board was found in fewer than two cameras")
         result = floor_from_board(rig, detections, spec.object_points())
     save_rig(result.rig, out_path)
-    _print_rig_summary(
-        f"world set from the floor, written to {out_path}", result.rig, result.reprojection_rms_px
-    )
+    record: dict[str, Any] = {
+        "wrote": out_path,
+        "cameras": _posed_cameras(result.rig, result.reprojection_rms_px),
+        "fit_rms_mm": result.fit_rms_mm,
+        "points": result.n_points,
+        "scale_ratio": result.scale_ratio,
+        "world_origin": result.rig.world.origin,
+    }
+    if as_json:
+        _print_json(record)
+        return
+    _print_rig_summary(f"world set from the floor, written to {out_path}", record["cameras"])
     out.print(
-        f"floor fit RMS {result.fit_rms_mm:.2f} mm over {result.n_points} points; "
-        f"scale check {result.scale_ratio:.5f}; origin: {result.rig.world.origin}"
+        f"floor fit RMS {record['fit_rms_mm']:.2f} mm over {record['points']} points; "
+        f"scale check {record['scale_ratio']:.5f}; origin: {record['world_origin']}"
     )
 
 
@@ -665,6 +802,7 @@ def detect_run(
         bool, typer.Option(help="Mark unreadable frames missing instead of stopping.")
     ] = False,
     workers: Annotated[int, typer.Option(help="Processes.")] = 2,
+    as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Detect the markers in every frame of a take into a Blobs table."""
@@ -688,7 +826,8 @@ def detect_run(
             if (masks / f"{name}.png").is_file():
                 mask_files[name] = masks / f"{name}.png"
     policy: Literal["skip", "error"] = "skip" if skip_bad_frames else "error"
-    with _progress(quiet) as progress:
+    mask_folder: Path | None = None
+    with _progress(quiet or as_json) as progress:
         if auto_mask:
             task = progress.add_task("finding static blobs", total=None)
 
@@ -698,14 +837,13 @@ def detect_run(
             sample = detect_take(
                 take, per_camera, workers=workers, progress=first, on_bad_frame=policy
             )
-            folder = masks or out_path.with_name(out_path.stem + "-masks")
-            folder.mkdir(parents=True, exist_ok=True)
+            mask_folder = masks or out_path.with_name(out_path.stem + "-masks")
+            mask_folder.mkdir(parents=True, exist_ok=True)
             mask_files = {}
             for name, source in zip(take.camera_names, take.sources.values(), strict=True):
                 mask = mask_from_blobs(sample, name, source.size)
-                save_mask_png(mask, folder / f"{name}.png")
-                mask_files[name] = folder / f"{name}.png"
-            out.print(f"static masks written to {folder}/ (edit them and pass --masks)")
+                save_mask_png(mask, mask_folder / f"{name}.png")
+                mask_files[name] = mask_folder / f"{name}.png"
         task = progress.add_task("detecting", total=None)
 
         def report(stage: str, done: int, total: int) -> None:
@@ -721,10 +859,22 @@ def detect_run(
             on_bad_frame=policy,
         )
     blobs.save(out_path)
-    counts = blobs.counts_per_camera()
+    n_frames = len(take.frames)
+    record: dict[str, Any] = {
+        "wrote": out_path,
+        "blobs": len(blobs),
+        "frames": n_frames,
+        "blobs_per_frame": {n: c / max(n_frames, 1) for n, c in blobs.counts_per_camera().items()},
+        "static_masks": mask_folder,
+    }
+    if as_json:
+        _print_json(record)
+        return
+    if mask_folder is not None:
+        out.print(f"static masks written to {mask_folder}/ (edit them and pass --masks)")
     out.print(
-        f"wrote {out_path}: {len(blobs)} blobs in {len(take.frames)} frames; per camera "
-        + ", ".join(f"{n} {c / max(len(take.frames), 1):.1f}" for n, c in counts.items())
+        f"wrote {out_path}: {record['blobs']} blobs in {n_frames} frames; per camera "
+        + ", ".join(f"{n} {v:.1f}" for n, v in record["blobs_per_frame"].items())
         + " a frame"
     )
 
@@ -739,6 +889,7 @@ def detect_preview(
     kind: Annotated[str, typer.Option(help="colour or ir.")] = "colour",
     settings: Annotated[Path | None, typer.Option(help="Detector settings (TOML).")] = None,
     masks: Annotated[Path | None, typer.Option(help="Folder of <camera>.png static masks.")] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """One frame per camera with the mask and the detections drawn, to tune thresholds."""
     import cv2
@@ -752,6 +903,7 @@ def detect_preview(
     take = SyncedTake.from_folder(videos)
     per_camera = _per_camera(_detector_settings(kind, settings), take.camera_names)
     out_dir.mkdir(parents=True, exist_ok=True)
+    cameras: dict[str, dict[str, Any]] = {}
     for name, source in zip(take.camera_names, take.sources.values(), strict=True):
         image = source.read(frame)
         mask = None
@@ -763,8 +915,15 @@ def detect_preview(
         if not ok:
             raise OpticapError("cannot encode the preview", out_dir / f"{name}.png")
         write_bytes(out_dir / f"{name}.png", png.tobytes())
-        found = len(detector.detect(image, mask))
-        out.print(f"{name}: {found} blobs in frame {frame} -> {out_dir / (name + '.png')}")
+        cameras[name] = {
+            "blobs": len(detector.detect(image, mask)),
+            "image": out_dir / f"{name}.png",
+        }
+    if as_json:
+        _print_json({"frame": frame, "cameras": cameras})
+        return
+    for name, found in cameras.items():
+        out.print(f"{name}: {found['blobs']} blobs in frame {frame} -> {found['image']}")
 
 
 @detect_app.command("suggest")
@@ -773,6 +932,7 @@ def detect_suggest(
     markers: Annotated[int, typer.Option(help="How many markers are visible in that frame.")],
     frame: Annotated[int, typer.Option(help="Which frame.")] = 0,
     kind: Annotated[str, typer.Option(help="colour or ir.")] = "colour",
+    as_json: JsonFlag = False,
 ) -> None:
     """Propose detector thresholds from a frame in which you know how many markers show."""
     import tomli_w
@@ -783,6 +943,11 @@ def detect_suggest(
         raise OpticapError(f"--kind: expected colour or ir, got {kind!r}")
     image = read_frame(video, frame)
     found = suggest_thresholds(image, markers, "colour" if kind == "colour" else "bright")
+    if as_json:
+        _print_json(
+            {"video": video, "frame": frame, "markers": markers, "settings": found.to_dict()}
+        )
+        return
     out.print(f"# settings that find exactly {markers} markers in frame {frame} of {video}")
     out.print(tomli_w.dumps(found.to_dict()), highlight=False, markup=False)
 
@@ -811,6 +976,7 @@ def match_command(
     rig: Annotated[Path, typer.Option(help="Rig file (calibration.toml).")],
     output: Annotated[Path, typer.Option("--out", help="Points file to write (.npz).")],
     csv: Annotated[bool, typer.Option(help="Also write the points as CSV beside it.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Find the 3D points of every frame from geometry alone (no tracking)."""
     import numpy as np
@@ -822,10 +988,19 @@ def match_command(
     points.save(output)
     if csv:
         points.to_csv(output.with_suffix(".csv"))
-    res = np.nanmedian(points.residual_px) if len(points) else float("nan")
+    record: dict[str, Any] = {
+        "wrote": output,
+        "csv": output.with_suffix(".csv") if csv else None,
+        "points": len(points),
+        "frames": len(blobs.frames),
+        "median_residual_px": np.nanmedian(points.residual_px) if len(points) else float("nan"),
+    }
+    if as_json:
+        _print_json(record)
+        return
     out.print(
-        f"wrote {output}: {len(points)} points in {len(blobs.frames)} frames, "
-        f"median residual {res:.3f} px"
+        f"wrote {output}: {record['points']} points in {record['frames']} frames, "
+        f"median residual {record['median_residual_px']:.3f} px"
     )
 
 
@@ -841,6 +1016,7 @@ def track_command(
     csv: Annotated[
         bool, typer.Option(help="Also write the trajectories as CSV beside it.")
     ] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Track every marker of a take: blobs in, unlabelled trajectories out."""
     import numpy as np
@@ -859,12 +1035,23 @@ def track_command(
     tracks.save(output)
     if csv:
         tracks.to_csv(output.with_suffix(".csv"))
-    counts = tracks.count_by_status()
-    n_amb = len(tracks.metadata.get("ambiguities", []))
+    record: dict[str, Any] = {
+        "wrote": output,
+        "csv": output.with_suffix(".csv") if csv else None,
+        "tracks": tracks.n_markers,
+        "frames": tracks.n_frames,
+        "samples": tracks.count_by_status(),
+        "undecidable_reidentifications": len(tracks.metadata.get("ambiguities", [])),
+    }
+    if as_json:
+        _print_json(record)
+        return
     out.print(
-        f"wrote {output}: {tracks.n_markers} tracks over {tracks.n_frames} frames; "
-        + ", ".join(f"{k.lower()} {v}" for k, v in counts.items() if v and k != "MISSING")
-        + f"; {n_amb} undecidable re-identifications"
+        f"wrote {output}: {record['tracks']} tracks over {record['frames']} frames; "
+        + ", ".join(
+            f"{k.lower()} {v}" for k, v in record["samples"].items() if v and k != "MISSING"
+        )
+        + f"; {record['undecidable_reidentifications']} undecidable re-identifications"
     )
 
 
@@ -891,6 +1078,7 @@ def label_command(
     csv: Annotated[
         bool, typer.Option(help="Also write the trajectories as CSV beside it.")
     ] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Name the tracks of a take from a marker set (automatic, no labelled data needed)."""
     from opticap.label import LabelSettings, SubjectModel, label
@@ -914,11 +1102,24 @@ def label_command(
         labelled.to_csv(output.with_suffix(".csv"))
     if save_model is not None:
         learned.save(save_model)
-    record = labelled.metadata["labelling"]
-    named = sum(1 for c in record["confidence"].values() if c is not None)
+    labelling = labelled.metadata["labelling"]
+    record: dict[str, Any] = {
+        "wrote": output,
+        "csv": output.with_suffix(".csv") if csv else None,
+        "model": save_model,
+        "markerset": the_set.name,
+        "markers": len(the_set.markers),
+        "named": sum(1 for c in labelling["confidence"].values() if c is not None),
+        "unlabelled_tracks": len(labelling["unlabelled"]),
+        "splits": len(labelling["splits"]),
+    }
+    if as_json:
+        _print_json(record)
+        return
     out.print(
-        f"wrote {output}: {named} of {len(the_set.markers)} markers of {the_set.name!r} named; "
-        f"{len(record['unlabelled'])} tracks left unlabelled; {len(record['splits'])} splits"
+        f"wrote {output}: {record['named']} of {record['markers']} markers of "
+        f"{the_set.name!r} named; {record['unlabelled_tracks']} tracks left unlabelled; "
+        f"{record['splits']} splits"
     )
 
 
@@ -933,6 +1134,7 @@ def poses_command(
         list[str] | None,
         typer.Option(help="Segments to pose (repeatable); default every rigid one of 3+ markers."),
     ] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """6-DoF poses of rigid segments (or a prop) per frame: position, quaternion, residual."""
     import numpy as np
@@ -958,6 +1160,7 @@ def poses_command(
     if not chosen:
         raise OpticapError(f"marker set {the_set.name!r} has no rigid segment of 3+ markers")
     output.mkdir(parents=True, exist_ok=True)
+    segments: dict[str, dict[str, Any]] = {}
     for seg in chosen:
         try:
             if seg.positions_m is not None:
@@ -965,15 +1168,28 @@ def poses_command(
             else:
                 body = RigidBody.from_trajectories(labelled, seg.markers, name=seg.name)
         except RigidBodyError as exc:
-            out.print(f"{seg.name}: skipped ({exc})")
+            segments[seg.name] = {"skipped": str(exc)}
             continue
         poses = rigid_poses(labelled, body)
-        path = poses.to_csv(output / f"{seg.name}.csv")
         valid = poses.valid
-        rms = np.nanmedian(poses.rms_residual_m[valid]) * 1000 if valid.any() else float("nan")
+        segments[seg.name] = {
+            "wrote": poses.to_csv(output / f"{seg.name}.csv"),
+            "posed_frames": int(valid.sum()),
+            "frames": len(valid),
+            "median_residual_mm": (
+                np.nanmedian(poses.rms_residual_m[valid]) * 1000 if valid.any() else float("nan")
+            ),
+        }
+    if as_json:
+        _print_json({"folder": output, "segments": segments})
+        return
+    for name, done in segments.items():
+        if "skipped" in done:
+            out.print(f"{name}: skipped ({done['skipped']})")
+            continue
         out.print(
-            f"wrote {path}: posed in {int(valid.sum())} of {len(valid)} frames, "
-            f"median residual {rms:.2f} mm"
+            f"wrote {done['wrote']}: posed in {done['posed_frames']} of {done['frames']} frames, "
+            f"median residual {done['median_residual_mm']:.2f} mm"
         )
 
 
@@ -1025,6 +1241,7 @@ def export_command(
     trc_up: Annotated[str, typer.Option(help="Up axis of the TRC file (OpenSim: y).")] = "y",
     trc_units: Annotated[str, typer.Option(help="Units of the TRC file: mm or m.")] = "mm",
     csv_units: Annotated[str, typer.Option(help="Units of the CSV files: m or mm.")] = "m",
+    as_json: JsonFlag = False,
 ) -> None:
     """Write trajectories as C3D, TRC and CSV, with a JSON record beside them."""
     from opticap.export import (
@@ -1056,6 +1273,16 @@ def export_command(
         traj, output, name=name, rig=the_rig, settings=settings, camera_masks=masks,
         quality=quality,
     )  # fmt: skip
+    record: dict[str, Any] = {
+        "files": done.files,
+        "record": done.record,
+        "markers": traj.n_markers,
+        "frames": traj.n_frames,
+        "warnings": (quality or {}).get("warnings", []),
+    }
+    if as_json:
+        _print_json(record)
+        return
     for fmt, path in done.files.items():
         out.print(f"wrote {path} ({fmt})")
     out.print(f"wrote {done.record} (what was written, units, axes, rig, settings)")
@@ -1073,6 +1300,7 @@ def view_command(
     max_frames: Annotated[
         int | None, typer.Option(help="Keep at most this many frames (evenly spaced).")
     ] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """Write an interactive 3D viewer of a take: one HTML file that works offline."""
     from opticap.export import load_trajectories
@@ -1085,6 +1313,9 @@ def view_command(
         output, traj, rig=_optional_rig(rig), markerset=the_set,
         title=title or traj_path.stem, max_frames=max_frames,
     )  # fmt: skip
+    if as_json:
+        _print_json({"wrote": path, "markers": traj.n_markers, "frames": traj.n_frames})
+        return
     out.print(f"wrote {path}: open it in a browser")
 
 
@@ -1097,6 +1328,7 @@ def report_command(
         Path | None, typer.Option(help="Blobs of the take (with --rig): residuals, detections.")
     ] = None,
     title: Annotated[str | None, typer.Option(help="Title of the report.")] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """Write the quality report of a take (HTML with plots, Markdown, JSON)."""
     from opticap.export import load_trajectories
@@ -1114,6 +1346,16 @@ def report_command(
         output, traj, rig=the_rig, blobs=the_blobs, quality=quality,
         title=title or traj_path.stem,
     )  # fmt: skip
+    if as_json:
+        _print_json(
+            {
+                "html": paths.html,
+                "markdown": paths.markdown,
+                "json": paths.json,
+                "warnings": list(quality.warnings),
+            }
+        )
+        return
     out.print(f"wrote {paths.html} (open it) and {paths.markdown}")
     for warning in quality.warnings:
         out.print(f"  warning: {warning}")
@@ -1134,6 +1376,7 @@ def overlay_command(
         list[str] | None, typer.Option(help="Cameras to write (repeatable); default all.")
     ] = None,
     scale: Annotated[float, typer.Option(help="Output size / camera image size.")] = 1.0,
+    as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Write one video per camera with its blobs and the reprojected markers drawn on it."""
@@ -1145,7 +1388,7 @@ def overlay_command(
     the_blobs = _optional_blobs(blobs, the_rig, "the overlay")
     traj = load_trajectories(traj_path) if traj_path is not None else None
     take = SyncedTake.from_folder(videos)
-    with _progress(quiet) as progress:
+    with _progress(quiet or as_json) as progress:
         task = progress.add_task("drawing overlays", total=None)
 
         def report(done: int, total: int) -> None:
@@ -1155,6 +1398,9 @@ def overlay_command(
             output, take, the_rig, blobs=the_blobs, traj=traj, cameras=camera, scale=scale,
             progress=report,
         )  # fmt: skip
+    if as_json:
+        _print_json({"files": paths})
+        return
     for name, path in paths.items():
         out.print(f"wrote {path} ({name})")
 
@@ -1190,13 +1436,10 @@ def reconstruct_command(
     write_settings: Annotated[
         Path | None, typer.Option(help="Write every setting with its default here, and stop.")
     ] = None,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print a machine-readable summary (JSON) at the end.")
-    ] = False,
+    as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no summary.")] = False,
 ) -> None:
     """The whole job: rig + takes -> labelled C3D/TRC/CSV, viewer, report, overlays."""
-    import json
     import time
     import tomllib
 
@@ -1272,7 +1515,7 @@ def reconstruct_command(
                 for warning in summary["warnings"][:5]:
                     out.print(f"  warning: {warning}")
     if as_json:
-        print(json.dumps({"opticap_version": __version__, "takes": summaries}, indent=1))
+        _print_json({"takes": summaries})
 
 
 def main(argv: list[str] | None = None) -> None:
