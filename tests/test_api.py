@@ -116,3 +116,15 @@ def test_python_examples_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
         exec(compile(block, f"docs/python.md block {k + 1}", "exec"), namespace)
     assert (tmp_path / "export" / "walk.c3d").is_file()
     assert (tmp_path / "reconstructed" / "viewer.html").is_file()
+
+
+def test_the_test_command_runs_the_docstring_examples() -> None:
+    """`make test` runs pytest with the pyproject's options: the docstring examples
+    in src/ are collected and run beside the tests."""
+    with (ROOT / "pyproject.toml").open("rb") as f:
+        options = tomllib.load(f)["tool"]["pytest"]["ini_options"]
+    assert "--doctest-modules" in options["addopts"].split()
+    assert "src/opticap" in options["testpaths"]
+    assert "pytest" in (ROOT / "Makefile").read_text()
+    examples = [p for p in (ROOT / "src" / "opticap").rglob("*.py") if ">>> " in p.read_text()]
+    assert len(examples) >= 5  # the doctests are real, in several modules
