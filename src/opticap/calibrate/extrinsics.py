@@ -45,6 +45,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.calibrate.bundle import rotations_from_rodrigues
@@ -458,21 +459,14 @@ def camera_links(
 
 def _components(names: Sequence[str], links: Sequence[CameraLink]) -> list[list[str]]:
     """Connected groups of cameras, each in rig order, groups ordered by their first camera."""
-    parent = {n: n for n in names}
-
-    def find(n: str) -> str:
-        while parent[n] != n:
-            parent[n] = parent[parent[n]]
-            n = parent[n]
-        return n
-
-    for link in links:
-        ra, rb = find(link.a), find(link.b)
-        if ra != rb:
-            parent[rb] = ra
-    groups: dict[str, list[str]] = {}
-    for n in names:
-        groups.setdefault(find(n), []).append(n)
+    index = {n: i for i, n in enumerate(names)}
+    a = [index[e.a] for e in links]
+    b = [index[e.b] for e in links]
+    graph = scipy.sparse.coo_matrix((np.ones(len(links)), (a, b)), shape=(len(names),) * 2)
+    _, label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    groups: dict[int, list[str]] = {}
+    for n, k in zip(names, label.tolist(), strict=True):
+        groups.setdefault(k, []).append(n)
     return list(groups.values())
 
 
@@ -822,6 +816,262 @@ def _choose_world_view(
     return chosen
 
 
+@dataclass(frozen=True, eq=False)
+class _Views:
+    """The board views with a usable single-camera pose (:func:`_usable_views`)."""
+
+    poses: dict[tuple[str, ViewId], BoardPose]
+    rejected: list[RejectedView]
+    by_key: dict[tuple[str, ViewId], BoardObservation]
+    order: list[ViewId]  # views in the order first given
+
+    def corners(self, names: Sequence[str], keys: Iterable[tuple[str, ViewId]]) -> ViewsByCamera:
+        """Per camera, its views among ``keys`` (in their order) and their corner counts."""
+        out: ViewsByCamera = {n: {} for n in names}
+        for n, v in keys:
+            out[n][v] = self.by_key[(n, v)].n_corners
+        return out
+
+
+ViewsByCamera = dict[str, dict[ViewId, int]]
+
+
+def _usable_views(
+    cams: Mapping[str, Camera], obs_list: Sequence[BoardObservation], settings: ExtrinsicsSettings
+) -> _Views:
+    """Stage 1: every view's board pose in each camera alone; refuses a take without any."""
+    poses, rejected = board_poses_pnp(cams, obs_list, settings)
+    for r in rejected:
+        logger.info("camera %r view %r left out: %s", r.camera_name, r.view, r.reason)
+    by_key = {(o.camera_name, o.view): o for o in obs_list}
+    order: list[ViewId] = []
+    seen: set[ViewId] = set()
+    for o in obs_list:
+        if (o.camera_name, o.view) in poses and o.view not in seen:
+            seen.add(o.view)
+            order.append(o.view)
+    if not order:
+        example = (
+            f" (e.g. camera {rejected[0].camera_name!r}: {rejected[0].reason})" if rejected else ""
+        )
+        raise CalibrationError("no usable board view in any camera" + example)
+    return _Views(poses, rejected, by_key, order)
+
+
+def _world_view(world_view: ViewId | None, views: _Views, vbc: ViewsByCamera) -> ViewId:
+    """The view whose board defines the world: the one asked for, else the best seen."""
+    if world_view is None:
+        return _choose_world_view(views.order, vbc)
+    if world_view not in views.order:
+        why = [f"{r.camera_name}: {r.reason}" for r in views.rejected if r.view == world_view]
+        raise CalibrationError(
+            f"world view {world_view!r} has no usable board pose in any camera"
+            + (f" ({'; '.join(why)})" if why else " (no camera saw it)")
+        )
+    return world_view
+
+
+def _reference_camera(
+    reference: str | None, world_cams: Sequence[str], links: Sequence[CameraLink],
+    names: Sequence[str],
+) -> str:  # fmt: skip
+    """The spanning tree's root: the one asked for, else the best connected camera that
+    saw the world view (most shared views, then corners, then rig order)."""
+    if reference is not None:
+        if reference not in names:
+            raise ValueError(f"reference_camera {reference!r} is not among {list(names)}")
+        return reference
+    degree = {
+        n: (
+            sum(e.n_views for e in links if n in (e.a, e.b)),
+            sum(e.n_corners for e in links if n in (e.a, e.b)),
+        )
+        for n in names
+    }
+    return max(world_cams, key=lambda n: (degree[n], -list(names).index(n)))
+
+
+Pose = tuple[NDArray[np.float64], NDArray[np.float64]]
+
+
+def _chained_poses(
+    names: Sequence[str], tree: Sequence[tuple[str, str]], reference: str, views: _Views,
+    vbc: ViewsByCamera,
+) -> tuple[dict[str, Pose], list[Pose]]:  # fmt: skip
+    """Stage 2: the cameras' poses chained along the tree (``T_cam_from_ref``, each child
+    from the weighted mean of its parent's shared views), then every board view's pose
+    in the reference frame (``T_ref_from_board``, the mean over the cameras that saw it)."""
+    poses = views.poses
+    cam_pose: dict[str, Pose] = {reference: (np.eye(3), np.zeros(3))}
+    for parent, child in tree:
+        shared = [v for v in vbc[parent] if v in vbc[child]]
+        Rs, ts, ws = [], [], []
+        for v in shared:
+            pp, pc = poses[(parent, v)], poses[(child, v)]
+            R_cp, t_cp = _compose(
+                pc.R_cam_from_board,
+                pc.t_cam_from_board,
+                *_invert(pp.R_cam_from_board, pp.t_cam_from_board),
+            )
+            Rs.append(R_cp)
+            ts.append(t_cp)
+            ws.append(float(min(vbc[parent][v], vbc[child][v])))
+        R_cp = _mean_rotation(Rs, ws)
+        t_cp = np.average(np.array(ts), axis=0, weights=np.array(ws))
+        cam_pose[child] = _compose(R_cp, t_cp, *cam_pose[parent])
+    view_pose: list[Pose] = []
+    for v in views.order:
+        Rs, ts, ws = [], [], []
+        for n in names:
+            if v in vbc[n]:
+                p = poses[(n, v)]
+                R_rb, t_rb = _compose(
+                    *_invert(*cam_pose[n]), p.R_cam_from_board, p.t_cam_from_board
+                )
+                Rs.append(R_rb)
+                ts.append(t_rb)
+                ws.append(float(vbc[n][v]))
+        view_pose.append(
+            (_mean_rotation(Rs, ws), np.average(np.array(ts), axis=0, weights=np.array(ws)))
+        )
+    return cam_pose, view_pose
+
+
+def _problem(
+    cams: Mapping[str, Camera], names: Sequence[str], reference: str, views: _Views,
+    keys: set[tuple[str, ViewId]],
+) -> _Problem:  # fmt: skip
+    """The bundle adjustment's corners of the views ``keys``, camera by camera."""
+    cam_rows, view_rows, pts_rows, xy_rows = [], [], [], []
+    v_index = {v: k for k, v in enumerate(views.order)}
+    for c, n in enumerate(names):
+        for v in views.order:
+            if (n, v) in keys:
+                o = views.by_key[(n, v)]
+                cam_rows.append(np.full(o.n_corners, c, dtype=np.intp))
+                view_rows.append(np.full(o.n_corners, v_index[v], dtype=np.intp))
+                pts_rows.append(o.points_board)
+                xy_rows.append(o.xy_px)
+    return _Problem(
+        tuple(cams[n] for n in names),
+        list(names).index(reference),
+        len(views.order),
+        np.concatenate(cam_rows),
+        np.concatenate(view_rows),
+        np.concatenate(pts_rows),
+        np.concatenate(xy_rows),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Adjusted:
+    """What the bundle adjustment stage leaves (:func:`_adjust`)."""
+
+    problem: _Problem
+    x: NDArray[np.float64]
+    kept: set[tuple[str, ViewId]]
+    message: str
+    rms_initial: list[float]
+    rms_final: list[float]
+
+
+def _adjust(
+    cams: Mapping[str, Camera], names: Sequence[str], reference: str, views: _Views,
+    start: NDArray[np.float64], world_view: ViewId, settings: ExtrinsicsSettings,
+    report: Callable[[str, float], None],
+) -> _Adjusted:  # fmt: skip
+    """Stage 3: the bundle adjustment from ``start``; views far out of step with the fit
+    (``outlier_factor`` times the median, at least ``outlier_min_px``) are dropped and
+    the fit run once more, unless dropping them would disconnect the cameras or lose
+    the world view or the reference. Dropped views join ``views.rejected``."""
+    kept = set(views.poses)
+    problem = _problem(cams, names, reference, views, kept)
+    rms_initial = _per_camera_rms(problem, _residuals(problem, start))
+    x = start
+    message = ""
+    if settings.bundle:
+        for attempt in range(2):
+            report("bundle adjustment", 0.4 + 0.3 * attempt)
+            x, message = _levenberg_marquardt(problem, x, settings)
+            logger.info("bundle adjustment of %d corners: %s", problem.cam_idx.shape[0], message)
+            per_obs = _per_observation_rms(problem, _residuals(problem, x))
+            median = float(np.median(list(per_obs.values())))
+            limit = max(settings.outlier_factor * median, settings.outlier_min_px)
+            outliers = {(names[c], views.order[v]): r for (c, v), r in per_obs.items() if r > limit}
+            if attempt == 1 or not outliers:
+                break
+            candidate = kept - set(outliers)
+            if (
+                len(_components(names, camera_links(names, views.corners(names, candidate)))) > 1
+                or not any((n, world_view) in candidate for n in names)
+                or reference not in {n for n, _ in candidate}
+            ):
+                logger.warning(
+                    "%d outlier views kept: dropping them would disconnect the cameras",
+                    len(outliers),
+                )
+                break
+            for (n, v), view_rms in sorted(outliers.items(), key=lambda kv: names.index(kv[0][0])):
+                views.rejected.append(
+                    RejectedView(
+                        n,
+                        v,
+                        f"{view_rms:.2f} px RMS after the bundle adjustment (limit {limit:.2f} px)",
+                    )
+                )
+                logger.warning(
+                    "camera %r view %r dropped: %.2f px RMS after the fit", n, v, view_rms
+                )
+            kept = candidate
+            # Keep the current estimate of the parameters as the new start.
+            problem = _problem(cams, names, reference, views, kept)
+    rms_final = _per_camera_rms(problem, _residuals(problem, x))
+    return _Adjusted(problem, x, kept, message, rms_initial, rms_final)
+
+
+def _in_world(
+    cams: Mapping[str, Camera], names: Sequence[str], views: _Views, adjusted: _Adjusted,
+    world_view: ViewId, origin: NDArray[np.float64],
+) -> tuple[list[Camera], dict[ViewId, Pose]]:  # fmt: skip
+    """Stage 4: the cameras and every board pose in the world of the world view's board
+    (``R_world_from_board = diag(1, -1, -1)``, its point ``origin`` at the world origin)."""
+    Rc, tc, Rv, tv = _unpack(adjusted.problem, adjusted.x)
+    w = views.order.index(world_view)
+    R_wb = R_WORLD_FROM_BOARD.copy()
+    t_wb = -R_wb @ origin
+    R_w_ref, t_w_ref = _compose(R_wb, t_wb, *_invert(Rv[w], tv[w]))
+    R_ref_w, t_ref_w = _invert(R_w_ref, t_w_ref)
+    posed = []
+    for c, n in enumerate(names):
+        R_cw, t_cw = _compose(Rc[c], tc[c], R_ref_w, t_ref_w)
+        U, _, Vt = np.linalg.svd(R_cw)
+        posed.append(cams[n].replace(R_cam_from_world=U @ Vt, t_cam_from_world=t_cw))
+    board_world = {v: _compose(R_w_ref, t_w_ref, Rv[k], tv[k]) for k, v in enumerate(views.order)}
+    return posed, board_world
+
+
+def _weak_cameras(
+    names: Sequence[str], kept_vbc: ViewsByCamera, settings: ExtrinsicsSettings
+) -> tuple[str, ...]:
+    """Cameras whose best link shares fewer views than asked while other cameras do
+    better (a single board view seen by all cameras is the plain floor-board method)."""
+    best_link = {n: 0 for n in names}
+    for e in camera_links(names, kept_vbc):
+        best_link[e.a] = max(best_link[e.a], e.n_views)
+        best_link[e.b] = max(best_link[e.b], e.n_views)
+    weak_below = min(settings.weak_link_views, max(best_link.values()))
+    weak = tuple(n for n in names if len(names) > 1 and best_link[n] < weak_below)
+    for n in weak:
+        logger.warning(
+            "camera %r is weakly connected: its best link shares %d board views "
+            "(fewer than %d); record more views it shares with another camera",
+            n,
+            best_link[n],
+            settings.weak_link_views,
+        )
+    return weak
+
+
 def calibrate_extrinsics(
     intrinsics: Mapping[str, Camera] | Rig,
     observations: Iterable[BoardObservation],
@@ -834,6 +1084,12 @@ def calibrate_extrinsics(
     progress: ProgressCallback | None = None,
 ) -> ExtrinsicsResult:
     """Pose N cameras from board views, and define the world from one of them.
+
+    In four stages: each view's board pose in each camera alone
+    (:func:`board_poses_pnp`); the cameras chained along the maximum spanning
+    tree of the camera graph (:func:`camera_links`, :func:`spanning_tree`); a
+    bundle adjustment of every camera and board pose, with views out of step
+    dropped; the world from the world view's board.
 
     Parameters
     ----------
@@ -887,218 +1143,41 @@ def calibrate_extrinsics(
         if progress is not None:
             progress(stage, fraction)
 
-    # 1. single-camera board poses
     report("board poses", 0.0)
-    poses, rejected = board_poses_pnp(cams, obs_list, settings)
-    for r in rejected:
-        logger.info("camera %r view %r left out: %s", r.camera_name, r.view, r.reason)
-    obs_by_key = {(o.camera_name, o.view): o for o in obs_list}
-    view_order: list[ViewId] = []
-    seen_views: set[ViewId] = set()
-    for o in obs_list:
-        if (o.camera_name, o.view) in poses and o.view not in seen_views:
-            seen_views.add(o.view)
-            view_order.append(o.view)
-    if not view_order:
-        raise CalibrationError(
-            "no usable board view in any camera"
-            + (
-                f" (e.g. camera {rejected[0].camera_name!r}: {rejected[0].reason})"
-                if rejected
-                else ""
-            )
-        )
-
-    def views_by_camera() -> dict[str, dict[ViewId, int]]:
-        out: dict[str, dict[ViewId, int]] = {n: {} for n in names}
-        for view in view_order:
-            for n in names:
-                if (n, view) in poses:
-                    out[n][view] = obs_by_key[(n, view)].n_corners
-        return out
-
-    vbc = views_by_camera()
+    views = _usable_views(cams, obs_list, settings)
+    vbc = views.corners(
+        names, [(n, v) for v in views.order for n in names if (n, v) in views.poses]
+    )
     links = camera_links(names, vbc)
     groups = _components(names, links)
     if len(groups) > 1:
         raise CalibrationError(_disconnected_message(groups))
-
-    if world_view is None:
-        world_view = _choose_world_view(view_order, vbc)
-    elif world_view not in seen_views:
-        why = [f"{r.camera_name}: {r.reason}" for r in rejected if r.view == world_view]
-        raise CalibrationError(
-            f"world view {world_view!r} has no usable board pose in any camera"
-            + (f" ({'; '.join(why)})" if why else " (no camera saw it)")
-        )
+    world_view = _world_view(world_view, views, vbc)
     world_cams = [n for n in names if world_view in vbc[n]]
     logger.info("world from view %r, seen by %s", world_view, world_cams)
-
-    degree = {
-        n: (
-            sum(e.n_views for e in links if n in (e.a, e.b)),
-            sum(e.n_corners for e in links if n in (e.a, e.b)),
-        )
-        for n in names
-    }
-    if reference_camera is None:
-        reference_camera = max(world_cams, key=lambda n: (degree[n], -names.index(n)))
-    elif reference_camera not in cams:
-        raise ValueError(f"reference_camera {reference_camera!r} is not among {names}")
-    tree = spanning_tree(names, links, reference_camera)
+    reference = _reference_camera(reference_camera, world_cams, links, names)
+    tree = spanning_tree(names, links, reference)
     tree_set = {frozenset(e) for e in tree}
     links = [
         CameraLink(e.a, e.b, e.n_views, e.n_corners, frozenset((e.a, e.b)) in tree_set)
         for e in links
     ]
 
-    # 2. chain initialisation: T_cam_from_ref
     report("initialisation", 0.2)
-    cam_pose: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {
-        reference_camera: (np.eye(3), np.zeros(3))
-    }
-    for parent, child in tree:
-        shared = [v for v in vbc[parent] if v in vbc[child]]
-        Rs, ts, ws = [], [], []
-        for v in shared:
-            pp, pc = poses[(parent, v)], poses[(child, v)]
-            R_cp, t_cp = _compose(
-                pc.R_cam_from_board,
-                pc.t_cam_from_board,
-                *_invert(pp.R_cam_from_board, pp.t_cam_from_board),
-            )
-            Rs.append(R_cp)
-            ts.append(t_cp)
-            ws.append(float(min(vbc[parent][v], vbc[child][v])))
-        R_cp = _mean_rotation(Rs, ws)
-        t_cp = np.average(np.array(ts), axis=0, weights=np.array(ws))
-        cam_pose[child] = _compose(R_cp, t_cp, *cam_pose[parent])
+    cam_pose, view_pose = _chained_poses(names, tree, reference, views, vbc)
+    start = _pack(
+        _problem(cams, names, reference, views, set(views.poses)),
+        [cam_pose[n] for n in names],
+        view_pose,
+    )
+    adjusted = _adjust(cams, names, reference, views, start, world_view, settings, report)
 
-    # board poses in the reference frame: T_ref_from_board
-    view_pose: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
-    for v in view_order:
-        Rs, ts, ws = [], [], []
-        for n in names:
-            if v in vbc[n]:
-                p = poses[(n, v)]
-                R_rb, t_rb = _compose(
-                    *_invert(*cam_pose[n]), p.R_cam_from_board, p.t_cam_from_board
-                )
-                Rs.append(R_rb)
-                ts.append(t_rb)
-                ws.append(float(vbc[n][v]))
-        view_pose.append(
-            (_mean_rotation(Rs, ws), np.average(np.array(ts), axis=0, weights=np.array(ws)))
-        )
-
-    # 3. bundle adjustment
-    def build(keys: set[tuple[str, ViewId]]) -> _Problem:
-        cam_rows, view_rows, pts_rows, xy_rows = [], [], [], []
-        v_index = {v: k for k, v in enumerate(view_order)}
-        for c, n in enumerate(names):
-            for v in view_order:
-                if (n, v) in keys:
-                    o = obs_by_key[(n, v)]
-                    cam_rows.append(np.full(o.n_corners, c, dtype=np.intp))
-                    view_rows.append(np.full(o.n_corners, v_index[v], dtype=np.intp))
-                    pts_rows.append(o.points_board)
-                    xy_rows.append(o.xy_px)
-        return _Problem(
-            tuple(cams[n] for n in names),
-            names.index(reference_camera),
-            len(view_order),
-            np.concatenate(cam_rows),
-            np.concatenate(view_rows),
-            np.concatenate(pts_rows),
-            np.concatenate(xy_rows),
-        )
-
-    kept = set(poses)
-    problem = build(kept)
-    x0 = _pack(problem, [cam_pose[n] for n in names], view_pose)
-    res0 = _residuals(problem, x0)
-    rms_initial = _per_camera_rms(problem, res0)
-    x = x0
-    message = ""
-    if settings.bundle:
-        for attempt in range(2):
-            report("bundle adjustment", 0.4 + 0.3 * attempt)
-            x, message = _levenberg_marquardt(problem, x, settings)
-            logger.info("bundle adjustment of %d corners: %s", problem.cam_idx.shape[0], message)
-            per_obs = _per_observation_rms(problem, _residuals(problem, x))
-            median = float(np.median(list(per_obs.values())))
-            limit = max(settings.outlier_factor * median, settings.outlier_min_px)
-            outliers = {(names[c], view_order[v]): r for (c, v), r in per_obs.items() if r > limit}
-            if attempt == 1 or not outliers:
-                break
-            candidate = kept - set(outliers)
-            cand_vbc: dict[str, dict[ViewId, int]] = {n: {} for n in names}
-            for n, v in candidate:
-                cand_vbc[n][v] = obs_by_key[(n, v)].n_corners
-            cand_links = camera_links(names, cand_vbc)
-            if (
-                len(_components(names, cand_links)) > 1
-                or not any((n, world_view) in candidate for n in names)
-                or reference_camera not in {n for n, _ in candidate}
-            ):
-                logger.warning(
-                    "%d outlier views kept: dropping them would disconnect the cameras",
-                    len(outliers),
-                )
-                break
-            for (n, v), view_rms in sorted(outliers.items(), key=lambda kv: names.index(kv[0][0])):
-                rejected.append(
-                    RejectedView(
-                        n,
-                        v,
-                        f"{view_rms:.2f} px RMS after the bundle adjustment (limit {limit:.2f} px)",
-                    )
-                )
-                logger.warning(
-                    "camera %r view %r dropped: %.2f px RMS after the fit", n, v, view_rms
-                )
-            kept = candidate
-            # Keep the current estimate of the parameters as the new start.
-            problem = build(kept)
-    rms_final = _per_camera_rms(problem, _residuals(problem, x))
-
-    # 4. the world
     report("world frame", 0.9)
-    Rc, tc, Rv, tv = _unpack(problem, x)
-    w = view_order.index(world_view)
-    R_wb = R_WORLD_FROM_BOARD.copy()
-    t_wb = -R_wb @ origin
-    R_w_ref, t_w_ref = _compose(R_wb, t_wb, *_invert(Rv[w], tv[w]))
-    R_ref_w, t_ref_w = _invert(R_w_ref, t_w_ref)
-    posed = []
-    for c, n in enumerate(names):
-        R_cw, t_cw = _compose(Rc[c], tc[c], R_ref_w, t_ref_w)
-        U, _, Vt = np.linalg.svd(R_cw)
-        posed.append(cams[n].replace(R_cam_from_world=U @ Vt, t_cam_from_world=t_cw))
-    board_world = {v: _compose(R_w_ref, t_w_ref, Rv[k], tv[k]) for k, v in enumerate(view_order)}
-
-    kept_vbc: dict[str, dict[ViewId, int]] = {n: {} for n in names}
-    for n, v in kept:
-        kept_vbc[n][v] = obs_by_key[(n, v)].n_corners
-    best_link = {n: 0 for n in names}
-    for e in camera_links(names, kept_vbc):
-        best_link[e.a] = max(best_link[e.a], e.n_views)
-        best_link[e.b] = max(best_link[e.b], e.n_views)
-    # Weak: a best link of fewer views than asked, while other cameras do better
-    # (a single board view seen by all cameras is the plain floor-board method).
-    weak_below = min(settings.weak_link_views, max(best_link.values()))
-    weak = tuple(n for n in names if len(names) > 1 and best_link[n] < weak_below)
-    for n in weak:
-        logger.warning(
-            "camera %r is weakly connected: its best link shares %d board views "
-            "(fewer than %d); record more views it shares with another camera",
-            n,
-            best_link[n],
-            settings.weak_link_views,
-        )
-
-    rms = {n: rms_final[c] for c, n in enumerate(names)}
-    rms0 = {n: rms_initial[c] for c, n in enumerate(names)}
+    posed, board_world = _in_world(cams, names, views, adjusted, world_view, origin)
+    kept_vbc = views.corners(names, adjusted.kept)
+    weak = _weak_cameras(names, kept_vbc, settings)
+    rms = {n: adjusted.rms_final[c] for c, n in enumerate(names)}
+    rms0 = {n: adjusted.rms_initial[c] for c, n in enumerate(names)}
     n_views = {n: len(kept_vbc[n]) for n in names}
     frame = _world_frame(world, world_view, world_cams, origin)
     metadata = {
@@ -1106,7 +1185,7 @@ def calibrate_extrinsics(
             "method": "board",
             "world_view": str(world_view),
             "world_view_cameras": list(world_cams),
-            "reference_camera": reference_camera,
+            "reference_camera": reference,
             "rms_px": {n: float(v) for n, v in rms.items() if math.isfinite(v)},
             "n_views": dict(n_views),
             "weak_cameras": list(weak),
@@ -1120,8 +1199,8 @@ def calibrate_extrinsics(
                 }
                 for e in links
             ],
-            "rejected_views": len(rejected),
-            "bundle": message,
+            "rejected_views": len(views.rejected),
+            "bundle": adjusted.message,
         }
     }
     report("done", 1.0)
@@ -1132,12 +1211,12 @@ def calibrate_extrinsics(
         n_views=n_views,
         links=tuple(links),
         tree=tuple(tree),
-        reference_camera=reference_camera,
+        reference_camera=reference,
         weak_cameras=weak,
         world_view=world_view,
         board_poses_world=board_world,
-        rejected=tuple(rejected),
-        bundle_message=message,
+        rejected=tuple(views.rejected),
+        bundle_message=adjusted.message,
     )
 
 
