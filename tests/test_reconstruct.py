@@ -79,6 +79,14 @@ def test_reconstruct_gives_the_library_result_and_caches(
                  "viewer.html", "report/report.html", "settings.toml", "summary.json",
                  "trajectories.npz", "subject.toml"):  # fmt: skip
         assert (folder / name).is_file(), name
+    for name, fmt in (
+        ("summary.json", "opticap-summary"),
+        ("report/quality.json", "opticap-quality"),
+    ):
+        record = json.loads((folder / name).read_text())
+        assert (record["format"], record["version"]) == (fmt, 1), name
+    written = tomllib.loads((folder / "settings.toml").read_text())
+    assert (written["format"], written["version"]) == ("opticap-settings", 1)
     ours = Trajectories.load(folder / "trajectories.npz")
     settings = load_settings(folder / "settings.toml")
     assert settings.label.markerset == "cmu41" and settings.outputs.overlays is False
@@ -117,7 +125,11 @@ def test_settings_file_holds_every_default(
     code, _, err = run(capsys, "reconstruct", "--write-settings", str(tmp_path / "s.toml"))
     assert code == 0, err
     table = tomllib.loads((tmp_path / "s.toml").read_text())
-    assert set(table) == {"take", "detect", "match", "track", "fill", "label", "export", "outputs"}
+    assert set(table) == {
+        "format", "version", "take", "detect", "match", "track", "fill", "label", "export",
+        "outputs",
+    }  # fmt: skip
+    assert (table["format"], table["version"]) == ("opticap-settings", 1)
     assert table["track"]["noise_m_s2"] == 20.0 and table["detect"]["kind"] == "colour"
     assert load_settings(tmp_path / "s.toml").to_dict() == ReconstructSettings().to_dict()
     assert default_settings_toml().count("[") >= 8

@@ -569,3 +569,85 @@ def test_malformed_values_still_raise_rig_file_error(tmp_path, text, camera, fie
     with pytest.raises(RigFileError) as info:
         load_rig(path)
     check_message(info.value, path, camera, field)
+
+
+# ---------------------------------------------------------------------- inline arrays (#24)
+def assert_file_holds(path: Path, rig: Rig) -> None:
+    """The file's numbers are the rig's, bit for bit (``repr``-exact)."""
+    doc = tomllib.loads(path.read_text())
+    tables = [doc[k] for k in doc if k != "metadata"]
+    for cam, table in zip(rig, tables, strict=True):
+        for key, value in (
+            ("matrix", cam.K),
+            ("distortions", cam.dist),
+            ("rotation", cam.rvec),
+            ("translation", cam.t_cam_from_world),
+        ):
+            assert np.array_equal(table[key], value), (cam.name, key)
+            assert list(map(repr, np.ravel(table[key]).tolist())) == list(
+                map(repr, value.ravel().tolist())
+            )
+
+
+def assert_same_cameras(back: Rig, rig: Rig) -> None:
+    """Names, order, sizes, models and every array identical (``np.array_equal``)."""
+    assert back.names == rig.names
+    for before, after in zip(rig, back, strict=True):
+        assert after.size == before.size and after.model == before.model
+        assert np.array_equal(after.K, before.K)
+        assert np.array_equal(after.dist, before.dist)
+        assert np.array_equal(after.R_cam_from_world, before.R_cam_from_world)
+        assert np.array_equal(after.t_cam_from_world, before.t_cam_from_world)
+
+
+def test_a_twelve_camera_rig_file_has_one_line_per_value(tmp_path):
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(12, (1280, 720), focal_px=1000.0, seed=0)
+    path = save_rig(rig, tmp_path / "calibration.toml")
+    lines = path.read_text().splitlines()
+    assert len(lines) <= 150  # 122 (tomli_w's layout: 535)
+    assert sum(line.startswith("matrix = [[") and line.endswith("]]") for line in lines) == 12
+    assert_file_holds(path, rig)
+    back = load_rig(path)
+    for before, after in zip(rig, back, strict=True):
+        # the file holds the Rodrigues vector: R comes back to the last bits only
+        np.testing.assert_allclose(after.R_cam_from_world, before.R_cam_from_world, atol=1e-15)
+    # saving what was read changes no line but, in the last digits, the Rodrigues vectors
+    # (the camera keeps R; rvec -> R -> rvec is exact to a few ulps only)
+    again = save_rig(back, tmp_path / "again.toml").read_text().splitlines()
+    changed = [a for a, b in zip(lines, again, strict=True) if a != b]
+    assert all(line.startswith("rotation = ") for line in changed)
+
+
+def test_the_old_multiline_layout_reads_the_same(saved, tmp_path):
+    import tomli_w
+
+    rig, path = saved
+    doc = tomllib.loads(path.read_text())
+    old = tmp_path / "old.toml"
+    old.write_text(tomli_w.dumps(doc))  # what save_rig wrote before #24: one element a line
+    assert len(old.read_text().splitlines()) > 500 >= 150 >= len(path.read_text().splitlines())
+    assert tomllib.loads(old.read_text()) == doc  # compared by content
+    assert_file_holds(old, rig)
+    assert_same_cameras(load_rig(old), load_rig(path))
+    assert load_rig(old).world == load_rig(path).world
+    assert load_rig(old).metadata == load_rig(path).metadata
+
+
+def test_calibration_metadata_lists_of_tables_stay_readable(tmp_path):
+    rig = twelve_camera_rig()
+    links = [
+        {"a": a, "b": b, "n_views": 12, "n_corners": 480, "in_tree": a == "cam_1"}
+        for a, b in zip(rig.names[:-1], rig.names[1:], strict=True)
+    ]
+    calibration = {
+        "method": "board",
+        "rms_px": {name: 0.2 + 0.01 * i for i, name in enumerate(rig.names)},
+        "links": links,
+        "floor": {"method": "board", "cameras": ["cam_1", "cam_2"], "fit_rms_mm": 0.4},
+    }
+    path = save_rig(Rig(rig.cameras, rig.world, {"calibration": calibration}), tmp_path / "c.toml")
+    text = path.read_text()
+    assert len(text.splitlines()) <= 150 + len(links)  # one line per link
+    assert load_rig(path).metadata["calibration"] == calibration

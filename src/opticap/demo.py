@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from opticap.fileio import toml_text
 from opticap.synth.scene import (
     CalibrationScene,
     MotionScene,
@@ -53,7 +54,9 @@ def _same_scene(take: Path, scene: Scene) -> bool:
         manifest = json.loads((take / "manifest.json").read_text())
     except (OSError, ValueError):
         return False
-    expected = tomllib.loads(__import__("tomli_w").dumps(scene.to_dict()))
+    # a take rendered before scene files carried format and version (#24) is the same scene
+    stored = {k: v for k, v in stored.items() if k not in ("format", "version")}
+    expected = tomllib.loads(toml_text(scene.to_dict()))
     return bool(stored == expected and manifest.get("opticap_synthetic_take") == 1)
 
 

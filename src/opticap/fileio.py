@@ -4,7 +4,7 @@ Every file opticap writes goes through :func:`write_atomic`: a temporary name
 in the same folder, then a rename, so an interrupted run never leaves a
 half-written file. NPZ files carry their kind (``opticap_format``), a format
 version and JSON metadata, and are read back with errors that name the file
-and the column.
+and the column. TOML files are written by :func:`toml_text`, every array on one line.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ __all__ = [
     "npz_names",
     "open_text",
     "save_npz",
+    "toml_text",
     "write_atomic",
     "write_bytes",
     "write_text",
@@ -331,3 +332,138 @@ def natural_key(name: str) -> tuple[tuple[int, int | str], ...]:
         key.append((1, int(part)) if i % 2 else (0, part.casefold()))
     key.append((0, name))  # break ties (case, leading zeros) deterministically
     return tuple(key)
+
+
+# ---------------------------------------------------------------------------- TOML text
+
+#: An inline table longer than this, or one holding arrays or tables, is written as a
+#: ``[[table]]`` of its own instead (tomli_w's rule; aniposelib's ``toml`` 0.10.2 cannot
+#: read arrays of arrays inside inline tables).
+_INLINE_TABLE_CHARS = 100
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_STRING_ESCAPES = {
+    '"': '\\"',
+    "\\": "\\\\",
+    "\b": "\\b",
+    "\t": "\\t",
+    "\n": "\\n",
+    "\f": "\\f",
+    "\r": "\\r",
+}
+
+
+def toml_text(doc: Mapping[str, Any]) -> str:
+    """``doc`` as TOML text with every array on one line.
+
+    ``matrix = [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]`` is one line, where
+    tomli_w writes each element on a line of its own (a 12-camera rig file: 535 lines
+    there, 122 here). Floats are written with ``repr``, which reads back to the same
+    float bit for bit (``inf``, ``-inf`` and ``nan`` as TOML spells them). A list of
+    tables is one inline table per line, or ``[[name]]`` tables where an inline one
+    would hold arrays or be over 100 characters. Any TOML reader reads the text back to
+    ``doc``, as it reads what tomli_w writes for the same ``doc``: only the layout differs.
+
+    Parameters
+    ----------
+    doc : mapping of str to str, int, float, bool, list, tuple, mapping
+        NumPy arrays and scalars are taken as lists and Python numbers. ``None`` has no
+        TOML form and is a ``TypeError``.
+
+    Examples
+    --------
+    >>> print(toml_text({"cam_0": {"name": "left", "size": [720, 480],
+    ...                            "matrix": [[800.0, 0.0, 359.5], [0.0, 800.0, 239.5]]}}))
+    [cam_0]
+    name = "left"
+    size = [720, 480]
+    matrix = [[800.0, 0.0, 359.5], [0.0, 800.0, 239.5]]
+    <BLANKLINE>
+    """
+    lines: list[str] = []
+    _toml_table(doc, "", lines, in_array=False)
+    return "\n".join(lines) + "\n"
+
+
+def _toml_table(table: Mapping[str, Any], name: str, lines: list[str], *, in_array: bool) -> None:
+    values: list[tuple[str, Any]] = []
+    tables: list[tuple[str, Any]] = []
+    for key, value in table.items():
+        value = _toml_plain(value)
+        if isinstance(value, Mapping) or _is_table_array(value):
+            tables.append((str(key), value))
+        else:
+            values.append((str(key), value))
+    if in_array or (name and (values or not tables)):
+        if lines:
+            lines.append("")
+        lines.append(f"[[{name}]]" if in_array else f"[{name}]")
+    lines.extend(f"{_toml_key(k)} = {_toml_value(v, top=True)}" for k, v in values)
+    for key, value in tables:
+        full = f"{name}.{_toml_key(key)}" if name else _toml_key(key)
+        if isinstance(value, Mapping):
+            _toml_table(value, full, lines, in_array=False)
+        else:
+            for item in value:
+                _toml_table(item, full, lines, in_array=True)
+
+
+def _toml_plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _is_table_array(value: Any) -> bool:
+    """A non-empty list of tables that cannot all be inline tables on a line each."""
+    if not isinstance(value, list | tuple) or not value:
+        return False
+    if not all(isinstance(item, Mapping) for item in value):
+        return False
+    return any(
+        len(_toml_value(item)) > _INLINE_TABLE_CHARS
+        or any(isinstance(_toml_plain(v), Mapping | list | tuple) for v in item.values())
+        for item in value
+    )
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
+
+
+def _toml_string(text: str) -> str:
+    out = []
+    for char in text:
+        if char in _STRING_ESCAPES:
+            out.append(_STRING_ESCAPES[char])
+        elif char < " " or char == "\x7f":
+            out.append(f"\\u{ord(char):04x}")
+        else:
+            out.append(char)
+    return '"' + "".join(out) + '"'
+
+
+def _toml_value(value: Any, *, top: bool = False) -> str:
+    value = _toml_plain(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, Mapping):
+        items = ", ".join(f"{_toml_key(str(k))} = {_toml_value(v)}" for k, v in value.items())
+        return "{ " + items + " }" if items else "{}"
+    if isinstance(value, list | tuple):
+        if top and value and all(isinstance(item, Mapping) for item in value):
+            # a list of small tables: one inline table per line
+            return "[\n" + "".join(f"    {_toml_value(item)},\n" for item in value) + "]"
+        return "[" + ", ".join(_toml_value(item) for item in value) + "]"
+    raise TypeError(f"{type(value).__name__} has no TOML form")

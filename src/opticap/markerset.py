@@ -5,7 +5,8 @@ labelling skeleton, OptiTrack's markerset, Qualisys' AIM model). It is a TOML
 file (see ``docs/formats.md``, "Marker sets (TOML)") with
 
 - ``[markerset]``: ``name``, ``units`` (``"mm"`` or ``"m"``), optional
-  ``description``, ``tolerance_mm`` (default 5) and ``pairs`` (left, right);
+  ``version`` (:data:`MARKERSET_FORMAT_VERSION`, default 1), ``description``,
+  ``tolerance_mm`` (default 5) and ``pairs`` (left, right);
 - ``[reference]``: every marker's position in a standing reference pose, in the
   body frame (x forward, y to the subject's left, z up, floor at z = 0, origin
   between the feet); its order is the marker order;
@@ -49,6 +50,7 @@ from opticap.errors import MarkerSetError
 
 __all__ = [
     "BUILTIN_MARKERSETS",
+    "MARKERSET_FORMAT_VERSION",
     "SEED10_FROM_CMU41",
     "Joint",
     "MarkerSet",
@@ -81,7 +83,10 @@ SEED10_FROM_CMU41: dict[str, tuple[str, ...]] = {
 _BUILTIN_PACKAGE_DIR = "data/markersets"
 _UNITS_TO_M = {"mm": 1e-3, "m": 1.0}
 _DEFAULT_TOLERANCE_MM = 5.0
-_MARKERSET_KEYS = {"name", "description", "units", "tolerance_mm", "pairs"}
+#: ``[markerset] version`` of the layout; optional on read (the shipped sets and
+#: hand-written files leave it out: version 1).
+MARKERSET_FORMAT_VERSION = 1
+_MARKERSET_KEYS = {"name", "version", "description", "units", "tolerance_mm", "pairs"}
 _SEGMENT_KEYS = {"name", "markers", "rigid", "positions"}
 _JOINT_KEYS = {"name", "parent", "child"}
 _TOP_KEYS = {"markerset", "reference", "segments", "joints"}
@@ -259,6 +264,7 @@ class MarkerSet:
         out = [
             "[markerset]",
             f"name = {_q(self.name)}",
+            f"version = {MARKERSET_FORMAT_VERSION}",
             f"description = {_q(self.description)}",
             'units = "mm"',
             f"tolerance_mm = {_num(self.tolerance_m * 1e3)}",
@@ -493,6 +499,14 @@ class _Parser:
         self.unknown_keys(doc, _TOP_KEYS, "top level: ")
         self.unknown_keys(head, _MARKERSET_KEYS, "[markerset]: ")
         name = self.string(head, "name", "[markerset]: ")
+        version = head.get("version", MARKERSET_FORMAT_VERSION)
+        if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+            raise self.fail(f"[markerset]: version must be a positive integer, got {version!r}")
+        if version > MARKERSET_FORMAT_VERSION:
+            raise self.fail(
+                f"[markerset]: format version {version} is newer than this opticap reads "
+                f"({MARKERSET_FORMAT_VERSION}); upgrade opticap"
+            )
         description = self.string(head, "description", "[markerset]: ", default="")
         units = self.string(head, "units", "[markerset]: ")
         if units not in _UNITS_TO_M:

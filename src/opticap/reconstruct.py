@@ -46,7 +46,7 @@ from opticap._warmup import build_in_child
 from opticap.blobs import Blobs
 from opticap.errors import OpticapError
 from opticap.export import ExportSettings, export_trajectories
-from opticap.fileio import json_safe, write_text
+from opticap.fileio import json_safe, toml_text, write_text
 from opticap.gapfill import GapFillSettings
 from opticap.io.axes import UP_DIRECTIONS
 from opticap.label import LabelSettings
@@ -56,6 +56,8 @@ from opticap.track import TrackSettings
 from opticap.trajectories import Trajectories
 
 __all__ = [
+    "SETTINGS_FORMAT_VERSION",
+    "SUMMARY_FORMAT_VERSION",
     "ReconstructSettings",
     "TakeInput",
     "TakeResult",
@@ -64,6 +66,7 @@ __all__ = [
     "load_settings",
     "reconstruct",
     "settings_from_dict",
+    "settings_toml",
 ]
 
 logger = logging.getLogger(__name__)
@@ -78,6 +81,14 @@ _STREAM_FRAMES = 2000
 _BLOCKS_PER_RELEASE = 10
 
 _VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov")
+
+#: Top-level ``format`` and ``version`` of a settings file. A file without them (written
+#: before #24) is version 1 too: the sections and keys did not change.
+SETTINGS_FORMAT = "opticap-settings"
+SETTINGS_FORMAT_VERSION = 1
+#: ``format`` and ``version`` of ``summary.json``.
+SUMMARY_FORMAT = "opticap-summary"
+SUMMARY_FORMAT_VERSION = 1
 
 ProgressCallback = Callable[[str, int, int], None]
 
@@ -242,7 +253,23 @@ def _section(cls: Any, name: str, table: Mapping[str, Any], source: str) -> Any:
 
 
 def settings_from_dict(table: Mapping[str, Any], source: str = "settings") -> ReconstructSettings:
-    """Settings from the tables of a settings file; unknown sections or keys are errors."""
+    """Settings from the tables of a settings file; unknown sections or keys are errors.
+
+    The top-level ``format`` (``"opticap-settings"``) and ``version`` are optional; a
+    version newer than :data:`SETTINGS_FORMAT_VERSION` is an error.
+    """
+    table = dict(table)
+    fmt = table.pop("format", SETTINGS_FORMAT)
+    if fmt != SETTINGS_FORMAT:
+        raise OpticapError(f"{source}: format = {fmt!r}: not an opticap settings file")
+    version = table.pop("version", SETTINGS_FORMAT_VERSION)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise OpticapError(f"{source}: version = {version!r}: expected a positive integer")
+    if version > SETTINGS_FORMAT_VERSION:
+        raise OpticapError(
+            f"{source}: settings format version {version} is newer than this opticap reads "
+            f"({SETTINGS_FORMAT_VERSION}); upgrade opticap"
+        )
     sections = {f.name for f in fields(ReconstructSettings)}
     unknown = sorted(set(table) - sections)
     if unknown:
@@ -321,17 +348,22 @@ def load_settings(
     return settings_from_dict(table, source)
 
 
+def settings_toml(settings: ReconstructSettings) -> str:
+    """The settings as a settings file's text: ``format`` and ``version`` first, then
+    one table per section, every array on one line (:func:`opticap.fileio.toml_text`)."""
+    doc = {"format": SETTINGS_FORMAT, "version": SETTINGS_FORMAT_VERSION, **settings.to_dict()}
+    return toml_text(doc)
+
+
 def default_settings_toml() -> str:
     """Every setting with its default, as a TOML file to edit."""
-    import tomli_w
-
     head = (
         "# opticap reconstruct settings: every setting, with its default.\n"
         "# Sections: take, detect, match, track, fill, label, export, outputs;\n"
         "# docs/formats.md describes each. Any key may be overridden with\n"
         "# --set section.key=value.\n\n"
     )
-    return head + tomli_w.dumps(ReconstructSettings().to_dict())
+    return head + settings_toml(ReconstructSettings())
 
 
 # ---------------------------------------------------------------------------- inputs
@@ -600,8 +632,6 @@ def reconstruct(
     ``viewer.html``, ``report/``, ``overlays/`` (videos only), ``settings.toml``
     (the settings used) and ``summary.json``; ``cache/`` holds the stage results.
     """
-    import tomli_w
-
     from opticap.detect.run import detect_take
     from opticap.gapfill import fill_gaps
     from opticap.track import track_take
@@ -749,8 +779,7 @@ def reconstruct(
         traj, rig, stream(), progress=lambda done, total: report("quality", done, total)
     )
     quality = assess(traj, rig, reprojection=rep)
-    settings_text = tomli_w.dumps(settings.to_dict())
-    write_text(out / "settings.toml", settings_text)
+    write_text(out / "settings.toml", settings_toml(settings))
     done = export_trajectories(
         traj, out, name=take.name, rig=rig, settings=settings.export,
         camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
@@ -794,6 +823,7 @@ def reconstruct(
         files.update({f"overlay {k}": str(v) for k, v in overlays.items()})
         stages["overlays"] = {"seconds": time.perf_counter() - t0}
     result = TakeResult(take.name, out, traj, files, stages, quality.as_dict())
-    text = json.dumps(result.summary(), indent=1, allow_nan=False)
+    record = {"format": SUMMARY_FORMAT, "version": SUMMARY_FORMAT_VERSION, **result.summary()}
+    text = json.dumps(record, indent=1, allow_nan=False)
     write_text(out / "summary.json", text + "\n")
     return result

@@ -11,6 +11,7 @@
 ``report.md``
     the same warnings and tables in Markdown, linking the PNG files beside it.
 ``quality.json``
+    ``format = "opticap-quality"``, ``version`` (:data:`QUALITY_FORMAT_VERSION`), then
     :meth:`Quality.as_dict() <opticap.quality.Quality.as_dict>`.
 ``markers_xyz.png``, ``residuals.png``, ``coverage.png``
     (the last two only with a rig; ``residuals.png`` needs the blobs too).
@@ -34,7 +35,10 @@ if TYPE_CHECKING:
     from opticap.blobs import Blobs
     from opticap.rig import Rig
 
-__all__ = ["ReportPaths", "write_report"]
+__all__ = ["QUALITY_FORMAT_VERSION", "ReportPaths", "write_report"]
+
+#: ``version`` of ``quality.json`` (``format = "opticap-quality"``).
+QUALITY_FORMAT_VERSION = 1
 
 _CSS = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 70em; color: #222; }
@@ -255,7 +259,8 @@ def write_report(
         coverage_png = plots.plot_coverage(rig, out / "coverage.png", traj)
         figures.append(("Capture volume coverage (top view)", coverage_png))
 
-    json_path = write_text(out / "quality.json", json.dumps(q.as_dict(), indent=1) + "\n")
+    record = {"format": "opticap-quality", "version": QUALITY_FORMAT_VERSION, **q.as_dict()}
+    json_path = write_text(out / "quality.json", json.dumps(record, indent=1) + "\n")
     tables = _tables(q)
 
     # Markdown

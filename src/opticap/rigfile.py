@@ -36,11 +36,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomli_w
 
 from opticap.camera import Camera, CameraModelError
 from opticap.errors import RigFileError
-from opticap.fileio import write_bytes
+from opticap.fileio import toml_text, write_bytes
 from opticap.geometry import rotation_from_rodrigues
 from opticap.rig import Rig, WorldFrame
 
@@ -48,6 +47,9 @@ __all__ = ["RIG_FORMAT_VERSION", "import_caliscope", "load_rig", "rig_to_toml", 
 
 logger = logging.getLogger(__name__)
 
+#: The rig file's layout version, in ``metadata.version``. Still 1 since arrays are
+#: written on one line (#24): the keys and values are those of version 1, and every
+#: TOML reader reads both layouts the same, older opticap included.
 RIG_FORMAT_VERSION = 1
 _UNIT_SCALE = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
 _WORLD_DEFINITIONS = ("floor", "upright-board", "wand", "vendor", "synthetic", "unknown")
@@ -291,7 +293,7 @@ def rig_to_toml(rig: Rig) -> str:
     if isinstance(calibration, Mapping) and calibration:
         meta["calibration"] = _toml_safe(calibration)
     doc["metadata"] = meta
-    return tomli_w.dumps(doc)
+    return toml_text(doc)
 
 
 def _toml_safe(value: Any) -> Any:
@@ -308,6 +310,9 @@ def _toml_safe(value: Any) -> Any:
 
 def save_rig(rig: Rig, path: str | Path) -> Path:
     """Write a rig file in the aniposelib layout, opticap's own data under ``[metadata]``.
+
+    Every array is on one line (:func:`opticap.fileio.toml_text`): a camera is nine
+    lines, and floats read back bit for bit.
 
     The file is written to a temporary name and renamed, so an interrupted
     write never leaves a half-written rig.

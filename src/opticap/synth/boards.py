@@ -50,7 +50,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import tomli_w
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.calibrate.boards import (
@@ -63,7 +62,7 @@ from opticap.calibrate.boards import (
 )
 from opticap.camera import Camera
 from opticap.errors import DataFileError, SceneError
-from opticap.fileio import load_npz, save_npz, write_bytes
+from opticap.fileio import load_npz, save_npz, toml_text, write_bytes
 from opticap.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
 from opticap.rigfile import save_rig
 
@@ -1242,7 +1241,7 @@ def write_calibration_images(
     truth_npz = save_npz(folder / "truth.npz", _TRUTH_KIND, _TRUTH_VERSION, arrays, meta)
     toml_meta = {"format": _TRUTH_KIND, "version": _TRUTH_VERSION, **meta}
     truth_toml = folder / "truth.toml"
-    _write_file(truth_toml, tomli_w.dumps(toml_meta).encode())
+    _write_file(truth_toml, toml_text(toml_meta).encode())
     rig_toml = save_rig(rig, folder / "rig_truth.toml")
     return CalibrationImages(
         folder,

@@ -2,6 +2,8 @@
 
 Example (every key optional; these are the defaults)::
 
+    format = "opticap-scene"  # what the file is, and its layout version (SCENE_FORMAT_VERSION)
+    version = 1
     seed = 0
 
     [rig]
@@ -51,8 +53,23 @@ from pathlib import Path
 from typing import Any
 
 from opticap.errors import SceneError
+from opticap.fileio import toml_text
 
-__all__ = ["CalibrationScene", "MotionScene", "RenderScene", "RigScene", "Scene", "load_scene"]
+__all__ = [
+    "SCENE_FORMAT_VERSION",
+    "CalibrationScene",
+    "MotionScene",
+    "RenderScene",
+    "RigScene",
+    "Scene",
+    "load_scene",
+    "scene_toml",
+]
+
+#: ``format`` and ``version`` at the top of a scene file. Both optional on read: a file
+#: without them (hand-written, or written before #24) is version 1.
+SCENE_FORMAT = "opticap-scene"
+SCENE_FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -205,9 +222,27 @@ def load_scene(path: str | Path) -> Scene:
     return scene_from_dict(data, path)
 
 
+def scene_toml(scene: Scene) -> str:
+    """The scene file's text: ``format``, ``version``, then every table, arrays on one line."""
+    return toml_text({"format": SCENE_FORMAT, "version": SCENE_FORMAT_VERSION, **scene.to_dict()})
+
+
 def scene_from_dict(data: Mapping[str, Any], path: str | Path = "scene") -> Scene:
     """A scene from parsed TOML tables (what :func:`load_scene` reads)."""
     path = Path(path)
+    fmt = data.get("format", SCENE_FORMAT)
+    if fmt != SCENE_FORMAT:
+        raise SceneError(f"format = {fmt!r}: not an opticap scene file", path)
+    version = data.get("version", SCENE_FORMAT_VERSION)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise SceneError(f"version: expected a positive integer, got {version!r}", path)
+    if version > SCENE_FORMAT_VERSION:
+        raise SceneError(
+            f"scene format version {version} is newer than this opticap reads "
+            f"({SCENE_FORMAT_VERSION}); upgrade opticap",
+            path,
+        )
+    data = {k: v for k, v in data.items() if k not in ("format", "version")}
     unknown = sorted(set(data) - set(_TABLES) - {"seed"})
     if unknown:
         raise SceneError(f"unknown table(s) {unknown}; known: ['seed', *{sorted(_TABLES)}]", path)

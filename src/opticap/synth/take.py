@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomli_w
 from numpy.typing import NDArray
 
 from opticap.errors import SceneError
@@ -46,7 +45,7 @@ from opticap.synth.jobs import (
 )
 from opticap.synth.render import RenderSettings
 from opticap.synth.rigs import preset_rig
-from opticap.synth.scene import Scene
+from opticap.synth.scene import Scene, scene_toml
 
 __all__ = ["TakeMotion", "build_motion", "frame_sample_times", "write_take"]
 
@@ -117,7 +116,7 @@ def write_take(
     truth_times, sample_times = frame_sample_times(
         n_frames, fps, settings.exposure_s, settings.blur_samples, settings.interlaced
     )
-    write_bytes(out / "scene.toml", tomli_w.dumps(scene.to_dict()).encode())
+    write_bytes(out / "scene.toml", scene_toml(scene).encode())
     save_rig(rig, out / "rig.toml")
 
     folders = {"lossless": ("videos", ".mkv"), "lossy": ("videos-lossy", ".mp4")}
