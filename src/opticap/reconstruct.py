@@ -28,6 +28,7 @@ the videos again, and a cache made from other inputs or settings is never used.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -616,6 +617,223 @@ def _with_up(rig: Rig, settings: ReconstructSettings) -> Rig:
     )
 
 
+@contextlib.contextmanager
+def _timed(stages: dict[str, dict[str, Any]], name: str) -> Iterator[dict[str, Any]]:
+    """Time the block as stage ``name`` of ``stages``: ``{"seconds": ..., **figures}``,
+    with the figures the block puts in the dict it is given."""
+    t0 = time.perf_counter()
+    figures: dict[str, Any] = {}
+    yield figures
+    stages[name] = {"seconds": time.perf_counter() - t0, **figures}
+
+
+@dataclass
+class _Run:
+    """One take's reconstruction under way: what the stages share."""
+
+    take: TakeInput
+    rig: Rig
+    out: Path
+    settings: ReconstructSettings
+    use_cache: bool
+    report: ProgressCallback
+    stages: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def cache(self) -> Path:
+        return self.out / "cache"
+
+    def cached(self, name: str, key: str, loader: Callable[[Path], Any]) -> Any | None:
+        return _cached(self.cache / name, key, loader) if self.use_cache else None
+
+
+def _blob_stage(
+    run: _Run, input_key: list[Any], rig_key: str
+) -> tuple[Blobs | None, Callable[[], Iterator[Blobs]], str]:
+    """Stage 1: the take's blobs (detected, imported, or from the cache). A centroid CSV
+    file is streamed instead: read a block at a time by each step that needs it
+    (tracking, the reprojection), so that a long take is never held nor copied to the
+    cache. Returns the blobs (None when streamed), a source of them in chunks of
+    frames, and the stage's cache key."""
+    from opticap.detect.run import detect_take
+
+    take, rig, settings = run.take, run.rig, run.settings
+    frames = [take.frames.start, take.frames.stop]
+    detect_key = _key(_code_fingerprint(), "blobs", input_key, frames, rig_key,
+                      settings.to_dict()["detect"] if take.kind == "videos" else None)  # fmt: skip
+    t0 = time.perf_counter()
+    if take.streamed:
+        path, names = take.path, tuple(rig.names)  # a camera may have seen nothing
+        lo, hi = take.frames.start, take.frames.stop
+
+        def streamed() -> Iterator[Blobs]:
+            for k, b in enumerate(Blobs.iter_csv(path, names)):
+                if len(b) and int(b.frame[0]) >= hi:
+                    break  # [take] stop: the rest of the file is not read
+                if len(b) and int(b.frame[-1]) >= lo:
+                    yield b.for_frames(lo, hi).with_undistortion(rig)
+                if k % _BLOCKS_PER_RELEASE == _BLOCKS_PER_RELEASE - 1:
+                    release_freed_memory()  # the blocks' freed columns
+
+        run.stages["load"] = {"seconds": time.perf_counter() - t0, "cached": False,
+                              "blobs": take.n_blobs, "streamed": True}  # fmt: skip
+        return None, streamed, detect_key
+    blobs: Blobs | None = run.cached("blobs.npz", detect_key, Blobs.load)
+    cached = blobs is not None
+    if blobs is None:
+        if take.kind == "videos":
+            synced = _synced(_videos_folder(take.path), settings, take.frames.start,
+                             take.frames.stop)  # fmt: skip
+            detectors = settings.detect.per_camera(take.camera_names)
+            blobs = detect_take(
+                synced, detectors, rig=rig, workers=settings.detect.workers,
+                masks=_mask_files(settings, take.camera_names) or None,
+                progress=lambda stage, done, total: run.report("detect", done, total),
+            )  # fmt: skip
+        else:
+            blobs = _load_centroids(take.path, tuple(rig.names))
+            blobs = blobs.for_frames(take.frames.start, take.frames.stop).with_undistortion(rig)
+        blobs = blobs.replace(metadata={**blobs.metadata, "cache_key": detect_key})
+        blobs.save(run.cache / "blobs.npz")
+    whole = blobs.with_undistortion(rig)
+    run.stages["detect" if take.kind == "videos" else "load"] = {
+        "seconds": time.perf_counter() - t0, "cached": cached, "blobs": len(whole),
+    }  # fmt: skip
+
+    def chunks() -> Iterator[Blobs]:
+        for a in range(take.frames.start, take.frames.stop, _STREAM_FRAMES):
+            yield whole.for_frames(a, a + _STREAM_FRAMES)
+
+    return whole, chunks, detect_key
+
+
+def _track_stage(
+    run: _Run, blobs: Blobs | None, stream: Callable[[], Iterator[Blobs]], detect_key: str
+) -> Trajectories:
+    """Stage 2: the tracks (or the cache's)."""
+    from opticap.track import track_take
+
+    settings, take = run.settings, run.take
+    t0 = time.perf_counter()
+    track_key = _key(detect_key, "tracks", take.rate_hz, asdict(settings.track),
+                     asdict(settings.match))  # fmt: skip
+    tracks = run.cached("tracks.npz", track_key, Trajectories.load)
+    cached = tracks is not None
+    if tracks is None:
+        build_in_child()  # the compiler's memory is then the child's, not this job's
+        tracks = track_take(
+            blobs if blobs is not None else stream(), run.rig, take.rate_hz, settings.track,
+            settings.match, progress=lambda done, total: run.report("track", done, total),
+            n_frames=len(take.frames),
+        )  # fmt: skip
+        tracks = tracks.replace(metadata={**tracks.metadata, "cache_key": track_key})
+        tracks.save(run.cache / "tracks.npz")
+        release_freed_memory()
+    run.stages["track"] = {
+        "seconds": time.perf_counter() - t0, "cached": cached, "tracks": tracks.n_markers,
+        "frames_per_s": tracks.n_frames / max(time.perf_counter() - t0, 1e-9),
+    }  # fmt: skip
+    return tracks
+
+
+def _label_stage(run: _Run, traj: Trajectories) -> Trajectories:
+    """Stage 3, 4: gaps filled, then the tracks named from the marker set (the subject
+    model saved beside), and rigid segments' gaps filled."""
+    from opticap.gapfill import fill_gaps
+
+    settings = run.settings
+    if settings.fill.max_gap_s > 0:
+        with _timed(run.stages, "fill") as figures:
+            traj = fill_gaps(
+                traj,
+                GapFillSettings(max_gap_s=settings.fill.max_gap_s, method=settings.fill.method),  # type: ignore[arg-type]
+                consume=True,  # saved in the cache already; held once
+            )
+            figures["samples_filled"] = traj.metadata["gap_fill"]["samples_filled"]
+    if settings.label.markerset:
+        from opticap.label import label
+        from opticap.markerset import markerset as load_set
+
+        with _timed(run.stages, "label") as figures:
+            the_set = load_set(settings.label.markerset)
+            run.report("label", 0, 1)
+            up = None if settings.label.up == "auto" else tuple(float(v) for v in run.rig.world.up)
+            traj, model = label(traj, the_set, LabelSettings(up=up))  # type: ignore[arg-type]
+            model.save(run.out / "subject.toml")
+            if settings.label.rigid_fill:
+                from opticap.rigid import fill_rigid
+
+                segments = {s.name: s.markers for s in the_set.segments if len(s.markers) >= 4}
+                traj = fill_rigid(traj, segments)
+            record = traj.metadata["labelling"]
+            figures.update(
+                markerset=the_set.name,
+                named=sum(1 for c in record["confidence"].values() if c is not None),
+                markers=len(the_set.markers),
+                unlabelled_tracks=len(record["unlabelled"]),
+                splits=len(record["splits"]),
+            )
+        run.report("label", 1, 1)
+    return traj
+
+
+def _output_stage(
+    run: _Run, traj: Trajectories, blobs: Blobs | None, stream: Callable[[], Iterator[Blobs]]
+) -> tuple[dict[str, str], Any]:
+    """Stage 5: the reprojection and quality, the exports, the settings used, the
+    viewer, the report and the overlays. Returns the files written and the quality."""
+    from opticap.io.c3d import c3d_camera_masks
+    from opticap.quality import assess, cameras_seen, summarise_reprojection
+
+    take, rig, settings, out, report = run.take, run.rig, run.settings, run.out, run.report
+    with _timed(run.stages, "export"):
+        # Reduced a chunk of frames at a time: a long take's reprojection is never held.
+        rep = summarise_reprojection(
+            traj, rig, stream(), progress=lambda done, total: report("quality", done, total)
+        )
+        quality = assess(traj, rig, reprojection=rep)
+        write_text(out / "settings.toml", settings_toml(settings))
+        done = export_trajectories(
+            traj, out, name=take.name, rig=rig, settings=settings.export,
+            camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
+            run_settings=settings.to_dict(),
+            progress=lambda done, total: report("export", done, total),
+        )  # fmt: skip
+        files = {k: str(v) for k, v in done.files.items()}
+        files["record"] = str(done.record)
+        files["trajectories"] = str(out / "trajectories.npz")
+        files["settings"] = str(out / "settings.toml")
+    release_freed_memory()
+    if settings.outputs.viewer:
+        from opticap.markerset import markerset as load_set
+        from opticap.viewer import write_viewer
+
+        with _timed(run.stages, "viewer"):
+            view_set = load_set(settings.label.markerset) if settings.label.markerset else None
+            files["viewer"] = str(write_viewer(out / "viewer.html", traj, rig=rig,
+                                               markerset=view_set, title=take.name))  # fmt: skip
+    if settings.outputs.report:
+        from opticap.report import write_report
+
+        with _timed(run.stages, "report"):
+            paths = write_report(out / "report", traj, rig=rig, quality=quality,
+                                 reprojection=rep, title=take.name)  # fmt: skip
+            files["report"] = str(paths.html)
+    if settings.outputs.overlays and take.kind == "videos":
+        from opticap.overlay import write_overlays
+
+        with _timed(run.stages, "overlays"):
+            synced = _synced(_videos_folder(take.path), settings, take.frames.start,
+                             take.frames.stop)  # fmt: skip
+            overlays = write_overlays(
+                out / "overlays", synced, rig, blobs=blobs, traj=traj,
+                scale=settings.outputs.overlay_scale,
+                progress=lambda d, t: report("overlays", d, t),
+            )  # fmt: skip
+            files.update({f"overlay {k}": str(v) for k, v in overlays.items()})
+    return files, quality
+
+
 def reconstruct(
     take: TakeInput,
     rig: Rig,
@@ -631,198 +849,31 @@ def reconstruct(
     Writes ``out/<name>.c3d|.trc|.csv|.wide.csv|.json``, ``trajectories.npz``,
     ``viewer.html``, ``report/``, ``overlays/`` (videos only), ``settings.toml``
     (the settings used) and ``summary.json``; ``cache/`` holds the stage results.
+    The stages: blobs, tracks, gaps filled and names, outputs; each one's time and
+    figures are in the result's ``stages``.
     """
-    from opticap.detect.run import detect_take
-    from opticap.gapfill import fill_gaps
-    from opticap.track import track_take
-
     out = Path(out)
     rig = _with_up(rig, settings)
-    cache = out / "cache"
-    cache.mkdir(parents=True, exist_ok=True)
-    stages: dict[str, dict[str, Any]] = {}
-    report = progress or (lambda stage, done, total: None)
-    fingerprint = _input_fingerprint(take)
-    fingerprint += [
+    run = _Run(take, rig, out, settings, use_cache, progress or (lambda stage, done, total: None))
+    run.cache.mkdir(parents=True, exist_ok=True)
+    input_key = _input_fingerprint(take)
+    input_key += [
         [str(p), _file_digest(p)] for p in _mask_files(settings, take.camera_names).values()
     ]
-    fingerprint.append(settings.take.offsets)
+    input_key.append(settings.take.offsets)
     if not rig_text:
         from opticap.rigfile import rig_to_toml
 
         rig_text = rig_to_toml(rig)
     rig_key = hashlib.sha256(rig_text.encode()).hexdigest()
-    frames = [take.frames.start, take.frames.stop]
 
-    # 1. blobs
-    t0 = time.perf_counter()
-    detect_key = _key(_code_fingerprint(), "blobs", fingerprint, frames, rig_key,
-                      settings.to_dict()["detect"] if take.kind == "videos" else None)  # fmt: skip
-    blobs: Blobs | None = None
-    if take.streamed:
-        # A centroid CSV file is read a block at a time by each step that needs it
-        # (tracking, the reprojection): a long take is never held, nor copied to the cache.
-        path, names = take.path, tuple(rig.names)  # a camera may have seen nothing
-        lo, hi = take.frames.start, take.frames.stop
-
-        def stream() -> Iterator[Blobs]:
-            for k, b in enumerate(Blobs.iter_csv(path, names)):
-                if len(b) and int(b.frame[0]) >= hi:
-                    break  # [take] stop: the rest of the file is not read
-                if len(b) and int(b.frame[-1]) >= lo:
-                    yield b.for_frames(lo, hi).with_undistortion(rig)
-                if k % _BLOCKS_PER_RELEASE == _BLOCKS_PER_RELEASE - 1:
-                    release_freed_memory()  # the blocks' freed columns
-
-        stages["load"] = {"seconds": time.perf_counter() - t0, "cached": False,
-                          "blobs": take.n_blobs, "streamed": True}  # fmt: skip
-    elif use_cache:
-        blobs = _cached(cache / "blobs.npz", detect_key, Blobs.load)
-    cached = blobs is not None
-    if blobs is None and not take.streamed:
-        if take.kind == "videos":
-            synced = _synced(_videos_folder(take.path), settings, take.frames.start,
-                             take.frames.stop)  # fmt: skip
-            detectors = settings.detect.per_camera(take.camera_names)
-            blobs = detect_take(
-                synced, detectors, rig=rig, workers=settings.detect.workers,
-                masks=_mask_files(settings, take.camera_names) or None,
-                progress=lambda stage, done, total: report("detect", done, total),
-            )  # fmt: skip
-        else:
-            blobs = _load_centroids(take.path, tuple(rig.names))
-            blobs = blobs.for_frames(take.frames.start, take.frames.stop).with_undistortion(rig)
-        blobs = blobs.replace(metadata={**blobs.metadata, "cache_key": detect_key})
-        blobs.save(cache / "blobs.npz")
-    if blobs is not None:
-        blobs = blobs.with_undistortion(rig)
-        stages["detect" if take.kind == "videos" else "load"] = {
-            "seconds": time.perf_counter() - t0, "cached": cached, "blobs": len(blobs),
-        }  # fmt: skip
-        whole = blobs
-
-        def stream() -> Iterator[Blobs]:
-            for a in range(take.frames.start, take.frames.stop, _STREAM_FRAMES):
-                yield whole.for_frames(a, a + _STREAM_FRAMES)
-
-    # 2. tracks
-    t0 = time.perf_counter()
-    track_key = _key(detect_key, "tracks", take.rate_hz, asdict(settings.track),
-                     asdict(settings.match))  # fmt: skip
-    tracks = _cached(cache / "tracks.npz", track_key, Trajectories.load) if use_cache else None
-    cached = tracks is not None
-    if tracks is None:
-        build_in_child()  # the compiler's memory is then the child's, not this job's
-        tracks = track_take(
-            blobs if blobs is not None else stream(), rig, take.rate_hz, settings.track,
-            settings.match, progress=lambda done, total: report("track", done, total),
-            n_frames=len(take.frames),
-        )  # fmt: skip
-        tracks = tracks.replace(metadata={**tracks.metadata, "cache_key": track_key})
-        tracks.save(cache / "tracks.npz")
-        release_freed_memory()
-    stages["track"] = {
-        "seconds": time.perf_counter() - t0, "cached": cached, "tracks": tracks.n_markers,
-        "frames_per_s": tracks.n_frames / max(time.perf_counter() - t0, 1e-9),
-    }  # fmt: skip
-
-    # 3. fill, 4. label
-    traj = tracks
-    del tracks  # a long take's table is held once, by traj
-    if settings.fill.max_gap_s > 0:
-        t0 = time.perf_counter()
-        traj = fill_gaps(
-            traj,
-            GapFillSettings(max_gap_s=settings.fill.max_gap_s, method=settings.fill.method),  # type: ignore[arg-type]
-            consume=True,  # saved in the cache already; held once
-        )
-        stages["fill"] = {
-            "seconds": time.perf_counter() - t0,
-            "samples_filled": traj.metadata["gap_fill"]["samples_filled"],
-        }
-    if settings.label.markerset:
-        from opticap.label import label
-        from opticap.markerset import markerset as load_set
-
-        t0 = time.perf_counter()
-        the_set = load_set(settings.label.markerset)
-        report("label", 0, 1)
-        up = None if settings.label.up == "auto" else tuple(float(v) for v in rig.world.up)
-        traj, model = label(traj, the_set, LabelSettings(up=up))  # type: ignore[arg-type]
-        model.save(out / "subject.toml")
-        if settings.label.rigid_fill:
-            from opticap.rigid import fill_rigid
-
-            segments = {s.name: s.markers for s in the_set.segments if len(s.markers) >= 4}
-            traj = fill_rigid(traj, segments)
-        record = traj.metadata["labelling"]
-        stages["label"] = {
-            "seconds": time.perf_counter() - t0,
-            "markerset": the_set.name,
-            "named": sum(1 for c in record["confidence"].values() if c is not None),
-            "markers": len(the_set.markers),
-            "unlabelled_tracks": len(record["unlabelled"]),
-            "splits": len(record["splits"]),
-        }
-        report("label", 1, 1)
+    blobs, stream, detect_key = _blob_stage(run, input_key, rig_key)
+    traj = _label_stage(run, _track_stage(run, blobs, stream, detect_key))
     traj = traj.replace(metadata={k: v for k, v in traj.metadata.items() if k != "cache_key"})
     traj.save(out / "trajectories.npz")
     release_freed_memory()
-
-    # 5. outputs
-    from opticap.io.c3d import c3d_camera_masks
-    from opticap.quality import assess, cameras_seen, summarise_reprojection
-
-    t0 = time.perf_counter()
-    # Reduced a chunk of frames at a time: a long take's reprojection is never held.
-    rep = summarise_reprojection(
-        traj, rig, stream(), progress=lambda done, total: report("quality", done, total)
-    )
-    quality = assess(traj, rig, reprojection=rep)
-    write_text(out / "settings.toml", settings_toml(settings))
-    done = export_trajectories(
-        traj, out, name=take.name, rig=rig, settings=settings.export,
-        camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
-        run_settings=settings.to_dict(),
-        progress=lambda done, total: report("export", done, total),
-    )  # fmt: skip
-    files = {k: str(v) for k, v in done.files.items()}
-    files["record"] = str(done.record)
-    files["trajectories"] = str(out / "trajectories.npz")
-    files["settings"] = str(out / "settings.toml")
-    stages["export"] = {"seconds": time.perf_counter() - t0}
-    release_freed_memory()
-    if settings.outputs.viewer:
-        from opticap.markerset import markerset as load_set
-        from opticap.viewer import write_viewer
-
-        t0 = time.perf_counter()
-        view_set = load_set(settings.label.markerset) if settings.label.markerset else None
-        files["viewer"] = str(write_viewer(out / "viewer.html", traj, rig=rig, markerset=view_set,
-                                           title=take.name))  # fmt: skip
-        stages["viewer"] = {"seconds": time.perf_counter() - t0}
-    if settings.outputs.report:
-        from opticap.report import write_report
-
-        t0 = time.perf_counter()
-        paths = write_report(out / "report", traj, rig=rig, quality=quality,
-                             reprojection=rep, title=take.name)  # fmt: skip
-        files["report"] = str(paths.html)
-        stages["report"] = {"seconds": time.perf_counter() - t0}
-    if settings.outputs.overlays and take.kind == "videos":
-        from opticap.overlay import write_overlays
-
-        t0 = time.perf_counter()
-        synced = _synced(_videos_folder(take.path), settings, take.frames.start,
-                         take.frames.stop)  # fmt: skip
-        overlays = write_overlays(
-            out / "overlays", synced, rig, blobs=blobs, traj=traj,
-            scale=settings.outputs.overlay_scale,
-            progress=lambda d, t: report("overlays", d, t),
-        )  # fmt: skip
-        files.update({f"overlay {k}": str(v) for k, v in overlays.items()})
-        stages["overlays"] = {"seconds": time.perf_counter() - t0}
-    result = TakeResult(take.name, out, traj, files, stages, quality.as_dict())
+    files, quality = _output_stage(run, traj, blobs, stream)
+    result = TakeResult(take.name, out, traj, files, run.stages, quality.as_dict())
     record = {"format": SUMMARY_FORMAT, "version": SUMMARY_FORMAT_VERSION, **result.summary()}
     text = json.dumps(record, indent=1, allow_nan=False)
     write_text(out / "summary.json", text + "\n")
