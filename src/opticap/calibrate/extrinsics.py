@@ -1072,6 +1072,74 @@ def _weak_cameras(
     return weak
 
 
+@dataclass(frozen=True, eq=False)
+class _Graph:
+    """The camera graph of the usable views (:func:`_camera_graph`)."""
+
+    vbc: ViewsByCamera
+    world_view: ViewId
+    world_cams: list[str]
+    reference: str
+    tree: list[tuple[str, str]]
+    links: list[CameraLink]
+
+
+def _camera_graph(
+    names: Sequence[str], views: _Views, world_view: ViewId | None, reference_camera: str | None
+) -> _Graph:
+    """The cameras linked by the views they share (refused when not all connected), the
+    world view, the reference camera and the maximum spanning tree from it."""
+    vbc = views.corners(
+        names, [(n, v) for v in views.order for n in names if (n, v) in views.poses]
+    )
+    links = camera_links(names, vbc)
+    groups = _components(names, links)
+    if len(groups) > 1:
+        raise CalibrationError(_disconnected_message(groups))
+    world_view = _world_view(world_view, views, vbc)
+    world_cams = [n for n in names if world_view in vbc[n]]
+    logger.info("world from view %r, seen by %s", world_view, world_cams)
+    reference = _reference_camera(reference_camera, world_cams, links, names)
+    tree = spanning_tree(names, links, reference)
+    tree_set = {frozenset(e) for e in tree}
+    links = [
+        CameraLink(e.a, e.b, e.n_views, e.n_corners, frozenset((e.a, e.b)) in tree_set)
+        for e in links
+    ]
+    return _Graph(vbc, world_view, world_cams, reference, tree, links)
+
+
+def _calibration_record(
+    world_view: ViewId, world_cams: Sequence[str], reference: str, rms: Mapping[str, float],
+    n_views: Mapping[str, int], weak: Sequence[str], links: Sequence[CameraLink], views: _Views,
+    adjusted: _Adjusted,
+) -> dict[str, Any]:  # fmt: skip
+    """The rig's ``metadata["calibration"]``: how the board calibration went."""
+    return {
+        "calibration": {
+            "method": "board",
+            "world_view": str(world_view),
+            "world_view_cameras": list(world_cams),
+            "reference_camera": reference,
+            "rms_px": {n: float(v) for n, v in rms.items() if math.isfinite(v)},
+            "n_views": dict(n_views),
+            "weak_cameras": list(weak),
+            "links": [
+                {
+                    "a": e.a,
+                    "b": e.b,
+                    "n_views": e.n_views,
+                    "n_corners": e.n_corners,
+                    "in_tree": e.in_tree,
+                }
+                for e in links
+            ],
+            "rejected_views": len(views.rejected),
+            "bundle": adjusted.message,
+        }
+    }
+
+
 def calibrate_extrinsics(
     intrinsics: Mapping[str, Camera] | Rig,
     observations: Iterable[BoardObservation],
@@ -1145,23 +1213,9 @@ def calibrate_extrinsics(
 
     report("board poses", 0.0)
     views = _usable_views(cams, obs_list, settings)
-    vbc = views.corners(
-        names, [(n, v) for v in views.order for n in names if (n, v) in views.poses]
-    )
-    links = camera_links(names, vbc)
-    groups = _components(names, links)
-    if len(groups) > 1:
-        raise CalibrationError(_disconnected_message(groups))
-    world_view = _world_view(world_view, views, vbc)
-    world_cams = [n for n in names if world_view in vbc[n]]
-    logger.info("world from view %r, seen by %s", world_view, world_cams)
-    reference = _reference_camera(reference_camera, world_cams, links, names)
-    tree = spanning_tree(names, links, reference)
-    tree_set = {frozenset(e) for e in tree}
-    links = [
-        CameraLink(e.a, e.b, e.n_views, e.n_corners, frozenset((e.a, e.b)) in tree_set)
-        for e in links
-    ]
+    graph = _camera_graph(names, views, world_view, reference_camera)
+    vbc, world_view, world_cams = graph.vbc, graph.world_view, graph.world_cams
+    reference, tree, links = graph.reference, graph.tree, graph.links
 
     report("initialisation", 0.2)
     cam_pose, view_pose = _chained_poses(names, tree, reference, views, vbc)
@@ -1180,29 +1234,9 @@ def calibrate_extrinsics(
     rms0 = {n: adjusted.rms_initial[c] for c, n in enumerate(names)}
     n_views = {n: len(kept_vbc[n]) for n in names}
     frame = _world_frame(world, world_view, world_cams, origin)
-    metadata = {
-        "calibration": {
-            "method": "board",
-            "world_view": str(world_view),
-            "world_view_cameras": list(world_cams),
-            "reference_camera": reference,
-            "rms_px": {n: float(v) for n, v in rms.items() if math.isfinite(v)},
-            "n_views": dict(n_views),
-            "weak_cameras": list(weak),
-            "links": [
-                {
-                    "a": e.a,
-                    "b": e.b,
-                    "n_views": e.n_views,
-                    "n_corners": e.n_corners,
-                    "in_tree": e.in_tree,
-                }
-                for e in links
-            ],
-            "rejected_views": len(views.rejected),
-            "bundle": adjusted.message,
-        }
-    }
+    metadata = _calibration_record(
+        world_view, world_cams, reference, rms, n_views, weak, links, views, adjusted
+    )
     report("done", 1.0)
     return ExtrinsicsResult(
         rig=Rig(posed, frame, metadata),
