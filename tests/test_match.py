@@ -554,7 +554,7 @@ def test_match_is_deterministic() -> None:
 def test_bts_real_take_geometry_alone() -> None:
     """The vendor's own 2D centroids, its calibration and its labelled 3D (every 8th frame)."""
     from opticap.evaluate import evaluate_points
-    from opticap.rig import load_rig
+    from opticap.rigfile import load_rig
     from opticap.trajectories import Trajectories
 
     rig = load_rig(BTS / "calibration.toml")

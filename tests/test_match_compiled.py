@@ -19,6 +19,10 @@ from scipy.optimize import linear_sum_assignment
 from opticap._match_kernels import (
     EXHAUSTIVE_EDGES,
     NOT_ALLOWED,
+    CameraPoints,
+    Candidates,
+    PolishPoints,
+    SizeRef,
     duplicate_pairs,
     greedy_groups,
     nearest_blobs,
@@ -94,10 +98,10 @@ def test_greedy_groups_chooses_as_the_heap_did() -> None:
             groups, pred, near, fit, residual, per, want_left, trial % 3 + 1
         )
         got_left = remaining.copy()
-        chosen, kept = greedy_groups(
-            groups, pred, np.count_nonzero(groups >= 0, axis=1), near, fit, residual, per,
-            got_left, trial % 3 + 1,
-        )  # fmt: skip
+        cand = Candidates(
+            groups, pred, np.count_nonzero(groups >= 0, axis=1), near, fit, residual, per
+        )
+        chosen, kept = greedy_groups(cand, got_left, trial % 3 + 1)
         assert kept.tolist() == want and pred[chosen].tolist() == want_pred
         assert np.array_equal(got_left, want_left)
         n_requeued += int((kept != groups[chosen]).any(axis=1).sum())
@@ -189,13 +193,12 @@ def test_polish_pass_settles_one_to_one_cameras_as_the_solve_did() -> None:
         want = polish_reference(
             blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2
         )
-        got, to_solve = polish_pass(
-            blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2
-        )
+        points = PolishPoints(xy, depth, valid, front, groups)
+        got, to_solve = polish_pass(blob_xy, starts, capacity, points, gate, hide2)
         settled = ~to_solve
         assert np.array_equal(got[:, settled], want[:, settled])
         assert (got[:, to_solve] == -1).all()  # left for the solve
-        full = polish(blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2)
+        full = polish(blob_xy, starts, capacity, points, gate, hide2)
         assert np.array_equal(full, want)  # the compiled solve where pairs conflict
         n_direct += int(settled.sum())
         n_solve += int(to_solve.sum())
@@ -224,9 +227,9 @@ def test_polish_edges_are_the_dense_costs_allowed_pairs() -> None:
             rng.random(n_points) < 0.5, rng.integers(10, 10 + max(n_slots, 1), n_points), -1
         )
         gate, hide2 = float(rng.uniform(0.5, 4.0)), float(rng.uniform(0.0, 9.0))
-        args = (blob_xy, blob, may_merge, xy, depth, ok, front, current, gate, hide2)
-        dense = polish_costs(*args)
-        e_r, e_k, e_d = polish_edges(*args)
+        dense = polish_costs(blob_xy, blob, may_merge, xy, depth, ok, front, current, gate, hide2)
+        seen = CameraPoints(xy, depth, ok, front, current)
+        e_r, e_k, e_d = polish_edges(blob_xy, blob, may_merge, seen, gate, hide2)
         got = np.full((n_slots, n_points), NOT_ALLOWED)
         got[e_r, e_k] = e_d
         assert len(set(zip(e_r.tolist(), e_k.tolist(), strict=True))) == len(e_r)  # each pair once
@@ -327,15 +330,12 @@ def _size_deviation(
 def refine_compiled(matcher, fr, groups, tri, reject, size_ref):  # type: ignore[no-untyped-def]
     """The compiled refinement, called as the matcher calls it."""
     from opticap._match_kernels import refine
-    from opticap.match import _NEAR, _arrays, _triangulation
+    from opticap.match import _arrays, _triangulation
 
-    geo = matcher.geometry
     ref, spread = size_ref if size_ref is not None else (0.0, 0.0)
-    s = matcher.settings
     out_g, out = refine(
-        fr.xy, fr.merged_like, fr.area, groups, _arrays(tri), geo.P, geo.K, geo.R,
-        matcher._focal, s.iterations, float(s.min_angle_deg), _NEAR, float(reject),
-        float(s.size_tol), size_ref is not None, float(ref), float(spread),
+        fr, groups, _arrays(tri), matcher.arrays, matcher._kernel_settings, float(reject),
+        SizeRef(size_ref is not None, float(ref), float(spread)),
     )  # fmt: skip
     return out_g, _triangulation(out)
 
@@ -526,9 +526,7 @@ def test_deblend_corrects_the_points_the_numpy_loop_corrected() -> None:
         camera_px = float(rng.uniform(0.3, 3.0))
         want = deblend_reference(matcher, fr, groups, tri, camera_px)
         got = _triangulation(deblend_points(
-            fr.xy, fr.merged_like, fr.capacity, fr.area, groups, _arrays(tri), matcher.geometry.P,
-            matcher.geometry.K, matcher.geometry.R, matcher._kernel_settings,
-            float(matcher.settings.reproject_px), camera_px,
+            fr, groups, _arrays(tri), matcher.arrays, matcher._kernel_settings, camera_px
         ))  # fmt: skip
         assert same_triangulation(got, want)
         n_kept += int(not same_triangulation(want, tri))

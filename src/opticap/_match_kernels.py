@@ -1,30 +1,156 @@
-"""Compiled steps of :meth:`opticap.match.Matcher.match_frame` (``Matcher`` below).
+"""Compiled stages of :meth:`opticap.match.Matcher.match_frame` (``Matcher`` below).
 
-Each makes the choices of the NumPy code it replaces, in the same arithmetic
+The stages take a few records (:class:`typing.NamedTuple`, fields read by name):
+the frame's usable blobs, sorted by camera (:class:`~opticap._records.FrameBlobs`,
+from :func:`frame_blobs`), the rig (:class:`~opticap._records.RigArrays`), a
+triangulation, one row per group (:class:`~opticap._records.TriArrays`), the
+matcher's settings and flags, built once (:class:`Settings`), and the frame's
+residual gates and marker size (:class:`Gates`, :class:`SizeRef`), found by the
+first stage that can. In the order ``Matcher.match_frame`` calls them:
+
+1. predictions (:func:`predicted_stage`): each takes the nearest blob per camera;
+   the groups are triangulated, refined (:func:`refine`) and assigned first;
+2. epipolar candidates and groups (:func:`geometry_stage`): candidate pairs among
+   the blobs left, grown by the nearest blob of every other camera, triangulated,
+   refined and assigned greedily (:func:`assign`);
+3. leftovers: merged blobs explained (:func:`explain_merged`), blobs held for
+   predictions (:func:`held_blobs`), two-camera points (:func:`leftover_pairs`)
+   and merged pairs (:func:`merged_pairs`);
+4. the result (:func:`result_stage`): duplicates joined, blobs polished, off-size
+   blobs left out of the solve, merged blobs deblended.
+
+Each makes the choices of the NumPy code it replaced, in the same arithmetic
 order, so that a frame's points come out bit for bit the same;
 ``tests/test_match_compiled.py`` checks each against the original, kept there.
-A triangulation is carried as a tuple of its eight arrays (:data:`Tri`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from opticap._assignment import assign_allowed
+from opticap._records import BlobTable, FrameBlobs, RigArrays, TriArrays
 from opticap._windows import by_x, window
 from opticap.triangulate import _project_kernel, _rays_kernel, _solve_kernel
 
 __all__: list[str] = []
 
 _F8 = NDArray[np.float64]
-#: A triangulation's arrays: points, residual_px, per_camera_px, residual_mm, n_cameras,
-#: ray_angle_deg, flags, valid (the fields of :class:`opticap.triangulate.Triangulation`).
-Tri = tuple[Any, ...]
+
+
+class Settings(NamedTuple):
+    """What the compiled stages need of :class:`opticap.match.MatchSettings`, the rig
+    and the flags; built once by the Matcher. Pixels are ideal px."""
+
+    iterations: int
+    min_angle_deg: float
+    near_flag: int  # PointFlag.NEAR_BASELINE
+    reject_px: float
+    reject_sigma: float
+    has_pair_px: bool
+    pair_px: float
+    predict_px: float
+    predict_max_px: float
+    size_tol: float
+    min_cameras: int
+    mean_focal: float  # px
+    epipolar_px: float
+    reproject_px: float
+    duplicate_m: float
+    hide2_px2: float  # hide_px squared
+    deblend: bool
+    rule: int  # the two-camera ambiguity rule, RULE_RESIDUAL, RULE_ORDER or RULE_SKIP
+    merged_flag: int  # BlobFlag.MERGED
+    merged_area_ratio: float
+    from_merged: int  # PointFlag.FROM_MERGED
+    predicted_aid: int  # PointFlag.PREDICTED_AID
+
+
+class Gates(NamedTuple):
+    """The frame's residual gates, ideal px (:func:`find_gates`)."""
+
+    found: bool
+    camera_px: float  # a camera's residual in a group
+    pair_px: float  # a two-camera point's residual
+
+
+class SizeRef(NamedTuple):
+    """The frame's marker size (:func:`size_reference`): ``found`` with ten or more
+    blobs to judge by."""
+
+    found: bool
+    size: float  # the median of depth * sqrt(area) / focal (metres, up to a constant)
+    spread: float  # the median |log| deviation of the blobs' sizes from it
+
+
+class Taken(NamedTuple):
+    """What :func:`predicted_stage` gives: the groups taken, their predictions, and the
+    gates and marker size it found."""
+
+    groups: NDArray[np.int64]  # (K, C) blobs, -1 for none
+    prediction: NDArray[np.int64]  # (K,) the prediction of each
+    gates: Gates
+    size_ref: SizeRef
+
+
+class Grown(NamedTuple):
+    """What :func:`geometry_stage` gives: the groups taken and their predictions (-1),
+    the refined groups that passed and the epipolar pairs (for the two-camera step),
+    the gates and the marker size."""
+
+    groups: NDArray[np.int64]  # (K, C)
+    prediction: NDArray[np.int64]  # (K,)
+    candidates: NDArray[np.int64]  # (G, C)
+    seed_pairs: NDArray[np.int64]  # (Q, 2) blob pairs
+    gates: Gates
+    size_ref: SizeRef
+
+
+class FrameResult(NamedTuple):
+    """The frame's points (:func:`assemble`)."""
+
+    blob_rows: NDArray[np.int64]  # (K, C) rows of the blob table, -1 for none
+    prediction: NDArray[np.int64]  # (K,) -1 for none
+    tri: TriArrays
+    unused_rows: NDArray[np.int64]  # (U,) rows given that no point explains
+
+
+class Candidates(NamedTuple):
+    """Groups competing in :func:`greedy_groups`, one row each."""
+
+    groups: NDArray[np.int64]  # (G, C) blobs, -1 for none
+    prediction: NDArray[np.int64]  # (G,) -1 for none
+    n_used: NDArray[np.int64]  # (G,) cameras
+    near: NDArray[np.bool_]  # (G,) near a baseline
+    fit: _F8  # (G,) how near its prediction (0 for none)
+    residual_px: _F8  # (G,)
+    per_camera_px: _F8  # (G, C) finite
+
+
+class PolishPoints(NamedTuple):
+    """The frame's points as :func:`polish` takes them."""
+
+    xy: _F8  # (C, P, 2) projections, ideal px
+    depth: _F8  # (C, P) metres
+    valid: NDArray[np.bool_]  # (P,)
+    front: NDArray[np.bool_]  # (P, C) seen by two other cameras: may hide one behind it
+    groups: NDArray[np.int64]  # (P, C) blobs, -1 for none
+
+
+class CameraPoints(NamedTuple):
+    """The frame's points as one camera sees them (:func:`polish_edges`)."""
+
+    xy: _F8  # (P, 2) projections, ideal px
+    depth: _F8  # (P,) metres
+    ok: NDArray[np.bool_]  # (P,) valid and in front
+    front: NDArray[np.bool_]  # (P,)
+    current: NDArray[np.int64]  # (P,) each point's blob in this camera, -1 for none
+
 
 #: Added to a merged-looking blob's residual when choosing which camera leaves a group.
 MERGED_FIRST_PX = 1e6
@@ -37,23 +163,12 @@ def solve_rows(
     blob_xy: _F8,
     groups: NDArray[np.int64],
     rows: NDArray[np.int64],
-    P: _F8,
-    K: _F8,
-    R: _F8,
-    iterations: int,
-    min_angle_deg: float,
-    near_flag: int,
-    points: _F8,
-    residual_px: _F8,
-    per_camera_px: _F8,
-    residual_mm: _F8,
-    n_cameras: NDArray[np.int16],
-    ray_angle_deg: _F8,
-    flags: NDArray[np.uint8],
-    valid: NDArray[np.bool_],
+    rig: RigArrays,
+    s: Settings,
+    out: TriArrays,
 ) -> None:  # pragma: no cover - compiled
     """Triangulate ``groups[rows]`` (rows of ``blob_xy``, -1 for none) into those rows
-    of the triangulation's arrays (as :func:`opticap.triangulate.triangulate_groups`)."""
+    of ``out`` (as :func:`opticap.triangulate.triangulate_groups`)."""
     n, C = len(rows), groups.shape[1]
     xy = np.full((n, C, 2), np.nan)
     for k in range(n):
@@ -62,29 +177,23 @@ def solve_rows(
             if b >= 0:
                 xy[k, c, 0] = blob_xy[b, 0]
                 xy[k, c, 1] = blob_xy[b, 1]
-    pts = np.empty((n, 3))
-    res = np.empty(n)
-    per = np.empty((n, C))
-    res_mm = np.empty(n)
-    n_c = np.empty(n, np.int16)
-    ang = np.empty(n)
-    fl = np.empty(n, np.uint8)
-    ok = np.empty(n, np.bool_)
-    _solve_kernel(
-        xy, P, K, R, iterations, min_angle_deg, pts, res, per, res_mm, n_c, ang, fl, ok, near_flag
-    )
+    sol = TriArrays(
+        np.empty((n, 3)), np.empty(n), np.empty((n, C)), np.empty(n), np.empty(n, np.int16),
+        np.empty(n), np.empty(n, np.uint8), np.empty(n, np.bool_),
+    )  # fmt: skip
+    _solve_kernel(xy, rig.P, rig.K, rig.R, s.iterations, s.min_angle_deg, s.near_flag, sol)
     for k in range(n):
         g = rows[k]
         for j in range(3):
-            points[g, j] = pts[k, j]
+            out.points_world[g, j] = sol.points_world[k, j]
         for c in range(C):
-            per_camera_px[g, c] = per[k, c]
-        residual_px[g] = res[k]
-        residual_mm[g] = res_mm[k]
-        n_cameras[g] = n_c[k]
-        ray_angle_deg[g] = ang[k]
-        flags[g] = fl[k]
-        valid[g] = ok[k]
+            out.per_camera_px[g, c] = sol.per_camera_px[k, c]
+        out.residual_px[g] = sol.residual_px[k]
+        out.residual_mm[g] = sol.residual_mm[k]
+        out.n_cameras[g] = sol.n_cameras[k]
+        out.ray_angle_deg[g] = sol.ray_angle_deg[k]
+        out.flags[g] = sol.flags[k]
+        out.valid[g] = sol.valid[k]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -99,19 +208,18 @@ def deviant_camera(
     g: int,
     points: _F8,
     area: _F8,
-    P: _F8,
-    focal: _F8,
-    has_ref: bool,
-    ref: float,
+    rig: RigArrays,
+    size_ref: SizeRef,
     limit: float,
 ) -> int:  # pragma: no cover - compiled
     """Group ``g``'s camera whose blob's size disagrees most, or -1.
 
     The size camera ``c``'s blob gives is ``depth * sqrt(area) / focal``; with
     three or more known, the one furthest (``|log|``) from their median (or,
-    with ``has_ref``, from the frame's marker ``ref``) when more than ``limit``
-    off.
+    where ``size_ref`` is found, from the frame's marker size) when more than
+    ``limit`` off.
     """
+    P, focal = rig.P, rig.focal
     C = groups.shape[1]
     size = np.full(C, np.nan)
     x0, x1, x2 = points[g, 0], points[g, 1], points[g, 2]
@@ -124,8 +232,8 @@ def deviant_camera(
                 n_known += 1
     if n_known < 3:
         return -1
-    if has_ref:
-        scale = ref
+    if size_ref.found:
+        scale = size_ref.size
     else:
         known = np.empty(n_known)
         k = 0
@@ -147,24 +255,14 @@ def deviant_camera(
 
 @numba.njit(cache=True, nogil=True)
 def refine(
-    blob_xy: _F8,
-    merged_like: NDArray[np.bool_],
-    area: _F8,
+    fr: FrameBlobs,
     groups: NDArray[np.int64],
-    tri: Tri,
-    P: _F8,
-    K: _F8,
-    R: _F8,
-    focal: _F8,
-    iterations: int,
-    min_angle_deg: float,
-    near_flag: int,
+    tri: TriArrays,
+    rig: RigArrays,
+    s: Settings,
     reject: float,
-    size_tol: float,
-    has_ref: bool,
-    ref: float,
-    ref_spread: float,
-) -> tuple[NDArray[np.int64], Tri]:  # pragma: no cover - compiled
+    size_ref: SizeRef,
+) -> tuple[NDArray[np.int64], TriArrays]:  # pragma: no cover - compiled
     """Drop each group's worst camera while its residual exceeds ``reject`` (px);
     returns the groups and their triangulation (copies).
 
@@ -175,19 +273,18 @@ def refine(
     more blobs of known area, the one whose size disagrees most
     (:func:`deviant_camera`): a blob cut by the body 2.5 px off pulled the point
     so that two right cameras left first, and the marker came out as two
-    points. With ``has_ref`` (the frame's marker size and spread,
+    points. Where ``size_ref`` is found (the frame's marker size and spread,
     :func:`size_reference`), sizes are judged against the frame's marker instead
     of the group's median: of four cameras, two cut by the body make a median
     half-way, and neither looked off.
     """
     groups = groups.copy()
-    points, residual_px, per_camera_px = tri[0].copy(), tri[1].copy(), tri[2].copy()
-    residual_mm, n_cameras, ray_angle_deg = tri[3].copy(), tri[4].copy(), tri[5].copy()
-    flags, valid = tri[6].copy(), tri[7].copy()
+    out = _copy_tri(tri)
+    per_camera_px = out.per_camera_px
     G, C = groups.shape
-    limit = math.log1p(size_tol)
-    if has_ref:
-        limit = max(limit, 4.0 * ref_spread)
+    limit = math.log1p(s.size_tol)
+    if size_ref.found:
+        limit = max(limit, 4.0 * size_ref.spread)
     redo = np.empty(G, np.int64)
     ranked = np.empty(C)
     for _ in range(C - 2):
@@ -212,20 +309,15 @@ def refine(
                 v = per_camera_px[g, c]
                 per = v if np.isfinite(v) else -1.0
                 b = groups[g, c]
-                if b >= 0 and merged_like[b] and per >= 0:
+                if b >= 0 and fr.merged_like[b] and per >= 0:
                     per = per + MERGED_FIRST_PX
                 ranked[c] = per
-            if size_tol != 0:
-                d = deviant_camera(groups, g, points, area, P, focal, has_ref, ref, limit)
+            if s.size_tol != 0:
+                d = deviant_camera(groups, g, out.points_world, fr.area, rig, size_ref, limit)
                 if d >= 0:
                     ranked[d] += SIZE_FIRST_PX
             groups[g, np.argmax(ranked)] = -1
-        solve_rows(
-            blob_xy, groups, redo[:n_redo], P, K, R, iterations, min_angle_deg, near_flag,
-            points, residual_px, per_camera_px, residual_mm, n_cameras, ray_angle_deg, flags,
-            valid,
-        )  # fmt: skip
-    out = (points, residual_px, per_camera_px, residual_mm, n_cameras, ray_angle_deg, flags, valid)
+        solve_rows(fr.xy, groups, redo[:n_redo], rig, s, out)
     return groups, out
 
 
@@ -234,14 +326,14 @@ def epipolar_scan(
     xy: NDArray[np.float64],
     starts: NDArray[np.int64],
     avail: NDArray[np.bool_],
-    pairs: NDArray[np.int64],
-    fundamental: NDArray[np.float64],
+    rig: RigArrays,
     eps: float,
     us: NDArray[np.int64],
     vs: NDArray[np.int64],
     write: bool,
 ) -> int:  # pragma: no cover - compiled
     """The pairs of :func:`epipolar_candidates`, counted (and written when ``write``)."""
+    pairs, fundamental = rig.pair_index, rig.pair_F
     n = 0
     for q in range(pairs.shape[0]):
         F = fundamental[q]
@@ -274,20 +366,19 @@ def epipolar_candidates(
     xy: NDArray[np.float64],
     starts: NDArray[np.int64],
     avail: NDArray[np.bool_],
-    pairs: NDArray[np.int64],
-    fundamental: NDArray[np.float64],
+    rig: RigArrays,
     eps: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """``Matcher._epipolar_pairs``: blob pairs within ``eps`` px of each other's epipolar line.
 
-    For each camera pair ``(a, b)`` (``x_b^T F x_a = 0``), every available
-    blob ``u`` of ``a`` and ``v`` of ``b``, in that order, whose algebraic
-    error is under ``eps`` times the length of both lines' normals.
+    For each camera pair ``(a, b)`` of ``rig.pair_index`` (``x_b^T F x_a = 0``),
+    every available blob ``u`` of ``a`` and ``v`` of ``b``, in that order, whose
+    algebraic error is under ``eps`` times the length of both lines' normals.
     """
     empty = np.zeros(0, np.int64)
-    n = epipolar_scan(xy, starts, avail, pairs, fundamental, eps, empty, empty, False)
+    n = epipolar_scan(xy, starts, avail, rig, eps, empty, empty, False)
     us, vs = np.empty(n, np.int64), np.empty(n, np.int64)
-    epipolar_scan(xy, starts, avail, pairs, fundamental, eps, us, vs, True)
+    epipolar_scan(xy, starts, avail, rig, eps, us, vs, True)
     return us, vs
 
 
@@ -360,11 +451,7 @@ def polish_edges(
     blob_xy: _F8,
     blob: NDArray[np.int64],
     may_merge: NDArray[np.bool_],
-    xy: _F8,
-    depth: _F8,
-    ok: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    current: NDArray[np.int64],
+    points: CameraPoints,
     gate: float,
     hide2: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], _F8]:  # pragma: no cover - compiled
@@ -372,15 +459,16 @@ def polish_edges(
     their costs, px: slot, point and cost arrays, by slot.
 
     ``blob`` holds each slot's blob (a merged blob once per marker it may hold),
-    ``blob_xy`` each slot's position, ``xy`` / ``depth`` the points'
-    projections, ``current`` each point's blob in this camera (-1: none). A
-    point (of ``ok``) hidden behind a nearer ``front`` point
+    ``blob_xy`` each slot's position, ``points`` the points' projections
+    (``xy``, ``depth``) and ``current`` blobs in this camera. A point (of
+    ``ok``) hidden behind a nearer ``front`` point
     (:func:`hidden_points`) may take only slots of blobs that ``may_merge``; the
     blobs hidden points held are allowed to every point within 1.5 gates, as a
     point's own blob is; other pairs within a gate. The points are sorted by x,
     so that a slot looks only at those in its x window: the work grows with
     the pairs near each other, not with all pairs.
     """
+    xy, depth, ok, front, current = points.xy, points.depth, points.ok, points.front, points.current
     n_slots, n_points = len(blob), len(xy)
     hidden = hidden_points(xy, depth, ok, front, hide2)
     given_up = np.zeros(n_slots, np.bool_)
@@ -418,11 +506,7 @@ def camera_slots(
     blob_xy: NDArray[np.float64],
     starts: NDArray[np.int64],
     capacity: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    valid: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    groups: NDArray[np.int64],
+    points: PolishPoints,
     c: int,
     gate: float,
     hide2: float,
@@ -434,11 +518,12 @@ def camera_slots(
     (:func:`polish_edges`)."""
     lo, hi = starts[c], starts[c + 1]
     blob = np.repeat(np.arange(lo, hi), capacity[lo:hi])
-    e_r, e_k, e_d = polish_edges(
-        blob_xy[blob], blob, capacity[blob] > 1, np.ascontiguousarray(xy[c]),
-        np.ascontiguousarray(depth[c]), valid & (depth[c] > 0),
-        np.ascontiguousarray(front[:, c]), np.ascontiguousarray(groups[:, c]), gate, hide2,
+    seen = CameraPoints(
+        np.ascontiguousarray(points.xy[c]), np.ascontiguousarray(points.depth[c]),
+        points.valid & (points.depth[c] > 0), np.ascontiguousarray(points.front[:, c]),
+        np.ascontiguousarray(points.groups[:, c]),
     )  # fmt: skip
+    e_r, e_k, e_d = polish_edges(blob_xy[blob], blob, capacity[blob] > 1, seen, gate, hide2)
     return blob, e_r, e_k, e_d
 
 
@@ -447,26 +532,21 @@ def _polish_cameras(
     blob_xy: NDArray[np.float64],
     starts: NDArray[np.int64],
     capacity: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    valid: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    groups: NDArray[np.int64],
+    points: PolishPoints,
     gate: float,
     hide2: float,
     solve: bool,
 ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
     """:func:`polish_pass`, and with ``solve`` :func:`polish`: each camera's slots and
     allowed pairs made once, settled one-to-one or by the assignment solve."""
+    groups, valid, depth = points.groups, points.valid, points.depth
     out = groups.copy()
     n_points = groups.shape[0]
     to_solve = np.zeros(groups.shape[1], np.bool_)
     for c in range(groups.shape[1]):
         if starts[c + 1] == starts[c] or not (valid & (depth[c] > 0)).any():
             continue
-        blob, e_r, e_k, e_d = camera_slots(
-            blob_xy, starts, capacity, xy, depth, valid, front, groups, c, gate, hide2
-        )
+        blob, e_r, e_k, e_d = camera_slots(blob_xy, starts, capacity, points, c, gate, hide2)
         out[:, c] = -1
         if len(blob) == 0:
             continue
@@ -489,25 +569,18 @@ def polish_pass(
     blob_xy: NDArray[np.float64],
     starts: NDArray[np.int64],
     capacity: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    valid: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    groups: NDArray[np.int64],
+    points: PolishPoints,
     gate: float,
     hide2: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
     """``Matcher._polish`` for every camera whose allowed (slot, point) pairs
-    (:func:`polish_costs`) are one-to-one: then those pairs are the assignment.
+    (:func:`polish_edges`) are one-to-one: then those pairs are the assignment.
 
-    ``xy`` (C, P, 2) and ``depth`` (C, P) are the points' projections, ``front``
-    and ``groups`` (P, C). Returns the polished groups and, per camera, whether
-    it still needs the assignment solve (its column then left at -1). A camera
-    without blobs or without a point in front of it keeps its column.
+    Returns the polished groups and, per camera, whether it still needs the
+    assignment solve (its column then left at -1). A camera without blobs or
+    without a point in front of it keeps its column.
     """
-    return _polish_cameras(
-        blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2, False
-    )
+    return _polish_cameras(blob_xy, starts, capacity, points, gate, hide2, False)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -515,11 +588,7 @@ def polish(
     blob_xy: NDArray[np.float64],
     starts: NDArray[np.int64],
     capacity: NDArray[np.int64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    valid: NDArray[np.bool_],
-    front: NDArray[np.bool_],
-    groups: NDArray[np.int64],
+    points: PolishPoints,
     gate: float,
     hide2: float,
 ) -> NDArray[np.int64]:  # pragma: no cover - compiled
@@ -528,22 +597,12 @@ def polish(
     :func:`polish_pass` settles them; the others (a blob or a point with two
     allowed partners) by the minimum-cost assignment of their allowed slots and
     points."""
-    return _polish_cameras(
-        blob_xy, starts, capacity, xy, depth, valid, front, groups, gate, hide2, True
-    )[0]
+    return _polish_cameras(blob_xy, starts, capacity, points, gate, hide2, True)[0]
 
 
 @numba.njit(cache=True, nogil=True)
 def greedy_groups(
-    groups: NDArray[np.int64],
-    pred: NDArray[np.int64],
-    n_used: NDArray[np.int64],
-    near: NDArray[np.bool_],
-    fit: NDArray[np.float64],
-    residual: NDArray[np.float64],
-    per_camera: NDArray[np.float64],
-    remaining: NDArray[np.int64],
-    min_cameras: int,
+    cand: Candidates, remaining: NDArray[np.int64], min_cameras: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
     """:func:`assign`'s greedy pass: the chosen groups' indices and their blobs.
 
@@ -555,6 +614,10 @@ def greedy_groups(
     with its new count and residual. A prediction is taken once. ``remaining`` is
     updated in place.
     """
+    groups, pred, n_used, near, fit = (
+        cand.groups, cand.prediction, cand.n_used, cand.near, cand.fit
+    )  # fmt: skip
+    residual, per_camera = cand.residual_px, cand.per_camera_px
     n_groups, n_cam = groups.shape
     current = groups.copy()
     tier = np.where(pred >= 0, 0, 1)
@@ -685,23 +748,6 @@ def large_for_camera(
 # --------------------------------------------------------------------------- the frame's stages
 
 
-class Settings(NamedTuple):
-    """What the compiled stages need of :class:`opticap.match.MatchSettings` and the rig."""
-
-    iterations: int
-    min_angle_deg: float
-    near_flag: int
-    reject_px: float
-    reject_sigma: float
-    has_pair_px: bool
-    pair_px: float
-    predict_px: float
-    predict_max_px: float
-    size_tol: float
-    min_cameras: int
-    mean_focal: float
-
-
 _MAX = float(np.finfo(np.float64).max)
 
 
@@ -718,9 +764,9 @@ def _finite_or(x: float, nan: float, posinf: float, neginf: float) -> float:  # 
 
 
 @numba.njit(cache=True, nogil=True)
-def empty_tri(G: int, C: int) -> Tri:  # pragma: no cover - compiled
+def empty_tri(G: int, C: int) -> TriArrays:  # pragma: no cover - compiled
     """A triangulation of ``G`` groups, every row to be solved."""
-    return (
+    return TriArrays(
         np.full((G, 3), np.nan), np.full(G, np.nan), np.full((G, C), np.nan),
         np.full(G, np.nan), np.zeros(G, np.int16), np.full(G, np.nan),
         np.zeros(G, np.uint8), np.zeros(G, np.bool_),
@@ -729,36 +775,44 @@ def empty_tri(G: int, C: int) -> Tri:  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def solve(
-    blob_xy: _F8, groups: NDArray[np.int64], P: _F8, K: _F8, R: _F8, s: Settings
-) -> Tri:  # pragma: no cover - compiled
+    blob_xy: _F8, groups: NDArray[np.int64], rig: RigArrays, s: Settings
+) -> TriArrays:  # pragma: no cover - compiled
     """``Matcher._triangulate``: every group triangulated."""
     tri = empty_tri(groups.shape[0], groups.shape[1])
-    solve_rows(
-        blob_xy, groups, np.arange(groups.shape[0]), P, K, R, s.iterations, s.min_angle_deg,
-        s.near_flag, tri[0], tri[1], tri[2], tri[3], tri[4], tri[5], tri[6], tri[7],
-    )  # fmt: skip
+    solve_rows(blob_xy, groups, np.arange(groups.shape[0]), rig, s, tri)
     return tri
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _copy_row(dst: Tri, g: int, src: Tri, k: int) -> None:  # pragma: no cover - compiled
+def _copy_row(dst: TriArrays, g: int, src: TriArrays, k: int) -> None:  # pragma: no cover
     """Row ``g`` of a triangulation's arrays set to row ``k`` of another's."""
-    dst[0][g] = src[0][k]
-    dst[1][g] = src[1][k]
-    dst[2][g] = src[2][k]
-    dst[3][g] = src[3][k]
-    dst[4][g] = src[4][k]
-    dst[5][g] = src[5][k]
-    dst[6][g] = src[6][k]
-    dst[7][g] = src[7][k]
+    dst.points_world[g] = src.points_world[k]
+    dst.residual_px[g] = src.residual_px[k]
+    dst.per_camera_px[g] = src.per_camera_px[k]
+    dst.residual_mm[g] = src.residual_mm[k]
+    dst.n_cameras[g] = src.n_cameras[k]
+    dst.ray_angle_deg[g] = src.ray_angle_deg[k]
+    dst.flags[g] = src.flags[k]
+    dst.valid[g] = src.valid[k]
 
 
 @numba.njit(cache=True, nogil=True)
-def take(tri: Tri, idx: NDArray[np.int64]) -> Tri:  # pragma: no cover - compiled
+def take(tri: TriArrays, idx: NDArray[np.int64]) -> TriArrays:  # pragma: no cover - compiled
     """Rows ``idx`` of a triangulation."""
-    return (
-        tri[0][idx], tri[1][idx], tri[2][idx], tri[3][idx], tri[4][idx], tri[5][idx],
-        tri[6][idx], tri[7][idx],
+    return TriArrays(
+        tri.points_world[idx], tri.residual_px[idx], tri.per_camera_px[idx],
+        tri.residual_mm[idx], tri.n_cameras[idx], tri.ray_angle_deg[idx], tri.flags[idx],
+        tri.valid[idx],
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _copy_tri(tri: TriArrays) -> TriArrays:  # pragma: no cover - compiled
+    """A copy of a triangulation's arrays."""
+    return TriArrays(
+        tri.points_world.copy(), tri.residual_px.copy(), tri.per_camera_px.copy(),
+        tri.residual_mm.copy(), tri.n_cameras.copy(), tri.ray_angle_deg.copy(),
+        tri.flags.copy(), tri.valid.copy(),
     )  # fmt: skip
 
 
@@ -773,10 +827,10 @@ def _n_used(groups: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
-def gates(
-    groups: NDArray[np.int64], tri: Tri, fallback: bool, s: Settings
-) -> tuple[bool, float, float]:  # pragma: no cover - compiled
-    """The frame's residual gates: (found, per camera, two-camera point), ideal px.
+def find_gates(
+    groups: NDArray[np.int64], tri: TriArrays, fallback: bool, s: Settings
+) -> Gates:  # pragma: no cover - compiled
+    """The frame's residual gates: per camera and for a two-camera point, ideal px.
 
     Both follow the noise: from the median residual of the frame's candidate
     groups of three or more cameras (robust to the few wrong ones), capped by
@@ -784,7 +838,7 @@ def gates(
     residuals: ``reject_px`` if ``fallback``, else not found.
     """
     n = _n_used(groups)
-    per = tri[2]
+    per = tri.per_camera_px
     values = np.empty(per.size)
     res = np.empty(groups.shape[0])
     n_values = n_res = 0
@@ -795,12 +849,12 @@ def gates(
                 if np.isfinite(per[g, c]):
                     values[n_values] = per[g, c]
                     n_values += 1
-            res[n_res] = tri[1][g]
-            res_nan |= np.isnan(tri[1][g])
+            res[n_res] = tri.residual_px[g]
+            res_nan |= np.isnan(tri.residual_px[g])
             n_res += 1
     if n_values < 10:
         if not fallback:
-            return False, s.reject_px, s.reject_px
+            return Gates(False, s.reject_px, s.reject_px)
         camera_px = pair_px = s.reject_px
     else:
         camera_px = min(s.reject_px, s.reject_sigma * np.median(values[:n_values]))
@@ -808,24 +862,23 @@ def gates(
         pair_px = s.reject_px if res_nan else min(s.reject_px, 3.5 * np.median(res[:n_res]))
     if s.has_pair_px:
         pair_px = s.pair_px
-    return True, camera_px, pair_px
+    return Gates(True, camera_px, pair_px)
 
 
 @numba.njit(cache=True, nogil=True)
 def blob_size(
-    P: _F8, focal: _F8, c: int, point: _F8, area: float
+    rig: RigArrays, c: int, point: _F8, area: float
 ) -> float:  # pragma: no cover - compiled
     """The marker's size a blob of ``area`` gives in camera ``c`` at ``point``'s depth
     (``depth * sqrt(area) / focal``, up to a constant)."""
-    return _depth(P, c, point[0], point[1], point[2]) * np.sqrt(area) / focal[c]
+    return _depth(rig.P, c, point[0], point[1], point[2]) * np.sqrt(area) / rig.focal[c]
 
 
 @numba.njit(cache=True, nogil=True)
 def size_reference(
-    groups: NDArray[np.int64], tri: Tri, merged_like: NDArray[np.bool_], area: _F8, P: _F8,
-    focal: _F8, s: Settings,
-) -> tuple[bool, float, float]:  # fmt: skip  # pragma: no cover - compiled
-    """The frame's marker size: (found, size, spread).
+    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, rig: RigArrays, s: Settings
+) -> SizeRef:  # pragma: no cover - compiled
+    """The frame's marker size and spread.
 
     The median size its blobs give (:func:`blob_size`), in valid groups of
     three or more cameras, merged-looking blobs left out, and the median
@@ -834,53 +887,53 @@ def size_reference(
     every camera.
     """
     if s.size_tol == 0 or groups.shape[0] == 0:
-        return False, 0.0, 0.0
+        return SizeRef(False, 0.0, 0.0)
     n = _n_used(groups)
     sizes = np.empty(groups.size)
     k = 0
     for g in range(groups.shape[0]):
-        if not (tri[7][g] and n[g] >= 3):
+        if not (tri.valid[g] and n[g] >= 3):
             continue
         for c in range(groups.shape[1]):
             b = groups[g, c]
-            if merged_like[max(b, 0)] or b < 0:
+            if fr.merged_like[max(b, 0)] or b < 0:
                 continue
-            v = blob_size(P, focal, c, tri[0][g], area[b])
+            v = blob_size(rig, c, tri.points_world[g], fr.area[b])
             if np.isfinite(v):
                 sizes[k] = v
                 k += 1
     if k < 10:
-        return False, 0.0, 0.0
+        return SizeRef(False, 0.0, 0.0)
     sizes = sizes[:k]
     ref = np.median(sizes)
-    return True, ref, np.median(np.abs(np.log(sizes / ref)))
+    return SizeRef(True, ref, np.median(np.abs(np.log(sizes / ref))))
 
 
 @numba.njit(cache=True, nogil=True)
 def single_by_size(
-    groups: NDArray[np.int64], tri: Tri, ref: float, merged_like: NDArray[np.bool_],
-    capacity: NDArray[np.int64], remaining: NDArray[np.int64], area: _F8, P: _F8,
-    focal: _F8, size_tol: float,
+    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, size_ref: SizeRef,
+    remaining: NDArray[np.int64], rig: RigArrays, s: Settings,
 ) -> None:  # fmt: skip  # pragma: no cover - compiled
     """Merged-looking blobs whose size at their predicted point's depth is one
-    marker's (within ``size_tol`` of the frame's marker ``ref``) hold one marker.
+    marker's (within ``size_tol`` of the frame's marker size) hold one marker.
 
     Lossy video's half-size chroma makes blob areas coarse, and the detector
     flags about half its merged blobs on one marker (1,338 of 2,634 on the
     rendered walk's 4-camera lossy take): such a blob may then serve two
     points, a marker hidden behind its neighbour among them. Updates
-    ``merged_like``, ``capacity`` and ``remaining`` in place.
+    ``fr.merged_like``, ``fr.capacity`` and ``remaining`` in place.
     """
-    limit = math.log1p(size_tol)
+    merged_like, capacity, ref = fr.merged_like, fr.capacity, size_ref.size
+    limit = math.log1p(s.size_tol)
     one = np.zeros(len(merged_like), np.bool_)
     for g in range(groups.shape[0]):
-        if not tri[7][g]:
+        if not tri.valid[g]:
             continue
         for c in range(groups.shape[1]):
             b = groups[g, c]
             if b < 0 or not merged_like[b]:
                 continue
-            if np.abs(np.log(blob_size(P, focal, c, tri[0][g], area[b]) / ref)) < limit:
+            if np.abs(np.log(blob_size(rig, c, tri.points_world[g], fr.area[b]) / ref)) < limit:
                 one[b] = True
     for b in range(len(one)):
         if one[b]:
@@ -891,8 +944,8 @@ def single_by_size(
 
 @numba.njit(cache=True, nogil=True)
 def assign(
-    groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, remaining: NDArray[np.int64],
-    fit: _F8, s: Settings,
+    groups: NDArray[np.int64], pred: NDArray[np.int64], tri: TriArrays,
+    remaining: NDArray[np.int64], fit: _F8, s: Settings,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip  # pragma: no cover - compiled
     """Greedy global assignment of groups of three or more cameras (and predicted ones).
 
@@ -905,43 +958,37 @@ def assign(
     near = np.empty(G, np.bool_)
     per = np.empty((G, C))
     for g in range(G):
-        near[g] = (tri[6][g] & s.near_flag) != 0
+        near[g] = (tri.flags[g] & s.near_flag) != 0
         for c in range(C):
-            per[g, c] = _finite_or(tri[2][g, c], 0.0, _MAX, -_MAX)
-    chosen, kept = greedy_groups(
-        groups, pred, _n_used(groups), near, fit, tri[1], per, remaining, s.min_cameras
-    )
+            per[g, c] = _finite_or(tri.per_camera_px[g, c], 0.0, _MAX, -_MAX)
+    cand = Candidates(groups, pred, _n_used(groups), near, fit, tri.residual_px, per)
+    chosen, kept = greedy_groups(cand, remaining, s.min_cameras)
     return kept, pred[chosen]
 
 
 @numba.njit(cache=True, nogil=True)
-def _accepted(tri: Tri, camera_px: float, s: Settings) -> NDArray[np.bool_]:  # pragma: no cover
+def _accepted(
+    tri: TriArrays, camera_px: float, s: Settings
+) -> NDArray[np.bool_]:  # pragma: no cover - compiled
     """Valid points of ``min_cameras`` or more within ``camera_px``."""
-    G = len(tri[1])
+    G = len(tri.residual_px)
     ok = np.empty(G, np.bool_)
     for g in range(G):
-        ok[g] = tri[7][g] and tri[4][g] >= s.min_cameras and tri[1][g] <= camera_px
+        ok[g] = (
+            tri.valid[g] and tri.n_cameras[g] >= s.min_cameras and tri.residual_px[g] <= camera_px
+        )
     return ok
 
 
 @numba.njit(cache=True, nogil=True)
 def predicted_stage(
-    blob_xy: _F8,
-    starts: NDArray[np.int64],
-    merged_like: NDArray[np.bool_],
-    capacity: NDArray[np.int64],
-    area: _F8,
+    fr: FrameBlobs,
     remaining: NDArray[np.int64],
     positions: _F8,
     sigma_m: _F8,
-    P: _F8,
-    K: _F8,
-    R: _F8,
-    focal: _F8,
+    rig: RigArrays,
     s: Settings,
-) -> tuple[
-    NDArray[np.int64], NDArray[np.int64], bool, float, float, bool, float, float
-]:  # fmt: skip  # pragma: no cover - compiled
+) -> Taken:  # pragma: no cover - compiled
     """Step 1 of ``Matcher.match_frame``: the predictions' groups, settled first.
 
     Each finite prediction takes, per camera, the nearest blob within its gate
@@ -952,11 +999,11 @@ def predicted_stage(
     depth; else the blobs were wrong). How near ranks them in the greedy
     assignment: the squared distance over the gate's variance, so that of
     several predictions that found the same blobs the nearest wins.
-    ``merged_like``, ``capacity`` (blobs of one marker's size) and
+    ``fr.merged_like``, ``fr.capacity`` (blobs of one marker's size) and
     ``remaining`` are updated in place. Returns the groups taken, their
-    predictions, the gates (found, per camera, two-camera) and the frame's
-    marker size (found, size, spread).
+    predictions, the gates and the frame's marker size.
     """
+    P = rig.P
     n_cam = P.shape[0]
     keep = np.empty(len(positions), np.int64)
     n_keep = 0
@@ -969,23 +1016,18 @@ def predicted_stage(
     pos = positions[keep]
     sigma = sigma_m[keep]
     xy, depth = _project_kernel(P, pos)
-    radius = prediction_radius(sigma, depth, focal, s)
-    near_blob = nearest_blobs(xy, depth, radius, blob_xy, starts, np.ones(len(blob_xy), np.bool_))
+    radius = prediction_radius(sigma, depth, rig.focal, s)
+    near_blob = nearest_blobs(xy, depth, radius, fr.xy, fr.starts, np.ones(len(fr.xy), np.bool_))
     two = _n_used(near_blob) >= 2
     groups = near_blob[two]
     index = keep[two]
-    tri = solve(blob_xy, groups, P, K, R, s)
-    has_gates, camera_px, pair_px = gates(groups, tri, False, s)
-    has_ref, ref, spread = size_reference(groups, tri, merged_like, area, P, focal, s)
-    if has_ref:
-        single_by_size(
-            groups, tri, ref, merged_like, capacity, remaining, area, P, focal, s.size_tol
-        )
-    groups, tri = refine(
-        blob_xy, merged_like, area, groups, tri, P, K, R, focal, s.iterations,
-        s.min_angle_deg, s.near_flag, camera_px, s.size_tol, has_ref, ref, spread,
-    )  # fmt: skip
-    ok = _accepted(tri, camera_px, s)
+    tri = solve(fr.xy, groups, rig, s)
+    gates = find_gates(groups, tri, False, s)
+    size_ref = size_reference(fr, groups, tri, rig, s)
+    if size_ref.found:
+        single_by_size(fr, groups, tri, size_ref, remaining, rig, s)
+    groups, tri = refine(fr, groups, tri, rig, s, gates.camera_px, size_ref)
+    ok = _accepted(tri, gates.camera_px, s)
     fit = np.empty(len(index))
     for k in range(len(index)):
         p = index[k]
@@ -999,19 +1041,19 @@ def predicted_stage(
         mean_depth = total / count if count else 0.0
         floor_m = s.predict_px * mean_depth / s.mean_focal
         gate_m = 3.0 * sigma_m[p] + floor_m
-        dx = tri[0][k, 0] - x0
-        dy = tri[0][k, 1] - x1
-        dz = tri[0][k, 2] - x2
+        dx = tri.points_world[k, 0] - x0
+        dy = tri.points_world[k, 1] - x1
+        dz = tri.points_world[k, 2] - x2
         dist_m = np.sqrt(dx * dx + dy * dy + dz * dz)
         if np.isnan(dist_m):
             dist_m = np.inf
-        near = tri[7][k] and dist_m <= gate_m
+        near = tri.valid[k] and dist_m <= gate_m
         ok[k] &= near
         f3 = floor_m / 3.0
         fit[k] = dist_m * dist_m / (sigma_m[p] * sigma_m[p] + f3 * f3) if near else np.inf
     sel = np.flatnonzero(ok)
     kept, kept_pred = assign(groups[sel], index[sel], take(tri, sel), remaining, fit[sel], s)
-    return kept, kept_pred, has_gates, camera_px, pair_px, has_ref, ref, spread
+    return Taken(kept, kept_pred, gates, size_ref)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -1086,52 +1128,30 @@ def unique_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover 
 
 @numba.njit(cache=True, nogil=True)
 def geometry_stage(
-    blob_xy: _F8,
-    camera: NDArray[np.int64],
-    rays: _F8,
-    starts: NDArray[np.int64],
-    merged_like: NDArray[np.bool_],
-    area: _F8,
+    fr: FrameBlobs,
     remaining: NDArray[np.int64],
-    pairs: NDArray[np.int64],
-    fundamental: _F8,
-    epipolar_px: float,
-    reproject_px: float,
-    centres: _F8,
-    P: _F8,
-    K: _F8,
-    R: _F8,
-    focal: _F8,
+    rig: RigArrays,
     s: Settings,
-    has_gates: bool,
-    camera_px: float,
-    pair_px: float,
-    has_ref: bool,
-    ref: float,
-    spread: float,
-) -> tuple[
-    NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], float, float,
-    bool, float, float,
-]:  # fmt: skip  # pragma: no cover - compiled
+    gates: Gates,
+    size_ref: SizeRef,
+) -> Grown:  # pragma: no cover - compiled
     """Steps 2-4 of ``Matcher.match_frame`` among the blobs left (``remaining > 0``).
 
-    Epipolar candidate pairs, their mid-points (in front of both cameras) grown
-    into groups by the nearest free blob of every other camera within
-    ``reproject_px``, the groups triangulated and refined, and the greedy
-    assignment (``remaining`` updated in place). The gates and the frame's
-    marker size are found here where step 1 had none. Returns the groups
-    taken and their predictions (-1), the refined groups that passed (for the
-    two-camera step), the candidate pairs, the gates and the marker size.
+    Epipolar candidate pairs (within ``epipolar_px``), their mid-points (in
+    front of both cameras) grown into groups by the nearest free blob of every
+    other camera within ``reproject_px``, the groups triangulated and refined,
+    and the greedy assignment (``remaining`` updated in place). The gates and
+    the frame's marker size are found here where step 1 had none.
     """
+    blob_xy, camera, rays, starts = fr.xy, fr.camera, fr.rays, fr.starts
+    P, centres = rig.P, rig.centres
     n_cam = P.shape[0]
     avail = remaining > 0
     empty = np.zeros(0, np.int64)
-    n_pairs = epipolar_scan(
-        blob_xy, starts, avail, pairs, fundamental, epipolar_px, empty, empty, False
-    )
+    n_pairs = epipolar_scan(blob_xy, starts, avail, rig, s.epipolar_px, empty, empty, False)
     u = np.empty(n_pairs, np.int64)
     v = np.empty(n_pairs, np.int64)
-    epipolar_scan(blob_xy, starts, avail, pairs, fundamental, epipolar_px, u, v, True)
+    epipolar_scan(blob_xy, starts, avail, rig, s.epipolar_px, u, v, True)
     # Mid-points of the rays' shortest segments, in front of both cameras.
     seeds = np.empty((n_pairs, 3))
     front = np.zeros(n_pairs, np.bool_)
@@ -1164,41 +1184,39 @@ def geometry_stage(
     keep = best_seeds(u, v, gap)
     u, v, seeds = u[keep], v[keep], seeds[keep]
     xy, depth = _project_kernel(P, seeds)
-    grown = nearest_blobs(xy, depth, np.full((len(u), n_cam), reproject_px), blob_xy, starts, avail)
+    radius = np.full((len(u), n_cam), s.reproject_px)
+    grown = nearest_blobs(xy, depth, radius, blob_xy, starts, avail)
     for k in range(len(u)):
         grown[k, camera[u[k]]] = u[k]
         grown[k, camera[v[k]]] = v[k]
     grown = unique_rows(grown)
-    tri = solve(blob_xy, grown, P, K, R, s)
-    if not has_gates:
-        _, camera_px, pair_px = gates(grown, tri, True, s)
-    if not has_ref:
-        has_ref, ref, spread = size_reference(grown, tri, merged_like, area, P, focal, s)
-    groups, tri = refine(
-        blob_xy, merged_like, area, grown, tri, P, K, R, focal, s.iterations,
-        s.min_angle_deg, s.near_flag, camera_px, s.size_tol, has_ref, ref, spread,
-    )  # fmt: skip
-    sel = np.flatnonzero(_accepted(tri, camera_px, s))
+    tri = solve(blob_xy, grown, rig, s)
+    if not gates.found:
+        gates = find_gates(grown, tri, True, s)
+    if not size_ref.found:
+        size_ref = size_reference(fr, grown, tri, rig, s)
+    groups, tri = refine(fr, grown, tri, rig, s, gates.camera_px, size_ref)
+    sel = np.flatnonzero(_accepted(tri, gates.camera_px, s))
     groups, tri = groups[sel], take(tri, sel)
     pred = np.full(len(groups), -1, np.int64)
     kept, kept_pred = assign(groups, pred, tri, remaining, np.zeros(len(groups)), s)
-    return kept, kept_pred, groups, all_pairs, camera_px, pair_px, has_ref, ref, spread
+    return Grown(kept, kept_pred, groups, all_pairs, gates, size_ref)
 
 
 @numba.njit(cache=True, nogil=True)
 def size_outliers(
-    blob_xy: _F8, groups: NDArray[np.int64], tri: Tri, area: _F8, P: _F8, K: _F8, R: _F8,
-    focal: _F8, s: Settings, has_ref: bool, ref: float, spread: float,
-) -> tuple[NDArray[np.int64], Tri]:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, rig: RigArrays, s: Settings,
+    size_ref: SizeRef,
+) -> tuple[NDArray[np.int64], TriArrays]:  # fmt: skip  # pragma: no cover - compiled
     """Leave out of each point's solve the blobs whose size disagrees (``size_tol``).
 
     The marker's diameter seen by camera c is ``depth * sqrt(area) / focal``
     up to a constant (:func:`blob_size`); the camera whose estimate is
-    furthest from the median of the point's cameras (or, with ``has_ref``,
-    from the frame's marker ``ref``) leaves while it is more than ``size_tol``
+    furthest from the median of the point's cameras (or, where ``size_ref`` is
+    found, from the frame's marker size) leaves while it is more than ``size_tol``
     off (or four times the sizes' median deviation, where they are noisier:
-    lossy video's chroma blocks make areas coarse; with ``has_ref``, four
-    times ``spread``) and three or more cameras are left before it goes. A
+    lossy video's chroma blocks make areas coarse; with ``size_ref``, four
+    times its spread) and three or more cameras are left before it goes. A
     drop that would leave the point invalid or at a near-baseline angle is
     undone. Returns the groups and their triangulation (the same arrays where
     nothing changed).
@@ -1207,7 +1225,7 @@ def size_outliers(
     if s.size_tol == 0 or G == 0:
         return groups, tri
     n = _n_used(groups)
-    many = np.flatnonzero(tri[7] & (n >= 3))
+    many = np.flatnonzero(tri.valid & (n >= 3))
     if len(many) == 0:
         return groups, tri
     sub = groups[many]
@@ -1216,10 +1234,10 @@ def size_outliers(
         for c in range(C):
             b = sub[k, c]
             if b >= 0:
-                size[k, c] = blob_size(P, focal, c, tri[0][many[k]], area[b])
+                size[k, c] = blob_size(rig, c, tri.points_world[many[k]], fr.area[b])
     limit = math.log1p(s.size_tol)
-    if has_ref:
-        limit = max(limit, 4.0 * spread)
+    if size_ref.found:
+        limit = max(limit, 4.0 * size_ref.spread)
     changed = np.zeros(len(many), np.bool_)
     dev = np.empty((len(many), C))
     judge = np.empty(len(many), np.int64)
@@ -1235,8 +1253,8 @@ def size_outliers(
                     n_known += 1
             if n_known < 3:
                 continue
-            if has_ref:
-                scale = ref
+            if size_ref.found:
+                scale = size_ref.size
             else:
                 row = np.sort(known[:n_known])
                 scale = 0.5 * (row[(n_known - 1) // 2] + row[n_known // 2])
@@ -1247,7 +1265,7 @@ def size_outliers(
             n_judge += 1
         if n_judge == 0:
             break
-        if not has_ref and first:
+        if not size_ref.found and first:
             spread_now = dev[:n_judge].ravel()
             spread_now = spread_now[spread_now >= 0]
             if len(spread_now) >= 10:
@@ -1267,14 +1285,11 @@ def size_outliers(
     rows = np.flatnonzero(changed)
     if len(rows) == 0:
         return groups, tri
-    new = solve(blob_xy, sub[rows], P, K, R, s)
+    new = solve(fr.xy, sub[rows], rig, s)
     groups = groups.copy()
-    out = (
-        tri[0].copy(), tri[1].copy(), tri[2].copy(), tri[3].copy(), tri[4].copy(),
-        tri[5].copy(), tri[6].copy(), tri[7].copy(),
-    )  # fmt: skip
+    out = _copy_tri(tri)
     for k in range(len(rows)):
-        if not new[7][k] or (new[6][k] & s.near_flag) != 0:
+        if not new.valid[k] or (new.flags[k] & s.near_flag) != 0:
             continue
         g = many[rows[k]]
         groups[g] = sub[rows[k]]
@@ -1299,10 +1314,9 @@ def needs_deblend(
 
 @numba.njit(cache=True, nogil=True)
 def deblend_points(
-    blob_xy: _F8, merged_like: NDArray[np.bool_], capacity: NDArray[np.int64], area: _F8,
-    groups: NDArray[np.int64], tri: Tri, P: _F8, K: _F8, R: _F8, s: Settings,
-    reproject_px: float, camera_px: float,
-) -> Tri:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, rig: RigArrays, s: Settings,
+    camera_px: float,
+) -> TriArrays:  # fmt: skip  # pragma: no cover - compiled
     """``Matcher._deblend``: each point's own image out of a blob it shares with
     one other point.
 
@@ -1315,6 +1329,8 @@ def deblend_points(
     when its solve stays valid and its residual drops, or stays within
     ``camera_px``. Returns the triangulation (the same where nothing was kept).
     """
+    blob_xy, merged_like, capacity, area = fr.xy, fr.merged_like, fr.capacity, fr.area
+    reproject_px, P = s.reproject_px, rig.P
     G, C = groups.shape
     if not needs_deblend(groups, merged_like, capacity):
         return tri
@@ -1343,12 +1359,9 @@ def deblend_points(
                 xy[g, c, 0] = blob_xy[groups[g, c], 0]
                 xy[g, c, 1] = blob_xy[groups[g, c], 1]
     touched = np.unique(pts)
-    cur = (
-        tri[0].copy(), tri[1].copy(), tri[2].copy(), tri[3].copy(), tri[4].copy(),
-        tri[5].copy(), tri[6].copy(), tri[7].copy(),
-    )  # fmt: skip
+    cur = _copy_tri(tri)
     for _ in range(3):
-        proj, depth = _project_kernel(P, cur[0])
+        proj, depth = _project_kernel(P, cur.points_world)
         new_xy = xy.copy()
         moved = False
         for q in range(n_merged):
@@ -1373,27 +1386,24 @@ def deblend_points(
         n = len(touched)
         sol = empty_tri(n, C)
         _solve_kernel(
-            np.ascontiguousarray(xy[touched]), P, K, R, s.iterations, s.min_angle_deg,
-            sol[0], sol[1], sol[2], sol[3], sol[4], sol[5], sol[6], sol[7], s.near_flag,
+            np.ascontiguousarray(xy[touched]), P, rig.K, rig.R, s.iterations, s.min_angle_deg,
+            s.near_flag, sol,
         )  # fmt: skip
         _put_rows(cur, touched, sol)
     keep = np.zeros(len(touched), np.bool_)
     for a in range(len(touched)):
         t = touched[a]
-        old = _finite_or(tri[1][t], np.inf, _MAX, -_MAX)
-        new = _finite_or(cur[1][t], np.inf, _MAX, -_MAX)
-        keep[a] = cur[7][t] and (new <= old or new <= camera_px)
+        old = _finite_or(tri.residual_px[t], np.inf, _MAX, -_MAX)
+        new = _finite_or(cur.residual_px[t], np.inf, _MAX, -_MAX)
+        keep[a] = cur.valid[t] and (new <= old or new <= camera_px)
     kept = touched[keep]
-    out = (
-        tri[0].copy(), tri[1].copy(), tri[2].copy(), tri[3].copy(), tri[4].copy(),
-        tri[5].copy(), tri[6].copy(), tri[7].copy(),
-    )  # fmt: skip
+    out = _copy_tri(tri)
     _put_rows(out, kept, take(cur, kept))
     return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _put_rows(tri: Tri, rows: NDArray[np.int64], sub: Tri) -> None:  # pragma: no cover
+def _put_rows(tri: TriArrays, rows: NDArray[np.int64], sub: TriArrays) -> None:  # pragma: no cover
     """Rows ``rows`` of the triangulation's arrays set to ``sub``'s, in place."""
     for a in range(len(rows)):
         _copy_row(tri, rows[a], sub, a)
@@ -1401,16 +1411,16 @@ def _put_rows(tri: Tri, rows: NDArray[np.int64], sub: Tri) -> None:  # pragma: n
 
 @numba.njit(cache=True, nogil=True)
 def assemble(
-    groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, explained: NDArray[np.int64],
-    rows: NDArray[np.int64], given: NDArray[np.int64], merged_like: NDArray[np.bool_],
-    from_merged: int, predicted_aid: int,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]]:  # fmt: skip
+    fr: FrameBlobs, groups: NDArray[np.int64], pred: NDArray[np.int64], tri: TriArrays,
+    explained: NDArray[np.int64], s: Settings,
+) -> FrameResult:  # fmt: skip  # pragma: no cover - compiled
     """The frame's points: valid ones of two cameras or more, their blobs' rows, flags
     (``from_merged``, ``predicted_aid``), predictions, and the rows given that no
     point explains (``explained``: every point's blobs, those left out of its
     solve for their size included)."""
+    rows, given, merged_like = fr.rows, fr.given, fr.merged_like
     C = groups.shape[1]
-    ok = np.flatnonzero(tri[7] & (tri[4] >= 2))
+    ok = np.flatnonzero(tri.valid & (tri.n_cameras >= 2))
     out = take(tri, ok)
     blob_rows = np.full((len(ok), C), -1, np.int64)
     for k in range(len(ok)):
@@ -1421,9 +1431,9 @@ def assemble(
                 blob_rows[k, c] = rows[b]
                 merged |= merged_like[b]
         if merged:
-            out[6][k] |= from_merged
+            out.flags[k] |= s.from_merged
         if pred[ok[k]] >= 0:
-            out[6][k] |= predicted_aid
+            out.flags[k] |= s.predicted_aid
     used = np.zeros(len(rows), np.bool_)
     for g in range(explained.shape[0]):
         for c in range(C):
@@ -1437,15 +1447,15 @@ def assemble(
         if not (k < len(used_rows) and used_rows[k] == r):
             unused[n] = r
             n += 1
-    return blob_rows, pred[ok], out, unused[:n]
+    return FrameResult(blob_rows, pred[ok], out, unused[:n])
 
 
 @numba.njit(cache=True, nogil=True)
 def merge_duplicates(
-    blob_xy: _F8, groups: NDArray[np.int64], pred: NDArray[np.int64], tri: Tri, gate: float,
-    within_m: float, P: _F8, K: _F8, R: _F8, s: Settings,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], Tri]:  # fmt: skip  # pragma: no cover
-    """Join points closer than ``within_m`` seen by different cameras: one marker.
+    blob_xy: _F8, groups: NDArray[np.int64], pred: NDArray[np.int64], tri: TriArrays,
+    gate: float, rig: RigArrays, s: Settings,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], TriArrays]:  # fmt: skip  # pragma: no cover
+    """Join points closer than ``duplicate_m`` seen by different cameras: one marker.
 
     A marker whose blobs split between a group and a leftover pair would
     otherwise give two points a few millimetres apart. Nearest first, joined
@@ -1456,12 +1466,12 @@ def merge_duplicates(
     G = groups.shape[0]
     if G < 2:
         return groups, pred, tri
-    X = tri[0].copy()
+    X = tri.points_world.copy()
     for g in range(G):
         for j in range(3):
             if np.isnan(X[g, j]):
                 X[g, j] = 1e9
-    i_s, j_s, d = duplicate_pairs(X, groups, within_m)
+    i_s, j_s, d = duplicate_pairs(X, groups, s.duplicate_m)
     if len(i_s) == 0:
         return groups, pred, tri
     groups = groups.copy()
@@ -1477,65 +1487,49 @@ def merge_duplicates(
         if shared:
             continue
         union = np.where(groups[i] >= 0, groups[i], groups[j]).reshape(1, -1)
-        t = solve(blob_xy, union, P, K, R, s)
-        if not t[7][0] or t[1][0] > gate:
+        t = solve(blob_xy, union, rig, s)
+        if not t.valid[0] or t.residual_px[0] > gate:
             continue
         keep, drop = (i, j) if pred[i] >= 0 or pred[j] < 0 else (j, i)
         groups[keep] = union[0]
         alive[drop] = False
     idx = np.flatnonzero(alive)
     groups, pred = groups[idx], pred[idx]
-    return groups, pred, solve(blob_xy, groups, P, K, R, s)
+    return groups, pred, solve(blob_xy, groups, rig, s)
 
 
 @numba.njit(cache=True, nogil=True)
 def result_stage(
-    blob_xy: _F8, starts: NDArray[np.int64], capacity: NDArray[np.int64],
-    merged_like: NDArray[np.bool_], area: _F8, rows: NDArray[np.int64],
-    given: NDArray[np.int64], groups: NDArray[np.int64], pred: NDArray[np.int64], P: _F8,
-    K: _F8, R: _F8, focal: _F8, s: Settings, camera_px: float, has_ref: bool, ref: float,
-    spread: float, duplicate_m: float, hide2: float, deblend: bool, reproject_px: float,
-    from_merged: int, predicted_aid: int,
-) -> tuple[
-    NDArray[np.int64], NDArray[np.int64], Tri, NDArray[np.int64]
-]:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, groups: NDArray[np.int64], pred: NDArray[np.int64], rig: RigArrays,
+    s: Settings, camera_px: float, size_ref: SizeRef,
+) -> FrameResult:  # fmt: skip  # pragma: no cover - compiled
     """``Matcher._result``: the frame's points from the groups taken, duplicates
     joined, blobs polished, off-size blobs left out of the solve and (with
-    ``deblend``) merged blobs deblended. Returns :func:`assemble`'s arrays."""
+    ``deblend``) merged blobs deblended. Returns :func:`assemble`'s record."""
     C = groups.shape[1]
-    tri = solve(blob_xy, groups, P, K, R, s)
-    groups, pred, tri = merge_duplicates(
-        blob_xy, groups, pred, tri, camera_px, duplicate_m, P, K, R, s
-    )
+    tri = solve(fr.xy, groups, rig, s)
+    groups, pred, tri = merge_duplicates(fr.xy, groups, pred, tri, camera_px, rig, s)
     G = groups.shape[0]
     polished = groups
     if G:
-        X = tri[0].copy()
+        X = tri.points_world.copy()
         for g in range(G):
             for j in range(3):
                 X[g, j] = _finite_or(X[g, j], 0.0, _MAX, -_MAX)
-        xy, depth = _project_kernel(P, X)
+        xy, depth = _project_kernel(rig.P, X)
         n = _n_used(groups)
         front = np.empty((G, C), np.bool_)
         for g in range(G):
             for c in range(C):
                 front[g, c] = n[g] - (1 if groups[g, c] >= 0 else 0) >= 2
-        polished = polish(
-            blob_xy, starts, capacity, xy, depth, tri[7], front, groups, camera_px, hide2
-        )
+        points = PolishPoints(xy, depth, tri.valid, front, groups)
+        polished = polish(fr.xy, fr.starts, fr.capacity, points, camera_px, s.hide2_px2)
         if not (polished == groups).all():
-            tri = solve(blob_xy, polished, P, K, R, s)
-    final, tri = size_outliers(
-        blob_xy, polished, tri, area, P, K, R, focal, s, has_ref, ref, spread
-    )
-    if deblend:
-        tri = deblend_points(
-            blob_xy, merged_like, capacity, area, final, tri, P, K, R, s, reproject_px,
-            camera_px,
-        )  # fmt: skip
-    return assemble(
-        final, pred, tri, polished, rows, given, merged_like, from_merged, predicted_aid
-    )
+            tri = solve(fr.xy, polished, rig, s)
+    final, tri = size_outliers(fr, polished, tri, rig, s, size_ref)
+    if s.deblend:
+        tri = deblend_points(fr, final, tri, rig, s, camera_px)
+    return assemble(fr, final, pred, tri, polished, s)
 
 
 # --------------------------------------------------------------------------- blobs left over
@@ -1558,9 +1552,8 @@ def prediction_radius(sigma: _F8, depth: _F8, focal: _F8, s: Settings) -> _F8:  
 
 @numba.njit(cache=True, nogil=True)
 def explain_merged(
-    blob_xy: _F8, camera: NDArray[np.int64], merged_like: NDArray[np.bool_], area: _F8,
-    remaining: NDArray[np.int64], taken: NDArray[np.int64], P: _F8, K: _F8, R: _F8,
-    s: Settings, reproject_px: float,
+    fr: FrameBlobs, remaining: NDArray[np.int64], taken: NDArray[np.int64], rig: RigArrays,
+    s: Settings,
 ) -> None:  # fmt: skip  # pragma: no cover - compiled
     """Count a merged blob as used by the points taken so far that lie on it.
 
@@ -1571,13 +1564,14 @@ def explain_merged(
     ``reproject_px``) uses up one of its markers. Updates ``remaining`` (below
     zero where more points lie on a blob than it was thought to hold).
     """
-    candidates = np.flatnonzero(merged_like & (remaining > 0))
+    blob_xy, camera, area = fr.xy, fr.camera, fr.area
+    candidates = np.flatnonzero(fr.merged_like & (remaining > 0))
     if len(candidates) == 0 or taken.shape[0] == 0:
         return
-    tri = solve(blob_xy, taken, P, K, R, s)
-    xy, _ = _project_kernel(P, tri[0])  # NaN where invalid or behind
+    tri = solve(blob_xy, taken, rig, s)
+    xy, _ = _project_kernel(rig.P, tri.points_world)  # NaN where invalid or behind
     for b in candidates:
-        reach = reproject_px
+        reach = s.reproject_px
         r = np.sqrt(area[b] / np.pi)
         if r > reach:  # fmax: NaN (unknown area) keeps reproject_px
             reach = r
@@ -1592,8 +1586,8 @@ def explain_merged(
 
 @numba.njit(cache=True, nogil=True)
 def held_blobs(
-    blob_xy: _F8, starts: NDArray[np.int64], remaining: NDArray[np.int64], positions: _F8,
-    sigma_m: _F8, met: NDArray[np.int64], P: _F8, focal: _F8, s: Settings,
+    fr: FrameBlobs, remaining: NDArray[np.int64], positions: _F8, sigma_m: _F8,
+    met: NDArray[np.int64], rig: RigArrays, s: Settings,
 ) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
     """Per blob, the prediction it is held for (``MatchSettings.hold``), or -1.
 
@@ -1601,6 +1595,7 @@ def held_blobs(
     camera, the free blob nearest its projection within its gate; of two
     predictions on one blob, the nearer (in gate radii) holds it.
     """
+    blob_xy, P = fr.xy, rig.P
     n = len(blob_xy)
     held = np.full(n, -1, np.int64)
     unmet = np.ones(len(positions), np.bool_)
@@ -1617,8 +1612,8 @@ def held_blobs(
         return held
     pos = positions[keep]
     xy, depth = _project_kernel(P, pos)
-    radius = prediction_radius(sigma_m[keep], depth, focal, s)
-    near = nearest_blobs(xy, depth, radius, blob_xy, starts, free)
+    radius = prediction_radius(sigma_m[keep], depth, rig.focal, s)
+    near = nearest_blobs(xy, depth, radius, blob_xy, fr.starts, free)
     best = np.full(n, np.inf)
     for k in range(len(keep)):
         for c in range(P.shape[0]):
@@ -1903,10 +1898,9 @@ def resolve_pairs(
 
 @numba.njit(cache=True, nogil=True)
 def leftover_pairs(
-    blob_xy: _F8, camera: NDArray[np.int64], capacity: NDArray[np.int64],
-    merged_like: NDArray[np.bool_], remaining: NDArray[np.int64], groups: NDArray[np.int64],
-    seed_pairs: NDArray[np.int64], held: NDArray[np.int64], gate: float, P: _F8, K: _F8,
-    R: _F8, s: Settings, rays: _F8, centres: _F8, rule: int,
+    fr: FrameBlobs, remaining: NDArray[np.int64], groups: NDArray[np.int64],
+    seed_pairs: NDArray[np.int64], held: NDArray[np.int64], gate: float, rig: RigArrays,
+    s: Settings,
 ) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
     """Two-camera points among the blobs no larger group explains (the seed's rules).
 
@@ -1915,11 +1909,12 @@ def leftover_pairs(
     merged-looking blobs, nor two held for different predictions. Those within
     ``gate`` (px) are taken, pairs near a baseline after the others (where
     their blobs are still free), each pass's pairs resolved by
-    :func:`resolve_pairs` under ``rule``. Returns the pairs' groups;
+    :func:`resolve_pairs` under ``s.rule``. Returns the pairs' groups;
     ``remaining`` is updated in place.
     """
-    n_cam = P.shape[0]
-    fresh = remaining == capacity
+    camera, merged_like, rays, centres = fr.camera, fr.merged_like, fr.rays, rig.centres
+    n_cam = rig.P.shape[0]
+    fresh = remaining == fr.capacity
     cap = len(seed_pairs) + groups.shape[0]
     ua = np.empty(cap, np.int64)
     ub = np.empty(cap, np.int64)
@@ -1960,7 +1955,7 @@ def leftover_pairs(
     ua, ub = ua[:n][keep], ub[:n][keep]
     if len(ua) == 0:
         return none
-    ctri = solve(blob_xy, _pair_groups(ua, ub, camera, n_cam), P, K, R, s)
+    ctri = solve(fr.xy, _pair_groups(ua, ub, camera, n_cam), rig, s)
     left = remaining.copy()
     out_a = np.empty(len(ua), np.int64)
     out_b = np.empty(len(ua), np.int64)
@@ -1969,8 +1964,8 @@ def leftover_pairs(
         sel = np.empty(len(ua), np.int64)
         n_sel = 0
         for k in range(len(ua)):
-            ok = ctri[7][k] and ctri[1][k] <= gate
-            if ok and ((ctri[6][k] & s.near_flag) != 0) == near_pass:
+            ok = ctri.valid[k] and ctri.residual_px[k] <= gate
+            if ok and ((ctri.flags[k] & s.near_flag) != 0) == near_pass:
                 sel[n_sel] = k
                 n_sel += 1
         if 0 < n_sel < len(ua):
@@ -1983,7 +1978,7 @@ def leftover_pairs(
             n_sel = m
         sel = sel[:n_sel]
         pa, pb = resolve_pairs(
-            ua[sel], ub[sel], ctri[1][sel], camera, rays, centres, rule, len(remaining)
+            ua[sel], ub[sel], ctri.residual_px[sel], camera, rays, centres, s.rule, len(remaining)
         )
         for q in range(len(pa)):
             left[pa[q]] -= 1
@@ -1996,10 +1991,8 @@ def leftover_pairs(
 
 @numba.njit(cache=True, nogil=True)
 def merged_pairs(
-    blob_xy: _F8, starts: NDArray[np.int64], camera: NDArray[np.int64],
-    capacity: NDArray[np.int64], merged_like: NDArray[np.bool_], remaining: NDArray[np.int64],
-    held: NDArray[np.int64], gate: float, pairs: NDArray[np.int64], fundamental: _F8,
-    epipolar_px: float, P: _F8, K: _F8, R: _F8, s: Settings,
+    fr: FrameBlobs, remaining: NDArray[np.int64], held: NDArray[np.int64], gate: float,
+    rig: RigArrays, s: Settings,
 ) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
     """Leftover blobs against used, larger-than-usual blobs on their epipolar line.
 
@@ -2011,7 +2004,9 @@ def merged_pairs(
     no surer partner. Returns the points' groups; ``remaining`` is updated in
     place.
     """
-    n_cam = P.shape[0]
+    blob_xy, starts, camera = fr.xy, fr.starts, fr.camera
+    capacity, merged_like = fr.capacity, fr.merged_like
+    n_cam = rig.P.shape[0]
     N = len(blob_xy)
     none = np.zeros((0, n_cam), np.int64)
     is_fresh = (remaining == capacity) & ~merged_like
@@ -2027,10 +2022,10 @@ def merged_pairs(
     if not is_fresh.any() or not any_used:
         return none
     empty = np.zeros(0, np.int64)
-    n = epipolar_scan(blob_xy, starts, mask, pairs, fundamental, epipolar_px, empty, empty, False)
+    n = epipolar_scan(blob_xy, starts, mask, rig, s.epipolar_px, empty, empty, False)
     u = np.empty(n, np.int64)
     v = np.empty(n, np.int64)
-    epipolar_scan(blob_xy, starts, mask, pairs, fundamental, epipolar_px, u, v, True)
+    epipolar_scan(blob_xy, starts, mask, rig, s.epipolar_px, u, v, True)
     count = np.zeros(N, np.int64)
     paired_fresh = np.zeros(N, np.bool_)
     for k in range(n):
@@ -2051,10 +2046,10 @@ def merged_pairs(
     if m == 0:
         return none
     groups = _pair_groups(a_side[:m], b_side[:m], camera, n_cam)
-    tri = solve(blob_xy, groups, P, K, R, s)
+    tri = solve(blob_xy, groups, rig, s)
     ok = np.zeros(m, np.bool_)
     for k in range(m):
-        if tri[7][k] and tri[1][k] <= gate:
+        if tri.valid[k] and tri.residual_px[k] <= gate:
             remaining[a_side[k]] -= 1
             ok[k] = True
     return groups[ok]
@@ -2065,19 +2060,17 @@ def merged_pairs(
 
 @numba.njit(cache=True, nogil=True)
 def frame_blobs(
-    rows: NDArray[np.int64], rig_index: NDArray[np.int64], blob_camera: NDArray[Any],
-    xu: _F8, yu: _F8, count: NDArray[Any], flags: NDArray[Any], blob_area: NDArray[Any],
-    ray_matrices: _F8, n_cam: int, merged_flag: int, merged_area_ratio: float,
-) -> tuple[
-    NDArray[np.int64], NDArray[np.int64], _F8, _F8, NDArray[np.int64], NDArray[np.bool_], _F8,
-    NDArray[np.int64],
-]:  # fmt: skip  # pragma: no cover - compiled
-    """``Matcher._frame``: the usable blobs of ``rows`` (finite ideal pixels), sorted by
-    camera (stable). Returns their rows, rig camera, ideal pixels, unit world rays,
-    capacity (markers a blob may explain: its count, at least two where merged),
-    whether it may hold several markers (merged, a count above one, or an area
-    ``merged_area_ratio`` times its camera's median), area (px^2, NaN where
-    unknown) and each camera's first local index (C + 1)."""
+    rows: NDArray[np.int64], table: BlobTable, rig: RigArrays, s: Settings
+) -> FrameBlobs:  # pragma: no cover - compiled
+    """``Matcher._frame``: the usable blobs of ``rows`` of ``table`` (finite ideal
+    pixels), sorted by camera (stable): their rows, rig camera, ideal pixels, unit
+    world rays, capacity (markers a blob may explain: its count, at least two where
+    merged), whether it may hold several markers (merged, a count above one, or an
+    area ``merged_area_ratio`` times its camera's median), area (px^2, NaN where
+    unknown), each camera's first local index (C + 1) and every row given."""
+    rig_index, blob_camera, xu, yu = table.rig_index, table.camera, table.xu, table.yu
+    count, flags, blob_area = table.marker_count, table.flags, table.area
+    n_cam, merged_flag = rig.P.shape[0], s.merged_flag
     n0 = len(rows)
     ok = np.empty(n0, np.bool_)
     cam_all = np.empty(n0, np.int64)
@@ -2106,7 +2099,9 @@ def frame_blobs(
         area[k] = np.float64(blob_area[r])
         any_area |= np.isfinite(area[k])
     if any_area:
-        merged_like |= large_for_camera(camera, area, n_cam, merged_area_ratio)
-    rays = _rays_kernel(ray_matrices, camera, xy)
+        merged_like |= large_for_camera(camera, area, n_cam, s.merged_area_ratio)
+    rays = _rays_kernel(rig.ray_matrices, camera, xy)
     starts = np.searchsorted(camera, np.arange(n_cam + 1))
-    return out_rows, camera, xy, rays, capacity, merged_like, area, starts
+    # The rows given, copied: one array type whatever the caller's (a view, read-only).
+    given = rows.copy()
+    return FrameBlobs(out_rows, camera, xy, rays, capacity, merged_like, area, starts, given)

@@ -7,12 +7,12 @@ copies nothing: the fields are the arrays the caller already holds.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["RigArrays"]
+__all__ = ["BlobTable", "FrameBlobs", "RigArrays", "TriArrays"]
 
 _F8 = NDArray[np.float64]
 
@@ -48,3 +48,101 @@ class RigArrays(NamedTuple):
     ray_matrices: _F8
     pair_index: NDArray[np.int64]
     pair_F: _F8
+
+
+class TriArrays(NamedTuple):
+    """A triangulation as the compiled stages carry it: one row per group, the fields
+    of :class:`opticap.triangulate.Triangulation` (there read-only, here written in
+    place by the solver).
+
+    Fields
+    ------
+    points_world : (G, 3) float64
+        World positions, metres; NaN where not ``valid``.
+    residual_px : (G,) float64
+        RMS reprojection error over the used cameras, ideal px.
+    per_camera_px : (G, C) float64
+        Each used camera's reprojection error, ideal px; NaN where unused.
+    residual_mm : (G,) float64
+        RMS distance of the used rays from the point, mm.
+    n_cameras : (G,) int16
+        Cameras with a finite observation.
+    ray_angle_deg : (G,) float64
+        Largest angle between the lines of two used rays, degrees.
+    flags : (G,) uint8
+        :class:`opticap.points.PointFlag` bits.
+    valid : (G,) bool
+    """
+
+    points_world: _F8
+    residual_px: _F8
+    per_camera_px: _F8
+    residual_mm: _F8
+    n_cameras: NDArray[np.int16]
+    ray_angle_deg: _F8
+    flags: NDArray[np.uint8]
+    valid: NDArray[np.bool_]
+
+
+class FrameBlobs(NamedTuple):
+    """One frame's usable blobs (finite ideal px), local indices 0..N-1 sorted by
+    camera (:func:`opticap._match_kernels.frame_blobs`).
+
+    Fields
+    ------
+    rows : (N,) int64
+        Rows of the caller's blob table.
+    camera : (N,) int64
+        Camera, rig order.
+    xy : (N, 2) float64
+        Ideal px.
+    rays : (N, 3) float64
+        Unit world directions.
+    capacity : (N,) int64
+        Markers the blob may explain.
+    merged_like : (N,) bool
+        May hold more than one marker.
+    area : (N,) float64
+        px^2, NaN where unknown.
+    starts : (C + 1,) int64
+        Camera ``c``'s blobs are ``starts[c]:starts[c + 1]``.
+    given : (N0,) int64
+        Every row given, usable or not.
+    """
+
+    rows: NDArray[np.int64]
+    camera: NDArray[np.int64]
+    xy: _F8
+    rays: _F8
+    capacity: NDArray[np.int64]
+    merged_like: NDArray[np.bool_]
+    area: _F8
+    starts: NDArray[np.int64]
+    given: NDArray[np.int64]
+
+
+class BlobTable(NamedTuple):
+    """The columns of a :class:`opticap.blobs.Blobs` table that the matcher reads
+    (:func:`opticap._match_kernels.frame_blobs`), in the table's dtypes.
+
+    Fields
+    ------
+    camera : (N,) int
+        The table's camera codes.
+    rig_index : (n_codes,) int64
+        Each code's camera in rig order.
+    xu, yu : (N,) float64
+        Ideal (undistorted) px.
+    marker_count, flags : (N,) int
+        The detector's marker count and :class:`opticap.blobs.BlobFlag` bits.
+    area : (N,) float
+        px^2.
+    """
+
+    camera: NDArray[Any]
+    rig_index: NDArray[np.int64]
+    xu: _F8
+    yu: _F8
+    marker_count: NDArray[Any]
+    flags: NDArray[Any]
+    area: NDArray[Any]

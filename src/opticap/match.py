@@ -56,13 +56,13 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap import _match_kernels as _kernels
-from opticap._records import RigArrays
+from opticap._records import BlobTable, FrameBlobs, RigArrays, TriArrays
 from opticap.blobs import BlobFlag, Blobs
 from opticap.points import PointFlag, Points
 from opticap.rig import Rig
@@ -306,21 +306,6 @@ class FrameMatch:
         )
 
 
-@dataclass(frozen=True)
-class _Frame:
-    """One frame's usable blobs, in local indices 0..N-1 sorted by camera."""
-
-    rows: NDArray[np.int64]  # (N,) rows of the caller's Blobs table
-    camera: NDArray[np.int64]  # (N,) camera index in rig order
-    xy: NDArray[np.float64]  # (N, 2) ideal px
-    rays: NDArray[np.float64]  # (N, 3) unit world directions
-    capacity: NDArray[np.int64]  # (N,) markers the blob may explain
-    merged_like: NDArray[np.bool_]  # (N,) may hold more than one marker
-    area: NDArray[np.float64]  # (N,) px^2, NaN where unknown
-    starts: NDArray[np.int64]  # (C + 1,) camera c's blobs are starts[c]:starts[c+1]
-    given: NDArray[np.int64]  # (N0,) every row given, usable or not
-
-
 class Matcher:
     """Correspondence for one rig: the geometry computed once, :meth:`match_frame` per frame.
 
@@ -370,6 +355,16 @@ class Matcher:
             size_tol=float(st.size_tol),
             min_cameras=int(st.min_cameras),
             mean_focal=float(np.mean(self.geometry.K[:, 0, 0])),
+            epipolar_px=float(st.epipolar_px),
+            reproject_px=float(st.reproject_px),
+            duplicate_m=float(st.duplicate_m),
+            hide2_px2=float(st.hide_px) ** 2,
+            deblend=bool(st.deblend),
+            rule=self._rule,
+            merged_flag=int(BlobFlag.MERGED),
+            merged_area_ratio=float(st.merged_area_ratio),
+            from_merged=_FROM_MERGED,
+            predicted_aid=_PREDICTED_AID,
         )
         self._lut = np.zeros(0, dtype=np.int64)
         geo = self.geometry
@@ -387,16 +382,16 @@ class Matcher:
             self._lut_key, self._lut = camera_names, lut
         return self._lut
 
-    def _frame(self, blobs: Blobs, rows: NDArray[np.int64]) -> _Frame:
-        out = _kernels.frame_blobs(
-            rows, self.camera_index(blobs.camera_names), blobs.camera, blobs.xu, blobs.yu,
-            blobs.count, blobs.flags, blobs.area, self.geometry.ray_matrices, len(self.rig),
-            int(BlobFlag.MERGED), float(self.settings.merged_area_ratio),
+    def _frame(self, blobs: Blobs, rows: NDArray[np.int64]) -> FrameBlobs:
+        """One frame's usable blobs, in local indices 0..N-1 sorted by camera."""
+        table = BlobTable(
+            blobs.camera, self.camera_index(blobs.camera_names), blobs.xu, blobs.yu,
+            blobs.count, blobs.flags, blobs.area,
         )  # fmt: skip
-        return _Frame(*out, rows)
+        return _kernels.frame_blobs(rows, table, self.arrays, self._kernel_settings)
 
     # ------------------------------------------------------------------ candidates
-    def _triangulate(self, fr: _Frame, groups: NDArray[np.int64]) -> Triangulation:
+    def _triangulate(self, fr: FrameBlobs, groups: NDArray[np.int64]) -> Triangulation:
         return triangulate_groups(
             self.geometry,
             fr.xy,
@@ -424,101 +419,73 @@ class Matcher:
         fr = self._frame(blobs, rows_a)
         s = self.settings
         n_cam = len(self.rig)
+        rig, ks = self.arrays, self._kernel_settings
         remaining = fr.capacity.copy()
-        size_ref: tuple[float, float] | None = None
-        gates: tuple[float, float] | None = None
+        gates, size_ref = _NO_GATES, _NO_SIZE_REF
         # The groups taken (their blobs, C columns) and the prediction of each (-1: none).
         taken = [np.zeros((0, n_cam), dtype=np.int64)]
         taken_pred = [np.zeros(0, dtype=np.int64)]
 
-        geo = self.geometry
-        ks = self._kernel_settings
         # 1. predictions: their groups are settled first, and their blobs leave the search.
         if predictions is not None and len(predictions) and len(fr.rows):
-            kept, kept_pred, found, camera_px, pair_px, has_ref, ref, spread = (
-                _kernels.predicted_stage(
-                    fr.xy, fr.starts, fr.merged_like, fr.capacity, fr.area, remaining,
-                    predictions.positions_world, predictions.sigma_m, geo.P, geo.K, geo.R,
-                    self._focal, ks,
-                )
-            )  # fmt: skip
-            gates = (camera_px, pair_px) if found else None
-            size_ref = (ref, spread) if has_ref else None
-            taken, taken_pred = [kept], [kept_pred]
+            first = _kernels.predicted_stage(
+                fr, remaining, predictions.positions_world, predictions.sigma_m, rig, ks
+            )
+            gates, size_ref = first.gates, first.size_ref
+            taken, taken_pred = [first.groups], [first.prediction]
 
         # 2-4. epipolar candidates among the blobs left, grown into groups, assigned.
-        more, more_pred, groups, all_pairs, camera_px, pair_px, has_ref, ref, spread = (
-            _kernels.geometry_stage(
-                fr.xy, fr.camera, fr.rays, fr.starts, fr.merged_like, fr.area, remaining,
-                self._pair_index, self._pair_F, float(s.epipolar_px), float(s.reproject_px),
-                geo.centres, geo.P, geo.K, geo.R, self._focal, ks, gates is not None,
-                *(gates or (0.0, 0.0)), size_ref is not None, *(size_ref or (0.0, 0.0)),
-            )
-        )  # fmt: skip
-        size_ref = (ref, spread) if has_ref else None
-        taken.append(more)
-        taken_pred.append(more_pred)
+        grown = _kernels.geometry_stage(fr, remaining, rig, ks, gates, size_ref)
+        taken.append(grown.groups)
+        taken_pred.append(grown.prediction)
         # 5-6. the blobs left: merged ones explained, two-camera points, merged pairs.
         so_far = np.concatenate(taken)
-        _kernels.explain_merged(
-            fr.xy, fr.camera, fr.merged_like, fr.area, remaining, so_far, geo.P, geo.K, geo.R,
-            ks, float(s.reproject_px),
-        )  # fmt: skip
+        _kernels.explain_merged(fr, remaining, so_far, rig, ks)
         if s.hold and predictions is not None and len(predictions):
             held = _kernels.held_blobs(
-                fr.xy, fr.starts, remaining, predictions.positions_world, predictions.sigma_m,
-                np.concatenate(taken_pred), geo.P, self._focal, ks,
+                fr, remaining, predictions.positions_world, predictions.sigma_m,
+                np.concatenate(taken_pred), rig, ks,
             )  # fmt: skip
         else:
             held = np.full(len(fr.rows), -1, dtype=np.int64)
+        pair_px = grown.gates.pair_px
         pairs = _kernels.leftover_pairs(
-            fr.xy, fr.camera, fr.capacity, fr.merged_like, remaining, groups, all_pairs, held,
-            float(pair_px), geo.P, geo.K, geo.R, ks, fr.rays, geo.centres, self._rule,
-        )  # fmt: skip
-        more = _kernels.merged_pairs(
-            fr.xy, fr.starts, fr.camera, fr.capacity, fr.merged_like, remaining, held,
-            float(pair_px), self._pair_index, self._pair_F, float(s.epipolar_px), geo.P, geo.K,
-            geo.R, ks,
-        )  # fmt: skip
+            fr, remaining, grown.candidates, grown.seed_pairs, held, pair_px, rig, ks
+        )
+        more = _kernels.merged_pairs(fr, remaining, held, pair_px, rig, ks)
         groups_all = np.concatenate([so_far, pairs, more])
         pred_all = np.concatenate([*taken_pred, np.full(len(pairs) + len(more), -1, np.int64)])
-        return self._result(fr, frame, groups_all, pred_all, camera_px, size_ref)
+        return self._result(fr, frame, groups_all, pred_all, grown.gates.camera_px, grown.size_ref)
 
     def _result(
         self,
-        fr: _Frame,
+        fr: FrameBlobs,
         frame: int,
         groups: NDArray[np.int64],
         pred_all: NDArray[np.int64],
         camera_px: float,
-        size_ref: tuple[float, float] | None = None,
+        size_ref: _kernels.SizeRef,
     ) -> FrameMatch:
         """The frame's points from the groups taken (``pred_all``: each one's
         prediction, -1 for none): duplicates joined, blobs polished, off-size blobs
         left out of the solve, merged blobs deblended."""
-        s = self.settings
-        geo = self.geometry
-        has_ref, (ref, spread) = size_ref is not None, size_ref or (0.0, 0.0)
-        blob_rows, pred, out, unused = _kernels.result_stage(
-            fr.xy, fr.starts, fr.capacity, fr.merged_like, fr.area, fr.rows, fr.given, groups,
-            pred_all, geo.P, geo.K, geo.R, self._focal, self._kernel_settings, float(camera_px),
-            has_ref, float(ref), float(spread), float(s.duplicate_m), float(s.hide_px) ** 2,
-            bool(s.deblend), float(s.reproject_px), _FROM_MERGED, _PREDICTED_AID,
-        )  # fmt: skip
-        points, residual_px, per_camera_px, residual_mm, n_cameras, angle, flags, _ = out
+        out = _kernels.result_stage(
+            fr, groups, pred_all, self.arrays, self._kernel_settings, float(camera_px), size_ref
+        )
+        tri = out.tri
         return FrameMatch(
             frame=frame,
             camera_names=self.rig.names,
-            points_world=points,
-            residual_px=residual_px,
-            residual_mm=residual_mm,
-            per_camera_px=per_camera_px,
-            ray_angle_deg=angle,
-            blob_rows=blob_rows,
-            n_cameras=n_cameras,
-            flags=flags,
-            prediction=pred,
-            unused_rows=unused,
+            points_world=tri.points_world,
+            residual_px=tri.residual_px,
+            residual_mm=tri.residual_mm,
+            per_camera_px=tri.per_camera_px,
+            ray_angle_deg=tri.ray_angle_deg,
+            blob_rows=out.blob_rows,
+            n_cameras=tri.n_cameras,
+            flags=tri.flags,
+            prediction=out.prediction,
+            unused_rows=out.unused_rows,
         )
 
 
@@ -526,18 +493,20 @@ class Matcher:
 _NEAR = int(PointFlag.NEAR_BASELINE)
 _FROM_MERGED = int(PointFlag.FROM_MERGED)
 _PREDICTED_AID = int(PointFlag.PREDICTED_AID)
-
-_TRI_FIELDS = tuple(Triangulation.__dataclass_fields__)
-
-
-def _arrays(tri: Triangulation) -> tuple[Any, ...]:
-    """A triangulation's eight arrays, in field order, as the compiled steps take them."""
-    return tuple(getattr(tri, k) for k in _TRI_FIELDS)
+#: No gates and no marker size yet (the stages find them).
+_NO_GATES = _kernels.Gates(False, 0.0, 0.0)
+_NO_SIZE_REF = _kernels.SizeRef(False, 0.0, 0.0)
 
 
-def _triangulation(arrays: tuple[NDArray[Any], ...]) -> Triangulation:
-    """A :class:`Triangulation` of eight arrays in field order (:func:`_arrays`)."""
-    return Triangulation(**dict(zip(_TRI_FIELDS, arrays, strict=True)))
+def _arrays(tri: Triangulation) -> TriArrays:
+    """A triangulation's arrays as the compiled steps carry them: writable copies (of
+    the types the steps' own solves give)."""
+    return TriArrays(**{k: np.array(getattr(tri, k)) for k in TriArrays._fields})
+
+
+def _triangulation(arrays: TriArrays) -> Triangulation:
+    """A :class:`Triangulation` of the compiled steps' arrays (:func:`_arrays`)."""
+    return Triangulation(**arrays._asdict())
 
 
 # --------------------------------------------------------------------------- public API

@@ -49,6 +49,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from opticap._records import TriArrays
 from opticap.errors import OpticapError
 from opticap.points import PointFlag
 
@@ -292,13 +293,16 @@ def _check_xy(xy_ideal_px: ArrayLike, n_cameras: int) -> _F8:
 # ---------------------------------------------------------------------- the solver (compiled)
 @numba.njit(cache=True, nogil=True, inline="always")
 def _sym3(
-    a: float, b: float, c: float, d: float, e: float, f: float, g0: float, g1: float, g2: float
+    H: tuple[float, float, float, float, float, float], g: tuple[float, float, float]
 ) -> tuple[bool, float, float, float]:  # pragma: no cover - compiled
-    """Solve ``H x = g`` for symmetric ``H = [[a, b, c], [b, d, e], [c, e, f]]`` (adjugate).
+    """Solve ``H x = g`` for symmetric ``H = [[a, b, c], [b, d, e], [c, e, f]]``, given
+    as ``(a, b, c, d, e, f)`` (adjugate).
 
     Not ok where ``H`` is singular or not positive definite:
     ``det <= _SINGULAR * (trace / 3) ** 3``.
     """
+    a, b, c, d, e, f = H
+    g0, g1, g2 = g
     A11 = d * f - e * e
     A12 = c * e - b * f
     A13 = b * e - c * d
@@ -343,16 +347,13 @@ def _solve_kernel(
     R: _F8,  # (C, 3, 3) world to camera
     iterations: int,
     min_angle_deg: float,
-    points: _F8,  # (n, 3) out
-    residual_px: _F8,  # (n,) out
-    per_camera_px: _F8,  # (n, C) out
-    residual_mm: _F8,  # (n,) out
-    n_cameras: NDArray[np.int16],  # (n,) out
-    ray_angle_deg: _F8,  # (n,) out
-    flags: NDArray[np.uint8],  # (n,) out
-    valid: NDArray[np.bool_],  # (n,) out
     near_flag: int,
+    out: TriArrays,  # (n,) rows, written
 ) -> None:  # pragma: no cover - compiled; equal to the NumPy reference in the tests
+    """The method of the module docstring on each group of ``xy``, into ``out``'s rows."""
+    points, residual_px, per_camera_px = out.points_world, out.residual_px, out.per_camera_px
+    residual_mm, n_cameras, ray_angle_deg = out.residual_mm, out.n_cameras, out.ray_angle_deg
+    flags, valid = out.flags, out.valid
     n, C = xy.shape[0], xy.shape[1]
     nan = np.nan
     used = np.zeros(C, dtype=np.bool_)
@@ -395,7 +396,7 @@ def _solve_kernel(
                 b0 += r0 * r3
                 b1 += r1 * r3
                 b2 += r2 * r3
-        ok, x0, x1, x2 = _sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+        ok, x0, x1, x2 = _sym3((a00, a01, a02, a11, a12, a22), (b0, b1, b2))
         X[0], X[1], X[2] = -x0, -x1, -x2
         if not ok:
             X[0] = X[1] = X[2] = nan
@@ -427,7 +428,7 @@ def _solve_kernel(
                 b0 += ju0 * eu + jv0 * ev
                 b1 += ju1 * eu + jv1 * ev
                 b2 += ju2 * eu + jv2 * ev
-            ok, x0, x1, x2 = _sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+            ok, x0, x1, x2 = _sym3((a00, a01, a02, a11, a12, a22), (b0, b1, b2))
             if ok and np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2):
                 X[0] -= x0
                 X[1] -= x1
@@ -586,15 +587,8 @@ def _solve(geometry: RigGeometry, xy: _F8, iterations: int, min_angle_deg: float
         geometry.R,
         int(iterations),
         float(min_angle_deg),
-        out["points_world"],
-        out["residual_px"],
-        out["per_camera_px"],
-        out["residual_mm"],
-        out["n_cameras"],
-        out["ray_angle_deg"],
-        out["flags"],
-        out["valid"],
         int(PointFlag.NEAR_BASELINE),
+        TriArrays(**out),
     )
     return _result(out)
 
