@@ -7,7 +7,7 @@ a second OpenCV package that must never share an environment with the project's
     PYTHONPATH=src .venv/bin/python benchmarks/aniposelib_compat.py write DIR
     .venv-aniposelib/bin/python benchmarks/aniposelib_compat.py check DIR
 
-``write`` (opticap's environment) saves rigs with :func:`opticap.rigfile.save_rig`
+``write`` (opticap's environment) saves rigs with :func:`opticap.io.rigfile.save_rig`
 into ``DIR/<case>/calibration.toml``, with world points and opticap's own
 projections of them in ``DIR/<case>/expected.npz``:
 
@@ -66,8 +66,8 @@ def _look_at(
 
 def _synthetic_rig(seed: int = 0) -> Any:
     """Twelve cameras on a 4 m ring, ``cam_1`` .. ``cam_12``; ``cam_4`` and ``cam_11`` fisheye."""
-    from opticap.camera import Camera
-    from opticap.rig import Rig, WorldFrame
+    from opticap.model.camera import Camera
+    from opticap.model.rig import Rig, WorldFrame
 
     rng = np.random.default_rng(seed)
     cameras = []
@@ -95,7 +95,7 @@ def _synthetic_rig(seed: int = 0) -> Any:
 
 
 def _write_case(folder: Path, rig: Any, points_world: NDArray[np.float64]) -> int:
-    from opticap.rigfile import load_rig, save_rig
+    from opticap.io.rigfile import load_rig, save_rig
 
     folder.mkdir(parents=True, exist_ok=True)
     path = save_rig(rig, folder / "calibration.toml")
@@ -116,7 +116,7 @@ def _write_case(folder: Path, rig: Any, points_world: NDArray[np.float64]) -> in
 
 def write(folder: Path) -> int:
     """Write the rig files and opticap's projections into ``folder``; returns 0."""
-    from opticap.rigfile import load_rig
+    from opticap.io.rigfile import load_rig
 
     rng = np.random.default_rng(1)
     points = rng.uniform([-1.5, -1.5, 0.0], [1.5, 1.5, 2.0], size=(2000, 3))

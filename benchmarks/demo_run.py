@@ -50,7 +50,7 @@ def run_demo(out: Path) -> tuple[float, str]:
 def check_viewer(viewer: Path, screenshot: Path | None) -> dict[str, object]:
     from playwright.sync_api import sync_playwright
 
-    from opticap.viewer import HEADLESS_CHROMIUM_ARGS, find_chromium
+    from opticap.outputs.viewer import HEADLESS_CHROMIUM_ARGS, find_chromium
 
     chromium = find_chromium()
     if chromium is None:
@@ -96,12 +96,12 @@ def same_as_library(folder: Path) -> dict[str, object]:
     """Whether reconstruct's trajectories of the demo take are the library calls' result."""
     from opticap.detect.colour import ColourSettings
     from opticap.detect.run import detect_take
-    from opticap.gapfill import GapFillSettings, fill_gaps
-    from opticap.label import LabelSettings, label
-    from opticap.markerset import builtin_markerset
-    from opticap.rigfile import load_rig
-    from opticap.track import track_take
-    from opticap.trajectories import Trajectories
+    from opticap.io.rigfile import load_rig
+    from opticap.labelling.label import LabelSettings, label
+    from opticap.model.markerset import builtin_markerset
+    from opticap.model.trajectories import Trajectories
+    from opticap.tracking.gapfill import GapFillSettings, fill_gaps
+    from opticap.tracking.track import track_take
 
     rig = load_rig(folder / "rig.toml")
     fps = float(json.loads((folder / "take" / "manifest.json").read_text())["fps"])
@@ -156,8 +156,8 @@ def main() -> None:
     if args.images is not None:
         args.images.mkdir(parents=True, exist_ok=True)
         shot = args.images / "viewer.png"
-        from opticap.plots import plot_marker_xyz
-        from opticap.trajectories import Trajectories
+        from opticap.model.trajectories import Trajectories
+        from opticap.outputs.plots import plot_marker_xyz
 
         labelled = Trajectories.load(folder / "reconstruct" / "trajectories.npz")
         plot_marker_xyz(labelled, args.images / "markers_xyz.png", markers=PLOTTED)

@@ -5,12 +5,12 @@ Run: ``.venv/bin/python benchmarks/detect_speed.py [--repeats 3] [--sizes 720x48
 For each frame size and each detector (colour: orange discs and a skin-like
 distractor on a grey, noisy background, H.264 4:2:0 crf 20; bright: IR-like
 bright discs on a dark, noisy background, H.264 grey), two cameras' videos are
-encoded with :class:`opticap.video.VideoWriter`, then measured in the same run:
+encoded with :class:`opticap.io.video.VideoWriter`, then measured in the same run:
 
 ``decode``
     Decode-only frame rate of one camera on **one core** (a child process pinned
     to one CPU with ``os.sched_setaffinity``): iterating
-    :class:`opticap.frames.VideoSource`, touching nothing.
+    :class:`opticap.io.frames.VideoSource`, touching nothing.
 ``detect``
     Detection only, ms per frame on one core (``cv2.setNumThreads(1)``), on
     planes decoded beforehand: ``ColourDetector.detect_planes`` or
@@ -52,8 +52,8 @@ from numpy.typing import NDArray
 from opticap.detect.bright import BrightDetector, BrightSettings
 from opticap.detect.colour import ColourDetector, ColourSettings
 from opticap.detect.run import detect_take
-from opticap.frames import VideoSource
-from opticap.video import VideoWriter
+from opticap.io.frames import VideoSource
+from opticap.io.video import VideoWriter
 
 N_MARKERS = 20
 FRAMES = {(720, 480): 1000, (1280, 1024): 300, (1920, 1080): 300}

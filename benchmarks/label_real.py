@@ -5,8 +5,8 @@
     .venv/bin/python benchmarks/label_real.py --only bts
 
 BTS: the vendor's 2D centroids and calibration, tracked by opticap
-(:func:`~opticap.track.track_take`, 250 Hz), then named by
-:func:`~opticap.label.label` with the Davis marker set, the lab's y up given
+(:func:`~opticap.tracking.track.track_take`, 250 Hz), then named by
+:func:`~opticap.labelling.label.label` with the Davis marker set, the lab's y up given
 (and again with the up axis left to the fit). The vendor's 3D is not used by the
 labelling, only to score it: :func:`~opticap.evaluate.evaluate_labels` against
 the vendor's 24 named tracks (its 6 unnamed ``Mk##`` dropped), once as they are
@@ -46,15 +46,15 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from track_real import vendor_support  # noqa: E402
 
-from opticap.blobs import Blobs  # noqa: E402
 from opticap.evaluate import LabelScore, evaluate_labels, label_breaks  # noqa: E402
-from opticap.label import LabelSettings, label  # noqa: E402
-from opticap.markerset import SEED10_FROM_CMU41, MarkerSet, builtin_markerset  # noqa: E402
-from opticap.rigfile import load_rig  # noqa: E402
+from opticap.io.rigfile import load_rig  # noqa: E402
+from opticap.labelling.label import LabelSettings, label  # noqa: E402
+from opticap.model.blobs import Blobs  # noqa: E402
+from opticap.model.markerset import SEED10_FROM_CMU41, MarkerSet, builtin_markerset  # noqa: E402
+from opticap.model.trajectories import Status, Trajectories  # noqa: E402
 from opticap.synth.motion import cmu_excerpt  # noqa: E402
 from opticap.synth.observe import real_motion_take  # noqa: E402
-from opticap.track import track_take  # noqa: E402
-from opticap.trajectories import Status, Trajectories  # noqa: E402
+from opticap.tracking.track import track_take  # noqa: E402
 
 BTS = ROOT.parent / "shared" / "data" / "bts-gait9-7cam-ir"
 Y_UP = LabelSettings(up=(0.0, 1.0, 0.0))

@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from opticap.rigfile import save_rig  # noqa: E402
+from opticap.io.rigfile import save_rig  # noqa: E402
 from opticap.synth.rigs import ring_rig  # noqa: E402
 
 

@@ -34,12 +34,12 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from opticap.blobs import Blobs  # noqa: E402
+from opticap.correspondence.match import Matcher, MatchSettings  # noqa: E402
 from opticap.evaluate import evaluate_points, match_frame  # noqa: E402
-from opticap.match import Matcher, MatchSettings  # noqa: E402
-from opticap.points import Points  # noqa: E402
-from opticap.rigfile import load_rig  # noqa: E402
-from opticap.trajectories import Trajectories  # noqa: E402
+from opticap.io.rigfile import load_rig  # noqa: E402
+from opticap.model.blobs import Blobs  # noqa: E402
+from opticap.model.points import Points  # noqa: E402
+from opticap.model.trajectories import Trajectories  # noqa: E402
 
 BTS = ROOT.parent / "shared" / "data" / "bts-gait9-7cam-ir"
 VENDOR_RESIDUAL_PX = 0.131

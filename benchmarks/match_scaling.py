@@ -51,9 +51,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from opticap.correspondence.match import FrameMatch, Matcher  # noqa: E402
 from opticap.evaluate import evaluate_grouping  # noqa: E402
-from opticap.match import FrameMatch, Matcher  # noqa: E402
-from opticap.rig import Rig  # noqa: E402
+from opticap.model.rig import Rig  # noqa: E402
 from opticap.synth.observe import Observation, ObservationModel, observe  # noqa: E402
 from opticap.synth.rigs import ring_rig  # noqa: E402
 

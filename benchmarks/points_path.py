@@ -10,7 +10,7 @@ a 1.6 m cube around (0, 0, 1) m, 0.5 m/s RMS, markers may pass close to each
 other) at 100 Hz, through the observation model (0.15 px noise, 14 mm markers
 merging where their discs overlap, 1 % drops, 0.3 false blobs and one static
 reflection per camera and frame; markers hide only each other). The blobs are
-made first; then :func:`opticap.track.track_take` runs on them, one process, one
+made first; then :func:`opticap.tracking.track.track_take` runs on them, one process, one
 thread, and is timed whole (its set-up included).
 
 Reported per case: frames a second, ms per frame, us per marker-frame, and the
@@ -22,7 +22,7 @@ geometry alone, all pairs of blobs of every camera pair, a one-off that grows
 with the square of the blobs), and the frames after it (``steady_ms_per_frame``:
 the whole take's time less the start's, over the other frames), which run on
 the predictions. A baseline (triangulating every marker's true blobs with
-:func:`opticap.triangulate.triangulate`, one call per frame) is timed in the same
+:func:`opticap.correspondence.triangulate.triangulate`, one call per frame) is timed in the same
 run, and each case's time is also given as a ratio to it. One JSON line per case;
 last, per camera count, ``steady_growth``: the time a marker-frame after the
 start at the most markers over that at the fewest (1 where the time a frame is
@@ -42,12 +42,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from opticap.correspondence.triangulate import RigGeometry, triangulate  # noqa: E402
 from opticap.evaluate import evaluate_trajectories  # noqa: E402
 from opticap.synth.motion import random_smooth  # noqa: E402
 from opticap.synth.observe import ObservationModel, observe  # noqa: E402
 from opticap.synth.rigs import ring_rig  # noqa: E402
-from opticap.track import track_take  # noqa: E402
-from opticap.triangulate import RigGeometry, triangulate  # noqa: E402
+from opticap.tracking.track import track_take  # noqa: E402
 
 RATE = 100.0
 #: Frames tracked alone to time the start (see :func:`run_case`).

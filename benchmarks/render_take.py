@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from opticap.io.video import VideoWriter
 from opticap.synth.scene import MotionScene, RenderScene, RigScene, Scene, VideoScene
 from opticap.synth.take import write_take
-from opticap.video import VideoWriter
 
 
 def encode_baseline(n_frames: int, size: tuple[int, int], folder: Path) -> float:

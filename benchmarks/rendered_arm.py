@@ -33,13 +33,13 @@ sys.path.insert(0, str(ROOT / "src"))
 from opticap.detect.colour import ColourSettings  # noqa: E402
 from opticap.detect.run import detect_take  # noqa: E402
 from opticap.evaluate import evaluate_labels, evaluate_trajectories  # noqa: E402
-from opticap.label import LabelSettings, label  # noqa: E402
-from opticap.markerset import builtin_markerset  # noqa: E402
-from opticap.rigfile import load_rig  # noqa: E402
+from opticap.io.rigfile import load_rig  # noqa: E402
+from opticap.labelling.label import LabelSettings, label  # noqa: E402
+from opticap.model.markerset import builtin_markerset  # noqa: E402
+from opticap.model.trajectories import Status, Trajectories  # noqa: E402
 from opticap.synth.observe import ObservationModel, real_motion_take  # noqa: E402
 from opticap.synth.trackscenes import HiddenEvent, TrackScene, render_track_scene  # noqa: E402
-from opticap.track import track_take  # noqa: E402
-from opticap.trajectories import Status, Trajectories  # noqa: E402
+from opticap.tracking.track import track_take  # noqa: E402
 
 ARM = ("SHO", "UPA", "ELB", "FRM", "WRA", "WRB", "FIN")
 EVENTS = (("L", 100, 50), ("R", 220, 100), ("L", 420, 250))

@@ -9,13 +9,13 @@ markers, 2 ms exposure blur, sensor noise) as lossless and as ordinary lossy
 H.264 (crf 20); the take is rendered once into ``--out`` and reused. Then, with
 the rig the take was rendered with (calibration is measured elsewhere): the
 colour detector with the seed's thresholds (:func:`opticap.detect.run.detect_take`),
-the tracker with the matcher in the loop (:func:`opticap.track.track_take`),
+the tracker with the matcher in the loop (:func:`opticap.tracking.track.track_take`),
 scored against the true trajectories (:func:`opticap.evaluate.evaluate_trajectories`)
 over the marker-frames that two or more cameras saw (visible fraction >= 0.5):
 share reconstructed within 15 mm, identity swaps, fragments, RMS error in the
 world and after rigid alignment, and undecidable re-identifications per 1,000
 marker-frames. Then the tracks are named with the CMU marker set
-(:func:`opticap.label.label`, z up, no ground truth) and the names scored
+(:func:`opticap.labelling.label.label`, z up, no ground truth) and the names scored
 (:func:`opticap.evaluate.evaluate_labels`: names given of 41, agreement, samples
 on another marker). One JSON line per case.
 """
@@ -36,13 +36,13 @@ sys.path.insert(0, str(ROOT / "src"))
 from opticap.detect.colour import ColourSettings  # noqa: E402
 from opticap.detect.run import detect_take  # noqa: E402
 from opticap.evaluate import evaluate_labels, evaluate_trajectories  # noqa: E402
-from opticap.label import LabelSettings, label  # noqa: E402
-from opticap.markerset import builtin_markerset  # noqa: E402
-from opticap.rigfile import load_rig  # noqa: E402
+from opticap.io.rigfile import load_rig  # noqa: E402
+from opticap.labelling.label import LabelSettings, label  # noqa: E402
+from opticap.model.markerset import builtin_markerset  # noqa: E402
+from opticap.model.trajectories import Trajectories  # noqa: E402
 from opticap.synth.scene import scene_from_dict  # noqa: E402
 from opticap.synth.take import write_take  # noqa: E402
-from opticap.track import track_take  # noqa: E402
-from opticap.trajectories import Trajectories  # noqa: E402
+from opticap.tracking.track import track_take  # noqa: E402
 
 
 def render(folder: Path, cameras: int, fps: float, seconds: float) -> Path:

@@ -7,8 +7,8 @@ resampled to 100 Hz, is the truth (as recorded, non-rigid skin markers; with
 ``--rigidified`` the :func:`~opticap.synth.motion.rigidify` version). Noise of
 ``--noise-mm`` (3D RMS) is added, and gaps of ``--gap`` frames are cut in every
 marker of the segments of 3 or more markers, one marker of a segment at a time,
-at two places each. Each gap is then filled by :func:`opticap.rigid.fill_rigid`
-(``min_markers=2``), and by :func:`opticap.gapfill.fill_gaps` with the cubic
+at two places each. Each gap is then filled by :func:`opticap.labelling.rigid.fill_rigid`
+(``min_markers=2``), and by :func:`opticap.tracking.gapfill.fill_gaps` with the cubic
 spline and with Woltring's GCV spline. Prints a markdown table of the error
 (mm) per segment and overall, over the samples the rigid fill filled (its
 coverage is the share of hidden samples it filled), and the spline errors over
@@ -22,10 +22,10 @@ import time
 
 import numpy as np
 
-from opticap.gapfill import GapFillSettings, fill_gaps
-from opticap.rigid import fill_rigid
+from opticap.labelling.rigid import fill_rigid
+from opticap.model.trajectories import Status, Trajectories
 from opticap.synth.motion import CMU_SEGMENTS, MotionSampler, cmu_excerpt, place_in_volume, rigidify
-from opticap.trajectories import Status, Trajectories
+from opticap.tracking.gapfill import GapFillSettings, fill_gaps
 
 FPS = 100.0
 

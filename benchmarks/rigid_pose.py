@@ -15,10 +15,10 @@ same layout scaled by 0.3 (markers 23-40 mm from the centre, 3-5 cm apart: as
 Chain: the prop is rendered (IR mode, sharp, sensor noise, two static
 reflections per camera) by the 4 cameras of ``ring_rig(4)`` at 720x480 into
 lossless videos; :func:`opticap.detect.run.detect_take` (bright blobs) finds
-the markers; :func:`opticap.track.track_take` tracks them with the true rig.
+the markers; :func:`opticap.tracking.track.track_take` tracks them with the true rig.
 Each track is labelled with the true marker it is nearest to most often
 (labelling is not under test); :meth:`RigidBody.from_trajectories` learns the
-shape from the MEASURED samples and :func:`opticap.rigid.rigid_poses` poses it
+shape from the MEASURED samples and :func:`opticap.labelling.rigid.rigid_poses` poses it
 in every frame. The true pose of the learned body frame in frame ``f`` is the
 Kabsch fit of the learned shape onto the true markers, which is the true pose
 composed with one fixed alignment of the learned and true body frames (Kabsch
@@ -40,18 +40,18 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from opticap.blobs import Blobs
 from opticap.detect.bright import BrightSettings
 from opticap.detect.run import detect_take
-from opticap.rig import Rig
-from opticap.rigid import RigidBody, RigidPoses, kabsch, rigid_poses
+from opticap.labelling.rigid import RigidBody, RigidPoses, kabsch, rigid_poses
+from opticap.model.blobs import Blobs
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories
 from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
 from opticap.synth.observe import ObservationModel, observe
 from opticap.synth.render import RenderSettings
 from opticap.synth.rigs import ring_rig
 from opticap.synth.scene import Scene
-from opticap.track import track_take
-from opticap.trajectories import Status, Trajectories
+from opticap.tracking.track import track_take
 
 FloatArray = NDArray[np.float64]
 

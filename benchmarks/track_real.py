@@ -33,12 +33,12 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from opticap.blobs import Blobs  # noqa: E402
 from opticap.evaluate import evaluate_trajectories  # noqa: E402
-from opticap.rigfile import load_rig  # noqa: E402
-from opticap.rigid import kabsch  # noqa: E402
-from opticap.track import track_take  # noqa: E402
-from opticap.trajectories import Status, Trajectories  # noqa: E402
+from opticap.io.rigfile import load_rig  # noqa: E402
+from opticap.labelling.rigid import kabsch  # noqa: E402
+from opticap.model.blobs import Blobs  # noqa: E402
+from opticap.model.trajectories import Status, Trajectories  # noqa: E402
+from opticap.tracking.track import track_take  # noqa: E402
 
 BTS = ROOT.parent / "shared" / "data" / "bts-gait9-7cam-ir"
 
@@ -173,7 +173,7 @@ def placed_by_body_part(
 
     The vendor's sample where it has one. Elsewhere the marker is carried by a
     body part it lies on (:data:`BODY_PARTS`): the part's other markers present
-    in the frame (three or more) are fitted (:func:`opticap.rigid.kabsch`) onto
+    in the frame (three or more) are fitted (:func:`opticap.labelling.rigid.kabsch`) onto
     the same markers in the nearest frame where the vendor has all of them and
     ``m``, and that frame's ``m`` is moved with them; of the parts that can,
     the one whose markers fit best.

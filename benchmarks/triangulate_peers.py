@@ -12,21 +12,21 @@ Every pipeline gets exactly these pixels and has to undistort them itself
 (equal work); errors are 3D distances from the true points, mm.
 
 ``opticap``
-    :meth:`opticap.camera.Camera.undistort_px` per camera, then
-    :func:`opticap.triangulate.triangulate` (DLT + 2 Gauss-Newton steps), both
-    timed; the rig's :class:`~opticap.triangulate.RigGeometry` is built once
+    :meth:`opticap.model.camera.Camera.undistort_px` per camera, then
+    :func:`opticap.correspondence.triangulate.triangulate` (DLT + 2 Gauss-Newton steps), both
+    timed; the rig's :class:`~opticap.correspondence.triangulate.RigGeometry` is built once
     beforehand, as once per take. NumPy, one thread (``OPENBLAS_NUM_THREADS=1``).
 ``aniposelib``
     ``CameraGroup.triangulate(xy_px, undistort=True)`` (``cv2.undistortPoints``
     then a JAX-vectorised SVD per point), in its own virtual environment
     ``.venv-aniposelib`` (made as ``benchmarks/aniposelib_compat.sh`` makes it,
     if missing). The rig goes over as the ``calibration.toml`` that
-    :func:`opticap.rigfile.save_rig` writes, the pixels as an ``.npz``; the
+    :func:`opticap.io.rigfile.save_rig` writes, the pixels as an ``.npz``; the
     worker (this script with ``aniposelib-worker``, kept running) times one
     call per request and writes its points back. JAX uses the threads it likes
     (both cores here).
 ``opticap triangulate() alone``
-    For reference, not equal work: :func:`~opticap.triangulate.triangulate` on
+    For reference, not equal work: :func:`~opticap.correspondence.triangulate.triangulate` on
     pixels undistorted beforehand.
 ``opencv``
     Two views only (cameras 0 and 1): ``cv2.undistortPoints`` then
@@ -99,7 +99,7 @@ class AniposelibRemote:
     """aniposelib's worker in its own environment, one timed run per call."""
 
     def __init__(self, rig: Any, xy_px: np.ndarray, folder: Path) -> None:
-        from opticap.rigfile import save_rig
+        from opticap.io.rigfile import save_rig
 
         python = ensure_aniposelib_venv()
         self.folder = folder
@@ -172,7 +172,7 @@ def make_input(n_cameras: int, n_points: int, sigma: float, seed: int) -> dict[s
 
 def ours(rig: Any, xy_px: np.ndarray, cams: list[int]) -> Any:
     """Undistort (per camera) and triangulate the given cameras' pixels: a callable."""
-    from opticap.triangulate import RigGeometry, triangulate
+    from opticap.correspondence.triangulate import RigGeometry, triangulate
 
     sub = rig.subset([rig.names[c] for c in cams])
     geometry = RigGeometry.from_rig(sub)  # once per take, not timed
@@ -188,7 +188,7 @@ def ours(rig: Any, xy_px: np.ndarray, cams: list[int]) -> Any:
 
 def ours_triangulate_only(rig: Any, xy_px: np.ndarray) -> Any:
     """:func:`triangulate` alone, on pixels undistorted beforehand (not equal work: a reference)."""
-    from opticap.triangulate import RigGeometry, triangulate
+    from opticap.correspondence.triangulate import RigGeometry, triangulate
 
     geometry = RigGeometry.from_rig(rig)
     ideal = np.stack([cam.undistort_px(xy_px[c]) for c, cam in enumerate(rig.cameras)], 1)

@@ -42,13 +42,13 @@ def test_every_name_of_all_imports_from_the_package(name: str) -> None:
 
 
 def test_names_differing_from_a_module_survive_the_module_import() -> None:
-    """``label_tracks`` and ``reconstruct_take``: ``opticap.label`` stays the module."""
-    import opticap.label
+    """``label_tracks`` and ``reconstruct_take``: ``opticap.labelling.label`` stays the module."""
+    import opticap.labelling.label
     import opticap.reconstruct
 
-    assert opticap.label_tracks is opticap.label.label
+    assert opticap.label_tracks is opticap.labelling.label.label
     assert opticap.reconstruct_take is opticap.reconstruct.reconstruct
-    assert isinstance(opticap.label, ModuleType)
+    assert isinstance(opticap.labelling.label, ModuleType)
     assert not set(opticap.__all__) & {"label", "reconstruct", "match", "track", "export"}
 
 

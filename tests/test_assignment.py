@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from opticap._assignment import assign_allowed, assign_min_cost
+from opticap.correspondence._assignment import assign_allowed, assign_min_cost
 
 
 def test_the_same_pairs_as_scipy_on_random_and_tied_costs() -> None:

@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from opticap.blobs import BLOBS_FORMAT_VERSION, BlobFlag, Blobs, FrameIndex
 from opticap.errors import DataFileError, OpticapError
-from opticap.fileio import natural_key
+from opticap.io.fileio import natural_key
+from opticap.model.blobs import BLOBS_FORMAT_VERSION, BlobFlag, Blobs, FrameIndex
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 BTS = SHARED / "bts-gait9-7cam-ir"
@@ -378,7 +378,7 @@ def test_csv_unknown_camera_names_row(tmp_path: Path) -> None:
 
 
 class FakeCamera:
-    """Ideal pixels by OpenCV, independent of opticap.camera."""
+    """Ideal pixels by OpenCV, independent of opticap.model.camera."""
 
     def __init__(self, K: np.ndarray, dist: np.ndarray) -> None:
         self.K, self.dist = K, dist
@@ -453,7 +453,7 @@ def test_bts_detections_load_fast_with_right_counts(bts_blobs: tuple[Blobs, floa
 def test_bts_undistortion_with_the_real_rig(bts_blobs: tuple[Blobs, float]) -> None:
     from scipy.spatial import cKDTree
 
-    from opticap.rigfile import load_rig
+    from opticap.io.rigfile import load_rig
 
     blobs = bts_blobs[0]
     rig = load_rig(BTS / "calibration.toml")
@@ -484,7 +484,7 @@ def test_csv_read_in_blocks_is_the_same_table(tmp_path: Path, monkeypatch) -> No
     """A long take's file is parsed a block of lines at a time (its text and fields
     never all held); blocks of 3 lines give the table one block does, and errors
     name the file's own line."""
-    import opticap.blobs as blobs_module
+    import opticap.model.blobs as blobs_module
 
     text = "frame,camera,x,y,area\n" + "".join(
         f"{f},cam{1 + (k % 3) * 5},{10.0 + k},{20.5 + f},{4 + k % 2}\n"
@@ -523,7 +523,7 @@ def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # t
     across blocks waits for the next), the same rows as the whole file; a file of
     several blocks out of frame order, or with a camera the order lacks, is one
     clear error naming its line."""
-    import opticap.blobs as blobs_module
+    import opticap.model.blobs as blobs_module
 
     text = "frame,camera,x,y,area\n" + "".join(
         f"{f},cam{1 + (k % 3) * 5},{10.0 + k},{20.5 + f},{4 + k % 2}\n"

@@ -19,8 +19,8 @@ from opticap.calibrate.bundle import (
     rotations_from_rodrigues,
     unpack_cameras,
 )
-from opticap.camera import Camera
-from opticap.geometry import rotation_from_rodrigues
+from opticap.model.camera import Camera
+from opticap.model.geometry import rotation_from_rodrigues
 from opticap.synth.rigs import preset_rig
 
 

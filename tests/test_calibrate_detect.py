@@ -24,8 +24,8 @@ from opticap.calibrate.detect import (
     list_images,
 )
 from opticap.calibrate.errors import CalibrationError
-from opticap.camera import Camera
-from opticap.geometry import rotation_from_rodrigues
+from opticap.model.camera import Camera
+from opticap.model.geometry import rotation_from_rodrigues
 from opticap.synth.boards import (
     CharucoSpec,
     ChessboardSpec,

@@ -27,9 +27,9 @@ from opticap.calibrate.extrinsics import (
     ExtrinsicsSettings,
     calibrate_extrinsics,
 )
-from opticap.camera import Camera, rodrigues
-from opticap.rig import Rig
-from opticap.rigfile import import_caliscope, load_rig, save_rig
+from opticap.io.rigfile import import_caliscope, load_rig, save_rig
+from opticap.model.camera import Camera, rodrigues
+from opticap.model.rig import Rig
 from opticap.synth.boards import (
     R_WORLD_FROM_FLOOR_BOARD,
     CharucoSpec,

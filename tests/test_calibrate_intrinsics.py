@@ -29,7 +29,7 @@ from opticap.calibrate.intrinsics import (
     stereo_extrinsics,
     write_coverage_png,
 )
-from opticap.camera import Camera
+from opticap.model.camera import Camera
 from opticap.synth.boards import (
     CharucoSpec,
     ChessboardSpec,

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import Blobs
 from opticap.calibrate.errors import CalibrationError
 from opticap.calibrate.floor import (
     R_WORLD_FROM_FLOOR_BOARD,
@@ -33,8 +32,9 @@ from opticap.calibrate.wand import (
     identify_wand,
     triangulate_norm,
 )
-from opticap.rig import Rig
-from opticap.rigfile import load_rig, save_rig
+from opticap.io.rigfile import load_rig, save_rig
+from opticap.model.blobs import Blobs
+from opticap.model.rig import Rig
 from opticap.synth import boards as synth_boards
 from opticap.synth.rigs import preset_rig
 from opticap.synth.wand import WAND_OFFSETS_M, WandMotion
@@ -343,7 +343,7 @@ def test_fit_rigid_and_floor_errors():
 # ---------------------------------------------------------------------- rendered (slow)
 def _measure_blobs(video_folder: Path, names: tuple[str, ...], threshold: float = 16.0) -> Blobs:
     """Orange markers: weight = Cr - 128 (V plane); threshold, 8-connected, weighted centroid."""
-    from opticap.frames import open_source
+    from opticap.io.frames import open_source
 
     fr: list[NDArray[np.int64]] = []
     cm: list[NDArray[np.int64]] = []
@@ -378,7 +378,7 @@ def _measure_blobs(video_folder: Path, names: tuple[str, ...], threshold: float 
 
 @pytest.mark.slow
 def test_rendered_wand_take_and_floor_board(tmp_path: Path):
-    from opticap.fileio import load_npz
+    from opticap.io.fileio import load_npz
     from opticap.synth.scene import scene_from_dict
     from opticap.synth.take import render_settings, scene_rig
     from opticap.synth.wand import write_wand_take

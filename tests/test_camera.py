@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from opticap.camera import Camera, CameraModelError, rodrigues
-from opticap.geometry import rotation_from_rodrigues
+from opticap.model.camera import Camera, CameraModelError, rodrigues
+from opticap.model.geometry import rotation_from_rodrigues
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)):

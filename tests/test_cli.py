@@ -100,7 +100,7 @@ def test_synth_writes_a_take(synthetic_take: tuple[Path, dict[str, Any]]) -> Non
 def test_rig_and_blobs_commands_json(
     synthetic_take: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:
-    from opticap.rigfile import load_rig
+    from opticap.io.rigfile import load_rig
 
     take, _ = synthetic_take
     rig = load_rig(take / "rig.toml")
@@ -208,10 +208,10 @@ def test_errors_survive_pickling_with_their_attributes() -> None:
 
 
 def test_match_and_track_commands(tmp_path: Path) -> None:
-    from opticap.rig import Rig
-    from opticap.rigfile import save_rig
+    from opticap.io.rigfile import save_rig
+    from opticap.model.rig import Rig
+    from opticap.model.trajectories import Trajectories
     from opticap.synth.observe import real_motion_take
-    from opticap.trajectories import Trajectories
 
     rig, obs = real_motion_take(4, 30, seed=0)
     blobs = tmp_path / "blobs.npz"
@@ -222,7 +222,7 @@ def test_match_and_track_commands(tmp_path: Path) -> None:
     )
     assert matched.returncode == 0, matched.stderr
     assert "points in 30 frames" in matched.stdout and (tmp_path / "p.npz").is_file()
-    from opticap.points import Points
+    from opticap.model.points import Points
 
     figures = as_json(
         opticap(

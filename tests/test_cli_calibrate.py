@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from opticap.rigfile import load_rig
+from opticap.io.rigfile import load_rig
 from opticap.synth.boards import write_calibration_images
 from opticap.synth.rigs import seed_rig
 
@@ -102,9 +102,9 @@ def test_wand_then_floor_board(tmp_path: Path) -> None:
     """The commercial route: wand for the poses, then a board on the floor for the world."""
     import cv2
 
-    from opticap.blobs import Blobs
-    from opticap.rig import Rig
-    from opticap.rigfile import save_rig
+    from opticap.io.rigfile import save_rig
+    from opticap.model.blobs import Blobs
+    from opticap.model.rig import Rig
     from opticap.synth.boards import (
         CharucoSpec,
         board_pose_in_camera,
@@ -182,8 +182,8 @@ def test_wand_then_floor_board(tmp_path: Path) -> None:
 
 
 def test_extrinsics_from_the_floor_board(boards: Path, tmp_path: Path) -> None:
-    from opticap.rig import Rig
-    from opticap.rigfile import save_rig
+    from opticap.io.rigfile import save_rig
+    from opticap.model.rig import Rig
 
     truth = seed_rig(seed=5)
     unposed = Rig(

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from opticap.blobs import Blobs
+from opticap.model.blobs import Blobs
 from opticap.synth.scene import scene_from_dict
 from opticap.synth.take import write_take
 

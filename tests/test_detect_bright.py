@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import BlobFlag
 from opticap.detect.base import FrameBlobs
 from opticap.detect.bright import BrightDetector, BrightSettings
 from opticap.detect.filters import FilterSettings
+from opticap.model.blobs import BlobFlag
 from opticap.synth.render import CameraRenderer, FrameTruth, RenderSettings, camera_style
 from opticap.synth.rigs import preset_rig
 

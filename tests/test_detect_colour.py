@@ -11,7 +11,6 @@ import pytest
 from av.video.reformatter import ColorRange, Colorspace
 from numpy.typing import NDArray
 
-from opticap.blobs import BlobFlag
 from opticap.detect.base import Detector, FrameBlobs
 from opticap.detect.bright import (
     BrightDetector,
@@ -21,10 +20,11 @@ from opticap.detect.bright import (
 )
 from opticap.detect.colour import ColourDetector, ColourSettings, plane_range_of, uv_to_plane
 from opticap.detect.filters import FilterSettings
-from opticap.frames import open_source
+from opticap.io.frames import open_source
+from opticap.io.video import VideoWriter
+from opticap.model.blobs import BlobFlag
 from opticap.synth.render import CameraRenderer, FrameTruth, RenderSettings, camera_style
 from opticap.synth.rigs import preset_rig
-from opticap.video import VideoWriter
 
 # The seed's scene: 10 orange balls of 40 mm about 3.5 m from the left camera (8 px across).
 CAMERA = preset_rig("seed-2cam")["left"]

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import BlobFlag
 from opticap.detect.filters import (
     AreaHistory,
     Candidates,
@@ -16,6 +15,7 @@ from opticap.detect.filters import (
     filter_candidates,
     weighted_centre,
 )
+from opticap.model.blobs import BlobFlag
 
 SIZE = (720, 480)
 AREA = 50.0  # px^2: an 8 px marker

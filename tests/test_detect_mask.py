@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import Blobs
 from opticap.detect.bright import BrightSettings
 from opticap.detect.mask import find_static_mask, load_mask_png, mask_from_blobs, save_mask_png
 from opticap.detect.run import detect_take
 from opticap.errors import DataFileError
-from opticap.frames import SyncedTake
+from opticap.io.frames import SyncedTake
+from opticap.model.blobs import Blobs
 from opticap.synth.scene import scene_from_dict
 from opticap.synth.take import write_take
 

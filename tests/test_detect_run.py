@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import Blobs
 from opticap.detect.bright import BrightDetector, BrightSettings
 from opticap.detect.colour import ColourDetector, ColourSettings
 from opticap.detect.run import (
@@ -22,8 +21,9 @@ from opticap.detect.run import (
     suggest_thresholds,
 )
 from opticap.errors import FrameSourceError, OpticapError
-from opticap.frames import ImageFolderSource, SyncedTake, VideoSource
-from opticap.rigfile import load_rig
+from opticap.io.frames import ImageFolderSource, SyncedTake, VideoSource
+from opticap.io.rigfile import load_rig
+from opticap.model.blobs import Blobs
 from opticap.synth.scene import scene_from_dict
 from opticap.synth.take import write_take
 

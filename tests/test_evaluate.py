@@ -18,9 +18,9 @@ from opticap.evaluate import (
     match_frame,
     rigid_align,
 )
-from opticap.markerset import parse_markerset
-from opticap.points import Points
-from opticap.trajectories import Status, Trajectories, track_id
+from opticap.model.markerset import parse_markerset
+from opticap.model.points import Points
+from opticap.model.trajectories import Status, Trajectories, track_id
 
 N_FRAMES, N_MARKERS, FIRST = 200, 10, 100
 

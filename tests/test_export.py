@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 from opticap.errors import DataFileError, OpticapError
-from opticap.export import ExportSettings, export_formats, export_trajectories
 from opticap.io.axes import rotation_to_up
 from opticap.io.c3d import C3D_RESIDUAL_STEP_MM, c3d_camera_masks, read_c3d, write_c3d
 from opticap.io.trc import read_trc, write_trc
-from opticap.rig import Rig
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories
+from opticap.outputs.export import ExportSettings, export_formats, export_trajectories
 from opticap.synth.motion import cmu_excerpt
 from opticap.synth.rigs import ring_rig
-from opticap.trajectories import Status, Trajectories
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 needs_shared = pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/data is absent")
@@ -243,8 +243,8 @@ def test_csv_long_and_wide(tmp_path: Path) -> None:
 def test_text_exports_are_written_a_chunk_of_frames_at_a_time(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A long take's CSV and TRC text is never built whole: chunks of 7 frames
     give the bytes one chunk gives (gzip included)."""
-    import opticap.fileio as fileio_module
-    import opticap.trajectories as traj_module
+    import opticap.io.fileio as fileio_module
+    import opticap.model.trajectories as traj_module
 
     traj = take(40)
     names = ("t.csv", "t.wide.csv", "t.trc", "t.csv.gz")

@@ -1,10 +1,10 @@
-"""opticap._fast: the per-frame loop's lean NumPy helpers give NumPy's arrays."""
+"""opticap.tracking._fast: the per-frame loop's lean NumPy helpers give NumPy's arrays."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from opticap._fast import flat_nonzero, nan_to_num
+from opticap.tracking._fast import flat_nonzero, nan_to_num
 
 
 def test_lean_helpers_match_numpy() -> None:

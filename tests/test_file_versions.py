@@ -12,13 +12,16 @@ import numpy as np
 import pytest
 import tomli_w
 
-from opticap.blobs import Blobs
 from opticap.errors import MarkerSetError, OpticapError, SceneError
-from opticap.export import EXPORT_RECORD_VERSION, export_trajectories
-from opticap.fileio import toml_text
-from opticap.label import SUBJECT_MODEL_VERSION, SubjectModel
-from opticap.markerset import MARKERSET_FORMAT_VERSION, markerset, parse_markerset
-from opticap.points import Points
+from opticap.io.fileio import toml_text
+from opticap.io.rigfile import RIG_FORMAT_VERSION, save_rig
+from opticap.labelling.label import SUBJECT_MODEL_VERSION, SubjectModel
+from opticap.model.blobs import Blobs
+from opticap.model.markerset import MARKERSET_FORMAT_VERSION, markerset, parse_markerset
+from opticap.model.points import Points
+from opticap.model.trajectories import Trajectories
+from opticap.outputs.export import EXPORT_RECORD_VERSION, export_trajectories
+from opticap.outputs.report import QUALITY_FORMAT_VERSION, write_report
 from opticap.reconstruct import (
     SETTINGS_FORMAT_VERSION,
     ReconstructSettings,
@@ -26,11 +29,8 @@ from opticap.reconstruct import (
     load_settings,
     settings_toml,
 )
-from opticap.report import QUALITY_FORMAT_VERSION, write_report
-from opticap.rigfile import RIG_FORMAT_VERSION, save_rig
 from opticap.synth.rigs import ring_rig
 from opticap.synth.scene import SCENE_FORMAT_VERSION, Scene, load_scene, scene_toml
-from opticap.trajectories import Trajectories
 
 
 # ---------------------------------------------------------------------- toml_text

@@ -1,4 +1,4 @@
-"""Tests of gap filling and the zero-phase low-pass (opticap.gapfill)."""
+"""Tests of gap filling and the zero-phase low-pass (opticap.tracking.gapfill)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ from scipy.interpolate import CubicSpline, make_smoothing_spline
 from scipy.signal import butter, sosfiltfilt
 
 from opticap.errors import OpticapError
-from opticap.gapfill import (
+from opticap.model.trajectories import Status, Trajectories
+from opticap.synth.motion import cmu_excerpt, place_in_volume
+from opticap.tracking.gapfill import (
     GapFillError,
     GapFillSettings,
     LowpassSettings,
@@ -24,8 +26,6 @@ from opticap.gapfill import (
     fill_gaps,
     lowpass,
 )
-from opticap.synth.motion import cmu_excerpt, place_in_volume
-from opticap.trajectories import Status, Trajectories
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 BTKDATA = SHARED / "c3d" / "btkdata"

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from opticap.blobs import Blobs
 from opticap.cli import main
 from opticap.evaluate import evaluate_labels, label_breaks
-from opticap.label import (
+from opticap.io.rigfile import load_rig
+from opticap.labelling.label import (
     LabellingError,
     LabelSettings,
     SubjectModel,
@@ -24,12 +24,12 @@ from opticap.label import (
     label,
     learn_model,
 )
-from opticap.markerset import SEED10_FROM_CMU41, builtin_markerset
-from opticap.rigfile import load_rig
+from opticap.model.blobs import Blobs
+from opticap.model.markerset import SEED10_FROM_CMU41, builtin_markerset
+from opticap.model.trajectories import Status, Trajectories, track_id
 from opticap.synth.motion import MotionSampler, cmu_excerpt, place_in_volume
 from opticap.synth.observe import real_motion_take
-from opticap.track import track_take
-from opticap.trajectories import Status, Trajectories, track_id
+from opticap.tracking.track import track_take
 
 Z_UP = LabelSettings(up=(0.0, 0.0, 1.0))
 CMU41 = builtin_markerset("cmu41")
@@ -362,7 +362,7 @@ def test_real_bts_davis_names_stay_off_the_extra_foot_markers() -> None:
 
 def test_a_slender_segment_keeps_the_body_left_right_axis() -> None:
     """Three markers near a line leave their twist open; the fit takes it from the body."""
-    from opticap.label import _segment_pose, _similarity
+    from opticap.labelling.label import _segment_pose, _similarity
 
     rng = np.random.default_rng(3)
     # A shank-like segment in the body frame: along z, one marker 1 cm off the line.

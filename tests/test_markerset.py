@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from opticap.errors import MarkerSetError, OpticapError
-from opticap.markerset import (
+from opticap.model.markerset import (
     BUILTIN_MARKERSETS,
     SEED10_FROM_CMU41,
     MarkerSet,

@@ -1,4 +1,4 @@
-"""Correspondence and triangulation of identical markers (opticap.match).
+"""Correspondence and triangulation of identical markers (opticap.correspondence.match).
 
 Every test runs on true centroids corrupted by a documented model (Gaussian
 centroid noise, false blobs, merged blobs, drops: :mod:`opticap.synth.observe`
@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import BlobFlag, Blobs
-from opticap.camera import Camera
-from opticap.match import Matcher, MatchSettings, Predictions, match, match_take
-from opticap.points import PointFlag
-from opticap.rig import Rig
+from opticap.correspondence.match import Matcher, MatchSettings, Predictions, match, match_take
+from opticap.model.blobs import BlobFlag, Blobs
+from opticap.model.camera import Camera
+from opticap.model.points import PointFlag
+from opticap.model.rig import Rig
 from opticap.synth.rigs import look_at, seed_rig
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -554,8 +554,8 @@ def test_match_is_deterministic() -> None:
 def test_bts_real_take_geometry_alone() -> None:
     """The vendor's own 2D centroids, its calibration and its labelled 3D (every 8th frame)."""
     from opticap.evaluate import evaluate_points
-    from opticap.rigfile import load_rig
-    from opticap.trajectories import Trajectories
+    from opticap.io.rigfile import load_rig
+    from opticap.model.trajectories import Trajectories
 
     rig = load_rig(BTS / "calibration.toml")
     blobs = Blobs.from_csv(BTS / "detections.csv.gz")

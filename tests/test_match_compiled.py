@@ -1,4 +1,4 @@
-"""opticap.match's compiled per-frame passes give what their plain-Python originals gave.
+"""The matcher's compiled per-frame passes give what their plain-Python originals gave.
 
 The greedy assignment of groups and the per-camera polish were Python loops (a
 heap of keys, an assignment solve per camera); the compiled passes must choose
@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from opticap._match_kernels import (
+from opticap.correspondence._match_kernels import (
     EXHAUSTIVE_EDGES,
     NOT_ALLOWED,
     CameraPoints,
@@ -30,7 +30,7 @@ from opticap._match_kernels import (
     polish_edges,
     polish_pass,
 )
-from opticap.match import Matcher
+from opticap.correspondence.match import Matcher
 
 
 def greedy_reference(
@@ -329,8 +329,8 @@ def _size_deviation(
 
 def refine_compiled(matcher, fr, groups, tri, reject, size_ref):  # type: ignore[no-untyped-def]
     """The compiled refinement, called as the matcher calls it."""
-    from opticap._match_kernels import refine
-    from opticap.match import _arrays, _triangulation
+    from opticap.correspondence._match_kernels import refine
+    from opticap.correspondence.match import _arrays, _triangulation
 
     ref, spread = size_ref if size_ref is not None else (0.0, 0.0)
     out_g, out = refine(
@@ -363,7 +363,7 @@ def size_deviant_reference(matcher, fr, groups, points, size_ref):  # type: igno
 
 def refine_reference(matcher, fr, groups, tri, reject, size_ref):  # type: ignore[no-untyped-def]
     """``Matcher._refine`` before it was compiled."""
-    from opticap._match_kernels import MERGED_FIRST_PX, SIZE_FIRST_PX
+    from opticap.correspondence._match_kernels import MERGED_FIRST_PX, SIZE_FIRST_PX
 
     groups = groups.copy()
     for _ in range(len(matcher.rig) - 2):
@@ -388,7 +388,7 @@ def refine_reference(matcher, fr, groups, tri, reject, size_ref):  # type: ignor
 
 def _put(tri, idx, sub):  # type: ignore[no-untyped-def]
     """``tri`` with rows ``idx`` replaced by ``sub``'s (a copy)."""
-    from opticap.triangulate import Triangulation
+    from opticap.correspondence.triangulate import Triangulation
 
     values = {}
     for k in tri.__dataclass_fields__:
@@ -452,7 +452,7 @@ def test_refine_drops_the_cameras_the_numpy_loop_dropped() -> None:
 
 def deblend_reference(matcher, fr, groups, tri, camera_px):  # type: ignore[no-untyped-def]
     """``Matcher._deblend`` before it was compiled."""
-    from opticap.triangulate import Triangulation, triangulate
+    from opticap.correspondence.triangulate import Triangulation, triangulate
 
     used = groups >= 0
     merged = used & fr.merged_like[np.maximum(groups, 0)]
@@ -503,8 +503,8 @@ def deblend_reference(matcher, fr, groups, tri, camera_px):  # type: ignore[no-u
 def test_deblend_corrects_the_points_the_numpy_loop_corrected() -> None:
     """Markers merged in a camera (one blob for two groups, as near markers give):
     the compiled deblending moves and keeps the points the NumPy loop did."""
-    from opticap._match_kernels import deblend_points
-    from opticap.match import _arrays, _triangulation
+    from opticap.correspondence._match_kernels import deblend_points
+    from opticap.correspondence.match import _arrays, _triangulation
 
     rng = np.random.default_rng(12)
     n_merged = n_kept = 0
@@ -576,7 +576,7 @@ def best_matching_reference(
 
 
 def test_best_matching_chooses_as_the_python_search_did() -> None:
-    from opticap._match_kernels import EXHAUSTIVE_EDGES, best_matching
+    from opticap.correspondence._match_kernels import EXHAUSTIVE_EDGES, best_matching
 
     rng = np.random.default_rng(12)
     n_big = 0

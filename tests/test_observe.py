@@ -8,10 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from opticap.blobs import BlobFlag
 from opticap.errors import SceneError
 from opticap.io.c3d import MarkerMotion
-from opticap.rig import Rig
+from opticap.model.blobs import BlobFlag
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Trajectories
 from opticap.synth.centroid import sphere_image_centroid
 from opticap.synth.motion import BodyCapsules, static_grid
 from opticap.synth.observe import (
@@ -22,7 +23,6 @@ from opticap.synth.observe import (
     real_motion_take,
 )
 from opticap.synth.rigs import ring_rig
-from opticap.trajectories import Trajectories
 
 CLEAN = ObservationModel(
     noise_px=0.0, drop_rate=0.0, false_per_camera_frame=0.0, static_reflections=0

@@ -1,4 +1,4 @@
-"""Tests for opticap.overlay: drawing one frame, and overlay videos per camera."""
+"""Tests for opticap.outputs.overlay: drawing one frame, and overlay videos per camera."""
 
 from __future__ import annotations
 
@@ -9,11 +9,14 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import BlobFlag, Blobs
-from opticap.camera import Camera
 from opticap.errors import OpticapError
-from opticap.frames import SyncedTake, VideoSource
-from opticap.overlay import (
+from opticap.io.frames import SyncedTake, VideoSource
+from opticap.io.video import write_video
+from opticap.model.blobs import BlobFlag, Blobs
+from opticap.model.camera import Camera
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories
+from opticap.outputs.overlay import (
     BLOB_COLOUR,
     MERGED_COLOUR,
     STATUS_COLOURS,
@@ -22,10 +25,7 @@ from opticap.overlay import (
     draw_overlay,
     write_overlays,
 )
-from opticap.rig import Rig
 from opticap.synth.rigs import ring_rig
-from opticap.trajectories import Status, Trajectories
-from opticap.video import write_video
 
 W, H = 160, 120
 FPS = 25

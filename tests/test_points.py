@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from opticap.blobs import Blobs
 from opticap.errors import DataFileError
-from opticap.points import POINTS_FORMAT_VERSION, PointFlag, Points
+from opticap.model.blobs import Blobs
+from opticap.model.points import POINTS_FORMAT_VERSION, PointFlag, Points
 
 NAMES = ("cam1", "cam2", "cam10")
 

@@ -1,4 +1,4 @@
-"""Quality figures (opticap.quality): reprojection matching, marker figures, warnings."""
+"""Quality figures (opticap.outputs.quality): reprojection matching, marker figures, warnings."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from opticap.blobs import Blobs
 from opticap.errors import OpticapError
-from opticap.quality import QualitySettings, assess, cameras_seen, reproject
-from opticap.rig import Rig
+from opticap.model.blobs import Blobs
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories
+from opticap.outputs.quality import QualitySettings, assess, cameras_seen, reproject
 from opticap.synth.rigs import ring_rig
-from opticap.trajectories import Status, Trajectories
 
 N_FRAMES = 6
 
@@ -97,7 +97,7 @@ def test_reproject_residuals_missing_blob_and_gate() -> None:
 def test_reproject_a_chunk_of_frames_at_a_time_is_the_same(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Frames are matched a chunk at a time (a long take's queries never all held):
     chunks of 3 frames give what one chunk gives, shared blobs included."""
-    import opticap.quality as quality_module
+    import opticap.outputs.quality as quality_module
 
     rig, traj = _scene()
     blobs, _ = _blobs(rig, traj, drop={(2, 1, "cam2"), (0, 1, "cam3")})
@@ -113,7 +113,7 @@ def test_a_streamed_take_gives_the_same_figures() -> None:
     """A long take's reprojection is reduced a table of frames at a time (its dense
     arrays never held): the figures and warnings of the whole reprojection, the
     residual median within half a histogram bin; the camera masks the same."""
-    from opticap.quality import RESIDUAL_BIN_PX, summarise, summarise_reprojection
+    from opticap.outputs.quality import RESIDUAL_BIN_PX, summarise, summarise_reprojection
 
     rig, traj = _scene()
     blobs, _ = _blobs(

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from opticap.blobs import Blobs
 from opticap.cli import main
+from opticap.io.rigfile import load_rig, save_rig
+from opticap.model.blobs import Blobs
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Trajectories
 from opticap.reconstruct import ReconstructSettings, default_settings_toml, load_settings
-from opticap.rig import Rig
-from opticap.rigfile import load_rig, save_rig
-from opticap.trajectories import Trajectories
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 BTS = SHARED / "bts-gait9-7cam-ir"
@@ -40,10 +40,10 @@ def run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
 def library(take: Path, rig: Rig, settings: ReconstructSettings) -> Trajectories:
     """The same job through the library calls the other tests use."""
     from opticap.detect.run import detect_take
-    from opticap.gapfill import GapFillSettings, fill_gaps
-    from opticap.label import LabelSettings, label
-    from opticap.markerset import builtin_markerset
-    from opticap.track import track_take
+    from opticap.labelling.label import LabelSettings, label
+    from opticap.model.markerset import builtin_markerset
+    from opticap.tracking.gapfill import GapFillSettings, fill_gaps
+    from opticap.tracking.track import track_take
 
     detectors = settings.detect.per_camera(rig.names)
     blobs = detect_take(take / "videos", detectors, rig=rig, workers=2)
@@ -175,8 +175,8 @@ def test_reconstruct_of_the_bts_centroids_gives_the_library_result(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The real BTS 2D-centroid file (first 300 frames at 250 Hz) through reconstruct."""
-    from opticap.gapfill import GapFillSettings, fill_gaps
-    from opticap.track import track_take
+    from opticap.tracking.gapfill import GapFillSettings, fill_gaps
+    from opticap.tracking.track import track_take
 
     out = tmp_path / "out"
     code, stdout, err = run(
@@ -203,9 +203,9 @@ def test_a_centroid_file_is_streamed_when_sorted_and_read_whole_when_not(
 ) -> None:
     """A sorted centroid file of several blocks is streamed (never held); one out of
     frame order is read whole; both give the library's trajectories."""
-    import opticap.blobs as blobs_module
+    import opticap.model.blobs as blobs_module
     from opticap.reconstruct import check_take, reconstruct
-    from opticap.track import track_take
+    from opticap.tracking.track import track_take
 
     rig = load_rig(BTS / "calibration.toml")
     blobs = Blobs.from_csv(BTS / "detections.csv.gz").for_frames(0, 60)

@@ -1,4 +1,4 @@
-"""The quality report (opticap.report, opticap.plots) on a rendered take.
+"""The quality report (opticap.outputs.report, opticap.outputs.plots) on a rendered take.
 
 The acceptance test of issue #8: the report for a rendered take with a deliberately
 bad camera names that camera, and no other; with the right rig no camera is named.
@@ -14,14 +14,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from opticap import plots
-from opticap.blobs import Blobs
-from opticap.geometry import rotation_from_rodrigues
-from opticap.quality import QualityWarning, reproject
-from opticap.report import write_report
-from opticap.rig import Rig
-from opticap.rigfile import load_rig
-from opticap.trajectories import Status, Trajectories
+from opticap.io.rigfile import load_rig
+from opticap.model.blobs import Blobs
+from opticap.model.geometry import rotation_from_rodrigues
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories
+from opticap.outputs import plots
+from opticap.outputs.quality import QualityWarning, reproject
+from opticap.outputs.report import write_report
 
 PNG = b"\x89PNG\r\n\x1a\n"
 FPS = 25.0
@@ -60,7 +60,7 @@ def camera_warnings(records: tuple[QualityWarning, ...]) -> list[QualityWarning]
 
 
 def _report(rig: Rig, blobs: Blobs, folder: Path) -> tuple[list[str], dict]:  # type: ignore[type-arg]
-    from opticap.track import track_take
+    from opticap.tracking.track import track_take
 
     blobs = blobs.with_undistortion(rig)
     tracks = track_take(blobs, rig, FPS)
@@ -158,12 +158,12 @@ def test_exports_of_the_rendered_take_read_back_everywhere(
     import c3d
     import ezc3d
 
-    from opticap.export import export_trajectories
     from opticap.io.axes import rotation_to_up
     from opticap.io.c3d import c3d_camera_masks, read_c3d
     from opticap.io.trc import read_trc
-    from opticap.quality import cameras_seen
-    from opticap.track import track_take
+    from opticap.outputs.export import export_trajectories
+    from opticap.outputs.quality import cameras_seen
+    from opticap.tracking.track import track_take
 
     rig, blobs = rendered
     blobs = blobs.with_undistortion(rig)
@@ -209,8 +209,8 @@ def test_output_commands_on_the_rendered_take(rendered: tuple[Rig, Blobs], tmp_p
     import subprocess
     import sys
 
-    from opticap.rigfile import save_rig
-    from opticap.track import track_take
+    from opticap.io.rigfile import save_rig
+    from opticap.tracking.track import track_take
 
     rig, blobs = rendered
     tracks = track_take(blobs.with_undistortion(rig), rig, FPS)

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from opticap.camera import Camera
-from opticap.geometry import skew
-from opticap.rig import Rig
+from opticap.model.camera import Camera
+from opticap.model.geometry import skew
+from opticap.model.rig import Rig
 
 # A realistic lens of a 720x480 camera (barrel, small tangential terms).
 SEED_DIST = (-0.28, 0.09, 0.0012, -0.0008, -0.012)

@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 import pytest
 
-from opticap.camera import Camera
 from opticap.errors import OpticapError, RigFileError
-from opticap.rig import Rig, WorldFrame
-from opticap.rigfile import RIG_FORMAT_VERSION, import_caliscope, load_rig, save_rig
+from opticap.io.rigfile import RIG_FORMAT_VERSION, import_caliscope, load_rig, save_rig
+from opticap.model.camera import Camera
+from opticap.model.rig import Rig, WorldFrame
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 BTS = SHARED / "bts-gait9-7cam-ir"
@@ -121,7 +121,7 @@ def test_world_definition_and_calibration_metadata_round_trip(saved, tmp_path):
     vendor = Rig(rig.cameras[:2], WorldFrame("vendor", (0.0, 1.0, 0.0), origin="lab, y up"))
     again = load_rig(save_rig(vendor, tmp_path / "vendor.toml"))
     assert again.world == WorldFrame("vendor", (0.0, 1.0, 0.0), "m", "lab, y up")
-    # the wrappers in opticap.rig are the same functions
+    # the wrappers in opticap.model.rig are the same functions
     assert load_rig(save_rig(vendor, tmp_path / "v2.toml")).world == again.world
 
 
@@ -239,7 +239,7 @@ def test_short_distortions_are_padded_and_rotation_matrix_accepted(tmp_path):
 def test_units_from_metadata_or_argument(tmp_path, caplog):
     path = tmp_path / "mm.toml"
     path.write_text(camera_table(translation="[100.0, -200.0, 3000.0]"))
-    with caplog.at_level(logging.WARNING, logger="opticap.rigfile"):
+    with caplog.at_level(logging.WARNING, logger="opticap.io.rigfile"):
         in_file_units = load_rig(path)
     assert "units='mm'" in caplog.text  # a 3 km camera: probably millimetres
     np.testing.assert_allclose(load_rig(path, units="mm")["a"].t_cam_from_world, [0.1, -0.2, 3.0])
@@ -542,7 +542,7 @@ def test_missing_file_and_folder(tmp_path):
         import_caliscope(tmp_path / "camera_array.toml")
 
 
-# Bugs in src/opticap/rigfile.py: these fail until it is fixed (see the report).
+# Bugs in src/opticap/io/rigfile.py: these fail until it is fixed (see the report).
 @pytest.mark.parametrize(
     ("text", "camera", "field"),
     [

@@ -13,9 +13,8 @@ import pytest
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from opticap.gapfill import GapFillSettings, fill_gaps
-from opticap.match import match_take
-from opticap.rigid import (
+from opticap.correspondence.match import match_take
+from opticap.labelling.rigid import (
     RigidBody,
     RigidBodyError,
     _run_lengths,
@@ -23,6 +22,7 @@ from opticap.rigid import (
     kabsch,
     rigid_poses,
 )
+from opticap.model.trajectories import Status, Trajectories
 from opticap.synth.motion import (
     CMU_SEGMENTS,
     MotionSampler,
@@ -33,7 +33,7 @@ from opticap.synth.motion import (
 )
 from opticap.synth.observe import observe
 from opticap.synth.rigs import ring_rig
-from opticap.trajectories import Status, Trajectories
+from opticap.tracking.gapfill import GapFillSettings, fill_gaps
 
 FloatArray = NDArray[np.float64]
 

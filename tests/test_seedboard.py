@@ -22,7 +22,7 @@ import pytest
 from numpy.typing import NDArray
 
 from opticap.errors import OpticapError, SceneError
-from opticap.rig import Rig
+from opticap.model.rig import Rig
 from opticap.synth.seedboard import (
     MARKER_DIAMETER_M,
     SEED_MAX_ERROR_MM,
@@ -208,8 +208,8 @@ def test_true_rig_in_world_is_a_rig(take: SeedBoardTake) -> None:
 
 def test_correspondence_and_triangulation_beat_the_seed(take: SeedBoardTake) -> None:
     """The seed's test through our own stages: calibrated rig, detector, match, triangulate."""
+    from opticap.correspondence.match import match_take
     from opticap.evaluate import match_frame
-    from opticap.match import match_take
 
     points = match_take(take.blobs, take.rig)
     errors = []

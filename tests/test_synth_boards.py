@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 import pytest
 
-from opticap.camera import Camera
 from opticap.errors import DataFileError, SceneError
-from opticap.rig import Rig
+from opticap.model.camera import Camera
+from opticap.model.rig import Rig
 from opticap.synth.boards import (
     R_WORLD_FROM_FLOOR_BOARD,
     BoardRenderSettings,

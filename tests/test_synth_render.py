@@ -7,7 +7,7 @@ import functools
 import numpy as np
 import pytest
 
-from opticap.camera import Camera
+from opticap.model.camera import Camera
 from opticap.synth.centroid import (
     ellipse_centre_norm,
     outline_norm,

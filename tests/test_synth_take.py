@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from opticap.blobs import Blobs
 from opticap.errors import SceneError
-from opticap.frames import SyncedTake
-from opticap.rigfile import load_rig
+from opticap.io.frames import SyncedTake
+from opticap.io.rigfile import load_rig
+from opticap.model.blobs import Blobs
+from opticap.model.trajectories import Trajectories
 from opticap.synth.scene import load_scene, scene_from_dict
 from opticap.synth.take import frame_sample_times, write_take
-from opticap.trajectories import Trajectories
 
 
 def write_scene(path: Path, text: str) -> Path:

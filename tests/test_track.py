@@ -1,4 +1,4 @@
-"""Tracking with the matcher in the loop (opticap.track)."""
+"""Tracking with the matcher in the loop (opticap.tracking.track)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from opticap.blobs import Blobs
 from opticap.evaluate import evaluate_trajectories
-from opticap.rig import Rig
-from opticap.track import Tracker, TrackSettings, motion_matrices, track_take
-from opticap.trajectories import Status
+from opticap.model.blobs import Blobs
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status
+from opticap.tracking.track import Tracker, TrackSettings, motion_matrices, track_take
 
 
 def seen_blobs(
@@ -69,7 +69,7 @@ def test_a_streamed_take_gives_the_same_trajectories(walk4, monkeypatch) -> None
     trajectories as the whole table, with chunks shorter than the backward warm
     start, a gap of empty frames between two chunks, and the samples packed
     across chunk boundaries."""
-    import opticap.track as track_module
+    import opticap.tracking.track as track_module
 
     rig, obs, _ = walk4
     f = obs.blobs.frame
@@ -100,7 +100,7 @@ def test_the_loop_groups_blobs_of_one_marker(walk4) -> None:  # type: ignore[no-
     tables = [
         tracker.step(obs.blobs, rows[sl], f).to_points() for f, sl in obs.blobs.frame_slices()
     ]
-    from opticap.points import Points
+    from opticap.model.points import Points
 
     points = Points.concat(tables, camera_names=rig.names)
     share, mixed, from_false = grouping_score(points, obs)
@@ -220,7 +220,7 @@ def test_points_on_a_merged_blob_take_their_own_image_out_of_it() -> None:
     of it (the blob's centre less the neighbour's projection, by their sizes).
     Measured RMS 1.17 mm and 99.80 % found, against 1.34 mm and 99.58 % with the
     blob's centre."""
-    from opticap.match import MatchSettings
+    from opticap.correspondence.match import MatchSettings
     from opticap.synth.observe import ObservationModel, real_motion_take
 
     model = ObservationModel(marker_diameter_m=0.04)
@@ -299,8 +299,8 @@ def test_two_tracks_on_one_marker_keep_one() -> None:
     then both followed it; on the lossy 8-camera walk that was a swap). The one
     with the longer run of measured frames keeps its point; the other's point is a
     second image, for no other track."""
-    from opticap._track_kernels import second_images as _second_images
-    from opticap.track import _one_track_a_marker
+    from opticap.tracking._track_kernels import second_images as _second_images
+    from opticap.tracking.track import _one_track_a_marker
 
     points = np.array([[0.0, 0.0, 1.0], [0.004, 0.0, 1.0], [0.5, 0.0, 1.0]])
     point_track = np.array([0, 1, 2])
@@ -315,7 +315,7 @@ def test_stitching_joins_a_track_to_the_one_that_continues_it() -> None:
     track 2 starts at 25 half a metre away: 1 continues 0. With a second start
     near the line (4 mm from the first), nothing is joined: both sides must be
     unique."""
-    from opticap.track import _stitch
+    from opticap.tracking.track import _stitch
 
     n = 50
     f = np.arange(n)

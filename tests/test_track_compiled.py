@@ -1,4 +1,4 @@
-"""opticap.track's compiled per-frame passes give what their plain-Python originals gave.
+"""opticap.tracking.track's compiled per-frame passes give what their plain-Python originals gave.
 
 The references below are the loops the compiled passes replaced, kept verbatim
 (the one-track-a-marker pass, the gate distances, the single-camera blob choice),
@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap._track_kernels import RayGate, gate_pairs, single_blob_picks
 from opticap.synth.rigs import seed_rig
-from opticap.track import Tracker, _one_track_a_marker
+from opticap.tracking._track_kernels import RayGate, gate_pairs, single_blob_picks
+from opticap.tracking.track import Tracker, _one_track_a_marker
 
 
 def one_track_reference(
@@ -84,8 +84,8 @@ def test_gate_pairs_as_the_eigen_decomposition_gave() -> None:
 
 
 def test_measurement_covariance_inverts_the_ray_information() -> None:
-    from opticap._track_kernels import measurement_covariance, ray_information
-    from opticap.track import TrackSettings
+    from opticap.tracking._track_kernels import measurement_covariance, ray_information
+    from opticap.tracking.track import TrackSettings
 
     rng = np.random.default_rng(8)
     centres = rng.uniform(-3, 3, (6, 3))
@@ -156,7 +156,7 @@ def test_single_blob_picks_choose_as_the_dictionaries_did() -> None:
 
 
 def test_drop_columns_in_place_is_the_fancy_index() -> None:
-    from opticap import track
+    from opticap.tracking import track
 
     rng = np.random.default_rng(8)
     for shape, dtype in (((1000, 7, 3), np.float64), ((1001, 9), np.uint8), ((5, 1), np.int16)):

@@ -11,6 +11,7 @@ import pytest
 from opticap.detect.bright import BrightSettings
 from opticap.detect.run import detect_take
 from opticap.errors import SceneError
+from opticap.model.trajectories import Trajectories
 from opticap.synth.trackscenes import (
     CROSSING_MARKERS,
     NEIGHBOUR_MAX_M,
@@ -23,7 +24,6 @@ from opticap.synth.trackscenes import (
     render_track_scene,
     seed_occlusion_scene,
 )
-from opticap.trajectories import Trajectories
 
 
 @pytest.fixture(scope="module", params=[9, 21, 32])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from opticap.errors import DataFileError
-from opticap.trajectories import TRAJECTORIES_FORMAT_VERSION, Status, Trajectories, track_id
+from opticap.model.trajectories import TRAJECTORIES_FORMAT_VERSION, Status, Trajectories, track_id
 
 
 def sample() -> Trajectories:
@@ -177,7 +177,7 @@ def test_npz_errors(tmp_path: Path) -> None:
     with pytest.raises(DataFileError, match="column 'frame_rate'"):
         Trajectories.load(write("r.npz", frame_rate=np.array([250.0, 1.0])))
     with pytest.raises(DataFileError, match="'trajectories' file, not a blobs"):
-        from opticap.blobs import Blobs
+        from opticap.model.blobs import Blobs
 
         Blobs.load(path)
 

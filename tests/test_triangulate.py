@@ -5,12 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from opticap.camera import Camera
-from opticap.errors import OpticapError
-from opticap.points import PointFlag
-from opticap.rig import Rig
-from opticap.synth.rigs import ring_rig, seed_rig
-from opticap.triangulate import (
+from opticap.correspondence.triangulate import (
     RigGeometry,
     TriangulationError,
     triangulate,
@@ -18,6 +13,11 @@ from opticap.triangulate import (
     triangulate_midpoint,
     triangulate_rig,
 )
+from opticap.errors import OpticapError
+from opticap.model.camera import Camera
+from opticap.model.points import PointFlag
+from opticap.model.rig import Rig
+from opticap.synth.rigs import ring_rig, seed_rig
 
 NEAR = int(PointFlag.NEAR_BASELINE)
 

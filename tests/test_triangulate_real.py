@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from opticap.rigfile import import_caliscope
-from opticap.triangulate import triangulate_rig
+from opticap.correspondence.triangulate import triangulate_rig
+from opticap.io.rigfile import import_caliscope
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 CALISCOPE = SHARED / "charuco-4cam-caliscope" / "post_optimization"

@@ -1,4 +1,4 @@
-"""Tests for opticap.video: writing lossless and lossy videos, read back with PyAV."""
+"""Tests for opticap.io.video: writing lossless and lossy videos, read back with PyAV."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from av.video.reformatter import Interpolation
 from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
-from opticap.frames import VideoSource
-from opticap.video import VideoWriter, write_video
+from opticap.io.frames import VideoSource
+from opticap.io.video import VideoWriter, write_video
 
 W, H = 64, 48
 ACCURATE = Interpolation.BILINEAR | Interpolation.ACCURATE_RND | Interpolation.FULL_CHR_H_INT
@@ -261,7 +261,7 @@ def test_replaces_existing_video(tmp_path: Path) -> None:
 
 
 def test_lossless_h264_decodes_to_the_same_planes_as_ffv1(tmp_path: Path) -> None:
-    from opticap.frames import open_source
+    from opticap.io.frames import open_source
 
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(4)]

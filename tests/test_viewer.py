@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 
 from opticap.errors import DataFileError, OpticapError
-from opticap.markerset import parse_markerset
-from opticap.rig import Rig, WorldFrame
-from opticap.synth.rigs import seed_rig
-from opticap.trajectories import Status, Trajectories
-from opticap.viewer import (
+from opticap.model.markerset import parse_markerset
+from opticap.model.rig import Rig, WorldFrame
+from opticap.model.trajectories import Status, Trajectories
+from opticap.outputs.viewer import (
     DEFAULT_MAX_FRAMES,
     HEADLESS_CHROMIUM_ARGS,
     STATUS_COLOURS,
@@ -27,6 +26,7 @@ from opticap.viewer import (
     viewer_html,
     write_viewer,
 )
+from opticap.synth.rigs import seed_rig
 
 FPS = 50.0
 N_FRAMES = 30
@@ -152,7 +152,7 @@ def test_segments_are_a_spanning_tree_of_each_segment_by_name() -> None:
 def test_unlabelled_take_gets_no_segment_lines(caplog: pytest.LogCaptureFixture) -> None:
     ms = parse_markerset(MARKERSET_TOML, "test")
     traj = Trajectories.from_positions(np.zeros((2, 2, 3)), ["T0001", "T0002"], FPS)
-    with caplog.at_level("WARNING", logger="opticap.viewer"):
+    with caplog.at_level("WARNING", logger="opticap.outputs.viewer"):
         data = viewer_data(traj, markerset=ms)
     assert data["segments"] == []
     assert "no segment lines" in caplog.text

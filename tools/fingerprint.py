@@ -5,8 +5,9 @@
     diff before.txt after.txt                              # empty: bit-identical
 
 One line per take and array: the SHA-256 of the array's bytes (positions,
-statuses, camera counts, residuals, blob rows, ...) of :func:`opticap.match.match_take`
-and :func:`opticap.track.track_take` on the packaged CMU walk seen by 2, 4 and 8
+statuses, camera counts, residuals, blob rows, ...) of
+:func:`opticap.correspondence.match.match_take` and
+:func:`opticap.tracking.track.track_take` on the packaged CMU walk seen by 2, 4 and 8
 cameras (the observation model), the 4-camera take labelled with the ``cmu41``
 marker set, 30 and 200 random markers on 8 cameras, the colour and bright
 detectors on rendered frames, the undistortion and,
@@ -79,13 +80,13 @@ def detection_lines() -> list[str]:
 
 def fingerprints() -> list[str]:
     """Every line the script prints, from the code on ``sys.path``."""
-    from opticap.label import label
-    from opticap.markerset import builtin_markerset
-    from opticap.match import match_take
+    from opticap.correspondence.match import match_take
+    from opticap.labelling.label import label
+    from opticap.model.markerset import builtin_markerset
     from opticap.synth.motion import random_smooth
     from opticap.synth.observe import ObservationModel, observe, real_motion_take
     from opticap.synth.rigs import ring_rig
-    from opticap.track import track_take
+    from opticap.tracking.track import track_take
 
     lines: list[str] = detection_lines()
     for n_cam, seed in ((2, 11), (4, 12), (8, 13)):
@@ -104,8 +105,8 @@ def fingerprints() -> list[str]:
         obs = observe(pts, rig, ObservationModel(occlusion=False, seed=3), fps=100.0)
         lines += _lines(f"random{n_markers} track", track_take(obs.blobs, rig, 100.0))
     if BTS.is_dir():
-        from opticap.blobs import Blobs
-        from opticap.rigfile import load_rig
+        from opticap.io.rigfile import load_rig
+        from opticap.model.blobs import Blobs
 
         rig = load_rig(BTS / "calibration.toml")
         blobs = Blobs.from_csv(BTS / "detections.csv.gz").with_undistortion(rig)

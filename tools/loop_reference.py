@@ -3,8 +3,9 @@
     .venv/bin/python tools/loop_reference.py
 
 Three short takes of the packaged CMU walk (2, 4 and 8 cameras,
-:func:`opticap.synth.observe.real_motion_take`) through :func:`opticap.match.match_take`
-(geometry alone) and :func:`opticap.track.track_take` (the loop with predictions):
+:func:`opticap.synth.observe.real_motion_take`) through
+:func:`opticap.correspondence.match.match_take`
+(geometry alone) and :func:`opticap.tracking.track.track_take` (the loop with predictions):
 each point's frame and blob rows, each track's statuses, camera counts and
 positions (float32). ``tests/test_loop_reference.py`` runs the same and compares.
 The file was written by the NumPy loop (commit 97e2196) before the loop was
@@ -29,9 +30,9 @@ N_FRAMES = 60
 
 def loop_results() -> dict[str, np.ndarray]:
     """The arrays the file holds, from the code on ``sys.path``."""
-    from opticap.match import match_take
+    from opticap.correspondence.match import match_take
     from opticap.synth.observe import real_motion_take
-    from opticap.track import track_take
+    from opticap.tracking.track import track_take
 
     out: dict[str, np.ndarray] = {}
     for n_cam, seed in TAKES:

@@ -1,9 +1,9 @@
 """opticap: passive optical motion capture with identical markers.
 
 The package is organised by pipeline stage. The shared data model lives in
-:mod:`opticap.camera` and :mod:`opticap.rig` (cameras and rigs),
-:mod:`opticap.frames` (frame sources), :mod:`opticap.blobs`,
-:mod:`opticap.points` and :mod:`opticap.trajectories` (what the stages pass on),
+:mod:`opticap.model.camera` and :mod:`opticap.model.rig` (cameras and rigs),
+:mod:`opticap.io.frames` (frame sources), :mod:`opticap.model.blobs`,
+:mod:`opticap.model.points` and :mod:`opticap.model.trajectories` (what the stages pass on),
 and :mod:`opticap.evaluate` (scores against ground truth). The synthetic world
 with ground truth is :mod:`opticap.synth`. Conventions (frames, units, pixel
 origin) are in ``docs/conventions.md``; file formats in ``docs/formats.md``.
@@ -22,19 +22,19 @@ from typing import TYPE_CHECKING, Any
 __version__ = "0.1.0"
 
 #: The curated entry points, in pipeline order: public name -> (module, name there).
-#: Two differ from their home's name, which is also a module's (``opticap.label``,
+#: Two differ from their home's name, which is also a module's (``opticap.labelling.label``,
 #: ``opticap.reconstruct``): ``label_tracks`` and ``reconstruct_take``.
 _ENTRY_POINTS: dict[str, tuple[str, str]] = {
     # the data model and the rig file
-    "Camera": ("opticap.camera", "Camera"),
-    "Rig": ("opticap.rig", "Rig"),
-    "load_rig": ("opticap.rigfile", "load_rig"),
-    "save_rig": ("opticap.rigfile", "save_rig"),
-    "SyncedTake": ("opticap.frames", "SyncedTake"),
-    "Blobs": ("opticap.blobs", "Blobs"),
-    "Points": ("opticap.points", "Points"),
-    "Trajectories": ("opticap.trajectories", "Trajectories"),
-    "Status": ("opticap.trajectories", "Status"),
+    "Camera": ("opticap.model.camera", "Camera"),
+    "Rig": ("opticap.model.rig", "Rig"),
+    "load_rig": ("opticap.io.rigfile", "load_rig"),
+    "save_rig": ("opticap.io.rigfile", "save_rig"),
+    "SyncedTake": ("opticap.io.frames", "SyncedTake"),
+    "Blobs": ("opticap.model.blobs", "Blobs"),
+    "Points": ("opticap.model.points", "Points"),
+    "Trajectories": ("opticap.model.trajectories", "Trajectories"),
+    "Status": ("opticap.model.trajectories", "Status"),
     # calibration
     "ChessboardSpec": ("opticap.calibrate.boards", "ChessboardSpec"),
     "CharucoSpec": ("opticap.calibrate.boards", "CharucoSpec"),
@@ -46,24 +46,24 @@ _ENTRY_POINTS: dict[str, tuple[str, str]] = {
     "BrightSettings": ("opticap.detect.bright", "BrightSettings"),
     "detect_take": ("opticap.detect.run", "detect_take"),
     # correspondence, tracking, labelling
-    "match_take": ("opticap.match", "match_take"),
-    "track_take": ("opticap.track", "track_take"),
-    "fill_gaps": ("opticap.gapfill", "fill_gaps"),
-    "GapFillSettings": ("opticap.gapfill", "GapFillSettings"),
-    "builtin_markerset": ("opticap.markerset", "builtin_markerset"),
-    "load_markerset": ("opticap.markerset", "load_markerset"),
-    "label_tracks": ("opticap.label", "label"),
-    "LabelSettings": ("opticap.label", "LabelSettings"),
+    "match_take": ("opticap.correspondence.match", "match_take"),
+    "track_take": ("opticap.tracking.track", "track_take"),
+    "fill_gaps": ("opticap.tracking.gapfill", "fill_gaps"),
+    "GapFillSettings": ("opticap.tracking.gapfill", "GapFillSettings"),
+    "builtin_markerset": ("opticap.model.markerset", "builtin_markerset"),
+    "load_markerset": ("opticap.model.markerset", "load_markerset"),
+    "label_tracks": ("opticap.labelling.label", "label"),
+    "LabelSettings": ("opticap.labelling.label", "LabelSettings"),
     # outputs and files other tools open
-    "export_trajectories": ("opticap.export", "export_trajectories"),
-    "ExportSettings": ("opticap.export", "ExportSettings"),
-    "load_trajectories": ("opticap.export", "load_trajectories"),
+    "export_trajectories": ("opticap.outputs.export", "export_trajectories"),
+    "ExportSettings": ("opticap.outputs.export", "ExportSettings"),
+    "load_trajectories": ("opticap.outputs.export", "load_trajectories"),
     "read_c3d": ("opticap.io.c3d", "read_c3d"),
     "write_c3d": ("opticap.io.c3d", "write_c3d"),
     "read_trc": ("opticap.io.trc", "read_trc"),
     "write_trc": ("opticap.io.trc", "write_trc"),
-    "write_viewer": ("opticap.viewer", "write_viewer"),
-    "write_report": ("opticap.report", "write_report"),
+    "write_viewer": ("opticap.outputs.viewer", "write_viewer"),
+    "write_report": ("opticap.outputs.report", "write_report"),
     # the whole job, as `opticap reconstruct` runs it
     "ReconstructSettings": ("opticap.reconstruct", "ReconstructSettings"),
     "load_settings": ("opticap.reconstruct", "load_settings"),
@@ -78,47 +78,47 @@ _ENTRY_POINTS: dict[str, tuple[str, str]] = {
 __all__ = ["__version__", *_ENTRY_POINTS]
 
 if TYPE_CHECKING:  # what type checkers and editors see; kept equal to _ENTRY_POINTS (a test)
-    from opticap.blobs import Blobs as Blobs
     from opticap.calibrate.boards import CharucoSpec as CharucoSpec
     from opticap.calibrate.boards import ChessboardSpec as ChessboardSpec
     from opticap.calibrate.detect import detect_folder as detect_folder
     from opticap.calibrate.intrinsics import calibrate_intrinsics as calibrate_intrinsics
     from opticap.calibrate.wand import calibrate_wand as calibrate_wand
-    from opticap.camera import Camera as Camera
+    from opticap.correspondence.match import match_take as match_take
     from opticap.detect.bright import BrightSettings as BrightSettings
     from opticap.detect.colour import ColourSettings as ColourSettings
     from opticap.detect.run import detect_take as detect_take
     from opticap.evaluate import evaluate_trajectories as evaluate_trajectories
-    from opticap.export import ExportSettings as ExportSettings
-    from opticap.export import export_trajectories as export_trajectories
-    from opticap.export import load_trajectories as load_trajectories
-    from opticap.frames import SyncedTake as SyncedTake
-    from opticap.gapfill import GapFillSettings as GapFillSettings
-    from opticap.gapfill import fill_gaps as fill_gaps
     from opticap.io.c3d import read_c3d as read_c3d
     from opticap.io.c3d import write_c3d as write_c3d
+    from opticap.io.frames import SyncedTake as SyncedTake
+    from opticap.io.rigfile import load_rig as load_rig
+    from opticap.io.rigfile import save_rig as save_rig
     from opticap.io.trc import read_trc as read_trc
     from opticap.io.trc import write_trc as write_trc
-    from opticap.label import LabelSettings as LabelSettings
-    from opticap.label import label as label_tracks  # noqa: F401 (in __all__)
-    from opticap.markerset import builtin_markerset as builtin_markerset
-    from opticap.markerset import load_markerset as load_markerset
-    from opticap.match import match_take as match_take
-    from opticap.points import Points as Points
+    from opticap.labelling.label import LabelSettings as LabelSettings
+    from opticap.labelling.label import label as label_tracks  # noqa: F401 (in __all__)
+    from opticap.model.blobs import Blobs as Blobs
+    from opticap.model.camera import Camera as Camera
+    from opticap.model.markerset import builtin_markerset as builtin_markerset
+    from opticap.model.markerset import load_markerset as load_markerset
+    from opticap.model.points import Points as Points
+    from opticap.model.rig import Rig as Rig
+    from opticap.model.trajectories import Status as Status
+    from opticap.model.trajectories import Trajectories as Trajectories
+    from opticap.outputs.export import ExportSettings as ExportSettings
+    from opticap.outputs.export import export_trajectories as export_trajectories
+    from opticap.outputs.export import load_trajectories as load_trajectories
+    from opticap.outputs.report import write_report as write_report
+    from opticap.outputs.viewer import write_viewer as write_viewer
     from opticap.reconstruct import ReconstructSettings as ReconstructSettings
     from opticap.reconstruct import check_take as check_take
     from opticap.reconstruct import load_settings as load_settings
     from opticap.reconstruct import reconstruct as reconstruct_take  # noqa: F401 (in __all__)
-    from opticap.report import write_report as write_report
-    from opticap.rig import Rig as Rig
-    from opticap.rigfile import load_rig as load_rig
-    from opticap.rigfile import save_rig as save_rig
     from opticap.synth.scene import scene_from_dict as scene_from_dict
     from opticap.synth.take import write_take as write_take
-    from opticap.track import track_take as track_take
-    from opticap.trajectories import Status as Status
-    from opticap.trajectories import Trajectories as Trajectories
-    from opticap.viewer import write_viewer as write_viewer
+    from opticap.tracking.gapfill import GapFillSettings as GapFillSettings
+    from opticap.tracking.gapfill import fill_gaps as fill_gaps
+    from opticap.tracking.track import track_take as track_take
 
 
 def __getattr__(name: str) -> Any:

@@ -20,8 +20,8 @@ from typing import Any
 
 def _kernels() -> Iterator[Any]:
     """The loop's largest compiled functions (their cache tells whether it is warm)."""
-    from opticap import _match_kernels as m
-    from opticap import _track_kernels as t
+    from opticap.correspondence import _match_kernels as m
+    from opticap.tracking import _track_kernels as t
 
     yield from (m.predicted_stage, m.geometry_stage, m.leftover_pairs, m.result_stage)
     yield from (t.frame_update, t.predict)
@@ -40,9 +40,9 @@ def is_cached() -> bool:
 def build() -> None:
     """Compile the loop's functions by tracking a short rendered take (their types
     are those of any take's) and matching it from geometry alone."""
-    from opticap.match import match_take
+    from opticap.correspondence.match import match_take
     from opticap.synth.observe import real_motion_take
-    from opticap.track import track_take
+    from opticap.tracking.track import track_take
 
     for n_cameras in (2, 4):  # the two-camera rules too
         rig, obs = real_motion_take(n_cameras, 40, seed=1)

@@ -101,7 +101,7 @@ def _print_json(record: dict[str, Any]) -> None:
     """The one JSON object of a command's ``--json``: its record, with the version."""
     import json
 
-    from opticap.fileio import json_safe
+    from opticap.io.fileio import json_safe
 
     print(json.dumps(json_safe({"opticap_version": __version__, **record}), indent=1))
 
@@ -213,7 +213,7 @@ def rig_show(
     as_json: JsonFlag = False,
 ) -> None:
     """List a rig's cameras: size, focal length, distortion, position."""
-    from opticap.rigfile import load_rig
+    from opticap.io.rigfile import load_rig
 
     rig = load_rig(path)
     record: dict[str, Any] = {
@@ -256,7 +256,7 @@ def rig_import_caliscope(
     as_json: JsonFlag = False,
 ) -> None:
     """Convert caliscope's camera_array.toml into an opticap rig file."""
-    from opticap.rigfile import import_caliscope, save_rig
+    from opticap.io.rigfile import import_caliscope, save_rig
 
     rig = import_caliscope(path)
     save_rig(rig, output)
@@ -275,8 +275,8 @@ def blobs_import(
     as_json: JsonFlag = False,
 ) -> None:
     """Import 2D centroids from another system into a Blobs table."""
-    from opticap.blobs import Blobs
-    from opticap.rigfile import load_rig
+    from opticap.io.rigfile import load_rig
+    from opticap.model.blobs import Blobs
 
     the_rig = load_rig(rig) if rig is not None else None
     blobs = Blobs.from_csv(csv_path, camera_names=the_rig.names if the_rig else None)
@@ -338,7 +338,7 @@ def _board_spec(
 
 def _camera_sources(sources: list[str], pattern: str) -> dict[str, Any]:
     """``NAME=PATH`` pairs, or one folder holding a sub-folder per camera."""
-    from opticap.fileio import natural_key
+    from opticap.io.fileio import natural_key
 
     out: dict[str, Any] = {}
     for item in sources:
@@ -397,9 +397,9 @@ def calibrate_intrinsics_command(
     """Intrinsics of every camera from board images (Zhang's method), with a coverage PNG each."""
     from opticap.calibrate.detect import detect_folder
     from opticap.calibrate.intrinsics import calibrate_intrinsics, write_coverage_png
-    from opticap.camera import Camera
-    from opticap.rig import Rig, WorldFrame
-    from opticap.rigfile import save_rig
+    from opticap.io.rigfile import save_rig
+    from opticap.model.camera import Camera
+    from opticap.model.rig import Rig, WorldFrame
 
     if model not in ("opencv5", "k1k2", "fisheye"):
         raise OpticapError(f"--model: expected opencv5, k1k2 or fisheye, got {model!r}")
@@ -476,7 +476,7 @@ def calibrate_intrinsics_command(
 
 
 def _load_blobs(path: Path, camera_names: tuple[str, ...] | None = None) -> Any:
-    from opticap.blobs import Blobs
+    from opticap.model.blobs import Blobs
 
     if path.suffix.lower() == ".npz":
         return Blobs.load(path)
@@ -541,7 +541,7 @@ def calibrate_extrinsics_command(
     """Camera poses and the world from boards seen by the cameras (the board method)."""
     from opticap.calibrate.detect import detect_folder
     from opticap.calibrate.extrinsics import BoardObservation, calibrate_extrinsics
-    from opticap.rigfile import load_rig, save_rig
+    from opticap.io.rigfile import load_rig, save_rig
 
     rig = load_rig(intrinsics)
     spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
@@ -610,7 +610,7 @@ def calibrate_wand_command(
     from dataclasses import replace
 
     from opticap.calibrate.wand import WandSettings, calibrate_wand
-    from opticap.rigfile import load_rig, save_rig
+    from opticap.io.rigfile import load_rig, save_rig
 
     try:
         offsets = tuple(float(v) * 1e-3 for v in offsets_mm.split(","))
@@ -680,7 +680,7 @@ def calibrate_floor_command(
 
     from opticap.calibrate.detect import detect_board
     from opticap.calibrate.floor import floor_from_board, floor_from_markers
-    from opticap.rigfile import load_rig, save_rig
+    from opticap.io.rigfile import load_rig, save_rig
 
     rig = load_rig(rig_path)
     if markers is not None:
@@ -808,8 +808,8 @@ def detect_run(
     """Detect the markers in every frame of a take into a Blobs table."""
     from opticap.detect.mask import mask_from_blobs, save_mask_png
     from opticap.detect.run import detect_take
-    from opticap.frames import SyncedTake
-    from opticap.rigfile import load_rig
+    from opticap.io.frames import SyncedTake
+    from opticap.io.rigfile import load_rig
 
     take = SyncedTake.from_folder(videos)
     per_camera = _per_camera(_detector_settings(kind, settings), take.camera_names)
@@ -897,8 +897,8 @@ def detect_preview(
     from opticap.detect.bright import make_detector
     from opticap.detect.mask import load_mask_png
     from opticap.detect.run import preview
-    from opticap.fileio import write_bytes
-    from opticap.frames import SyncedTake
+    from opticap.io.fileio import write_bytes
+    from opticap.io.frames import SyncedTake
 
     take = SyncedTake.from_folder(videos)
     per_camera = _per_camera(_detector_settings(kind, settings), take.camera_names)
@@ -954,7 +954,7 @@ def detect_suggest(
 
 def _blobs_for_rig(blobs_path: Path, rig_path: Path) -> tuple[Any, Any]:
     """The take's blobs, undistorted with the rig; cameras checked against it."""
-    from opticap.rigfile import load_rig
+    from opticap.io.rigfile import load_rig
 
     the_rig = load_rig(rig_path)
     blobs = _load_blobs(blobs_path, the_rig.names)
@@ -981,7 +981,7 @@ def match_command(
     """Find the 3D points of every frame from geometry alone (no tracking)."""
     import numpy as np
 
-    from opticap.match import match_take
+    from opticap.correspondence.match import match_take
 
     blobs, the_rig = _blobs_for_rig(blobs_path, rig)
     points = match_take(blobs, the_rig)
@@ -1021,8 +1021,8 @@ def track_command(
     """Track every marker of a take: blobs in, unlabelled trajectories out."""
     import numpy as np
 
-    from opticap.gapfill import GapFillSettings, fill_gaps
-    from opticap.track import track_take
+    from opticap.tracking.gapfill import GapFillSettings, fill_gaps
+    from opticap.tracking.track import track_take
 
     if not (np.isfinite(rate) and rate > 0):
         raise OpticapError(f"--rate: expected a positive number of Hz, got {rate!r}")
@@ -1081,9 +1081,9 @@ def label_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Name the tracks of a take from a marker set (automatic, no labelled data needed)."""
-    from opticap.label import LabelSettings, SubjectModel, label
-    from opticap.markerset import markerset as load_set
-    from opticap.trajectories import Trajectories
+    from opticap.labelling.label import LabelSettings, SubjectModel, label
+    from opticap.model.markerset import markerset as load_set
+    from opticap.model.trajectories import Trajectories
 
     if up not in UP_DIRECTIONS and up != "auto":
         raise OpticapError(f"--up: expected one of {', '.join(UP_DIRECTIONS)} or auto, got {up!r}")
@@ -1093,7 +1093,7 @@ def label_command(
     settings = LabelSettings(up=None if up == "auto" else UP_DIRECTIONS[up])
     labelled, learned = label(tracks, the_set, settings, model=subject)
     if rigid_fill:
-        from opticap.rigid import fill_rigid
+        from opticap.labelling.rigid import fill_rigid
 
         segments = {s.name: s.markers for s in the_set.segments if len(s.markers) >= 4}
         labelled = fill_rigid(labelled, segments)
@@ -1139,9 +1139,9 @@ def poses_command(
     """6-DoF poses of rigid segments (or a prop) per frame: position, quaternion, residual."""
     import numpy as np
 
-    from opticap.markerset import markerset as load_set
-    from opticap.rigid import RigidBody, RigidBodyError, rigid_poses
-    from opticap.trajectories import Trajectories
+    from opticap.labelling.rigid import RigidBody, RigidBodyError, rigid_poses
+    from opticap.model.markerset import markerset as load_set
+    from opticap.model.trajectories import Trajectories
 
     the_set = load_set(markerset)
     labelled = Trajectories.load(labelled_path)
@@ -1202,7 +1202,7 @@ _TrajectoriesArgument = Annotated[
 
 
 def _optional_rig(rig: Path | None) -> Any:
-    from opticap.rigfile import load_rig
+    from opticap.io.rigfile import load_rig
 
     return load_rig(rig) if rig is not None else None
 
@@ -1244,7 +1244,7 @@ def export_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Write trajectories as C3D, TRC and CSV, with a JSON record beside them."""
-    from opticap.export import (
+    from opticap.outputs.export import (
         ExportSettings,
         export_formats,
         export_trajectories,
@@ -1264,7 +1264,7 @@ def export_command(
     masks = quality = None
     if the_blobs is not None:
         from opticap.io.c3d import c3d_camera_masks
-        from opticap.quality import assess, cameras_seen, reproject
+        from opticap.outputs.quality import assess, cameras_seen, reproject
 
         rep = reproject(traj, the_rig, the_blobs.with_undistortion(the_rig))
         masks = c3d_camera_masks(cameras_seen(rep))
@@ -1303,9 +1303,9 @@ def view_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Write an interactive 3D viewer of a take: one HTML file that works offline."""
-    from opticap.export import load_trajectories
-    from opticap.markerset import markerset as load_set
-    from opticap.viewer import write_viewer
+    from opticap.model.markerset import markerset as load_set
+    from opticap.outputs.export import load_trajectories
+    from opticap.outputs.viewer import write_viewer
 
     traj = load_trajectories(traj_path)
     the_set = load_set(markerset) if markerset is not None else None
@@ -1331,15 +1331,15 @@ def report_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Write the quality report of a take (HTML with plots, Markdown, JSON)."""
-    from opticap.export import load_trajectories
-    from opticap.report import write_report
+    from opticap.outputs.export import load_trajectories
+    from opticap.outputs.report import write_report
 
     traj = load_trajectories(traj_path)
     the_rig = _optional_rig(rig)
     the_blobs = _optional_blobs(blobs, the_rig, "the residuals")
     if the_blobs is not None:
         the_blobs = the_blobs.with_undistortion(the_rig)
-    from opticap.quality import assess
+    from opticap.outputs.quality import assess
 
     quality = assess(traj, the_rig, the_blobs)
     paths = write_report(
@@ -1380,9 +1380,9 @@ def overlay_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Write one video per camera with its blobs and the reprojected markers drawn on it."""
-    from opticap.export import load_trajectories
-    from opticap.frames import SyncedTake
-    from opticap.overlay import write_overlays
+    from opticap.io.frames import SyncedTake
+    from opticap.outputs.export import load_trajectories
+    from opticap.outputs.overlay import write_overlays
 
     the_rig = _optional_rig(rig)
     the_blobs = _optional_blobs(blobs, the_rig, "the overlay")
@@ -1443,10 +1443,10 @@ def reconstruct_command(
     import time
     import tomllib
 
-    from opticap.fileio import write_text
+    from opticap.io.fileio import write_text
+    from opticap.io.rigfile import load_rig, rig_to_toml
     from opticap.reconstruct import check_take, default_settings_toml, load_settings
     from opticap.reconstruct import reconstruct as run
-    from opticap.rigfile import load_rig, rig_to_toml
 
     if write_settings is not None:
         write_text(write_settings, default_settings_toml())

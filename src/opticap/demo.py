@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from opticap.fileio import toml_text
+from opticap.io.fileio import toml_text
 from opticap.synth.scene import (
     CalibrationScene,
     MotionScene,
@@ -65,8 +65,8 @@ def _calibrate_intrinsics(take: Path, progress: ProgressCallback | None) -> list
     from opticap.calibrate.boards import ChessboardSpec
     from opticap.calibrate.detect import detect_folder
     from opticap.calibrate.intrinsics import calibrate_intrinsics
-    from opticap.fileio import natural_key
-    from opticap.rigfile import load_rig, save_rig
+    from opticap.io.fileio import natural_key
+    from opticap.io.rigfile import load_rig, save_rig
 
     true_rig = load_rig(take / "rig.toml")
     spec = ChessboardSpec()  # what write_calibration_images renders: 9x6 inner corners, 40 mm
@@ -89,7 +89,7 @@ def _calibrate_intrinsics(take: Path, progress: ProgressCallback | None) -> list
             f"focal {focal:+.3f} %, principal point off by {centre:.2f} px, "
             f"k1 {found.dist[0]:+.4f} (true {cam.dist[0]:+.4f})"
         )
-    from opticap.rig import Rig, WorldFrame
+    from opticap.model.rig import Rig, WorldFrame
 
     intrinsics = Rig(cameras, WorldFrame(origin="not posed: intrinsics only"))
     save_rig(intrinsics, take.parent / "intrinsics.toml")
@@ -103,7 +103,7 @@ def _calibrate_extrinsics(take: Path, intrinsics: Any, true_rig: Any) -> list[st
     from opticap.calibrate.detect import detect_board
     from opticap.calibrate.extrinsics import BoardObservation, calibrate_extrinsics
     from opticap.calibrate.floor import floor_from_board
-    from opticap.rigfile import save_rig
+    from opticap.io.rigfile import save_rig
     from opticap.synth.boards import load_calibration_truth
 
     specs, _, meta = load_calibration_truth(take / "calibration")
@@ -170,7 +170,7 @@ def _detection_lines(take: Path, blobs: Any) -> list[str]:
     """Score the blobs that reconstruct detected in the lossless videos against the truth."""
     from scipy.spatial import cKDTree
 
-    from opticap.blobs import BlobFlag
+    from opticap.model.blobs import BlobFlag
 
     truth = np.load(take / "truth" / "image_truth.npz")
 
@@ -206,8 +206,8 @@ def _detection_lines(take: Path, blobs: Any) -> list[str]:
 def _truth_in_calibrated_world(take: Path) -> Any:
     """The true trajectories in the calibrated world, which is the floor board's:
     the truth shifted by where the board lay."""
+    from opticap.model.trajectories import Trajectories
     from opticap.synth.boards import load_calibration_truth
-    from opticap.trajectories import Trajectories
 
     _, _, meta = load_calibration_truth(take / "calibration")
     t_board = np.asarray(meta["world_poses"]["world"]["t_world_from_board"])
@@ -252,11 +252,11 @@ def _labelling_lines(take: Path, labelled: Any, n_markers: int) -> list[str]:
 
 def _reconstruct(take: Path, out: Path, progress: ProgressCallback | None) -> list[str]:
     """``opticap reconstruct`` of the take with the calibrated rig; each stage scored."""
-    from opticap.blobs import Blobs
-    from opticap.overlay import write_overlays
+    from opticap.io.rigfile import load_rig
+    from opticap.model.blobs import Blobs
+    from opticap.model.trajectories import Trajectories
+    from opticap.outputs.overlay import write_overlays
     from opticap.reconstruct import check_take, reconstruct, settings_from_dict
-    from opticap.rigfile import load_rig
-    from opticap.trajectories import Trajectories
 
     rig = load_rig(out / "rig.toml")
     settings = settings_from_dict(

@@ -46,9 +46,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
 from opticap.errors import OpticapError
-from opticap.markerset import MarkerSet
-from opticap.points import Points
-from opticap.trajectories import Status, Trajectories
+from opticap.model.markerset import MarkerSet
+from opticap.model.points import Points
+from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
     "ErrorStats",

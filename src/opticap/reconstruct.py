@@ -5,12 +5,12 @@ one, with the settings of one :class:`ReconstructSettings` (a TOML file, every
 default written down by :func:`default_settings_toml`):
 
 1. **detect** (videos only): :func:`opticap.detect.run.detect_take`;
-2. **track**: :func:`opticap.track.track_take`, the matcher in the loop;
-3. **fill**: :func:`opticap.gapfill.fill_gaps` (gaps up to ``fill.max_gap_s``);
-4. **label** (with a marker set): :func:`opticap.label.label`, then
-   optionally :func:`opticap.rigid.fill_rigid`;
+2. **track**: :func:`opticap.tracking.track.track_take`, the matcher in the loop;
+3. **fill**: :func:`opticap.tracking.gapfill.fill_gaps` (gaps up to ``fill.max_gap_s``);
+4. **label** (with a marker set): :func:`opticap.labelling.label.label`, then
+   optionally :func:`opticap.labelling.rigid.fill_rigid`;
 5. **outputs**: C3D, TRC, CSV and the JSON record
-   (:func:`opticap.export.export_trajectories`), the viewer, the report and
+   (:func:`opticap.outputs.export.export_trajectories`), the viewer, the report and
    the overlay videos.
 
 A take is a folder of videos (or image folders), one per camera (a synthetic
@@ -44,17 +44,17 @@ from typing import Any
 from opticap import __version__
 from opticap._memory import release_freed_memory
 from opticap._warmup import build_in_child
-from opticap.blobs import Blobs
+from opticap.correspondence.match import MatchSettings
 from opticap.errors import OpticapError
-from opticap.export import ExportSettings, export_trajectories
-from opticap.fileio import json_safe, toml_text, write_text
-from opticap.gapfill import GapFillSettings
 from opticap.io.axes import UP_DIRECTIONS
-from opticap.label import LabelSettings
-from opticap.match import MatchSettings
-from opticap.rig import Rig
-from opticap.track import TrackSettings
-from opticap.trajectories import Trajectories
+from opticap.io.fileio import json_safe, toml_text, write_text
+from opticap.labelling.label import LabelSettings
+from opticap.model.blobs import Blobs
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Trajectories
+from opticap.outputs.export import ExportSettings, export_trajectories
+from opticap.tracking.gapfill import GapFillSettings
+from opticap.tracking.track import TrackSettings
 
 __all__ = [
     "SETTINGS_FORMAT_VERSION",
@@ -351,7 +351,7 @@ def load_settings(
 
 def settings_toml(settings: ReconstructSettings) -> str:
     """The settings as a settings file's text: ``format`` and ``version`` first, then
-    one table per section, every array on one line (:func:`opticap.fileio.toml_text`)."""
+    one table per section, every array on one line (:func:`opticap.io.fileio.toml_text`)."""
     doc = {"format": SETTINGS_FORMAT, "version": SETTINGS_FORMAT_VERSION, **settings.to_dict()}
     return toml_text(doc)
 
@@ -395,7 +395,7 @@ def _videos_folder(path: Path) -> Path:
 
 
 def _synced(folder: Path, settings: ReconstructSettings, start: int, stop: int | None) -> Any:
-    from opticap.frames import SyncedTake
+    from opticap.io.frames import SyncedTake
 
     return SyncedTake.from_folder(
         folder, rate=settings.take.rate_hz or None, offsets=settings.take.offsets or None,
@@ -711,7 +711,7 @@ def _track_stage(
     run: _Run, blobs: Blobs | None, stream: Callable[[], Iterator[Blobs]], detect_key: str
 ) -> Trajectories:
     """Stage 2: the tracks (or the cache's)."""
-    from opticap.track import track_take
+    from opticap.tracking.track import track_take
 
     settings, take = run.settings, run.take
     t0 = time.perf_counter()
@@ -739,7 +739,7 @@ def _track_stage(
 def _label_stage(run: _Run, traj: Trajectories) -> Trajectories:
     """Stage 3, 4: gaps filled, then the tracks named from the marker set (the subject
     model saved beside), and rigid segments' gaps filled."""
-    from opticap.gapfill import fill_gaps
+    from opticap.tracking.gapfill import fill_gaps
 
     settings = run.settings
     if settings.fill.max_gap_s > 0:
@@ -751,8 +751,8 @@ def _label_stage(run: _Run, traj: Trajectories) -> Trajectories:
             )
             figures["samples_filled"] = traj.metadata["gap_fill"]["samples_filled"]
     if settings.label.markerset:
-        from opticap.label import label
-        from opticap.markerset import markerset as load_set
+        from opticap.labelling.label import label
+        from opticap.model.markerset import markerset as load_set
 
         with _timed(run.stages, "label") as figures:
             the_set = load_set(settings.label.markerset)
@@ -761,7 +761,7 @@ def _label_stage(run: _Run, traj: Trajectories) -> Trajectories:
             traj, model = label(traj, the_set, LabelSettings(up=up))  # type: ignore[arg-type]
             model.save(run.out / "subject.toml")
             if settings.label.rigid_fill:
-                from opticap.rigid import fill_rigid
+                from opticap.labelling.rigid import fill_rigid
 
                 segments = {s.name: s.markers for s in the_set.segments if len(s.markers) >= 4}
                 traj = fill_rigid(traj, segments)
@@ -783,7 +783,7 @@ def _output_stage(
     """Stage 5: the reprojection and quality, the exports, the settings used, the
     viewer, the report and the overlays. Returns the files written and the quality."""
     from opticap.io.c3d import c3d_camera_masks
-    from opticap.quality import assess, cameras_seen, summarise_reprojection
+    from opticap.outputs.quality import assess, cameras_seen, summarise_reprojection
 
     take, rig, settings, out, report = run.take, run.rig, run.settings, run.out, run.report
     with _timed(run.stages, "export"):
@@ -805,22 +805,22 @@ def _output_stage(
         files["settings"] = str(out / "settings.toml")
     release_freed_memory()
     if settings.outputs.viewer:
-        from opticap.markerset import markerset as load_set
-        from opticap.viewer import write_viewer
+        from opticap.model.markerset import markerset as load_set
+        from opticap.outputs.viewer import write_viewer
 
         with _timed(run.stages, "viewer"):
             view_set = load_set(settings.label.markerset) if settings.label.markerset else None
             files["viewer"] = str(write_viewer(out / "viewer.html", traj, rig=rig,
                                                markerset=view_set, title=take.name))  # fmt: skip
     if settings.outputs.report:
-        from opticap.report import write_report
+        from opticap.outputs.report import write_report
 
         with _timed(run.stages, "report"):
             paths = write_report(out / "report", traj, rig=rig, quality=quality,
                                  reprojection=rep, title=take.name)  # fmt: skip
             files["report"] = str(paths.html)
     if settings.outputs.overlays and take.kind == "videos":
-        from opticap.overlay import write_overlays
+        from opticap.outputs.overlay import write_overlays
 
         with _timed(run.stages, "overlays"):
             synced = _synced(_videos_folder(take.path), settings, take.frames.start,
@@ -862,7 +862,7 @@ def reconstruct(
     ]
     input_key.append(settings.take.offsets)
     if not rig_text:
-        from opticap.rigfile import rig_to_toml
+        from opticap.io.rigfile import rig_to_toml
 
         rig_text = rig_to_toml(rig)
     rig_key = hashlib.sha256(rig_text.encode()).hexdigest()

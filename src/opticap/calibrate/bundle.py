@@ -37,8 +37,8 @@ import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
-from opticap.camera import Camera, rodrigues
-from opticap.geometry import fisheye_theta_d, opencv_distort, rotation_from_rodrigues
+from opticap.model.camera import Camera, rodrigues
+from opticap.model.geometry import fisheye_theta_d, opencv_distort, rotation_from_rodrigues
 
 __all__ = [
     "INTRINSIC_NAMES",

@@ -366,7 +366,7 @@ def _image_stream(
     if isinstance(source, (str, Path)):
         path = Path(source)
         if path.is_file() and path.suffix.lower() in _VIDEO_SUFFIXES:
-            from opticap.frames import VideoSource
+            from opticap.io.frames import VideoSource
 
             with VideoSource(path) as probe:
                 n_frames = probe.frame_count

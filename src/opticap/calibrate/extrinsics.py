@@ -50,10 +50,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from opticap.calibrate.bundle import rotations_from_rodrigues
 from opticap.calibrate.errors import CalibrationError
-from opticap.camera import Camera, rodrigues
-from opticap.geometry import rotation_from_rodrigues
-from opticap.rig import R_WORLD_FROM_FLOOR_BOARD as R_WORLD_FROM_BOARD
-from opticap.rig import Rig, WorldFrame
+from opticap.model.camera import Camera, rodrigues
+from opticap.model.geometry import rotation_from_rodrigues
+from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD as R_WORLD_FROM_BOARD
+from opticap.model.rig import Rig, WorldFrame
 
 __all__ = [
     "R_WORLD_FROM_BOARD",

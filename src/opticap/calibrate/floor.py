@@ -31,11 +31,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.blobs import Blobs
 from opticap.calibrate.bundle import CameraBlock, Observations, RigidBodyPoints, adjust
 from opticap.calibrate.errors import CalibrationError
 from opticap.calibrate.wand import triangulate_norm
-from opticap.rig import R_WORLD_FROM_FLOOR_BOARD, Rig, WorldFrame
+from opticap.model.blobs import Blobs
+from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig, WorldFrame
 
 __all__ = [
     "R_WORLD_FROM_FLOOR_BOARD",

@@ -48,8 +48,8 @@ from numpy.typing import NDArray
 
 from opticap.calibrate.detect import BoardDetection, FolderDetections
 from opticap.calibrate.errors import CalibrationError
-from opticap.camera import Camera
-from opticap.fileio import write_bytes
+from opticap.io.fileio import write_bytes
+from opticap.model.camera import Camera
 
 __all__ = [
     "Coverage",
@@ -164,7 +164,7 @@ class IntrinsicsResult:
     fixed: bool = False
 
     def to_camera(self, name: str | None = None) -> Camera:
-        """A :class:`~opticap.camera.Camera` with these intrinsics at the world origin."""
+        """A :class:`~opticap.model.camera.Camera` with these intrinsics at the world origin."""
         return Camera(
             name or self.camera_name or "camera",
             self.image_size,

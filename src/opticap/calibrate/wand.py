@@ -38,11 +38,11 @@ import numpy as np
 import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.blobs import Blobs
 from opticap.calibrate.bundle import BundleResult, CameraBlock, Observations, adjust
 from opticap.calibrate.errors import CalibrationError
-from opticap.camera import Camera
-from opticap.rig import Rig, WorldFrame
+from opticap.model.blobs import Blobs
+from opticap.model.camera import Camera
+from opticap.model.rig import Rig, WorldFrame
 
 __all__ = [
     "WandCalibration",

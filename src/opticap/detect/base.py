@@ -2,10 +2,10 @@
 
 A detector turns one decoded frame of one camera into :class:`FrameBlobs`:
 columnar arrays of blob centres (distorted pixels, sub-pixel), areas, the
-estimated number of markers in each blob and :class:`opticap.blobs.BlobFlag`
+estimated number of markers in each blob and :class:`opticap.model.blobs.BlobFlag`
 flags. Which detector a camera uses is a setting (:class:`DetectorSettings`),
 so colour and infrared cameras can share a take. Whole takes are assembled into
-a :class:`opticap.blobs.Blobs` table by :mod:`opticap.detect.run`.
+a :class:`opticap.model.blobs.Blobs` table by :mod:`opticap.detect.run`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.frames import Frame
+from opticap.io.frames import Frame
 
 __all__ = ["Detector", "FrameBlobs"]
 
@@ -34,7 +34,7 @@ class FrameBlobs:
     count : (N,) uint8
         Estimated number of markers in the blob (1, or more for merged blobs).
     flags : (N,) uint8
-        :class:`opticap.blobs.BlobFlag` bits (MERGED, SPLIT_JOINED, AT_BORDER, MASKED).
+        :class:`opticap.model.blobs.BlobFlag` bits (MERGED, SPLIT_JOINED, AT_BORDER, MASKED).
     """
 
     x: NDArray[np.float64]

@@ -36,7 +36,7 @@ from opticap.detect.filters import (
     filter_candidates,
     largest_area_px,
 )
-from opticap.frames import Frame
+from opticap.io.frames import Frame
 
 __all__ = ["ColourDetector", "ColourSettings", "plane_range_of", "uv_to_plane"]
 

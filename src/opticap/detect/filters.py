@@ -39,8 +39,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.blobs import BlobFlag
 from opticap.detect.base import FrameBlobs
+from opticap.model.blobs import BlobFlag
 
 __all__ = [
     "AreaHistory",

@@ -27,9 +27,9 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.blobs import Blobs
 from opticap.errors import DataFileError
-from opticap.fileio import write_bytes
+from opticap.io.fileio import write_bytes
+from opticap.model.blobs import Blobs
 
 __all__ = [
     "find_static_mask",

@@ -40,17 +40,17 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.blobs import BlobFlag, Blobs
 from opticap.detect.base import Detector, FrameBlobs
 from opticap.detect.bright import BrightDetector, BrightSettings, make_detector
 from opticap.detect.colour import ColourDetector, ColourSettings, plane_range_of
 from opticap.detect.mask import load_mask_png
 from opticap.errors import FrameSourceError, OpticapError
-from opticap.fileio import natural_key
-from opticap.frames import VIDEO_SUFFIXES, Frame, FrameSource, SyncedTake, open_source
+from opticap.io.fileio import natural_key
+from opticap.io.frames import VIDEO_SUFFIXES, Frame, FrameSource, SyncedTake, open_source
+from opticap.model.blobs import BlobFlag, Blobs
 
 if TYPE_CHECKING:
-    from opticap.rig import Rig
+    from opticap.model.rig import Rig
 
 __all__ = [
     "BadFramePolicy",
@@ -654,7 +654,7 @@ def preview(
     ----------
     frame : Frame, or (H, W, 3) BGR / (H, W) grey uint8 image
         An image is wrapped as an image-file frame (its YUV planes come from
-        OpenCV's full-range conversion, see :meth:`opticap.frames.Frame.yuv`).
+        OpenCV's full-range conversion, see :meth:`opticap.io.frames.Frame.yuv`).
     detector : Detector
     mask : (H, W) bool, optional
         Drawn as a red tint; passed to the detector.

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import OpticapError
-from opticap.geometry import rotation_between
+from opticap.model.geometry import rotation_between
 
 __all__ = ["UP_AXES", "UP_DIRECTIONS", "rotation_to_up"]
 

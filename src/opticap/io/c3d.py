@@ -850,9 +850,9 @@ def write_c3d(
         If the file cannot be written.
     """
     from opticap import __version__
-    from opticap.fileio import write_atomic
     from opticap.io.axes import rotation_to_up
-    from opticap.trajectories import Status
+    from opticap.io.fileio import write_atomic
+    from opticap.model.trajectories import Status
 
     path = Path(path)
     f, m = traj.status.shape

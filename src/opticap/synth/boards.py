@@ -24,7 +24,7 @@ background: a mid-grey gradient. A mild lighting gradient, optional Gaussian
 blur and Gaussian sensor noise (seeded) follow.
 
 The truth of a view (:class:`BoardTruth`) is the corners' projections through
-:meth:`opticap.camera.Camera.project` (distorted pixels), with ids and which of
+:meth:`opticap.model.camera.Camera.project` (distorted pixels), with ids and which of
 them are inside the image.
 
 Files
@@ -60,11 +60,11 @@ from opticap.calibrate.boards import (
     sheet_extent,
     spec_from_dict,
 )
-from opticap.camera import Camera
 from opticap.errors import DataFileError, SceneError
-from opticap.fileio import load_npz, save_npz, toml_text, write_bytes
-from opticap.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
-from opticap.rigfile import save_rig
+from opticap.io.fileio import load_npz, save_npz, toml_text, write_bytes
+from opticap.io.rigfile import save_rig
+from opticap.model.camera import Camera
+from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
 
 __all__ = [
     "BOARD_SETS",
@@ -699,7 +699,7 @@ def _shade(
 
 # ---------------------------------------------------------------------- pose generators
 def _rotation_about(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
-    from opticap.geometry import rotation_from_rodrigues
+    from opticap.model.geometry import rotation_from_rodrigues
 
     n = np.linalg.norm(axis)
     return rotation_from_rodrigues(axis / n * angle) if n > 0 else np.eye(3)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.camera import Camera
+from opticap.model.camera import Camera
 
 __all__ = [
     "ellipse_centre_norm",

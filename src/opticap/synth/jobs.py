@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.camera import Camera
 from opticap.errors import SceneError
+from opticap.model.camera import Camera
 from opticap.synth.render import CameraRenderer, RenderSettings, camera_style
 from opticap.synth.scene import Scene
 
@@ -154,7 +154,7 @@ def render_camera(job: dict[str, Any]) -> dict[str, Any]:
     ``capsules``, as :class:`TakeMotion`) and a ``hidden`` (F, M) bool mask of
     markers not drawn (and not in the truth) in those frames.
     """
-    from opticap.video import VideoWriter
+    from opticap.io.video import VideoWriter
 
     scene: Scene = job["scene"]
     camera: Camera = job["camera"]

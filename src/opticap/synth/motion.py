@@ -34,7 +34,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
 from opticap.io.c3d import MarkerMotion
-from opticap.rigid import kabsch
+from opticap.labelling.rigid import kabsch
 
 __all__ = [
     "CMU_CAPSULE_RADII_M",

@@ -27,7 +27,7 @@ as a real infrared detector would, in this order, per camera and frame:
    disc left (:data:`MIN_VISIBLE_FRACTION`) is hidden and adds nothing. The
    blob's centre is the mean of its markers' centroids weighted by their
    visible areas, its area their sum, ``count`` the number of markers that
-   still show, and ``count >= 2`` sets :attr:`~opticap.blobs.BlobFlag.MERGED`.
+   still show, and ``count >= 2`` sets :attr:`~opticap.model.blobs.BlobFlag.MERGED`.
 4. **Drops.** Each blob is lost with probability ``drop_rate``, independently.
 5. **Noise.** Gaussian, ``noise_px`` per axis, on every marker blob's centre
    (distorted pixels), then clipped to the image.
@@ -38,11 +38,11 @@ as a real infrared detector would, in this order, per camera and frame:
    3.5 px, in every frame, exactly in place (a lamp, a shiny screw).
 
 A blob whose disc (or any merged member's disc) crosses the image border is
-flagged :attr:`~opticap.blobs.BlobFlag.AT_BORDER`. False blobs and reflections
+flagged :attr:`~opticap.model.blobs.BlobFlag.AT_BORDER`. False blobs and reflections
 never merge with markers. Within one camera and frame, rows are in raster order
 (by ``y``, then ``x``), as a detector reports them, so that row order says
 nothing about marker identity. ``xu, yu`` are filled from the rig
-(:meth:`opticap.blobs.Blobs.with_undistortion`).
+(:meth:`opticap.model.blobs.Blobs.with_undistortion`).
 
 The defaults of :class:`ObservationModel` are those of a good IR system; the
 same text, with the defaults, is in ``docs/formats.md`` ("Observation model
@@ -69,11 +69,12 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from opticap.blobs import BlobFlag, Blobs
-from opticap.camera import Camera
 from opticap.errors import SceneError
 from opticap.io.c3d import MarkerMotion
-from opticap.rig import Rig
+from opticap.model.blobs import BlobFlag, Blobs
+from opticap.model.camera import Camera
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Trajectories
 from opticap.synth.motion import (
     CMU_BODY_MARKERS,
     BodyCapsules,
@@ -84,7 +85,6 @@ from opticap.synth.motion import (
 )
 from opticap.synth.render import capsule_hit_depth
 from opticap.synth.rigs import ring_rig
-from opticap.trajectories import Trajectories
 
 __all__ = [
     "MIN_VISIBLE_FRACTION",
@@ -678,7 +678,7 @@ def real_motion_take(
     markers : mapping of name to CMU marker names, optional
         Observe other markers than the CMU set: each is the mean of the CMU
         markers it names (for example
-        :data:`opticap.markerset.SEED10_FROM_CMU41`); the body's capsules are
+        :data:`opticap.model.markerset.SEED10_FROM_CMU41`); the body's capsules are
         then no occluders (markers hide only each other).
 
     Returns

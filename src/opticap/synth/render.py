@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.camera import Camera
+from opticap.model.camera import Camera
 from opticap.synth.centroid import outline_norm, sphere_image_centroid
 
 __all__ = [

@@ -17,8 +17,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.camera import Camera
-from opticap.rig import Rig, WorldFrame
+from opticap.model.camera import Camera
+from opticap.model.rig import Rig, WorldFrame
 
 __all__ = ["look_at", "preset_rig", "realistic_distortion", "ring_rig", "seed_rig"]
 

@@ -63,9 +63,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.blobs import Blobs
 from opticap.errors import OpticapError
-from opticap.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
+from opticap.model.blobs import Blobs
+from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
 from opticap.synth.boards import ChessboardSpec
 
 __all__ = [
@@ -327,9 +327,9 @@ def seed_board_take(
     from opticap.detect.colour import ColourSettings
     from opticap.detect.run import detect_take
     from opticap.errors import DataFileError, SceneError
-    from opticap.fileio import natural_key
-    from opticap.rig import WorldFrame
-    from opticap.rigfile import save_rig
+    from opticap.io.fileio import natural_key
+    from opticap.io.rigfile import save_rig
+    from opticap.model.rig import WorldFrame
     from opticap.synth.boards import (
         board_pose_in_camera,
         render_board,

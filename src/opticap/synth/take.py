@@ -32,9 +32,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import SceneError
-from opticap.fileio import save_npz, write_bytes
-from opticap.rig import Rig
-from opticap.rigfile import load_rig, save_rig
+from opticap.io.fileio import save_npz, write_bytes
+from opticap.io.rigfile import load_rig, save_rig
+from opticap.model.rig import Rig
 from opticap.synth.jobs import (
     ProgressCallback,
     TakeMotion,
@@ -103,7 +103,7 @@ def write_take(
     -------
     The manifest (also written to ``manifest.json``).
     """
-    from opticap.trajectories import Trajectories
+    from opticap.model.trajectories import Trajectories
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -201,7 +201,7 @@ def true_blobs(image_truth: dict[str, Any], min_fraction: float = 0.5) -> Any:
     the analytic image area. Useful to test correspondence and tracking
     without the detector.
     """
-    from opticap.blobs import Blobs
+    from opticap.model.blobs import Blobs
 
     xy = image_truth["xy_px"]
     fraction = image_truth["visible_fraction"]

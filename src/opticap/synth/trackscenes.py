@@ -69,7 +69,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import SceneError
-from opticap.rig import Rig
+from opticap.model.rig import Rig
 from opticap.synth.motion import (
     CMU_BODY_MARKERS,
     MotionSampler,
@@ -617,8 +617,8 @@ def render_track_scene(
     Path
         ``folder`` (videos in ``folder / "videos"``).
     """
-    from opticap.fileio import save_npz, write_bytes
-    from opticap.rigfile import save_rig
+    from opticap.io.fileio import save_npz, write_bytes
+    from opticap.io.rigfile import save_rig
     from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
     from opticap.synth.render import RenderSettings
     from opticap.synth.scene import Scene

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.rig import Rig
+from opticap.model.rig import Rig
 from opticap.synth.render import RenderSettings
 from opticap.synth.scene import Scene
 
@@ -98,7 +98,7 @@ def write_wand_take(
     """
     from dataclasses import replace
 
-    from opticap.fileio import save_npz
+    from opticap.io.fileio import save_npz
     from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
 
     folder = Path(folder)

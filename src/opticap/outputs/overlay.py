@@ -6,7 +6,7 @@ synchronisation problem), a label on the wrong marker.
 
 - :func:`draw_overlay` draws one frame (pure: image in, new image out).
 - :func:`write_overlays` streams a take through it, one H.264 video per camera
-  (``overlay-<camera>.mp4``, written with :class:`opticap.video.VideoWriter`:
+  (``overlay-<camera>.mp4``, written with :class:`opticap.io.video.VideoWriter`:
   ``yuv420p``, so ordinary players open it; temporary name, renamed when done).
 
 What is drawn (colours BGR, antialiased, sizes in output pixels)
@@ -44,13 +44,13 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.blobs import BlobFlag, Blobs
-from opticap.camera import Camera
 from opticap.errors import OpticapError
-from opticap.frames import Frame, FrameSource, SyncedTake
-from opticap.rig import Rig
-from opticap.trajectories import Status, Trajectories
-from opticap.video import VideoWriter
+from opticap.io.frames import Frame, FrameSource, SyncedTake
+from opticap.io.video import VideoWriter
+from opticap.model.blobs import BlobFlag, Blobs
+from opticap.model.camera import Camera
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
     "BLOB_COLOUR",
@@ -73,7 +73,7 @@ STATUS_COLOURS: dict[Status, Colour] = {
     Status.FILLED_SPLINE: (0, 165, 255),
     Status.FILLED_RIGID: (203, 102, 255),
 }
-"""BGR colour of a marker's cross and label, by :class:`~opticap.trajectories.Status`."""
+"""BGR colour of a marker's cross and label, by :class:`~opticap.model.trajectories.Status`."""
 
 UNSEEN_COLOUR: Colour = (0, 0, 255)
 """BGR colour of the ring and label of a marker in view with no blob near it (red)."""
@@ -217,7 +217,7 @@ def draw_overlay(
     ids : sequence of M str, optional
         Marker ids, the labels.
     status : (M,) int, optional
-        :class:`~opticap.trajectories.Status` of each marker; default MEASURED
+        :class:`~opticap.model.trajectories.Status` of each marker; default MEASURED
         where the position is finite. MISSING markers are not drawn.
     header : str, optional
         Start of the header line (default: the camera name); the counts
@@ -242,7 +242,7 @@ def draw_overlay(
     Examples
     --------
     >>> import numpy as np
-    >>> from opticap.camera import Camera
+    >>> from opticap.model.camera import Camera
     >>> cam = Camera("c", (64, 48), np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]),
     ...              np.zeros(5))
     >>> out = draw_overlay(np.zeros((48, 64), np.uint8), cam, None,
@@ -533,7 +533,7 @@ def write_overlays(
         An existing video of the same name is replaced when the new one is
         complete.
     source : SyncedTake, mapping of camera name to frame source, or folder
-        The take's frames. A :class:`~opticap.frames.SyncedTake` keeps its
+        The take's frames. A :class:`~opticap.io.frames.SyncedTake` keeps its
         offsets and frame range; a mapping is read from frame 0 of each
         source; a folder is opened with ``SyncedTake.from_folder``.
     rig : Rig

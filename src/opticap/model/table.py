@@ -1,5 +1,5 @@
-"""Columnar tables sorted by frame: the skeleton that :class:`~opticap.blobs.Blobs` and
-:class:`~opticap.points.Points` declare their columns on, and the checks their
+"""Columnar tables sorted by frame: the skeleton that :class:`~opticap.model.blobs.Blobs` and
+:class:`~opticap.model.points.Points` declare their columns on, and the checks their
 constructors share.
 
 A table lists its row-aligned arrays in ``_COLUMNS`` (first axis = rows) and its
@@ -19,7 +19,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
 
-from opticap.fileio import json_default
+from opticap.io.fileio import json_default
 
 __all__ = [
     "FrameIndex",

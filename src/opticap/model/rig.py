@@ -5,7 +5,7 @@ the order in which its cameras were given (and the order recorded in a rig
 file's ``[metadata]``), and is only used for display and for column order in
 tables that carry ``camera_names`` with them.
 
-Epipolar geometry is in *ideal* pixels (see :mod:`opticap.camera`): undistort
+Epipolar geometry is in *ideal* pixels (see :mod:`opticap.model.camera`): undistort
 first. ``rig.fundamental(a, b)`` is the matrix ``F_b_from_a`` with
 ``x_b^T F x_a = 0`` for homogeneous ideal pixels ``x_a`` of camera ``a`` and
 ``x_b`` of camera ``b`` of the same world point, so ``F @ x_a`` is the
@@ -23,8 +23,8 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.camera import Camera
-from opticap.geometry import skew
+from opticap.model.camera import Camera
+from opticap.model.geometry import skew
 
 __all__ = ["R_WORLD_FROM_FLOOR_BOARD", "Rig", "WorldFrame"]
 

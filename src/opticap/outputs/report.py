@@ -1,8 +1,8 @@
 """The quality report of a take: ``report.html``, ``report.md``, ``quality.json`` and PNGs.
 
-:func:`write_report` assesses the take (:func:`opticap.quality.assess`) unless a
-:class:`~opticap.quality.Quality` is given, draws the figures of
-:mod:`opticap.plots`, and writes into one folder:
+:func:`write_report` assesses the take (:func:`opticap.outputs.quality.assess`) unless a
+:class:`~opticap.outputs.quality.Quality` is given, draws the figures of
+:mod:`opticap.outputs.plots`, and writes into one folder:
 
 ``report.html``
     self-contained: the PNGs embedded as base64 ``data:`` URIs, a small CSS; the
@@ -12,7 +12,7 @@
     the same warnings and tables in Markdown, linking the PNG files beside it.
 ``quality.json``
     ``format = "opticap-quality"``, ``version`` (:data:`QUALITY_FORMAT_VERSION`), then
-    :meth:`Quality.as_dict() <opticap.quality.Quality.as_dict>`.
+    :meth:`Quality.as_dict() <opticap.outputs.quality.Quality.as_dict>`.
 ``markers_xyz.png``, ``residuals.png``, ``coverage.png``
     (the last two only with a rig; ``residuals.png`` needs the blobs too).
 """
@@ -27,13 +27,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from opticap.fileio import write_text
-from opticap.quality import Quality, Reprojection, ReprojectionSummary, assess, reproject
-from opticap.trajectories import Trajectories
+from opticap.io.fileio import write_text
+from opticap.model.trajectories import Trajectories
+from opticap.outputs.quality import Quality, Reprojection, ReprojectionSummary, assess, reproject
 
 if TYPE_CHECKING:
-    from opticap.blobs import Blobs
-    from opticap.rig import Rig
+    from opticap.model.blobs import Blobs
+    from opticap.model.rig import Rig
 
 __all__ = ["QUALITY_FORMAT_VERSION", "ReportPaths", "write_report"]
 
@@ -227,18 +227,18 @@ def write_report(
         For the camera figures (both), the residual histograms (both) and the
         coverage map (rig).
     quality : Quality, optional
-        Default: :func:`opticap.quality.assess` of the above.
+        Default: :func:`opticap.outputs.quality.assess` of the above.
     title : str, optional
         Default ``"opticap quality report"``.
     reprojection : Reprojection or ReprojectionSummary, optional
-        Reused instead of running :func:`opticap.quality.reproject` again (a
-        summary for a long take, :func:`opticap.quality.summarise_reprojection`).
+        Reused instead of running :func:`opticap.outputs.quality.reproject` again (a
+        summary for a long take, :func:`opticap.outputs.quality.summarise_reprojection`).
 
     Returns
     -------
     ReportPaths
     """
-    from opticap import plots
+    from opticap.outputs import plots
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.geometry import fisheye_theta_d, opencv_distort
+from opticap.model.geometry import fisheye_theta_d, opencv_distort
 
 __all__ = ["Camera", "CameraModelError", "DistortionModel", "rodrigues"]
 

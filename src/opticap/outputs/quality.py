@@ -3,7 +3,7 @@
 Two steps:
 
 :func:`reproject`
-    projects every present sample of a :class:`~opticap.trajectories.Trajectories`
+    projects every present sample of a :class:`~opticap.model.trajectories.Trajectories`
     into every camera of the rig (distorted pixels) and pairs each projection with
     one blob of that camera and frame (one blob per marker, one marker per blob, or
     up to ``count`` markers for a merged blob, within ``gate_px``). The result, a
@@ -43,12 +43,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
-from opticap.fileio import json_safe
-from opticap.trajectories import Status, Trajectories
+from opticap.io.fileio import json_safe
+from opticap.model.trajectories import Status, Trajectories
 
 if TYPE_CHECKING:
-    from opticap.blobs import Blobs
-    from opticap.rig import Rig
+    from opticap.model.blobs import Blobs
+    from opticap.model.rig import Rig
 
 __all__ = [
     "CameraQuality",
@@ -425,14 +425,14 @@ def summarise_reprojection(
     progress: Callable[[int, int], None] | None = None,
 ) -> ReprojectionSummary:
     """:func:`reproject` a take streamed as tables of whole frames in frame order
-    (e.g. :meth:`~opticap.blobs.Blobs.iter_csv`), reduced a table at a time.
+    (e.g. :meth:`~opticap.model.blobs.Blobs.iter_csv`), reduced a table at a time.
 
     The same figures as :func:`summarise` of the whole take's reprojection
     (each table's frames are reprojected alone: their blob rows count from the
     table's first). Blob tables of frames outside the trajectories are skipped.
     ``progress(done, total)`` is called with the trajectories' frames done.
     """
-    from opticap.blobs import Blobs
+    from opticap.model.blobs import Blobs
 
     f_n, m_n, c_n = traj.n_frames, traj.n_markers, len(rig)
     lo = traj.first_frame

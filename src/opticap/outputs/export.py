@@ -31,12 +31,12 @@ from numpy.typing import ArrayLike
 
 from opticap import __version__
 from opticap.errors import OpticapError
-from opticap.fileio import json_safe, write_text
 from opticap.io.axes import UP_AXES, rotation_to_up
 from opticap.io.c3d import MarkerMotion, write_c3d
+from opticap.io.fileio import json_safe, write_text
 from opticap.io.trc import write_trc
-from opticap.rig import Rig
-from opticap.trajectories import Trajectories
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Trajectories
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -105,7 +105,7 @@ class Exported:
 
 
 def _rig_record(rig: Rig) -> dict[str, Any]:
-    from opticap.rigfile import rig_to_toml
+    from opticap.io.rigfile import rig_to_toml
 
     return tomllib.loads(rig_to_toml(rig))
 

@@ -1,4 +1,4 @@
-"""Compiled steps of :meth:`opticap.track.Tracker.step` (``Tracker`` below).
+"""Compiled steps of :meth:`opticap.tracking.track.Tracker.step` (``Tracker`` below).
 
 Each makes the choices of the NumPy code it replaced, in the same arithmetic
 order (where NumPy's own order differs from a plain loop, as in ``einsum``'s
@@ -16,11 +16,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap._assignment import assign_allowed
-from opticap._records import RigArrays
-from opticap._windows import by_x, window
-from opticap.triangulate import _project_kernel as _project
-from opticap.triangulate import _rays_kernel
+from opticap.correspondence._assignment import assign_allowed
+from opticap.correspondence._records import RigArrays
+from opticap.correspondence._windows import by_x, window
+from opticap.correspondence.triangulate import _project_kernel as _project
+from opticap.correspondence.triangulate import _rays_kernel
 
 __all__: list[str] = []
 
@@ -341,7 +341,8 @@ class TrackState(NamedTuple):
 
 
 class FramePoints(NamedTuple):
-    """A frame's match as the update takes it (fields of :class:`opticap.match.FrameMatch`).
+    """A frame's match as the update takes it (fields of
+    :class:`opticap.correspondence.match.FrameMatch`).
 
     Fields
     ------

@@ -3,7 +3,7 @@
 A :class:`Blobs` table is columnar (one NumPy array per column) and sorted by
 ``(frame, camera index, detection order)``. Camera identity travels with the
 table as ``camera_names``; the ``camera`` column indexes into it. Rows are
-addressed by their position in the take's table: :class:`opticap.points.Points`
+addressed by their position in the take's table: :class:`opticap.model.points.Points`
 refers to the blobs that made each 3D point by these row numbers.
 
 Columns
@@ -26,8 +26,8 @@ The table is immutable: its arrays are read-only, and every operation returns
 a new table. Files: NPZ (:meth:`Blobs.save`, :meth:`Blobs.load`) and CSV
 (:meth:`Blobs.from_csv`, :meth:`Blobs.to_csv`); layouts in ``docs/formats.md``.
 
-This module also holds the pieces that :mod:`opticap.points` and
-:mod:`opticap.trajectories` share: :class:`FrameIndex`, :func:`opticap.fileio.natural_key`
+This module also holds the pieces that :mod:`opticap.model.points` and
+:mod:`opticap.model.trajectories` share: :class:`FrameIndex`, :func:`opticap.io.fileio.natural_key`
 and the NPZ reading and writing with a format version.
 """
 
@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
 
 from opticap.errors import DataFileError, OpticapError
-from opticap.fileio import (
+from opticap.io.fileio import (
     csv_text,
     format_floats,
     load_npz,
@@ -60,7 +60,7 @@ from opticap.fileio import (
     save_npz,
     write_text,
 )
-from opticap.table import (
+from opticap.model.table import (
     FrameIndex,
     FrameTable,
     as_float_column,
@@ -72,7 +72,7 @@ from opticap.table import (
 )
 
 if TYPE_CHECKING:
-    from opticap.rig import Rig
+    from opticap.model.rig import Rig
 
 __all__ = [
     "BLOBS_FORMAT_VERSION",

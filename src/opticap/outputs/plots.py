@@ -2,7 +2,7 @@
 
 Every function renders with Matplotlib's Agg canvas on its own ``Figure`` (no
 pyplot, no global state, nothing shown), writes the PNG atomically
-(:func:`opticap.fileio.write_bytes`) and returns its path. The PNG carries no
+(:func:`opticap.io.fileio.write_bytes`) and returns its path. The PNG carries no
 date or software version, so the same input gives the same bytes.
 """
 
@@ -17,14 +17,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.fileio import write_bytes
-from opticap.quality import RESIDUAL_BIN_PX, Quality, Reprojection, ReprojectionSummary
-from opticap.trajectories import Status, Trajectories
+from opticap.io.fileio import write_bytes
+from opticap.model.trajectories import Status, Trajectories
+from opticap.outputs.quality import RESIDUAL_BIN_PX, Quality, Reprojection, ReprojectionSummary
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from opticap.rig import Rig
+    from opticap.model.rig import Rig
 
 __all__ = ["plot_coverage", "plot_marker_xyz", "plot_residual_histograms"]
 
@@ -161,8 +161,8 @@ def plot_residual_histograms(
     Parameters
     ----------
     source : Reprojection, ReprojectionSummary or Quality
-        A :class:`~opticap.quality.Reprojection` or its summary gives full
-        histograms; a :class:`~opticap.quality.Quality` (figures only) gives a
+        A :class:`~opticap.outputs.quality.Reprojection` or its summary gives full
+        histograms; a :class:`~opticap.outputs.quality.Quality` (figures only) gives a
         bar chart of each camera's median, 95th percentile and RMS.
     path : str or Path
 

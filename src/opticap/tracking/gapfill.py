@@ -41,7 +41,7 @@ from scipy.interpolate import CubicSpline
 from scipy.signal import butter, sosfiltfilt
 
 from opticap.errors import OpticapError
-from opticap.trajectories import Status, Trajectories
+from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
     "GapFillError",

@@ -3,7 +3,7 @@
 One row per point, sorted by frame (stable: points of one frame keep the order
 they were given). Identity of the cameras travels with the table as
 ``camera_names``; ``blob_rows[:, c]`` is the row in the take's
-:class:`opticap.blobs.Blobs` table of the blob that camera ``camera_names[c]``
+:class:`opticap.model.blobs.Blobs` table of the blob that camera ``camera_names[c]``
 contributed, or -1.
 
 Columns
@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import DataFileError
-from opticap.fileio import (
+from opticap.io.fileio import (
     csv_text,
     format_floats,
     load_npz,
@@ -46,7 +46,7 @@ from opticap.fileio import (
     save_npz,
     write_text,
 )
-from opticap.table import (
+from opticap.model.table import (
     FrameTable,
     as_float_column,
     as_int_column,
@@ -56,7 +56,7 @@ from opticap.table import (
 )
 
 if TYPE_CHECKING:
-    from opticap.blobs import Blobs
+    from opticap.model.blobs import Blobs
 
 __all__ = ["POINTS_CSV_COLUMNS", "POINTS_FORMAT_VERSION", "PointFlag", "Points"]
 

@@ -42,7 +42,7 @@ The method, per frame:
 Points whose rays are nearly parallel (near a camera baseline, blobs at the
 epipoles) carry :attr:`PointFlag.NEAR_BASELINE` and are taken last.
 
-Each step runs compiled (:mod:`opticap._match_kernels`, numba): a frame is a
+Each step runs compiled (:mod:`opticap.correspondence._match_kernels`, numba): a frame is a
 handful of calls. The epipolar test is quadratic in the free blobs of a camera
 pair (all of them in a take's first frames, before there are predictions; few
 after); the searches for blobs near a point and for points near a blob look
@@ -61,12 +61,12 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap import _match_kernels as _kernels
-from opticap._records import BlobTable, FrameBlobs, RigArrays, TriArrays
-from opticap.blobs import BlobFlag, Blobs
-from opticap.points import PointFlag, Points
-from opticap.rig import Rig
-from opticap.triangulate import RigGeometry, Triangulation, triangulate_groups
+from opticap.correspondence import _match_kernels as _kernels
+from opticap.correspondence._records import BlobTable, FrameBlobs, RigArrays, TriArrays
+from opticap.correspondence.triangulate import RigGeometry, Triangulation, triangulate_groups
+from opticap.model.blobs import BlobFlag, Blobs
+from opticap.model.points import PointFlag, Points
+from opticap.model.rig import Rig
 
 __all__ = [
     "FrameMatch",

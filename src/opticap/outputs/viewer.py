@@ -4,7 +4,7 @@
 network: three.js and its OrbitControls (a minified bundle shipped in
 ``opticap/data/viewer``, built by ``tools/viewer/build.sh``), the viewer's own
 script and the take's data are all inlined. The page shows the markers as
-spheres coloured by :class:`~opticap.trajectories.Status` (with a legend and
+spheres coloured by :class:`~opticap.model.trajectories.Status` (with a legend and
 labels: marker names, or track ids before labelling), trails of the last half
 second, the marker set's segments as lines, the rig's cameras as frusta, a
 floor grid, and a time slider with play/pause and a frame and time read-out;
@@ -42,10 +42,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import OpticapError
-from opticap.fileio import write_text
-from opticap.markerset import MarkerSet
-from opticap.rig import Rig
-from opticap.trajectories import Status, Trajectories
+from opticap.io.fileio import write_text
+from opticap.model.markerset import MarkerSet
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
     "DEFAULT_MAX_FRAMES",

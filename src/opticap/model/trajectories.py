@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import DataFileError
-from opticap.fileio import (
+from opticap.io.fileio import (
     TEXT_CHUNK_FRAMES,
     csv_text,
     format_floats,
@@ -50,7 +50,7 @@ from opticap.fileio import (
     save_npz,
     write_text_chunks,
 )
-from opticap.table import check_metadata, check_names
+from opticap.model.table import check_metadata, check_names
 
 __all__ = ["TRAJECTORIES_FORMAT_VERSION", "Status", "Trajectories", "track_id"]
 

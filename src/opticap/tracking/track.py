@@ -28,7 +28,7 @@ the gate). When two coasting tracks explain it nearly equally well, the choice
 is undecidable: the point starts a new track and the ambiguity is recorded in
 ``metadata["ambiguities"]``. Identities never change silently.
 
-A frame's prediction and update run compiled (:mod:`opticap._track_kernels`,
+A frame's prediction and update run compiled (:mod:`opticap.tracking._track_kernels`,
 numba): with the matcher's steps, the loop takes about 0.3-0.4 ms a frame for
 30 markers and 7 cameras (BTS, one core). The searches for points near
 predictions and near each other look only within their radius in x (sorted
@@ -47,13 +47,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap import _track_kernels as _kernels
-from opticap._fast import flat_nonzero
 from opticap._memory import release_freed_memory
-from opticap.blobs import Blobs
-from opticap.match import FrameMatch, Matcher, MatchSettings, Predictions
-from opticap.rig import Rig
-from opticap.trajectories import Status, Trajectories, track_id
+from opticap.correspondence.match import FrameMatch, Matcher, MatchSettings, Predictions
+from opticap.model.blobs import Blobs
+from opticap.model.rig import Rig
+from opticap.model.trajectories import Status, Trajectories, track_id
+from opticap.tracking import _track_kernels as _kernels
+from opticap.tracking._fast import flat_nonzero
 
 __all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
 

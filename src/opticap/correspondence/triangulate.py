@@ -1,6 +1,6 @@
 """Triangulation of 3D points from any number of cameras, vectorised over points.
 
-Input is in *ideal* pixels (undistorted, see :mod:`opticap.camera`), one
+Input is in *ideal* pixels (undistorted, see :mod:`opticap.model.camera`), one
 ``(G, C, 2)`` array: G groups (candidate 3D points), C cameras of the rig in
 rig order, NaN where a camera has no observation. Groups seen by different
 numbers of cameras go through one call.
@@ -20,7 +20,7 @@ degrees, so that rays that are nearly parallel and rays that nearly point at
 each other (a point on the baseline between two facing cameras, whose images
 lie at the epipoles) both come out near 0. A point whose largest ray angle is
 below ``min_angle_deg`` is returned, but flagged
-:attr:`opticap.points.PointFlag.NEAR_BASELINE`: its depth is poorly determined.
+:attr:`opticap.model.points.PointFlag.NEAR_BASELINE`: its depth is poorly determined.
 
 A group is *valid* when it has at least two finite observations, its solution
 is finite and it lies in front of every camera used. Nothing here raises for
@@ -35,7 +35,7 @@ the 3 x 3 normal equations of the DLT and of each Gauss-Newton step in closed
 form, so that a call on a few dozen groups (as the matcher makes several times a
 frame) costs about 0.1 ms and large batches run at about a million points a
 second on one core. The camera matrices must have no skew (as
-:class:`opticap.camera.Camera` guarantees).
+:class:`opticap.model.camera.Camera` guarantees).
 ``benchmarks/triangulate_peers.py`` measures it against aniposelib and OpenCV.
 """
 
@@ -49,12 +49,12 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap._records import TriArrays
+from opticap.correspondence._records import TriArrays
 from opticap.errors import OpticapError
-from opticap.points import PointFlag
+from opticap.model.points import PointFlag
 
 if TYPE_CHECKING:
-    from opticap.rig import Rig
+    from opticap.model.rig import Rig
 
 __all__ = [
     "RigGeometry",
@@ -116,7 +116,7 @@ class RigGeometry:
 
     @classmethod
     def from_rig(cls, rig: Rig) -> RigGeometry:
-        """The geometry of a :class:`opticap.rig.Rig` (lens distortion is not used)."""
+        """The geometry of a :class:`opticap.model.rig.Rig` (lens distortion is not used)."""
         K = np.stack([cam.K for cam in rig.cameras])
         R = np.stack([cam.R_cam_from_world for cam in rig.cameras])
         t = np.stack([cam.t_cam_from_world for cam in rig.cameras])
@@ -239,7 +239,7 @@ class Triangulation:
         (near 0: rays nearly parallel or pointing at each other, the point is
         near a baseline); NaN with fewer than two rays.
     flags : (G,) uint8
-        :class:`opticap.points.PointFlag` bits: ``NEAR_BASELINE`` where
+        :class:`opticap.model.points.PointFlag` bits: ``NEAR_BASELINE`` where
         ``ray_angle_deg < min_angle_deg``.
     valid : (G,) bool
         At least two finite observations, finite solution, in front of every
@@ -610,7 +610,7 @@ def _gather_xy(
 
 
 def triangulate_rig(rig: Rig, xy_ideal_px: ArrayLike, **kw: Any) -> Triangulation:
-    """:func:`triangulate` with the geometry of a :class:`opticap.rig.Rig`."""
+    """:func:`triangulate` with the geometry of a :class:`opticap.model.rig.Rig`."""
     return triangulate(RigGeometry.from_rig(rig), xy_ideal_px, **kw)
 
 

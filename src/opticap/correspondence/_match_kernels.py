@@ -1,9 +1,9 @@
-"""Compiled stages of :meth:`opticap.match.Matcher.match_frame` (``Matcher`` below).
+"""Compiled stages of :meth:`opticap.correspondence.match.Matcher.match_frame` (``Matcher`` below).
 
 The stages take a few records (:class:`typing.NamedTuple`, fields read by name):
-the frame's usable blobs, sorted by camera (:class:`~opticap._records.FrameBlobs`,
-from :func:`frame_blobs`), the rig (:class:`~opticap._records.RigArrays`), a
-triangulation, one row per group (:class:`~opticap._records.TriArrays`), the
+the frame's usable blobs, sorted by camera (:class:`~opticap.correspondence._records.FrameBlobs`,
+from :func:`frame_blobs`), the rig (:class:`~opticap.correspondence._records.RigArrays`), a
+triangulation, one row per group (:class:`~opticap.correspondence._records.TriArrays`), the
 matcher's settings and flags, built once (:class:`Settings`), and the frame's
 residual gates and marker size (:class:`Gates`, :class:`SizeRef`), found by the
 first stage that can. In the order ``Matcher.match_frame`` calls them:
@@ -33,10 +33,10 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap._assignment import assign_allowed
-from opticap._records import BlobTable, FrameBlobs, RigArrays, TriArrays
-from opticap._windows import by_x, window
-from opticap.triangulate import _project_kernel, _rays_kernel, _solve_kernel
+from opticap.correspondence._assignment import assign_allowed
+from opticap.correspondence._records import BlobTable, FrameBlobs, RigArrays, TriArrays
+from opticap.correspondence._windows import by_x, window
+from opticap.correspondence.triangulate import _project_kernel, _rays_kernel, _solve_kernel
 
 __all__: list[str] = []
 
@@ -44,7 +44,7 @@ _F8 = NDArray[np.float64]
 
 
 class Settings(NamedTuple):
-    """What the compiled stages need of :class:`opticap.match.MatchSettings`, the rig
+    """What the compiled stages need of :class:`opticap.correspondence.match.MatchSettings`, the rig
     and the flags; built once by the Matcher. Pixels are ideal px."""
 
     iterations: int
@@ -168,7 +168,7 @@ def solve_rows(
     out: TriArrays,
 ) -> None:  # pragma: no cover - compiled
     """Triangulate ``groups[rows]`` (rows of ``blob_xy``, -1 for none) into those rows
-    of ``out`` (as :func:`opticap.triangulate.triangulate_groups`)."""
+    of ``out`` (as :func:`opticap.correspondence.triangulate.triangulate_groups`)."""
     n, C = len(rows), groups.shape[1]
     xy = np.full((n, C, 2), np.nan)
     for k in range(n):
@@ -198,7 +198,7 @@ def solve_rows(
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _depth(P: _F8, c: int, x0: float, x1: float, x2: float) -> float:  # pragma: no cover
-    """Camera ``c``'s depth of a point, as :func:`opticap.triangulate._project_kernel`."""
+    """Camera ``c``'s depth of a point, as :func:`.triangulate._project_kernel`."""
     return P[c, 2, 0] * x0 + P[c, 2, 1] * x1 + P[c, 2, 2] * x2 + P[c, 2, 3]
 
 

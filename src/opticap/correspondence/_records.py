@@ -52,7 +52,7 @@ class RigArrays(NamedTuple):
 
 class TriArrays(NamedTuple):
     """A triangulation as the compiled stages carry it: one row per group, the fields
-    of :class:`opticap.triangulate.Triangulation` (there read-only, here written in
+    of :class:`opticap.correspondence.triangulate.Triangulation` (there read-only, here written in
     place by the solver).
 
     Fields
@@ -70,7 +70,7 @@ class TriArrays(NamedTuple):
     ray_angle_deg : (G,) float64
         Largest angle between the lines of two used rays, degrees.
     flags : (G,) uint8
-        :class:`opticap.points.PointFlag` bits.
+        :class:`opticap.model.points.PointFlag` bits.
     valid : (G,) bool
     """
 
@@ -86,7 +86,7 @@ class TriArrays(NamedTuple):
 
 class FrameBlobs(NamedTuple):
     """One frame's usable blobs (finite ideal px), local indices 0..N-1 sorted by
-    camera (:func:`opticap._match_kernels.frame_blobs`).
+    camera (:func:`opticap.correspondence._match_kernels.frame_blobs`).
 
     Fields
     ------
@@ -122,8 +122,8 @@ class FrameBlobs(NamedTuple):
 
 
 class BlobTable(NamedTuple):
-    """The columns of a :class:`opticap.blobs.Blobs` table that the matcher reads
-    (:func:`opticap._match_kernels.frame_blobs`), in the table's dtypes.
+    """The columns of a :class:`opticap.model.blobs.Blobs` table that the matcher reads
+    (:func:`opticap.correspondence._match_kernels.frame_blobs`), in the table's dtypes.
 
     Fields
     ------
@@ -134,7 +134,7 @@ class BlobTable(NamedTuple):
     xu, yu : (N,) float64
         Ideal (undistorted) px.
     marker_count, flags : (N,) int
-        The detector's marker count and :class:`opticap.blobs.BlobFlag` bits.
+        The detector's marker count and :class:`opticap.model.blobs.BlobFlag` bits.
     area : (N,) float
         px^2.
     """

@@ -17,7 +17,7 @@ the learned shape, unless a shape is given with another origin).
 - :func:`rigid_poses` poses a body in every frame (:class:`RigidPoses`).
 - :func:`fill_rigid` puts a segment's missing markers where the segment's pose,
   fitted to its other markers, says (status FILLED_RIGID); run it before
-  :func:`opticap.gapfill.fill_gaps`, which leaves FILLED_RIGID samples alone
+  :func:`opticap.tracking.gapfill.fill_gaps`, which leaves FILLED_RIGID samples alone
   and uses them as anchors.
 """
 
@@ -35,8 +35,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from opticap.errors import OpticapError
-from opticap.fileio import csv_text, format_floats, write_text
-from opticap.trajectories import Status, Trajectories
+from opticap.io.fileio import csv_text, format_floats, write_text
+from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
     "PoseWeighting",

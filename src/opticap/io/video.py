@@ -1,7 +1,7 @@
 """Write videos: lossless FFV1 in Matroska, or lossy H.264 in MP4.
 
 The synthetic renderer writes its camera views with this module; the frame
-sources in :mod:`opticap.frames` read them back.
+sources in :mod:`opticap.io.frames` read them back.
 
 Two kinds of video:
 
@@ -47,7 +47,7 @@ from av.video.reformatter import ColorRange, Colorspace, Interpolation
 from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
-from opticap.frames import as_rate
+from opticap.io.frames import as_rate
 
 __all__ = [
     "LOSSLESS_PIXEL_FORMATS",

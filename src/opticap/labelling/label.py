@@ -1,6 +1,6 @@
 """Labelling: names for tracked markers, from a marker set and a learned subject model.
 
-The tracker (:mod:`opticap.track`) gives anonymous tracks that break at long
+The tracker (:mod:`opticap.tracking.track`) gives anonymous tracks that break at long
 occlusions; this module names them. Three steps, all on MEASURED samples only
 (never on the tracker's coasted predictions):
 
@@ -45,7 +45,7 @@ occlusions; this module names them. Three steps, all on MEASURED samples only
    one marker); otherwise the track stays unlabelled and is reported with the
    reason. Never forced.
 
-The result is a :class:`~opticap.trajectories.Trajectories` with one column per
+The result is a :class:`~opticap.model.trajectories.Trajectories` with one column per
 marker of the set (in the set's order, ``labelled`` True) followed by the
 tracks that stayed unlabelled (their track ids, ``labelled`` False), and
 ``metadata["labelling"]``: the marker set, the initial fit, every named piece
@@ -72,11 +72,11 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from opticap.errors import OpticapError
-from opticap.fileio import write_text
-from opticap.geometry import rotation_about, rotation_between
-from opticap.markerset import MarkerSet
-from opticap.rigid import kabsch, learn_shape
-from opticap.trajectories import Status, Trajectories
+from opticap.io.fileio import write_text
+from opticap.labelling.rigid import kabsch, learn_shape
+from opticap.model.geometry import rotation_about, rotation_between
+from opticap.model.markerset import MarkerSet
+from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
     "InitialFit",
@@ -724,7 +724,7 @@ def initialise(
     Parameters
     ----------
     traj : Trajectories
-        Unlabelled tracks (:func:`opticap.track.track_take`).
+        Unlabelled tracks (:func:`opticap.tracking.track.track_take`).
     markerset : MarkerSet
     settings : LabelSettings, optional
 
@@ -1114,7 +1114,7 @@ def label(
     Parameters
     ----------
     traj : Trajectories
-        Unlabelled tracks (track ids), as :func:`opticap.track.track_take` gives.
+        Unlabelled tracks (track ids), as :func:`opticap.tracking.track.track_take` gives.
     markerset : MarkerSet
     settings : LabelSettings, optional
     model : SubjectModel, optional
