@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from opticap.errors import DataFileError, OpticapError
-from opticap.io.fileio import natural_key
+from opticap.fileio import natural_key
 from opticap.model.blobs import BLOBS_FORMAT_VERSION, BlobFlag, Blobs, FrameIndex
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"

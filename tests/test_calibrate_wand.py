@@ -378,7 +378,7 @@ def _measure_blobs(video_folder: Path, names: tuple[str, ...], threshold: float 
 
 @pytest.mark.slow
 def test_rendered_wand_take_and_floor_board(tmp_path: Path):
-    from opticap.io.fileio import load_npz
+    from opticap.fileio import load_npz
     from opticap.synth.scene import scene_from_dict
     from opticap.synth.take import render_settings, scene_rig
     from opticap.synth.wand import write_wand_take

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from opticap import __version__
+from opticap._version import __version__
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -243,7 +243,7 @@ def test_csv_long_and_wide(tmp_path: Path) -> None:
 def test_text_exports_are_written_a_chunk_of_frames_at_a_time(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A long take's CSV and TRC text is never built whole: chunks of 7 frames
     give the bytes one chunk gives (gzip included)."""
-    import opticap.io.fileio as fileio_module
+    import opticap.fileio as fileio_module
     import opticap.model.trajectories as traj_module
 
     traj = take(40)

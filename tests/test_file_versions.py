@@ -13,7 +13,7 @@ import pytest
 import tomli_w
 
 from opticap.errors import MarkerSetError, OpticapError, SceneError
-from opticap.io.fileio import toml_text
+from opticap.fileio import toml_text
 from opticap.io.rigfile import RIG_FORMAT_VERSION, save_rig
 from opticap.labelling.label import SUBJECT_MODEL_VERSION, SubjectModel
 from opticap.model.blobs import Blobs

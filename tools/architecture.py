@@ -48,7 +48,7 @@ BOXES = {
     ),
     "io": (
         7.7, 0.4, 6.6, 1.6, "io/",
-        "frames (videos, image folders) · video\nrigfile · c3d · trc · axes · fileio", "#eeeeee",
+        "frames (videos, image folders) · video\nrigfile · c3d · trc · axes", "#eeeeee",
     ),
 }  # fmt: skip
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from opticap._version import __version__
 
 #: The curated entry points, in pipeline order: public name -> (module, name there).
 #: Two differ from their home's name, which is also a module's (``opticap.labelling.label``,

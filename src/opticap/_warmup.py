@@ -20,11 +20,11 @@ from typing import Any
 
 def _kernels() -> Iterator[Any]:
     """The loop's largest compiled functions (their cache tells whether it is warm)."""
-    from opticap.correspondence import _match_kernels as m
-    from opticap.tracking import _track_kernels as t
+    from opticap.correspondence import match
+    from opticap.tracking import track
 
-    yield from (m.predicted_stage, m.geometry_stage, m.leftover_pairs, m.result_stage)
-    yield from (t.frame_update, t.predict)
+    yield from match.LARGEST_KERNELS
+    yield from track.LARGEST_KERNELS
 
 
 def is_cached() -> bool:

@@ -29,7 +29,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from opticap import __version__
+from opticap._version import __version__
 from opticap.errors import OpticapError
 from opticap.io.axes import UP_DIRECTIONS
 
@@ -101,7 +101,7 @@ def _print_json(record: dict[str, Any]) -> None:
     """The one JSON object of a command's ``--json``: its record, with the version."""
     import json
 
-    from opticap.io.fileio import json_safe
+    from opticap.fileio import json_safe
 
     print(json.dumps(json_safe({"opticap_version": __version__, **record}), indent=1))
 
@@ -338,7 +338,7 @@ def _board_spec(
 
 def _camera_sources(sources: list[str], pattern: str) -> dict[str, Any]:
     """``NAME=PATH`` pairs, or one folder holding a sub-folder per camera."""
-    from opticap.io.fileio import natural_key
+    from opticap.fileio import natural_key
 
     out: dict[str, Any] = {}
     for item in sources:
@@ -897,7 +897,7 @@ def detect_preview(
     from opticap.detect.bright import make_detector
     from opticap.detect.mask import load_mask_png
     from opticap.detect.run import preview
-    from opticap.io.fileio import write_bytes
+    from opticap.fileio import write_bytes
     from opticap.io.frames import SyncedTake
 
     take = SyncedTake.from_folder(videos)
@@ -1443,7 +1443,7 @@ def reconstruct_command(
     import time
     import tomllib
 
-    from opticap.io.fileio import write_text
+    from opticap.fileio import write_text
     from opticap.io.rigfile import load_rig, rig_to_toml
     from opticap.reconstruct import check_take, default_settings_toml, load_settings
     from opticap.reconstruct import reconstruct as run

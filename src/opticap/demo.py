@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from opticap.io.fileio import toml_text
+from opticap.fileio import toml_text
 from opticap.synth.scene import (
     CalibrationScene,
     MotionScene,
@@ -65,7 +65,7 @@ def _calibrate_intrinsics(take: Path, progress: ProgressCallback | None) -> list
     from opticap.calibrate.boards import ChessboardSpec
     from opticap.calibrate.detect import detect_folder
     from opticap.calibrate.intrinsics import calibrate_intrinsics
-    from opticap.io.fileio import natural_key
+    from opticap.fileio import natural_key
     from opticap.io.rigfile import load_rig, save_rig
 
     true_rig = load_rig(take / "rig.toml")

@@ -41,13 +41,13 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from opticap import __version__
 from opticap._memory import release_freed_memory
+from opticap._version import __version__
 from opticap._warmup import build_in_child
 from opticap.correspondence.match import MatchSettings
 from opticap.errors import OpticapError
+from opticap.fileio import json_safe, toml_text, write_text
 from opticap.io.axes import UP_DIRECTIONS
-from opticap.io.fileio import json_safe, toml_text, write_text
 from opticap.labelling.label import LabelSettings
 from opticap.model.blobs import Blobs
 from opticap.model.rig import Rig
@@ -351,7 +351,7 @@ def load_settings(
 
 def settings_toml(settings: ReconstructSettings) -> str:
     """The settings as a settings file's text: ``format`` and ``version`` first, then
-    one table per section, every array on one line (:func:`opticap.io.fileio.toml_text`)."""
+    one table per section, every array on one line (:func:`opticap.fileio.toml_text`)."""
     doc = {"format": SETTINGS_FORMAT, "version": SETTINGS_FORMAT_VERSION, **settings.to_dict()}
     return toml_text(doc)
 

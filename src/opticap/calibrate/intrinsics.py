@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from opticap.calibrate.detect import BoardDetection, FolderDetections
 from opticap.calibrate.errors import CalibrationError
-from opticap.io.fileio import write_bytes
+from opticap.fileio import write_bytes
 from opticap.model.camera import Camera
 
 __all__ = [

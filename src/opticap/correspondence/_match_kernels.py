@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from opticap.correspondence._assignment import assign_allowed
 from opticap.correspondence._records import BlobTable, FrameBlobs, RigArrays, TriArrays
 from opticap.correspondence._windows import by_x, window
-from opticap.correspondence.triangulate import _project_kernel, _rays_kernel, _solve_kernel
+from opticap.correspondence.triangulate import project_kernel, rays_kernel, solve_kernel
 
 __all__: list[str] = []
 
@@ -181,7 +181,7 @@ def solve_rows(
         np.empty((n, 3)), np.empty(n), np.empty((n, C)), np.empty(n), np.empty(n, np.int16),
         np.empty(n), np.empty(n, np.uint8), np.empty(n, np.bool_),
     )  # fmt: skip
-    _solve_kernel(xy, rig.P, rig.K, rig.R, s.iterations, s.min_angle_deg, s.near_flag, sol)
+    solve_kernel(xy, rig.P, rig.K, rig.R, s.iterations, s.min_angle_deg, s.near_flag, sol)
     for k in range(n):
         g = rows[k]
         for j in range(3):
@@ -198,7 +198,7 @@ def solve_rows(
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _depth(P: _F8, c: int, x0: float, x1: float, x2: float) -> float:  # pragma: no cover
-    """Camera ``c``'s depth of a point, as :func:`.triangulate._project_kernel`."""
+    """Camera ``c``'s depth of a point, as :func:`.triangulate.project_kernel`."""
     return P[c, 2, 0] * x0 + P[c, 2, 1] * x1 + P[c, 2, 2] * x2 + P[c, 2, 3]
 
 
@@ -1015,7 +1015,7 @@ def predicted_stage(
     keep = keep[:n_keep]
     pos = positions[keep]
     sigma = sigma_m[keep]
-    xy, depth = _project_kernel(P, pos)
+    xy, depth = project_kernel(P, pos)
     radius = prediction_radius(sigma, depth, rig.focal, s)
     near_blob = nearest_blobs(xy, depth, radius, fr.xy, fr.starts, np.ones(len(fr.xy), np.bool_))
     two = _n_used(near_blob) >= 2
@@ -1183,7 +1183,7 @@ def geometry_stage(
         gap[k] = a + _off_ray(seed, centres[camera[v[k]]], rays[v[k]])
     keep = best_seeds(u, v, gap)
     u, v, seeds = u[keep], v[keep], seeds[keep]
-    xy, depth = _project_kernel(P, seeds)
+    xy, depth = project_kernel(P, seeds)
     radius = np.full((len(u), n_cam), s.reproject_px)
     grown = nearest_blobs(xy, depth, radius, blob_xy, starts, avail)
     for k in range(len(u)):
@@ -1361,7 +1361,7 @@ def deblend_points(
     touched = np.unique(pts)
     cur = _copy_tri(tri)
     for _ in range(3):
-        proj, depth = _project_kernel(P, cur.points_world)
+        proj, depth = project_kernel(P, cur.points_world)
         new_xy = xy.copy()
         moved = False
         for q in range(n_merged):
@@ -1385,7 +1385,7 @@ def deblend_points(
         xy = new_xy
         n = len(touched)
         sol = empty_tri(n, C)
-        _solve_kernel(
+        solve_kernel(
             np.ascontiguousarray(xy[touched]), P, rig.K, rig.R, s.iterations, s.min_angle_deg,
             s.near_flag, sol,
         )  # fmt: skip
@@ -1516,7 +1516,7 @@ def result_stage(
         for g in range(G):
             for j in range(3):
                 X[g, j] = _finite_or(X[g, j], 0.0, _MAX, -_MAX)
-        xy, depth = _project_kernel(rig.P, X)
+        xy, depth = project_kernel(rig.P, X)
         n = _n_used(groups)
         front = np.empty((G, C), np.bool_)
         for g in range(G):
@@ -1569,7 +1569,7 @@ def explain_merged(
     if len(candidates) == 0 or taken.shape[0] == 0:
         return
     tri = solve(blob_xy, taken, rig, s)
-    xy, _ = _project_kernel(rig.P, tri.points_world)  # NaN where invalid or behind
+    xy, _ = project_kernel(rig.P, tri.points_world)  # NaN where invalid or behind
     for b in candidates:
         reach = s.reproject_px
         r = np.sqrt(area[b] / np.pi)
@@ -1611,7 +1611,7 @@ def held_blobs(
     if len(keep) == 0 or not free.any():
         return held
     pos = positions[keep]
-    xy, depth = _project_kernel(P, pos)
+    xy, depth = project_kernel(P, pos)
     radius = prediction_radius(sigma_m[keep], depth, rig.focal, s)
     near = nearest_blobs(xy, depth, radius, blob_xy, fr.starts, free)
     best = np.full(n, np.inf)
@@ -2100,7 +2100,7 @@ def frame_blobs(
         any_area |= np.isfinite(area[k])
     if any_area:
         merged_like |= large_for_camera(camera, area, n_cam, s.merged_area_ratio)
-    rays = _rays_kernel(rig.ray_matrices, camera, xy)
+    rays = rays_kernel(rig.ray_matrices, camera, xy)
     starts = np.searchsorted(camera, np.arange(n_cam + 1))
     # The rows given, copied: one array type whatever the caller's (a view, read-only).
     given = rows.copy()

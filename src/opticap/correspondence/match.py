@@ -79,6 +79,13 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+#: The loop's largest compiled functions, whose cache says whether it is warm
+#: (:mod:`opticap._warmup`).
+LARGEST_KERNELS = (
+    _kernels.predicted_stage, _kernels.geometry_stage, _kernels.leftover_pairs,
+    _kernels.result_stage,
+)  # fmt: skip
+
 AmbiguityRule = Literal["auto", "order", "residual", "skip"]
 
 

@@ -154,7 +154,7 @@ class RigGeometry:
         c = np.ascontiguousarray(np.broadcast_to(np.asarray(cam, dtype=np.int64), (len(xy),)))
         if len(c) and (c.min() < 0 or c.max() >= self.n_cameras):
             raise IndexError(f"camera index out of range 0..{self.n_cameras - 1}")
-        return _rays_kernel(self.ray_matrices, c, xy)
+        return rays_kernel(self.ray_matrices, c, xy)
 
     def project(self, points_world: ArrayLike) -> tuple[_F8, _F8]:
         """Project world points into every camera, in ideal pixels.
@@ -171,7 +171,7 @@ class RigGeometry:
             behind the camera).
         """
         X = np.ascontiguousarray(np.asarray(points_world, dtype=np.float64).reshape(-1, 3))
-        return _project_kernel(self.P, X)
+        return project_kernel(self.P, X)
 
     @cached_property
     def ray_matrices(self) -> _F8:
@@ -180,7 +180,7 @@ class RigGeometry:
 
 
 @numba.njit(cache=True, nogil=True)
-def _project_kernel(P: _F8, X: _F8) -> tuple[_F8, _F8]:  # pragma: no cover - compiled
+def project_kernel(P: _F8, X: _F8) -> tuple[_F8, _F8]:  # pragma: no cover - compiled
     """:meth:`RigGeometry.project`: (C, N, 2) ideal px (NaN unless depth > 0), (C, N) depth."""
     n_cam, n = P.shape[0], X.shape[0]
     xy = np.empty((n_cam, n, 2))
@@ -202,7 +202,7 @@ def _project_kernel(P: _F8, X: _F8) -> tuple[_F8, _F8]:  # pragma: no cover - co
 
 
 @numba.njit(cache=True, nogil=True)
-def _rays_kernel(M: _F8, cam: NDArray[np.int64], xy: _F8) -> _F8:  # pragma: no cover - compiled
+def rays_kernel(M: _F8, cam: NDArray[np.int64], xy: _F8) -> _F8:  # pragma: no cover - compiled
     """:meth:`RigGeometry.rays`: unit world directions ``M[cam] (x, y, 1)``, normalised."""
     out = np.empty((xy.shape[0], 3))
     for k in range(xy.shape[0]):
@@ -340,7 +340,7 @@ def _direction(
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve_kernel(
+def solve_kernel(
     xy: _F8,  # (n, C, 2) ideal pixels, NaN where unused
     P: _F8,  # (C, 3, 4)
     K: _F8,  # (C, 3, 3)
@@ -580,7 +580,7 @@ def _solve(geometry: RigGeometry, xy: _F8, iterations: int, min_angle_deg: float
         raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
     G, C = xy.shape[:2]
     out: dict[str, Any] = _empty(G, C)
-    _solve_kernel(
+    solve_kernel(
         np.ascontiguousarray(xy),
         geometry.P,
         geometry.K,

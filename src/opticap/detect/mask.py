@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import DataFileError
-from opticap.io.fileio import write_bytes
+from opticap.fileio import write_bytes
 from opticap.model.blobs import Blobs
 
 __all__ = [

@@ -45,7 +45,7 @@ from opticap.detect.bright import BrightDetector, BrightSettings, make_detector
 from opticap.detect.colour import ColourDetector, ColourSettings, plane_range_of
 from opticap.detect.mask import load_mask_png
 from opticap.errors import FrameSourceError, OpticapError
-from opticap.io.fileio import natural_key
+from opticap.fileio import natural_key
 from opticap.io.frames import VIDEO_SUFFIXES, Frame, FrameSource, SyncedTake, open_source
 from opticap.model.blobs import BlobFlag, Blobs
 

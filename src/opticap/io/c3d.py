@@ -849,9 +849,9 @@ def write_c3d(
     DataFileError
         If the file cannot be written.
     """
-    from opticap import __version__
+    from opticap._version import __version__
+    from opticap.fileio import write_atomic
     from opticap.io.axes import rotation_to_up
-    from opticap.io.fileio import write_atomic
     from opticap.model.trajectories import Status
 
     path = Path(path)

@@ -44,7 +44,7 @@ from av.video.reformatter import ColorRange, Interpolation
 from numpy.typing import NDArray
 
 from opticap.errors import FrameSourceError
-from opticap.io.fileio import natural_key
+from opticap.fileio import natural_key
 
 __all__ = [
     "IMAGE_SUFFIXES",

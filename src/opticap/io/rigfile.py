@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from opticap.errors import RigFileError
-from opticap.io.fileio import toml_text, write_bytes
+from opticap.fileio import toml_text, write_bytes
 from opticap.model.camera import Camera, CameraModelError
 from opticap.model.geometry import rotation_from_rodrigues
 from opticap.model.rig import Rig, WorldFrame
@@ -311,7 +311,7 @@ def _toml_safe(value: Any) -> Any:
 def save_rig(rig: Rig, path: str | Path) -> Path:
     """Write a rig file in the aniposelib layout, opticap's own data under ``[metadata]``.
 
-    Every array is on one line (:func:`opticap.io.fileio.toml_text`): a camera is nine
+    Every array is on one line (:func:`opticap.fileio.toml_text`): a camera is nine
     lines, and floats read back bit for bit.
 
     The file is written to a temporary name and renamed, so an interrupted

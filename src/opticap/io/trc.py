@@ -84,8 +84,8 @@ def write_trc(
         For trajectories without frames or markers, a marker id with a tab or
         a line break, or an unknown unit or axis.
     """
+    from opticap.fileio import TEXT_CHUNK_FRAMES, write_text_chunks
     from opticap.io.axes import rotation_to_up
-    from opticap.io.fileio import TEXT_CHUNK_FRAMES, write_text_chunks
 
     path = Path(path)
     f, m = traj.status.shape
@@ -148,7 +148,7 @@ def read_trc(path: str | os.PathLike[str]) -> MarkerMotion:
         ``"<path>: line N: ..."`` for a file that is missing, not a TRC file, or
         whose header and rows disagree.
     """
-    from opticap.io.fileio import open_text
+    from opticap.fileio import open_text
 
     path = Path(path)
     lines = open_text(path).splitlines()

@@ -72,7 +72,7 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from opticap.errors import OpticapError
-from opticap.io.fileio import write_text
+from opticap.fileio import write_text
 from opticap.labelling.rigid import kabsch, learn_shape
 from opticap.model.geometry import rotation_about, rotation_between
 from opticap.model.markerset import MarkerSet

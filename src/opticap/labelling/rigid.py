@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from opticap.errors import OpticapError
-from opticap.io.fileio import csv_text, format_floats, write_text
+from opticap.fileio import csv_text, format_floats, write_text
 from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [

@@ -27,7 +27,7 @@ a new table. Files: NPZ (:meth:`Blobs.save`, :meth:`Blobs.load`) and CSV
 (:meth:`Blobs.from_csv`, :meth:`Blobs.to_csv`); layouts in ``docs/formats.md``.
 
 This module also holds the pieces that :mod:`opticap.model.points` and
-:mod:`opticap.model.trajectories` share: :class:`FrameIndex`, :func:`opticap.io.fileio.natural_key`
+:mod:`opticap.model.trajectories` share: :class:`FrameIndex`, :func:`opticap.fileio.natural_key`
 and the NPZ reading and writing with a format version.
 """
 
@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
 
 from opticap.errors import DataFileError, OpticapError
-from opticap.io.fileio import (
+from opticap.fileio import (
     csv_text,
     format_floats,
     load_npz,

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import DataFileError
-from opticap.io.fileio import (
+from opticap.fileio import (
     csv_text,
     format_floats,
     load_npz,

@@ -19,7 +19,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
 
-from opticap.io.fileio import json_default
+from opticap.fileio import json_default
 
 __all__ = [
     "FrameIndex",

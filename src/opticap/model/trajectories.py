@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import DataFileError
-from opticap.io.fileio import (
+from opticap.fileio import (
     TEXT_CHUNK_FRAMES,
     csv_text,
     format_floats,

@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from opticap import __version__
+from opticap._version import __version__
 from opticap.errors import OpticapError
+from opticap.fileio import json_safe, write_text
 from opticap.io.axes import UP_AXES, rotation_to_up
 from opticap.io.c3d import MarkerMotion, write_c3d
-from opticap.io.fileio import json_safe, write_text
 from opticap.io.trc import write_trc
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Trajectories

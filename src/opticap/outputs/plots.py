@@ -2,7 +2,7 @@
 
 Every function renders with Matplotlib's Agg canvas on its own ``Figure`` (no
 pyplot, no global state, nothing shown), writes the PNG atomically
-(:func:`opticap.io.fileio.write_bytes`) and returns its path. The PNG carries no
+(:func:`opticap.fileio.write_bytes`) and returns its path. The PNG carries no
 date or software version, so the same input gives the same bytes.
 """
 
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from opticap.io.fileio import write_bytes
+from opticap.fileio import write_bytes
 from opticap.model.trajectories import Status, Trajectories
 from opticap.outputs.quality import RESIDUAL_BIN_PX, Quality, Reprojection, ReprojectionSummary
 

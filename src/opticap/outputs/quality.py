@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
-from opticap.io.fileio import json_safe
+from opticap.fileio import json_safe
 from opticap.model.trajectories import Status, Trajectories
 
 if TYPE_CHECKING:

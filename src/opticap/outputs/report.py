@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from opticap.io.fileio import write_text
+from opticap.fileio import write_text
 from opticap.model.trajectories import Trajectories
 from opticap.outputs.quality import Quality, Reprojection, ReprojectionSummary, assess, reproject
 

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import OpticapError
-from opticap.io.fileio import write_text
+from opticap.fileio import write_text
 from opticap.model.markerset import MarkerSet
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Status, Trajectories

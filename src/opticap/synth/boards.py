@@ -61,7 +61,7 @@ from opticap.calibrate.boards import (
     spec_from_dict,
 )
 from opticap.errors import DataFileError, SceneError
-from opticap.io.fileio import load_npz, save_npz, toml_text, write_bytes
+from opticap.fileio import load_npz, save_npz, toml_text, write_bytes
 from opticap.io.rigfile import save_rig
 from opticap.model.camera import Camera
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig

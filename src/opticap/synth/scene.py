@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from opticap.errors import SceneError
-from opticap.io.fileio import toml_text
+from opticap.fileio import toml_text
 
 __all__ = [
     "SCENE_FORMAT_VERSION",

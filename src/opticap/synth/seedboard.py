@@ -327,7 +327,7 @@ def seed_board_take(
     from opticap.detect.colour import ColourSettings
     from opticap.detect.run import detect_take
     from opticap.errors import DataFileError, SceneError
-    from opticap.io.fileio import natural_key
+    from opticap.fileio import natural_key
     from opticap.io.rigfile import save_rig
     from opticap.model.rig import WorldFrame
     from opticap.synth.boards import (

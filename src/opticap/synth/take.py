@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import SceneError
-from opticap.io.fileio import save_npz, write_bytes
+from opticap.fileio import save_npz, write_bytes
 from opticap.io.rigfile import load_rig, save_rig
 from opticap.model.rig import Rig
 from opticap.synth.jobs import (

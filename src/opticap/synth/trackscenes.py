@@ -617,7 +617,7 @@ def render_track_scene(
     Path
         ``folder`` (videos in ``folder / "videos"``).
     """
-    from opticap.io.fileio import save_npz, write_bytes
+    from opticap.fileio import save_npz, write_bytes
     from opticap.io.rigfile import save_rig
     from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
     from opticap.synth.render import RenderSettings

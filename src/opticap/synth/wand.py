@@ -98,7 +98,7 @@ def write_wand_take(
     """
     from dataclasses import replace
 
-    from opticap.io.fileio import save_npz
+    from opticap.fileio import save_npz
     from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
 
     folder = Path(folder)

@@ -19,8 +19,8 @@ from numpy.typing import NDArray
 from opticap.correspondence._assignment import assign_allowed
 from opticap.correspondence._records import RigArrays
 from opticap.correspondence._windows import by_x, window
-from opticap.correspondence.triangulate import _project_kernel as _project
-from opticap.correspondence.triangulate import _rays_kernel
+from opticap.correspondence.triangulate import project_kernel as _project
+from opticap.correspondence.triangulate import rays_kernel
 
 __all__: list[str] = []
 
@@ -727,7 +727,7 @@ def frame_update(
         rows_xy = np.empty((len(ks), 2))
         rows_xy[:, 0] = xu[free_rows[picks]]
         rows_xy[:, 1] = yu[free_rows[picks]]
-        rays = _rays_kernel(ray_matrices, cams, rows_xy)
+        rays = rays_kernel(ray_matrices, cams, rows_xy)
         for q in range(len(ks)):
             ti, c = cand[ks[q]], cams[q]
             ray = rays[q]

@@ -59,6 +59,10 @@ __all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
 
 logger = logging.getLogger(__name__)
 
+#: The loop's largest compiled functions, whose cache says whether it is warm
+#: (:mod:`opticap._warmup`).
+LARGEST_KERNELS = (_kernels.frame_update, _kernels.predict)
+
 MotionModel = Literal["velocity", "acceleration"]
 
 
