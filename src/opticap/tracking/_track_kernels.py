@@ -628,44 +628,53 @@ def _sample_rows(
     return len(track_ids)
 
 
-@numba.njit(cache=True, nogil=True)
-def frame_update(
-    state: TrackState,
-    m: FramePoints,
-    blobs: BlobColumns,
-    rig: RigArrays,
-    s: Settings,
-    frame: int,
-    next_id: int,
-) -> FrameUpdate:  # pragma: no cover - compiled
-    """``Tracker.step`` after the frame's match: points to tracks, the Kalman updates
-    (along single cameras' rays for the confirmed tracks left), samples, and the
-    tracks confirmed, lost and started.
+class Claims(NamedTuple):
+    """Which track each of a frame's points went to (:func:`claim_points`).
 
-    Tracks measured in the previous frame claim points first; two of them on one
-    marker keep the longer run, and the other's point is a second image; the
-    tracks coasting may then claim what is left (re-identification), where
-    decidable. ``state``'s arrays are updated in place (``X``, ``P``, ``last``,
-    ``run``, ``confirmed``, ``wide``), and the tracks after the frame returned
-    (:class:`FrameUpdate`).
+    Fields
+    ------
+    point_track : (K,) int64
+        Each point's track row, -1 for none.
+    second : (K,) bool
+        Points that are a second image of a claimed marker (they start no track).
+    undecidable : (a,) int64
+        Points whose re-identification was undecidable, and ``candidates`` (a, T)
+        their candidate tracks' ids, the chosen first, -1 padded.
+    cov : (K, 3, 3) float64
+        Each point's covariance from its rays, m^2 (:func:`measurement_covariance`),
+        and ``extra`` (K,) the variance it has besides in every direction.
     """
-    ids, X, P, last, run, confirmed, wide = state
-    points, residual_px, residual_mm, n_cameras, ray_angle_deg, used, unused_rows = m
-    xu, yu, blob_camera, rig_index = blobs
-    centres, P_cam, ray_matrices, focal = rig.centres, rig.P, rig.ray_matrices, rig.focal
-    measured_status, predicted_status = s.measured_status, s.predicted_status
-    n_pts, T = len(points), len(ids)
+
+    point_track: NDArray[np.int64]
+    second: NDArray[np.bool_]
+    undecidable: NDArray[np.int64]
+    candidates: NDArray[np.int64]
+    cov: _F8
+    extra: _F8
+
+
+@numba.njit(cache=True, nogil=True)
+def claim_points(
+    state: TrackState, m: FramePoints, rig: RigArrays, s: Settings, frame: int
+) -> Claims:  # pragma: no cover - compiled
+    """Points to tracks: the tracks measured in the previous frame claim first; two of
+    them on one marker keep the longer run, and the other's point is a second image;
+    the tracks coasting may then claim what is left (re-identification), where
+    decidable (:func:`assign_points`)."""
+    points, T = m.points, len(state.ids)
+    n_pts = len(points)
     point_track = np.full(n_pts, -1, np.int64)
-    r_all = measurement_variance(points, ray_angle_deg, n_cameras, residual_mm, centres, s)
     second = np.zeros(n_pts, np.bool_)
     amb_point = np.zeros(0, np.int64)
     amb_ids = np.zeros((0, max(T, 1)), np.int64)
     cov = np.zeros((0, 3, 3))
     extra = np.zeros(0)
     if T and n_pts:
-        cov, extra = measurement_covariance(points, used, residual_mm, centres, focal, s)
+        cov, extra = measurement_covariance(
+            points, m.used, m.residual_mm, rig.centres, rig.focal, s
+        )
         for first in (True, False):
-            group = np.flatnonzero((frame - last <= 1) == first)
+            group = np.flatnonzero((frame - state.last <= 1) == first)
             free = np.flatnonzero((point_track < 0) & ~second)
             if len(group) and len(free):
                 pt, a_pt, a_ids = assign_points(
@@ -678,13 +687,23 @@ def frame_update(
                     pad[:, : a_ids.shape[1]] = a_ids
                     amb_ids = np.concatenate((amb_ids, pad))
             if first and s.second_image_m > 0:
-                release_one_of_two(points, point_track, run, s.second_image_m)
+                release_one_of_two(points, point_track, state.run, s.second_image_m)
                 second = second_images(points, point_track, s.second_image_m)
-    # Updates from the points; a point from nearly parallel rays is known only
-    # to its covariance along the innovation.
-    idx = np.flatnonzero(point_track >= 0)
-    tr = point_track[idx]
-    measured = np.zeros(T, np.bool_)
+    return Claims(point_track, second, amb_point, amb_ids, cov, extra)
+
+
+@numba.njit(cache=True, nogil=True)
+def point_updates(
+    state: TrackState, m: FramePoints, claims: Claims, r_all: _F8, s: Settings
+) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    """The Kalman update of every track from its point (variance ``r_all``); a point
+    from nearly parallel rays is known only to its covariance along the innovation
+    (``anisotropic``). Returns which tracks were measured."""
+    X, P, points = state.X, state.P, m.points
+    cov, extra = claims.cov, claims.extra
+    idx = np.flatnonzero(claims.point_track >= 0)
+    tr = claims.point_track[idx]
+    measured = np.zeros(len(state.ids), np.bool_)
     for q in range(len(idx)):
         k, i = idx[q], tr[q]
         r = r_all[k]
@@ -704,44 +723,162 @@ def frame_update(
                 r = max(r, r_dir)
         _kalman_update(X, P, i, points[k, 0], points[k, 1], points[k, 2], r)
         measured[i] = True
-    # Single-camera updates along rays for the confirmed tracks still unmeasured. They
-    # refine the state but do not reset the loss clock.
+    return measured
+
+
+@numba.njit(cache=True, nogil=True)
+def ray_updates(
+    state: TrackState, m: FramePoints, blobs: BlobColumns, rig: RigArrays, s: Settings,
+    measured: NDArray[np.bool_],
+) -> tuple[NDArray[np.int64], _F8]:  # fmt: skip  # pragma: no cover - compiled
+    """Single-camera updates along rays for the confirmed tracks still unmeasured: each
+    takes its free blob (:func:`single_blob_picks`) and is moved to the nearest point
+    of that blob's ray. They refine the state but do not reset the loss clock.
+    Returns the tracks so updated and their rays (n, 6: origin, unit direction)."""
+    X, P = state.X, state.P
+    xu, yu, blob_camera, rig_index = blobs
+    centres, focal = rig.centres, rig.focal
     single_t = np.zeros(0, np.int64)
     single_ray = np.zeros((0, 6))
-    cand = np.flatnonzero(~measured & confirmed)
-    if s.single_camera and len(cand) and len(unused_rows):
-        free_rows = unused_rows[np.isfinite(xu[unused_rows])]
-        cam = rig_index[blob_camera[free_rows].astype(np.int64)]
-        pred = np.empty((len(cand), 3))
-        sigma = np.empty(len(cand))
-        for q in range(len(cand)):
-            pred[q] = X[cand[q], 0]
-            sigma[q] = np.sqrt(P[cand[q], 0, 0] + s.measurement_var)
-        xy, depth = _project(P_cam, pred)
-        gate = RayGate(s.predict_px, s.gate_sigma, s.ray_gate_px)
-        ks, picks, cams = single_blob_picks(
-            cam, xu[free_rows], yu[free_rows], xy, depth, sigma, focal, gate
-        )
-        single_t = cand[ks]
-        single_ray = np.empty((len(ks), 6))
-        rows_xy = np.empty((len(ks), 2))
-        rows_xy[:, 0] = xu[free_rows[picks]]
-        rows_xy[:, 1] = yu[free_rows[picks]]
-        rays = rays_kernel(ray_matrices, cams, rows_xy)
-        for q in range(len(ks)):
-            ti, c = cand[ks[q]], cams[q]
-            ray = rays[q]
-            o = centres[c]
-            w0, w1, w2 = X[ti, 0, 0] - o[0], X[ti, 0, 1] - o[1], X[ti, 0, 2] - o[2]
-            t = (w0 * ray[0] + w1 * ray[1]) + w2 * ray[2]
-            lateral = 0.5 * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2) / focal[c]  # 0.5 px there
-            # As Python's float power (the C library's pow), not a product.
-            var = max(s.measurement_var, math.pow(lateral, 2.0))
-            _kalman_update(X, P, ti, o[0] + ray[0] * t, o[1] + ray[1] * t, o[2] + ray[2] * t, var)
-            single_ray[q, 0], single_ray[q, 1], single_ray[q, 2] = o[0], o[1], o[2]
-            single_ray[q, 3], single_ray[q, 4], single_ray[q, 5] = ray[0], ray[1], ray[2]
-    # Samples of existing tracks (measured, along a ray, coasting), then the new ones.
-    new = np.flatnonzero((point_track < 0) & ~second)
+    cand = np.flatnonzero(~measured & state.confirmed)
+    unused_rows = m.unused_rows
+    if not (s.single_camera and len(cand) and len(unused_rows)):
+        return single_t, single_ray
+    free_rows = unused_rows[np.isfinite(xu[unused_rows])]
+    cam = rig_index[blob_camera[free_rows].astype(np.int64)]
+    pred = np.empty((len(cand), 3))
+    sigma = np.empty(len(cand))
+    for q in range(len(cand)):
+        pred[q] = X[cand[q], 0]
+        sigma[q] = np.sqrt(P[cand[q], 0, 0] + s.measurement_var)
+    xy, depth = _project(rig.P, pred)
+    gate = RayGate(s.predict_px, s.gate_sigma, s.ray_gate_px)
+    ks, picks, cams = single_blob_picks(
+        cam, xu[free_rows], yu[free_rows], xy, depth, sigma, focal, gate
+    )
+    single_t = cand[ks]
+    single_ray = np.empty((len(ks), 6))
+    rows_xy = np.empty((len(ks), 2))
+    rows_xy[:, 0] = xu[free_rows[picks]]
+    rows_xy[:, 1] = yu[free_rows[picks]]
+    rays = rays_kernel(rig.ray_matrices, cams, rows_xy)
+    for q in range(len(ks)):
+        ti, c = cand[ks[q]], cams[q]
+        ray = rays[q]
+        o = centres[c]
+        w0, w1, w2 = X[ti, 0, 0] - o[0], X[ti, 0, 1] - o[1], X[ti, 0, 2] - o[2]
+        t = (w0 * ray[0] + w1 * ray[1]) + w2 * ray[2]
+        lateral = 0.5 * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2) / focal[c]  # 0.5 px there
+        # As Python's float power (the C library's pow), not a product.
+        var = max(s.measurement_var, math.pow(lateral, 2.0))
+        _kalman_update(X, P, ti, o[0] + ray[0] * t, o[1] + ray[1] * t, o[2] + ray[2] * t, var)
+        single_ray[q, 0], single_ray[q, 1], single_ray[q, 2] = o[0], o[1], o[2]
+        single_ray[q, 3], single_ray[q, 4], single_ray[q, 5] = ray[0], ray[1], ray[2]
+    return single_t, single_ray
+
+
+@numba.njit(cache=True, nogil=True)
+def frame_samples(
+    state: TrackState, m: FramePoints, claims: Claims, single: tuple[NDArray[np.int64], _F8],
+    coasting: NDArray[np.int64], new_ids: NDArray[np.int64], s: Settings, frame: int,
+) -> _F8:  # fmt: skip  # pragma: no cover - compiled
+    """The frame's samples (:data:`N_SAMPLE_COLUMNS`): the measured tracks, those
+    updated along a ray (``single``: rows and rays), the ``coasting`` ones at their
+    prediction, then the new tracks ``new_ids`` at the points nobody claimed."""
+    ids, X = state.ids, state.X
+    points, residual_px, residual_mm, n_cameras = (
+        m.points,
+        m.residual_px,
+        m.residual_mm,
+        m.n_cameras,
+    )
+    single_t, single_ray = single
+    idx = np.flatnonzero(claims.point_track >= 0)
+    tr = claims.point_track[idx]
+    new = np.flatnonzero((claims.point_track < 0) & ~claims.second)
+    rows = np.empty((len(idx) + len(single_t) + len(coasting) + len(new), N_SAMPLE_COLUMNS))
+    n = _sample_rows(
+        rows, frame, ids[tr], points[idx], s.measured_status, residual_px[idx], n_cameras[idx],
+        residual_mm[idx],
+    )  # fmt: skip
+    for q in range(len(single_t)):
+        rows[n, 0], rows[n, 1] = frame, ids[single_t[q]]
+        rows[n, 2:5] = X[single_t[q], 0]
+        rows[n, 5], rows[n, 6], rows[n, 7], rows[n, 8] = s.measured_status, np.nan, 1, np.nan
+        rows[n, 9:15] = single_ray[q]
+        n += 1
+    nan = np.full(len(coasting), np.nan)
+    n += _sample_rows(
+        rows[n:], frame, ids[coasting], X[coasting, 0], s.predicted_status, nan,
+        np.zeros(len(coasting), np.int64), nan,
+    )  # fmt: skip
+    n += _sample_rows(
+        rows[n:], frame, new_ids, points[new], s.measured_status, residual_px[new],
+        n_cameras[new], residual_mm[new],
+    )  # fmt: skip
+    return rows
+
+
+@numba.njit(cache=True, nogil=True)
+def next_state(
+    state: TrackState, alive: NDArray[np.int64], points_new: _F8, new_ids: NDArray[np.int64],
+    s: Settings, frame: int,
+) -> TrackState:  # fmt: skip  # pragma: no cover - compiled
+    """The tracks ``alive`` and one new tentative track at each of ``points_new``: at
+    rest, with the measurement's variance in position and the initial speed's (and
+    acceleration's) in the rest of the state."""
+    ids, X, P, last, run, confirmed, wide = state
+    k = X.shape[1]
+    n_new = len(new_ids)
+    X0 = np.zeros((n_new, k, 3))
+    P0 = np.zeros((n_new, k, k))
+    for q in range(n_new):
+        X0[q, 0] = points_new[q]
+        P0[q, 0, 0] = s.measurement_var
+        P0[q, 1, 1] = s.speed_var
+        if k == 3:
+            P0[q, 2, 2] = s.accel_var
+    return TrackState(
+        np.concatenate((ids[alive], new_ids)),
+        np.concatenate((X[alive], X0)),
+        np.concatenate((P[alive], P0)),
+        np.concatenate((last[alive], np.full(n_new, frame, np.int64))),
+        np.concatenate((run[alive], np.ones(n_new, np.int64))),
+        np.concatenate((confirmed[alive], np.zeros(n_new, np.bool_))),
+        np.concatenate((wide[alive], np.zeros(n_new, np.bool_))),
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def frame_update(
+    state: TrackState,
+    m: FramePoints,
+    blobs: BlobColumns,
+    rig: RigArrays,
+    s: Settings,
+    frame: int,
+    next_id: int,
+) -> FrameUpdate:  # pragma: no cover - compiled
+    """``Tracker.step`` after the frame's match: points to tracks (:func:`claim_points`),
+    the Kalman updates (:func:`point_updates`, then along single cameras' rays for the
+    confirmed tracks left: :func:`ray_updates`), the tracks confirmed and lost, the
+    samples (:func:`frame_samples`) and the tracks started (:func:`next_state`).
+
+    ``state``'s arrays are updated in place (``X``, ``P``, ``last``, ``run``,
+    ``confirmed``, ``wide``), and the tracks after the frame returned
+    (:class:`FrameUpdate`).
+    """
+    ids, last, run, confirmed, wide = state.ids, state.last, state.run, state.confirmed, state.wide
+    T = len(ids)
+    r_all = measurement_variance(
+        m.points, m.ray_angle_deg, m.n_cameras, m.residual_mm, rig.centres, s
+    )
+    claims = claim_points(state, m, rig, s, frame)
+    measured = point_updates(state, m, claims, r_all, s)
+    single_t, single_ray = ray_updates(state, m, blobs, rig, s, measured)
+    idx = np.flatnonzero(claims.point_track >= 0)
+    tr = claims.point_track[idx]
+    new = np.flatnonzero((claims.point_track < 0) & ~claims.second)
     single = np.zeros(T, np.bool_)
     single[single_t] = True
     for i in range(T):
@@ -751,57 +888,22 @@ def frame_update(
         else:
             run[i] = 0
     for q in range(len(idx)):
-        wide[tr[q]] |= n_cameras[idx[q]] >= 3
+        wide[tr[q]] |= m.n_cameras[idx[q]] >= 3
     newly = ~confirmed & (run >= s.confirm_frames) & (wide | (run >= s.confirm_two_frames))
     confirmed |= newly
     coasting = np.flatnonzero(~measured & ~single & confirmed)
-    rows = np.empty((len(idx) + len(single_t) + len(coasting) + len(new), N_SAMPLE_COLUMNS))
-    n = _sample_rows(
-        rows, frame, ids[tr], points[idx], measured_status, residual_px[idx], n_cameras[idx],
-        residual_mm[idx],
-    )  # fmt: skip
-    for q in range(len(single_t)):
-        rows[n, 0], rows[n, 1] = frame, ids[single_t[q]]
-        rows[n, 2:5] = X[single_t[q], 0]
-        rows[n, 5], rows[n, 6], rows[n, 7], rows[n, 8] = measured_status, np.nan, 1, np.nan
-        rows[n, 9:15] = single_ray[q]
-        n += 1
-    nan = np.full(len(coasting), np.nan)
-    n += _sample_rows(
-        rows[n:], frame, ids[coasting], X[coasting, 0], predicted_status, nan,
-        np.zeros(len(coasting), np.int64), nan,
-    )  # fmt: skip
+    new_ids = np.arange(next_id, next_id + len(new))
+    rows = frame_samples(state, m, claims, (single_t, single_ray), coasting, new_ids, s, frame)
     # Tentative tracks that missed a frame die; confirmed ones are lost after coasting
     # too long. New tracks from the points nobody claimed.
     alive = np.flatnonzero((measured | confirmed) & (frame - last <= s.max_coast))
-    new_ids = np.arange(next_id, next_id + len(new))
-    n += _sample_rows(
-        rows[n:], frame, new_ids, points[new], measured_status, residual_px[new],
-        n_cameras[new], residual_mm[new],
-    )  # fmt: skip
-    k = X.shape[1]
-    X0 = np.zeros((len(new), k, 3))
-    P0 = np.zeros((len(new), k, k))
-    for q in range(len(new)):
-        X0[q, 0] = points[new[q]]
-        P0[q, 0, 0] = s.measurement_var
-        P0[q, 1, 1] = s.speed_var
-        if k == 3:
-            P0[q, 2, 2] = s.accel_var
-    tracks = TrackState(
-        np.concatenate((ids[alive], new_ids)),
-        np.concatenate((X[alive], X0)),
-        np.concatenate((P[alive], P0)),
-        np.concatenate((last[alive], np.full(len(new), frame, np.int64))),
-        np.concatenate((run[alive], np.ones(len(new), np.int64))),
-        np.concatenate((confirmed[alive], np.zeros(len(new), np.bool_))),
-        np.concatenate((wide[alive], np.zeros(len(new), np.bool_))),
-    )
+    tracks = next_state(state, alive, m.points[new], new_ids, s, frame)
     # Undecidable re-identifications: the new track each such point started.
+    amb_point = claims.undecidable
     amb_new = np.empty(len(amb_point), np.int64)
     for q in range(len(amb_point)):
         amb_new[q] = new_ids[np.flatnonzero(new == amb_point[q])[0]]
-    return FrameUpdate(tracks, rows, next_id + len(new), ids[newly], amb_new, amb_ids)
+    return FrameUpdate(tracks, rows, next_id + len(new), ids[newly], amb_new, claims.candidates)
 
 
 @numba.njit(cache=True, nogil=True)
