@@ -339,6 +339,138 @@ def _direction(
     )
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _dlt(xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8) -> None:  # pragma: no cover
+    """Group ``g``'s linear (DLT) point into ``X``: rows ``u P_3 - P_1`` and
+    ``v P_3 - P_2`` of every used camera, solved by their normal equations; NaN if
+    singular."""
+    a00 = a01 = a02 = a11 = a12 = a22 = b0 = b1 = b2 = 0.0
+    for c in range(xy.shape[1]):
+        if not used[c]:
+            continue
+        u, v = xy[g, c, 0], xy[g, c, 1]
+        for row in range(2):
+            t = u if row == 0 else v
+            r0 = t * P[c, 2, 0] - P[c, row, 0]
+            r1 = t * P[c, 2, 1] - P[c, row, 1]
+            r2 = t * P[c, 2, 2] - P[c, row, 2]
+            r3 = t * P[c, 2, 3] - P[c, row, 3]
+            a00 += r0 * r0
+            a01 += r0 * r1
+            a02 += r0 * r2
+            a11 += r1 * r1
+            a12 += r1 * r2
+            a22 += r2 * r2
+            b0 += r0 * r3
+            b1 += r1 * r3
+            b2 += r2 * r3
+    ok, x0, x1, x2 = _sym3((a00, a01, a02, a11, a12, a22), (b0, b1, b2))
+    X[0], X[1], X[2] = -x0, -x1, -x2
+    if not ok:
+        X[0] = X[1] = X[2] = np.nan
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _gauss_newton_step(
+    xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8, h: _F8
+) -> None:  # pragma: no cover - compiled
+    """One Gauss-Newton step of ``X`` on group ``g``'s reprojection error in ideal
+    pixels (a step that is singular or not finite is not taken); ``h`` is scratch."""
+    a00 = a01 = a02 = a11 = a12 = a22 = b0 = b1 = b2 = 0.0
+    for c in range(xy.shape[1]):
+        if not used[c]:
+            continue
+        for k in range(3):
+            h[c, k] = P[c, k, 0] * X[0] + P[c, k, 1] * X[1] + P[c, k, 2] * X[2] + P[c, k, 3]
+        iz = 1.0 / h[c, 2]
+        uh = h[c, 0] * iz
+        vh = h[c, 1] * iz
+        eu = uh - xy[g, c, 0]
+        ev = vh - xy[g, c, 1]
+        ju0 = (P[c, 0, 0] - uh * P[c, 2, 0]) * iz
+        ju1 = (P[c, 0, 1] - uh * P[c, 2, 1]) * iz
+        ju2 = (P[c, 0, 2] - uh * P[c, 2, 2]) * iz
+        jv0 = (P[c, 1, 0] - vh * P[c, 2, 0]) * iz
+        jv1 = (P[c, 1, 1] - vh * P[c, 2, 1]) * iz
+        jv2 = (P[c, 1, 2] - vh * P[c, 2, 2]) * iz
+        a00 += ju0 * ju0 + jv0 * jv0
+        a01 += ju0 * ju1 + jv0 * jv1
+        a02 += ju0 * ju2 + jv0 * jv2
+        a11 += ju1 * ju1 + jv1 * jv1
+        a12 += ju1 * ju2 + jv1 * jv2
+        a22 += ju2 * ju2 + jv2 * jv2
+        b0 += ju0 * eu + jv0 * ev
+        b1 += ju1 * eu + jv1 * ev
+        b2 += ju2 * eu + jv2 * ev
+    ok, x0, x1, x2 = _sym3((a00, a01, a02, a11, a12, a22), (b0, b1, b2))
+    if ok and np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2):
+        X[0] -= x0
+        X[1] -= x1
+        X[2] -= x2
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _residuals(
+    xy: _F8, P: _F8, K: _F8, g: int, used: NDArray[np.bool_], X: _F8, h: _F8,
+    per_camera_px: _F8,
+) -> tuple[bool, float, float]:  # fmt: skip  # pragma: no cover - compiled
+    """Group ``g``'s reprojection errors (each camera's into ``per_camera_px[g]``):
+    whether ``X`` is in front of every used camera, the sum of squared errors (px^2)
+    and of squared distances of the rays from ``X`` (m^2)."""
+    in_front = True
+    err2_sum = 0.0
+    dist2_sum = 0.0
+    for c in range(xy.shape[1]):
+        if not used[c]:
+            continue
+        for k in range(3):
+            h[c, k] = P[c, k, 0] * X[0] + P[c, k, 1] * X[1] + P[c, k, 2] * X[2] + P[c, k, 3]
+        z = h[c, 2]
+        if not z > 0:
+            in_front = False
+        u, v = xy[g, c, 0], xy[g, c, 1]
+        du = h[c, 0] / z - u
+        dv = h[c, 1] / z - v
+        e2 = du * du + dv * dv
+        err2_sum += e2
+        per_camera_px[g, c] = np.sqrt(e2)
+        # |Y x m| / |m| with m = (xn, yn, 1) the observed direction, Y the point.
+        ifx = 1.0 / K[c, 0, 0]
+        ify = 1.0 / K[c, 1, 1]
+        xn = (u - K[c, 0, 2]) * ifx
+        yn = (v - K[c, 1, 2]) * ify
+        dxn = du * ifx
+        dyn = dv * ify
+        im2 = 1.0 / (xn * xn + yn * yn + 1.0)
+        cross = dxn * yn - dyn * xn
+        dist2_sum += (dxn * dxn + dyn * dyn + cross * cross) * z * z * im2
+    return in_front, err2_sum, dist2_sum
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _widest_angle_deg(
+    xy: _F8, K: _F8, R: _F8, g: int, used: NDArray[np.bool_], d: _F8
+) -> float:  # pragma: no cover - compiled
+    """The largest angle between two of group ``g``'s rays, degrees: from the largest
+    ``|d_i x d_j|^2 = 1 - (d_i . d_j)^2`` over pairs of unit world directions."""
+    C = xy.shape[1]
+    best = 0.0
+    for c in range(C):
+        if used[c]:
+            d[c, 0], d[c, 1], d[c, 2] = _direction(K, R, c, xy[g, c, 0], xy[g, c, 1])
+    for i in range(C):
+        if not used[i]:
+            continue
+        for j in range(i + 1, C):
+            if not used[j]:
+                continue
+            dot = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2]
+            s2 = 1.0 - dot * dot
+            if s2 > best:
+                best = s2
+    return float(np.degrees(np.arcsin(np.sqrt(min(best, 1.0)))))
+
+
 @numba.njit(cache=True, nogil=True)
 def solve_kernel(
     xy: _F8,  # (n, C, 2) ideal pixels, NaN where unused
@@ -350,7 +482,9 @@ def solve_kernel(
     near_flag: int,
     out: TriArrays,  # (n,) rows, written
 ) -> None:  # pragma: no cover - compiled; equal to the NumPy reference in the tests
-    """The method of the module docstring on each group of ``xy``, into ``out``'s rows."""
+    """The method of the module docstring on each group of ``xy``, into ``out``'s rows:
+    the linear point (:func:`_dlt`), ``iterations`` Gauss-Newton steps, the residuals
+    (:func:`_residuals`) and the widest ray angle (:func:`_widest_angle_deg`)."""
     points, residual_px, per_camera_px = out.points_world, out.residual_px, out.per_camera_px
     residual_mm, n_cameras, ray_angle_deg = out.residual_mm, out.n_cameras, out.ray_angle_deg
     flags, valid = out.flags, out.valid
@@ -375,109 +509,12 @@ def solve_kernel(
             flags[g] = 0
             valid[g] = False
             continue
-        # Linear (DLT): rows u P_3 - P_1 and v P_3 - P_2, normal equations.
-        a00 = a01 = a02 = a11 = a12 = a22 = b0 = b1 = b2 = 0.0
-        for c in range(C):
-            if not used[c]:
-                continue
-            u, v = xy[g, c, 0], xy[g, c, 1]
-            for row in range(2):
-                t = u if row == 0 else v
-                r0 = t * P[c, 2, 0] - P[c, row, 0]
-                r1 = t * P[c, 2, 1] - P[c, row, 1]
-                r2 = t * P[c, 2, 2] - P[c, row, 2]
-                r3 = t * P[c, 2, 3] - P[c, row, 3]
-                a00 += r0 * r0
-                a01 += r0 * r1
-                a02 += r0 * r2
-                a11 += r1 * r1
-                a12 += r1 * r2
-                a22 += r2 * r2
-                b0 += r0 * r3
-                b1 += r1 * r3
-                b2 += r2 * r3
-        ok, x0, x1, x2 = _sym3((a00, a01, a02, a11, a12, a22), (b0, b1, b2))
-        X[0], X[1], X[2] = -x0, -x1, -x2
-        if not ok:
-            X[0] = X[1] = X[2] = nan
-        # Gauss-Newton on the reprojection error in ideal pixels.
+        _dlt(xy, P, g, used, X)
         for _ in range(iterations):
-            a00 = a01 = a02 = a11 = a12 = a22 = b0 = b1 = b2 = 0.0
-            for c in range(C):
-                if not used[c]:
-                    continue
-                for k in range(3):
-                    h[c, k] = P[c, k, 0] * X[0] + P[c, k, 1] * X[1] + P[c, k, 2] * X[2] + P[c, k, 3]
-                iz = 1.0 / h[c, 2]
-                uh = h[c, 0] * iz
-                vh = h[c, 1] * iz
-                eu = uh - xy[g, c, 0]
-                ev = vh - xy[g, c, 1]
-                ju0 = (P[c, 0, 0] - uh * P[c, 2, 0]) * iz
-                ju1 = (P[c, 0, 1] - uh * P[c, 2, 1]) * iz
-                ju2 = (P[c, 0, 2] - uh * P[c, 2, 2]) * iz
-                jv0 = (P[c, 1, 0] - vh * P[c, 2, 0]) * iz
-                jv1 = (P[c, 1, 1] - vh * P[c, 2, 1]) * iz
-                jv2 = (P[c, 1, 2] - vh * P[c, 2, 2]) * iz
-                a00 += ju0 * ju0 + jv0 * jv0
-                a01 += ju0 * ju1 + jv0 * jv1
-                a02 += ju0 * ju2 + jv0 * jv2
-                a11 += ju1 * ju1 + jv1 * jv1
-                a12 += ju1 * ju2 + jv1 * jv2
-                a22 += ju2 * ju2 + jv2 * jv2
-                b0 += ju0 * eu + jv0 * ev
-                b1 += ju1 * eu + jv1 * ev
-                b2 += ju2 * eu + jv2 * ev
-            ok, x0, x1, x2 = _sym3((a00, a01, a02, a11, a12, a22), (b0, b1, b2))
-            if ok and np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2):
-                X[0] -= x0
-                X[1] -= x1
-                X[2] -= x2
-        # Residuals: reprojection (px), distance of the rays (m), largest ray angle.
+            _gauss_newton_step(xy, P, g, used, X, h)
         finite = np.isfinite(X[0]) and np.isfinite(X[1]) and np.isfinite(X[2])
-        in_front = True
-        err2_sum = 0.0
-        dist2_sum = 0.0
-        best = 0.0
-        for c in range(C):
-            if not used[c]:
-                continue
-            for k in range(3):
-                h[c, k] = P[c, k, 0] * X[0] + P[c, k, 1] * X[1] + P[c, k, 2] * X[2] + P[c, k, 3]
-            z = h[c, 2]
-            if not z > 0:
-                in_front = False
-            u, v = xy[g, c, 0], xy[g, c, 1]
-            du = h[c, 0] / z - u
-            dv = h[c, 1] / z - v
-            e2 = du * du + dv * dv
-            err2_sum += e2
-            per_camera_px[g, c] = np.sqrt(e2)
-            # |Y x m| / |m| with m = (xn, yn, 1) the observed direction, Y the point.
-            ifx = 1.0 / K[c, 0, 0]
-            ify = 1.0 / K[c, 1, 1]
-            xn = (u - K[c, 0, 2]) * ifx
-            yn = (v - K[c, 1, 2]) * ify
-            dxn = du * ifx
-            dyn = dv * ify
-            im2 = 1.0 / (xn * xn + yn * yn + 1.0)
-            cross = dxn * yn - dyn * xn
-            dist2_sum += (dxn * dxn + dyn * dyn + cross * cross) * z * z * im2
-        # Largest |d_i x d_j|^2 = 1 - (d_i . d_j)^2 over pairs of unit world directions.
-        for c in range(C):
-            if used[c]:
-                d[c, 0], d[c, 1], d[c, 2] = _direction(K, R, c, xy[g, c, 0], xy[g, c, 1])
-        for i in range(C):
-            if not used[i]:
-                continue
-            for j in range(i + 1, C):
-                if not used[j]:
-                    continue
-                dot = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2]
-                s2 = 1.0 - dot * dot
-                if s2 > best:
-                    best = s2
-        angle = np.degrees(np.arcsin(np.sqrt(min(best, 1.0))))
+        in_front, err2_sum, dist2_sum = _residuals(xy, P, K, g, used, X, h, per_camera_px)
+        angle = _widest_angle_deg(xy, K, R, g, used, d)
         ray_angle_deg[g] = angle
         flags[g] = near_flag if angle < min_angle_deg else 0
         ok_g = finite and in_front
