@@ -396,24 +396,47 @@ def _hidden_by_body(
     return hidden
 
 
-def _observe_camera(
+@dataclass(frozen=True, eq=False)
+class _Seen:
+    """The marker images one camera would see (steps 1 and 2), one row per (frame, marker)."""
+
+    f_idx: NDArray[np.int64]
+    m_idx: NDArray[np.int64]
+    xy: FloatArray  # (n, 2) distorted px
+    area: FloatArray  # (n,) px^2
+    radius: FloatArray  # (n,) px
+    dist: FloatArray  # (n,) metres from the camera centre
+    true_xy: FloatArray  # (F, M, 2), every marker in front, hidden or not
+
+
+@dataclass(frozen=True, eq=False)
+class _Groups:
+    """Seen markers merged into blobs (step 3), with the self-occlusion of overlapping discs."""
+
+    n: int
+    shows: NDArray[np.bool_]  # per seen marker: enough of its disc uncovered
+    total: FloatArray  # per group: visible area, px^2
+    shown: NDArray[np.bool_]  # per group: something shows
+    gx: FloatArray
+    gy: FloatArray
+    count: NDArray[np.int64]
+    border: NDArray[np.bool_]
+    frame: NDArray[np.int64]
+    order: NDArray[np.int64]  # seen markers that show, by group, largest visible area first
+    lab_sorted: NDArray[np.int64]  # their groups
+    rank: NDArray[np.int64]  # their rank within the group
+
+
+def _seen_markers(
     camera: Camera,
     points: FloatArray,
     caps: tuple[FloatArray, FloatArray] | None,
     model: ObservationModel,
-    rng: np.random.Generator,
-    hidden: NDArray[np.bool_] | None = None,
-) -> _CameraBlobs:
+    hidden: NDArray[np.bool_] | None,
+) -> _Seen:
+    """Steps 1 and 2: project every known marker, then drop the hidden and the body-occluded."""
     n_frames, n_markers = points.shape[:2]
-    w, h = camera.size
     r_m = 0.5 * model.marker_diameter_m
-    # Static reflections are drawn first, so that they stay put whatever the motion.
-    n_ref = int(model.static_reflections)
-    ref_xy = np.column_stack(
-        [rng.uniform(0.05 * w, 0.95 * w, n_ref) - 0.5, rng.uniform(0.05 * h, 0.95 * h, n_ref) - 0.5]
-    )
-    ref_area = np.pi * rng.uniform(*_REFLECTION_RADIUS_PX, n_ref) ** 2
-
     # 1. Projection of every known marker in front of the camera.
     centres_cam = points @ camera.R_cam_from_world.T + camera.t_cam_from_world  # (F, M, 3)
     with np.errstate(invalid="ignore"):
@@ -433,9 +456,14 @@ def _observe_camera(
     f_idx, m_idx, xy, area = f_idx[keep], m_idx[keep], xy[keep], area[keep]
     radius = np.sqrt(area / np.pi)
     dist = np.linalg.norm(centres_cam[f_idx, m_idx], axis=1)
-    n = len(f_idx)
+    return _Seen(f_idx, m_idx, xy, area, radius, dist, true_xy)
 
-    # 3. Merging: pairs of the same frame whose discs overlap (or closer than merge_px).
+
+def _merge(seen: _Seen, model: ObservationModel, size: tuple[int, int]) -> _Groups:
+    """Step 3: pairs of the same frame whose discs overlap (or closer than merge_px) merge."""
+    w, h = size
+    xy, radius, area, f_idx = seen.xy, seen.radius, seen.area, seen.f_idx
+    n = len(f_idx)
     reach = 2.0 * float(radius.max()) if n else 0.0
     if model.merge_px is not None:
         reach = max(reach, float(model.merge_px))
@@ -454,11 +482,11 @@ def _observe_camera(
     if model.occlusion and overlap.any():
         oa, ob = a[overlap], b[overlap]
         lens = _lens_area(gap[overlap], radius[oa], radius[ob])
-        far = np.where(dist[oa] > dist[ob], oa, ob)
+        far = np.where(seen.dist[oa] > seen.dist[ob], oa, ob)
         fraction -= np.bincount(far, weights=lens, minlength=n) / area
     shows = fraction >= MIN_VISIBLE_FRACTION
     weight = np.where(shows, area * np.clip(fraction, 0.0, 1.0), 0.0)
-    total = np.bincount(label, weights=weight, minlength=n_groups)
+    total = np.asarray(np.bincount(label, weights=weight, minlength=n_groups), np.float64)
     # A group with nothing showing (a hidden marker that merge_px kept apart) is no blob.
     shown = total > 0
     safe = np.where(shown, total, 1.0)
@@ -480,26 +508,51 @@ def _observe_camera(
     lab_sorted = label[order]
     starts = np.searchsorted(lab_sorted, np.arange(n_groups))
     rank = np.arange(len(order)) - starts[lab_sorted]
+    return _Groups(
+        n_groups, shows, total, shown, gx, gy, count, border, g_frame, order, lab_sorted, rank
+    )
+
+
+def _observe_camera(
+    camera: Camera,
+    points: FloatArray,
+    caps: tuple[FloatArray, FloatArray] | None,
+    model: ObservationModel,
+    rng: np.random.Generator,
+    hidden: NDArray[np.bool_] | None = None,
+) -> _CameraBlobs:
+    """One camera's blobs: the model's steps in order (module notes), random draws in order."""
+    n_frames, n_markers = points.shape[:2]
+    w, h = camera.size
+    # Static reflections are drawn first, so that they stay put whatever the motion.
+    n_ref = int(model.static_reflections)
+    ref_xy = np.column_stack(
+        [rng.uniform(0.05 * w, 0.95 * w, n_ref) - 0.5, rng.uniform(0.05 * h, 0.95 * h, n_ref) - 0.5]
+    )
+    ref_area = np.pi * rng.uniform(*_REFLECTION_RADIUS_PX, n_ref) ** 2
+    seen = _seen_markers(camera, points, caps, model, hidden)
+    groups = _merge(seen, model, camera.size)
+    n_groups, count, order, lab_sorted = groups.n, groups.count, groups.order, groups.lab_sorted
 
     # 4. Drops.
-    kept = (rng.random(n_groups) >= model.drop_rate) & shown
+    kept = (rng.random(n_groups) >= model.drop_rate) & groups.shown
     visible = np.zeros((n_frames, n_markers), dtype=bool)
     member_kept = kept[lab_sorted]
-    visible[f_idx[order[member_kept]], m_idx[order[member_kept]]] = True
+    visible[seen.f_idx[order[member_kept]], seen.m_idx[order[member_kept]]] = True
     width = int(count.max()) if n_groups else 1
     members = []
     for k in range(max(width, 1)):
         col = np.full(n_groups, -1, dtype=np.int64)
-        sel = rank == k
-        col[lab_sorted[sel]] = m_idx[order[sel]]
+        sel = groups.rank == k
+        col[lab_sorted[sel]] = seen.m_idx[order[sel]]
         members.append(col[kept])
     # 5. Noise, then clip to the image.
     g = np.flatnonzero(kept)
     noise = rng.normal(0.0, model.noise_px, (len(g), 2))
-    mx = np.clip(gx[g] + noise[:, 0], -0.5, w - 0.5)
-    my = np.clip(gy[g] + noise[:, 1], -0.5, h - 0.5)
+    mx = np.clip(groups.gx[g] + noise[:, 0], -0.5, w - 0.5)
+    my = np.clip(groups.gy[g] + noise[:, 1], -0.5, h - 0.5)
     flags = np.where(count[g] >= 2, int(BlobFlag.MERGED), 0) | np.where(
-        border[g], int(BlobFlag.AT_BORDER), 0
+        groups.border[g], int(BlobFlag.AT_BORDER), 0
     )
 
     # 6. False blobs, 7. static reflections.
@@ -513,15 +566,15 @@ def _observe_camera(
     k_ref = len(ref_frame)
     extra = k_false + k_ref
     return _CameraBlobs(
-        frame=np.concatenate([g_frame[g], false_frame, ref_frame]),
+        frame=np.concatenate([groups.frame[g], false_frame, ref_frame]),
         x=np.concatenate([mx, false_x, np.tile(ref_xy[:, 0], n_frames)]),
         y=np.concatenate([my, false_y, np.tile(ref_xy[:, 1], n_frames)]),
-        area=np.concatenate([total[g], false_area, np.tile(ref_area, n_frames)]),
+        area=np.concatenate([groups.total[g], false_area, np.tile(ref_area, n_frames)]),
         count=np.concatenate([count[g], np.ones(extra, np.int64)]),
         flags=np.concatenate([flags.astype(np.int64), np.zeros(extra, np.int64)]),
         members=[np.concatenate([col, np.full(extra, -1, np.int64)]) for col in members],
         visible=visible,
-        true_xy=true_xy,
+        true_xy=seen.true_xy,
     )
 
 

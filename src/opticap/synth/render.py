@@ -358,6 +358,17 @@ def _pixel_grid(camera: Camera) -> tuple[NDArray[np.float64], NDArray[np.float64
     return norm, jinv
 
 
+#: Markers' indices, their image boxes' pixel bounds ``x0, y0, x1, y1`` and centres (camera).
+_Boxes = tuple[
+    NDArray[np.int64],
+    NDArray[np.int64],
+    NDArray[np.int64],
+    NDArray[np.int64],
+    NDArray[np.int64],
+    NDArray[np.float64],
+]
+
+
 # ---------------------------------------------------------------------------- renderer
 class CameraRenderer:
     """Renders one camera's frames.
@@ -523,37 +534,13 @@ class CameraRenderer:
         bright : (P,) float64 premultiplied brightness (0..1)
         drawn_area : (M,) float64 drawn area per marker, px^2
         """
-        cam = self.camera
-        w, h = cam.size
         r = self.radius
-        m = len(markers_world)
-        drawn = np.zeros(m, np.float64)
+        drawn = np.zeros(len(markers_world), np.float64)
         empty = (np.empty(0, np.int64), np.empty(0), np.empty(0), drawn)
-        centres = cam.world_to_cam(markers_world)
-        ok = np.all(np.isfinite(centres), axis=1) & (centres[:, 2] > r + 1e-3)
-        idx = np.flatnonzero(ok)
-        if idx.size == 0:
+        boxes = self._marker_boxes(markers_world)
+        if boxes is None:
             return empty
-        outline = cam.distort(outline_norm(centres[idx], r * 1.02, 24).reshape(-1, 2))
-        outline = outline.reshape(idx.size, 24, 2)
-        with np.errstate(invalid="ignore"):
-            lo = np.floor(np.min(outline, axis=1) - 1.0)
-            hi = np.ceil(np.max(outline, axis=1) + 1.0)
-            inside = (
-                np.all(np.isfinite(outline), axis=(1, 2))
-                & (hi[:, 0] >= 0)
-                & (lo[:, 0] <= w - 1)
-                & (hi[:, 1] >= 0)
-                & (lo[:, 1] <= h - 1)
-            )
-        idx, lo, hi = idx[inside], lo[inside], hi[inside]
-        if idx.size == 0:
-            return empty
-        x0 = np.clip(lo[:, 0], 0, w - 1).astype(np.int64)
-        y0 = np.clip(lo[:, 1], 0, h - 1).astype(np.int64)
-        x1 = np.clip(hi[:, 0], 0, w - 1).astype(np.int64)
-        y1 = np.clip(hi[:, 1], 0, h - 1).astype(np.int64)
-        c = centres[idx]
+        idx, x0, y0, x1, y1, c = boxes
         dist2 = np.sum(c * c, axis=1)
         cc = dist2 - r * r
 
@@ -603,13 +590,80 @@ class CameraRenderer:
             core_value = self._shade(bx[core], by[core], dd[core], co[core], cc[owner[core]], r)
 
         # Edge pixels (and every pixel of markers that may be hidden): sub-pixel rays.
-        offsets = self._offsets if offsets is None else offsets
-        ox, oy = offsets[:, 0], offsets[:, 1]
-        ss2 = len(ox)
+        ox, oy = (self._offsets if offsets is None else offsets).T
         j = jinv[edge]
         sx = (bx[edge, None] + j[:, 0, 0:1] * ox + j[:, 0, 1:2] * oy).ravel()
         sy = (by[edge, None] + j[:, 1, 0:1] * ox + j[:, 1, 1:2] * oy).ravel()
-        sub_owner = np.repeat(owner[edge], ss2)
+        cover, bright = self._edge_coverage(
+            sx, sy, owner[edge], len(ox), c, cc, (pi, pj), (ci, ck, ends_cam, rad)
+        )
+        flat_all = py * self.camera.size[0] + px
+        flat = np.concatenate([flat_all[core], flat_all[edge]])
+        cover = np.concatenate([np.ones(core.size), cover])
+        bright = np.concatenate([core_value, bright])
+        pixel_owner = np.concatenate([owner[core], owner[edge]])
+        drawn[idx] = np.bincount(pixel_owner, weights=cover, minlength=idx.size)
+        touched = cover > 0
+        return flat[touched], cover[touched], bright[touched], drawn
+
+    def _marker_boxes(self, markers_world: NDArray[np.float64]) -> _Boxes | None:
+        """Markers in front of the camera whose image box meets the image, with their boxes.
+
+        Returns the markers' indices, the boxes' clipped pixel bounds ``x0, y0, x1, y1``
+        (inclusive) and the markers' centres in the camera frame ``(n, 3)``; None for none.
+        """
+        cam = self.camera
+        w, h = cam.size
+        r = self.radius
+        centres = cam.world_to_cam(markers_world)
+        ok = np.all(np.isfinite(centres), axis=1) & (centres[:, 2] > r + 1e-3)
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return None
+        outline = cam.distort(outline_norm(centres[idx], r * 1.02, 24).reshape(-1, 2))
+        outline = outline.reshape(idx.size, 24, 2)
+        with np.errstate(invalid="ignore"):
+            lo = np.floor(np.min(outline, axis=1) - 1.0)
+            hi = np.ceil(np.max(outline, axis=1) + 1.0)
+            inside = (
+                np.all(np.isfinite(outline), axis=(1, 2))
+                & (hi[:, 0] >= 0)
+                & (lo[:, 0] <= w - 1)
+                & (hi[:, 1] >= 0)
+                & (lo[:, 1] <= h - 1)
+            )
+        idx, lo, hi = idx[inside], lo[inside], hi[inside]
+        if idx.size == 0:
+            return None
+        x0 = np.clip(lo[:, 0], 0, w - 1).astype(np.int64)
+        y0 = np.clip(lo[:, 1], 0, h - 1).astype(np.int64)
+        x1 = np.clip(hi[:, 0], 0, w - 1).astype(np.int64)
+        y1 = np.clip(hi[:, 1], 0, h - 1).astype(np.int64)
+        return idx, x0, y0, x1, y1, centres[idx]
+
+    def _edge_coverage(
+        self,
+        sx: NDArray[np.float64],
+        sy: NDArray[np.float64],
+        pixel_owner: NDArray[np.int64],
+        ss2: int,
+        c: NDArray[np.float64],
+        cc: NDArray[np.float64],
+        marker_pairs: tuple[NDArray[np.int64], NDArray[np.int64]],
+        capsule_pairs: tuple[
+            NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]
+        ],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Coverage and brightness of edge pixels from their ``ss2`` sub-pixel rays each.
+
+        ``(sx, sy, 1)`` are the rays, ``ss2`` consecutive ones per pixel of marker
+        ``pixel_owner``; a ray counts where it hits its own marker (centres ``c``,
+        ``cc = |c|^2 - r^2``) before any of the markers and capsules paired with it.
+        """
+        pi, pj = marker_pairs
+        ci, ck, ends_cam, rad = capsule_pairs
+        n_pixels = len(pixel_owner)
+        sub_owner = np.repeat(pixel_owner, ss2)
         a = sx * sx + sy * sy + 1.0
         b = sx * c[sub_owner, 0] + sy * c[sub_owner, 1] + c[sub_owner, 2]
         disc = b * b - a * cc[sub_owner]
@@ -620,7 +674,7 @@ class CameraRenderer:
         t_own = (b - np.sqrt(disc)) / a
         nearest = t_own.copy()
         # Hit sub-pixels are grouped by marker: where each marker's run starts.
-        counts = np.bincount(sub_owner, minlength=idx.size)
+        counts = np.bincount(sub_owner, minlength=len(c))
         starts = np.cumsum(counts) - counts
         if pi.size:
             rows = _ranges(starts[pi], counts[pi])
@@ -637,17 +691,10 @@ class CameraRenderer:
         if self.settings.mode == "ir":
             value = visible.astype(np.float64)
         else:
-            value = self._shade(sx, sy, a, c[sub_owner], cc[sub_owner], r) * visible
-        cover = np.bincount(sub_pixel, weights=visible, minlength=edge.size) / ss2
-        bright = np.bincount(sub_pixel, weights=value, minlength=edge.size) / ss2
-        flat_all = py * w + px
-        flat = np.concatenate([flat_all[core], flat_all[edge]])
-        cover = np.concatenate([np.ones(core.size), cover])
-        bright = np.concatenate([core_value, bright])
-        pixel_owner = np.concatenate([owner[core], owner[edge]])
-        drawn[idx] = np.bincount(pixel_owner, weights=cover, minlength=idx.size)
-        touched = cover > 0
-        return flat[touched], cover[touched], bright[touched], drawn
+            value = self._shade(sx, sy, a, c[sub_owner], cc[sub_owner], self.radius) * visible
+        cover = np.bincount(sub_pixel, weights=visible, minlength=n_pixels) / ss2
+        bright = np.bincount(sub_pixel, weights=value, minlength=n_pixels) / ss2
+        return cover, bright
 
     @staticmethod
     def _shade(

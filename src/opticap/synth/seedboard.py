@@ -58,15 +58,18 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from opticap.calibrate.boards import ChessboardSpec
 from opticap.errors import OpticapError
 from opticap.model.blobs import Blobs
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
-from opticap.synth.boards import ChessboardSpec
+
+if TYPE_CHECKING:
+    from opticap.calibrate.extrinsics import ExtrinsicsResult
 
 __all__ = [
     "BOARD_DISTANCE_M",
@@ -318,24 +321,10 @@ def seed_board_take(
     CalibrationError
         When a board is not found or a fit fails.
     """
-    import cv2
-
-    from opticap.calibrate.detect import detect_board, detect_folder
-    from opticap.calibrate.errors import CalibrationError
-    from opticap.calibrate.extrinsics import BoardObservation, calibrate_extrinsics
-    from opticap.calibrate.intrinsics import calibrate_intrinsics
     from opticap.detect.colour import ColourSettings
     from opticap.detect.run import detect_take
-    from opticap.errors import DataFileError, SceneError
-    from opticap.fileio import natural_key
+    from opticap.errors import SceneError
     from opticap.io.rigfile import save_rig
-    from opticap.model.rig import WorldFrame
-    from opticap.synth.boards import (
-        board_pose_in_camera,
-        render_board,
-        upright_board_pose,
-        write_calibration_images,
-    )
     from opticap.synth.rigs import seed_rig
 
     if int(n_frames) != n_frames or n_frames < 1:
@@ -348,74 +337,25 @@ def seed_board_take(
         raise SceneError(f"board_distance_m must be a positive number, got {board_distance_m!r}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    steps = ("render_calibration", "intrinsics", "extrinsics", "render_video", "detect")
-    timings: dict[str, float] = {}
-    t_begin = clock = time.perf_counter()
-
-    def done(step: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[step] = now - clock
-        clock = now
-        logger.info("seed board take: %s in %.2f s", step, timings[step])
-        if progress is not None:
-            progress(step, steps.index(step) + 1, len(steps))
+    clock = _StepClock(progress)
 
     true_rig = seed_rig(seed=seed)
     save_rig(true_rig, folder / "rig-true.toml")
 
     # 1. calibration imagery through the true lenses: hand-held views, then the upright board
     calibration = folder / "calibration"
-    write_calibration_images(
-        calibration, true_rig, n_views=int(n_views), chessboard=SEED_BOARD, seed=seed
-    )
-    R_wb, t_wb = upright_board_pose(
-        true_rig, SEED_BOARD, centre_world=board_centre(true_rig, board_distance_m)
-    )
-    (calibration / "world_upright").mkdir(exist_ok=True)
-    for i, cam in enumerate(true_rig):
-        R_cb, t_cb = board_pose_in_camera(cam, R_wb, t_wb)
-        image, _ = render_board(cam, SEED_BOARD, R_cb, t_cb, seed=seed * 1000 + 500 + i)
-        path = calibration / "world_upright" / f"{cam.name}.png"
-        if not cv2.imwrite(str(path), image):
-            raise DataFileError("could not write the image", path)
-    done("render_calibration")
+    R_wb, t_wb = _render_calibration(calibration, true_rig, int(n_views), board_distance_m, seed)
+    clock.done("render_calibration")
 
     # 2. intrinsics per camera from its chessboard views (the seed's k1, k2)
-    intrinsic_cameras = []
-    intrinsics_rms: dict[str, float] = {}
-    intrinsics_views: dict[str, int] = {}
-    for cam in true_rig:
-        files = sorted(
-            (calibration / "intrinsics" / cam.name).glob("chessboard_*.png"),
-            key=lambda p: natural_key(p.name),
-        )
-        result = calibrate_intrinsics(
-            detect_folder(files, SEED_BOARD, camera=cam.name), camera=cam.name, model="k1k2"
-        )
-        intrinsic_cameras.append(result.to_camera(cam.name))
-        intrinsics_rms[cam.name] = float(result.rms_px)
-        intrinsics_views[cam.name] = len(result.sources)
-    intrinsics = Rig(intrinsic_cameras, WorldFrame(origin="not posed: intrinsics only"))
-    done("intrinsics")
+    intrinsics, intrinsics_rms, intrinsics_views = _calibrate_intrinsics(calibration, true_rig)
+    clock.done("intrinsics")
 
     # 3. poses and the world from the upright board seen by both cameras
-    observations = []
-    for cam in intrinsics:
-        path = calibration / "world_upright" / f"{cam.name}.png"
-        grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if grey is None:
-            raise DataFileError("could not read the image", path)
-        found = detect_board(np.asarray(grey, dtype=np.uint8), SEED_BOARD, source=cam.name)
-        if found is None:
-            raise CalibrationError(f"camera {cam.name!r}: the upright chessboard was not found")
-        observations.append(BoardObservation.from_detection(cam.name, "upright", found))
-    extrinsics = calibrate_extrinsics(
-        intrinsics, observations, world="upright", origin_board=_SEED_ORIGIN_BOARD
-    )
+    extrinsics = _calibrate_upright(calibration, intrinsics)
     rig = extrinsics.rig
     save_rig(rig, folder / "rig-board.toml")
-    done("extrinsics")
+    clock.done("extrinsics")
 
     # 4. the markers on the true board's corners, rendered
     names, points_board, points_world = _marker_grid()
@@ -423,7 +363,7 @@ def seed_board_take(
     truth_xy = _render_markers(
         folder / "videos", true_rig, StaticMarkers(names, points_true), int(n_frames), seed, workers
     )
-    done("render_video")
+    clock.done("render_video")
 
     # 5. the seed's colour detector, undistorted with the calibrated rig
     blobs = detect_take(
@@ -432,8 +372,8 @@ def seed_board_take(
         workers=workers,
     ).with_undistortion(rig)
     blobs.save(folder / "blobs.npz")
-    done("detect")
-    timings["total"] = time.perf_counter() - t_begin
+    clock.done("detect")
+    clock.timings["total"] = time.perf_counter() - clock.begin
 
     # board world from the true world: x_w = R_WFB (R_wb^T (x_true - t_wb) - origin)
     R_world_from_true = R_WORLD_FROM_FLOOR_BOARD @ R_wb.T
@@ -453,7 +393,109 @@ def seed_board_take(
         intrinsics_rms_px=intrinsics_rms,
         intrinsics_views=intrinsics_views,
         extrinsics_rms_px=dict(extrinsics.rms_px),
-        timings_s=timings,
+        timings_s=clock.timings,
+    )
+
+
+#: The steps of :func:`seed_board_take`, in order (``progress``'s step names).
+_STEPS = ("render_calibration", "intrinsics", "extrinsics", "render_video", "detect")
+
+
+class _StepClock:
+    """Seconds per step of :func:`seed_board_take`, logged and reported to ``progress``."""
+
+    def __init__(self, progress: ProgressCallback | None) -> None:
+        self.progress = progress
+        self.timings: dict[str, float] = {}
+        self.begin = self.clock = time.perf_counter()
+
+    def done(self, step: str) -> None:
+        now = time.perf_counter()
+        self.timings[step] = now - self.clock
+        self.clock = now
+        logger.info("seed board take: %s in %.2f s", step, self.timings[step])
+        if self.progress is not None:
+            self.progress(step, _STEPS.index(step) + 1, len(_STEPS))
+
+
+def _render_calibration(
+    calibration: Path, true_rig: Rig, n_views: int, board_distance_m: float | None, seed: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Write the board images through the true lenses; the upright board's world pose back."""
+    import cv2
+
+    from opticap.errors import DataFileError
+    from opticap.synth.boards import (
+        board_pose_in_camera,
+        render_board,
+        upright_board_pose,
+        write_calibration_images,
+    )
+
+    write_calibration_images(
+        calibration, true_rig, n_views=n_views, chessboard=SEED_BOARD, seed=seed
+    )
+    R_wb, t_wb = upright_board_pose(
+        true_rig, SEED_BOARD, centre_world=board_centre(true_rig, board_distance_m)
+    )
+    (calibration / "world_upright").mkdir(exist_ok=True)
+    for i, cam in enumerate(true_rig):
+        R_cb, t_cb = board_pose_in_camera(cam, R_wb, t_wb)
+        image, _ = render_board(cam, SEED_BOARD, R_cb, t_cb, seed=seed * 1000 + 500 + i)
+        path = calibration / "world_upright" / f"{cam.name}.png"
+        if not cv2.imwrite(str(path), image):
+            raise DataFileError("could not write the image", path)
+    return R_wb, t_wb
+
+
+def _calibrate_intrinsics(
+    calibration: Path, true_rig: Rig
+) -> tuple[Rig, dict[str, float], dict[str, int]]:
+    """Each camera's intrinsics (k1, k2) from its chessboard views: the rig, RMS px and views."""
+    from opticap.calibrate.detect import detect_folder
+    from opticap.calibrate.intrinsics import calibrate_intrinsics
+    from opticap.fileio import natural_key
+    from opticap.model.rig import WorldFrame
+
+    intrinsic_cameras = []
+    intrinsics_rms: dict[str, float] = {}
+    intrinsics_views: dict[str, int] = {}
+    for cam in true_rig:
+        files = sorted(
+            (calibration / "intrinsics" / cam.name).glob("chessboard_*.png"),
+            key=lambda p: natural_key(p.name),
+        )
+        result = calibrate_intrinsics(
+            detect_folder(files, SEED_BOARD, camera=cam.name), camera=cam.name, model="k1k2"
+        )
+        intrinsic_cameras.append(result.to_camera(cam.name))
+        intrinsics_rms[cam.name] = float(result.rms_px)
+        intrinsics_views[cam.name] = len(result.sources)
+    intrinsics = Rig(intrinsic_cameras, WorldFrame(origin="not posed: intrinsics only"))
+    return intrinsics, intrinsics_rms, intrinsics_views
+
+
+def _calibrate_upright(calibration: Path, intrinsics: Rig) -> ExtrinsicsResult:
+    """Poses and the world from the upright board's image in every camera."""
+    import cv2
+
+    from opticap.calibrate.detect import detect_board
+    from opticap.calibrate.errors import CalibrationError
+    from opticap.calibrate.extrinsics import BoardObservation, calibrate_extrinsics
+    from opticap.errors import DataFileError
+
+    observations = []
+    for cam in intrinsics:
+        path = calibration / "world_upright" / f"{cam.name}.png"
+        grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if grey is None:
+            raise DataFileError("could not read the image", path)
+        found = detect_board(np.asarray(grey, dtype=np.uint8), SEED_BOARD, source=cam.name)
+        if found is None:
+            raise CalibrationError(f"camera {cam.name!r}: the upright chessboard was not found")
+        observations.append(BoardObservation.from_detection(cam.name, "upright", found))
+    return calibrate_extrinsics(
+        intrinsics, observations, world="upright", origin_board=_SEED_ORIGIN_BOARD
     )
 
 

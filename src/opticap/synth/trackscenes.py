@@ -63,7 +63,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -79,6 +79,9 @@ from opticap.synth.motion import (
 )
 from opticap.synth.observe import Observation, ObservationModel, observe
 from opticap.synth.rigs import ring_rig
+
+if TYPE_CHECKING:
+    from opticap.synth.render import RenderSettings
 
 __all__ = [
     "CROSSING_MARKERS",
@@ -330,31 +333,11 @@ def seed_occlusion_scene(
         )
     rig = _rig(n_cameras, seed)
     views = observe(points, rig, _clean(model), fps=fps, names=names).n_views  # (F, M)
-
-    # Every window start s: last seen before the gap a = s + margin - 1, first after b.
-    starts = np.arange(n_all - length + 1)
-    a = starts + margin_frames - 1
-    b = a + n_hidden_frames + 1
-    seen = views >= 2
-    chord = np.linalg.norm(points[b] - points[a], axis=-1)  # (S, M)
-    seen_cum = np.concatenate([np.zeros((1, seen.shape[1])), np.cumsum(seen, axis=0)])
-    before = seen_cum[a + 1] - seen_cum[starts]
-    after = seen_cum[starts + length] - seen_cum[b]
-    need = _MARGIN_SEEN_SHARE * margin_frames
-    ok = seen[a] & seen[b] & (before >= need) & (after >= need) & np.isfinite(chord)
-
-    groups: list[tuple[int, ...]]
-    if together:
-        groups = list(_neighbour_pairs(points))
-    else:
-        groups = [(names.index(n),) for n in SINGLE_CANDIDATES if n in names]
-    if not groups:
-        raise SceneError("no candidate markers to hide in the CMU excerpt")
-    cols = [list(g) for g in groups]
-    score = np.stack([np.where(ok[:, c].all(axis=1), chord[:, c].min(axis=1), -1.0) for c in cols])
-    order = np.argsort(-score, axis=None, kind="stable")  # groups x starts, best first
+    starts, score, groups = _window_scores(
+        points, views, names, together, margin_frames, n_hidden_frames
+    )
     chosen = None
-    for flat in order[:_MAX_TRIES]:
+    for flat in np.argsort(-score, axis=None, kind="stable")[:_MAX_TRIES]:  # best first
         g, s = np.unravel_index(flat, score.shape)
         if score[g, s] < 0:
             break
@@ -386,6 +369,45 @@ def seed_occlusion_scene(
     )
     logger.debug("seed_occlusion_scene: %s", description)
     return dataclasses.replace(scene, description=description)
+
+
+def _window_scores(
+    points: FloatArray,
+    views: NDArray[np.int64],
+    names: tuple[str, ...],
+    together: bool,
+    margin_frames: int,
+    n_hidden_frames: int,
+) -> tuple[NDArray[np.int64], FloatArray, list[tuple[int, ...]]]:
+    """Every window start, and per candidate group and start how far it moves while hidden.
+
+    Returns the starts ``(S,)``, the scores ``(G, S)`` (the group's smallest chord from
+    last seen to seen again, metres; -1 where the clean observation does not see it
+    well around the gap) and the ``G`` candidate groups of marker indices.
+    """
+    length = 2 * margin_frames + n_hidden_frames
+    # Every window start s: last seen before the gap a = s + margin - 1, first after b.
+    starts = np.arange(points.shape[0] - length + 1)
+    a = starts + margin_frames - 1
+    b = a + n_hidden_frames + 1
+    seen = views >= 2
+    chord = np.linalg.norm(points[b] - points[a], axis=-1)  # (S, M)
+    seen_cum = np.concatenate([np.zeros((1, seen.shape[1])), np.cumsum(seen, axis=0)])
+    before = seen_cum[a + 1] - seen_cum[starts]
+    after = seen_cum[starts + length] - seen_cum[b]
+    need = _MARGIN_SEEN_SHARE * margin_frames
+    ok = seen[a] & seen[b] & (before >= need) & (after >= need) & np.isfinite(chord)
+
+    groups: list[tuple[int, ...]]
+    if together:
+        groups = list(_neighbour_pairs(points))
+    else:
+        groups = [(names.index(n),) for n in SINGLE_CANDIDATES if n in names]
+    if not groups:
+        raise SceneError("no candidate markers to hide in the CMU excerpt")
+    cols = [list(g) for g in groups]
+    score = np.stack([np.where(ok[:, c].all(axis=1), chord[:, c].min(axis=1), -1.0) for c in cols])
+    return starts, score, groups
 
 
 def _frozen(array: NDArray[Any]) -> NDArray[Any]:
@@ -617,10 +639,7 @@ def render_track_scene(
     Path
         ``folder`` (videos in ``folder / "videos"``).
     """
-    from opticap.fileio import save_npz, write_bytes
-    from opticap.io.rigfile import save_rig
     from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
-    from opticap.synth.render import RenderSettings
     from opticap.synth.scene import Scene
 
     if not isinstance(scene, TrackScene):
@@ -631,17 +650,7 @@ def render_track_scene(
     (out / "truth").mkdir(exist_ok=True)
     truth = scene.observation.truth
     diameter = float(scene.observation.model.marker_diameter_m)
-    try:
-        settings = RenderSettings(
-            mode=mode,
-            marker_diameter_m=diameter,
-            exposure_s=0.0,
-            noise_sigma=float(noise_sigma),
-            occluders=True,
-            distractors=int(reflections),
-        )
-    except ValueError as exc:
-        raise SceneError(f"render settings: {exc}") from None
+    settings = _render_settings(mode, diameter, noise_sigma, reflections)
     names = truth.marker_ids
     body = _BodyCapsules(names, 0.5 * diameter) if set(CMU_BODY_MARKERS) <= set(names) else None
     motion = _FrameMotion(names, np.asarray(truth.positions), scene.fps, body)
@@ -668,8 +677,45 @@ def render_track_scene(
         render_camera, jobs, max(1, min(int(workers), len(jobs))), progress, "render"
     )
     by_name = {r["camera"]: r for r in results}
-    rig_names = scene.rig.names
+    _write_scene_files(out, scene, by_name, truth_times, mode, diameter, t_begin)
+    return out
 
+
+def _render_settings(
+    mode: Literal["ir", "colour"], diameter: float, noise_sigma: float, reflections: int
+) -> RenderSettings:
+    """The renderer's settings of a scene: sharp frames, the body as occluder."""
+    from opticap.synth.render import RenderSettings
+
+    try:
+        return RenderSettings(
+            mode=mode,
+            marker_diameter_m=diameter,
+            exposure_s=0.0,
+            noise_sigma=float(noise_sigma),
+            occluders=True,
+            distractors=int(reflections),
+        )
+    except ValueError as exc:
+        raise SceneError(f"render settings: {exc}") from None
+
+
+def _write_scene_files(
+    out: Path,
+    scene: TrackScene,
+    by_name: dict[str, dict[str, Any]],
+    truth_times: FloatArray,
+    mode: str,
+    diameter: float,
+    t_begin: float,
+) -> None:
+    """``rig.toml``, ``truth/trajectories.npz``, ``truth/image_truth.npz`` and ``manifest.json``."""
+    from opticap.fileio import save_npz, write_bytes
+    from opticap.io.rigfile import save_rig
+
+    truth = scene.observation.truth
+    names = truth.marker_ids
+    rig_names = scene.rig.names
     save_rig(scene.rig, out / "rig.toml")
     truth.save(out / "truth" / "trajectories.npz")
     image_truth: dict[str, NDArray[Any]] = {
@@ -703,4 +749,3 @@ def render_track_scene(
         len(rig_names),
         manifest["seconds"],
     )
-    return out
