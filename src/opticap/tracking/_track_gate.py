@@ -1,0 +1,461 @@
+"""The tracker's compiled gate (:mod:`._track_kernels`): each point's variance and
+covariance from its rays, the gated Mahalanobis pairs of points and predictions,
+the minimum-cost assignment with the undecidable re-identifications, the
+one-track-a-marker pass and second images, single-camera blob picks, the
+Kalman update.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from opticap.correspondence._assignment import assign_allowed
+from opticap.correspondence._windows import by_x, window
+from opticap.tracking._track_records import RayGate, Settings, TrackState
+
+_F8 = NDArray[np.float64]
+
+
+@numba.njit(cache=True, nogil=True)
+def release_one_of_two(
+    points: NDArray[np.float64],
+    point_track: NDArray[np.int64],
+    run: NDArray[np.int64],
+    within_m: float,
+) -> None:  # pragma: no cover - compiled
+    """``_one_track_a_marker``'s pass: claimed pairs in order (first point, then second).
+
+    Which pairs are close is settled before any point lets go; the claimed points
+    are sorted by x, so that a point looks only at those within ``within_m`` in x.
+    """
+    n = len(points)
+    claimed = np.flatnonzero(point_track >= 0)
+    order, xs = by_x(points[:, 0], claimed)
+    size = 2 * len(claimed) + 1
+    a_s, b_s = np.empty(size, np.int64), np.empty(size, np.int64)
+    m = 0
+    for i in claimed:
+        lo, hi = window(xs, points[i, 0], within_m)
+        for j in order[lo:hi]:
+            if j <= i:
+                continue
+            dx = points[i, 0] - points[j, 0]
+            dy = points[i, 1] - points[j, 1]
+            dz = points[i, 2] - points[j, 2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < within_m:
+                if m == size:
+                    size *= 2
+                    a_s = np.concatenate((a_s, np.empty(size - m, np.int64)))
+                    b_s = np.concatenate((b_s, np.empty(size - m, np.int64)))
+                a_s[m], b_s[m] = i, j
+                m += 1
+    a_s, b_s = a_s[:m], b_s[:m]
+    for q in np.argsort(a_s * n + b_s, kind="mergesort"):  # by first point, then second
+        i, j = a_s[q], b_s[q]
+        if point_track[i] < 0 or point_track[j] < 0:
+            continue
+        loser = i if run[point_track[i]] < run[point_track[j]] else j
+        point_track[loser] = -1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _solve_sym3(
+    a: tuple[float, float, float, float, float, float], b: tuple[float, float, float]
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """``A x = b`` for a symmetric positive definite 3x3 ``A`` (by its adjugate);
+    ``a`` is ``A``'s upper triangle (a00, a01, a02, a11, a12, a22)."""
+    a00, a01, a02, a11, a12, a22 = a
+    b0, b1, b2 = b
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    return (
+        (c00 * b0 + c01 * b1 + c02 * b2) * inv,
+        (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+        (c02 * b0 + c12 * b1 + c22 * b2) * inv,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def gate_pairs(
+    z: NDArray[np.float64],
+    pred: NDArray[np.float64],
+    var_pred: NDArray[np.float64],
+    cov: NDArray[np.float64],
+    extra: NDArray[np.float64],
+    limit_m: NDArray[np.float64],
+    gate2: float,
+) -> tuple[
+    NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]
+]:  # fmt: skip  # pragma: no cover - compiled
+    """:func:`assign_points`' gate: the (point, track) pairs of points ``z`` and
+    predictions ``pred`` that pass both the track's distance limit ``limit_m``
+    and the gate ``gate2`` on the Mahalanobis distance (the prediction's
+    variance ``var_pred`` in every direction plus the point's covariance:
+    ``cov`` from its rays, plus ``extra`` in every direction), by point and
+    then track. Returns points, tracks, Mahalanobis and squared distances.
+
+    The predictions are sorted by x, so that a point looks only at those within
+    the largest limit in x: the work grows with the pairs near each other.
+    """
+    n, n_tracks = len(z), len(pred)
+    order, xs = by_x(pred[:, 0], np.arange(n_tracks))
+    widest = limit_m.max() if n_tracks else 0.0
+    size = 4 * (n + 1)
+    e_i, e_j = np.empty(size, np.int64), np.empty(size, np.int64)
+    e_maha, e_d2 = np.empty(size), np.empty(size)
+    found = np.empty(n_tracks, np.int64)
+    m = 0
+    for i in range(n):
+        c = cov[i]
+        n_found = 0
+        lo, hi = window(xs, z[i, 0], widest)
+        for j in order[lo:hi]:
+            k = n_found  # insertion, so that the tracks come in index order
+            while k > 0 and found[k - 1] > j:
+                found[k] = found[k - 1]
+                k -= 1
+            found[k] = j
+            n_found += 1
+        for f in range(n_found):
+            j = found[f]
+            dx = z[i, 0] - pred[j, 0]
+            dy = z[i, 1] - pred[j, 1]
+            dz = z[i, 2] - pred[j, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if not d2 <= limit_m[j] * limit_m[j]:
+                continue
+            v = var_pred[j] + extra[i]
+            x0, x1, x2 = _solve_sym3(
+                (c[0, 0] + v, c[0, 1], c[0, 2], c[1, 1] + v, c[1, 2], c[2, 2] + v), (dx, dy, dz)
+            )
+            maha = dx * x0 + dy * x1 + dz * x2
+            if not maha <= gate2:
+                continue
+            if m == size:
+                size *= 2
+                e_i = np.concatenate((e_i, np.empty(size - m, np.int64)))
+                e_j = np.concatenate((e_j, np.empty(size - m, np.int64)))
+                e_maha = np.concatenate((e_maha, np.empty(size - m)))
+                e_d2 = np.concatenate((e_d2, np.empty(size - m)))
+            e_i[m], e_j[m], e_maha[m], e_d2[m] = i, j, maha, d2
+            m += 1
+    return e_i[:m], e_j[:m], e_maha[:m], e_d2[:m]
+
+
+MAX_FLOAT = float(np.finfo(np.float64).max)
+
+
+@numba.njit(cache=True, nogil=True)
+def ray_information(
+    points: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    focal: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    centroid_px: float,
+) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    """:func:`measurement_axes`' (K, 3, 3) information of each point: per
+    used camera ``(focal / (centroid_px * distance))**2`` times the projector
+    across the camera's ray (``I - u u^T``), plus the identity (a 1 m prior)."""
+    n_points, n_cam = used.shape
+    info = np.zeros((n_points, 3, 3))
+    u = np.empty(3)
+    for k in range(n_points):
+        for c in range(n_cam):
+            d0 = points[k, 0] - centres[c, 0]
+            d1 = points[k, 1] - centres[c, 1]
+            d2 = points[k, 2] - centres[c, 2]
+            dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            w = (focal[c] / (centroid_px * dist)) ** 2 if used[k, c] else 0.0
+            u[0], u[1], u[2] = d0 / dist, d1 / dist, d2 / dist
+            for a in range(3):  # as nan_to_num
+                if np.isnan(u[a]):
+                    u[a] = 0.0
+                elif np.isinf(u[a]):
+                    u[a] = MAX_FLOAT if u[a] > 0 else -MAX_FLOAT
+            for i in range(3):
+                for j in range(3):
+                    info[k, i, j] += w * ((1.0 if i == j else 0.0) - u[i] * u[j])
+        for i in range(3):
+            info[k, i, i] += 1.0
+    return info
+
+
+@numba.njit(cache=True, nogil=True)
+def single_blob_picks(
+    cam: NDArray[np.int64],
+    xu: NDArray[np.float64],
+    yu: NDArray[np.float64],
+    xy: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    sigma_m: NDArray[np.float64],
+    focal: NDArray[np.float64],
+    gate: RayGate,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
+    """:func:`frame_update`'s choice of one free blob per unmeasured confirmed track.
+
+    Camera by camera, each track (projected at ``xy`` (C, T, 2), ``depth`` (C, T))
+    proposes its nearest blob (camera ``cam``, ideal px ``xu``, ``yu``) in its
+    :class:`RayGate` (its uncertainty ``sigma_m`` in px at focal ``focal``); a
+    blob proposed by several tracks goes to the best score, and a track proposed
+    several blobs keeps its best. Returns (track, blob, camera) in the order the
+    choices were first made (the order of the dictionaries this replaced).
+    """
+    gate_px, gate_sigma, ray_gate_px = gate.px, gate.sigma, gate.max_px
+    n_cam, n_tracks = depth.shape
+    n = len(cam)
+    score_b = np.full(n, np.inf)
+    track_b = np.full(n, -1, np.int64)
+    first = np.empty(n, np.int64)  # blobs in the order first proposed
+    n_first = 0
+    for c in range(n_cam):
+        sel = np.flatnonzero(cam == c)
+        if len(sel) == 0:
+            continue
+        ok = depth[c] > 0
+        if not ok.any():
+            continue
+        radius = np.empty(n_tracks)
+        for k in range(n_tracks):
+            r = gate_px + gate_sigma * sigma_m[k] * focal[c] / (depth[c, k] if ok[k] else 1.0)
+            radius[k] = min(r, ray_gate_px)
+        for k in range(n_tracks):
+            best_j, best_s = -1, np.inf
+            for j in range(len(sel)):
+                if ok[k]:
+                    dx = xu[sel[j]] - xy[c, k, 0]
+                    dy = yu[sel[j]] - xy[c, k, 1]
+                    sc = np.sqrt(dx * dx + dy * dy) / radius[k]
+                else:
+                    sc = np.inf
+                if np.isnan(sc):  # as argmin: the first NaN
+                    best_j, best_s = j, sc
+                    break
+                if best_j < 0 or sc < best_s:
+                    best_j, best_s = j, sc
+            if best_s <= 1.0:
+                b = sel[best_j]
+                if track_b[b] < 0:
+                    first[n_first] = b
+                    n_first += 1
+                    score_b[b], track_b[b] = best_s, k
+                elif best_s < score_b[b]:
+                    score_b[b], track_b[b] = best_s, k
+    score_t = np.full(n_tracks, np.inf)
+    blob_t = np.full(n_tracks, -1, np.int64)
+    order = np.empty(n_tracks, np.int64)  # tracks in the order first chosen
+    n_order = 0
+    for q in range(n_first):
+        b = first[q]
+        k = track_b[b]
+        if blob_t[k] < 0:
+            order[n_order] = k
+            n_order += 1
+            score_t[k], blob_t[k] = score_b[b], b
+        elif score_b[b] < score_t[k]:
+            score_t[k], blob_t[k] = score_b[b], b
+    ks = order[:n_order].copy()
+    picks = blob_t[ks]
+    return ks, picks, cam[picks]
+
+
+@numba.njit(cache=True, nogil=True)
+def numpy_sum(a: _F8) -> float:  # pragma: no cover - compiled
+    """``a.sum()`` of a short vector (up to 128 values) in NumPy's order: in turn below
+    eight values, else eight running sums joined pairwise, then the rest."""
+    n = len(a)
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += a[i]
+        return total
+    r = a[:8].copy()
+    i = 8
+    while i < n - n % 8:
+        for j in range(8):
+            r[j] += a[i + j]
+        i += 8
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        total += a[i]
+        i += 1
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def measurement_variance(
+    points: _F8, ray_angle_deg: _F8, n_cameras: NDArray[np.int16], residual_mm: _F8,
+    centres: _F8, s: Settings,
+) -> _F8:  # fmt: skip  # pragma: no cover - compiled
+    """Each point's variance (m^2): the lateral noise at its mean camera distance
+    over the sine of its rays' angle (at least 0.05), shared among its cameras,
+    plus ``measurement_m`` and its residual. A point from two nearly parallel
+    rays is poorly known in depth; from many well-spread rays, to about the
+    lateral noise."""
+    n_cam = len(centres)
+    out = np.empty(len(points))
+    dist = np.empty(n_cam)
+    for k in range(len(points)):
+        for c in range(n_cam):
+            d0 = points[k, 0] - centres[c, 0]
+            d1 = points[k, 1] - centres[c, 1]
+            d2 = points[k, 2] - centres[c, 2]
+            dist[c] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        lateral = s.centroid_px * (numpy_sum(dist) / n_cam) / s.mean_focal
+        sin = max(np.sin(np.radians(ray_angle_deg[k])), 0.05)
+        if np.isnan(ray_angle_deg[k]):
+            sin = np.nan
+        n = max(np.float64(n_cameras[k]) - 1.0, 1.0)
+        q = lateral / sin
+        e = residual_mm[k] / 1000.0
+        out[k] = s.measurement_var + q * q / n + e * e
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def measurement_covariance(
+    points: _F8, used: NDArray[np.bool_], residual_mm: _F8, centres: _F8, focal: _F8,
+    s: Settings,
+) -> tuple[_F8, _F8]:  # fmt: skip  # pragma: no cover - compiled
+    """Each point's covariance from its rays (K, 3, 3), m^2, and the variance it has
+    besides in every direction (K,): ``measurement_m`` and its own residual.
+
+    Every used camera's ray pins the point in the two directions across it
+    (:func:`ray_information`); along the rays it is known only as well as their
+    spread allows (two nearly parallel rays: poorly in depth, well sideways).
+    The covariance is the inverse of the summed information (whose 1 m prior
+    keeps it invertible).
+    """
+    info = ray_information(points, centres, focal, used, s.centroid_px)
+    cov = np.empty((len(points), 3, 3))
+    extra = np.empty(len(points))
+    for k in range(len(points)):
+        m = info[k]
+        for j in range(3):
+            e0, e1, e2 = (
+                (1.0 if j == 0 else 0.0),
+                (1.0 if j == 1 else 0.0),
+                (1.0 if j == 2 else 0.0),
+            )
+            col = _solve_sym3((m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]), (e0, e1, e2))
+            for i in range(3):
+                cov[k, i, j] = col[i]
+        e_m = residual_mm[k] / 1000.0
+        extra[k] = s.measurement_var + e_m * e_m
+    return cov, extra
+
+
+@numba.njit(cache=True, nogil=True)
+def kalman_update(
+    X: _F8, P: _F8, i: int, z0: float, z1: float, z2: float, r: float
+) -> None:  # pragma: no cover - compiled
+    """Kalman update of track ``i`` with a position ``z`` of variance ``r`` (m^2)."""
+    k = X.shape[1]
+    S = P[i, 0, 0] + r
+    gain = np.empty(k)
+    for a in range(k):
+        gain[a] = P[i, a, 0] / S
+    innov0, innov1, innov2 = z0 - X[i, 0, 0], z1 - X[i, 0, 1], z2 - X[i, 0, 2]
+    for a in range(k):
+        X[i, a, 0] += gain[a] * innov0
+        X[i, a, 1] += gain[a] * innov1
+        X[i, a, 2] += gain[a] * innov2
+    for a in range(k):
+        for b in range(k):
+            P[i, a, b] = P[i, a, b] - gain[a] * gain[b] * S
+
+
+@numba.njit(cache=True, nogil=True)
+def assign_points(
+    tracks: NDArray[np.int64], z: _F8, cov: _F8, extra: _F8, state: TrackState, frame: int,
+    s: Settings,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip
+    """Points ``z`` to the rows ``tracks`` of ``state`` (-1 for none), by the
+    minimum-cost assignment of Mahalanobis distances inside the gates.
+
+    A point whose track was unmeasured for a while, with another such candidate
+    track nearly as near (``reid_ratio``), is undecidable: it takes no track.
+    Returns the rows, and per undecidable point its index and its candidates'
+    ids (-1 padded), the chosen first.
+    """
+    X, P, last, ids = state.X, state.P, state.last, state.ids
+    n, T = len(z), len(tracks)
+    pred = np.empty((T, 3))
+    var_pred = np.empty(T)
+    limit = np.empty(T)
+    for j in range(T):
+        for a in range(3):
+            pred[j, a] = X[tracks[j], 0, a]
+        var_pred[j] = P[tracks[j], 0, 0]
+        limit[j] = s.reid_gate_m if frame - last[tracks[j]] > 1 else s.max_gate_m
+    e_i, e_j, e_maha, e_d2 = gate_pairs(z, pred, var_pred, cov, extra, limit, s.gate2)
+    out = np.full(n, -1, np.int64)
+    if len(e_i) == 0:
+        return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
+    per_point = np.bincount(e_i, minlength=n)
+    if per_point.max() <= 1 and np.bincount(e_j, minlength=T).max() <= 1:
+        # Each point fits one track at most and each track one point: the pairs are
+        # the assignment, and no point has another candidate (nothing undecidable).
+        for q in range(len(e_i)):
+            out[e_i[q]] = tracks[e_j[q]]
+        return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
+    # The minimum-cost assignment with 1e6 outside the gates, solved for each
+    # connected piece of the allowed pairs apart (the same pairs, by point).
+    rows, cols = assign_allowed(n, T, e_i, e_j, e_maha, 1e6)
+    first = np.zeros(n + 1, np.int64)  # point i's pairs: first[i]:first[i + 1]
+    first[1:] = np.cumsum(per_point)
+    n_coasting = 0
+    for q in range(len(rows)):
+        n_coasting += frame - last[tracks[cols[q]]] > 1
+    amb_point = np.empty(n_coasting, np.int64)
+    amb_ids = np.full((n_coasting, T), -1, np.int64)
+    n_amb = 0
+    for q in range(len(rows)):
+        i, j = rows[q], cols[q]
+        if frame - last[tracks[j]] > 1:
+            dist_j = 0.0
+            for e in range(first[i], first[i + 1]):
+                if e_j[e] == j:
+                    dist_j = np.sqrt(e_d2[e])
+            n_close = 0
+            for e in range(first[i], first[i + 1]):
+                o = e_j[e]
+                if o != j and np.sqrt(e_d2[e]) < s.reid_ratio * dist_j:
+                    if frame - last[tracks[o]] > 1:
+                        n_close += 1
+                        amb_ids[n_amb, n_close] = ids[tracks[o]]
+            if n_close:
+                amb_ids[n_amb, 0] = ids[tracks[j]]
+                amb_point[n_amb] = i
+                n_amb += 1
+                continue
+        out[i] = tracks[j]
+    return out, amb_point[:n_amb], amb_ids[:n_amb]
+
+
+@numba.njit(cache=True, nogil=True)
+def second_images(
+    points: _F8, point_track: NDArray[np.int64], within_m: float
+) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    """Unclaimed points within ``within_m`` of a claimed one (the same marker again)."""
+    n = len(points)
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        if point_track[i] >= 0:
+            continue
+        for j in range(n):
+            if point_track[j] < 0:
+                continue
+            dx = points[i, 0] - points[j, 0]
+            dy = points[i, 1] - points[j, 1]
+            dz = points[i, 2] - points[j, 2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < within_m:
+                out[i] = True
+                break
+    return out
