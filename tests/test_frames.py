@@ -144,7 +144,7 @@ def test_dropped_frame_is_reported_not_raised(
     path = tmp_path / "cam.mkv"
     write_with_pts(path, [0, 1, 2, 3, 5, 6, 7, 10, 11])  # 4 and 8, 9 missing
     source = VideoSource(path)
-    with caplog.at_level(logging.WARNING, logger="opticap.io.frames"):
+    with caplog.at_level(logging.WARNING, logger="opticap.io.video_source"):
         frames = list(source)
     assert len(frames) == source.frame_count == 9
     events = source.timing_events
@@ -162,7 +162,7 @@ def test_duplicated_pts_is_reported(tmp_path: Path, caplog: pytest.LogCaptureFix
     path = tmp_path / "cam.mkv"
     write_with_pts(path, [0, 1, 2, 2, 3, 4])
     source = VideoSource(path)
-    with caplog.at_level(logging.WARNING, logger="opticap.io.frames"):
+    with caplog.at_level(logging.WARNING, logger="opticap.io.video_source"):
         frames = list(source)
     assert len(frames) == 6
     assert [(e.kind, e.index, e.missing) for e in source.timing_events] == [("duplicate", 3, 0)]

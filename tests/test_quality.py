@@ -97,12 +97,12 @@ def test_reproject_residuals_missing_blob_and_gate() -> None:
 def test_reproject_a_chunk_of_frames_at_a_time_is_the_same(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Frames are matched a chunk at a time (a long take's queries never all held):
     chunks of 3 frames give what one chunk gives, shared blobs included."""
-    import opticap.outputs.quality as quality_module
+    import opticap.outputs.reprojection as reprojection_module
 
     rig, traj = _scene()
     blobs, _ = _blobs(rig, traj, drop={(2, 1, "cam2"), (0, 1, "cam3")})
     whole = reproject(traj, rig, blobs, gate_px=1e4)
-    monkeypatch.setattr(quality_module, "_REPROJECT_FRAMES", 3)
+    monkeypatch.setattr(reprojection_module, "_REPROJECT_FRAMES", 3)
     parts = reproject(traj, rig, blobs, gate_px=1e4)
     assert np.array_equal(parts.blob_row, whole.blob_row)
     np.testing.assert_array_equal(parts.residual_px, whole.residual_px)

@@ -39,6 +39,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -188,6 +189,228 @@ def _as_bgr(image: NDArray[np.uint8], camera: Camera) -> NDArray[np.uint8]:
     return image
 
 
+@dataclass(frozen=True, eq=False)
+class _Canvas:
+    """The output image being drawn on, and the sizes of what is drawn, output px."""
+
+    out: NDArray[np.uint8]
+    sx: float  # output over source pixels, x
+    sy: float  # output over source pixels, y
+    mean_s: float
+    font_scale: float
+    arm: float  # half-length of a cross
+    thick: int
+
+    def to_out(self, xy_px: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, 2) source pixels in output pixels."""
+        # pixel centres map to pixel centres: (0, 0) is the centre of the top-left pixel
+        sx, sy = self.sx, self.sy
+        return np.column_stack([(xy_px[:, 0] + 0.5) * sx - 0.5, (xy_px[:, 1] + 0.5) * sy - 0.5])
+
+
+def _canvas(image: NDArray[np.uint8], camera: Camera, scale: float) -> _Canvas:
+    """A copy of the camera's image at the output size (enlarged by repeating pixels)."""
+    bgr = _as_bgr(image, camera)
+    out_w, out_h = _output_size(camera.size, scale)
+    if (out_w, out_h) == camera.size:
+        out = bgr.copy()
+    else:
+        shrink = out_w < camera.width
+        interpolation = cv2.INTER_AREA if shrink else cv2.INTER_NEAREST
+        out = np.asarray(cv2.resize(bgr, (out_w, out_h), interpolation=interpolation), np.uint8)
+    sx, sy = out_w / camera.width, out_h / camera.height
+    mean_s = math.sqrt(sx * sy)
+    return _Canvas(
+        out=out,
+        sx=sx,
+        sy=sy,
+        mean_s=mean_s,
+        font_scale=float(np.clip(out_w / 1800.0, 0.35, 0.7)),
+        arm=max(4.0, 6.0 * min(1.0, mean_s * 2)),
+        thick=2 if out_w >= 320 else 1,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _CameraBlobs:
+    """One camera's blobs of the frame (empty without a table or without the camera)."""
+
+    xy: NDArray[np.float64]  # (B, 2) distorted px
+    area: NDArray[np.float64]  # (B,) px^2
+    merged: NDArray[np.bool_]  # (B,)
+    count: NDArray[Any]  # (B,) markers in each blob
+    given: bool  # the table has the camera: a marker without a blob is unseen
+
+
+def _camera_blobs(blobs_of_frame: Blobs | None, camera: Camera) -> _CameraBlobs:
+    if blobs_of_frame is not None and camera.name in blobs_of_frame.camera_names:
+        own = blobs_of_frame.camera == blobs_of_frame.camera_index(camera.name)
+        return _CameraBlobs(
+            xy=blobs_of_frame.xy_px[own],
+            area=blobs_of_frame.area[own].astype(np.float64),
+            merged=((blobs_of_frame.flags[own] & int(BlobFlag.MERGED)) != 0)
+            | (blobs_of_frame.count[own] > 1),
+            count=blobs_of_frame.count[own],
+            given=True,
+        )
+    return _CameraBlobs(
+        xy=np.empty((0, 2)),
+        area=np.empty(0),
+        merged=np.zeros(0, dtype=bool),
+        count=np.zeros(0, dtype=np.uint8),
+        given=False,
+    )
+
+
+def _draw_blobs(
+    canvas: _Canvas, blobs: _CameraBlobs
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Rings at the blobs; returns their centres (output px) and radii (source px)."""
+    out, merged = canvas.out, blobs.merged
+    radius_src = np.where(np.isfinite(blobs.area), np.sqrt(np.nan_to_num(blobs.area) / np.pi), 0.0)
+    radius = np.maximum(radius_src * canvas.mean_s + 2.5, 5.0)  # of the ring, output px
+    blob_out = canvas.to_out(blobs.xy)
+    blob_fx = _fixed(blob_out)
+    radius_fx = np.rint(radius * _ONE).astype(np.int64).tolist()
+    plain = np.flatnonzero(~merged).tolist()
+    for k in plain:
+        cv2.circle(out, blob_fx[k], radius_fx[k], BLOB_COLOUR, 1, cv2.LINE_AA, _SHIFT)
+    for k in np.flatnonzero(merged).tolist():
+        centre, r = blob_fx[k], radius_fx[k]
+        cv2.circle(out, centre, r, MERGED_COLOUR, canvas.thick, cv2.LINE_AA, _SHIFT)
+        cv2.circle(out, centre, r + 3 * _ONE, MERGED_COLOUR, 1, cv2.LINE_AA, _SHIFT)
+        label_at = (int(blob_out[k, 0] + radius[k] + 4), int(blob_out[k, 1] + radius[k] + 4))
+        _text(out, f"x{max(int(blobs.count[k]), 2)}", label_at, MERGED_COLOUR, canvas.font_scale)
+    return blob_out, radius_src
+
+
+def _marker_states(
+    positions: ArrayLike, ids: Sequence[str] | None, status: ArrayLike | None
+) -> tuple[NDArray[np.float64], list[str], NDArray[np.uint8], NDArray[np.bool_]]:
+    """The checked positions (M, 3), ids, statuses (M,) and present (M,) of the markers."""
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise OpticapError(f"positions must be (M, 3) metres, got shape {pos.shape}")
+    m = len(pos)
+    marker_ids = [str(i) for i in ids] if ids is not None else [str(j) for j in range(m)]
+    if len(marker_ids) != m:
+        raise OpticapError(f"ids has {len(marker_ids)} entries for {m} positions")
+    finite = np.isfinite(pos).all(axis=1)
+    if status is None:
+        st = np.where(finite, Status.MEASURED, Status.MISSING).astype(np.uint8)
+    else:
+        st = np.asarray(status).astype(np.uint8).reshape(-1)
+        if st.shape != (m,):
+            raise OpticapError(f"status has shape {st.shape} for {m} positions")
+        if m and int(st.max()) >= len(Status):
+            raise OpticapError(f"status has an unknown value {int(st.max())}")
+    return pos, marker_ids, st, finite & (st != Status.MISSING)
+
+
+def _project_markers(
+    camera: Camera, pos: NDArray[np.float64], present: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """(M, 2) distorted px of the present markers; NaN for the others."""
+    xy = np.full((len(pos), 2), np.nan)
+    if np.count_nonzero(present):
+        xy[present] = camera.project(pos[present])
+        # a point far outside the view can fold back into it through the
+        # distortion polynomial: keep only points whose ideal projection is near the image
+        ideal = camera.project_ideal(pos[present])
+        near = camera.in_image(ideal, margin=0.5 * max(camera.size))
+        xy[np.flatnonzero(present)[~near]] = np.nan
+    return xy
+
+
+def _nearest_blobs(
+    xy_view: NDArray[np.float64],
+    blobs: _CameraBlobs,
+    radius_src: NDArray[np.float64],
+    match_px: float,
+) -> NDArray[np.int64]:
+    """Per marker in view, its nearest blob within the gate; -1 none."""
+    nearest = np.full(len(xy_view), -1, dtype=np.int64)
+    if len(xy_view) and len(blobs.xy):
+        d = np.linalg.norm(xy_view[:, None, :] - blobs.xy[None, :, :], axis=2)
+        # a merged blob holds markers anywhere inside it, not only at its centroid
+        gate = np.where(blobs.merged, np.maximum(match_px, radius_src), match_px)
+        d = np.where(d <= gate[None, :], d, np.inf)
+        best = np.argmin(d, axis=1)
+        ok = np.isfinite(d[np.arange(len(xy_view)), best])
+        nearest[ok] = best[ok]
+    return nearest
+
+
+def _draw_crosses(
+    canvas: _Canvas,
+    marker_out: NDArray[np.float64],
+    st_view: NDArray[np.uint8],
+    nearest: NDArray[np.int64],
+    blob_out: NDArray[np.float64],
+) -> None:
+    """A cross per marker in view and a line to its blob, in its status's colour."""
+    arm, out = canvas.arm, canvas.out
+    seen = nearest >= 0
+    # the four ends of each cross: (K, 4, 2), drawn per colour in one call
+    ends = marker_out[:, None, :] + np.array([[-arm, 0], [arm, 0], [0, -arm], [0, arm]])
+    ends_fx = np.rint(ends * _ONE).astype(np.int32)
+    for value in np.unique(st_view).tolist():
+        colour = STATUS_COLOURS.get(Status(value), (255, 255, 255))
+        group = np.flatnonzero(st_view == value)
+        links = group[seen[group]]
+        if len(links):
+            pairs = np.stack([marker_out[links], blob_out[nearest[links]]], axis=1)
+            lines = list(np.rint(pairs * _ONE).astype(np.int32))
+            cv2.polylines(out, lines, False, colour, 1, cv2.LINE_AA, _SHIFT)
+        arms = list(ends_fx[group].reshape(-1, 2, 2))
+        cv2.polylines(out, arms, False, colour, canvas.thick, cv2.LINE_AA, _SHIFT)
+
+
+def _draw_markers(
+    canvas: _Canvas,
+    camera: Camera,
+    blobs: _CameraBlobs,
+    blob_out: NDArray[np.float64],
+    radius_src: NDArray[np.float64],
+    markers: tuple[ArrayLike, Sequence[str] | None, ArrayLike | None],
+    settings: OverlaySettings,
+) -> tuple[int, int, int]:
+    """Crosses, links, unseen rings and labels; returns the markers seen, in view, present."""
+    pos, marker_ids, st, present = _marker_states(*markers)
+    n_present = int(np.count_nonzero(present))
+    xy = _project_markers(camera, pos, present)
+    in_view = present & camera.in_image(xy)
+    n_view = int(np.count_nonzero(in_view))
+    view = np.flatnonzero(in_view)
+    nearest = _nearest_blobs(xy[view], blobs, radius_src, settings.match_px)
+    n_seen = int(np.count_nonzero(nearest >= 0))
+    marker_out = canvas.to_out(xy[view]) if len(view) else np.empty((0, 2))
+    seen = nearest >= 0
+    unseen = ~seen if blobs.given else np.zeros(len(view), dtype=bool)
+    centre_fx = _fixed(marker_out)
+    arm = canvas.arm
+    ring = int(round((arm + 4) * _ONE))
+    for k in np.flatnonzero(unseen).tolist():
+        cv2.circle(canvas.out, centre_fx[k], ring, UNSEEN_COLOUR, 2, cv2.LINE_AA, _SHIFT)
+    _draw_crosses(canvas, marker_out, st[view], nearest, blob_out)
+    if settings.labels:
+        origins = np.rint(marker_out + np.array([arm + 3, -arm - 2])).astype(np.int64).tolist()
+        for k, j in enumerate(view.tolist()):
+            colour = UNSEEN_COLOUR if unseen[k] else STATUS_COLOURS.get(Status(int(st[j])), _WHITE)
+            _text(canvas.out, marker_ids[j], tuple(origins[k]), colour, canvas.font_scale)
+    return n_seen, n_view, n_present
+
+
+def _draw_header(canvas: _Canvas, parts: list[str]) -> None:
+    """The header line on a darkened strip at the top."""
+    out, font_scale = canvas.out, canvas.font_scale
+    text = "  ".join(parts)
+    (_, text_h), base = cv2.getTextSize(text, _FONT, font_scale, 1)
+    strip = text_h + base + 6
+    out[:strip] = (out[:strip].astype(np.uint16) * 2 // 5).astype(np.uint8)
+    _text(out, text, (4, text_h + 3), _HEADER_COLOUR, font_scale)
+
+
 def draw_overlay(
     image: NDArray[np.uint8],
     camera: Camera,
@@ -252,140 +475,22 @@ def draw_overlay(
     """
     settings = settings or OverlaySettings()
     scale = _check_scale(scale)
-    bgr = _as_bgr(image, camera)
-    out_w, out_h = _output_size(camera.size, scale)
-    if (out_w, out_h) == camera.size:
-        out = bgr.copy()
-    else:
-        shrink = out_w < camera.width
-        interpolation = cv2.INTER_AREA if shrink else cv2.INTER_NEAREST
-        out = np.asarray(cv2.resize(bgr, (out_w, out_h), interpolation=interpolation), np.uint8)
-    sx, sy = out_w / camera.width, out_h / camera.height
-    mean_s = math.sqrt(sx * sy)
-
-    def to_out(xy_px: NDArray[np.float64]) -> NDArray[np.float64]:
-        # pixel centres map to pixel centres: (0, 0) is the centre of the top-left pixel
-        return np.column_stack([(xy_px[:, 0] + 0.5) * sx - 0.5, (xy_px[:, 1] + 0.5) * sy - 0.5])
-
-    font_scale = float(np.clip(out_w / 1800.0, 0.35, 0.7))
-    arm = max(4.0, 6.0 * min(1.0, mean_s * 2))  # half-length of a cross, output px
-    thick = 2 if out_w >= 320 else 1
-
-    # ---- blobs of this camera
-    if blobs_of_frame is not None and camera.name in blobs_of_frame.camera_names:
-        own = blobs_of_frame.camera == blobs_of_frame.camera_index(camera.name)
-        xy_blob = blobs_of_frame.xy_px[own]
-        area = blobs_of_frame.area[own].astype(np.float64)
-        merged = ((blobs_of_frame.flags[own] & int(BlobFlag.MERGED)) != 0) | (
-            blobs_of_frame.count[own] > 1
-        )
-        count = blobs_of_frame.count[own]
-        have_blobs = True
-    else:
-        xy_blob = np.empty((0, 2))
-        area = np.empty(0)
-        merged = np.zeros(0, dtype=bool)
-        count = np.zeros(0, dtype=np.uint8)
-        have_blobs = False
-    radius_src = np.where(np.isfinite(area), np.sqrt(np.nan_to_num(area) / np.pi), 0.0)
-    radius = np.maximum(radius_src * mean_s + 2.5, 5.0)  # of the ring, output px
-    blob_out = to_out(xy_blob)
-    blob_fx = _fixed(blob_out)
-    radius_fx = np.rint(radius * _ONE).astype(np.int64).tolist()
-    plain = np.flatnonzero(~merged).tolist()
-    for k in plain:
-        cv2.circle(out, blob_fx[k], radius_fx[k], BLOB_COLOUR, 1, cv2.LINE_AA, _SHIFT)
-    for k in np.flatnonzero(merged).tolist():
-        centre, r = blob_fx[k], radius_fx[k]
-        cv2.circle(out, centre, r, MERGED_COLOUR, thick, cv2.LINE_AA, _SHIFT)
-        cv2.circle(out, centre, r + 3 * _ONE, MERGED_COLOUR, 1, cv2.LINE_AA, _SHIFT)
-        label_at = (int(blob_out[k, 0] + radius[k] + 4), int(blob_out[k, 1] + radius[k] + 4))
-        _text(out, f"x{max(int(count[k]), 2)}", label_at, MERGED_COLOUR, font_scale)
-
-    # ---- markers
-    n_present = n_view = n_seen = 0
+    canvas = _canvas(image, camera, scale)
+    blobs = _camera_blobs(blobs_of_frame, camera)
+    blob_out, radius_src = _draw_blobs(canvas, blobs)
+    n_seen = n_view = n_present = 0
     if positions is not None:
-        pos = np.asarray(positions, dtype=np.float64)
-        if pos.ndim != 2 or pos.shape[1] != 3:
-            raise OpticapError(f"positions must be (M, 3) metres, got shape {pos.shape}")
-        m = len(pos)
-        marker_ids = [str(i) for i in ids] if ids is not None else [str(j) for j in range(m)]
-        if len(marker_ids) != m:
-            raise OpticapError(f"ids has {len(marker_ids)} entries for {m} positions")
-        finite = np.isfinite(pos).all(axis=1)
-        if status is None:
-            st = np.where(finite, Status.MEASURED, Status.MISSING).astype(np.uint8)
-        else:
-            st = np.asarray(status).astype(np.uint8).reshape(-1)
-            if st.shape != (m,):
-                raise OpticapError(f"status has shape {st.shape} for {m} positions")
-            if m and int(st.max()) >= len(Status):
-                raise OpticapError(f"status has an unknown value {int(st.max())}")
-        present = finite & (st != Status.MISSING)
-        n_present = int(np.count_nonzero(present))
-        xy = np.full((m, 2), np.nan)
-        if n_present:
-            xy[present] = camera.project(pos[present])
-            # a point far outside the view can fold back into it through the
-            # distortion polynomial: keep only points whose ideal projection is near the image
-            ideal = camera.project_ideal(pos[present])
-            near = camera.in_image(ideal, margin=0.5 * max(camera.size))
-            xy[np.flatnonzero(present)[~near]] = np.nan
-        in_view = present & camera.in_image(xy)
-        n_view = int(np.count_nonzero(in_view))
-        view = np.flatnonzero(in_view)
-        nearest = np.full(len(view), -1, dtype=np.int64)
-        if len(view) and len(xy_blob):
-            d = np.linalg.norm(xy[view, None, :] - xy_blob[None, :, :], axis=2)
-            # a merged blob holds markers anywhere inside it, not only at its centroid
-            gate = np.where(merged, np.maximum(settings.match_px, radius_src), settings.match_px)
-            d = np.where(d <= gate[None, :], d, np.inf)
-            best = np.argmin(d, axis=1)
-            ok = np.isfinite(d[np.arange(len(view)), best])
-            nearest[ok] = best[ok]
-        n_seen = int(np.count_nonzero(nearest >= 0))
-        marker_out = to_out(xy[view]) if len(view) else np.empty((0, 2))
-        seen = nearest >= 0
-        unseen = ~seen if have_blobs else np.zeros(len(view), dtype=bool)
-        centre_fx = _fixed(marker_out)
-        ring = int(round((arm + 4) * _ONE))
-        for k in np.flatnonzero(unseen).tolist():
-            cv2.circle(out, centre_fx[k], ring, UNSEEN_COLOUR, 2, cv2.LINE_AA, _SHIFT)
-        # the four ends of each cross: (K, 4, 2), drawn per colour in one call
-        ends = marker_out[:, None, :] + np.array([[-arm, 0], [arm, 0], [0, -arm], [0, arm]])
-        ends_fx = np.rint(ends * _ONE).astype(np.int32)
-        st_view = st[view]
-        for value in np.unique(st_view).tolist():
-            colour = STATUS_COLOURS.get(Status(value), (255, 255, 255))
-            group = np.flatnonzero(st_view == value)
-            links = group[seen[group]]
-            if len(links):
-                pairs = np.stack([marker_out[links], blob_out[nearest[links]]], axis=1)
-                lines = list(np.rint(pairs * _ONE).astype(np.int32))
-                cv2.polylines(out, lines, False, colour, 1, cv2.LINE_AA, _SHIFT)
-            arms = list(ends_fx[group].reshape(-1, 2, 2))
-            cv2.polylines(out, arms, False, colour, thick, cv2.LINE_AA, _SHIFT)
-        if settings.labels:
-            origins = np.rint(marker_out + np.array([arm + 3, -arm - 2])).astype(np.int64).tolist()
-            for k, j in enumerate(view.tolist()):
-                colour = (
-                    UNSEEN_COLOUR if unseen[k] else STATUS_COLOURS.get(Status(int(st[j])), _WHITE)
-                )
-                _text(out, marker_ids[j], tuple(origins[k]), colour, font_scale)
-
-    # ---- header
+        markers = (positions, ids, status)
+        n_seen, n_view, n_present = _draw_markers(
+            canvas, camera, blobs, blob_out, radius_src, markers, settings
+        )
     if settings.header:
         title = camera.name if header is None else header
-        n_blobs = len(xy_blob)
-        parts = [title, f"blobs {n_blobs}"] if blobs_of_frame is not None else [title]
+        parts = [title, f"blobs {len(blobs.xy)}"] if blobs_of_frame is not None else [title]
         if positions is not None:
             parts.append(f"markers {n_seen} seen / {n_view} in view / {n_present} present")
-        text = "  ".join(parts)
-        (_, text_h), base = cv2.getTextSize(text, _FONT, font_scale, 1)
-        strip = text_h + base + 6
-        out[:strip] = (out[:strip].astype(np.uint16) * 2 // 5).astype(np.uint8)
-        _text(out, text, (4, text_h + 3), _HEADER_COLOUR, font_scale)
-    return out
+        _draw_header(canvas, parts)
+    return canvas.out
 
 
 # ---------------------------------------------------------------------- videos
