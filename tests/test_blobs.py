@@ -484,7 +484,7 @@ def test_csv_read_in_blocks_is_the_same_table(tmp_path: Path, monkeypatch) -> No
     """A long take's file is parsed a block of lines at a time (its text and fields
     never all held); blocks of 3 lines give the table one block does, and errors
     name the file's own line."""
-    import opticap.model.blobs as blobs_module
+    import opticap.model.blobs_csv as blobs_csv
 
     text = "frame,camera,x,y,area\n" + "".join(
         f"{f},cam{1 + (k % 3) * 5},{10.0 + k},{20.5 + f},{4 + k % 2}\n"
@@ -494,7 +494,7 @@ def test_csv_read_in_blocks_is_the_same_table(tmp_path: Path, monkeypatch) -> No
     path = tmp_path / "take.csv.gz"
     path.write_bytes(gzip.compress(text.encode()))
     whole = Blobs.from_csv(path)
-    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 3)
+    monkeypatch.setattr(blobs_csv, "CSV_BLOCK_LINES", 3)
     parts = Blobs.from_csv(path)
     assert parts.camera_names == whole.camera_names == ("cam1", "cam6", "cam11")
     for name in ("frame", "camera", "x", "y", "area"):
@@ -523,7 +523,7 @@ def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # t
     across blocks waits for the next), the same rows as the whole file; a file of
     several blocks out of frame order, or with a camera the order lacks, is one
     clear error naming its line."""
-    import opticap.model.blobs as blobs_module
+    import opticap.model.blobs_csv as blobs_csv
 
     text = "frame,camera,x,y,area\n" + "".join(
         f"{f},cam{1 + (k % 3) * 5},{10.0 + k},{20.5 + f},{4 + k % 2}\n"
@@ -534,7 +534,7 @@ def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # t
     path.write_bytes(gzip.compress(text.encode()))
     whole = Blobs.from_csv(path)
     order = ("cam1", "cam6", "cam11")
-    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 7)  # frames cut across blocks
+    monkeypatch.setattr(blobs_csv, "CSV_BLOCK_LINES", 7)  # frames cut across blocks
     chunks = list(Blobs.iter_csv(path, order))
     assert len(chunks) > 2
     for a, b in itertools.pairwise(chunks):
@@ -547,11 +547,11 @@ def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # t
     shuffled.write_text(lines[0] + "".join(lines[21:]) + "".join(lines[1:21]))
     with pytest.raises(DataFileError, match=r"shuffled.csv: line 12: frame 0 after frame 5"):
         list(Blobs.iter_csv(shuffled, order))
-    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 500)  # one block: any order
+    monkeypatch.setattr(blobs_csv, "CSV_BLOCK_LINES", 500)  # one block: any order
     assert len(Blobs.concat(Blobs.iter_csv(shuffled, order), camera_names=order)) == len(whole)
     with pytest.raises(DataFileError, match="line 3, column 'camera': camera 'cam6'"):
         list(Blobs.iter_csv(path, ("cam1", "cam11")))
-    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 7)
+    monkeypatch.setattr(blobs_csv, "CSV_BLOCK_LINES", 7)
     read: list[tuple[int, int]] = []
     scan = Blobs.scan_csv(path, lambda done, size: read.append((done, size)))
     assert (scan.n_rows, scan.first_frame, scan.last_frame, scan.streamable) == (30, 0, 5, True)

@@ -203,7 +203,7 @@ def test_a_centroid_file_is_streamed_when_sorted_and_read_whole_when_not(
 ) -> None:
     """A sorted centroid file of several blocks is streamed (never held); one out of
     frame order is read whole; both give the library's trajectories."""
-    import opticap.model.blobs as blobs_module
+    import opticap.model.blobs_csv as blobs_csv
     from opticap.reconstruct import check_take, reconstruct
     from opticap.tracking.track import track_take
 
@@ -213,7 +213,7 @@ def test_a_centroid_file_is_streamed_when_sorted_and_read_whole_when_not(
     lines = (tmp_path / "sorted.csv").read_text().splitlines(keepends=True)
     half = len(lines) // 2
     (tmp_path / "shuffled.csv").write_text(lines[0] + "".join(lines[half:] + lines[1:half]))
-    monkeypatch.setattr(blobs_module, "_CSV_BLOCK_LINES", 1000)  # several blocks
+    monkeypatch.setattr(blobs_csv, "CSV_BLOCK_LINES", 1000)  # several blocks
     settings = load_settings(None, {"take.rate_hz": 250.0, "outputs.report": False,
                                     "outputs.viewer": False, "fill.max_gap_s": 0.0})  # fmt: skip
     expected = track_take(blobs.with_undistortion(rig), rig, 250.0)
