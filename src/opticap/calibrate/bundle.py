@@ -633,26 +633,7 @@ def adjust(
         or the parameter vector has the wrong length.
     """
     cams = tuple(cameras)
-    block = (
-        block
-        if block is not None
-        else CameraBlock(len(cams), fixed=(True,) + (False,) * (len(cams) - 1))
-    )
-    if block.n_cameras != len(cams):
-        raise ValueError(f"block: for {block.n_cameras} cameras, {len(cams)} given")
-    p0 = np.asarray(model_params, dtype=np.float64).reshape(-1)
-    if p0.shape != (model.n_params,):
-        raise ValueError(f"model_params: expected ({model.n_params},), got {p0.shape}")
-    if len(observations) and (
-        observations.camera.min() < 0 or observations.camera.max() >= len(cams)
-    ):
-        raise ValueError(f"observations: camera index outside 0..{len(cams) - 1}")
-    if len(observations) and (
-        observations.point.min() < 0 or observations.point.max() >= model.n_points
-    ):
-        raise ValueError(f"observations: point index outside 0..{model.n_points - 1}")
-    if not f_scale_px > 0:
-        raise ValueError(f"f_scale_px must be positive, got {f_scale_px}")
+    block, p0 = _checked_inputs(cams, model, model_params, observations, block, f_scale_px)
 
     n_cam = block.n_params
     cam_i, pt_i, obs_xy = observations.camera, observations.point, observations.xy_px
@@ -715,3 +696,36 @@ def adjust(
         message=message,
         cost=cost,
     )
+
+
+def _checked_inputs(
+    cams: tuple[Camera, ...],
+    model: PointModel,
+    model_params: ArrayLike,
+    observations: Observations,
+    block: CameraBlock | None,
+    f_scale_px: float,
+) -> tuple[CameraBlock, NDArray[np.float64]]:
+    """:func:`adjust`'s camera block (default: the first camera fixed) and start
+    parameters, after checking the sizes and indices of its inputs."""
+    block = (
+        block
+        if block is not None
+        else CameraBlock(len(cams), fixed=(True,) + (False,) * (len(cams) - 1))
+    )
+    if block.n_cameras != len(cams):
+        raise ValueError(f"block: for {block.n_cameras} cameras, {len(cams)} given")
+    p0 = np.asarray(model_params, dtype=np.float64).reshape(-1)
+    if p0.shape != (model.n_params,):
+        raise ValueError(f"model_params: expected ({model.n_params},), got {p0.shape}")
+    if len(observations) and (
+        observations.camera.min() < 0 or observations.camera.max() >= len(cams)
+    ):
+        raise ValueError(f"observations: camera index outside 0..{len(cams) - 1}")
+    if len(observations) and (
+        observations.point.min() < 0 or observations.point.max() >= model.n_points
+    ):
+        raise ValueError(f"observations: point index outside 0..{model.n_points - 1}")
+    if not f_scale_px > 0:
+        raise ValueError(f"f_scale_px must be positive, got {f_scale_px}")
+    return block, p0

@@ -170,6 +170,34 @@ def _invert(
 
 
 # ---------------------------------------------------------------------- floor board
+def _board_corners_px(
+    rig: Rig, detections: Mapping[str, tuple[ArrayLike, ArrayLike]], obj: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """(C, N, 2) float64 pixels of each board corner in each rig camera, NaN where
+    unseen; refuses a camera not in the rig, and ids that do not fit the board."""
+    unknown = [n for n in detections if n not in rig]
+    if unknown:
+        raise CalibrationError(
+            f"floor board: camera(s) {unknown} are not in the rig {list(rig.names)}"
+        )
+    names = [n for n in rig.names if n in detections]
+    xy = np.full((len(rig), len(obj), 2), np.nan)
+    for name in names:
+        ids_raw, pts_raw = detections[name]
+        ids = np.asarray(ids_raw, dtype=np.int64).reshape(-1)
+        pts = np.asarray(pts_raw, dtype=np.float64).reshape(-1, 2)
+        if len(ids) != len(pts):
+            raise CalibrationError(
+                f"floor board: camera {name!r} has {len(ids)} ids but {len(pts)} corners"
+            )
+        if len(ids) and (ids.min() < 0 or ids.max() >= len(obj)):
+            raise CalibrationError(
+                f"floor board: camera {name!r} has corner ids outside 0..{len(obj) - 1}"
+            )
+        xy[rig.index(name), ids] = pts
+    return xy
+
+
 def floor_from_board(
     rig: Rig,
     detections: Mapping[str, tuple[ArrayLike, ArrayLike]],
@@ -210,27 +238,8 @@ def floor_from_board(
         by two cameras; a camera not in the rig.
     """
     obj = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
-    unknown = [n for n in detections if n not in rig]
-    if unknown:
-        raise CalibrationError(
-            f"floor board: camera(s) {unknown} are not in the rig {list(rig.names)}"
-        )
-    names = [n for n in rig.names if n in detections]
     C = len(rig)
-    xy = np.full((C, len(obj), 2), np.nan)
-    for name in names:
-        ids_raw, pts_raw = detections[name]
-        ids = np.asarray(ids_raw, dtype=np.int64).reshape(-1)
-        pts = np.asarray(pts_raw, dtype=np.float64).reshape(-1, 2)
-        if len(ids) != len(pts):
-            raise CalibrationError(
-                f"floor board: camera {name!r} has {len(ids)} ids but {len(pts)} corners"
-            )
-        if len(ids) and (ids.min() < 0 or ids.max() >= len(obj)):
-            raise CalibrationError(
-                f"floor board: camera {name!r} has corner ids outside 0..{len(obj) - 1}"
-            )
-        xy[rig.index(name), ids] = pts
+    xy = _board_corners_px(rig, detections, obj)
     seen = np.all(np.isfinite(xy), axis=2)
     cams_seeing = [rig.names[i] for i in range(C) if seen[i].any()]
     if len(cams_seeing) < 2:

@@ -489,86 +489,13 @@ def calibrate_intrinsics(
     else:
         views_in = list(detections)
     who = f"camera {camera!r}: " if camera else ""
-    if model not in PARAMETER_NAMES:
-        raise CalibrationError(
-            f"{who}unknown model {model!r} (expected 'opencv5', 'k1k2' or 'fisheye')"
-        )
-    if fixed is not None and (fixed.model == "fisheye") != (model == "fisheye"):
-        raise CalibrationError(
-            f"{who}the fixed intrinsics are of the {fixed.model!r} model, not {model!r}"
-        )
-    if int(min_views) != min_views or min_views < 1:
-        raise CalibrationError(f"min_views must be a positive integer, got {min_views!r}")
-    if not views_in:
-        where = f" (no board in {_listed(list(no_board))})" if no_board else ""
-        raise CalibrationError(f"{who}no board found in any image{where}")
-    size = _check_sizes(views_in, image_size, who)
-    if fixed is not None and tuple(fixed.size) != size:
-        raise CalibrationError(
-            f"{who}the fixed intrinsics are for {fixed.size[0]}x{fixed.size[1]} images, "
-            f"the views are {size[0]}x{size[1]}"
-        )
-
-    dropped: list[DroppedView] = []
-    views: list[BoardDetection] = []
-    for d in views_in:
-        why = _usable(d)
-        if why is None:
-            views.append(d)
-        else:
-            dropped.append(DroppedView(d.source, math.nan, why))
-    if max_views is not None and len(views) > max_views:
-        rng = np.random.default_rng(seed)
-        keep = np.sort(rng.choice(len(views), size=int(max_views), replace=False))
-        views = [views[i] for i in keep]
-        logger.info("%susing %d of the views, drawn with seed %d", who, len(views), seed)
+    size = _check_request(views_in, no_board, image_size, model, fixed, min_views, who)
+    views, dropped = _select_views(views_in, max_views, seed, who)
     need = 1 if fixed is not None else int(min_views)
     if len(views) < need:
-        parts = [f"only {len(views)} usable views of the board ({need} needed)"]
-        if views:
-            parts.append(f"board in {_listed([d.source for d in views])}")
-        if dropped:
-            parts.append(f"unusable: {_listed([d.source for d in dropped])}")
-        if no_board:
-            parts.append(f"no board in {_listed(list(no_board))}")
-        raise CalibrationError(who + "; ".join(parts))
-
-    def fit(vs: Sequence[BoardDetection]) -> _Fit:
-        if fixed is not None:
-            return _fit_fixed(vs, fixed, model)
-        if model == "fisheye":
-            return _fit_fisheye(vs, size)
-        try:
-            return _fit_opencv(vs, size, model)
-        except cv2.error as exc:
-            raise CalibrationError(
-                f"{who}the fit failed: {str(exc).strip().splitlines()[-1]}"
-            ) from None
-
-    result = fit(views)
-    while len(views) > need:
-        median = float(np.median(result.view_rms))
-        limit = min(max(outlier_factor * median, min_outlier_rms_px), max_view_rms_px)
-        worst = int(np.argmax(result.view_rms))
-        value = float(result.view_rms[worst])
-        if value <= limit:
-            break
-        if value > max_view_rms_px:
-            reason = f"view RMS {value:.3f} px above max_view_rms_px {max_view_rms_px:g} px"
-        else:
-            reason = (
-                f"view RMS {value:.3f} px above {outlier_factor:g} x the median "
-                f"{median:.3f} px (and above {min_outlier_rms_px:g} px)"
-            )
-        logger.info("%sdropping %s: %s", who, views[worst].source, reason)
-        dropped.append(DroppedView(views[worst].source, value, reason))
-        views = views[:worst] + views[worst + 1 :]
-        result = fit(views)
-    if len(views) == need and float(np.max(result.view_rms)) > max_view_rms_px:
-        logger.warning(
-            "%sonly %d views left; the worst has RMS %.3f px", who, need, np.max(result.view_rms)
-        )
-
+        _refuse_too_few(views, dropped, no_board, need, who)
+    limits = (outlier_factor, min_outlier_rms_px, max_view_rms_px)
+    views, result = _fit_dropping_outliers(views, dropped, need, limits, fixed, model, size, who)
     corners_px = np.concatenate([d.xy_px for d in views]).reshape(-1, 2)
     corner_view = np.concatenate([np.full(d.n_corners, k, np.int64) for k, d in enumerate(views)])
     res = IntrinsicsResult(
@@ -603,6 +530,138 @@ def calibrate_intrinsics(
         100 * res.coverage.fraction,
     )
     return res
+
+
+def _check_request(
+    views_in: Sequence[BoardDetection],
+    no_board: Sequence[str],
+    image_size: tuple[int, int] | None,
+    model: str,
+    fixed: Camera | None,
+    min_views: int,
+    who: str,
+) -> tuple[int, int]:
+    """Refuse an unknown model, a fixed camera of another model or size, no views at all;
+    the views' common image size."""
+    if model not in PARAMETER_NAMES:
+        raise CalibrationError(
+            f"{who}unknown model {model!r} (expected 'opencv5', 'k1k2' or 'fisheye')"
+        )
+    if fixed is not None and (fixed.model == "fisheye") != (model == "fisheye"):
+        raise CalibrationError(
+            f"{who}the fixed intrinsics are of the {fixed.model!r} model, not {model!r}"
+        )
+    if int(min_views) != min_views or min_views < 1:
+        raise CalibrationError(f"min_views must be a positive integer, got {min_views!r}")
+    if not views_in:
+        where = f" (no board in {_listed(list(no_board))})" if no_board else ""
+        raise CalibrationError(f"{who}no board found in any image{where}")
+    size = _check_sizes(views_in, image_size, who)
+    if fixed is not None and tuple(fixed.size) != size:
+        raise CalibrationError(
+            f"{who}the fixed intrinsics are for {fixed.size[0]}x{fixed.size[1]} images, "
+            f"the views are {size[0]}x{size[1]}"
+        )
+    return size
+
+
+def _select_views(
+    views_in: Sequence[BoardDetection], max_views: int | None, seed: int, who: str
+) -> tuple[list[BoardDetection], list[DroppedView]]:
+    """The usable views (at most ``max_views`` of them, drawn with ``seed``) and the
+    unusable ones with the reason."""
+    dropped: list[DroppedView] = []
+    views: list[BoardDetection] = []
+    for d in views_in:
+        why = _usable(d)
+        if why is None:
+            views.append(d)
+        else:
+            dropped.append(DroppedView(d.source, math.nan, why))
+    if max_views is not None and len(views) > max_views:
+        rng = np.random.default_rng(seed)
+        keep = np.sort(rng.choice(len(views), size=int(max_views), replace=False))
+        views = [views[i] for i in keep]
+        logger.info("%susing %d of the views, drawn with seed %d", who, len(views), seed)
+    return views, dropped
+
+
+def _refuse_too_few(
+    views: Sequence[BoardDetection],
+    dropped: Sequence[DroppedView],
+    no_board: Sequence[str],
+    need: int,
+    who: str,
+) -> None:
+    """Raise the error for too few usable views, naming the files of each kind."""
+    parts = [f"only {len(views)} usable views of the board ({need} needed)"]
+    if views:
+        parts.append(f"board in {_listed([d.source for d in views])}")
+    if dropped:
+        parts.append(f"unusable: {_listed([d.source for d in dropped])}")
+    if no_board:
+        parts.append(f"no board in {_listed(list(no_board))}")
+    raise CalibrationError(who + "; ".join(parts))
+
+
+def _fit(
+    views: Sequence[BoardDetection],
+    fixed: Camera | None,
+    model: str,
+    size: tuple[int, int],
+    who: str,
+) -> _Fit:
+    """One fit of ``views``: the poses only (``fixed``), fisheye, or OpenCV's model."""
+    if fixed is not None:
+        return _fit_fixed(views, fixed, model)
+    if model == "fisheye":
+        return _fit_fisheye(views, size)
+    try:
+        return _fit_opencv(views, size, model)
+    except cv2.error as exc:
+        raise CalibrationError(
+            f"{who}the fit failed: {str(exc).strip().splitlines()[-1]}"
+        ) from None
+
+
+def _fit_dropping_outliers(
+    views: list[BoardDetection],
+    dropped: list[DroppedView],
+    need: int,
+    limits: tuple[float, float, float],
+    fixed: Camera | None,
+    model: str,
+    size: tuple[int, int],
+    who: str,
+) -> tuple[list[BoardDetection], _Fit]:
+    """Fit, then drop the worst view and fit again while it is out of step: above
+    ``outlier_factor`` x the median (and ``min_outlier_rms_px``), or above
+    ``max_view_rms_px`` (``limits`` in that order). Dropped views join ``dropped``."""
+    outlier_factor, min_outlier_rms_px, max_view_rms_px = limits
+    result = _fit(views, fixed, model, size, who)
+    while len(views) > need:
+        median = float(np.median(result.view_rms))
+        limit = min(max(outlier_factor * median, min_outlier_rms_px), max_view_rms_px)
+        worst = int(np.argmax(result.view_rms))
+        value = float(result.view_rms[worst])
+        if value <= limit:
+            break
+        if value > max_view_rms_px:
+            reason = f"view RMS {value:.3f} px above max_view_rms_px {max_view_rms_px:g} px"
+        else:
+            reason = (
+                f"view RMS {value:.3f} px above {outlier_factor:g} x the median "
+                f"{median:.3f} px (and above {min_outlier_rms_px:g} px)"
+            )
+        logger.info("%sdropping %s: %s", who, views[worst].source, reason)
+        dropped.append(DroppedView(views[worst].source, value, reason))
+        views = views[:worst] + views[worst + 1 :]
+        result = _fit(views, fixed, model, size, who)
+    if len(views) == need and float(np.max(result.view_rms)) > max_view_rms_px:
+        logger.warning(
+            "%sonly %d views left; the worst has RMS %.3f px", who, need, np.max(result.view_rms)
+        )
+    return views, result
 
 
 # ---------------------------------------------------------------------- coverage picture

@@ -542,6 +542,26 @@ def calibrate_wand(
     if len(names) < 2:
         raise CalibrationError(f"wand calibration needs at least two cameras, got {list(names)}")
     cams = _as_cameras(intrinsics, names)
+    frames, xy = _identified_wand(blobs, names, cams, settings, progress)
+    pairs = _pair_poses(cams, xy, names, settings)
+    root, edges = _spanning_tree(len(cams), pairs, names)
+    cams0, tree, weak = _chained_cameras(cams, edges, root, names, settings)
+    # frames seen by at least two cameras; initial wand per frame by triangulation
+    result, xy_used, frames_used, n_out = _adjust_wand(cams0, xy, frames, root, settings, progress)
+    return _wand_calibration(
+        names, root, result, xy_used, frames_used, n_out, pairs, tree, weak, settings
+    )
+
+
+def _identified_wand(
+    blobs: Blobs,
+    names: Sequence[str],
+    cams: Sequence[Camera],
+    settings: WandSettings,
+    progress: Callable[[str], None] | None,
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The wand's frames and its markers' pixels (:func:`wand_observations`), thinned to
+    ``max_frames``; refuses a camera that never saw it."""
     frames, xy = wand_observations(blobs, dict(zip(names, cams, strict=True)), settings)
     if settings.max_frames is not None and len(frames) > settings.max_frames:
         keep = np.unique(np.linspace(0, len(frames) - 1, int(settings.max_frames)).round())
@@ -559,6 +579,13 @@ def calibrate_wand(
     if progress is not None:
         progress(f"wand identified in {int(per_camera.sum())} camera frames")
 
+    return frames, xy
+
+
+def _pair_poses(
+    cams: Sequence[Camera], xy: NDArray[np.float64], names: Sequence[str], settings: WandSettings
+) -> list[_PairPose]:
+    """The relative pose of every pair of cameras that saw the wand together enough."""
     # normalised coordinates of every identified marker
     norm = np.stack(
         [cam.undistort(xy[i].reshape(-1, 2)).reshape(xy.shape[1:]) for i, cam in enumerate(cams)]
@@ -577,9 +604,18 @@ def calibrate_wand(
                     pose.n_frames,
                     pose.n_inlier_frames,
                 )
-    root, edges = _spanning_tree(len(cams), pairs, names)
+    return pairs
 
-    # chain the poses from the root
+
+def _chained_cameras(
+    cams: Sequence[Camera],
+    edges: Sequence[tuple[int, _PairPose]],
+    root: int,
+    names: Sequence[str],
+    settings: WandSettings,
+) -> tuple[list[Camera], list[tuple[str, str]], list[str]]:
+    """The cameras posed by chaining the pair poses along the tree from ``root``; the
+    tree as (parent, child) names and the weakly connected cameras."""
     R_init = {root: np.eye(3)}
     t_init = {root: np.zeros(3)}
     tree: list[tuple[str, str]] = []
@@ -603,8 +639,23 @@ def calibrate_wand(
         for i, cam in enumerate(cams)
     ]
 
-    # frames seen by at least two cameras; initial wand per frame by triangulation
-    result, xy_used, frames_used, n_out = _adjust_wand(cams0, xy, frames, root, settings, progress)
+    return cams0, tree, weak
+
+
+def _wand_calibration(
+    names: Sequence[str],
+    root: int,
+    result: BundleResult,
+    xy_used: NDArray[np.float64],
+    frames_used: NDArray[np.int64],
+    n_out: int,
+    pairs: Sequence[_PairPose],
+    tree: Sequence[tuple[str, str]],
+    weak: Sequence[str],
+    settings: WandSettings,
+) -> WandCalibration:
+    """The result: the rig in the reference camera's frame, its calibration record and
+    the wand length errors."""
     errors = wand_length_errors_mm(result.cameras, xy_used, settings.length_m)
     errors = errors[np.isfinite(errors)]
     mean_mm = float(np.mean(errors)) if len(errors) else float("nan")

@@ -35,6 +35,7 @@ from opticap.detect.filters import (
     collect_candidates,
     filter_candidates,
     largest_area_px,
+    settings_values,
 )
 from opticap.io.frames import Frame
 
@@ -160,16 +161,7 @@ class ColourSettings:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> ColourSettings:
         """Settings from :meth:`to_dict`'s layout; unknown keys are an error."""
-        values = dict(values)
-        kind = values.pop("kind", cls.kind)
-        if kind != cls.kind:
-            raise ValueError(f"kind must be {cls.kind!r}, got {kind!r}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown colour detector settings {unknown}; known: {sorted(known)}")
-        if "filters" in values:
-            values["filters"] = FilterSettings.from_dict(values["filters"])
+        values = settings_values(cls, values, "colour")
         return cls(**values)
 
 

@@ -1,4 +1,4 @@
-"""A whole take through the detectors into one Blobs table, on several cores; preview and suggest.
+"""A whole take through the detectors into one Blobs table, on several cores.
 
 :func:`detect_take` decodes and detects every camera of a take. With
 ``workers > 1`` the cameras are split into groups, one process per group; each
@@ -17,9 +17,8 @@ frame (or the rest of the camera, or the whole camera) is recorded as missing
 in ``blobs.metadata["detect"]["missing"]`` (see :func:`missing_frames`), a
 warning is logged and the run goes on.
 
-Tuning aids for the command line: :func:`preview` draws one frame with its
-mask and detections; :func:`suggest_thresholds` proposes detector settings
-from a frame in which the user says how many markers are visible.
+The tuning aids :func:`preview`, :func:`read_frame` and :func:`suggest_thresholds`
+live in :mod:`opticap.detect.tuning` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -31,10 +30,10 @@ import queue
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, is_dataclass, replace
+from dataclasses import asdict, dataclass, is_dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, overload
+from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
@@ -42,12 +41,13 @@ from numpy.typing import NDArray
 
 from opticap.detect.base import Detector, FrameBlobs
 from opticap.detect.bright import BrightDetector, BrightSettings, make_detector
-from opticap.detect.colour import ColourDetector, ColourSettings, plane_range_of
+from opticap.detect.colour import ColourDetector, ColourSettings
 from opticap.detect.mask import load_mask_png
+from opticap.detect.tuning import preview, read_frame, suggest_thresholds
 from opticap.errors import FrameSourceError, OpticapError
 from opticap.fileio import natural_key
-from opticap.io.frames import VIDEO_SUFFIXES, Frame, FrameSource, SyncedTake, open_source
-from opticap.model.blobs import BlobFlag, Blobs
+from opticap.io.frames import VIDEO_SUFFIXES, FrameSource, SyncedTake, open_source
+from opticap.model.blobs import Blobs
 
 if TYPE_CHECKING:
     from opticap.model.rig import Rig
@@ -404,7 +404,58 @@ def detect_take(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
     one_for_all = not isinstance(detectors, Mapping)
+    opened = _open_take(take, detectors, one_for_all, on_bad_frame, rate)
+    names = opened.names
+    if not one_for_all:
+        unknown = [n for n in detectors if n not in names]
+        if unknown:
+            raise ValueError(f"detectors: camera(s) {unknown} are not in the take {names}")
+        lacking = [n for n in names if n not in detectors]
+        if lacking:
+            raise ValueError(f"detectors: no detector for camera(s) {lacking}")
+    if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+        raise ValueError(f"start: expected a frame number >= 0, got {start!r}")
+    lo = max(opened.frames.start, start)
+    hi = opened.frames.stop if stop is None else min(opened.frames.stop, int(stop))
+    frames = range(lo, max(lo, hi))
+    mask_arrays = _mask_arrays(names, masks, opened.sources)
+    jobs = [
+        _CameraJob(
+            name=name,
+            index=i,
+            source=opened.sources[name],
+            path=opened.paths[name],
+            offset=opened.offsets[name],
+            detector=_as_detector(detectors if one_for_all else detectors[name], name),
+            mask=mask_arrays[name],
+        )
+        for i, name in enumerate(names)
+    ]
+    results = _run_jobs(jobs, frames, workers, on_bad_frame, progress)
+    return _assemble(names, jobs, results, frames, opened.source_label, rig)
 
+
+@dataclass(frozen=True)
+class _OpenedTake:
+    """A take's cameras opened (:func:`_open_take`): their sources, files, offsets, frames."""
+
+    names: list[str]
+    sources: dict[str, FrameSource | None]
+    paths: dict[str, str]
+    offsets: dict[str, int]
+    frames: range
+    source_label: str
+
+
+def _open_take(
+    take: SyncedTake | str | Path,
+    detectors: Mapping[str, Any] | Any,
+    one_for_all: bool,
+    on_bad_frame: BadFramePolicy,
+    rate: Fraction | int | float | str | None,
+) -> _OpenedTake:
+    """The cameras of a :class:`SyncedTake`, or those of a folder named by ``detectors``
+    (a camera with fewer frames than the longest raises, or is logged when skipping)."""
     offsets: dict[str, int]
     paths: dict[str, str]
     if isinstance(take, SyncedTake):
@@ -437,19 +488,15 @@ def detect_take(
                 if on_bad_frame == "error":
                     raise FrameSourceError(message + " (truncated?)", paths[name])
                 logger.warning("%s: %s; the rest is marked missing", paths[name], message)
-    if not one_for_all:
-        unknown = [n for n in detectors if n not in names]
-        if unknown:
-            raise ValueError(f"detectors: camera(s) {unknown} are not in the take {names}")
-        lacking = [n for n in names if n not in detectors]
-        if lacking:
-            raise ValueError(f"detectors: no detector for camera(s) {lacking}")
-    if isinstance(start, bool) or not isinstance(start, int) or start < 0:
-        raise ValueError(f"start: expected a frame number >= 0, got {start!r}")
-    lo = max(frames.start, start)
-    hi = frames.stop if stop is None else min(frames.stop, int(stop))
-    frames = range(lo, max(lo, hi))
+    return _OpenedTake(names, sources, paths, offsets, frames, source_label)
 
+
+def _mask_arrays(
+    names: Sequence[str],
+    masks: Mapping[str, NDArray[np.bool_] | str | Path] | None,
+    sources: Mapping[str, FrameSource | None],
+) -> dict[str, NDArray[np.bool_] | None]:
+    """Each camera's static mask: an array as given (checked), a PNG loaded, or None."""
     mask_arrays: dict[str, NDArray[np.bool_] | None] = {}
     for name in names:
         given = None if masks is None else masks.get(name)
@@ -468,22 +515,21 @@ def detect_take(
         unknown = [n for n in masks if n not in names]
         if unknown:
             raise ValueError(f"masks: camera(s) {unknown} are not in the take {names}")
+    return mask_arrays
 
-    jobs = [
-        _CameraJob(
-            name=name,
-            index=i,
-            source=sources[name],
-            path=paths[name],
-            offset=offsets[name],
-            detector=_as_detector(detectors if one_for_all else detectors[name], name),
-            mask=mask_arrays[name],
-        )
-        for i, name in enumerate(names)
-    ]
+
+def _run_jobs(
+    jobs: Sequence[_CameraJob],
+    frames: range,
+    workers: int,
+    on_bad_frame: BadFramePolicy,
+    progress: ProgressCallback | None,
+) -> list[_CameraResult]:
+    """Every camera's detections: in this process for one group, else in ``workers``
+    processes (camera ``i`` in group ``i % groups``); the time taken is logged."""
     total = len(frames) * len(jobs)
     n_groups = max(1, min(workers, len(jobs)))
-    groups = [jobs[g::n_groups] for g in range(n_groups)]
+    groups = [list(jobs[g::n_groups]) for g in range(n_groups)]
     t0 = time.perf_counter()
     if progress:
         progress("detect", 0, total)
@@ -507,7 +553,7 @@ def detect_take(
         total / elapsed if elapsed > 0 else float("nan"),
         n_groups,
     )
-    return _assemble(names, jobs, results, frames, source_label, rig)
+    return results
 
 
 def _run_parallel(
@@ -633,318 +679,3 @@ def missing_frames(blobs: Blobs) -> dict[str, NDArray[np.int64]]:
         parts = [np.arange(a, b, dtype=np.int64) for a, b in runs]
         out[name] = np.concatenate(parts) if parts else np.zeros(0, np.int64)
     return out
-
-
-# ------------------------------------------------------------------------- preview
-_COLOUR_OK = (0, 255, 0)
-_COLOUR_MERGED = (0, 255, 255)
-_COLOUR_FLAGGED = (255, 128, 0)
-_COLOUR_MASKED = (0, 0, 255)
-_SHIFT = 4
-
-
-def preview(
-    frame: Frame | NDArray[np.uint8],
-    detector: Detector,
-    mask: NDArray[np.bool_] | None = None,
-) -> NDArray[np.uint8]:
-    """One frame with its static mask and detections drawn, for tuning by eye.
-
-    Parameters
-    ----------
-    frame : Frame, or (H, W, 3) BGR / (H, W) grey uint8 image
-        An image is wrapped as an image-file frame (its YUV planes come from
-        OpenCV's full-range conversion, see :meth:`opticap.io.frames.Frame.yuv`).
-    detector : Detector
-    mask : (H, W) bool, optional
-        Drawn as a red tint; passed to the detector.
-
-    Returns
-    -------
-    (H, W, 3) uint8
-        BGR. Each blob gets a circle of its area's radius plus 3 px and a
-        cross at its centre: green for a clean blob, yellow (with the count)
-        for a merged one, blue for one at the border or joined from pieces,
-        red for a masked one. A line of text at the top gives the number of
-        blobs.
-    """
-    if isinstance(frame, np.ndarray):
-        frame = _image_frame(frame)
-    if mask is not None and mask.shape != (frame.height, frame.width):
-        raise ValueError(
-            f"mask: shape {mask.shape} does not match the frame ({frame.height}, {frame.width})"
-        )
-    blobs = detector.detect(frame, mask)
-    image = frame.bgr()
-    if mask is not None and mask.any():
-        tinted = image.copy()
-        tinted[mask] = (0.5 * tinted[mask] + 0.5 * np.array([0, 0, 255])).astype(np.uint8)
-        image = tinted
-        contours, _ = cv2.findContours(
-            mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
-        )
-        cv2.drawContours(image, contours, -1, _COLOUR_MASKED, 1, cv2.LINE_AA)
-    scale = 1 << _SHIFT
-    for x, y, area, count, flags in zip(
-        blobs.x.tolist(),
-        blobs.y.tolist(),
-        blobs.area.tolist(),
-        blobs.count.tolist(),
-        blobs.flags.tolist(),
-        strict=True,
-    ):
-        if flags & BlobFlag.MASKED:
-            colour = _COLOUR_MASKED
-        elif flags & BlobFlag.MERGED or count > 1:
-            colour = _COLOUR_MERGED
-        elif flags & (BlobFlag.AT_BORDER | BlobFlag.SPLIT_JOINED):
-            colour = _COLOUR_FLAGGED
-        else:
-            colour = _COLOUR_OK
-        radius = float(np.sqrt(max(area, 0.0) / np.pi)) + 3.0 if np.isfinite(area) else 6.0
-        centre = (round(x * scale), round(y * scale))
-        cv2.circle(image, centre, round(radius * scale), colour, 1, cv2.LINE_AA, _SHIFT)
-        arm = round(2 * scale)
-        cv2.line(
-            image,
-            (centre[0] - arm, centre[1]),
-            (centre[0] + arm, centre[1]),
-            colour,
-            1,
-            cv2.LINE_AA,
-            _SHIFT,
-        )
-        cv2.line(
-            image,
-            (centre[0], centre[1] - arm),
-            (centre[0], centre[1] + arm),
-            colour,
-            1,
-            cv2.LINE_AA,
-            _SHIFT,
-        )
-        if count > 1:
-            cv2.putText(
-                image,
-                str(count),
-                (round(x + radius), round(y - radius)),
-                cv2.FONT_HERSHEY_SIMPLEX,
-                0.4,
-                colour,
-                1,
-                cv2.LINE_AA,
-            )
-    cv2.putText(
-        image,
-        f"{len(blobs)} blobs",
-        (4, 14),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.45,
-        (255, 255, 255),
-        1,
-        cv2.LINE_AA,
-    )
-    return image
-
-
-def _image_frame(image: NDArray[np.uint8]) -> Frame:
-    if (
-        image.dtype != np.uint8
-        or image.ndim not in (2, 3)
-        or (image.ndim == 3 and image.shape[2] != 3)
-    ):
-        raise ValueError(
-            f"frame: expected an (H, W) or (H, W, 3) uint8 image, got {image.dtype} {image.shape}"
-        )
-    return Frame(
-        index=0,
-        time_s=0.0,
-        width=int(image.shape[1]),
-        height=int(image.shape[0]),
-        pixel_format="gray" if image.ndim == 2 else "bgr24",
-        chroma_subsampling=(1, 1),
-        source_index=0,
-        _data=np.ascontiguousarray(image),
-    )
-
-
-def read_frame(path: str | Path, index: int = 0) -> Frame:
-    """One frame of a video file or image folder (for preview and suggest), by index."""
-    path = Path(path)
-    if path.is_file() and path.suffix.lower() not in VIDEO_SUFFIXES:
-        encoded = np.fromfile(path, dtype=np.uint8)
-        decoded = cv2.imdecode(encoded, cv2.IMREAD_COLOR) if encoded.size else None
-        if decoded is None:
-            raise FrameSourceError("not an image or video opticap can read", path)
-        return _image_frame(np.asarray(decoded, dtype=np.uint8))
-    source = open_source(path, rate=25 if path.is_dir() else None)
-    return source.read(index)
-
-
-# ------------------------------------------------------------------------- suggest
-#: Minimum-chroma values tried by :func:`suggest_thresholds` for colour (analog U/V scale).
-SUGGEST_CHROMA_STEPS = tuple(round(0.02 + 0.01 * k, 2) for k in range(39))
-
-
-def _round_blobs(binary: NDArray[Any], min_area: float, scale: float) -> tuple[int, int, float]:
-    """(round blobs of similar size, other blobs, median area px^2) of a binary image."""
-    n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    if n <= 1:
-        return 0, 0, float("nan")
-    w = stats[1:, cv2.CC_STAT_WIDTH].astype(np.float64)
-    h = stats[1:, cv2.CC_STAT_HEIGHT].astype(np.float64)
-    area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64) * scale
-    big = area >= min_area
-    fill = stats[1:, cv2.CC_STAT_AREA] / (w * h)
-    aspect = np.maximum(w, h) / np.minimum(w, h)
-    round_ = big & (fill >= 0.5) & (aspect <= 2.0)
-    if not round_.any():
-        return 0, int(big.sum()), float("nan")
-    median = float(np.median(area[round_]))
-    similar = round_ & (area >= median / 3.0) & (area <= median * 3.0)
-    return int(similar.sum()), int((big & ~similar).sum()), median
-
-
-def _best_run(valid: Sequence[bool]) -> int | None:
-    """Index of the middle of the longest run of True (the first such run), or None."""
-    best: tuple[int, int] | None = None
-    start = None
-    for i, ok in enumerate([*valid, False]):
-        if ok and start is None:
-            start = i
-        elif not ok and start is not None:
-            if best is None or i - start > best[1] - best[0]:
-                best = (start, i)
-            start = None
-    if best is None:
-        return None
-    return (best[0] + best[1] - 1) // 2
-
-
-@overload
-def suggest_thresholds(
-    frame: Frame | NDArray[np.uint8],
-    n_markers: int,
-    kind: Literal["bright"],
-    base: ColourSettings | BrightSettings | None = None,
-    mask: NDArray[np.bool_] | None = None,
-) -> BrightSettings: ...
-
-
-@overload
-def suggest_thresholds(
-    frame: Frame | NDArray[np.uint8],
-    n_markers: int,
-    kind: Literal["colour"],
-    base: ColourSettings | BrightSettings | None = None,
-    mask: NDArray[np.bool_] | None = None,
-) -> ColourSettings: ...
-
-
-def suggest_thresholds(
-    frame: Frame | NDArray[np.uint8],
-    n_markers: int,
-    kind: Literal["colour", "bright"],
-    base: ColourSettings | BrightSettings | None = None,
-    mask: NDArray[np.bool_] | None = None,
-) -> ColourSettings | BrightSettings:
-    """Propose thresholds from a frame in which ``n_markers`` markers are visible.
-
-    Tries a family of thresholds and keeps those under which the frame shows
-    exactly ``n_markers`` round blobs of similar size (fill of the bounding box
-    >= 0.5, aspect <= 2, areas within a factor 3 of their median; other blobs
-    are allowed, as the detector's filters reject them); the suggestion is the
-    middle of the widest such range of thresholds, the one with the most
-    margin either way.
-
-    Parameters
-    ----------
-    frame : Frame, or (H, W, 3) BGR / (H, W) grey uint8 image
-    n_markers : int
-        Markers wholly visible in the frame, >= 1.
-    kind : {"colour", "bright"}
-        ``"bright"``: the grey level (every level 1..254). ``"colour"``: the
-        minimum chroma ``s`` of the orange box ``-0.436 < U < -s``,
-        ``s < V < 0.436`` (analog U, V scale; the seed's box is s = 0.150),
-        ``s`` in :data:`SUGGEST_CHROMA_STEPS`.
-    base : ColourSettings or BrightSettings, optional
-        Settings whose other fields (luma range, filters, ...) are kept.
-    mask : (H, W) bool, optional
-        Static mask: blobs there are not counted.
-
-    Returns
-    -------
-    ColourSettings or BrightSettings
-
-    Raises
-    ------
-    OpticapError
-        When no threshold gives exactly ``n_markers`` such blobs; the message
-        gives the counts seen.
-    """
-    if isinstance(n_markers, bool) or not isinstance(n_markers, int) or n_markers < 1:
-        raise ValueError(f"n_markers: expected an integer >= 1, got {n_markers!r}")
-    if kind not in ("colour", "bright"):
-        raise ValueError(f"kind: expected 'colour' or 'bright', got {kind!r}")
-    if isinstance(frame, np.ndarray):
-        frame = _image_frame(frame)
-    if mask is not None and mask.shape != (frame.height, frame.width):
-        raise ValueError(
-            f"mask: shape {mask.shape} does not match the frame ({frame.height}, {frame.width})"
-        )
-    counts: list[tuple[int, int]] = []
-    if kind == "bright":
-        settings_b = base if isinstance(base, BrightSettings) else BrightSettings()
-        grey = frame.grey()
-        if mask is not None:
-            grey = np.where(mask, 0, grey).astype(np.uint8)
-        levels = list(range(1, 255))
-        min_area = max(settings_b.filters.min_area_px, 3.0)
-        for level in levels:
-            _, binary = cv2.threshold(grey, level, 255, cv2.THRESH_BINARY)
-            good, other, _ = _round_blobs(binary, min_area, 1.0)
-            counts.append((good, other))
-        pick = _best_run([good == n_markers for good, _ in counts])
-        if pick is None:
-            raise _no_suggestion(n_markers, kind, levels, counts)
-        logger.info("suggested grey threshold %d", levels[pick])
-        return replace(settings_b, threshold=levels[pick])
-    settings_c = base if isinstance(base, ColourSettings) else ColourSettings()
-    fmt = frame.pixel_format  # full-range planes: image files and JPEG-range video
-    full = fmt in ("bgr24", "gray") or fmt.startswith("yuvj")
-    y, u, v = frame.yuv()
-    sx = round(y.shape[1] / u.shape[1])
-    sy = round(y.shape[0] / u.shape[0])
-    keep = None
-    if settings_c.y_range != (0.0, 1.0):
-        ylo, yhi = plane_range_of(settings_c.y_range, "y", full)
-        keep = cv2.inRange(np.ascontiguousarray(y[::sy, ::sx]), ylo, yhi)
-    if mask is not None:
-        unmasked = np.where(mask[::sy, ::sx], 0, 255).astype(np.uint8)
-        keep = unmasked if keep is None else cv2.bitwise_and(keep, unmasked)
-    min_area = max(settings_c.filters.min_area_px, 3.0)
-    for s in SUGGEST_CHROMA_STEPS:
-        ulo, uhi = plane_range_of((-0.436, -s), "u", full)
-        vlo, vhi = plane_range_of((s, 0.436), "v", full)
-        binary = cv2.bitwise_and(cv2.inRange(u, ulo, uhi), cv2.inRange(v, vlo, vhi))
-        if keep is not None:
-            binary = cv2.bitwise_and(binary, keep)
-        good, other, _ = _round_blobs(binary, min_area, float(sx * sy))
-        counts.append((good, other))
-    pick = _best_run([good == n_markers for good, _ in counts])
-    if pick is None:
-        raise _no_suggestion(n_markers, kind, list(SUGGEST_CHROMA_STEPS), counts)
-    s = SUGGEST_CHROMA_STEPS[pick]
-    logger.info("suggested minimum chroma %.2f", s)
-    return replace(settings_c, u_range=(-0.436, -s), v_range=(s, 0.436))
-
-
-def _no_suggestion(
-    n_markers: int, kind: str, values: Sequence[float], counts: Sequence[tuple[int, int]]
-) -> OpticapError:
-    seen = sorted({good for good, _ in counts})
-    closest = min(range(len(counts)), key=lambda i: abs(counts[i][0] - n_markers))
-    return OpticapError(
-        f"no {kind} threshold gives exactly {n_markers} round blobs of similar size "
-        f"(counts seen: {seen}; closest {counts[closest][0]} at {values[closest]})"
-    )
