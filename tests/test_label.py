@@ -362,7 +362,7 @@ def test_real_bts_davis_names_stay_off_the_extra_foot_markers() -> None:
 
 def test_a_slender_segment_keeps_the_body_left_right_axis() -> None:
     """Three markers near a line leave their twist open; the fit takes it from the body."""
-    from opticap.labelling.label import _segment_pose, _similarity
+    from opticap.labelling.pose import segment_pose, similarity
 
     rng = np.random.default_rng(3)
     # A shank-like segment in the body frame: along z, one marker 1 cm off the line.
@@ -371,8 +371,8 @@ def test_a_slender_segment_keeps_the_body_left_right_axis() -> None:
     c, s = np.cos(flexion), np.sin(flexion)
     turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     target = source @ turn.T + rng.normal(0.0, 0.004, source.shape)
-    r, _ = _segment_pose(source, target, 1.0, np.array([0.0, 1.0, 0.0]))
-    free, _, _ = _similarity(source, target, (1.0, 1.0))
+    r, _ = segment_pose(source, target, 1.0, np.array([0.0, 1.0, 0.0]))
+    free, _, _ = similarity(source, target, (1.0, 1.0))
 
     def off_by_deg(rot: np.ndarray) -> float:
         return float(np.degrees(np.arccos(np.clip((np.trace(rot.T @ turn) - 1) / 2, -1, 1))))

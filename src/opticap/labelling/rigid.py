@@ -10,7 +10,8 @@ so ``t_world_from_body`` is where the body frame's origin is (the centroid of
 the learned shape, unless a shape is given with another origin).
 
 - :func:`kabsch` fits ``R`` (proper, det +1), ``t`` and optionally a scale
-  (Umeyama) per frame, vectorised over frames.
+  (Umeyama) per frame, vectorised over frames (its home is
+  :mod:`opticap.labelling.kabsch`; importable from here).
 - :meth:`RigidBody.from_trajectories` learns a shape from the samples where at
   least three of its markers are MEASURED (pose, bring into the body frame,
   average; as :func:`opticap.synth.motion.rigidify`).
@@ -31,11 +32,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from opticap.errors import OpticapError
 from opticap.fileio import csv_text, format_floats, write_text
+from opticap.labelling.kabsch import kabsch
 from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
@@ -66,112 +68,6 @@ _SHAPE_ITERATIONS = 3
 
 class RigidBodyError(OpticapError, ValueError):
     """A rigid body that cannot be built or used with the given trajectories."""
-
-
-# --------------------------------------------------------------------------- Kabsch / Umeyama
-
-
-def kabsch(
-    shape_local: ArrayLike,
-    points: ArrayLike,
-    weights: ArrayLike | None = None,
-    *,
-    scale: bool = False,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Least-squares similarity (or rigid) transforms from a shape onto points, per frame.
-
-    Minimises ``sum_k w_k |s R @ shape_k + t - points_k|^2`` in every frame
-    (Kabsch; with ``scale`` Umeyama 1991), over proper rotations only
-    (``det R = +1``; a mirrored fit is never returned).
-
-    Parameters
-    ----------
-    shape_local : (K, 3) float
-        The shape in its own frame.
-    points : (F, K, 3) or (K, 3) float
-        The measured points, same units; NaN allowed (such a point is unused).
-    weights : (F, K) or (K,) float >= 0, optional
-        Per point; default 1 for every finite point. A point counts as usable
-        where its weight is > 0 and it is finite.
-    scale : bool
-        Fit a scale ``s`` too (Umeyama); default False, ``s = 1``.
-
-    Returns
-    -------
-    R : (F, 3, 3) float64
-        ``R_world_from_shape``; NaN in frames with fewer than 3 usable points.
-    t : (F, 3) float64
-        ``t_world_from_shape``; NaN likewise.
-    s : (F,) float64
-        Scale (1 without ``scale``); NaN likewise.
-        With (K, 3) points, the frame axis is dropped: (3, 3), (3,), ().
-
-    Notes
-    -----
-    Three collinear points leave the rotation about their line undetermined;
-    no check is made.
-
-    Examples
-    --------
-    >>> shape = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
-    >>> R = Rotation.from_euler("z", 90, degrees=True).as_matrix()
-    >>> r, t, s = kabsch(shape, 2.0 * shape @ R.T + [1, 2, 3], scale=True)
-    >>> bool(np.allclose(r, R)), np.round(t, 6).tolist(), round(float(s), 6)
-    (True, [1.0, 2.0, 3.0], 2.0)
-    """
-    shape = np.asarray(shape_local, dtype=np.float64)
-    if shape.ndim != 2 or shape.shape[1] != 3:
-        raise ValueError(f"shape_local: expected shape (K, 3), got {shape.shape}")
-    k = shape.shape[0]
-    pts = np.asarray(points, dtype=np.float64)
-    single = pts.ndim == 2
-    if single:
-        pts = pts[None]
-    if pts.ndim != 3 or pts.shape[1:] != (k, 3):
-        raise ValueError(f"points: expected shape (F, {k}, 3) or ({k}, 3), got {pts.shape}")
-    f = pts.shape[0]
-    if weights is None:
-        w = np.ones((f, k))
-    else:
-        w = np.asarray(weights, dtype=np.float64)
-        if w.shape == (k,):
-            w = np.broadcast_to(w, (f, k))
-        if w.shape != (f, k):
-            raise ValueError(f"weights: expected shape ({f}, {k}) or ({k},), got {w.shape}")
-        if np.any(w < 0) or not np.all(np.isfinite(w)):
-            raise ValueError("weights: expected finite values >= 0")
-    usable = (
-        (w > 0) & np.isfinite(pts).all(axis=-1) & np.asarray(np.isfinite(shape).all(axis=-1))[None]
-    )
-    w = np.where(usable, w, 0.0)
-    x = np.where(usable[..., None], pts, 0.0)
-    r = np.where(np.isfinite(shape), shape, 0.0)
-    posed = np.count_nonzero(usable, axis=1) >= 3
-    total = np.where(posed, w.sum(axis=1), 1.0)[:, None]  # (F, 1)
-    c_x = np.einsum("fk,fki->fi", w, x) / total
-    c_r = np.einsum("fk,ki->fi", w, r) / total
-    r0 = r[None] - c_r[:, None]  # (F, K, 3)
-    x0 = x - c_x[:, None]
-    h = np.einsum("fk,fki,fkj->fij", w, r0, x0)  # cross-covariance, shape to points
-    u, sv, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("fji,fkj->fik", vt, u)))
-    d[d == 0] = 1.0
-    correction = np.ones((f, 3))
-    correction[:, 2] = d
-    rotation = np.einsum("fji,fj,fkj->fik", vt, correction, u)
-    if scale:
-        var = np.einsum("fk,fki,fki->f", w, r0, r0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.sum(sv * correction, axis=1) / var
-    else:
-        s = np.ones(f)
-    translation = c_x - s[:, None] * np.einsum("fij,fj->fi", rotation, c_r)
-    rotation[~posed] = np.nan
-    translation[~posed] = np.nan
-    s = np.where(posed, s, np.nan)
-    if single:
-        return rotation[0], translation[0], s[0]
-    return rotation, translation, s
 
 
 # --------------------------------------------------------------------------- bodies and poses
@@ -533,14 +429,7 @@ def rigid_poses(
         raise RigidBodyError(
             f"outlier_factor: expected a finite number > 0 or None, got {outlier_factor!r}"
         )
-    if isinstance(outlier_min_m, bool) or not (
-        isinstance(outlier_min_m, int | float | np.integer | np.floating)
-        and math.isfinite(outlier_min_m)
-        and outlier_min_m >= 0
-    ):
-        raise RigidBodyError(
-            f"outlier_min_m: expected a finite distance >= 0 m, got {outlier_min_m!r}"
-        )
+    _check_distance("outlier_min_m", outlier_min_m)
     if weighting not in ("equal", "residual"):
         raise RigidBodyError(f"weighting: expected 'equal' or 'residual', got {weighting!r}")
     statuses = _check_status_list(use)
@@ -765,6 +654,63 @@ def fill_rigid(
         For bad settings, a marker in two segments, or a given shape whose
         markers are not in ``traj``.
     """
+    _check_fill_settings(max_gap_frames, min_markers, max_residual_m)
+    shapes = {} if shapes is None else dict(shapes)
+    _check_segments(traj, segments)
+    out = _Filled(traj)
+    for segment, markers in segments.items():
+        given = shapes.get(segment)
+        body, skipped = _segment_body(traj, segment, markers, given)
+        record = out.per_segment[segment] = _segment_record(body, given, skipped)
+        if body is None:
+            logger.info("rigid fill: segment %s skipped: %s", segment, skipped)
+            continue
+        cols = np.asarray([traj.index(m) for m in body.markers], dtype=np.intp)
+        result = _fill_segment(
+            traj.positions[:, cols],
+            traj.status[:, cols],
+            body.shape_m,
+            None if max_gap_frames is None else int(max_gap_frames),
+            int(min_markers),
+            float(max_residual_m),
+        )
+        out.write(body, cols, result, record)
+    meta: dict[str, Any] = {
+        "method": "rigid",
+        "max_gap_frames": None if max_gap_frames is None else int(max_gap_frames),
+        "min_markers": int(min_markers),
+        "max_residual_m": float(max_residual_m),
+        "segments": out.per_segment,
+        "samples_filled": out.total,
+        "samples_filled_per_marker": out.per_marker,
+        "spline_replaced": out.replaced,
+        "two_marker_samples": out.total_two,
+    }
+    logger.info("rigid fill: %d samples filled in %d segments", out.total, len(out.per_segment))
+    return traj.replace(
+        positions=out.positions,
+        status=out.status,
+        residual_px=out.residual_px,
+        residual_mm=out.residual_mm,
+        n_cameras=out.n_cameras,
+        metadata={**traj.metadata, "rigid_fill": meta},
+    )
+
+
+def _check_distance(name: str, value: object) -> None:
+    """Raise :class:`RigidBodyError` unless ``value`` is a finite distance >= 0 m."""
+    if isinstance(value, bool) or not (
+        isinstance(value, int | float | np.integer | np.floating)
+        and math.isfinite(value)
+        and value >= 0
+    ):
+        raise RigidBodyError(f"{name}: expected a finite distance >= 0 m, got {value!r}")
+
+
+def _check_fill_settings(
+    max_gap_frames: int | None, min_markers: int, max_residual_m: float
+) -> None:
+    """Raise :class:`RigidBodyError` for a bad setting of :func:`fill_rigid`."""
     if max_gap_frames is not None and (
         isinstance(max_gap_frames, bool)
         or not isinstance(max_gap_frames, int | np.integer)
@@ -779,15 +725,11 @@ def fill_rigid(
         or min_markers < 2
     ):
         raise RigidBodyError(f"min_markers: expected an integer >= 2, got {min_markers!r}")
-    if isinstance(max_residual_m, bool) or not (
-        isinstance(max_residual_m, int | float | np.integer | np.floating)
-        and math.isfinite(max_residual_m)
-        and max_residual_m >= 0
-    ):
-        raise RigidBodyError(
-            f"max_residual_m: expected a finite distance >= 0 m, got {max_residual_m!r}"
-        )
-    shapes = {} if shapes is None else dict(shapes)
+    _check_distance("max_residual_m", max_residual_m)
+
+
+def _check_segments(traj: Trajectories, segments: Mapping[str, Sequence[str]]) -> None:
+    """Raise :class:`RigidBodyError` when a marker of ``traj`` is in two segments."""
     seen: dict[str, str] = {}
     for segment, markers in segments.items():
         for marker in markers:
@@ -797,86 +739,72 @@ def fill_rigid(
                 )
             seen[marker] = segment
 
-    positions = traj.positions.copy()
-    status = traj.status.copy()
-    residual_px = traj.residual_px.copy()
-    residual_mm = traj.residual_mm.copy()
-    n_cameras = traj.n_cameras.copy()
-    per_segment: dict[str, Any] = {}
-    per_marker: dict[str, int] = {}
-    total = replaced = total_two = 0
-    for segment, markers in segments.items():
-        given = shapes.get(segment)
-        if given is not None:
-            absent = [m for m in given.markers if m not in traj.marker_ids]
-            if absent:
-                raise RigidBodyError(
-                    f"shapes[{segment!r}]: markers {absent} are not in the trajectories"
-                )
-            body: RigidBody | None = given
-            skipped = None
-        else:
-            names = [m for m in markers if m in traj.marker_ids]
-            body, skipped = None, None
-            if len(names) < 3:
-                skipped = f"fewer than 3 markers in the trajectories ({len(names)})"
-            else:
-                try:
-                    body = RigidBody.from_trajectories(traj, names, segment)
-                except RigidBodyError as exc:
-                    skipped = exc.reason.split(": ", 1)[-1]
-        record: dict[str, Any] = {
-            "markers": list(body.markers) if body is not None else [],
-            "shape": "given" if given is not None else "learned",
-            "skipped": skipped,
-            "samples_filled": 0,
-            "two_marker_samples": 0,
-        }
-        per_segment[segment] = record
-        if body is None:
-            logger.info("rigid fill: segment %s skipped: %s", segment, skipped)
-            continue
-        cols = np.asarray([traj.index(m) for m in body.markers], dtype=np.intp)
-        result = _fill_segment(
-            traj.positions[:, cols],
-            traj.status[:, cols],
-            body.shape_m,
-            None if max_gap_frames is None else int(max_gap_frames),
-            int(min_markers),
-            float(max_residual_m),
-        )
+
+def _segment_body(
+    traj: Trajectories, segment: str, markers: Sequence[str], given: RigidBody | None
+) -> tuple[RigidBody | None, str | None]:
+    """The body a segment is filled from (``given``, or learned from ``traj``), or why none.
+
+    Raises :class:`RigidBodyError` when a given body's markers are not in ``traj``.
+    """
+    if given is not None:
+        absent = [m for m in given.markers if m not in traj.marker_ids]
+        if absent:
+            raise RigidBodyError(
+                f"shapes[{segment!r}]: markers {absent} are not in the trajectories"
+            )
+        return given, None
+    names = [m for m in markers if m in traj.marker_ids]
+    if len(names) < 3:
+        return None, f"fewer than 3 markers in the trajectories ({len(names)})"
+    try:
+        return RigidBody.from_trajectories(traj, names, segment), None
+    except RigidBodyError as exc:
+        return None, exc.reason.split(": ", 1)[-1]
+
+
+def _segment_record(
+    body: RigidBody | None, given: RigidBody | None, skipped: str | None
+) -> dict[str, Any]:
+    """A segment's entry of ``metadata["rigid_fill"]["segments"]``, before it is filled."""
+    return {
+        "markers": list(body.markers) if body is not None else [],
+        "shape": "given" if given is not None else "learned",
+        "skipped": skipped,
+        "samples_filled": 0,
+        "two_marker_samples": 0,
+    }
+
+
+class _Filled:
+    """The arrays :func:`fill_rigid` writes (copies of the take's) and its counts."""
+
+    def __init__(self, traj: Trajectories) -> None:
+        self.positions = traj.positions.copy()
+        self.status = traj.status.copy()
+        self.residual_px = traj.residual_px.copy()
+        self.residual_mm = traj.residual_mm.copy()
+        self.n_cameras = traj.n_cameras.copy()
+        self.per_segment: dict[str, Any] = {}
+        self.per_marker: dict[str, int] = {}
+        self.total = self.replaced = self.total_two = 0
+
+    def write(
+        self, body: RigidBody, cols: NDArray[np.intp], result: _SegmentFill, record: dict[str, Any]
+    ) -> None:
+        """Write one segment's fill into the columns ``cols`` (its markers); count it."""
         rows, sub = np.nonzero(result.write)
         cc = cols[sub]
-        replaced += int(np.count_nonzero(status[rows, cc] == Status.FILLED_SPLINE))
-        positions[rows, cc] = result.values[rows, sub]
-        status[rows, cc] = Status.FILLED_RIGID
-        residual_px[rows, cc] = np.nan
-        residual_mm[rows, cc] = np.nan
-        n_cameras[rows, cc] = 0
+        self.replaced += int(np.count_nonzero(self.status[rows, cc] == Status.FILLED_SPLINE))
+        self.positions[rows, cc] = result.values[rows, sub]
+        self.status[rows, cc] = Status.FILLED_RIGID
+        self.residual_px[rows, cc] = np.nan
+        self.residual_mm[rows, cc] = np.nan
+        self.n_cameras[rows, cc] = 0
         counts = result.write.sum(axis=0)
         for name, count in zip(body.markers, counts.tolist(), strict=True):
-            per_marker[name] = per_marker.get(name, 0) + int(count)
+            self.per_marker[name] = self.per_marker.get(name, 0) + int(count)
         record["samples_filled"] = int(counts.sum())
         record["two_marker_samples"] = int(np.count_nonzero(result.two_marker))
-        total += record["samples_filled"]
-        total_two += record["two_marker_samples"]
-    meta: dict[str, Any] = {
-        "method": "rigid",
-        "max_gap_frames": None if max_gap_frames is None else int(max_gap_frames),
-        "min_markers": int(min_markers),
-        "max_residual_m": float(max_residual_m),
-        "segments": per_segment,
-        "samples_filled": total,
-        "samples_filled_per_marker": per_marker,
-        "spline_replaced": replaced,
-        "two_marker_samples": total_two,
-    }
-    logger.info("rigid fill: %d samples filled in %d segments", total, len(per_segment))
-    return traj.replace(
-        positions=positions,
-        status=status,
-        residual_px=residual_px,
-        residual_mm=residual_mm,
-        n_cameras=n_cameras,
-        metadata={**traj.metadata, "rigid_fill": meta},
-    )
+        self.total += record["samples_filled"]
+        self.total_two += record["two_marker_samples"]
