@@ -469,17 +469,17 @@ def test_same_input_same_rig_to_the_last_digit(tmp_path: Path) -> None:
 
 def test_progress_is_reported_by_callback() -> None:
     rig = preset_rig("ring-4")
-    stages: list[tuple[str, float]] = []
+    stages: list[tuple[str, int, int]] = []
     _calibrate(
         rig,
         _floor_observations("ring-4"),
         FLOOR_SPEC,
-        progress=lambda stage, fraction: stages.append((stage, fraction)),
+        progress=lambda stage, done, total: stages.append((stage, done, total)),
     )
-    assert stages[0] == ("board poses", 0.0)
-    assert stages[-1] == ("done", 1.0)
-    fractions = [f for _, f in stages]
-    assert fractions == sorted(fractions)
+    assert stages[0] == ("board poses", 0, 5)
+    assert stages[-1] == ("done", 5, 5)
+    steps = [done for _, done, _ in stages]
+    assert steps == sorted(steps) and {total for *_, total in stages} == {5}
 
 
 def test_bad_views_are_rejected_and_reported() -> None:

@@ -271,7 +271,9 @@ def test_weakly_connected_camera_is_reported():
     blobs = simulate_wand(truth, n_frames=100)
     keep = (blobs.camera != 3) | (blobs.frame < 25)  # cam4 sees the wand for 1 s only
     messages: list[str] = []
-    result = calibrate_wand(blobs.select(keep), truth, progress=messages.append)
+    result = calibrate_wand(
+        blobs.select(keep), truth, progress=lambda stage, done, total: messages.append(stage)
+    )
     assert result.weak_cameras == ("cam4",)
     assert result.rig.metadata["calibration"]["weak_cameras"] == ["cam4"]
     assert ("cam4" in {child for _, child in result.tree}) and len(result.tree) == 3

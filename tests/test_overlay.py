@@ -182,7 +182,7 @@ def test_write_overlays_videos_have_frames_size_and_colours(
         blobs=blobs,
         traj=traj,
         scale=2.0,
-        progress=lambda done, total: calls.append((done, total)),
+        progress=lambda stage, done, total: calls.append((done, total)),
     )
     assert list(written) == list(rig.names)
     assert sorted(p.name for p in out.iterdir()) == ["overlay-cam1.mp4", "overlay-cam2.mp4"]

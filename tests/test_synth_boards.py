@@ -461,7 +461,7 @@ def test_write_calibration_images_layout_truth_and_determinism(tmp_path: Path):
     rig = Rig(ring_rig().cameras[:2])
     calls = []
     out = write_calibration_images(
-        tmp_path / "a", rig, n_views=1, seed=5, progress=lambda d, n: calls.append((d, n))
+        tmp_path / "a", rig, n_views=1, seed=5, progress=lambda stage, d, n: calls.append((d, n))
     )
     names = rig.names
     expected = {

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from opticap.fileio import toml_text
+from opticap.progress import ProgressCallback
 from opticap.synth.scene import (
     CalibrationScene,
     MotionScene,
@@ -28,7 +29,7 @@ from opticap.synth.scene import (
     Scene,
     VideoScene,
 )
-from opticap.synth.take import ProgressCallback, write_take
+from opticap.synth.take import write_take
 
 __all__ = ["DEMO_SCENE", "run_demo"]
 

@@ -53,6 +53,7 @@ from opticap.model.blobs import Blobs
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Trajectories
 from opticap.outputs.export import ExportSettings, export_trajectories
+from opticap.progress import ProgressCallback
 from opticap.tracking.gapfill import GapFillSettings
 from opticap.tracking.track import TrackSettings
 
@@ -90,8 +91,6 @@ SETTINGS_FORMAT_VERSION = 1
 #: ``format`` and ``version`` of ``summary.json``.
 SUMMARY_FORMAT = "opticap-summary"
 SUMMARY_FORMAT_VERSION = 1
-
-ProgressCallback = Callable[[str, int, int], None]
 
 
 # ---------------------------------------------------------------------------- settings
@@ -435,7 +434,7 @@ def check_take(
     path: str | Path,
     rig: Rig,
     settings: ReconstructSettings,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> TakeInput:
     """Check a take against the rig before any long work; one clear error line if wrong.
 
@@ -446,7 +445,7 @@ def check_take(
         take that the rig lacks; a video whose image size differs from the rig's;
         a centroid file without a frame rate, or without blobs; fewer than two cameras.
 
-    ``progress(bytes read, file size)`` follows the scan of a centroid CSV file.
+    ``progress("scan", bytes read, file size)`` follows the scan of a centroid CSV file.
     """
 
     path = Path(path)
@@ -723,7 +722,7 @@ def _track_stage(
         build_in_child()  # the compiler's memory is then the child's, not this job's
         tracks = track_take(
             blobs if blobs is not None else stream(), run.rig, take.rate_hz, settings.track,
-            settings.match, progress=lambda done, total: run.report("track", done, total),
+            settings.match, progress=run.report,
             n_frames=len(take.frames),
         )  # fmt: skip
         tracks = tracks.replace(metadata={**tracks.metadata, "cache_key": track_key})
@@ -788,16 +787,14 @@ def _output_stage(
     take, rig, settings, out, report = run.take, run.rig, run.settings, run.out, run.report
     with _timed(run.stages, "export"):
         # Reduced a chunk of frames at a time: a long take's reprojection is never held.
-        rep = summarise_reprojection(
-            traj, rig, stream(), progress=lambda done, total: report("quality", done, total)
-        )
+        rep = summarise_reprojection(traj, rig, stream(), progress=report)
         quality = assess(traj, rig, reprojection=rep)
         write_text(out / "settings.toml", settings_toml(settings))
         done = export_trajectories(
             traj, out, name=take.name, rig=rig, settings=settings.export,
             camera_masks=c3d_camera_masks(cameras_seen(rep)), quality=quality.as_dict(),
             run_settings=settings.to_dict(),
-            progress=lambda done, total: report("export", done, total),
+            progress=report,
         )  # fmt: skip
         files = {k: str(v) for k, v in done.files.items()}
         files["record"] = str(done.record)
@@ -828,7 +825,7 @@ def _output_stage(
             overlays = write_overlays(
                 out / "overlays", synced, rig, blobs=blobs, traj=traj,
                 scale=settings.outputs.overlay_scale,
-                progress=lambda d, t: report("overlays", d, t),
+                progress=report,
             )  # fmt: skip
             files.update({f"overlay {k}": str(v) for k, v in overlays.items()})
     return files, quality

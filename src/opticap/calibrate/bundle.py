@@ -28,7 +28,7 @@ per observation (x then y).
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -39,6 +39,7 @@ from scipy.optimize import least_squares
 
 from opticap.model.camera import Camera, rodrigues
 from opticap.model.geometry import fisheye_theta_d, opencv_distort, rotation_from_rodrigues
+from opticap.progress import ProgressCallback
 
 __all__ = [
     "INTRINSIC_NAMES",
@@ -597,7 +598,7 @@ def adjust(
     ftol: float = 1e-10,
     xtol: float = 1e-10,
     gtol: float = 1e-10,
-    progress: Callable[[str], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> BundleResult:
     """Refine cameras and a point model so that the model reprojects onto the observations.
 
@@ -646,7 +647,7 @@ def adjust(
     x0 = np.concatenate([pack_cameras(cams, block), p0])
     sparsity = jacobian_sparsity(block, model.sparsity(), observations)
     if progress is not None:
-        progress(f"bundle adjustment: {len(cams)} cameras, {len(observations)} observations")
+        progress(f"bundle adjustment: {len(cams)} cameras, {len(observations)} observations", 0, 0)
     if len(x0) == 0 or len(observations) == 0:
         x = x0
         status, nfev, message, cost, success = 0, 0, "nothing to adjust", 0.0, True
@@ -682,7 +683,7 @@ def adjust(
         ", ".join(f"{k} {v:.3f}" for k, v in rms.items()),
     )
     if progress is not None:
-        progress(f"bundle adjustment done: status {status}, {nfev} evaluations")
+        progress(f"bundle adjustment done: status {status}, {nfev} evaluations", 0, 0)
     return BundleResult(
         cameras=refined,
         model_params=params,

@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from opticap.calibrate.boards import BoardSpec, CharucoSpec, ChessboardSpec
 from opticap.calibrate.errors import CalibrationError
 from opticap.errors import FrameSourceError
+from opticap.progress import ProgressCallback
 
 __all__ = [
     "BoardDetection",
@@ -406,7 +407,7 @@ def detect_folder(
     *,
     camera: str = "",
     step: int = 1,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> FolderDetections:
     """Find the board in every image of a folder, a list of image files or a video.
 
@@ -452,7 +453,7 @@ def detect_folder(
         else:
             detections.append(found)
         if progress is not None:
-            progress(n_images, max(total, n_images))
+            progress("corners", n_images, max(total, n_images))
     if not detections and isinstance(spec, ChessboardSpec) and min(spec.inner_corners) > 2:
         _check_square_count(stream, spec, settings, where, camera)
     logger.info(

@@ -68,7 +68,6 @@ from opticap.calibrate.extrinsics_records import (
     ExtrinsicsResult,
     ExtrinsicsSettings,
     Pose,
-    ProgressCallback,
     RejectedView,
     ViewId,
     WorldChoice,
@@ -76,6 +75,7 @@ from opticap.calibrate.extrinsics_records import (
 from opticap.model.camera import Camera
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD as R_WORLD_FROM_BOARD
 from opticap.model.rig import Rig, WorldFrame
+from opticap.progress import ProgressCallback
 
 __all__ = [
     "R_WORLD_FROM_BOARD",
@@ -290,7 +290,7 @@ def calibrate_extrinsics(
 
     def report(stage: str, fraction: float) -> None:
         if progress is not None:
-            progress(stage, fraction)
+            progress(stage, int(5 * fraction + 1e-9), 5)  # steps of five
 
     report("board poses", 0.0)
     views = usable_views(cams, obs_list, settings)

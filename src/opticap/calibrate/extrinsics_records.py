@@ -8,7 +8,7 @@ t_cam_from_world``, metres.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Hashable, Mapping
+from collections.abc import Hashable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -21,9 +21,6 @@ ViewId = Hashable
 
 
 WorldChoice = Literal["floor", "upright"]
-
-
-ProgressCallback = Callable[[str, float], None]
 
 
 Pose = tuple[NDArray[np.float64], NDArray[np.float64]]

@@ -29,7 +29,7 @@ floor afterwards.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,6 +43,7 @@ from opticap.calibrate.errors import CalibrationError
 from opticap.model.blobs import Blobs
 from opticap.model.camera import Camera
 from opticap.model.rig import Rig, WorldFrame
+from opticap.progress import ProgressCallback
 
 __all__ = [
     "WandCalibration",
@@ -513,7 +514,7 @@ def calibrate_wand(
     blobs: Blobs,
     intrinsics: Rig | Mapping[str, Camera],
     settings: WandSettings = WandSettings(),
-    progress: Callable[[str], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> WandCalibration:
     """Calibrate camera poses (and optionally intrinsics) from a wand take.
 
@@ -558,7 +559,7 @@ def _identified_wand(
     names: Sequence[str],
     cams: Sequence[Camera],
     settings: WandSettings,
-    progress: Callable[[str], None] | None,
+    progress: ProgressCallback | None,
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """The wand's frames and its markers' pixels (:func:`wand_observations`), thinned to
     ``max_frames``; refuses a camera that never saw it."""
@@ -577,7 +578,7 @@ def _identified_wand(
         ", ".join(f"{n} {k}" for n, k in zip(names, per_camera, strict=True)),
     )
     if progress is not None:
-        progress(f"wand identified in {int(per_camera.sum())} camera frames")
+        progress(f"wand identified in {int(per_camera.sum())} camera frames", 0, 0)
 
     return frames, xy
 
@@ -737,7 +738,7 @@ def _adjust_wand(
     frames: NDArray[np.int64],
     root: int,
     settings: WandSettings,
-    progress: Callable[[str], None] | None,
+    progress: ProgressCallback | None,
 ) -> tuple[BundleResult, NDArray[np.float64], NDArray[np.int64], int]:
     n_cams = len(cams0)
     block = CameraBlock(

@@ -132,7 +132,7 @@ def calibrate_intrinsics_command(
         for name, where in cameras.items():
             task = progress.add_task(f"{name}: finding the board", total=None)
 
-            def report(done: int, total: int, task: Any = task) -> None:
+            def report(stage: str, done: int, total: int, task: Any = task) -> None:
                 progress.update(task, completed=done, total=total)
 
             found = detect_folder(where, spec, camera=name, step=step, progress=report)
@@ -266,7 +266,7 @@ def calibrate_extrinsics_command(
                 raise OpticapError(f"camera {name!r} is not in the intrinsics", intrinsics)
             task = progress.add_task(f"{name}: finding the board", total=None)
 
-            def report(done: int, total: int, task: Any = task) -> None:
+            def report(stage: str, done: int, total: int, task: Any = task) -> None:
                 progress.update(task, completed=done, total=total)
 
             single = isinstance(where, Path) and where.suffix.lower() in _IMAGE_SUFFIXES
@@ -341,7 +341,9 @@ def calibrate_wand_command(
         offsets_m=offsets,
         refine_intrinsics=("fx", "fy", "cx", "cy") if refine_intrinsics else (),
     )
-    result = calibrate_wand(table, rig, settings, progress=lambda line: console.log(line))
+    result = calibrate_wand(
+        table, rig, settings, progress=lambda line, done, total: console.log(line)
+    )
     save_rig(result.rig, out_path)
     record: dict[str, Any] = {
         "wrote": out_path,

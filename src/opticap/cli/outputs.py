@@ -188,7 +188,7 @@ def overlay_command(
     with progress_bar(quiet or as_json) as progress:
         task = progress.add_task("drawing overlays", total=None)
 
-        def report(done: int, total: int) -> None:
+        def report(stage: str, done: int, total: int) -> None:
             progress.update(task, completed=done, total=total)
 
         paths = write_overlays(

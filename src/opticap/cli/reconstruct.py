@@ -82,7 +82,7 @@ def reconstruct_command(
         for t in takes:
             task = bar.add_task(f"{Path(t).name}: check (bytes)", total=None)
 
-            def scanned(done: int, total: int, task: Any = task) -> None:
+            def scanned(stage: str, done: int, total: int, task: Any = task) -> None:
                 bar.update(task, completed=done, total=total)
 
             checked.append(check_take(t, the_rig, the_settings, scanned))

@@ -54,7 +54,6 @@ the rest grows with the candidate groups and with the pairs near each other.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
@@ -67,6 +66,7 @@ from opticap.correspondence.triangulate import RigGeometry, Triangulation, trian
 from opticap.model.blobs import BlobFlag, Blobs
 from opticap.model.points import PointFlag, Points
 from opticap.model.rig import Rig
+from opticap.progress import ProgressCallback
 
 __all__ = [
     "FrameMatch",
@@ -578,7 +578,7 @@ def match_take(
     blobs: Blobs,
     rig: Rig,
     settings: MatchSettings | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> Points:
     """Match every frame of a take from geometry alone (no tracking).
 
@@ -606,6 +606,6 @@ def match_take(
         m = matcher.match_frame(blobs, all_rows[rows], frame=frame)
         out.append(m.to_points())
         if progress is not None:
-            progress(k + 1, len(frames))
+            progress("match", k + 1, len(frames))
     points = Points.concat(out, camera_names=rig.names) if out else Points.empty(rig.names)
     return points.replace(metadata={"stage": "match", "settings": asdict(matcher.settings)})

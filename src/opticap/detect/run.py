@@ -48,6 +48,7 @@ from opticap.errors import FrameSourceError, OpticapError
 from opticap.fileio import natural_key
 from opticap.io.frames import VIDEO_SUFFIXES, FrameSource, SyncedTake, open_source
 from opticap.model.blobs import Blobs
+from opticap.progress import ProgressCallback
 
 if TYPE_CHECKING:
     from opticap.model.rig import Rig
@@ -67,7 +68,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: ``progress(stage, done, total)``: stage ``"detect"``, camera-frames done and in all.
-ProgressCallback = Callable[[str, int, int], None]
 BadFramePolicy = Literal["error", "skip"]
 
 #: After this many unreadable frames in one camera the rest of it is given up.

@@ -34,7 +34,7 @@ and the NPZ reading and writing with a format version.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
@@ -71,6 +71,7 @@ from opticap.model.table import (
     frame_camera_sorted,
     readonly,
 )
+from opticap.progress import ProgressCallback
 
 if TYPE_CHECKING:
     from opticap.model.rig import Rig
@@ -574,9 +575,9 @@ class Blobs(FrameTable):
             yield cls(camera_names=order, metadata=meta, **carry)
 
     @staticmethod
-    def scan_csv(path: str | Path, progress: Callable[[int, int], None] | None = None) -> CsvScan:
+    def scan_csv(path: str | Path, progress: ProgressCallback | None = None) -> CsvScan:
         """What a centroid CSV file holds, read quickly (frames and cameras only);
-        ``progress(bytes read, file size)`` after each block.
+        ``progress("scan", bytes read, file size)`` after each block.
 
         Raises
         ------

@@ -28,6 +28,7 @@ from opticap.errors import DataFileError
 from opticap.fileio import natural_key
 from opticap.model.blob_flags import KNOWN_BLOB_FLAGS
 from opticap.model.table import check_names
+from opticap.progress import ProgressCallback
 
 __all__ = ["CSV_BLOCK_LINES", "CSV_COLUMNS", "CSV_DEFAULT", "CSV_REQUIRED", "CsvReader", "CsvScan"]
 
@@ -75,7 +76,7 @@ class CsvReader:
     indices by :meth:`camera_lut`.
     """
 
-    def __init__(self, path: Path, progress: Callable[[int, int], None] | None = None) -> None:
+    def __init__(self, path: Path, progress: ProgressCallback | None = None) -> None:
         self.path = path
         self.progress = progress  # (bytes of the file read, its size) after each block
         self.header: list[str] = []
@@ -131,7 +132,7 @@ class CsvReader:
                     map(self.raw_code.__getitem__, raw), np.int64, len(raw)
                 )
                 if self.progress is not None:
-                    self.progress(tell(), size)
+                    self.progress("scan", tell(), size)
                 yield data if scan else {k: data[k] for k in self.keys}
 
     def _names(self) -> dict[str, str]:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from opticap.io.c3d import MarkerMotion, write_c3d
 from opticap.io.trc import write_trc
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Trajectories
+from opticap.progress import ProgressCallback
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -137,7 +138,7 @@ def export_trajectories(
     camera_masks: ArrayLike | None = None,
     quality: Mapping[str, Any] | None = None,
     run_settings: Mapping[str, Any] | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> Exported:
     """Write ``traj`` in the formats of ``settings`` into ``folder``, then ``<name>.json``.
 
@@ -186,7 +187,7 @@ def export_trajectories(
     files: dict[str, Path] = {}
     for k, fmt in enumerate(settings.formats):
         if progress is not None:
-            progress(k, len(settings.formats) + 1)
+            progress("export", k, len(settings.formats) + 1)
         path = folder / f"{name}{_SUFFIX[fmt]}"
         if fmt == "c3d":
             files[fmt] = write_c3d(
@@ -237,7 +238,7 @@ def export_trajectories(
     text = json.dumps(json_safe(record), indent=1, allow_nan=False)
     record_path = write_text(folder / f"{name}.json", text + "\n")
     if progress is not None:
-        progress(len(settings.formats) + 1, len(settings.formats) + 1)
+        progress("export", len(settings.formats) + 1, len(settings.formats) + 1)
     return Exported(files=files, record=record_path)
 
 

@@ -52,6 +52,7 @@ from opticap.model.blobs import BlobFlag, Blobs
 from opticap.model.camera import Camera
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Status, Trajectories
+from opticap.progress import ProgressCallback
 
 __all__ = [
     "BLOB_COLOUR",
@@ -625,7 +626,7 @@ def write_overlays(
     cameras: Sequence[str] | None = None,
     frames: range | None = None,
     scale: float = 1.0,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
     settings: OverlaySettings | None = None,
 ) -> dict[str, Path]:
     """Write one overlay video per camera: its frames with blobs and reprojected markers.
@@ -703,7 +704,7 @@ def write_overlays(
             nonlocal done
             done += 1
             if progress is not None:
-                progress(done, total)
+                progress("overlays", done, total)
 
         for job in jobs:
             written[job.name] = _write_one(

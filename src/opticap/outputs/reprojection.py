@@ -9,7 +9,7 @@ that :func:`opticap.outputs.quality.assess` needs.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
 from opticap.model.trajectories import Trajectories
+from opticap.progress import ProgressCallback
 
 if TYPE_CHECKING:
     from opticap.model.blobs import Blobs
@@ -446,7 +447,7 @@ def summarise_reprojection(
     blobs: Iterable[Blobs],
     *,
     gate_px: float = 3.0,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> ReprojectionSummary:
     """:func:`reproject` a take streamed as tables of whole frames in frame order
     (e.g. :meth:`~opticap.model.blobs.Blobs.iter_csv`), reduced a table at a time.
@@ -454,7 +455,7 @@ def summarise_reprojection(
     The same figures as :func:`summarise` of the whole take's reprojection
     (each table's frames are reprojected alone: their blob rows count from the
     table's first). Blob tables of frames outside the trajectories are skipped.
-    ``progress(done, total)`` is called with the trajectories' frames done.
+    ``progress("quality", done, total)`` is called with the trajectories' frames done.
     """
     from opticap.model.blobs import Blobs
 
@@ -479,7 +480,7 @@ def summarise_reprojection(
             sums[key] = sums[key] + value if key in sums else value
         done = stop
         if progress is not None:
-            progress(done, f_n)
+            progress("quality", done, f_n)
 
     for table in blobs:
         if names is None:

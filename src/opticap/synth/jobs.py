@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from opticap.errors import SceneError
 from opticap.model.camera import Camera
+from opticap.progress import ProgressCallback
 from opticap.synth.render import CameraRenderer, RenderSettings, camera_style
 from opticap.synth.scene import Scene
 
@@ -38,7 +39,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: ``progress(stage, done, total)``.
-ProgressCallback = Callable[[str, int, int], None]
 
 
 @dataclass(frozen=True)

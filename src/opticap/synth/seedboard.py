@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -67,6 +67,7 @@ from opticap.calibrate.boards import ChessboardSpec
 from opticap.errors import OpticapError
 from opticap.model.blobs import Blobs
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
+from opticap.progress import ProgressCallback
 
 if TYPE_CHECKING:
     from opticap.calibrate.extrinsics import ExtrinsicsResult
@@ -105,8 +106,6 @@ _FPS = 25.0
 _SEED_ORIGIN_BOARD = np.array(
     [MARKER_COLUMNS[0] * SEED_BOARD.square_m, MARKER_ROWS[-1] * SEED_BOARD.square_m, 0.0]
 )
-
-ProgressCallback = Callable[[str, int, int], None]
 
 
 @dataclass(frozen=True, eq=False)

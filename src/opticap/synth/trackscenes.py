@@ -60,7 +60,6 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
@@ -70,6 +69,7 @@ from numpy.typing import NDArray
 
 from opticap.errors import SceneError
 from opticap.model.rig import Rig
+from opticap.progress import ProgressCallback
 from opticap.synth.motion import (
     CMU_BODY_MARKERS,
     MotionSampler,
@@ -99,7 +99,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-ProgressCallback = Callable[[str, int, int], None]
 
 #: Markers the single-marker occlusion scene may hide (wrists and knees).
 SINGLE_CANDIDATES: tuple[str, ...] = ("LWRA", "LWRB", "RWRA", "RWRB", "LKNE", "RKNE")

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -52,6 +52,7 @@ from opticap.correspondence.match import FrameMatch, Matcher, MatchSettings, Pre
 from opticap.model.blobs import Blobs
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Status, Trajectories, track_id
+from opticap.progress import ProgressCallback
 from opticap.tracking import _track_kernels as _kernels
 from opticap.tracking._fast import flat_nonzero
 
@@ -702,7 +703,7 @@ def track_take(
     frame_rate: float,
     settings: TrackSettings | None = None,
     match_settings: MatchSettings | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
     n_frames: int | None = None,
 ) -> Trajectories:
     """Track every marker of a take: blobs in, unlabelled trajectories out.
@@ -774,6 +775,6 @@ def track_take(
             sl = slices.get(f)
             tracker.step(b, rows[sl] if sl is not None else empty, f)
             if progress is not None:
-                progress(f - first + 1, total)
+                progress("track", f - first + 1, total)
         stop = int(b.frame[-1]) + 1
     return tracker.result(first, stop - first)

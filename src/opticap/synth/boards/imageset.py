@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ from opticap.fileio import load_npz, save_npz, toml_text, write_bytes
 from opticap.io.rigfile import save_rig
 from opticap.model.camera import Camera
 from opticap.model.rig import Rig
+from opticap.progress import ProgressCallback
 from opticap.synth.boards.poses import floor_board_pose, random_board_poses, upright_board_pose
 from opticap.synth.boards.raycast import BoardRenderSettings, render_board
 from opticap.synth.boards.view import BoardTruth, board_pose_in_camera
@@ -108,7 +109,7 @@ def write_calibration_images(
     noise_sigma: float = 2.0,
     seed: int = 0,
     settings: BoardRenderSettings | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> CalibrationImages:
     """Render and write a calibration image set for every camera of a rig.
 
@@ -145,7 +146,7 @@ def write_calibration_images(
         the same seed gives the same bytes.
     settings : BoardRenderSettings, optional
     progress : callable, optional
-        Called as ``progress(done, total)`` after each image.
+        Called as ``progress("board images", done, total)`` after each image.
 
     Raises
     ------
@@ -196,7 +197,7 @@ def write_calibration_images(
             rows.truths.append(truth)
             done += 1
             if progress is not None:
-                progress(done, total)
+                progress("board images", done, total)
         logger.info("camera %r: %d board images written", cam.name, len(jobs))
 
     meta: dict[str, Any] = {
