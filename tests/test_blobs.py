@@ -553,7 +553,7 @@ def test_csv_streamed_as_whole_frames(tmp_path: Path, monkeypatch) -> None:  # t
         list(Blobs.iter_csv(path, ("cam1", "cam11")))
     monkeypatch.setattr(blobs_csv, "CSV_BLOCK_LINES", 7)
     read: list[tuple[int, int]] = []
-    scan = Blobs.scan_csv(path, lambda done, size: read.append((done, size)))
+    scan = Blobs.scan_csv(path, lambda stage, done, size: read.append((done, size)))
     assert (scan.n_rows, scan.first_frame, scan.last_frame, scan.streamable) == (30, 0, 5, True)
     assert scan.camera_names == order and len(read) == 5  # one report a block
     assert all(0 < d <= s == path.stat().st_size for d, s in read)
