@@ -37,17 +37,52 @@ def is_cached() -> bool:
         return True
 
 
+def _warm_take(n_cameras: int) -> tuple[Any, Any]:
+    """A small take whose types are those of any take: 20 markers moving smoothly for
+    40 frames at 100 Hz, projected into ``n_cameras`` cameras on a 4 m ring."""
+    import numpy as np
+
+    from opticap.model.blobs import Blobs
+    from opticap.model.camera import Camera
+    from opticap.model.geometry import look_at
+    from opticap.model.rig import Rig
+
+    K = np.array([[800.0, 0.0, 640.0], [0.0, 800.0, 360.0], [0.0, 0.0, 1.0]])
+    cameras = []
+    for i in range(n_cameras):
+        a = 2 * np.pi * (i + 0.5) / n_cameras
+        R, t = look_at([4 * np.cos(a), 4 * np.sin(a), 2.0], [0.0, 0.0, 1.0])
+        cameras.append(Camera(f"cam{i + 1}", (1280, 720), K, np.zeros(5), R, t))
+    rig = Rig(cameras)
+    rng = np.random.default_rng(1)
+    base = rng.uniform([-0.6, -0.6, 0.4], [0.6, 0.6, 1.6], (20, 3))
+    phase = np.sin(2 * np.pi * np.arange(40) / 100.0)
+    points = base[None] + 0.2 * phase[:, None, None] * np.array([1.0, 0.5, 0.0])
+    frame, camera, xy = [], [], []
+    for c, cam in enumerate(cameras):
+        px = cam.project(points.reshape(-1, 3))
+        frame.append(np.repeat(np.arange(40), 20))
+        camera.append(np.full(len(px), c))
+        xy.append(px)
+    f, cam_idx, p = np.concatenate(frame), np.concatenate(camera), np.concatenate(xy)
+    order = np.lexsort((cam_idx, f))
+    blobs = Blobs(
+        frame=f[order], camera=cam_idx[order], x=p[order, 0], y=p[order, 1],
+        area=np.full(len(p), 20.0), camera_names=rig.names,
+    )  # fmt: skip
+    return rig, blobs.with_undistortion(rig)
+
+
 def build() -> None:
-    """Compile the loop's functions by tracking a short rendered take (their types
-    are those of any take's) and matching it from geometry alone."""
+    """Compile the loop's functions by tracking a short take (their types are those of
+    any take's) and matching it from geometry alone."""
     from opticap.correspondence.match import match_take
-    from opticap.synth.observe import real_motion_take
     from opticap.tracking.track import track_take
 
     for n_cameras in (2, 4):  # the two-camera rules too
-        rig, obs = real_motion_take(n_cameras, 40, seed=1)
-        track_take(obs.blobs, rig, 100.0)
-        match_take(obs.blobs, rig)
+        rig, blobs = _warm_take(n_cameras)
+        track_take(blobs, rig, 100.0)
+        match_take(blobs, rig)
 
 
 def build_in_child(timeout_s: float = 600.0) -> bool:

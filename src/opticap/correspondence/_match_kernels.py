@@ -122,6 +122,7 @@ __all__ = [
     "greedy_groups",
     "held_blobs",
     "leftover_pairs",
+    "match_frame_stages",
     "merged_pairs",
     "nearest_blobs",
     "polish",
@@ -647,3 +648,44 @@ def frame_blobs(
     # The rows given, copied: one array type whatever the caller's (a view, read-only).
     given = rows.copy()
     return FrameBlobs(out_rows, camera, xy, rays, capacity, merged_like, area, starts, given)
+
+
+@numba.njit(cache=True, nogil=True)
+def match_frame_stages(
+    rows: NDArray[np.int64], table: BlobTable, positions_world: _F8, sigma_m: _F8,
+    has_predictions: bool, rig: RigArrays, s: Settings,
+) -> FrameResult:  # fmt: skip  # pragma: no cover - compiled
+    """``Matcher.match_frame``: every stage of one frame in one compiled call.
+
+    The blobs ``rows`` of ``table`` (:func:`frame_blobs`); with predictions
+    (``positions_world`` (M, 3), ``sigma_m`` (M,)), their groups first
+    (:func:`predicted_stage`); epipolar candidates grown into groups among the
+    blobs left (:func:`geometry_stage`); merged blobs explained, blobs held for
+    unmet predictions, two-camera points and merged pairs; then the result
+    (:func:`result_stage`).
+    """
+    fr = frame_blobs(rows, table, rig, s)
+    n_cam = rig.P.shape[0]
+    remaining = fr.capacity.copy()
+    gates, size_ref = Gates(False, 0.0, 0.0), SizeRef(False, 0.0, 0.0)
+    taken = np.zeros((0, n_cam), np.int64)
+    taken_pred = np.zeros(0, np.int64)
+    predicted = has_predictions and len(positions_world) > 0
+    if predicted and len(fr.rows):
+        first = predicted_stage(fr, remaining, positions_world, sigma_m, rig, s)
+        gates, size_ref = first.gates, first.size_ref
+        taken, taken_pred = first.groups, first.prediction
+    grown = geometry_stage(fr, remaining, rig, s, gates, size_ref)
+    so_far = np.concatenate((taken, grown.groups))
+    pred_so_far = np.concatenate((taken_pred, grown.prediction))
+    explain_merged(fr, remaining, so_far, rig, s)
+    if s.hold and predicted:
+        held = held_blobs(fr, remaining, positions_world, sigma_m, pred_so_far, rig, s)
+    else:
+        held = np.full(len(fr.rows), -1, np.int64)
+    pair_px = grown.gates.pair_px
+    pairs = leftover_pairs(fr, remaining, grown.candidates, grown.seed_pairs, held, pair_px, rig, s)
+    more = merged_pairs(fr, remaining, held, pair_px, rig, s)
+    groups_all = np.concatenate((so_far, pairs, more))
+    pred_all = np.concatenate((pred_so_far, np.full(len(pairs) + len(more), -1, np.int64)))
+    return result_stage(fr, groups_all, pred_all, rig, s, grown.gates.camera_px, grown.size_ref)

@@ -40,6 +40,7 @@ class Settings(NamedTuple):
     merged_area_ratio: float
     from_merged: int  # PointFlag.FROM_MERGED
     predicted_aid: int  # PointFlag.PREDICTED_AID
+    hold: bool  # blobs held for predictions not met
 
 
 class Gates(NamedTuple):

@@ -60,7 +60,15 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from opticap.correspondence import _match_kernels as _kernels
+from opticap.correspondence._match_kernels import (
+    RULE_ORDER,
+    RULE_RESIDUAL,
+    RULE_SKIP,
+    FrameResult,
+    frame_blobs,
+    match_frame_stages,
+)
+from opticap.correspondence._match_kernels import Settings as KernelSettings
 from opticap.correspondence._records import BlobTable, FrameBlobs, RigArrays, TriArrays
 from opticap.correspondence.triangulate import RigGeometry, Triangulation, triangulate_groups
 from opticap.model.blobs import BlobFlag, Blobs
@@ -81,10 +89,7 @@ logger = logging.getLogger(__name__)
 
 #: The loop's largest compiled functions, whose cache says whether it is warm
 #: (:mod:`opticap._warmup`).
-LARGEST_KERNELS = (
-    _kernels.predicted_stage, _kernels.geometry_stage, _kernels.leftover_pairs,
-    _kernels.result_stage,
-)  # fmt: skip
+LARGEST_KERNELS = (match_frame_stages,)
 
 AmbiguityRule = Literal["auto", "order", "residual", "skip"]
 
@@ -340,16 +345,16 @@ class Matcher:
         self.order_ambiguous = mode == "order" or (mode == "auto" and n == 2)
         self.skip_ambiguous = mode == "skip"
         self._rule = (
-            _kernels.RULE_SKIP
+            RULE_SKIP
             if self.skip_ambiguous
-            else _kernels.RULE_ORDER
+            else RULE_ORDER
             if self.order_ambiguous
-            else _kernels.RULE_RESIDUAL
+            else RULE_RESIDUAL
         )
         self._lut_key: tuple[str, ...] | None = None
         self._focal = np.ascontiguousarray(self.geometry.K[:, 0, 0])
         st = self.settings
-        self._kernel_settings = _kernels.Settings(
+        self._kernel_settings = KernelSettings(
             iterations=int(st.iterations),
             min_angle_deg=float(st.min_angle_deg),
             near_flag=_NEAR,
@@ -372,6 +377,7 @@ class Matcher:
             merged_area_ratio=float(st.merged_area_ratio),
             from_merged=_FROM_MERGED,
             predicted_aid=_PREDICTED_AID,
+            hold=bool(st.hold),
         )
         self._lut = np.zeros(0, dtype=np.int64)
         geo = self.geometry
@@ -395,7 +401,7 @@ class Matcher:
             blobs.camera, self.camera_index(blobs.camera_names), blobs.xu, blobs.yu,
             blobs.count, blobs.flags, blobs.area,
         )  # fmt: skip
-        return _kernels.frame_blobs(rows, table, self.arrays, self._kernel_settings)
+        return frame_blobs(rows, table, self.arrays, self._kernel_settings)
 
     # ------------------------------------------------------------------ candidates
     def _triangulate(self, fr: FrameBlobs, groups: NDArray[np.int64]) -> Triangulation:
@@ -423,62 +429,22 @@ class Matcher:
         )
         if frame is None:
             frame = int(blobs.frame[rows_a[0]]) if len(rows_a) else 0
-        fr = self._frame(blobs, rows_a)
-        s = self.settings
-        n_cam = len(self.rig)
-        rig, ks = self.arrays, self._kernel_settings
-        remaining = fr.capacity.copy()
-        gates, size_ref = _NO_GATES, _NO_SIZE_REF
-        # The groups taken (their blobs, C columns) and the prediction of each (-1: none).
-        taken = [np.zeros((0, n_cam), dtype=np.int64)]
-        taken_pred = [np.zeros(0, dtype=np.int64)]
-
-        # 1. predictions: their groups are settled first, and their blobs leave the search.
-        if predictions is not None and len(predictions) and len(fr.rows):
-            first = _kernels.predicted_stage(
-                fr, remaining, predictions.positions_world, predictions.sigma_m, rig, ks
-            )
-            gates, size_ref = first.gates, first.size_ref
-            taken, taken_pred = [first.groups], [first.prediction]
-
-        # 2-4. epipolar candidates among the blobs left, grown into groups, assigned.
-        grown = _kernels.geometry_stage(fr, remaining, rig, ks, gates, size_ref)
-        taken.append(grown.groups)
-        taken_pred.append(grown.prediction)
-        # 5-6. the blobs left: merged ones explained, two-camera points, merged pairs.
-        so_far = np.concatenate(taken)
-        _kernels.explain_merged(fr, remaining, so_far, rig, ks)
-        if s.hold and predictions is not None and len(predictions):
-            held = _kernels.held_blobs(
-                fr, remaining, predictions.positions_world, predictions.sigma_m,
-                np.concatenate(taken_pred), rig, ks,
-            )  # fmt: skip
+        table = BlobTable(
+            blobs.camera, self.camera_index(blobs.camera_names), blobs.xu, blobs.yu,
+            blobs.count, blobs.flags, blobs.area,
+        )  # fmt: skip
+        if predictions is None:
+            positions, sigma = _NO_POSITIONS, _NO_SIGMA
         else:
-            held = np.full(len(fr.rows), -1, dtype=np.int64)
-        pair_px = grown.gates.pair_px
-        pairs = _kernels.leftover_pairs(
-            fr, remaining, grown.candidates, grown.seed_pairs, held, pair_px, rig, ks
-        )
-        more = _kernels.merged_pairs(fr, remaining, held, pair_px, rig, ks)
-        groups_all = np.concatenate([so_far, pairs, more])
-        pred_all = np.concatenate([*taken_pred, np.full(len(pairs) + len(more), -1, np.int64)])
-        return self._result(fr, frame, groups_all, pred_all, grown.gates.camera_px, grown.size_ref)
+            positions, sigma = predictions.positions_world, predictions.sigma_m
+        out = match_frame_stages(
+            rows_a, table, positions, sigma, predictions is not None, self.arrays,
+            self._kernel_settings,
+        )  # fmt: skip
+        return self._frame_match(frame, out)
 
-    def _result(
-        self,
-        fr: FrameBlobs,
-        frame: int,
-        groups: NDArray[np.int64],
-        pred_all: NDArray[np.int64],
-        camera_px: float,
-        size_ref: _kernels.SizeRef,
-    ) -> FrameMatch:
-        """The frame's points from the groups taken (``pred_all``: each one's
-        prediction, -1 for none): duplicates joined, blobs polished, off-size blobs
-        left out of the solve, merged blobs deblended."""
-        out = _kernels.result_stage(
-            fr, groups, pred_all, self.arrays, self._kernel_settings, float(camera_px), size_ref
-        )
+    def _frame_match(self, frame: int, out: FrameResult) -> FrameMatch:
+        """The frame's :class:`FrameMatch` from the compiled result."""
         tri = out.tri
         return FrameMatch(
             frame=frame,
@@ -500,9 +466,9 @@ class Matcher:
 _NEAR = int(PointFlag.NEAR_BASELINE)
 _FROM_MERGED = int(PointFlag.FROM_MERGED)
 _PREDICTED_AID = int(PointFlag.PREDICTED_AID)
-#: No gates and no marker size yet (the stages find them).
-_NO_GATES = _kernels.Gates(False, 0.0, 0.0)
-_NO_SIZE_REF = _kernels.SizeRef(False, 0.0, 0.0)
+#: No predictions (the compiled frame takes arrays either way).
+_NO_POSITIONS = np.zeros((0, 3))
+_NO_SIGMA = np.zeros(0)
 
 
 def _arrays(tri: Triangulation) -> TriArrays:

@@ -339,7 +339,7 @@ def _direction(
     )
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _dlt(xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8) -> None:  # pragma: no cover
     """Group ``g``'s linear (DLT) point into ``X``: rows ``u P_3 - P_1`` and
     ``v P_3 - P_2`` of every used camera, solved by their normal equations; NaN if
@@ -370,7 +370,7 @@ def _dlt(xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8) -> None:  # p
         X[0] = X[1] = X[2] = np.nan
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _gauss_newton_step(
     xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8, h: _F8
 ) -> None:  # pragma: no cover - compiled
@@ -409,7 +409,7 @@ def _gauss_newton_step(
         X[2] -= x2
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _residuals(
     xy: _F8, P: _F8, K: _F8, g: int, used: NDArray[np.bool_], X: _F8, h: _F8,
     per_camera_px: _F8,
@@ -447,7 +447,7 @@ def _residuals(
     return in_front, err2_sum, dist2_sum
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _widest_angle_deg(
     xy: _F8, K: _F8, R: _F8, g: int, used: NDArray[np.bool_], d: _F8
 ) -> float:  # pragma: no cover - compiled

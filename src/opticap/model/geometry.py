@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "fisheye_theta_d",
+    "look_at",
     "opencv_distort",
     "rotation_about",
     "rotation_between",
@@ -110,3 +111,23 @@ def fisheye_theta_d(theta: Any, k1: Any, k2: Any, k3: Any, k4: Any) -> Any:
     angle ``theta = atan(r)``; the distorted point is ``(x, y) theta_d / r``."""
     t2 = theta * theta
     return theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+
+
+def look_at(
+    eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """World-to-camera rotation and translation of a camera at ``eye`` looking at ``target``.
+
+    The image's x axis is horizontal and its y axis points down (towards
+    ``-up``), OpenCV's camera frame.
+    """
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("viewing direction is parallel to 'up'")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return R, -R @ eye

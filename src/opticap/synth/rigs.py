@@ -18,31 +18,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.model.camera import Camera
+from opticap.model.geometry import look_at
 from opticap.model.rig import Rig, WorldFrame
 
 __all__ = ["look_at", "preset_rig", "realistic_distortion", "ring_rig", "seed_rig"]
 
 RigPreset = Literal["seed-2cam", "ring-4", "ring-8", "ring-4-hd", "ring-8-hd"]
-
-
-def look_at(
-    eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """World-to-camera rotation and translation of a camera at ``eye`` looking at ``target``.
-
-    The image's x axis is horizontal and its y axis points down (towards
-    ``-up``), OpenCV's camera frame.
-    """
-    eye = np.asarray(eye, dtype=np.float64)
-    z = np.asarray(target, dtype=np.float64) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, dtype=np.float64))
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError("viewing direction is parallel to 'up'")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ eye
 
 
 def realistic_distortion(rng: np.random.Generator) -> NDArray[np.float64]:

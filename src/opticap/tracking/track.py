@@ -53,8 +53,17 @@ from opticap.model.blobs import Blobs
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Status, Trajectories, track_id
 from opticap.progress import ProgressCallback
-from opticap.tracking import _track_kernels as _kernels
 from opticap.tracking._fast import flat_nonzero
+from opticap.tracking._track_kernels import (
+    BlobColumns,
+    FramePoints,
+    TrackState,
+    frame_update,
+    pin_to_rays,
+    predict,
+    release_one_of_two,
+)
+from opticap.tracking._track_kernels import Settings as KernelSettings
 
 __all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
 
@@ -62,7 +71,7 @@ logger = logging.getLogger(__name__)
 
 #: The loop's largest compiled functions, whose cache says whether it is warm
 #: (:mod:`opticap._warmup`).
-LARGEST_KERNELS = (_kernels.frame_update, _kernels.predict)
+LARGEST_KERNELS = (frame_update, predict)
 
 MotionModel = Literal["velocity", "acceleration"]
 
@@ -240,7 +249,7 @@ def _one_track_a_marker(
     """Two tracks that took points within ``within_m`` of each other hold one marker:
     the track with the shorter current run of measured frames lets its point go
     (``point_track`` changed in place; the point is then a second image)."""
-    _kernels.release_one_of_two(np.ascontiguousarray(points), point_track, run, float(within_m))
+    release_one_of_two(np.ascontiguousarray(points), point_track, run, float(within_m))
 
 
 def motion_matrices(
@@ -393,7 +402,7 @@ class Tracker:
         self._rows = _Samples()
         self.ambiguities: list[Ambiguity] = []
         ms = self.matcher.settings
-        self._kernel_settings = _kernels.Settings(
+        self._kernel_settings = KernelSettings(
             measurement_var=self.R,
             centroid_px=float(s.centroid_px),
             mean_focal=float(np.mean(self.matcher.geometry.K[:, 0, 0])),
@@ -450,7 +459,7 @@ class Tracker:
     def step(self, blobs: Blobs, rows: NDArray[np.int64], frame: int) -> FrameMatch:
         """Process one frame's blobs (``rows`` of ``blobs``); returns the frame's match."""
         t = self.tracks
-        t.X, t.P, pred, sigma = _kernels.predict(t.X, t.P, self.F, self.Q, t.confirmed)
+        t.X, t.P, pred, sigma = predict(t.X, t.P, self.F, self.Q, t.confirmed)
         m = self.matcher.match_frame(
             blobs,
             rows,
@@ -459,15 +468,15 @@ class Tracker:
         )
         # Gated global assignment of the points to the tracks (Mahalanobis distance from
         # each prediction); the matcher's predictions picked the blobs, this picks identities.
-        state = _kernels.TrackState(t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide)
-        points = _kernels.FramePoints(
+        state = TrackState(t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide)
+        points = FramePoints(
             m.points_world, m.residual_px, m.residual_mm, m.n_cameras, m.ray_angle_deg,
             m.blob_rows >= 0, m.unused_rows,
         )  # fmt: skip
-        columns = _kernels.BlobColumns(
+        columns = BlobColumns(
             blobs.xu, blobs.yu, blobs.camera, self.matcher.camera_index(blobs.camera_names)
         )
-        out = _kernels.frame_update(
+        out = frame_update(
             state, points, columns, self.matcher.arrays, self._kernel_settings, frame, self.next_id
         )
         t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide = out.tracks
@@ -555,7 +564,7 @@ class Tracker:
         release_freed_memory()
         if self.settings.ray_pin_s > 0 and ray_at:
             reach = max(1, int(round(self.settings.ray_pin_s * self.frame_rate)))
-            _kernels.pin_to_rays(pos, ncam, np.concatenate(ray_at), np.concatenate(ray_of), reach)
+            pin_to_rays(pos, ncam, np.concatenate(ray_at), np.concatenate(ray_of), reach)
         stitched: list[dict[str, str]] = []
         if self.settings.stitch_s > 0:
             joins = _stitch(pos, st, ncam, self.frame_rate, self.settings)
