@@ -1,12 +1,15 @@
 """opticap: passive optical motion capture with identical markers.
 
-The package is organised by pipeline stage. The shared data model lives in
-:mod:`opticap.model.camera` and :mod:`opticap.model.rig` (cameras and rigs),
-:mod:`opticap.io.frames` (frame sources), :mod:`opticap.model.blobs`,
-:mod:`opticap.model.points` and :mod:`opticap.model.trajectories` (what the stages pass on),
-and :mod:`opticap.evaluate` (scores against ground truth). The synthetic world
-with ground truth is :mod:`opticap.synth`. Conventions (frames, units, pixel
-origin) are in ``docs/conventions.md``; file formats in ``docs/formats.md``.
+The package is laid out by pipeline stage (``docs/architecture.md``): the data
+model (:mod:`opticap.model`: cameras, rigs, blobs, points, trajectories, marker
+sets) and the files (:mod:`opticap.io`) are the ground floor; the stages
+:mod:`opticap.calibrate`, :mod:`opticap.detect`, :mod:`opticap.correspondence`,
+:mod:`opticap.tracking`, :mod:`opticap.labelling` and :mod:`opticap.outputs`
+stand on them; :mod:`opticap.reconstruct`, :mod:`opticap.cli` and
+:mod:`opticap.demo` run them, and :mod:`opticap.evaluate` scores them against
+ground truth. The synthetic world with ground truth is :mod:`opticap.synth`.
+Conventions (frames, units, pixel origin, and what "the seed" means) are in
+``docs/conventions.md``; file formats in ``docs/formats.md``.
 
 The entry points a Python user needs are importable from here
 (``from opticap import Rig, track_take``), in :data:`__all__`; ``docs/api.md``

@@ -448,7 +448,7 @@ def leftover_pairs(
     seed_pairs: NDArray[np.int64], held: NDArray[np.int64], gate: float, rig: RigArrays,
     s: Settings,
 ) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
-    """Two-camera points among the blobs no larger group explains (the seed's rules).
+    """Two-camera points among the blobs no larger group explains (the two-camera rules).
 
     Candidates: every epipolar pair of never-used blobs, and the groups of
     steps 2-4 cut down to two never-used blobs (first seen first); not two

@@ -1,6 +1,6 @@
 """Compiled two-camera rules of the matcher (:mod:`._match_kernels`): blobs left that pair
 across two cameras only, resolved by the exhaustive best matching, the two-camera
-ordering rule (the seed's) or skipped, as the settings ask.
+two-camera ordering rule or skipped, as the settings ask.
 """
 
 from __future__ import annotations
@@ -118,7 +118,7 @@ def best_matching(
 def _ordered(
     ea: NDArray[np.int64], eb: NDArray[np.int64], rays: _F8, centres: _F8, ca: int, cb: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
-    """The seed's ordering rule: the k-th blob along the epipolar line in one image
+    """The two-camera ordering rule: the k-th blob along the epipolar line in one image
     with the k-th in the other (by the angle of its ray from the baseline), where
     that pair is a candidate; none where the counts differ."""
     a_nodes = np.unique(ea)
@@ -164,7 +164,7 @@ def resolve_component(
 
     ``RULE_SKIP``: only pairs whose blobs have no other candidate.
     ``RULE_RESIDUAL``: :func:`best_matching` on the residuals. ``RULE_ORDER``
-    (the seed's rules): a blob with a single candidate takes it (the lowest
+    (the two-camera rules): a blob with a single candidate takes it (the lowest
     residual first), then for the rest the ordering rule (:func:`_ordered`),
     where its pairs fit about as well as the best-fitting ones (within 3 sigma
     of the best fit, at least ``ORDER_FLOOR2_PX`` a pair), else the best fit.

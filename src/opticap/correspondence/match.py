@@ -27,11 +27,11 @@ The method, per frame:
    markers, which explain up to their marker count. A group that conflicts
    with one already taken loses the conflicting cameras and, if enough remain,
    goes back in the queue.
-5. **Two-camera leftovers** (the seed's rules): pairs seen by two cameras only
+5. **Two-camera leftovers** (the two-camera rules): pairs seen by two cameras only
    are accepted when unambiguous. Where several blobs lie near one epipolar
    line, forced pairs are taken first (a blob with a single candidate), then
    for two-camera rigs the k-th blob along the line in one image is matched to
-   the k-th along the line in the other (the seed's ordering rule, applied to
+   the k-th along the line in the other (the two-camera ordering rule, applied to
    the angles of the rays from the baseline); with three or more cameras such
    an ambiguity is left unmatched by default, since a ghost point does more
    harm than a gap the tracker can bridge.
@@ -125,7 +125,7 @@ class MatchSettings:
         geometry and its track to the tracker's own association.
     ambiguous : {"auto", "order", "residual", "skip"}
         Two-camera ambiguities (several blobs along one epipolar line): the
-        seed's ordering rule (``"order"``), the lowest residuals first
+        two-camera ordering rule (``"order"``), the lowest residuals first
         (``"residual"``), left unmatched (``"skip"``), or ``"auto"``: order for
         a two-camera rig, residual otherwise.
     pair_px : float or None
