@@ -45,9 +45,19 @@ def test_version_and_help() -> None:
         assert command in result.stdout
 
 
-#: Commands without ``--json``: the demo's report is its prose summary (figures in
-#: sentences, scored against the truth), for a person to read.
-NO_JSON = {"demo"}
+#: Commands without ``--json`` (none: every command reports in JSON on request).
+NO_JSON: set[str] = set()
+
+
+@pytest.mark.slow
+def test_demo_reports_in_json(tmp_path: Path) -> None:
+    """The demo (about a minute: render, calibrate, reconstruct, score) with ``--json``:
+    one object with the take's manifest and the report's lines, the figures among them."""
+    record = as_json(opticap("demo", "--out", str(tmp_path / "demo"), "--json"))
+    assert record["reused"] is False and len(record["manifest"]["cameras"]) == 4
+    report = "\n".join(record["report"])
+    assert "0 identity swaps" in report and "41 of 41 markers named" in report
+    assert (tmp_path / "demo" / "reconstruct" / "viewer.html").is_file()
 
 
 def test_every_command_that_reports_has_json() -> None:
@@ -65,7 +75,7 @@ def test_every_command_that_reports_has_json() -> None:
         return found
 
     every = commands(typer.main.get_command(app))
-    assert len(every) >= 20 and NO_JSON <= set(every)
+    assert len(every) >= 20 and NO_JSON <= set(every) and "demo" in every
     without = sorted(
         name
         for name, command in every.items()

@@ -78,17 +78,28 @@ def demo(
         "opticap-demo"
     ),
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Render the built-in example take (real CMU motion, 4 cameras) and report what it made."""
     from opticap.demo import run_demo
 
-    with progress_bar(quiet) as progress:
+    with progress_bar(quiet or as_json) as progress:
         task = progress.add_task("demo", total=None)
 
         def report(stage: str, done: int, total: int) -> None:
             progress.update(task, completed=done, total=total, description=stage)
 
         summary = run_demo(out_dir, progress=report)
+    if as_json:
+        print_json(
+            {
+                "folder": out_dir,
+                "reused": summary["reused"],
+                "manifest": summary["manifest"],
+                "report": summary["text"].splitlines(),
+            }
+        )
+        return
     _print_manifest(summary["manifest"], out_dir / "take")
     out.print(summary["text"])
 
