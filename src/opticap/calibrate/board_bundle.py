@@ -322,7 +322,7 @@ class AdjustedViews:
 def adjust_views(
     cams: Mapping[str, Camera], names: Sequence[str], reference: str, views: UsableViews,
     start: NDArray[np.float64], world_view: ViewId, settings: ExtrinsicsSettings,
-    report: Callable[[str, float], None],
+    report: Callable[[str, int], None],
 ) -> AdjustedViews:  # fmt: skip
     """Stage 3: the bundle adjustment from ``start``; views far out of step with the fit
     (``outlier_factor`` times the median, at least ``outlier_min_px``) are dropped and
@@ -335,7 +335,7 @@ def adjust_views(
     message = ""
     if settings.bundle:
         for attempt in range(2):
-            report("bundle adjustment", 0.4 + 0.3 * attempt)
+            report("bundle adjustment", 2 + attempt)  # steps 2, 3 of five
             x, message = _levenberg_marquardt(problem, x, settings)
             logger.info("bundle adjustment of %d corners: %s", problem.cam_idx.shape[0], message)
             per_obs = _per_observation_rms(problem, _residuals(problem, x))

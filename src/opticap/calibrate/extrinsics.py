@@ -221,6 +221,11 @@ def _calibration_record(
     }
 
 
+#: The steps ``calibrate_extrinsics`` reports: board poses, initialisation, two bundle
+#: adjustments, the world frame, done.
+_STEPS = 5
+
+
 def calibrate_extrinsics(
     intrinsics: Mapping[str, Camera] | Rig,
     observations: Iterable[BoardObservation],
@@ -267,7 +272,8 @@ def calibrate_extrinsics(
         adjustment, which fixes the gauge). Default: of the cameras that saw the
         world view, the best connected.
     settings : ExtrinsicsSettings, optional
-    progress : callable (stage: str, fraction: float), optional
+    progress : ProgressCallback, optional
+        ``progress(stage, step, 5)`` at each of its five steps (two bundle adjustments).
 
     Returns
     -------
@@ -288,17 +294,17 @@ def calibrate_extrinsics(
     cams, obs_list = _check_inputs(intrinsics, observations)
     names = list(cams)
 
-    def report(stage: str, fraction: float) -> None:
+    def report(stage: str, step: int) -> None:
         if progress is not None:
-            progress(stage, int(5 * fraction + 1e-9), 5)  # steps of five
+            progress(stage, step, _STEPS)
 
-    report("board poses", 0.0)
+    report("board poses", 0)
     views = usable_views(cams, obs_list, settings)
     graph = build_camera_graph(names, views, world_view, reference_camera)
     vbc, world_view, world_cams = graph.vbc, graph.world_view, graph.world_cams
     reference, tree, links = graph.reference, graph.tree, graph.links
 
-    report("initialisation", 0.2)
+    report("initialisation", 1)
     cam_pose, view_pose = _chained_poses(names, tree, reference, views, vbc)
     start = pack_poses(
         board_problem(cams, names, reference, views, set(views.poses)),
@@ -307,7 +313,7 @@ def calibrate_extrinsics(
     )
     adjusted = adjust_views(cams, names, reference, views, start, world_view, settings, report)
 
-    report("world frame", 0.9)
+    report("world frame", 4)
     posed, board_world = _in_world(cams, names, views, adjusted, world_view, origin)
     kept_vbc = views.corners(names, adjusted.kept)
     weak = find_weak_cameras(names, kept_vbc, settings)
@@ -318,7 +324,7 @@ def calibrate_extrinsics(
     metadata = _calibration_record(
         world_view, world_cams, reference, rms, n_views, weak, links, views, adjusted
     )
-    report("done", 1.0)
+    report("done", _STEPS)
     return ExtrinsicsResult(
         rig=Rig(posed, frame, metadata),
         rms_px=rms,
