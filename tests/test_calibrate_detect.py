@@ -26,12 +26,7 @@ from opticap.calibrate.detect import (
 from opticap.calibrate.errors import CalibrationError
 from opticap.model.camera import Camera
 from opticap.model.geometry import rotation_from_rodrigues
-from opticap.synth.boards import (
-    CharucoSpec,
-    ChessboardSpec,
-    random_board_poses,
-    render_board,
-)
+from opticap.synth.boards import CharucoSpec, ChessboardSpec, random_board_poses, render_board
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 STEREO = SHARED / "chessboard-opencv-stereo"

@@ -16,12 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from opticap.calibrate.detect import (
-    BoardDetection,
-    FolderDetections,
-    detect_board,
-    detect_folder,
-)
+from opticap.calibrate.detect import BoardDetection, FolderDetections, detect_board, detect_folder
 from opticap.calibrate.errors import CalibrationError
 from opticap.calibrate.intrinsics import (
     IntrinsicsResult,

@@ -13,13 +13,7 @@ from numpy.typing import NDArray
 
 from opticap.detect.bright import BrightDetector, BrightSettings
 from opticap.detect.colour import ColourDetector, ColourSettings
-from opticap.detect.run import (
-    detect_take,
-    missing_frames,
-    preview,
-    read_frame,
-    suggest_thresholds,
-)
+from opticap.detect.run import detect_take, missing_frames, preview, read_frame, suggest_thresholds
 from opticap.errors import FrameSourceError, OpticapError
 from opticap.io.frames import ImageFolderSource, SyncedTake, VideoSource
 from opticap.io.rigfile import load_rig

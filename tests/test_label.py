@@ -391,9 +391,7 @@ def test_a_second_track_on_a_named_marker_stays_unlabelled_as_a_duplicate() -> N
     keep = [j for j, m in enumerate(names) if m != "RUPA"]  # its name is free
     tracks, _ = _as_tracks(points[:, keep])
     with_twin = Trajectories.from_positions(
-        np.concatenate([tracks.positions, twin], axis=1),
-        [*tracks.marker_ids, "T0999"],
-        100.0,
+        np.concatenate([tracks.positions, twin], axis=1), [*tracks.marker_ids, "T0999"], 100.0
     )
     out, _ = label(with_twin, CMU41, Z_UP)
     pieces = [p for p in out.metadata["labelling"]["pieces"] if p["track"] == "T0999"]

@@ -380,12 +380,7 @@ def test_blobs_held_for_two_tracks_make_no_ghost() -> None:
         for k, cam in ((0, rig.cameras[0]), (1, rig.cameras[1])):
             ray = ghost - cam.center_world
             points[k] = ghost + rng.uniform(0.12, 0.2) * ray / np.linalg.norm(ray)
-        hide = {
-            rig.names[0]: [1],
-            rig.names[1]: [0],
-            rig.names[2]: [0, 1],
-            rig.names[3]: [0, 1],
-        }
+        hide = {rig.names[0]: [1], rig.names[1]: [0], rig.names[2]: [0, 1], rig.names[3]: [0, 1]}
         blobs, marker = frame_blobs(rig, points, rng, noise_px=0.05, hide=hide)
         for hold in (True, False):
             m = match(blobs, rig, Predictions(points, 0.004), MatchSettings(hold=hold))

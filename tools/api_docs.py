@@ -22,6 +22,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 PAGE = ROOT / "docs" / "api.md"
 
+import numpy as np  # noqa: E402
+
+from opticap.model import arrays  # noqa: E402
+
+#: The short array names of :mod:`opticap.model.arrays`, as the page spells them.
+ARRAY_NAMES = {
+    name: f"NDArray[np.{np.dtype(getattr(arrays, name).__args__[1].__args__[0]).name}]"
+    for name in arrays.__all__
+}
+
 #: Signatures longer than this are written one parameter a line.
 WIDTH = 88
 
@@ -58,6 +68,12 @@ def _default(value: Any) -> str:
     return text
 
 
+def _annotation(annotation: Any) -> str:
+    """An annotation as written, with the short array names spelled out for the reader."""
+    text = annotation if isinstance(annotation, str) else repr(annotation)
+    return re.sub(r"\b(" + "|".join(ARRAY_NAMES) + r")\b", lambda m: ARRAY_NAMES[m.group(1)], text)
+
+
 def _parameter(p: inspect.Parameter) -> str:
     text = p.name
     if p.kind is p.VAR_POSITIONAL:
@@ -65,8 +81,7 @@ def _parameter(p: inspect.Parameter) -> str:
     elif p.kind is p.VAR_KEYWORD:
         text = "**" + text
     if p.annotation is not p.empty:
-        annotation = p.annotation
-        text += ": " + (annotation if isinstance(annotation, str) else repr(annotation))
+        text += ": " + _annotation(p.annotation)
     if p.default is not p.empty:
         text += " = " + _default(p.default)
     return text
@@ -91,8 +106,7 @@ def signature(name: str, obj: Any) -> str:
             parts.append("/")
     returns = ""
     if sig.return_annotation is not sig.empty and not isinstance(obj, type):
-        ann = sig.return_annotation
-        returns = " -> " + (ann if isinstance(ann, str) else repr(ann))
+        returns = " -> " + _annotation(sig.return_annotation)
     one_line = f"opticap.{name}({', '.join(parts)}){returns}"
     if len(one_line) <= WIDTH:
         return one_line

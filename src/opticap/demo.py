@@ -126,9 +126,7 @@ def _calibrate_extrinsics(take: Path, intrinsics: Any, true_rig: Any) -> list[st
     # scale from its length), the world from the same floor board.
     wand = _calibrate_wand(take, intrinsics)
     floor = floor_from_board(
-        wand.rig,
-        {o.camera_name: (o.ids, o.xy_px) for o in observations},
-        spec.object_points(),
+        wand.rig, {o.camera_name: (o.ids, o.xy_px) for o in observations}, spec.object_points()
     )
     save_rig(floor.rig, take.parent / "rig.toml")
     lines.append(
@@ -200,7 +198,7 @@ def _detection_lines(take: Path, blobs: Any) -> list[str]:
         f"{100 * found / max(expected, 1):.1f} % of fully visible markers found within 1 px, "
         f"centre RMS {rms:.3f} px ({DEMO_SCENE.render.exposure_ms:g} ms motion blur); "
         f"{merged} blobs flagged as merged "
-        f"markers, {stray} other blobs more than 3 px from any marker",
+        f"markers, {stray} other blobs more than 3 px from any marker"
     ]
 
 
@@ -247,7 +245,7 @@ def _labelling_lines(take: Path, labelled: Any, n_markers: int) -> list[str]:
         f"labelling (cmu41 marker set, no ground truth used): {named} of "
         f"{n_markers} markers named; {100 * score.agreement:.2f} % of the named "
         f"samples on their true marker, {score.n_wrong} on another; "
-        f"{len(record['unlabelled'])} tracks left unlabelled, {len(record['splits'])} splits",
+        f"{len(record['unlabelled'])} tracks left unlabelled, {len(record['splits'])} splits"
     ]
 
 

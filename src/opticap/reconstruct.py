@@ -33,7 +33,6 @@ import dataclasses
 import functools
 import hashlib
 import json
-import logging
 import time
 import tomllib
 from collections.abc import Callable, Iterator, Mapping
@@ -71,7 +70,6 @@ __all__ = [
     "settings_toml",
 ]
 
-logger = logging.getLogger(__name__)
 
 #: Suffixes of 2D-centroid files.
 CENTROID_SUFFIXES = (".csv", ".csv.gz", ".npz")

@@ -16,16 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
-from numpy.typing import NDArray
 
 from opticap.calibrate.board_pnp import project_cam
 from opticap.calibrate.bundle import rotations_from_rodrigues
 from opticap.calibrate.camera_graph import UsableViews, camera_links, connected_groups
-from opticap.calibrate.extrinsics_records import (
-    ExtrinsicsSettings,
-    RejectedView,
-    ViewId,
-)
+from opticap.calibrate.extrinsics_records import ExtrinsicsSettings, RejectedView, ViewId
+from opticap.model.arrays import F8, IP
 from opticap.model.camera import Camera, rodrigues
 
 logger = logging.getLogger(__name__)
@@ -42,10 +38,10 @@ class BoardProblem:
     cameras: tuple[Camera, ...]
     ref: int
     n_views: int
-    cam_idx: NDArray[np.intp]
-    view_idx: NDArray[np.intp]
-    points_board: NDArray[np.float64]
-    xy_px: NDArray[np.float64]
+    cam_idx: IP
+    view_idx: IP
+    points_board: F8
+    xy_px: F8
 
     @property
     def n_cam_params(self) -> int:
@@ -59,11 +55,9 @@ class BoardProblem:
 
 
 def pack_poses(
-    problem: BoardProblem,
-    cam_poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
-    view_poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
-) -> NDArray[np.float64]:
-    parts: list[NDArray[np.float64]] = []
+    problem: BoardProblem, cam_poses: Sequence[tuple[F8, F8]], view_poses: Sequence[tuple[F8, F8]]
+) -> F8:
+    parts: list[F8] = []
     for c, (R, t) in enumerate(cam_poses):
         if c != problem.ref:
             parts += [rodrigues(R), t]
@@ -72,9 +66,7 @@ def pack_poses(
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
-def unpack_poses(
-    problem: BoardProblem, x: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def unpack_poses(problem: BoardProblem, x: F8) -> tuple[F8, F8, F8, F8]:
     """Camera rotations (C, 3, 3), translations (C, 3); view rotations (V, 3, 3), translations."""
     n_cam = len(problem.cameras)
     free = x[: problem.n_cam_params].reshape(-1, 6)
@@ -92,7 +84,7 @@ def unpack_poses(
     )
 
 
-def _residuals(problem: BoardProblem, x: NDArray[np.float64]) -> NDArray[np.float64]:
+def _residuals(problem: BoardProblem, x: F8) -> F8:
     """(2 N,) pixel residuals, projected minus observed, corner by corner."""
     Rc, tc, Rv, tv = unpack_poses(problem, x)
     v, c = problem.view_idx, problem.cam_idx
@@ -106,7 +98,7 @@ def _residuals(problem: BoardProblem, x: NDArray[np.float64]) -> NDArray[np.floa
     return np.asarray((projected - problem.xy_px).reshape(-1))
 
 
-def _jacobian(problem: BoardProblem, x: NDArray[np.float64]) -> scipy.sparse.csr_matrix:
+def _jacobian(problem: BoardProblem, x: F8) -> scipy.sparse.csr_matrix:
     """The residual Jacobian by central differences, 24 residual evaluations in all.
 
     Each residual depends on one camera and one view, so the k-th parameter of
@@ -147,7 +139,7 @@ def _jacobian(problem: BoardProblem, x: NDArray[np.float64]) -> scipy.sparse.csr
     )
 
 
-def _robust_weights(squared: NDArray[np.float64], loss: str) -> NDArray[np.float64]:
+def _robust_weights(squared: F8, loss: str) -> F8:
     """``rho'(s)`` of a robust loss at ``s = |r|^2 / f^2`` (SciPy's definitions)."""
     if loss == "linear":
         return np.ones_like(squared)
@@ -158,7 +150,7 @@ def _robust_weights(squared: NDArray[np.float64], loss: str) -> NDArray[np.float
     return np.asarray(1.0 / (1.0 + squared))  # cauchy
 
 
-def _robust_cost(residuals: NDArray[np.float64], settings: ExtrinsicsSettings) -> float:
+def _robust_cost(residuals: F8, settings: ExtrinsicsSettings) -> float:
     """``0.5 f^2 sum rho(|r_i|^2 / f^2)`` over corners ``i`` (both pixel axes together)."""
     f2 = settings.f_scale_px**2
     s = np.sum(residuals.reshape(-1, 2) ** 2, axis=1) / f2
@@ -173,9 +165,7 @@ def _robust_cost(residuals: NDArray[np.float64], settings: ExtrinsicsSettings) -
     return float(0.5 * f2 * np.sum(rho))
 
 
-def _solve_schur(
-    M: NDArray[np.float64], g: NDArray[np.float64], n_cam: int, n_views: int
-) -> NDArray[np.float64]:
+def _solve_schur(M: F8, g: F8, n_cam: int, n_views: int) -> F8:
     """Solve ``M x = g`` through the Schur complement of the block-diagonal view part.
 
     ``M`` is ``[[A_cc, A_cv], [A_vc, A_vv]]`` with ``A_vv`` made of ``n_views``
@@ -198,8 +188,8 @@ def _solve_schur(
 
 
 def _levenberg_marquardt(
-    problem: BoardProblem, x0: NDArray[np.float64], settings: ExtrinsicsSettings
-) -> tuple[NDArray[np.float64], str]:
+    problem: BoardProblem, x0: F8, settings: ExtrinsicsSettings
+) -> tuple[F8, str]:
     """Minimise the robust reprojection cost: Levenberg-Marquardt on the normal equations.
 
     Each corner's two residuals are weighted by ``rho'`` of the robust loss
@@ -259,9 +249,7 @@ def _levenberg_marquardt(
     return x, f"stopped after {settings.max_iterations} iterations, cost {cost:.6g}"
 
 
-def _per_observation_rms(
-    problem: BoardProblem, residuals: NDArray[np.float64]
-) -> dict[tuple[int, int], float]:
+def _per_observation_rms(problem: BoardProblem, residuals: F8) -> dict[tuple[int, int], float]:
     sq = np.sum(residuals.reshape(-1, 2) ** 2, axis=1)
     out: dict[tuple[int, int], float] = {}
     keys = problem.cam_idx * max(problem.n_views, 1) + problem.view_idx
@@ -272,7 +260,7 @@ def _per_observation_rms(
     return out
 
 
-def _per_camera_rms(problem: BoardProblem, residuals: NDArray[np.float64]) -> list[float]:
+def _per_camera_rms(problem: BoardProblem, residuals: F8) -> list[float]:
     sq = np.sum(residuals.reshape(-1, 2) ** 2, axis=1)
     out = []
     for k in range(len(problem.cameras)):
@@ -312,7 +300,7 @@ class AdjustedViews:
     """What the bundle adjustment stage leaves (:func:`adjust_views`)."""
 
     problem: BoardProblem
-    x: NDArray[np.float64]
+    x: F8
     kept: set[tuple[str, ViewId]]
     message: str
     rms_initial: list[float]
@@ -321,7 +309,7 @@ class AdjustedViews:
 
 def adjust_views(
     cams: Mapping[str, Camera], names: Sequence[str], reference: str, views: UsableViews,
-    start: NDArray[np.float64], world_view: ViewId, settings: ExtrinsicsSettings,
+    start: F8, world_view: ViewId, settings: ExtrinsicsSettings,
     report: Callable[[str, int], None],
 ) -> AdjustedViews:  # fmt: skip
     """Stage 3: the bundle adjustment from ``start``; views far out of step with the fit

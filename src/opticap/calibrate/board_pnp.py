@@ -13,7 +13,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.calibrate.extrinsics_records import (
     BoardObservation,
@@ -22,11 +21,12 @@ from opticap.calibrate.extrinsics_records import (
     RejectedView,
     ViewId,
 )
+from opticap.model.arrays import F8
 from opticap.model.camera import Camera
 from opticap.model.geometry import rotation_from_rodrigues
 
 
-def mean_rotation(rotations: Sequence[NDArray[np.float64]], weights: Sequence[float]) -> Any:
+def mean_rotation(rotations: Sequence[F8], weights: Sequence[float]) -> Any:
     """Chordal L2 mean of rotations: the rotation nearest to their weighted sum."""
     M = np.sum([w * R for R, w in zip(rotations, weights, strict=True)], axis=0)
     U, _, Vt = np.linalg.svd(M)
@@ -34,18 +34,16 @@ def mean_rotation(rotations: Sequence[NDArray[np.float64]], weights: Sequence[fl
     return U @ D @ Vt
 
 
-def compose(
-    R_ab: NDArray[np.float64], t_ab: NDArray[np.float64], R_bc: NDArray[np.float64], t_bc: Any
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def compose(R_ab: F8, t_ab: F8, R_bc: F8, t_bc: Any) -> tuple[F8, F8]:
     """``T_a_from_c = T_a_from_b @ T_b_from_c``."""
     return R_ab @ R_bc, R_ab @ t_bc + t_ab
 
 
-def invert(R: NDArray[np.float64], t: NDArray[np.float64]) -> tuple[Any, Any]:
+def invert(R: F8, t: F8) -> tuple[Any, Any]:
     return R.T, -R.T @ t
 
 
-def project_cam(camera: Camera, points_cam: NDArray[np.float64]) -> NDArray[np.float64]:
+def project_cam(camera: Camera, points_cam: F8) -> F8:
     """Camera-frame points to distorted pixels; points not in front are pushed to z = 1e-6."""
     z = np.maximum(points_cam[:, 2], 1e-6)
     return camera.distort(points_cam[:, :2] / z[:, None])

@@ -31,9 +31,9 @@ from typing import Any, ClassVar
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.errors import SceneError
+from opticap.model.arrays import B1, F4, F8, I8
 
 __all__ = [
     "BoardSpec",
@@ -113,11 +113,11 @@ class ChessboardSpec:
         """Number of inner corners."""
         return self.inner_corners[0] * self.inner_corners[1]
 
-    def ids(self) -> NDArray[np.int64]:
+    def ids(self) -> I8:
         """(N,) int64 corner ids, ``0 .. N - 1`` in :meth:`object_points` order."""
         return np.arange(self.n_corners, dtype=np.int64)
 
-    def object_points(self) -> NDArray[np.float64]:
+    def object_points(self) -> F8:
         """(N, 3) float64 inner corners in the board frame, metres, id order.
 
         Corner ``(i, j)`` is at ``(i * square_m, j * square_m, 0)``, id
@@ -137,7 +137,7 @@ class ChessboardSpec:
         s = self.square_m
         return -s, -s, cols * s, rows * s
 
-    def pattern(self, texels_per_square: int) -> NDArray[np.float32]:
+    def pattern(self, texels_per_square: int) -> F4:
         n_u, n_v = self.squares
         T = texels_per_square
         iu = np.arange(n_u * T) // T
@@ -210,11 +210,11 @@ class CharucoSpec:
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         return cv2.aruco.CharucoBoard(self.squares, self.square_m, self.marker_m, dictionary)
 
-    def ids(self) -> NDArray[np.int64]:
+    def ids(self) -> I8:
         """(N,) int64 ChArUco corner ids, ``0 .. N - 1`` in :meth:`object_points` order."""
         return np.arange(self.n_corners, dtype=np.int64)
 
-    def object_points(self) -> NDArray[np.float64]:
+    def object_points(self) -> F8:
         """(N, 3) float64 ChArUco corners in the board frame, metres; row ``id`` is corner ``id``.
 
         The same as ``CharucoBoard.getChessboardCorners()``: corner ``id`` is at
@@ -226,7 +226,7 @@ class CharucoSpec:
         """``(u_min, v_min, u_max, v_max)`` of the squares in the board frame, metres."""
         return 0.0, 0.0, self.squares[0] * self.square_m, self.squares[1] * self.square_m
 
-    def pattern(self, texels_per_square: int) -> NDArray[np.float32]:
+    def pattern(self, texels_per_square: int) -> F4:
         T = texels_per_square
         image = self.board().generateImage(
             (self.squares[0] * T, self.squares[1] * T), marginSize=0, borderBits=1
@@ -271,7 +271,7 @@ def sheet_extent(spec: BoardSpec) -> tuple[float, float, float, float]:
     return u0 - m, v0 - m, u1 + m, v1 + m
 
 
-def on_sheet(spec: BoardSpec, uv: NDArray[np.float64]) -> NDArray[np.bool_]:
+def on_sheet(spec: BoardSpec, uv: F8) -> B1:
     """Which board-frame points ``uv`` (N, 2), metres, lie on the sheet."""
     u0, v0, u1, v1 = sheet_extent(spec)
     with np.errstate(invalid="ignore"):

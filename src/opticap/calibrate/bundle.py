@@ -34,9 +34,10 @@ from typing import Any, Protocol
 
 import numpy as np
 import scipy.sparse
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.camera import Camera, rodrigues
 from opticap.model.geometry import fisheye_theta_d, opencv_distort, rotation_from_rodrigues
 from opticap.progress import ProgressCallback
@@ -69,7 +70,7 @@ _K_INDEX = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}
 
 
 # ---------------------------------------------------------------------- rotations
-def rotations_from_rodrigues(rvecs: ArrayLike) -> NDArray[np.float64]:
+def rotations_from_rodrigues(rvecs: ArrayLike) -> F8:
     """Rotation matrices of many Rodrigues vectors.
 
     Parameters
@@ -151,7 +152,7 @@ class CameraBlock:
         return pose + (0 if self.fixed_intrinsics[camera] else len(self.intrinsics))
 
     @property
-    def offsets(self) -> NDArray[np.int64]:
+    def offsets(self) -> I8:
         """(n_cameras + 1,) int: start of each camera's parameters; the last is the total."""
         sizes = [self.n_params_of(i) for i in range(self.n_cameras)]
         return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
@@ -169,7 +170,7 @@ def _dist_index(model: str, name: str) -> int:
     return names.index(name)
 
 
-def pack_cameras(cameras: Sequence[Camera], block: CameraBlock) -> NDArray[np.float64]:
+def pack_cameras(cameras: Sequence[Camera], block: CameraBlock) -> F8:
     """The camera part of the parameter vector.
 
     Parameters
@@ -184,7 +185,7 @@ def pack_cameras(cameras: Sequence[Camera], block: CameraBlock) -> NDArray[np.fl
     """
     if len(cameras) != block.n_cameras:
         raise ValueError(f"cameras: expected {block.n_cameras}, got {len(cameras)}")
-    parts: list[NDArray[np.float64]] = []
+    parts: list[F8] = []
     for i, cam in enumerate(cameras):
         if not block.fixed[i]:
             parts.append(np.asarray(cam.rvec, dtype=np.float64))
@@ -201,9 +202,7 @@ def pack_cameras(cameras: Sequence[Camera], block: CameraBlock) -> NDArray[np.fl
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
-def _camera_arrays(
-    x_cameras: NDArray[np.float64], cameras: Sequence[Camera], block: CameraBlock
-) -> tuple[NDArray[np.float64], ...]:
+def _camera_arrays(x_cameras: F8, cameras: Sequence[Camera], block: CameraBlock) -> tuple[F8, ...]:
     """Per camera rotation (C, 3, 3), t (C, 3), fx, fy, cx, cy (C,), dist (C, 5)."""
     C = block.n_cameras
     rvec = np.empty((C, 3))
@@ -281,9 +280,9 @@ class Observations:
         Observed distorted pixels, finite.
     """
 
-    camera: NDArray[np.int64]
-    point: NDArray[np.int64]
-    xy_px: NDArray[np.float64]
+    camera: I8
+    point: I8
+    xy_px: F8
 
     def __post_init__(self) -> None:
         cam = np.asarray(self.camera, dtype=np.int64).reshape(-1)
@@ -309,12 +308,7 @@ class Observations:
         return Observations(self.camera[m], self.point[m], self.xy_px[m])
 
 
-def _distort(
-    x: NDArray[np.float64],
-    y: NDArray[np.float64],
-    dist: NDArray[np.float64],
-    fisheye: NDArray[np.bool_],
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _distort(x: F8, y: F8, dist: F8, fisheye: B1) -> tuple[F8, F8]:
     """Distorted normalised coordinates, per observation coefficients (M, 5)."""
     k1, k2, p1, p2, k3 = dist.T
     xd, yd = opencv_distort(x, y, k1, k2, p1, p2, k3)
@@ -331,13 +325,13 @@ def _distort(
 
 
 def project_observations(
-    x_cameras: NDArray[np.float64],
+    x_cameras: F8,
     cameras: Sequence[Camera],
     block: CameraBlock,
-    points_world: NDArray[np.float64],
-    camera_index: NDArray[np.int64],
-    point_index: NDArray[np.int64],
-) -> NDArray[np.float64]:
+    points_world: F8,
+    camera_index: I8,
+    point_index: I8,
+) -> F8:
     """Project the observed points with the cameras of a parameter vector.
 
     Parameters
@@ -382,7 +376,7 @@ class PointModel(Protocol):
     @property
     def n_points(self) -> int: ...
 
-    def points(self, params: NDArray[np.float64]) -> NDArray[np.float64]:
+    def points(self, params: F8) -> F8:
         """``(n_points, 3)`` world points, metres, from ``(n_params,)`` parameters."""
         ...
 
@@ -405,10 +399,10 @@ class FreePoints:
     def n_points(self) -> int:
         return self.count
 
-    def points(self, params: NDArray[np.float64]) -> NDArray[np.float64]:
+    def points(self, params: F8) -> F8:
         return np.asarray(params, dtype=np.float64).reshape(self.count, 3)
 
-    def pack(self, points_world: ArrayLike) -> NDArray[np.float64]:
+    def pack(self, points_world: ArrayLike) -> F8:
         """Parameters of the given ``(P, 3)`` points."""
         return np.asarray(points_world, dtype=np.float64).reshape(-1).copy()
 
@@ -434,7 +428,7 @@ class RigidBodyPoints:
     n_poses : int
     """
 
-    body_points: NDArray[np.float64]
+    body_points: F8
     n_poses: int
 
     def __post_init__(self) -> None:
@@ -449,15 +443,13 @@ class RigidBodyPoints:
     def n_points(self) -> int:
         return self.n_poses * len(self.body_points)
 
-    def points(self, params: NDArray[np.float64]) -> NDArray[np.float64]:
+    def points(self, params: F8) -> F8:
         p = np.asarray(params, dtype=np.float64).reshape(self.n_poses, 6)
         R = rotations_from_rodrigues(p[:, :3])
         X = np.einsum("kij,bj->kbi", R, self.body_points) + p[:, None, 3:]
         return np.asarray(X.reshape(-1, 3))
 
-    def pack(
-        self, R_world_from_body: ArrayLike, t_world_from_body: ArrayLike
-    ) -> NDArray[np.float64]:
+    def pack(self, R_world_from_body: ArrayLike, t_world_from_body: ArrayLike) -> F8:
         """Parameters of poses ``(n_poses, 3, 3)`` and ``(n_poses, 3)`` metres."""
         R = np.asarray(R_world_from_body, dtype=np.float64).reshape(-1, 3, 3)
         t = np.asarray(t_world_from_body, dtype=np.float64).reshape(-1, 3)
@@ -477,9 +469,7 @@ class RigidBodyPoints:
 
 # ---------------------------------------------------------------------- sparsity, driver
 def jacobian_sparsity(
-    block: CameraBlock,
-    model_sparsity: scipy.sparse.spmatrix,
-    observations: Observations,
+    block: CameraBlock, model_sparsity: scipy.sparse.spmatrix, observations: Observations
 ) -> scipy.sparse.csr_matrix:
     """Sparse structure of the residual Jacobian.
 
@@ -493,8 +483,8 @@ def jacobian_sparsity(
     M = len(observations)
     offsets = block.offsets
     sizes = np.diff(offsets)
-    rows: list[NDArray[np.int64]] = []
-    cols: list[NDArray[np.int64]] = []
+    rows: list[I8] = []
+    cols: list[I8] = []
     # camera part: each observation depends on all free parameters of its camera
     size = sizes[observations.camera]
     n = int(size.sum())
@@ -549,9 +539,9 @@ class BundleResult:
     """
 
     cameras: tuple[Camera, ...]
-    model_params: NDArray[np.float64]
-    points_world: NDArray[np.float64]
-    residuals_px: NDArray[np.float64]
+    model_params: F8
+    points_world: F8
+    residuals_px: F8
     rms_px: dict[str, float]
     n_observations: dict[str, int]
     iterations: int
@@ -562,7 +552,7 @@ class BundleResult:
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
-    def error_px(self) -> NDArray[np.float64]:
+    def error_px(self) -> F8:
         """(M,) float64: length of each observation's reprojection error, px."""
         return np.asarray(np.hypot(self.residuals_px[:, 0], self.residuals_px[:, 1]))
 
@@ -574,7 +564,7 @@ class BundleResult:
 
 
 def _per_camera_rms(
-    cameras: Sequence[Camera], camera_index: NDArray[np.int64], residuals: NDArray[np.float64]
+    cameras: Sequence[Camera], camera_index: I8, residuals: F8
 ) -> tuple[dict[str, float], dict[str, int]]:
     e2 = np.sum(residuals**2, axis=1)
     counts = np.bincount(camera_index, minlength=len(cameras))
@@ -639,7 +629,7 @@ def adjust(
     n_cam = block.n_params
     cam_i, pt_i, obs_xy = observations.camera, observations.point, observations.xy_px
 
-    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    def residuals(x: F8) -> F8:
         points = model.points(x[n_cam:])
         xy = project_observations(x[:n_cam], cams, block, points, cam_i, pt_i)
         return np.asarray((xy - obs_xy).reshape(-1))
@@ -706,7 +696,7 @@ def _checked_inputs(
     observations: Observations,
     block: CameraBlock | None,
     f_scale_px: float,
-) -> tuple[CameraBlock, NDArray[np.float64]]:
+) -> tuple[CameraBlock, F8]:
     """:func:`adjust`'s camera block (default: the first camera fixed) and start
     parameters, after checking the sizes and indices of its inputs."""
     block = (

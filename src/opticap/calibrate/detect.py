@@ -44,11 +44,11 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.calibrate.boards import BoardSpec, CharucoSpec, ChessboardSpec
 from opticap.calibrate.errors import CalibrationError
 from opticap.errors import FrameSourceError
+from opticap.model.arrays import F8, I8, U1
 from opticap.progress import ProgressCallback
 
 __all__ = [
@@ -143,9 +143,9 @@ class BoardDetection:
         How the ids were tied to the physical board (module docstring).
     """
 
-    ids: NDArray[np.int64]
-    xy_px: NDArray[np.float64]
-    object_points: NDArray[np.float64]
+    ids: I8
+    xy_px: F8
+    object_points: F8
     image_size: tuple[int, int]
     source: str
     board: str
@@ -157,7 +157,7 @@ class BoardDetection:
         return int(self.ids.size)
 
     @property
-    def points_board(self) -> NDArray[np.float64]:
+    def points_board(self) -> F8:
         """``object_points`` under the name :class:`~opticap.synth.boards.BoardTruth` uses."""
         return self.object_points
 
@@ -182,7 +182,7 @@ class FolderDetections:
 
 
 # ---------------------------------------------------------------------- one image
-def _grey(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
+def _grey(image: U1) -> U1:
     if image.ndim == 3 and image.shape[2] == 3:
         return np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
     if image.ndim == 2:
@@ -198,9 +198,7 @@ def _subpix_criteria(settings: DetectionSettings) -> tuple[int, int, float]:
     )
 
 
-def _find_chessboard(
-    grey: NDArray[np.uint8], pattern: tuple[int, int], settings: DetectionSettings
-) -> NDArray[np.float64] | None:
+def _find_chessboard(grey: U1, pattern: tuple[int, int], settings: DetectionSettings) -> F8 | None:
     """(cols * rows, 2) corners in OpenCV's order, or None."""
     if settings.chessboard_method == "sb":
         found, corners = cv2.findChessboardCornersSB(
@@ -218,14 +216,14 @@ def _find_chessboard(
     return np.asarray(refined, dtype=np.float64).reshape(-1, 2)
 
 
-def _handedness(grid: NDArray[np.float64]) -> float:
+def _handedness(grid: F8) -> float:
     """Mean z of (row direction) x (column direction) over a (rows, cols, 2) grid; > 0 clockwise."""
     dx = grid[:-1, 1:] - grid[:-1, :-1]
     dy = grid[1:, :-1] - grid[:-1, :-1]
     return float(np.mean(dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0]))
 
 
-def _square_contrast(grey: NDArray[np.uint8], grid: NDArray[np.float64]) -> float:
+def _square_contrast(grey: U1, grid: F8) -> float:
     """Mean grey of the interior squares expected white minus those expected black.
 
     The square whose upper-left inner corner is grid ``[j, i]`` is expected
@@ -252,9 +250,7 @@ def _square_contrast(grey: NDArray[np.uint8], grid: NDArray[np.float64]) -> floa
     return float(np.mean(values[ok & ~black]) - np.mean(values[ok & black]))
 
 
-def _orient_chessboard(
-    grey: NDArray[np.uint8], corners: NDArray[np.float64], spec: ChessboardSpec
-) -> tuple[NDArray[np.float64], Orientation]:
+def _orient_chessboard(grey: U1, corners: F8, spec: ChessboardSpec) -> tuple[F8, Orientation]:
     """Corners re-ordered so that id ``j * cols + i`` is physical corner ``(i, j)``."""
     cols, rows = spec.inner_corners
     grid = corners.reshape(rows, cols, 2)
@@ -281,10 +277,7 @@ def _charuco_detector(spec: CharucoSpec, settings: DetectionSettings) -> cv2.aru
 
 
 def detect_board(
-    image: NDArray[np.uint8],
-    spec: BoardSpec,
-    source: str = "",
-    settings: DetectionSettings | None = None,
+    image: U1, spec: BoardSpec, source: str = "", settings: DetectionSettings | None = None
 ) -> BoardDetection | None:
     """Find a board's corners in one image.
 
@@ -349,7 +342,7 @@ def list_images(folder: str | Path) -> list[Path]:
     return sorted(files, key=key)
 
 
-def _read_image(path: Path) -> NDArray[np.uint8]:
+def _read_image(path: Path) -> U1:
     try:
         encoded = np.fromfile(path, dtype=np.uint8)
     except OSError as error:
@@ -362,7 +355,7 @@ def _read_image(path: Path) -> NDArray[np.uint8]:
 
 def _image_stream(
     source: str | Path | Sequence[str | Path], step: int
-) -> tuple[Callable[[], Iterator[tuple[str, NDArray[np.uint8]]]], int, str]:
+) -> tuple[Callable[[], Iterator[tuple[str, U1]]], int, str]:
     """A re-iterable stream of (name, grey image), its length, and a description."""
     if isinstance(source, (str, Path)):
         path = Path(source)
@@ -372,7 +365,7 @@ def _image_stream(
             with VideoSource(path) as probe:
                 n_frames = probe.frame_count
 
-            def frames() -> Iterator[tuple[str, NDArray[np.uint8]]]:
+            def frames() -> Iterator[tuple[str, U1]]:
                 with VideoSource(path) as video:
                     for frame in video.iter_frames():
                         if frame.source_index % step == 0:
@@ -393,7 +386,7 @@ def _image_stream(
         where = f"{len(files)} images"
     files = files[::step]
 
-    def images() -> Iterator[tuple[str, NDArray[np.uint8]]]:
+    def images() -> Iterator[tuple[str, U1]]:
         for p in files:
             yield str(p), _read_image(p)
 
@@ -468,7 +461,7 @@ def detect_folder(
 
 
 def _check_square_count(
-    stream: Callable[[], Iterator[tuple[str, NDArray[np.uint8]]]],
+    stream: Callable[[], Iterator[tuple[str, U1]]],
     spec: ChessboardSpec,
     settings: DetectionSettings,
     where: str,

@@ -41,7 +41,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.board_bundle import (
     AdjustedViews,
@@ -72,6 +72,7 @@ from opticap.calibrate.extrinsics_records import (
     ViewId,
     WorldChoice,
 )
+from opticap.model.arrays import F8
 from opticap.model.camera import Camera
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD as R_WORLD_FROM_BOARD
 from opticap.model.rig import Rig, WorldFrame
@@ -171,7 +172,7 @@ def _chained_poses(
 
 def _in_world(
     cams: Mapping[str, Camera], names: Sequence[str], views: UsableViews, adjusted: AdjustedViews,
-    world_view: ViewId, origin: NDArray[np.float64],
+    world_view: ViewId, origin: F8,
 ) -> tuple[list[Camera], dict[ViewId, Pose]]:  # fmt: skip
     """Stage 4: the cameras and every board pose in the world of the world view's board
     (``R_world_from_board = diag(1, -1, -1)``, its point ``origin`` at the world origin)."""
@@ -341,9 +342,7 @@ def calibrate_extrinsics(
     )
 
 
-def _world_frame(
-    world: WorldChoice, view: ViewId, cams: Sequence[str], origin: NDArray[np.float64]
-) -> WorldFrame:
+def _world_frame(world: WorldChoice, view: ViewId, cams: Sequence[str], origin: F8) -> WorldFrame:
     where = (
         f"the board of view {view!r} (seen by {', '.join(cams)}): origin at board point "
         f"({origin[0]:.4g}, {origin[1]:.4g}, {origin[2]:.4g}) m"

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
+from opticap.model.arrays import F8, I8
 from opticap.model.rig import Rig
 
 ViewId = Hashable
@@ -23,7 +23,7 @@ ViewId = Hashable
 WorldChoice = Literal["floor", "upright"]
 
 
-Pose = tuple[NDArray[np.float64], NDArray[np.float64]]
+Pose = tuple[F8, F8]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,9 +52,9 @@ class BoardObservation:
 
     camera_name: str
     view: ViewId
-    ids: NDArray[np.int64]
-    xy_px: NDArray[np.float64]
-    points_board: NDArray[np.float64]
+    ids: I8
+    xy_px: F8
+    points_board: F8
     ambiguous: bool = False
 
     def __post_init__(self) -> None:
@@ -208,8 +208,8 @@ class CameraLink:
 class BoardPose:
     """A board view's pose in a camera (``x_cam = R @ x_board + t``) and its fit."""
 
-    R_cam_from_board: NDArray[np.float64]
-    t_cam_from_board: NDArray[np.float64]
+    R_cam_from_board: F8
+    t_cam_from_board: F8
     rms_px: float
 
 
@@ -257,6 +257,6 @@ class ExtrinsicsResult:
     reference_camera: str
     weak_cameras: tuple[str, ...]
     world_view: ViewId
-    board_poses_world: Mapping[ViewId, tuple[NDArray[np.float64], NDArray[np.float64]]]
+    board_poses_world: Mapping[ViewId, tuple[F8, F8]]
     rejected: tuple[RejectedView, ...] = field(default=())
     bundle_message: str = ""

@@ -29,11 +29,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.bundle import CameraBlock, Observations, RigidBodyPoints, adjust
 from opticap.calibrate.errors import CalibrationError
 from opticap.calibrate.wand import triangulate_norm
+from opticap.model.arrays import F8, I8
 from opticap.model.blobs import Blobs
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig, WorldFrame
 
@@ -78,8 +79,8 @@ class FloorResult:
     """
 
     rig: Rig
-    R_world_from_wand: NDArray[np.float64]
-    t_world_from_wand: NDArray[np.float64]
+    R_world_from_wand: F8
+    t_world_from_wand: F8
     fit_rms_mm: float
     scale_ratio: float
     n_points: int
@@ -87,9 +88,7 @@ class FloorResult:
 
 
 # ---------------------------------------------------------------------- geometry
-def fit_rigid(
-    points_a: ArrayLike, points_b: ArrayLike
-) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+def fit_rigid(points_a: ArrayLike, points_b: ArrayLike) -> tuple[F8, F8, float]:
     """Rigid transform (Kabsch) taking ``points_a`` onto ``points_b``, plus the similarity scale.
 
     Parameters
@@ -163,16 +162,14 @@ def apply_world(
     return Rig(cams, world=world, metadata=metadata)
 
 
-def _invert(
-    R: NDArray[np.float64], t: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _invert(R: F8, t: F8) -> tuple[F8, F8]:
     return R.T, -R.T @ t
 
 
 # ---------------------------------------------------------------------- floor board
 def _board_corners_px(
-    rig: Rig, detections: Mapping[str, tuple[ArrayLike, ArrayLike]], obj: NDArray[np.float64]
-) -> NDArray[np.float64]:
+    rig: Rig, detections: Mapping[str, tuple[ArrayLike, ArrayLike]], obj: F8
+) -> F8:
     """(C, N, 2) float64 pixels of each board corner in each rig camera, NaN where
     unseen; refuses a camera not in the rig, and ids that do not fit the board."""
     unknown = [n for n in detections if n not in rig]
@@ -306,8 +303,8 @@ def floor_from_board(
 
 # ---------------------------------------------------------------------- floor markers
 def _match_to_reference(
-    rig: Rig, ref: int, other: int, ideal_ref: NDArray[np.float64], ideal_other: NDArray[np.float64]
-) -> tuple[NDArray[np.int64], float]:
+    rig: Rig, ref: int, other: int, ideal_ref: F8, ideal_other: F8
+) -> tuple[I8, float]:
     """Permutation of ``other``'s blobs matching ``ref``'s, by symmetric epipolar distance (px)."""
     F = rig.fundamental(rig.names[ref], rig.names[other])  # x_o^T F x_r = 0
     h_r = np.column_stack([ideal_ref, np.ones(len(ideal_ref))])
@@ -326,9 +323,7 @@ def _match_to_reference(
     return np.asarray(best[1], dtype=np.int64), best[0] / K
 
 
-def _match_layout(
-    points: NDArray[np.float64], layout: NDArray[np.float64]
-) -> tuple[NDArray[np.int64], float]:
+def _match_layout(points: F8, layout: F8) -> tuple[I8, float]:
     """Permutation p with ``points[p[k]]`` ~ layout marker ``k``, and its rigid-fit RMS (m)."""
     best: tuple[float, tuple[int, ...]] = (np.inf, tuple(range(len(layout))))
     for perm in itertools.permutations(range(len(layout))):
@@ -387,10 +382,10 @@ def floor_from_markers(
     if missing:
         raise CalibrationError(f"floor markers: blob camera(s) {missing} are not in the rig")
     cam_of = [rig.index(n) for n in blobs.camera_names]
-    per_frame: list[NDArray[np.float64]] = []
+    per_frame: list[F8] = []
     for _, table in blobs.iter_frames():
-        ideal: dict[int, NDArray[np.float64]] = {}
-        raw: dict[int, NDArray[np.float64]] = {}
+        ideal: dict[int, F8] = {}
+        raw: dict[int, F8] = {}
         for ci, name in enumerate(table.camera_names):
             rows = table.camera == ci
             if rows.sum() != K:

@@ -44,11 +44,11 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.calibrate.detect import BoardDetection, FolderDetections
 from opticap.calibrate.errors import CalibrationError
 from opticap.fileio import write_bytes
+from opticap.model.arrays import B1, F4, F8, I8, U1
 from opticap.model.camera import Camera
 
 __all__ = [
@@ -102,9 +102,9 @@ class Coverage:
         is largest and least constrained.
     """
 
-    counts: NDArray[np.int64]
+    counts: I8
     fraction: float
-    corners: NDArray[np.bool_]
+    corners: B1
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,19 +148,19 @@ class IntrinsicsResult:
     camera_name: str
     model: IntrinsicsModel
     image_size: tuple[int, int]
-    K: NDArray[np.float64]
-    dist: NDArray[np.float64]
+    K: F8
+    dist: F8
     rms_px: float
     std: dict[str, float]
     sources: tuple[str, ...]
-    view_rms_px: NDArray[np.float64]
-    rvecs: NDArray[np.float64]
-    tvecs: NDArray[np.float64]
+    view_rms_px: F8
+    rvecs: F8
+    tvecs: F8
     dropped: tuple[DroppedView, ...]
     no_board: tuple[str, ...]
     coverage: Coverage
-    corners_px: NDArray[np.float64]
-    corner_view: NDArray[np.int64]
+    corners_px: F8
+    corner_view: I8
     fixed: bool = False
 
     def to_camera(self, name: str | None = None) -> Camera:
@@ -234,31 +234,24 @@ def _check_sizes(
 # ---------------------------------------------------------------------- fitting
 @dataclass
 class _Fit:
-    K: NDArray[np.float64]
-    dist: NDArray[np.float64]
-    rvecs: NDArray[np.float64]
-    tvecs: NDArray[np.float64]
-    view_rms: NDArray[np.float64]
+    K: F8
+    dist: F8
+    rvecs: F8
+    tvecs: F8
+    view_rms: F8
     rms: float
     std: dict[str, float] = field(default_factory=dict)
 
 
-def _obj(d: BoardDetection) -> NDArray[np.float32]:
+def _obj(d: BoardDetection) -> F4:
     return np.ascontiguousarray(d.object_points, dtype=np.float32).reshape(-1, 1, 3)
 
 
-def _img(d: BoardDetection) -> NDArray[np.float32]:
+def _img(d: BoardDetection) -> F4:
     return np.ascontiguousarray(d.xy_px, dtype=np.float32).reshape(-1, 1, 2)
 
 
-def _project(
-    model: str,
-    obj: NDArray[np.float64],
-    rvec: NDArray[np.float64],
-    tvec: NDArray[np.float64],
-    K: NDArray[np.float64],
-    dist: NDArray[np.float64],
-) -> NDArray[np.float64]:
+def _project(model: str, obj: F8, rvec: F8, tvec: F8, K: F8, dist: F8) -> F8:
     pts = np.asarray(obj, np.float64).reshape(-1, 1, 3)
     if model == "fisheye":
         xy, _ = cv2.fisheye.projectPoints(pts, rvec.reshape(3, 1), tvec.reshape(3, 1), K, dist)
@@ -268,13 +261,8 @@ def _project(
 
 
 def _residual_stats(
-    model: str,
-    views: Sequence[BoardDetection],
-    K: NDArray[np.float64],
-    dist: NDArray[np.float64],
-    rvecs: NDArray[np.float64],
-    tvecs: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], float]:
+    model: str, views: Sequence[BoardDetection], K: F8, dist: F8, rvecs: F8, tvecs: F8
+) -> tuple[F8, float]:
     sq = []
     for d, r, t in zip(views, rvecs, tvecs, strict=True):
         e = _project(model, d.object_points, r, t, K, dist) - d.xy_px
@@ -332,11 +320,7 @@ def _fit_fisheye(views: Sequence[BoardDetection], size: tuple[int, int]) -> _Fit
 
 
 def _fisheye_std(
-    views: Sequence[BoardDetection],
-    K: NDArray[np.float64],
-    dist: NDArray[np.float64],
-    rvecs: NDArray[np.float64],
-    tvecs: NDArray[np.float64],
+    views: Sequence[BoardDetection], K: F8, dist: F8, rvecs: F8, tvecs: F8
 ) -> dict[str, float]:
     """Standard deviations of (fx, fy, cx, cy, k1..k4) from the fit's Jacobian."""
     n_views = len(views)
@@ -364,17 +348,11 @@ def _fisheye_std(
     return {n: float(sd[i]) for i, n in enumerate(PARAMETER_NAMES["fisheye"])}
 
 
-def _refine_fisheye_pose(
-    d: BoardDetection,
-    K: NDArray[np.float64],
-    dist: NDArray[np.float64],
-    rvec: Any,
-    tvec: Any,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _refine_fisheye_pose(d: BoardDetection, K: F8, dist: F8, rvec: Any, tvec: Any) -> tuple[F8, F8]:
     """The board pose that minimises the pixel (not normalised) reprojection error."""
     from scipy.optimize import least_squares
 
-    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    def residuals(x: F8) -> F8:
         return (_project("fisheye", d.object_points, x[:3], x[3:], K, dist) - d.xy_px).ravel()
 
     x0 = np.concatenate(
@@ -409,7 +387,7 @@ def _fit_fixed(views: Sequence[BoardDetection], camera: Camera, model: str) -> _
     return _Fit(K, dist, rvecs, tvecs, view_rms, total, std)
 
 
-def _coverage(corners_px: NDArray[np.float64], size: tuple[int, int], grid: int) -> Coverage:
+def _coverage(corners_px: F8, size: tuple[int, int], grid: int) -> Coverage:
     W, H = size
     counts = np.zeros((grid, grid), np.int64)
     if len(corners_px):
@@ -665,7 +643,7 @@ def _fit_dropping_outliers(
 
 
 # ---------------------------------------------------------------------- coverage picture
-def coverage_image(result: IntrinsicsResult, max_width: int = 800) -> NDArray[np.uint8]:
+def coverage_image(result: IntrinsicsResult, max_width: int = 800) -> U1:
     """A BGR picture of the corners over the image area (see :func:`write_coverage_png`).
 
     Returns
@@ -727,8 +705,8 @@ class StereoResult:
         The sources of the pairs used.
     """
 
-    R_second_from_first: NDArray[np.float64]
-    t_second_from_first: NDArray[np.float64]
+    R_second_from_first: F8
+    t_second_from_first: F8
     rms_px: float
     baseline_m: float
     pairs: tuple[tuple[str, str], ...]

@@ -36,10 +36,11 @@ from typing import Any
 import cv2
 import numpy as np
 import scipy.sparse
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.bundle import BundleResult, CameraBlock, Observations, adjust
 from opticap.calibrate.errors import CalibrationError
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.blobs import Blobs
 from opticap.model.camera import Camera
 from opticap.model.rig import Rig, WorldFrame
@@ -132,9 +133,7 @@ class WandSettings:
 
 
 # ---------------------------------------------------------------------- identification
-def identify_wand(
-    xy_ideal_px: ArrayLike, settings: WandSettings = WandSettings()
-) -> NDArray[np.int64] | None:
+def identify_wand(xy_ideal_px: ArrayLike, settings: WandSettings = WandSettings()) -> I8 | None:
     """Which blob is which wand marker, in one camera and frame.
 
     Parameters
@@ -178,7 +177,7 @@ def identify_wand(
 
 def wand_observations(
     blobs: Blobs, cameras: Mapping[str, Camera], settings: WandSettings = WandSettings()
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+) -> tuple[I8, F8]:
     """Identified wand markers per camera and frame.
 
     Parameters
@@ -222,11 +221,7 @@ def wand_observations(
 
 
 # ---------------------------------------------------------------------- geometry helpers
-def triangulate_norm(
-    xy_norm: NDArray[np.float64],
-    R_cam_from_world: NDArray[np.float64],
-    t_cam_from_world: NDArray[np.float64],
-) -> NDArray[np.float64]:
+def triangulate_norm(xy_norm: F8, R_cam_from_world: F8, t_cam_from_world: F8) -> F8:
     """Linear (DLT) triangulation from normalised coordinates of several cameras.
 
     Parameters
@@ -257,12 +252,7 @@ def triangulate_norm(
     return out
 
 
-def _compose(
-    R_b_from_a: NDArray[np.float64],
-    t_b_from_a: NDArray[np.float64],
-    R_a: NDArray[np.float64],
-    t_a: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _compose(R_b_from_a: F8, t_b_from_a: F8, R_a: F8, t_a: F8) -> tuple[F8, F8]:
     return R_b_from_a @ R_a, R_b_from_a @ t_a + t_b_from_a
 
 
@@ -270,18 +260,14 @@ def _compose(
 class _PairPose:
     a: int
     b: int
-    R_b_from_a: NDArray[np.float64]
-    t_b_from_a: NDArray[np.float64]
+    R_b_from_a: F8
+    t_b_from_a: F8
     n_frames: int
     n_inlier_frames: int
 
 
 def _pair_pose(
-    norm: NDArray[np.float64],
-    a: int,
-    b: int,
-    focal_px: float,
-    settings: WandSettings,
+    norm: F8, a: int, b: int, focal_px: float, settings: WandSettings
 ) -> _PairPose | None:
     both = np.all(np.isfinite(norm[a]), axis=(1, 2)) & np.all(np.isfinite(norm[b]), axis=(1, 2))
     n = int(both.sum())
@@ -371,9 +357,9 @@ class WandPoints:
     directions : (F, 3) float, unit reference directions
     """
 
-    offsets_m: NDArray[np.float64]
-    directions: NDArray[np.float64]
-    _basis: NDArray[np.float64] = field(init=False, repr=False)
+    offsets_m: F8
+    directions: F8
+    _basis: F8 = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         o = np.asarray(self.offsets_m, dtype=np.float64).reshape(-1)
@@ -399,12 +385,12 @@ class WandPoints:
     def n_points(self) -> int:
         return 3 * self.n_frames
 
-    def pack(self, centres_world: ArrayLike) -> NDArray[np.float64]:
+    def pack(self, centres_world: ArrayLike) -> F8:
         """Parameters for the given centres ``(F, 3)`` and the reference directions."""
         c = np.asarray(centres_world, dtype=np.float64).reshape(-1, 3)
         return np.column_stack([c, np.zeros((len(c), 2))]).reshape(-1)
 
-    def points(self, params: NDArray[np.float64]) -> NDArray[np.float64]:
+    def points(self, params: F8) -> F8:
         p = np.asarray(params, dtype=np.float64).reshape(self.n_frames, 5)
         d = self.directions + p[:, 3:4] * self._basis[:, 0] + p[:, 4:5] * self._basis[:, 1]
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -456,7 +442,7 @@ class WandCalibration:
 
     rig: Rig
     reference_camera: str
-    frames_used: NDArray[np.int64]
+    frames_used: I8
     frames_per_camera: dict[str, int]
     reprojection_rms_px: dict[str, float]
     wand_length_error_mean_mm: float
@@ -479,9 +465,7 @@ def _as_cameras(intrinsics: Rig | Mapping[str, Camera], names: Sequence[str]) ->
     return [lookup[n] for n in names]
 
 
-def wand_length_errors_mm(
-    cameras: Sequence[Camera], xy_px: NDArray[np.float64], length_m: float
-) -> NDArray[np.float64]:
+def wand_length_errors_mm(cameras: Sequence[Camera], xy_px: F8, length_m: float) -> F8:
     """Per frame, triangulated end-to-end distance minus the wand length, mm.
 
     Parameters
@@ -502,9 +486,7 @@ def wand_length_errors_mm(
     return np.asarray((np.linalg.norm(X[:, 2] - X[:, 0], axis=1) - length_m) * 1e3)
 
 
-def _observations_of(
-    xy_px: NDArray[np.float64],
-) -> Observations:
+def _observations_of(xy_px: F8) -> Observations:
     seen = np.all(np.isfinite(xy_px), axis=3)  # (C, F, 3)
     cam, frame, marker = np.nonzero(seen)
     return Observations(cam, 3 * frame + marker, xy_px[cam, frame, marker])
@@ -560,7 +542,7 @@ def _identified_wand(
     cams: Sequence[Camera],
     settings: WandSettings,
     progress: ProgressCallback | None,
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+) -> tuple[I8, F8]:
     """The wand's frames and its markers' pixels (:func:`wand_observations`), thinned to
     ``max_frames``; refuses a camera that never saw it."""
     frames, xy = wand_observations(blobs, dict(zip(names, cams, strict=True)), settings)
@@ -584,7 +566,7 @@ def _identified_wand(
 
 
 def _pair_poses(
-    cams: Sequence[Camera], xy: NDArray[np.float64], names: Sequence[str], settings: WandSettings
+    cams: Sequence[Camera], xy: F8, names: Sequence[str], settings: WandSettings
 ) -> list[_PairPose]:
     """The relative pose of every pair of cameras that saw the wand together enough."""
     # normalised coordinates of every identified marker
@@ -647,8 +629,8 @@ def _wand_calibration(
     names: Sequence[str],
     root: int,
     result: BundleResult,
-    xy_used: NDArray[np.float64],
-    frames_used: NDArray[np.int64],
+    xy_used: F8,
+    frames_used: I8,
     n_out: int,
     pairs: Sequence[_PairPose],
     tree: Sequence[tuple[str, str]],
@@ -712,9 +694,7 @@ def _wand_calibration(
     )
 
 
-def _initial_wand(
-    cams: Sequence[Camera], xy: NDArray[np.float64], settings: WandSettings
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+def _initial_wand(cams: Sequence[Camera], xy: F8, settings: WandSettings) -> tuple[F8, F8, B1]:
     """Centres (F, 3), directions (F, 3) and which frames are usable (two cameras, finite)."""
     F = xy.shape[1]
     norm = np.stack([cam.undistort(xy[i].reshape(-1, 2)) for i, cam in enumerate(cams)])
@@ -734,17 +714,15 @@ def _initial_wand(
 
 def _adjust_wand(
     cams0: Sequence[Camera],
-    xy: NDArray[np.float64],
-    frames: NDArray[np.int64],
+    xy: F8,
+    frames: I8,
     root: int,
     settings: WandSettings,
     progress: ProgressCallback | None,
-) -> tuple[BundleResult, NDArray[np.float64], NDArray[np.int64], int]:
+) -> tuple[BundleResult, F8, I8, int]:
     n_cams = len(cams0)
     block = CameraBlock(
-        n_cams,
-        fixed=tuple(i == root for i in range(n_cams)),
-        intrinsics=settings.refine_intrinsics,
+        n_cams, fixed=tuple(i == root for i in range(n_cams)), intrinsics=settings.refine_intrinsics
     )
     cams = list(cams0)
     xy_now = xy.copy()

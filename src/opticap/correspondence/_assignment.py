@@ -17,7 +17,8 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
+
+from opticap.model.arrays import B1, F8, I8
 
 __all__ = ["assign_allowed", "assign_min_cost"]
 
@@ -25,20 +26,15 @@ __all__ = ["assign_allowed", "assign_min_cost"]
 class _Search(NamedTuple):
     """One cheapest-path search's working arrays, reused from row to row."""
 
-    path: NDArray[np.int64]  # (n_cols,) the row each column was reached from
-    dist: NDArray[np.float64]  # (n_cols,) reduced cost at which it was reached
-    seen_row: NDArray[np.bool_]  # (n_rows,) rows the search went through
-    seen_col: NDArray[np.bool_]  # (n_cols,) columns it settled
+    path: I8  # (n_cols,) the row each column was reached from
+    dist: F8  # (n_cols,) reduced cost at which it was reached
+    seen_row: B1  # (n_rows,) rows the search went through
+    seen_col: B1  # (n_cols,) columns it settled
 
 
 @numba.njit(cache=True, nogil=True)
 def _cheapest_path(
-    cost: NDArray[np.float64],
-    u: NDArray[np.float64],
-    v: NDArray[np.float64],
-    row: int,
-    row_of_col: NDArray[np.int64],
-    search: _Search,
+    cost: F8, u: F8, v: F8, row: int, row_of_col: I8, search: _Search
 ) -> tuple[int, float]:  # pragma: no cover - compiled
     """From ``row``, the free column reached at the least reduced cost (duals ``u``,
     ``v``): (column, cost).
@@ -82,9 +78,7 @@ def _cheapest_path(
 
 
 @numba.njit(cache=True, nogil=True)
-def assign_min_cost(
-    cost_in: NDArray[np.float64],
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+def assign_min_cost(cost_in: F8) -> tuple[I8, I8]:  # pragma: no cover - compiled
     """``scipy.optimize.linear_sum_assignment(cost_in)``: (rows, columns) of the
     minimum-cost assignment of the smaller side, rows ascending.
 
@@ -132,7 +126,7 @@ def assign_min_cost(
 
 
 @numba.njit(cache=True, nogil=True)
-def _root(parent: NDArray[np.int64], a: int) -> int:  # pragma: no cover - compiled
+def _root(parent: I8, a: int) -> int:  # pragma: no cover - compiled
     while parent[a] != a:
         parent[a] = parent[parent[a]]
         a = parent[a]
@@ -141,13 +135,8 @@ def _root(parent: NDArray[np.int64], a: int) -> int:  # pragma: no cover - compi
 
 @numba.njit(cache=True, nogil=True)
 def assign_allowed(
-    n_rows: int,
-    n_cols: int,
-    e_row: NDArray[np.int64],
-    e_col: NDArray[np.int64],
-    e_cost: NDArray[np.float64],
-    not_allowed: float,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+    n_rows: int, n_cols: int, e_row: I8, e_col: I8, e_cost: F8, not_allowed: float
+) -> tuple[I8, I8]:  # pragma: no cover - compiled
     """The allowed pairs that :func:`assign_min_cost` chooses on the dense matrix
     of ``n_rows`` x ``n_cols`` with the pairs' costs and ``not_allowed`` elsewhere
     (rows and columns without a pair left out): (rows, columns), by row.

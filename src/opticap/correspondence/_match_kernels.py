@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.correspondence._match_pairs import (
     EXHAUSTIVE_EDGES,
@@ -97,6 +96,7 @@ from opticap.correspondence._match_solve import (
 )
 from opticap.correspondence._records import BlobTable, FrameBlobs, RigArrays, TriArrays
 from opticap.correspondence.triangulate import project_kernel, rays_kernel
+from opticap.model.arrays import F8, I8
 
 __all__ = [
     "EXHAUSTIVE_EDGES",
@@ -133,17 +133,10 @@ __all__ = [
     "result_stage",
 ]
 
-_F8 = NDArray[np.float64]
-
 
 @numba.njit(cache=True, nogil=True)
 def predicted_stage(
-    fr: FrameBlobs,
-    remaining: NDArray[np.int64],
-    positions: _F8,
-    sigma_m: _F8,
-    rig: RigArrays,
-    s: Settings,
+    fr: FrameBlobs, remaining: I8, positions: F8, sigma_m: F8, rig: RigArrays, s: Settings
 ) -> Taken:  # pragma: no cover - compiled
     """Step 1 of ``Matcher.match_frame``: the predictions' groups, settled first.
 
@@ -214,12 +207,7 @@ def predicted_stage(
 
 @numba.njit(cache=True, nogil=True)
 def geometry_stage(
-    fr: FrameBlobs,
-    remaining: NDArray[np.int64],
-    rig: RigArrays,
-    s: Settings,
-    gates: Gates,
-    size_ref: SizeRef,
+    fr: FrameBlobs, remaining: I8, rig: RigArrays, s: Settings, gates: Gates, size_ref: SizeRef
 ) -> Grown:  # pragma: no cover - compiled
     """Steps 2-4 of ``Matcher.match_frame`` among the blobs left (``remaining > 0``).
 
@@ -291,8 +279,8 @@ def geometry_stage(
 
 @numba.njit(cache=True, nogil=True)
 def assemble(
-    fr: FrameBlobs, groups: NDArray[np.int64], pred: NDArray[np.int64], tri: TriArrays,
-    explained: NDArray[np.int64], s: Settings,
+    fr: FrameBlobs, groups: I8, pred: I8, tri: TriArrays,
+    explained: I8, s: Settings,
 ) -> FrameResult:  # fmt: skip  # pragma: no cover - compiled
     """The frame's points: valid ones of two cameras or more, their blobs' rows, flags
     (``from_merged``, ``predicted_aid``), predictions, and the rows given that no
@@ -332,7 +320,7 @@ def assemble(
 
 @numba.njit(cache=True, nogil=True)
 def result_stage(
-    fr: FrameBlobs, groups: NDArray[np.int64], pred: NDArray[np.int64], rig: RigArrays,
+    fr: FrameBlobs, groups: I8, pred: I8, rig: RigArrays,
     s: Settings, camera_px: float, size_ref: SizeRef,
 ) -> FrameResult:  # fmt: skip  # pragma: no cover - compiled
     """``Matcher._result``: the frame's points from the groups taken, duplicates
@@ -366,7 +354,7 @@ def result_stage(
 
 @numba.njit(cache=True, nogil=True)
 def explain_merged(
-    fr: FrameBlobs, remaining: NDArray[np.int64], taken: NDArray[np.int64], rig: RigArrays,
+    fr: FrameBlobs, remaining: I8, taken: I8, rig: RigArrays,
     s: Settings,
 ) -> None:  # fmt: skip  # pragma: no cover - compiled
     """Count a merged blob as used by the points taken so far that lie on it.
@@ -400,9 +388,9 @@ def explain_merged(
 
 @numba.njit(cache=True, nogil=True)
 def held_blobs(
-    fr: FrameBlobs, remaining: NDArray[np.int64], positions: _F8, sigma_m: _F8,
-    met: NDArray[np.int64], rig: RigArrays, s: Settings,
-) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, remaining: I8, positions: F8, sigma_m: F8,
+    met: I8, rig: RigArrays, s: Settings,
+) -> I8:  # fmt: skip  # pragma: no cover - compiled
     """Per blob, the prediction it is held for (``MatchSettings.hold``), or -1.
 
     Each finite prediction that got no point (not in ``met``) holds, in every
@@ -444,10 +432,10 @@ def held_blobs(
 
 @numba.njit(cache=True, nogil=True)
 def leftover_pairs(
-    fr: FrameBlobs, remaining: NDArray[np.int64], groups: NDArray[np.int64],
-    seed_pairs: NDArray[np.int64], held: NDArray[np.int64], gate: float, rig: RigArrays,
+    fr: FrameBlobs, remaining: I8, groups: I8,
+    seed_pairs: I8, held: I8, gate: float, rig: RigArrays,
     s: Settings,
-) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
+) -> I8:  # fmt: skip  # pragma: no cover - compiled
     """Two-camera points among the blobs no larger group explains (the two-camera rules).
 
     Candidates: every epipolar pair of never-used blobs, and the groups of
@@ -537,9 +525,9 @@ def leftover_pairs(
 
 @numba.njit(cache=True, nogil=True)
 def merged_pairs(
-    fr: FrameBlobs, remaining: NDArray[np.int64], held: NDArray[np.int64], gate: float,
+    fr: FrameBlobs, remaining: I8, held: I8, gate: float,
     rig: RigArrays, s: Settings,
-) -> NDArray[np.int64]:  # fmt: skip  # pragma: no cover - compiled
+) -> I8:  # fmt: skip  # pragma: no cover - compiled
     """Leftover blobs against used, larger-than-usual blobs on their epipolar line.
 
     The leftover blob must not look merged itself: two merged images of the
@@ -603,7 +591,7 @@ def merged_pairs(
 
 @numba.njit(cache=True, nogil=True)
 def frame_blobs(
-    rows: NDArray[np.int64], table: BlobTable, rig: RigArrays, s: Settings
+    rows: I8, table: BlobTable, rig: RigArrays, s: Settings
 ) -> FrameBlobs:  # pragma: no cover - compiled
     """``Matcher._frame``: the usable blobs of ``rows`` of ``table`` (finite ideal
     pixels), sorted by camera (stable): their rows, rig camera, ideal pixels, unit
@@ -652,7 +640,7 @@ def frame_blobs(
 
 @numba.njit(cache=True, nogil=True)
 def match_frame_stages(
-    rows: NDArray[np.int64], table: BlobTable, positions_world: _F8, sigma_m: _F8,
+    rows: I8, table: BlobTable, positions_world: F8, sigma_m: F8,
     has_predictions: bool, rig: RigArrays, s: Settings,
 ) -> FrameResult:  # fmt: skip  # pragma: no cover - compiled
     """``Matcher.match_frame``: every stage of one frame in one compiled call.

@@ -9,21 +9,18 @@ import math
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
-_F8 = NDArray[np.float64]
+from opticap.model.arrays import F8, I8
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def held_apart(held: NDArray[np.int64], a: int, b: int) -> bool:  # pragma: no cover
+def held_apart(held: I8, a: int, b: int) -> bool:  # pragma: no cover
     """Whether blobs ``a`` and ``b`` are held for two different predictions."""
     return held[a] >= 0 and held[b] >= 0 and held[a] != held[b]
 
 
 @numba.njit(cache=True, nogil=True)
-def pair_groups(
-    a: NDArray[np.int64], b: NDArray[np.int64], camera: NDArray[np.int64], n_cam: int
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
+def pair_groups(a: I8, b: I8, camera: I8, n_cam: int) -> I8:  # pragma: no cover - compiled
     """(K, C) groups of the blob pairs ``a``, ``b``."""
     out = np.full((len(a), n_cam), -1, np.int64)
     for k in range(len(a)):
@@ -46,9 +43,7 @@ RULE_RESIDUAL, RULE_ORDER, RULE_SKIP = 0, 1, 2
 
 
 @numba.njit(cache=True, nogil=True)
-def best_matching(
-    ea: NDArray[np.int64], eb: NDArray[np.int64], cost: _F8, n_nodes: int
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
+def best_matching(ea: I8, eb: I8, cost: F8, n_nodes: int) -> I8:  # pragma: no cover - compiled
     """The most pairs with no blob twice, then the lowest total ``cost``: the chosen
     edges' indices, cheapest first.
 
@@ -116,8 +111,8 @@ def best_matching(
 
 @numba.njit(cache=True, nogil=True)
 def _ordered(
-    ea: NDArray[np.int64], eb: NDArray[np.int64], rays: _F8, centres: _F8, ca: int, cb: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+    ea: I8, eb: I8, rays: F8, centres: F8, ca: int, cb: int
+) -> tuple[I8, I8]:  # pragma: no cover - compiled
     """The two-camera ordering rule: the k-th blob along the epipolar line in one image
     with the k-th in the other (by the angle of its ray from the baseline), where
     that pair is a candidate; none where the counts differ."""
@@ -157,9 +152,9 @@ def _ordered(
 
 @numba.njit(cache=True, nogil=True)
 def resolve_component(
-    ea: NDArray[np.int64], eb: NDArray[np.int64], res: _F8, camera: NDArray[np.int64],
-    rays: _F8, centres: _F8, rule: int, n_nodes: int,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip  # pragma: no cover - compiled
+    ea: I8, eb: I8, res: F8, camera: I8,
+    rays: F8, centres: F8, rule: int, n_nodes: int,
+) -> tuple[I8, I8]:  # fmt: skip  # pragma: no cover - compiled
     """The pairs of one ambiguous component (blobs sharing candidates), in order.
 
     ``RULE_SKIP``: only pairs whose blobs have no other candidate.
@@ -244,9 +239,9 @@ def resolve_component(
 
 @numba.njit(cache=True, nogil=True)
 def resolve_pairs(
-    ea: NDArray[np.int64], eb: NDArray[np.int64], res: _F8, camera: NDArray[np.int64],
-    rays: _F8, centres: _F8, rule: int, n_nodes: int,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip  # pragma: no cover - compiled
+    ea: I8, eb: I8, res: F8, camera: I8,
+    rays: F8, centres: F8, rule: int, n_nodes: int,
+) -> tuple[I8, I8]:  # fmt: skip  # pragma: no cover - compiled
     """Candidate pairs ``ea``, ``eb`` resolved: per connected component of blobs (in
     the order of their lowest blob), a lone pair is taken, an ambiguous one is
     :func:`resolve_component`'s."""

@@ -9,7 +9,6 @@ import math
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.correspondence._assignment import assign_allowed
 from opticap.correspondence._match_records import CameraPoints, PolishPoints, Settings, SizeRef
@@ -29,14 +28,13 @@ from opticap.correspondence._match_solve import (
 from opticap.correspondence._records import FrameBlobs, RigArrays, TriArrays
 from opticap.correspondence._windows import by_x, window
 from opticap.correspondence.triangulate import project_kernel, solve_kernel
-
-_F8 = NDArray[np.float64]
+from opticap.model.arrays import B1, F8, I8
 
 
 @numba.njit(cache=True, nogil=True)
 def hidden_points(
-    xy: _F8, depth: _F8, ok: NDArray[np.bool_], front: NDArray[np.bool_], hide2: float
-) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    xy: F8, depth: F8, ok: B1, front: B1, hide2: float
+) -> B1:  # pragma: no cover - compiled
     """Points (of ``ok``) within ``sqrt(hide2)`` px of a nearer ``front`` point of
     ``ok``: hidden behind it in this camera. The ``front`` points are sorted
     by x, so that a point looks only at those in its x window."""
@@ -58,13 +56,8 @@ def hidden_points(
 
 @numba.njit(cache=True, nogil=True)
 def polish_edges(
-    blob_xy: _F8,
-    blob: NDArray[np.int64],
-    may_merge: NDArray[np.bool_],
-    points: CameraPoints,
-    gate: float,
-    hide2: float,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], _F8]:  # pragma: no cover - compiled
+    blob_xy: F8, blob: I8, may_merge: B1, points: CameraPoints, gate: float, hide2: float
+) -> tuple[I8, I8, F8]:  # pragma: no cover - compiled
     """One camera's allowed (blob slot, point) pairs for ``Matcher._polish`` and
     their costs, px: slot, point and cost arrays, by slot.
 
@@ -113,15 +106,15 @@ def polish_edges(
 
 @numba.njit(cache=True, nogil=True)
 def camera_slots(
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    capacity: NDArray[np.int64],
+    blob_xy: F8,
+    starts: I8,
+    capacity: I8,
     points: PolishPoints,
     c: int,
     gate: float,
     hide2: float,
 ) -> tuple[
-    NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]
+    I8, I8, I8, F8
 ]:  # fmt: skip  # pragma: no cover - compiled
     """Camera ``c``'s blob slots (a merged blob once per marker it may hold) and
     their allowed (slot, point) pairs with costs for ``Matcher._polish``
@@ -139,14 +132,14 @@ def camera_slots(
 
 @numba.njit(cache=True, nogil=True)
 def _polish_cameras(
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    capacity: NDArray[np.int64],
+    blob_xy: F8,
+    starts: I8,
+    capacity: I8,
     points: PolishPoints,
     gate: float,
     hide2: float,
     solve: bool,
-) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
+) -> tuple[I8, B1]:  # pragma: no cover - compiled
     """:func:`polish_pass`, and with ``solve`` :func:`polish`: each camera's slots and
     allowed pairs made once, settled one-to-one or by the assignment solve."""
     groups, valid, depth = points.groups, points.valid, points.depth
@@ -176,13 +169,8 @@ def _polish_cameras(
 
 @numba.njit(cache=True, nogil=True)
 def polish_pass(
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    capacity: NDArray[np.int64],
-    points: PolishPoints,
-    gate: float,
-    hide2: float,
-) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:  # pragma: no cover - compiled
+    blob_xy: F8, starts: I8, capacity: I8, points: PolishPoints, gate: float, hide2: float
+) -> tuple[I8, B1]:  # pragma: no cover - compiled
     """``Matcher._polish`` for every camera whose allowed (slot, point) pairs
     (:func:`polish_edges`) are one-to-one: then those pairs are the assignment.
 
@@ -195,13 +183,8 @@ def polish_pass(
 
 @numba.njit(cache=True, nogil=True)
 def polish(
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    capacity: NDArray[np.int64],
-    points: PolishPoints,
-    gate: float,
-    hide2: float,
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    blob_xy: F8, starts: I8, capacity: I8, points: PolishPoints, gate: float, hide2: float
+) -> I8:  # pragma: no cover - compiled
     """``Matcher._polish``: each camera's blobs given to the points that predict them
     best. Cameras whose allowed pairs are one-to-one are settled as
     :func:`polish_pass` settles them; the others (a blob or a point with two
@@ -212,9 +195,9 @@ def polish(
 
 @numba.njit(cache=True, nogil=True)
 def size_outliers(
-    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, rig: RigArrays, s: Settings,
+    fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings,
     size_ref: SizeRef,
-) -> tuple[NDArray[np.int64], TriArrays]:  # fmt: skip  # pragma: no cover - compiled
+) -> tuple[I8, TriArrays]:  # fmt: skip  # pragma: no cover - compiled
     """Leave out of each point's solve the blobs whose size disagrees (``size_tol``).
 
     The marker's diameter seen by camera c is ``depth * sqrt(area) / focal``
@@ -305,9 +288,7 @@ def size_outliers(
 
 
 @numba.njit(cache=True, nogil=True)
-def needs_deblend(
-    groups: NDArray[np.int64], merged_like: NDArray[np.bool_], capacity: NDArray[np.int64]
-) -> bool:  # pragma: no cover - compiled
+def needs_deblend(groups: I8, merged_like: B1, capacity: I8) -> bool:  # pragma: no cover - compiled
     """Whether a point uses a blob of two merged markers (and another point is there)."""
     if groups.shape[0] < 2:
         return False
@@ -321,7 +302,7 @@ def needs_deblend(
 
 @numba.njit(cache=True, nogil=True)
 def deblend_points(
-    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, rig: RigArrays, s: Settings,
+    fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings,
     camera_px: float,
 ) -> TriArrays:  # fmt: skip  # pragma: no cover - compiled
     """``Matcher._deblend``: each point's own image out of a blob it shares with
@@ -411,9 +392,9 @@ def deblend_points(
 
 @numba.njit(cache=True, nogil=True)
 def merge_duplicates(
-    blob_xy: _F8, groups: NDArray[np.int64], pred: NDArray[np.int64], tri: TriArrays,
+    blob_xy: F8, groups: I8, pred: I8, tri: TriArrays,
     gate: float, rig: RigArrays, s: Settings,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], TriArrays]:  # fmt: skip  # pragma: no cover
+) -> tuple[I8, I8, TriArrays]:  # fmt: skip  # pragma: no cover
     """Join points closer than ``duplicate_m`` seen by different cameras: one marker.
 
     A marker whose blobs split between a group and a leftover pair would

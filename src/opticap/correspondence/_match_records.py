@@ -6,12 +6,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numpy as np
-from numpy.typing import NDArray
-
 from opticap.correspondence._records import TriArrays
-
-_F8 = NDArray[np.float64]
+from opticap.model.arrays import B1, F8, I8
 
 
 class Settings(NamedTuple):
@@ -64,8 +60,8 @@ class Taken(NamedTuple):
     """What :func:`predicted_stage` gives: the groups taken, their predictions, and the
     gates and marker size it found."""
 
-    groups: NDArray[np.int64]  # (K, C) blobs, -1 for none
-    prediction: NDArray[np.int64]  # (K,) the prediction of each
+    groups: I8  # (K, C) blobs, -1 for none
+    prediction: I8  # (K,) the prediction of each
     gates: Gates
     size_ref: SizeRef
 
@@ -75,10 +71,10 @@ class Grown(NamedTuple):
     the refined groups that passed and the epipolar pairs (for the two-camera step),
     the gates and the marker size."""
 
-    groups: NDArray[np.int64]  # (K, C)
-    prediction: NDArray[np.int64]  # (K,)
-    candidates: NDArray[np.int64]  # (G, C)
-    seed_pairs: NDArray[np.int64]  # (Q, 2) blob pairs
+    groups: I8  # (K, C)
+    prediction: I8  # (K,)
+    candidates: I8  # (G, C)
+    seed_pairs: I8  # (Q, 2) blob pairs
     gates: Gates
     size_ref: SizeRef
 
@@ -86,39 +82,39 @@ class Grown(NamedTuple):
 class FrameResult(NamedTuple):
     """The frame's points (:func:`assemble`)."""
 
-    blob_rows: NDArray[np.int64]  # (K, C) rows of the blob table, -1 for none
-    prediction: NDArray[np.int64]  # (K,) -1 for none
+    blob_rows: I8  # (K, C) rows of the blob table, -1 for none
+    prediction: I8  # (K,) -1 for none
     tri: TriArrays
-    unused_rows: NDArray[np.int64]  # (U,) rows given that no point explains
+    unused_rows: I8  # (U,) rows given that no point explains
 
 
 class Candidates(NamedTuple):
     """Groups competing in :func:`greedy_groups`, one row each."""
 
-    groups: NDArray[np.int64]  # (G, C) blobs, -1 for none
-    prediction: NDArray[np.int64]  # (G,) -1 for none
-    n_used: NDArray[np.int64]  # (G,) cameras
-    near: NDArray[np.bool_]  # (G,) near a baseline
-    fit: _F8  # (G,) how near its prediction (0 for none)
-    residual_px: _F8  # (G,)
-    per_camera_px: _F8  # (G, C) finite
+    groups: I8  # (G, C) blobs, -1 for none
+    prediction: I8  # (G,) -1 for none
+    n_used: I8  # (G,) cameras
+    near: B1  # (G,) near a baseline
+    fit: F8  # (G,) how near its prediction (0 for none)
+    residual_px: F8  # (G,)
+    per_camera_px: F8  # (G, C) finite
 
 
 class PolishPoints(NamedTuple):
     """The frame's points as :func:`polish` takes them."""
 
-    xy: _F8  # (C, P, 2) projections, ideal px
-    depth: _F8  # (C, P) metres
-    valid: NDArray[np.bool_]  # (P,)
-    front: NDArray[np.bool_]  # (P, C) seen by two other cameras: may hide one behind it
-    groups: NDArray[np.int64]  # (P, C) blobs, -1 for none
+    xy: F8  # (C, P, 2) projections, ideal px
+    depth: F8  # (C, P) metres
+    valid: B1  # (P,)
+    front: B1  # (P, C) seen by two other cameras: may hide one behind it
+    groups: I8  # (P, C) blobs, -1 for none
 
 
 class CameraPoints(NamedTuple):
     """The frame's points as one camera sees them (:func:`polish_edges`)."""
 
-    xy: _F8  # (P, 2) projections, ideal px
-    depth: _F8  # (P,) metres
-    ok: NDArray[np.bool_]  # (P,) valid and in front
-    front: NDArray[np.bool_]  # (P,)
-    current: NDArray[np.int64]  # (P,) each point's blob in this camera, -1 for none
+    xy: F8  # (P, 2) projections, ideal px
+    depth: F8  # (P,) metres
+    ok: B1  # (P,) valid and in front
+    front: B1  # (P,)
+    current: I8  # (P,) each point's blob in this camera, -1 for none

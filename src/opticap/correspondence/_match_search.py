@@ -7,26 +7,17 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.correspondence._match_records import Candidates, Settings
 from opticap.correspondence._match_solve import MAX_FLOAT, finite_or, used_counts
 from opticap.correspondence._records import RigArrays, TriArrays
 from opticap.correspondence._windows import by_x, window
-
-_F8 = NDArray[np.float64]
+from opticap.model.arrays import B1, F8, I8
 
 
 @numba.njit(cache=True, nogil=True)
 def epipolar_scan(
-    xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    avail: NDArray[np.bool_],
-    rig: RigArrays,
-    eps: float,
-    us: NDArray[np.int64],
-    vs: NDArray[np.int64],
-    write: bool,
+    xy: F8, starts: I8, avail: B1, rig: RigArrays, eps: float, us: I8, vs: I8, write: bool
 ) -> int:  # pragma: no cover - compiled
     """The pairs of :func:`epipolar_candidates`, counted (and written when ``write``)."""
     pairs, fundamental = rig.pair_index, rig.pair_F
@@ -58,13 +49,7 @@ def epipolar_scan(
     return n
 
 
-def epipolar_candidates(
-    xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    avail: NDArray[np.bool_],
-    rig: RigArrays,
-    eps: float,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def epipolar_candidates(xy: F8, starts: I8, avail: B1, rig: RigArrays, eps: float) -> tuple[I8, I8]:
     """``Matcher._epipolar_pairs``: blob pairs within ``eps`` px of each other's epipolar line.
 
     For each camera pair ``(a, b)`` of ``rig.pair_index`` (``x_b^T F x_a = 0``),
@@ -80,13 +65,8 @@ def epipolar_candidates(
 
 @numba.njit(cache=True, nogil=True)
 def nearest_blobs(
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    radius: NDArray[np.float64],
-    blob_xy: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    avail: NDArray[np.bool_],
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    xy: F8, depth: F8, radius: F8, blob_xy: F8, starts: I8, avail: B1
+) -> I8:  # pragma: no cover - compiled
     """``Matcher._nearest``: (P, C) nearest available blob within radius, or -1.
 
     ``xy`` (C, P, 2) and ``depth`` (C, P) are the points' projections,
@@ -121,8 +101,8 @@ NOT_ALLOWED = 1e6
 
 @numba.njit(cache=True, nogil=True)
 def greedy_groups(
-    cand: Candidates, remaining: NDArray[np.int64], min_cameras: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+    cand: Candidates, remaining: I8, min_cameras: int
+) -> tuple[I8, I8]:  # pragma: no cover - compiled
     """:func:`assign`'s greedy pass: the chosen groups' indices and their blobs.
 
     Candidates (predicted groups, and others of three cameras or more) are taken
@@ -212,8 +192,8 @@ def greedy_groups(
 
 @numba.njit(cache=True, nogil=True)
 def duplicate_pairs(
-    points: NDArray[np.float64], groups: NDArray[np.int64], within_m: float
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover
+    points: F8, groups: I8, within_m: float
+) -> tuple[I8, I8, F8]:  # pragma: no cover
     """``Matcher._merge_duplicates``' candidates: pairs ``i < j`` (in that order) of
     points closer than ``within_m`` whose groups share no camera, and their
     distances. The points are sorted by x, so that a point looks only at those
@@ -249,8 +229,8 @@ def duplicate_pairs(
 
 @numba.njit(cache=True, nogil=True)
 def large_for_camera(
-    camera: NDArray[np.int64], area: NDArray[np.float64], n_cam: int, ratio: float
-) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    camera: I8, area: F8, n_cam: int, ratio: float
+) -> B1:  # pragma: no cover - compiled
     """Blobs larger than ``ratio`` times their camera's median area (of the finite
     areas, in cameras with three or more)."""
     out = np.zeros(len(camera), np.bool_)
@@ -266,9 +246,9 @@ def large_for_camera(
 
 @numba.njit(cache=True, nogil=True)
 def assign(
-    groups: NDArray[np.int64], pred: NDArray[np.int64], tri: TriArrays,
-    remaining: NDArray[np.int64], fit: _F8, s: Settings,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip  # pragma: no cover - compiled
+    groups: I8, pred: I8, tri: TriArrays,
+    remaining: I8, fit: F8, s: Settings,
+) -> tuple[I8, I8]:  # fmt: skip  # pragma: no cover - compiled
     """Greedy global assignment of groups of three or more cameras (and predicted ones).
 
     Predicted groups come first, the best-fitting prediction first; then by
@@ -293,15 +273,13 @@ SEEDS_PER_BLOB = 3
 
 
 @numba.njit(cache=True, nogil=True)
-def _stable_order(keys: _F8, order: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover
+def _stable_order(keys: F8, order: I8) -> I8:  # pragma: no cover
     """``order`` sorted stably by ``keys[order]``."""
     return order[np.argsort(keys[order], kind="mergesort")]
 
 
 @numba.njit(cache=True, nogil=True)
-def best_seeds(
-    u: NDArray[np.int64], v: NDArray[np.int64], gap: _F8
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
+def best_seeds(u: I8, v: I8, gap: F8) -> I8:  # pragma: no cover - compiled
     """Seeds among the ``SEEDS_PER_BLOB`` closest-meeting ones of either of their blobs.
 
     A marker seen by C cameras yields C(C-1)/2 seed pairs that all grow into the
@@ -326,7 +304,7 @@ def best_seeds(
 
 
 @numba.njit(cache=True, nogil=True)
-def unique_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover - compiled
+def unique_rows(a: I8) -> I8:  # pragma: no cover - compiled
     """``np.unique(a, axis=0)``: the distinct rows, in lexicographic order."""
     n, C = a.shape
     order = np.arange(n)
@@ -350,7 +328,7 @@ def unique_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover 
 
 
 @numba.njit(cache=True, nogil=True)
-def prediction_radius(sigma: _F8, depth: _F8, focal: _F8, s: Settings) -> _F8:  # pragma: no cover
+def prediction_radius(sigma: F8, depth: F8, focal: F8, s: Settings) -> F8:  # pragma: no cover
     """(P, C) gate radius, px, around projected predictions of uncertainty ``sigma``
     (P,) metres at camera depths ``depth`` (C, P): ``predict_px`` plus three times
     the projected uncertainty, at most ``predict_max_px``."""

@@ -10,14 +10,11 @@ import math
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.correspondence._match_records import Gates, Settings, SizeRef
 from opticap.correspondence._records import FrameBlobs, RigArrays, TriArrays
 from opticap.correspondence.triangulate import solve_kernel
-
-_F8 = NDArray[np.float64]
-
+from opticap.model.arrays import B1, F8, I8
 
 #: Added to a merged-looking blob's residual when choosing which camera leaves a group.
 MERGED_FIRST_PX = 1e6
@@ -29,12 +26,7 @@ SIZE_FIRST_PX = 1e5
 
 @numba.njit(cache=True, nogil=True)
 def solve_rows(
-    blob_xy: _F8,
-    groups: NDArray[np.int64],
-    rows: NDArray[np.int64],
-    rig: RigArrays,
-    s: Settings,
-    out: TriArrays,
+    blob_xy: F8, groups: I8, rows: I8, rig: RigArrays, s: Settings, out: TriArrays
 ) -> None:  # pragma: no cover - compiled
     """Triangulate ``groups[rows]`` (rows of ``blob_xy``, -1 for none) into those rows
     of ``out`` (as :func:`opticap.correspondence.triangulate.triangulate_groups`)."""
@@ -66,20 +58,14 @@ def solve_rows(
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def camera_depth(P: _F8, c: int, x0: float, x1: float, x2: float) -> float:  # pragma: no cover
+def camera_depth(P: F8, c: int, x0: float, x1: float, x2: float) -> float:  # pragma: no cover
     """Camera ``c``'s depth of a point, as :func:`.triangulate.project_kernel`."""
     return P[c, 2, 0] * x0 + P[c, 2, 1] * x1 + P[c, 2, 2] * x2 + P[c, 2, 3]
 
 
 @numba.njit(cache=True, nogil=True)
 def deviant_camera(
-    groups: NDArray[np.int64],
-    g: int,
-    points: _F8,
-    area: _F8,
-    rig: RigArrays,
-    size_ref: SizeRef,
-    limit: float,
+    groups: I8, g: int, points: F8, area: F8, rig: RigArrays, size_ref: SizeRef, limit: float
 ) -> int:  # pragma: no cover - compiled
     """Group ``g``'s camera whose blob's size disagrees most, or -1.
 
@@ -125,13 +111,13 @@ def deviant_camera(
 @numba.njit(cache=True, nogil=True)
 def refine(
     fr: FrameBlobs,
-    groups: NDArray[np.int64],
+    groups: I8,
     tri: TriArrays,
     rig: RigArrays,
     s: Settings,
     reject: float,
     size_ref: SizeRef,
-) -> tuple[NDArray[np.int64], TriArrays]:  # pragma: no cover - compiled
+) -> tuple[I8, TriArrays]:  # pragma: no cover - compiled
     """Drop each group's worst camera while its residual exceeds ``reject`` (px);
     returns the groups and their triangulation (copies).
 
@@ -217,7 +203,7 @@ def empty_tri(G: int, C: int) -> TriArrays:  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def solve(
-    blob_xy: _F8, groups: NDArray[np.int64], rig: RigArrays, s: Settings
+    blob_xy: F8, groups: I8, rig: RigArrays, s: Settings
 ) -> TriArrays:  # pragma: no cover - compiled
     """``Matcher._triangulate``: every group triangulated."""
     tri = empty_tri(groups.shape[0], groups.shape[1])
@@ -239,7 +225,7 @@ def copy_tri_row(dst: TriArrays, g: int, src: TriArrays, k: int) -> None:  # pra
 
 
 @numba.njit(cache=True, nogil=True)
-def take(tri: TriArrays, idx: NDArray[np.int64]) -> TriArrays:  # pragma: no cover - compiled
+def take(tri: TriArrays, idx: I8) -> TriArrays:  # pragma: no cover - compiled
     """Rows ``idx`` of a triangulation."""
     return TriArrays(
         tri.points_world[idx], tri.residual_px[idx], tri.per_camera_px[idx],
@@ -259,7 +245,7 @@ def copy_tri(tri: TriArrays) -> TriArrays:  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def used_counts(groups: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no cover - compiled
+def used_counts(groups: I8) -> I8:  # pragma: no cover - compiled
     n = np.zeros(groups.shape[0], np.int64)
     for g in range(groups.shape[0]):
         for c in range(groups.shape[1]):
@@ -270,7 +256,7 @@ def used_counts(groups: NDArray[np.int64]) -> NDArray[np.int64]:  # pragma: no c
 
 @numba.njit(cache=True, nogil=True)
 def find_gates(
-    groups: NDArray[np.int64], tri: TriArrays, fallback: bool, s: Settings
+    groups: I8, tri: TriArrays, fallback: bool, s: Settings
 ) -> Gates:  # pragma: no cover - compiled
     """The frame's residual gates: per camera and for a two-camera point, ideal px.
 
@@ -309,7 +295,7 @@ def find_gates(
 
 @numba.njit(cache=True, nogil=True)
 def blob_size(
-    rig: RigArrays, c: int, point: _F8, area: float
+    rig: RigArrays, c: int, point: F8, area: float
 ) -> float:  # pragma: no cover - compiled
     """The marker's size a blob of ``area`` gives in camera ``c`` at ``point``'s depth
     (``depth * sqrt(area) / focal``, up to a constant)."""
@@ -318,7 +304,7 @@ def blob_size(
 
 @numba.njit(cache=True, nogil=True)
 def size_reference(
-    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, rig: RigArrays, s: Settings
+    fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings
 ) -> SizeRef:  # pragma: no cover - compiled
     """The frame's marker size and spread.
 
@@ -353,8 +339,8 @@ def size_reference(
 
 @numba.njit(cache=True, nogil=True)
 def single_by_size(
-    fr: FrameBlobs, groups: NDArray[np.int64], tri: TriArrays, size_ref: SizeRef,
-    remaining: NDArray[np.int64], rig: RigArrays, s: Settings,
+    fr: FrameBlobs, groups: I8, tri: TriArrays, size_ref: SizeRef,
+    remaining: I8, rig: RigArrays, s: Settings,
 ) -> None:  # fmt: skip  # pragma: no cover - compiled
     """Merged-looking blobs whose size at their predicted point's depth is one
     marker's (within ``size_tol`` of the frame's marker size) hold one marker.
@@ -387,7 +373,7 @@ def single_by_size(
 @numba.njit(cache=True, nogil=True)
 def accepted_groups(
     tri: TriArrays, camera_px: float, s: Settings
-) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+) -> B1:  # pragma: no cover - compiled
     """Valid points of ``min_cameras`` or more within ``camera_px``."""
     G = len(tri.residual_px)
     ok = np.empty(G, np.bool_)
@@ -399,7 +385,7 @@ def accepted_groups(
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def off_ray_m(point: _F8, centre: _F8, ray: _F8) -> float:  # pragma: no cover - compiled
+def off_ray_m(point: F8, centre: F8, ray: F8) -> float:  # pragma: no cover - compiled
     """Distance (metres) of ``point`` from the ray ``centre + t ray`` (unit ``ray``)."""
     a0, a1, a2 = point[0] - centre[0], point[1] - centre[1], point[2] - centre[2]
     along = a0 * ray[0] + a1 * ray[1] + a2 * ray[2]
@@ -408,9 +394,7 @@ def off_ray_m(point: _F8, centre: _F8, ray: _F8) -> float:  # pragma: no cover -
 
 
 @numba.njit(cache=True, nogil=True)
-def put_tri_rows(
-    tri: TriArrays, rows: NDArray[np.int64], sub: TriArrays
-) -> None:  # pragma: no cover
+def put_tri_rows(tri: TriArrays, rows: I8, sub: TriArrays) -> None:  # pragma: no cover
     """Rows ``rows`` of the triangulation's arrays set to ``sub``'s, in place."""
     for a in range(len(rows)):
         copy_tri_row(tri, rows[a], sub, a)

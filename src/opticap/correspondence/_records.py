@@ -9,12 +9,11 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BlobTable", "FrameBlobs", "RigArrays", "TriArrays"]
+from opticap.model.arrays import B1, F8, I2, I8, U1
 
-_F8 = NDArray[np.float64]
+__all__ = ["BlobTable", "FrameBlobs", "RigArrays", "TriArrays"]
 
 
 class RigArrays(NamedTuple):
@@ -40,14 +39,14 @@ class RigArrays(NamedTuple):
         Each pair's fundamental matrix, ideal px of ``a`` to lines of ``b``.
     """
 
-    P: _F8
-    K: _F8
-    R: _F8
-    centres: _F8
-    focal: _F8
-    ray_matrices: _F8
-    pair_index: NDArray[np.int64]
-    pair_F: _F8
+    P: F8
+    K: F8
+    R: F8
+    centres: F8
+    focal: F8
+    ray_matrices: F8
+    pair_index: I8
+    pair_F: F8
 
 
 class TriArrays(NamedTuple):
@@ -74,14 +73,14 @@ class TriArrays(NamedTuple):
     valid : (G,) bool
     """
 
-    points_world: _F8
-    residual_px: _F8
-    per_camera_px: _F8
-    residual_mm: _F8
-    n_cameras: NDArray[np.int16]
-    ray_angle_deg: _F8
-    flags: NDArray[np.uint8]
-    valid: NDArray[np.bool_]
+    points_world: F8
+    residual_px: F8
+    per_camera_px: F8
+    residual_mm: F8
+    n_cameras: I2
+    ray_angle_deg: F8
+    flags: U1
+    valid: B1
 
 
 class FrameBlobs(NamedTuple):
@@ -110,15 +109,15 @@ class FrameBlobs(NamedTuple):
         Every row given, usable or not.
     """
 
-    rows: NDArray[np.int64]
-    camera: NDArray[np.int64]
-    xy: _F8
-    rays: _F8
-    capacity: NDArray[np.int64]
-    merged_like: NDArray[np.bool_]
-    area: _F8
-    starts: NDArray[np.int64]
-    given: NDArray[np.int64]
+    rows: I8
+    camera: I8
+    xy: F8
+    rays: F8
+    capacity: I8
+    merged_like: B1
+    area: F8
+    starts: I8
+    given: I8
 
 
 class BlobTable(NamedTuple):
@@ -140,9 +139,9 @@ class BlobTable(NamedTuple):
     """
 
     camera: NDArray[Any]
-    rig_index: NDArray[np.int64]
-    xu: _F8
-    yu: _F8
+    rig_index: I8
+    xu: F8
+    yu: F8
     marker_count: NDArray[Any]
     flags: NDArray[Any]
     area: NDArray[Any]

@@ -12,22 +12,21 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
+
+from opticap.model.arrays import F8, I8
 
 __all__ = ["by_x", "window"]
 
 
 @numba.njit(cache=True, nogil=True)
-def by_x(
-    x: NDArray[np.float64], rows: NDArray[np.int64]
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:  # pragma: no cover - compiled
+def by_x(x: F8, rows: I8) -> tuple[I8, F8]:  # pragma: no cover - compiled
     """``rows`` in ascending order of their ``x`` (stable; NaN last), and those x."""
     order = rows[np.argsort(x[rows], kind="mergesort")]
     return order, x[order]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def window(xs: NDArray[np.float64], x: float, r: float) -> tuple[int, int]:  # pragma: no cover
+def window(xs: F8, x: float, r: float) -> tuple[int, int]:  # pragma: no cover
     """The positions ``lo:hi`` of sorted ``xs`` within ``r`` of ``x``, widened a little
     so that every candidate within ``r`` by the exact test that follows is in."""
     reach = r * (1.0 + 1e-9) + 1e-9

@@ -53,12 +53,11 @@ the rest grows with the candidate groups and with the pairs near each other.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.correspondence._match_kernels import (
     RULE_ORDER,
@@ -71,21 +70,14 @@ from opticap.correspondence._match_kernels import (
 from opticap.correspondence._match_kernels import Settings as KernelSettings
 from opticap.correspondence._records import BlobTable, FrameBlobs, RigArrays, TriArrays
 from opticap.correspondence.triangulate import RigGeometry, Triangulation, triangulate_groups
+from opticap.model.arrays import F8, I2, I8, U1
 from opticap.model.blobs import BlobFlag, Blobs
 from opticap.model.points import PointFlag, Points
 from opticap.model.rig import Rig
 from opticap.progress import ProgressCallback
 
-__all__ = [
-    "FrameMatch",
-    "MatchSettings",
-    "Matcher",
-    "Predictions",
-    "match",
-    "match_take",
-]
+__all__ = ["FrameMatch", "MatchSettings", "Matcher", "Predictions", "match", "match_take"]
 
-logger = logging.getLogger(__name__)
 
 #: The loop's largest compiled functions, whose cache says whether it is warm
 #: (:mod:`opticap._warmup`).
@@ -242,8 +234,8 @@ class Predictions:
         One-sigma radius of each prediction's uncertainty (0 for none).
     """
 
-    positions_world: NDArray[np.float64]
-    sigma_m: NDArray[np.float64]
+    positions_world: F8
+    sigma_m: F8
 
     def __init__(self, positions_world: ArrayLike, sigma_m: ArrayLike = 0.0) -> None:
         pos = np.asarray(positions_world, dtype=np.float64).reshape(-1, 3)
@@ -254,9 +246,7 @@ class Predictions:
         object.__setattr__(self, "sigma_m", sigma)
 
     @classmethod
-    def _trusted(
-        cls, positions_world: NDArray[np.float64], sigma_m: NDArray[np.float64]
-    ) -> Predictions:
+    def _trusted(cls, positions_world: F8, sigma_m: F8) -> Predictions:
         """Predictions of (M, 3) float64 positions and (M,) finite sigmas >= 0, unchecked
         (the tracker's own, every frame)."""
         out = object.__new__(cls)
@@ -291,16 +281,16 @@ class FrameMatch:
 
     frame: int
     camera_names: tuple[str, ...]
-    points_world: NDArray[np.float64]
-    residual_px: NDArray[np.float64]
-    residual_mm: NDArray[np.float64]
-    per_camera_px: NDArray[np.float64]
-    blob_rows: NDArray[np.int64]
-    n_cameras: NDArray[np.int16]
-    flags: NDArray[np.uint8]
-    prediction: NDArray[np.int64]
-    unused_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
-    ray_angle_deg: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    points_world: F8
+    residual_px: F8
+    residual_mm: F8
+    per_camera_px: F8
+    blob_rows: I8
+    n_cameras: I2
+    flags: U1
+    prediction: I8
+    unused_rows: I8 = field(default_factory=lambda: np.zeros(0, np.int64))
+    ray_angle_deg: F8 = field(default_factory=lambda: np.zeros(0))
 
     def __len__(self) -> int:
         return len(self.points_world)
@@ -387,7 +377,7 @@ class Matcher:
         )  # fmt: skip
 
     # ------------------------------------------------------------------ frame set-up
-    def camera_index(self, camera_names: tuple[str, ...]) -> NDArray[np.int64]:
+    def camera_index(self, camera_names: tuple[str, ...]) -> I8:
         """Rig index of each of a blob table's cameras (the last table's kept)."""
         if self._lut_key != camera_names:
             names = self.rig.names
@@ -395,7 +385,7 @@ class Matcher:
             self._lut_key, self._lut = camera_names, lut
         return self._lut
 
-    def _frame(self, blobs: Blobs, rows: NDArray[np.int64]) -> FrameBlobs:
+    def _frame(self, blobs: Blobs, rows: I8) -> FrameBlobs:
         """One frame's usable blobs, in local indices 0..N-1 sorted by camera."""
         table = BlobTable(
             blobs.camera, self.camera_index(blobs.camera_names), blobs.xu, blobs.yu,
@@ -404,7 +394,7 @@ class Matcher:
         return frame_blobs(rows, table, self.arrays, self._kernel_settings)
 
     # ------------------------------------------------------------------ candidates
-    def _triangulate(self, fr: FrameBlobs, groups: NDArray[np.int64]) -> Triangulation:
+    def _triangulate(self, fr: FrameBlobs, groups: I8) -> Triangulation:
         return triangulate_groups(
             self.geometry,
             fr.xy,

@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from opticap.correspondence._records import TriArrays
 from opticap.errors import OpticapError
+from opticap.model.arrays import B1, F8, I2, I8, U1
 from opticap.model.points import PointFlag
 
 if TYPE_CHECKING:
@@ -70,14 +71,12 @@ __all__ = [
 #: (rays exactly parallel): its solution is NaN.
 _SINGULAR = 1e-13
 
-_F8 = NDArray[np.float64]
-
 
 class TriangulationError(OpticapError, ValueError):
     """Input of the wrong shape for triangulation."""
 
 
-def _readonly(a: ArrayLike) -> _F8:
+def _readonly(a: ArrayLike) -> F8:
     out = np.array(a, dtype=np.float64)
     out.setflags(write=False)
     return out
@@ -107,12 +106,12 @@ class RigGeometry:
     """
 
     names: tuple[str, ...]
-    P: _F8
-    K: _F8
-    K_inv: _F8
-    R: _F8
-    t: _F8
-    centres: _F8
+    P: F8
+    K: F8
+    K_inv: F8
+    R: F8
+    t: F8
+    centres: F8
 
     @classmethod
     def from_rig(cls, rig: Rig) -> RigGeometry:
@@ -136,7 +135,7 @@ class RigGeometry:
         """Number of cameras C."""
         return len(self.names)
 
-    def rays(self, cam: int | ArrayLike, xy_ideal_px: ArrayLike) -> _F8:
+    def rays(self, cam: int | ArrayLike, xy_ideal_px: ArrayLike) -> F8:
         """Unit directions in the world frame of the rays through ideal pixels.
 
         Parameters
@@ -156,7 +155,7 @@ class RigGeometry:
             raise IndexError(f"camera index out of range 0..{self.n_cameras - 1}")
         return rays_kernel(self.ray_matrices, c, xy)
 
-    def project(self, points_world: ArrayLike) -> tuple[_F8, _F8]:
+    def project(self, points_world: ArrayLike) -> tuple[F8, F8]:
         """Project world points into every camera, in ideal pixels.
 
         Parameters
@@ -174,13 +173,13 @@ class RigGeometry:
         return project_kernel(self.P, X)
 
     @cached_property
-    def ray_matrices(self) -> _F8:
+    def ray_matrices(self) -> F8:
         """(C, 3, 3) ``R^T K^-1``: ideal pixel (x, y, 1) to a world direction."""
         return np.ascontiguousarray(np.einsum("cji,cjk->cik", self.R, self.K_inv))
 
 
 @numba.njit(cache=True, nogil=True)
-def project_kernel(P: _F8, X: _F8) -> tuple[_F8, _F8]:  # pragma: no cover - compiled
+def project_kernel(P: F8, X: F8) -> tuple[F8, F8]:  # pragma: no cover - compiled
     """:meth:`RigGeometry.project`: (C, N, 2) ideal px (NaN unless depth > 0), (C, N) depth."""
     n_cam, n = P.shape[0], X.shape[0]
     xy = np.empty((n_cam, n, 2))
@@ -202,7 +201,7 @@ def project_kernel(P: _F8, X: _F8) -> tuple[_F8, _F8]:  # pragma: no cover - com
 
 
 @numba.njit(cache=True, nogil=True)
-def rays_kernel(M: _F8, cam: NDArray[np.int64], xy: _F8) -> _F8:  # pragma: no cover - compiled
+def rays_kernel(M: F8, cam: I8, xy: F8) -> F8:  # pragma: no cover - compiled
     """:meth:`RigGeometry.rays`: unit world directions ``M[cam] (x, y, 1)``, normalised."""
     out = np.empty((xy.shape[0], 3))
     for k in range(xy.shape[0]):
@@ -246,20 +245,20 @@ class Triangulation:
         used camera.
     """
 
-    points_world: _F8
-    residual_px: _F8
-    per_camera_px: _F8
-    residual_mm: _F8
-    n_cameras: NDArray[np.int16]
-    ray_angle_deg: _F8
-    flags: NDArray[np.uint8]
-    valid: NDArray[np.bool_]
+    points_world: F8
+    residual_px: F8
+    per_camera_px: F8
+    residual_mm: F8
+    n_cameras: I2
+    ray_angle_deg: F8
+    flags: U1
+    valid: B1
 
     def __len__(self) -> int:
         return len(self.points_world)
 
     @property
-    def used(self) -> NDArray[np.bool_]:
+    def used(self) -> B1:
         """(G, C) bool: which cameras contributed to each valid group."""
         return np.asarray(np.isfinite(self.per_camera_px))
 
@@ -277,7 +276,7 @@ def _empty(G: int, C: int) -> dict[str, NDArray[np.generic]]:
     }
 
 
-def _check_xy(xy_ideal_px: ArrayLike, n_cameras: int) -> _F8:
+def _check_xy(xy_ideal_px: ArrayLike, n_cameras: int) -> F8:
     try:
         xy = np.asarray(xy_ideal_px, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -324,7 +323,7 @@ def _sym3(
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _direction(
-    K: _F8, R: _F8, c: int, u: float, v: float
+    K: F8, R: F8, c: int, u: float, v: float
 ) -> tuple[float, float, float]:  # pragma: no cover - compiled
     """Unit world direction of camera ``c``'s ray through the ideal pixel ``(u, v)``."""
     x = (u - K[c, 0, 2]) / K[c, 0, 0]
@@ -340,7 +339,7 @@ def _direction(
 
 
 @numba.njit(cache=True, nogil=True)
-def _dlt(xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8) -> None:  # pragma: no cover
+def _dlt(xy: F8, P: F8, g: int, used: B1, X: F8) -> None:  # pragma: no cover
     """Group ``g``'s linear (DLT) point into ``X``: rows ``u P_3 - P_1`` and
     ``v P_3 - P_2`` of every used camera, solved by their normal equations; NaN if
     singular."""
@@ -372,7 +371,7 @@ def _dlt(xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8) -> None:  # p
 
 @numba.njit(cache=True, nogil=True)
 def _gauss_newton_step(
-    xy: _F8, P: _F8, g: int, used: NDArray[np.bool_], X: _F8, h: _F8
+    xy: F8, P: F8, g: int, used: B1, X: F8, h: F8
 ) -> None:  # pragma: no cover - compiled
     """One Gauss-Newton step of ``X`` on group ``g``'s reprojection error in ideal
     pixels (a step that is singular or not finite is not taken); ``h`` is scratch."""
@@ -411,8 +410,8 @@ def _gauss_newton_step(
 
 @numba.njit(cache=True, nogil=True)
 def _residuals(
-    xy: _F8, P: _F8, K: _F8, g: int, used: NDArray[np.bool_], X: _F8, h: _F8,
-    per_camera_px: _F8,
+    xy: F8, P: F8, K: F8, g: int, used: B1, X: F8, h: F8,
+    per_camera_px: F8,
 ) -> tuple[bool, float, float]:  # fmt: skip  # pragma: no cover - compiled
     """Group ``g``'s reprojection errors (each camera's into ``per_camera_px[g]``):
     whether ``X`` is in front of every used camera, the sum of squared errors (px^2)
@@ -449,7 +448,7 @@ def _residuals(
 
 @numba.njit(cache=True, nogil=True)
 def _widest_angle_deg(
-    xy: _F8, K: _F8, R: _F8, g: int, used: NDArray[np.bool_], d: _F8
+    xy: F8, K: F8, R: F8, g: int, used: B1, d: F8
 ) -> float:  # pragma: no cover - compiled
     """The largest angle between two of group ``g``'s rays, degrees: from the largest
     ``|d_i x d_j|^2 = 1 - (d_i . d_j)^2`` over pairs of unit world directions."""
@@ -473,10 +472,10 @@ def _widest_angle_deg(
 
 @numba.njit(cache=True, nogil=True)
 def solve_kernel(
-    xy: _F8,  # (n, C, 2) ideal pixels, NaN where unused
-    P: _F8,  # (C, 3, 4)
-    K: _F8,  # (C, 3, 3)
-    R: _F8,  # (C, 3, 3) world to camera
+    xy: F8,  # (n, C, 2) ideal pixels, NaN where unused
+    P: F8,  # (C, 3, 4)
+    K: F8,  # (C, 3, 3)
+    R: F8,  # (C, 3, 3) world to camera
     iterations: int,
     min_angle_deg: float,
     near_flag: int,
@@ -588,8 +587,8 @@ def triangulate(
 
 def triangulate_groups(
     geometry: RigGeometry,
-    xy_ideal_px: NDArray[np.float64],
-    groups: NDArray[np.int64],
+    xy_ideal_px: F8,
+    groups: I8,
     *,
     iterations: int = 2,
     min_angle_deg: float = 1.0,
@@ -611,7 +610,7 @@ def triangulate_groups(
     return _solve(geometry, xy, iterations, min_angle_deg)
 
 
-def _solve(geometry: RigGeometry, xy: _F8, iterations: int, min_angle_deg: float) -> Triangulation:
+def _solve(geometry: RigGeometry, xy: F8, iterations: int, min_angle_deg: float) -> Triangulation:
     """The compiled solver on (G, C, 2) ideal pixels, NaN where a camera has none."""
     if iterations < 0:
         raise TriangulationError(f"iterations: expected >= 0, got {iterations}")
@@ -631,9 +630,7 @@ def _solve(geometry: RigGeometry, xy: _F8, iterations: int, min_angle_deg: float
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather_xy(
-    xy: NDArray[np.float64], groups: NDArray[np.int64]
-) -> NDArray[np.float64]:  # pragma: no cover - compiled
+def _gather_xy(xy: F8, groups: I8) -> F8:  # pragma: no cover - compiled
     """(G, C, 2) pixels of ``groups``' rows of ``xy``; NaN where a group has none."""
     G, C = groups.shape
     out = np.full((G, C, 2), np.nan)

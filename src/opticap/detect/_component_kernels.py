@@ -15,12 +15,13 @@ from typing import Any, NamedTuple
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
+
+from opticap.model.arrays import B1, F4, F8, I4, I8, U1
 
 __all__ = ["MeasureRules", "measure_components", "moments", "nonzero_chunks"]
 
 
-def nonzero_chunks(binary: NDArray[np.uint8]) -> tuple[NDArray[np.int64], int]:
+def nonzero_chunks(binary: U1) -> tuple[I8, int]:
     """Flat indices of the 8-pixel pieces of ``binary``'s rows that hold a nonzero pixel
     (one piece a row where the width is not a multiple of 8), and the piece length."""
     if binary.shape[1] % 8 == 0:
@@ -30,9 +31,7 @@ def nonzero_chunks(binary: NDArray[np.uint8]) -> tuple[NDArray[np.int64], int]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _runs(
-    binary: NDArray[np.uint8], chunks: NDArray[np.int64], chunk: int
-) -> tuple[NDArray[np.int32], ...]:  # pragma: no cover - compiled
+def _runs(binary: U1, chunks: I8, chunk: int) -> tuple[I4, ...]:  # pragma: no cover - compiled
     """Runs of nonzero pixels, row by row: ``row, start, end`` (end exclusive), and the
     index of each row's first run (``row_first``, H + 1 entries).
 
@@ -83,7 +82,7 @@ def _runs(
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _root(parent: NDArray[np.int32], i: int) -> int:  # pragma: no cover
+def _root(parent: I4, i: int) -> int:  # pragma: no cover
     while parent[i] != i:
         parent[i] = parent[parent[i]]
         i = parent[i]
@@ -91,9 +90,7 @@ def _root(parent: NDArray[np.int32], i: int) -> int:  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
-def _components(
-    binary: NDArray[np.uint8], chunks: NDArray[np.int64], chunk: int
-) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32], NDArray[np.int32]]:
+def _components(binary: U1, chunks: I8, chunk: int) -> tuple[I4, I4, I4, I4]:
     # pragma: no cover - compiled
     """8-connected components of ``binary`` from its runs.
 
@@ -161,13 +158,8 @@ class MeasureRules(NamedTuple):
 
 @numba.njit(cache=True, nogil=True)
 def measure_components(
-    binary: NDArray[np.uint8],
-    chunks: NDArray[np.int64],
-    chunk: int,
-    plane_a: NDArray[np.uint8],
-    plane_b: NDArray[np.uint8],
-    rules: MeasureRules,
-) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    binary: U1, chunks: I8, chunk: int, plane_a: U1, plane_b: U1, rules: MeasureRules
+) -> F8:  # pragma: no cover - compiled
     """Every component's ``cx, cy`` (plane px), area, m00, mu20, mu11, mu02 and box
     ``left, top, width, height``; components outside the area limits are left out.
 
@@ -226,13 +218,7 @@ def measure_components(
 
 @numba.njit(cache=True, nogil=True)
 def _component_box(
-    row: NDArray[np.int32],
-    start: NDArray[np.int32],
-    end: NDArray[np.int32],
-    lo: int,
-    hi: int,
-    plane_w: int,
-    plane_h: int,
+    row: I4, start: I4, end: I4, lo: int, hi: int, plane_w: int, plane_h: int
 ) -> tuple[int, int, int, int, int]:  # pragma: no cover - compiled
     """The box ``x0, x1, y0, y1`` (end exclusive) and area of the runs ``lo .. hi - 1``."""
     bx0, bx1, by0, by1 = plane_w, 0, plane_h, 0
@@ -247,7 +233,7 @@ def _component_box(
 
 
 @numba.njit(cache=True, nogil=True)
-def _own_pixels(runs: Any, comp: Any, roi: Any) -> NDArray[np.bool_]:  # pragma: no cover
+def _own_pixels(runs: Any, comp: Any, roi: Any) -> B1:  # pragma: no cover
     """(h, w) bool: the ROI's pixels of the component (``runs`` rows, starts, ends;
     ``comp`` its runs ``lo, hi`` and area; ``roi`` its ``y0, x0, h, w``)."""
     row, start, end = runs
@@ -261,9 +247,7 @@ def _own_pixels(runs: Any, comp: Any, roi: Any) -> NDArray[np.bool_]:  # pragma:
 
 
 @numba.njit(cache=True, nogil=True)
-def _ring_median(
-    plane: NDArray[np.uint8], roi: Any, hist: NDArray[np.int32]
-) -> int:  # pragma: no cover - compiled
+def _ring_median(plane: U1, roi: Any, hist: I4) -> int:  # pragma: no cover - compiled
     """The upper median of the ROI's outermost ring of ``plane``, by histogram (0 if none)."""
     y0, x0, h, w = roi
     hist[:] = 0
@@ -287,15 +271,15 @@ def _ring_median(
 
 @numba.njit(cache=True, nogil=True)
 def _roi_weights(
-    plane_a: NDArray[np.uint8],
-    plane_b: NDArray[np.uint8],
+    plane_a: U1,
+    plane_b: U1,
     n_planes: int,
     roi: Any,
-    bg: NDArray[np.float64],
+    bg: F8,
     runs: Any,
     comp: Any,
     default: tuple[float, float],
-) -> NDArray[np.float32]:  # pragma: no cover - compiled
+) -> F4:  # pragma: no cover - compiled
     """(h, w) float32 weights of the ROI: one plane minus its ring median; or, with two
     planes, their vector minus the ring medians projected on the component's mean
     direction (``default`` where it has none of its own)."""
@@ -333,13 +317,7 @@ def _roi_weights(
 
 @numba.njit(cache=True, nogil=True)
 def _weigh_out_others(
-    wgt: NDArray[np.float32],
-    binary: NDArray[np.uint8],
-    mine: NDArray[np.bool_],
-    roi: Any,
-    runs: Any,
-    comp: Any,
-    reach: int,
+    wgt: F4, binary: U1, mine: B1, roi: Any, runs: Any, comp: Any, reach: int
 ) -> None:  # pragma: no cover - compiled
     """Other components reaching into the ROI weigh nothing; with ``reach >= 0``,
     neither do pixels farther than that from the component's own (in place)."""
@@ -364,7 +342,7 @@ def _weigh_out_others(
 
 @numba.njit(cache=True, nogil=True)
 def moments(
-    wgt: NDArray[np.float32], saturate: float
+    wgt: F4, saturate: float
 ) -> tuple[float, float, float, float, float, float]:  # pragma: no cover - compiled
     """:func:`weighted_centre` of one ROI (``wgt`` clipped in place)."""
     h, w = wgt.shape

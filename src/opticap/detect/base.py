@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.io.frames import Frame
+from opticap.model.arrays import B1, F4, F8, U1
 
 __all__ = ["Detector", "FrameBlobs"]
 
@@ -37,11 +37,11 @@ class FrameBlobs:
         :class:`opticap.model.blobs.BlobFlag` bits (MERGED, SPLIT_JOINED, AT_BORDER, MASKED).
     """
 
-    x: NDArray[np.float64]
-    y: NDArray[np.float64]
-    area: NDArray[np.float32]
-    count: NDArray[np.uint8]
-    flags: NDArray[np.uint8]
+    x: F8
+    y: F8
+    area: F4
+    count: U1
+    flags: U1
 
     @staticmethod
     def empty() -> FrameBlobs:
@@ -61,6 +61,6 @@ class FrameBlobs:
 class Detector(Protocol):
     """Anything that finds marker blobs in a frame."""
 
-    def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
+    def detect(self, frame: Frame, mask: B1 | None = None) -> FrameBlobs:
         """Blobs of one frame; ``mask`` (H, W) True where detections are ignored (static mask)."""
         ...

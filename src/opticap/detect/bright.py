@@ -17,13 +17,11 @@ builds the detector a camera's settings ask for, and
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.detect.base import FrameBlobs
 from opticap.detect.colour import ColourDetector, ColourSettings
@@ -36,6 +34,7 @@ from opticap.detect.filters import (
     settings_values,
 )
 from opticap.io.frames import Frame
+from opticap.model.arrays import B1, U1
 
 __all__ = [
     "BrightDetector",
@@ -44,8 +43,6 @@ __all__ = [
     "detector_settings_from_dict",
     "make_detector",
 ]
-
-logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -135,7 +132,7 @@ class BrightDetector:
         """Forget the area history (a new take)."""
         self.history.reset()
 
-    def level(self, grey: NDArray[np.uint8]) -> int:
+    def level(self, grey: U1) -> int:
         """The grey level a pixel must exceed in this frame."""
         s = self.settings
         if s.threshold is not None:
@@ -143,13 +140,11 @@ class BrightDetector:
         background = float(np.median(grey[::8, ::8]))
         return int(min(background + s.auto_fraction * (255.0 - background), 254))
 
-    def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
+    def detect(self, frame: Frame, mask: B1 | None = None) -> FrameBlobs:
         """Blobs of one decoded frame (its luma plane)."""
         return self.detect_grey(frame.grey(copy=False), mask)  # read only
 
-    def detect_grey(
-        self, grey: NDArray[np.uint8], mask: NDArray[np.bool_] | None = None
-    ) -> FrameBlobs:
+    def detect_grey(self, grey: U1, mask: B1 | None = None) -> FrameBlobs:
         """Blobs of a grey image.
 
         Parameters

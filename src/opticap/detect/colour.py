@@ -19,14 +19,12 @@ coverage of each pixel, so edge pixels count by how much of them is marker.
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.detect.base import FrameBlobs
 from opticap.detect.filters import (
@@ -38,10 +36,10 @@ from opticap.detect.filters import (
     settings_values,
 )
 from opticap.io.frames import Frame
+from opticap.model.arrays import B1, U1
 
 __all__ = ["ColourDetector", "ColourSettings", "plane_range_of", "uv_to_plane"]
 
-logger = logging.getLogger(__name__)
 
 ChromaSiting = Literal["center", "left"]
 
@@ -206,19 +204,13 @@ class ColourDetector:
             )
         return self._bounds[full_range]
 
-    def detect(self, frame: Frame, mask: NDArray[np.bool_] | None = None) -> FrameBlobs:
+    def detect(self, frame: Frame, mask: B1 | None = None) -> FrameBlobs:
         """Blobs of one decoded frame (its own YUV planes; no BGR conversion)."""
         y, u, v = frame.yuv(copy=False)  # read only, while the frame lives
         return self.detect_planes(y, u, v, mask, full_range=_is_full_range(frame))
 
     def detect_planes(
-        self,
-        y: NDArray[np.uint8],
-        u: NDArray[np.uint8],
-        v: NDArray[np.uint8],
-        mask: NDArray[np.bool_] | None = None,
-        *,
-        full_range: bool = False,
+        self, y: U1, u: U1, v: U1, mask: B1 | None = None, *, full_range: bool = False
     ) -> FrameBlobs:
         """Blobs from Y, Cb, Cr planes.
 

@@ -47,6 +47,7 @@ from opticap.detect._component_kernels import (
     nonzero_chunks,
 )
 from opticap.detect.base import FrameBlobs
+from opticap.model.arrays import B1, F4, F8, I8, U1
 from opticap.model.blobs import BlobFlag
 
 __all__ = [
@@ -173,12 +174,12 @@ class Candidates:
         Central second moments ``mu20, mu11, mu02`` of the weight / weight, px^2.
     """
 
-    x: NDArray[np.float64]
-    y: NDArray[np.float64]
-    area: NDArray[np.float64]
-    box: NDArray[np.int64]
-    weight: NDArray[np.float64]
-    mu: NDArray[np.float64]
+    x: F8
+    y: F8
+    area: F8
+    box: I8
+    weight: F8
+    mu: F8
 
     def __len__(self) -> int:
         return len(self.x)
@@ -195,7 +196,7 @@ class Candidates:
 
 
 def weighted_centre(
-    weight_roi: NDArray[np.float32], saturate: float
+    weight_roi: F4, saturate: float
 ) -> tuple[float, float, float, float, float, float]:
     """Centroid of a background-subtracted weight over one ROI.
 
@@ -257,7 +258,7 @@ class AreaHistory:
             self._reference = _median(np.fromiter(self._medians, float, len(self._medians)))
         return self._reference
 
-    def update(self, areas: NDArray[np.float64]) -> None:
+    def update(self, areas: F8) -> None:
         """Remember one frame's blob areas (frames without blobs are skipped)."""
         if len(areas):
             self._medians.append(_median(areas))
@@ -347,7 +348,7 @@ def filter_candidates(
     image_size: tuple[int, int],
     settings: FilterSettings,
     history: AreaHistory | None = None,
-    mask: NDArray[np.bool_] | None = None,
+    mask: B1 | None = None,
 ) -> FrameBlobs:
     """Blobs from one frame's candidates.
 
@@ -454,14 +455,8 @@ class _ClassifyRules(NamedTuple):
 
 @numba.njit(cache=True, nogil=True)
 def _classify(
-    area: NDArray[np.float64],
-    box: NDArray[np.int64],
-    mu: NDArray[np.float64],
-    joined: NDArray[np.bool_],
-    masked: NDArray[np.bool_],
-    ref: float,
-    rules: _ClassifyRules,
-) -> tuple[NDArray[np.int64], NDArray[np.uint8], NDArray[np.bool_], NDArray[np.bool_]]:
+    area: F8, box: I8, mu: F8, joined: B1, masked: B1, ref: float, rules: _ClassifyRules
+) -> tuple[I8, U1, B1, B1]:
     # pragma: no cover - compiled
     """Per candidate: the marker count (from the area over ``ref`` and the elongation),
     the flags, whether it is kept (area ratio, fill, shape), and whether it is kept
@@ -521,8 +516,8 @@ WeightKind = Literal["intensity", "chroma"]
 
 
 def collect_candidates(
-    binary: NDArray[np.uint8],
-    planes: tuple[NDArray[np.uint8], ...],
+    binary: U1,
+    planes: tuple[U1, ...],
     *,
     weight: WeightKind = "intensity",
     direction: tuple[float, float] = (1.0, 0.0),

@@ -25,18 +25,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.errors import DataFileError
 from opticap.fileio import write_bytes
+from opticap.model.arrays import B1, U1
 from opticap.model.blobs import Blobs
 
-__all__ = [
-    "find_static_mask",
-    "load_mask_png",
-    "mask_from_blobs",
-    "save_mask_png",
-]
+__all__ = ["find_static_mask", "load_mask_png", "mask_from_blobs", "save_mask_png"]
 
 logger = logging.getLogger(__name__)
 
@@ -51,7 +47,7 @@ def _check_size(image_size: tuple[int, int]) -> tuple[int, int]:
     return width, height
 
 
-def _disc(radius_px: float) -> NDArray[np.uint8]:
+def _disc(radius_px: float) -> U1:
     r = max(0, int(np.ceil(radius_px - 0.5)))
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
     return (xx * xx + yy * yy <= radius_px * radius_px).astype(np.uint8)
@@ -63,7 +59,7 @@ def find_static_mask(
     min_fraction: float = 0.8,
     radius_px: float = 8.0,
     tolerance_px: float = 1.5,
-) -> NDArray[np.bool_]:
+) -> B1:
     """Mask the places where a blob sits in most frames.
 
     Parameters
@@ -158,7 +154,7 @@ def mask_from_blobs(
     min_fraction: float = 0.8,
     radius_px: float = 8.0,
     tolerance_px: float = 1.5,
-) -> NDArray[np.bool_]:
+) -> B1:
     """:func:`find_static_mask` for one camera of a Blobs table (a first detection pass).
 
     Parameters
@@ -227,7 +223,7 @@ def save_mask_png(mask: ArrayLike, path: str | Path) -> Path:
     return write_bytes(path, encoded.tobytes())
 
 
-def load_mask_png(path: str | Path, size: tuple[int, int] | None = None) -> NDArray[np.bool_]:
+def load_mask_png(path: str | Path, size: tuple[int, int] | None = None) -> B1:
     """Read a mask image: light pixels (grey level >= 128) are masked.
 
     Parameters

@@ -47,6 +47,7 @@ from opticap.detect.tuning import preview, read_frame, suggest_thresholds
 from opticap.errors import FrameSourceError, OpticapError
 from opticap.fileio import natural_key
 from opticap.io.frames import VIDEO_SUFFIXES, FrameSource, SyncedTake, open_source
+from opticap.model.arrays import B1, F4, F8, I8, U1
 from opticap.model.blobs import Blobs
 from opticap.progress import ProgressCallback
 
@@ -86,18 +87,18 @@ class _CameraJob:
     path: str
     offset: int
     detector: Detector
-    mask: NDArray[np.bool_] | None
+    mask: B1 | None
 
 
 @dataclass(frozen=True)
 class _CameraResult:
     index: int
-    frame: NDArray[np.int64]
-    x: NDArray[np.float64]
-    y: NDArray[np.float64]
-    area: NDArray[np.float32]
-    count: NDArray[np.uint8]
-    flags: NDArray[np.uint8]
+    frame: I8
+    x: F8
+    y: F8
+    area: F4
+    count: U1
+    flags: U1
     missing: list[int]
     reasons: list[str]
 
@@ -125,10 +126,7 @@ def _bad(job: _CameraJob, take_frame: int, reason: str, path: Path | None) -> Fr
 
 
 def _detect_camera(
-    job: _CameraJob,
-    frames: range,
-    policy: BadFramePolicy,
-    tick: Callable[[int], None],
+    job: _CameraJob, frames: range, policy: BadFramePolicy, tick: Callable[[int], None]
 ) -> _CameraResult:
     """Decode and detect one camera over the take frames ``frames``."""
     parts: list[tuple[int, FrameBlobs]] = []
@@ -340,7 +338,7 @@ def _open_folder(
 def detect_take(
     take: SyncedTake | str | Path,
     detectors: Mapping[str, Any] | Any,
-    masks: Mapping[str, NDArray[np.bool_] | str | Path] | None = None,
+    masks: Mapping[str, B1 | str | Path] | None = None,
     rig: Rig | None = None,
     workers: int = 2,
     progress: ProgressCallback | None = None,
@@ -493,11 +491,11 @@ def _open_take(
 
 def _mask_arrays(
     names: Sequence[str],
-    masks: Mapping[str, NDArray[np.bool_] | str | Path] | None,
+    masks: Mapping[str, B1 | str | Path] | None,
     sources: Mapping[str, FrameSource | None],
-) -> dict[str, NDArray[np.bool_] | None]:
+) -> dict[str, B1 | None]:
     """Each camera's static mask: an array as given (checked), a PNG loaded, or None."""
-    mask_arrays: dict[str, NDArray[np.bool_] | None] = {}
+    mask_arrays: dict[str, B1 | None] = {}
     for name in names:
         given = None if masks is None else masks.get(name)
         if given is None or isinstance(given, np.ndarray):
@@ -663,7 +661,7 @@ def _assemble(
     return blobs
 
 
-def missing_frames(blobs: Blobs) -> dict[str, NDArray[np.int64]]:
+def missing_frames(blobs: Blobs) -> dict[str, I8]:
     """The take frames that :func:`detect_take` could not detect, per camera.
 
     Returns
@@ -673,7 +671,7 @@ def missing_frames(blobs: Blobs) -> dict[str, NDArray[np.int64]]:
         camera of the table has an entry (empty when none are missing).
     """
     recorded = blobs.metadata.get("detect", {}).get("missing", {})
-    out: dict[str, NDArray[np.int64]] = {}
+    out: dict[str, I8] = {}
     for name in blobs.camera_names:
         runs = recorded.get(name, [])
         parts = [np.arange(a, b, dtype=np.int64) for a, b in runs]

@@ -22,6 +22,7 @@ from opticap.detect.bright import BrightSettings
 from opticap.detect.colour import ColourSettings, plane_range_of
 from opticap.errors import FrameSourceError, OpticapError
 from opticap.io.frames import VIDEO_SUFFIXES, Frame, open_source
+from opticap.model.arrays import B1, U1
 from opticap.model.blobs import BlobFlag
 
 __all__ = ["SUGGEST_CHROMA_STEPS", "preview", "read_frame", "suggest_thresholds"]
@@ -35,11 +36,7 @@ _COLOUR_MASKED = (0, 0, 255)
 _SHIFT = 4
 
 
-def preview(
-    frame: Frame | NDArray[np.uint8],
-    detector: Detector,
-    mask: NDArray[np.bool_] | None = None,
-) -> NDArray[np.uint8]:
+def preview(frame: Frame | U1, detector: Detector, mask: B1 | None = None) -> U1:
     """One frame with its static mask and detections drawn, for tuning by eye.
 
     Parameters
@@ -139,7 +136,7 @@ def preview(
     return image
 
 
-def _image_frame(image: NDArray[np.uint8]) -> Frame:
+def _image_frame(image: U1) -> Frame:
     if (
         image.dtype != np.uint8
         or image.ndim not in (2, 3)
@@ -214,30 +211,30 @@ def _best_run(valid: Sequence[bool]) -> int | None:
 
 @overload
 def suggest_thresholds(
-    frame: Frame | NDArray[np.uint8],
+    frame: Frame | U1,
     n_markers: int,
     kind: Literal["bright"],
     base: ColourSettings | BrightSettings | None = None,
-    mask: NDArray[np.bool_] | None = None,
+    mask: B1 | None = None,
 ) -> BrightSettings: ...
 
 
 @overload
 def suggest_thresholds(
-    frame: Frame | NDArray[np.uint8],
+    frame: Frame | U1,
     n_markers: int,
     kind: Literal["colour"],
     base: ColourSettings | BrightSettings | None = None,
-    mask: NDArray[np.bool_] | None = None,
+    mask: B1 | None = None,
 ) -> ColourSettings: ...
 
 
 def suggest_thresholds(
-    frame: Frame | NDArray[np.uint8],
+    frame: Frame | U1,
     n_markers: int,
     kind: Literal["colour", "bright"],
     base: ColourSettings | BrightSettings | None = None,
-    mask: NDArray[np.bool_] | None = None,
+    mask: B1 | None = None,
 ) -> ColourSettings | BrightSettings:
     """Propose thresholds from a frame in which ``n_markers`` markers are visible.
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.evaluate.records import RigidAlignment
+from opticap.model.arrays import F8
 
 __all__ = ["errors_after", "rigid_align"]
 
@@ -57,9 +58,7 @@ def rigid_align(found_world: ArrayLike, truth_world: ArrayLike) -> RigidAlignmen
     )
 
 
-def errors_after(
-    alignment: RigidAlignment, found: NDArray[np.float64], true: NDArray[np.float64]
-) -> NDArray[np.float64]:
+def errors_after(alignment: RigidAlignment, found: F8, true: F8) -> F8:
     """Distances, mm, of ``(N, 3)`` found positions moved by ``alignment`` from their true ones."""
     if not len(found):
         return np.zeros(0)

@@ -16,24 +16,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.evaluate.records import SwapEvent, TrackIdentity
+from opticap.model.arrays import I8
 from opticap.model.trajectories import Trajectories
 
 __all__ = ["changes", "fragments_per_marker", "label_checks", "swaps", "track_identities"]
 
 
-def changes(seq: NDArray[np.int64]) -> NDArray[np.int64]:
+def changes(seq: I8) -> I8:
     """Positions ``p`` (into ``seq``) where ``seq[p] != seq[p - 1]``."""
     return np.flatnonzero(seq[1:] != seq[:-1]) + 1
 
 
 def swaps(
-    truth_of_found: NDArray[np.int64],
-    found: Trajectories,
-    truth: Trajectories,
-    first_frame: int,
+    truth_of_found: I8, found: Trajectories, truth: Trajectories, first_frame: int
 ) -> tuple[dict[str, int], list[SwapEvent]]:
     """Swaps per found track (by id) and every swap event, sorted by frame and track.
 
@@ -60,7 +57,7 @@ def swaps(
     return swaps_per_track, events
 
 
-def fragments_per_marker(truth_of_found: NDArray[np.int64], truth: Trajectories) -> dict[str, int]:
+def fragments_per_marker(truth_of_found: I8, truth: Trajectories) -> dict[str, int]:
     """Per true marker (by id), how often its matched found track changes."""
     rr, kk = np.nonzero(truth_of_found >= 0)
     found_of_truth = np.full((truth_of_found.shape[0], truth.n_markers), -1, dtype=np.int64)
@@ -72,9 +69,7 @@ def fragments_per_marker(truth_of_found: NDArray[np.int64], truth: Trajectories)
     return fragments
 
 
-def label_checks(
-    found: Trajectories, truth: Trajectories, kk: NDArray[np.int64], jj: NDArray[np.int64]
-) -> tuple[int, int, int]:
+def label_checks(found: Trajectories, truth: Trajectories, kk: I8, jj: I8) -> tuple[int, int, int]:
     """``(checked, wrong, unnamed)`` of the matches of found column ``kk`` to true ``jj``.
 
     Checked: both the track and the true marker are named; wrong: of those,
@@ -95,7 +90,7 @@ def label_checks(
 
 
 def track_identities(
-    truth_of_found: NDArray[np.int64], found: Trajectories, truth: Trajectories
+    truth_of_found: I8, found: Trajectories, truth: Trajectories
 ) -> tuple[TrackIdentity, ...]:
     """The true marker each found track matches most, with its share of the track's matches."""
     matched = truth_of_found >= 0

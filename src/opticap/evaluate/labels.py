@@ -6,9 +6,9 @@ import math
 import warnings
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.evaluate.records import LabelScore
+from opticap.model.arrays import B1, F8, IP
 from opticap.model.markerset import MarkerSet
 from opticap.model.trajectories import Status, Trajectories
 
@@ -78,7 +78,7 @@ def evaluate_labels(
     )
 
 
-def _pieces(track: NDArray[np.float64], step_m: float) -> NDArray[np.intp]:
+def _pieces(track: F8, step_m: float) -> IP:
     """Piece index per frame of one (F, 3) track, -1 where missing.
 
     A piece ends at a gap and where the track steps more than ``step_m`` off
@@ -86,7 +86,7 @@ def _pieces(track: NDArray[np.float64], step_m: float) -> NDArray[np.intp]:
     """
     piece = np.full(len(track), -1, dtype=np.intp)
     k = -1
-    prev: list[NDArray[np.float64]] = []
+    prev: list[F8] = []
     for f, p in enumerate(track):
         if not np.isfinite(p[0]):
             prev = []
@@ -106,12 +106,8 @@ def _pieces(track: NDArray[np.float64], step_m: float) -> NDArray[np.intp]:
 
 
 def label_breaks(
-    truth: Trajectories,
-    markerset: MarkerSet,
-    *,
-    tol_m: float = 0.015,
-    step_m: float = 0.02,
-) -> NDArray[np.bool_]:
+    truth: Trajectories, markerset: MarkerSet, *, tol_m: float = 0.015, step_m: float = 0.02
+) -> B1:
     """Where a reference's own labels break its own geometry (another system's labels, say).
 
     Each named track of ``truth`` is cut into pieces at gaps and where it

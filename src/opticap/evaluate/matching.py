@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.optimize import linear_sum_assignment
 
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.trajectories import Trajectories
 
 __all__ = ["check_expected", "match_frame"]
@@ -13,7 +14,7 @@ __all__ = ["check_expected", "match_frame"]
 
 def match_frame(
     found_world: ArrayLike, truth_world: ArrayLike, gate_mm: float
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+) -> tuple[I8, I8, F8]:
     """Gated one-to-one assignment of found to true positions in one frame.
 
     Parameters
@@ -58,7 +59,7 @@ def match_frame(
     return rows[keep].astype(np.int64), cols[keep].astype(np.int64), d[rows[keep], cols[keep]]
 
 
-def check_expected(expected: ArrayLike | None, truth: Trajectories) -> NDArray[np.bool_]:
+def check_expected(expected: ArrayLike | None, truth: Trajectories) -> B1:
     """The true marker-frames to find, ``(F, M) bool``: finite, and ``expected`` where given."""
     finite = ~np.isnan(truth.positions[:, :, 0])
     if expected is None:

@@ -6,11 +6,12 @@ import logging
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.evaluate.alignment import errors_after, rigid_align
 from opticap.evaluate.matching import check_expected, match_frame
 from opticap.evaluate.records import ErrorStats, EvalSettings, FrameCounts, PointScore
+from opticap.model.arrays import F8, I8
 from opticap.model.points import Points
 from opticap.model.trajectories import Trajectories
 
@@ -61,10 +62,10 @@ def evaluate_points(
         )
     index = found.frame_index
     pf_found, pf_matched, pf_extra, pf_false = (np.zeros(n_rows, np.int64) for _ in range(4))
-    pair_found: list[NDArray[np.int64]] = []
-    pair_truth: list[NDArray[np.int64]] = []
-    pair_row: list[NDArray[np.int64]] = []
-    pair_dist: list[NDArray[np.float64]] = []
+    pair_found: list[I8] = []
+    pair_truth: list[I8] = []
+    pair_row: list[I8] = []
+    pair_dist: list[F8] = []
     for frame, rows in index:
         r = frame - t0
         if not 0 <= r < n_rows:

@@ -12,7 +12,9 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from opticap.model.arrays import F8, I8
 
 __all__ = [
     "ErrorStats",
@@ -152,16 +154,16 @@ class RigidAlignment(JsonRecord):
     ok: bool
 
     @property
-    def R(self) -> NDArray[np.float64]:
+    def R(self) -> F8:
         """(3, 3) rotation matrix."""
         return np.array(self.R_truth_from_found, dtype=np.float64)
 
     @property
-    def t_m(self) -> NDArray[np.float64]:
+    def t_m(self) -> F8:
         """(3,) translation, metres."""
         return np.array(self.t_truth_from_found_mm, dtype=np.float64) / 1000.0
 
-    def apply(self, points_world: ArrayLike) -> NDArray[np.float64]:
+    def apply(self, points_world: ArrayLike) -> F8:
         """Move ``(N, 3)`` found positions (metres) into the truth's frame."""
         p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
         return np.asarray(p @ self.R.T + self.t_m)
@@ -171,13 +173,13 @@ class RigidAlignment(JsonRecord):
 class FrameCounts:
     """Per-frame counts for plots; every array is ``(F,) int64``, one entry per scored frame."""
 
-    frames: NDArray[np.int64]
-    n_expected: NDArray[np.int64]
-    n_matched: NDArray[np.int64]
-    n_missed: NDArray[np.int64]
-    n_extra: NDArray[np.int64]
-    n_false: NDArray[np.int64]
-    n_found: NDArray[np.int64]
+    frames: I8
+    n_expected: I8
+    n_matched: I8
+    n_missed: I8
+    n_extra: I8
+    n_false: I8
+    n_found: I8
 
     def as_dict(self, details: bool = True) -> dict[str, Any]:
         """Lists of ints."""

@@ -13,13 +13,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.errors import OpticapError
 from opticap.evaluate.alignment import errors_after, rigid_align
 from opticap.evaluate.identity import fragments_per_marker, label_checks, swaps, track_identities
 from opticap.evaluate.matching import check_expected, match_frame
 from opticap.evaluate.records import ErrorStats, EvalSettings, FrameCounts, StatusScore, TrackScore
+from opticap.model.arrays import B1, F8, I8, IP, U1
 from opticap.model.trajectories import Status, Trajectories
 
 __all__ = ["evaluate_trajectories"]
@@ -41,12 +42,7 @@ def _common_frames(found: Trajectories, truth: Trajectories) -> tuple[int, int]:
     return lo, hi
 
 
-def _match_samples(
-    f_pos: NDArray[np.float64],
-    t_pos: NDArray[np.float64],
-    scored: NDArray[np.bool_],
-    gate_mm: float,
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+def _match_samples(f_pos: F8, t_pos: F8, scored: B1, gate_mm: float) -> tuple[I8, F8]:
     """Match the scored found samples to the true markers, frame by frame.
 
     Returns ``truth_of_found`` ``(R, K) int64`` (the matched true marker, -1
@@ -71,23 +67,18 @@ def _match_samples(
 class _Matches:
     """What each scored found sample is, as ``(R, K)`` grids, and the matches' indices."""
 
-    scored: NDArray[np.bool_]
-    matched: NDArray[np.bool_]
-    hit: NDArray[np.bool_]  # matched to an expected true marker
-    extra: NDArray[np.bool_]  # matched to a true marker that is not expected
-    false: NDArray[np.bool_]  # scored and matched to nothing
-    dist: NDArray[np.float64]  # mm, NaN where unmatched
-    rr: NDArray[np.intp]  # row of each match
-    kk: NDArray[np.intp]  # found column of each match
-    jj: NDArray[np.int64]  # true marker of each match
+    scored: B1
+    matched: B1
+    hit: B1  # matched to an expected true marker
+    extra: B1  # matched to a true marker that is not expected
+    false: B1  # scored and matched to nothing
+    dist: F8  # mm, NaN where unmatched
+    rr: IP  # row of each match
+    kk: IP  # found column of each match
+    jj: I8  # true marker of each match
 
 
-def _classify(
-    truth_of_found: NDArray[np.int64],
-    dist: NDArray[np.float64],
-    scored: NDArray[np.bool_],
-    exp: NDArray[np.bool_],
-) -> _Matches:
+def _classify(truth_of_found: I8, dist: F8, scored: B1, exp: B1) -> _Matches:
     """Hits, extras and false samples of a matching; ``exp``: the expected true marker-frames."""
     matched = truth_of_found >= 0
     rr, kk = np.nonzero(matched)
@@ -108,14 +99,11 @@ def _classify(
 
 
 def _by_status(
-    f_status: NDArray[np.uint8],
-    m: _Matches,
-    aligned_grid: NDArray[np.float64],
-    n_expected: int,
+    f_status: U1, m: _Matches, aligned_grid: F8, n_expected: int
 ) -> dict[str, StatusScore]:
     """The figures of each scored status, and of FILLED (both fills together)."""
 
-    def status_score(mask: NDArray[np.bool_]) -> StatusScore:
+    def status_score(mask: B1) -> StatusScore:
         sel = mask & m.matched
         n_hit = int(np.count_nonzero(m.hit & mask))
         return StatusScore(

@@ -11,9 +11,10 @@ the world's up to the file's, so a z-up world written y up becomes
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.errors import OpticapError
+from opticap.model.arrays import F8
 from opticap.model.geometry import rotation_between
 
 __all__ = ["UP_AXES", "UP_DIRECTIONS", "rotation_to_up"]
@@ -35,7 +36,7 @@ UP_DIRECTIONS: dict[str, tuple[float, float, float]] = {
 }
 
 
-def rotation_to_up(world_up: ArrayLike, up: str) -> NDArray[np.float64]:
+def rotation_to_up(world_up: ArrayLike, up: str) -> F8:
     """The rotation ``R`` (3, 3) with ``R @ world_up`` along the axis ``up``.
 
     Parameters

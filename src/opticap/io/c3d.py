@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from opticap.errors import OpticapError
 from opticap.io.c3d_read import read_c3d
 from opticap.io.marker_motion import METRES_PER_UNIT, MarkerMotion, unique_marker_names
+from opticap.model.arrays import F4, F8, U1
 
 __all__ = [
     "C3D_RESIDUAL_STEP_MM",
@@ -51,7 +52,7 @@ def _c3d_writer_class() -> Any:
     import c3d  # lazy: only exports need it
 
     class _Writer(c3d.Writer):
-        blocks: Callable[[], Iterator[NDArray[np.float32]]]
+        blocks: Callable[[], Iterator[F4]]
 
         def _write_frames(self, handle: Any) -> None:
             for block in self.blocks():  # a chunk of frames at a time
@@ -65,7 +66,7 @@ def _c3d_writer_class() -> Any:
 _BLOCK_FRAMES = 2000
 
 
-def c3d_camera_masks(cameras_seen: ArrayLike) -> NDArray[np.uint8]:
+def c3d_camera_masks(cameras_seen: ArrayLike) -> U1:
     """C3D camera masks (F, M) of a (F, M, C) "camera saw this sample" array.
 
     Bit ``k`` is camera ``k`` of the rig's order; the format has room for the
@@ -143,7 +144,7 @@ def write_c3d(
     if given is not None and given.shape != (f, m):
         raise ValueError(f"camera_masks: expected shape {(f, m)}, got {given.shape}")
 
-    def blocks() -> Iterator[NDArray[np.float32]]:
+    def blocks() -> Iterator[F4]:
         """The frame section, a chunk of frames at a time (:func:`_point_blocks`)."""
         return _point_blocks(traj, R, given)
 
@@ -173,9 +174,7 @@ def write_c3d(
     return write_atomic(path, _write)
 
 
-def _point_blocks(
-    traj: Any, R: NDArray[np.float64], given: NDArray[Any] | None
-) -> Iterator[NDArray[np.float32]]:
+def _point_blocks(traj: Any, R: F8, given: NDArray[Any] | None) -> Iterator[F4]:
     """The frame section, a chunk of frames at a time (a long take's is never whole).
 
     ``(b - a, M, 4)`` float32 blocks: x, y, z in mm (the world turned by ``R``) and

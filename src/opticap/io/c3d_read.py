@@ -44,10 +44,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.errors import DataFileError, OpticapError
 from opticap.io.marker_motion import METRES_PER_UNIT, MarkerMotion, unique_marker_names
+from opticap.model.arrays import F8, I8, U1
 
 __all__ = ["read_c3d"]
 
@@ -284,7 +284,7 @@ def _swap_to_intel(buf: bytes, header: _Header, section: _ParameterSection) -> b
     return bytes(out)
 
 
-def _fourth_words(buf: bytes, header: _Header, n_points: int, n_frames: int) -> NDArray[np.int64]:
+def _fourth_words(buf: bytes, header: _Header, n_points: int, n_frames: int) -> I8:
     """The fourth word (camera mask and residual) of every point sample, as an integer.
 
     ``buf`` is the file, or its Intel copy for a MIPS file. Float data hold the
@@ -310,9 +310,7 @@ def _fourth_words(buf: bytes, header: _Header, n_points: int, n_frames: int) -> 
     return np.where(ok, np.rint(np.where(ok, values, -1.0)), -1.0).astype(np.int64)
 
 
-def _residuals_and_masks(
-    words: NDArray[np.int64], scale: float
-) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
+def _residuals_and_masks(words: I8, scale: float) -> tuple[F8, U1]:
     """C3D residuals (point units; NaN where invalid) and camera masks of fourth words.
 
     The C3D standard: a negative word marks an invalid sample; otherwise the
@@ -332,9 +330,7 @@ def _strings(value: Any) -> list[str]:
     return [str(v) for v in np.asarray(value, dtype=object).ravel().tolist()]
 
 
-def _invalid_to_nan(
-    points: NDArray[np.float64], residuals: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _invalid_to_nan(points: F8, residuals: F8) -> tuple[F8, F8]:
     invalid = (
         (residuals < 0)
         | ~np.isfinite(points).all(axis=-1)

@@ -14,7 +14,8 @@ import av
 import cv2
 import numpy as np
 from av.video.reformatter import ColorRange, Interpolation
-from numpy.typing import NDArray
+
+from opticap.model.arrays import U1
 
 __all__ = ["Frame", "cvt", "subsampling_of"]
 
@@ -44,7 +45,7 @@ _PLANAR_YUV8 = frozenset(
 )
 
 
-def _plane_array(plane: av.video.plane.VideoPlane, copy: bool = True) -> NDArray[np.uint8]:
+def _plane_array(plane: av.video.plane.VideoPlane, copy: bool = True) -> U1:
     """One 8-bit plane as a ``(height, width)`` array, row padding stripped.
 
     A copy, or (``copy=False``) a view of the decoder's buffer, which the view
@@ -56,7 +57,7 @@ def _plane_array(plane: av.video.plane.VideoPlane, copy: bool = True) -> NDArray
     return view.copy() if copy else view
 
 
-def cvt(image: NDArray[np.uint8], code: int) -> NDArray[np.uint8]:
+def cvt(image: U1, code: int) -> U1:
     """``cv2.cvtColor`` typed for uint8 images."""
     return np.asarray(cv2.cvtColor(image, code), dtype=np.uint8)
 
@@ -99,9 +100,9 @@ class Frame:
     pixel_format: str
     chroma_subsampling: tuple[int, int]
     source_index: int
-    _data: av.VideoFrame | NDArray[np.uint8] = field(repr=False)
+    _data: av.VideoFrame | U1 = field(repr=False)
 
-    def bgr(self) -> NDArray[np.uint8]:
+    def bgr(self) -> U1:
         """The frame as BGR.
 
         Returns
@@ -132,7 +133,7 @@ class Frame:
         converted = data.to_ndarray(format="bgr24", interpolation=_ACCURATE_SWSCALE)
         return np.ascontiguousarray(converted, dtype=np.uint8)
 
-    def grey(self, copy: bool = True) -> NDArray[np.uint8]:
+    def grey(self, copy: bool = True) -> U1:
         """The luma plane, straight from the decoder without colour conversion.
 
         Parameters
@@ -165,9 +166,7 @@ class Frame:
             return cvt(self.bgr(), cv2.COLOR_BGR2GRAY)
         return _plane_array(data.reformat(format="gray").planes[0])
 
-    def yuv(
-        self, copy: bool = True
-    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]:
+    def yuv(self, copy: bool = True) -> tuple[U1, U1, U1]:
         """The Y, U (Cb) and V (Cr) planes.
 
         Parameters

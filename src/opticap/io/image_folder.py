@@ -8,12 +8,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.errors import FrameSourceError
 from opticap.fileio import natural_key
 from opticap.io.frame import Frame, cvt
 from opticap.io.source import NothingToClose, TimingEvent, as_rate, check_index, check_range
+from opticap.model.arrays import U1
 
 __all__ = ["IMAGE_SUFFIXES", "ImageFolderSource", "read_image"]
 
@@ -21,7 +21,7 @@ IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".ti
 """Image file suffixes an image folder is read from (case does not matter)."""
 
 
-def read_image(path: Path) -> NDArray[np.uint8]:
+def read_image(path: Path) -> U1:
     """An image file as (H, W) grey or (H, W, 3) BGR uint8; alpha is dropped."""
     try:
         encoded = np.fromfile(path, dtype=np.uint8)
@@ -34,7 +34,7 @@ def read_image(path: Path) -> NDArray[np.uint8]:
         raise FrameSourceError(
             f"the image is {decoded.dtype}; only 8-bit images are supported", path
         )
-    image: NDArray[np.uint8] = np.asarray(decoded, dtype=np.uint8)
+    image: U1 = np.asarray(decoded, dtype=np.uint8)
     if image.ndim == 3:
         channels = image.shape[2]
         if channels == 1:

@@ -12,7 +12,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from opticap.model.arrays import F8, U1
 
 __all__ = ["METRES_PER_UNIT", "MarkerMotion", "unique_marker_names"]
 
@@ -21,7 +23,7 @@ __all__ = ["METRES_PER_UNIT", "MarkerMotion", "unique_marker_names"]
 METRES_PER_UNIT: dict[str, float] = {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0}
 
 
-def _readonly_float64(value: ArrayLike) -> NDArray[np.float64]:
+def _readonly_float64(value: ArrayLike) -> F8:
     array = np.array(value, dtype=np.float64, copy=True)
     array.setflags(write=False)
     return array
@@ -64,12 +66,12 @@ class MarkerMotion:
     """
 
     names: tuple[str, ...]
-    points_world: NDArray[np.float64]
+    points_world: F8
     rate_hz: float
     first_frame: int = 0
     source_units: str | None = None
-    residuals_m: NDArray[np.float64] | None = field(default=None)
-    camera_masks: NDArray[np.uint8] | None = field(default=None)
+    residuals_m: F8 | None = field(default=None)
+    camera_masks: U1 | None = field(default=None)
 
     def __post_init__(self) -> None:
         names = tuple(self.names)
@@ -126,7 +128,7 @@ class MarkerMotion:
         return len(self.names)
 
     @property
-    def times_s(self) -> NDArray[np.float64]:
+    def times_s(self) -> F8:
         """(F,) float64, seconds since the first sample."""
         return np.arange(self.n_frames, dtype=np.float64) / self.rate_hz
 
@@ -142,7 +144,7 @@ class MarkerMotion:
         except ValueError:
             raise KeyError(f"no marker {name!r}; markers are {list(self.names)}") from None
 
-    def marker(self, name: str) -> NDArray[np.float64]:
+    def marker(self, name: str) -> F8:
         """Trajectory of one marker: (F, 3) float64, metres, NaN where missing (read-only)."""
         return self.points_world[:, self.index(name), :]
 

@@ -15,14 +15,7 @@ import numpy as np
 from opticap.errors import FrameSourceError
 from opticap.io.frame import Frame
 
-__all__ = [
-    "FrameSource",
-    "NothingToClose",
-    "TimingEvent",
-    "as_rate",
-    "check_index",
-    "check_range",
-]
+__all__ = ["FrameSource", "NothingToClose", "TimingEvent", "as_rate", "check_index", "check_range"]
 
 
 def as_rate(

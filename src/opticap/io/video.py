@@ -44,18 +44,12 @@ import av
 import av.error
 import numpy as np
 from av.video.reformatter import ColorRange, Colorspace, Interpolation
-from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
 from opticap.io.frames import as_rate
+from opticap.model.arrays import U1
 
-__all__ = [
-    "LOSSLESS_PIXEL_FORMATS",
-    "LosslessCodec",
-    "VideoKind",
-    "VideoWriter",
-    "write_video",
-]
+__all__ = ["LOSSLESS_PIXEL_FORMATS", "LosslessCodec", "VideoKind", "VideoWriter", "write_video"]
 
 logger = logging.getLogger(__name__)
 
@@ -81,10 +75,7 @@ _X264_PRESETS = (
 _ACCURATE_SWSCALE = Interpolation.BILINEAR | Interpolation.ACCURATE_RND
 
 _CONTAINER_FORMATS = {".mkv": "matroska", ".mp4": "mp4", ".mov": "mov"}
-_SUFFIXES: dict[str, tuple[str, ...]] = {
-    "lossless": (".mkv",),
-    "lossy": (".mp4", ".mkv", ".mov"),
-}
+_SUFFIXES: dict[str, tuple[str, ...]] = {"lossless": (".mkv",), "lossy": (".mp4", ".mkv", ".mov")}
 
 
 class VideoWriter:
@@ -239,7 +230,7 @@ class VideoWriter:
         return stream
 
     # ------------------------------------------------------------------ writing
-    def write(self, frame: NDArray[np.uint8]) -> None:
+    def write(self, frame: U1) -> None:
         """Append one frame.
 
         Parameters
@@ -290,7 +281,7 @@ class VideoWriter:
                 av_frame.colorspace = Colorspace.ITU601
         self._encode(av_frame)
 
-    def write_yuv(self, y: NDArray[np.uint8], u: NDArray[np.uint8], v: NDArray[np.uint8]) -> None:
+    def write_yuv(self, y: U1, u: U1, v: U1) -> None:
         """Append one colour frame given as Y, U (Cb) and V (Cr) planes, skipping BGR.
 
         The planes are stored as they are: BT.601, limited range (black is
@@ -426,7 +417,7 @@ class VideoWriter:
 
 def write_video(
     path: str | Path,
-    frames: Iterable[NDArray[np.uint8]],
+    frames: Iterable[U1],
     fps: Fraction | int | float | str,
     kind: VideoKind = "lossless",
     crf: int = 20,
@@ -522,7 +513,7 @@ def _pick_pixel_format(kind: str, grey: bool, pixel_format: str | None, path: Pa
 
 
 def _frame_from_planes(
-    planes: tuple[NDArray[np.uint8], ...], pixel_format: str, width: int, height: int
+    planes: tuple[U1, ...], pixel_format: str, width: int, height: int
 ) -> av.VideoFrame:
     """An ``av.VideoFrame`` of 8-bit planar ``pixel_format`` with ``planes`` copied in."""
     av_frame = av.VideoFrame(width, height, pixel_format)

@@ -18,11 +18,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from opticap.labelling.pose import Fitter, FramePose
 from opticap.labelling.settings import LabellingError, LabelSettings, measured, quiet
+from opticap.model.arrays import B1, F8, IP
 from opticap.model.markerset import MarkerSet
 from opticap.model.trajectories import Trajectories
 
@@ -30,11 +30,8 @@ __all__ = ["InitialFit", "initialise"]
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 
-
-def _window(seen: NDArray[np.bool_], frames: int) -> tuple[int, int]:
+def _window(seen: B1, frames: int) -> tuple[int, int]:
     """The first window of ``frames`` rows where the mean count of seen tracks is highest
     (within 5 % of the best)."""
     counts = seen.sum(axis=1).astype(np.float64)
@@ -76,13 +73,8 @@ class InitialFit:
 
 
 def _rigidity_polish(
-    names_of: NDArray[np.intp],
-    x: FloatArray,
-    pairs: IntArray,
-    floors: FloatArray,
-    fit: FloatArray,
-    max_passes: int = 5,
-) -> NDArray[np.intp]:
+    names_of: IP, x: F8, pairs: IP, floors: F8, fit: F8, max_passes: int = 5
+) -> IP:
     """Exchange names between tracks while that makes segment distances more constant.
 
     ``names_of`` (K,) marker index per track, -1 unlabelled; ``x`` (W, K, 3)
@@ -123,13 +115,13 @@ def _rigidity_polish(
         spread = np.where(both >= 5, np.nanstd(d, axis=0), 0.05)
     spread = np.nan_to_num(spread, nan=0.05)
 
-    def track_of() -> NDArray[np.intp]:
+    def track_of() -> IP:
         t = np.full(n_markers, -1, dtype=np.intp)
         held = names_of >= 0
         t[names_of[held]] = np.flatnonzero(held)
         return t
 
-    def local(marker: int, track: int, holder: NDArray[np.intp]) -> float:
+    def local(marker: int, track: int, holder: IP) -> float:
         total = 0.0
         for p, floor in partners[marker]:
             other = holder[p]
@@ -167,7 +159,7 @@ def _rigidity_polish(
 
 
 #: One fitted frame: the pose, the frame's row and the track columns seen in it.
-_Fitted = tuple[FramePose, int, IntArray]
+_Fitted = tuple[FramePose, int, IP]
 
 
 def initialise(
@@ -214,9 +206,7 @@ def initialise(
     return _initial_fit(traj, markerset, names_of, mean, seen[w0:w1], kept)
 
 
-def _fitted_frames(
-    seen: NDArray[np.bool_], w0: int, w1: int, markerset: MarkerSet, settings: LabelSettings
-) -> IntArray:
+def _fitted_frames(seen: B1, w0: int, w1: int, markerset: MarkerSet, settings: LabelSettings) -> IP:
     """The rows to fit: evenly spread over the window ``[w0, w1)``, among its well-seen rows.
 
     Raises :class:`LabellingError` when no row of the window sees four tracks.
@@ -231,9 +221,7 @@ def _fitted_frames(
     return np.unique(good[spread.round().astype(np.intp)])
 
 
-def _best_frames(
-    fitter: Fitter, x: FloatArray, seen: NDArray[np.bool_], pick: IntArray
-) -> list[_Fitted]:
+def _best_frames(fitter: Fitter, x: F8, seen: B1, pick: IP) -> list[_Fitted]:
     """The reference fitted in each picked row of ``x`` (F, K, 3); the rows it fits best.
 
     Rows whose fit costs more than the median (an odd pose, a jump) are left out.
@@ -248,12 +236,8 @@ def _best_frames(
 
 
 def _mean_distance(
-    x: FloatArray,
-    kept: list[_Fitted],
-    n: int,
-    posed_in: Callable[[FramePose, int], FloatArray | None],
-    cap: float,
-) -> FloatArray:
+    x: F8, kept: list[_Fitted], n: int, posed_in: Callable[[FramePose, int], F8 | None], cap: float
+) -> F8:
     """(K, n): each track's mean distance to the n points ``posed_in(pose, row)`` gives.
 
     Over the kept rows the track is seen in (a track that ends or starts inside
@@ -273,7 +257,7 @@ def _mean_distance(
         return np.where(count[:, None] >= min(2, len(kept)), total / count[:, None], cap)
 
 
-def _assign(mean: FloatArray, allowance: FloatArray) -> NDArray[np.intp]:
+def _assign(mean: F8, allowance: F8) -> IP:
     """Tracks to names globally, or to "unlabelled" at a fixed cost.
 
     ``mean`` (K, M) each track's mean distance to each posed marker,
@@ -290,12 +274,7 @@ def _assign(mean: FloatArray, allowance: FloatArray) -> NDArray[np.intp]:
 
 
 def _small_segments_again(
-    x: FloatArray,
-    kept: list[_Fitted],
-    fitter: Fitter,
-    names_of: NDArray[np.intp],
-    mean: FloatArray,
-    cap: float,
+    x: F8, kept: list[_Fitted], fitter: Fitter, names_of: IP, mean: F8, cap: float
 ) -> bool:
     """A small segment's markers again, from the track that took its shared marker.
 
@@ -311,11 +290,8 @@ def _small_segments_again(
             continue
 
         def from_holder(
-            pose: FramePose,
-            f: int,
-            k: int = int(holder[0]),
-            off: FloatArray = ref[others] - ref[anchor],
-        ) -> FloatArray | None:
+            pose: FramePose, f: int, k: int = int(holder[0]), off: F8 = ref[others] - ref[anchor]
+        ) -> F8 | None:
             at = x[f, k]
             return at + pose.scale * off @ pose.rotation.T if np.isfinite(at[0]) else None
 
@@ -324,7 +300,7 @@ def _small_segments_again(
     return redo
 
 
-def _pair_floors(markerset: MarkerSet, settings: LabelSettings) -> tuple[IntArray, FloatArray]:
+def _pair_floors(markerset: MarkerSet, settings: LabelSettings) -> tuple[IP, F8]:
     """The segment pairs (P, 2) and the spread (P,) each may have as a matter of course.
 
     Pairs of a rigid segment may vary by the measurement noise, pairs of a
@@ -344,9 +320,9 @@ def _pair_floors(markerset: MarkerSet, settings: LabelSettings) -> tuple[IntArra
 def _initial_fit(
     traj: Trajectories,
     markerset: MarkerSet,
-    names_of: NDArray[np.intp],
-    mean: FloatArray,
-    seen_in_window: NDArray[np.bool_],
+    names_of: IP,
+    mean: F8,
+    seen_in_window: B1,
     kept: list[_Fitted],
 ) -> InitialFit:
     """The :class:`InitialFit` of the names ``names_of`` (K,), logged."""
@@ -366,10 +342,5 @@ def _initial_fit(
     )
     scale = float(np.median([p.scale for p, _, _ in kept]))
     return InitialFit(
-        names=names,
-        frames=frames,
-        cost_m=costs,
-        fit_rms_m=rms,
-        unlabelled=unlabelled,
-        scale=scale,
+        names=names, frames=frames, cost_m=costs, fit_rms_m=rms, unlabelled=unlabelled, scale=scale
     )

@@ -9,11 +9,11 @@ the synthetic motion's rigid segments all fit through it.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from opticap.model.arrays import F8
 
 __all__ = ["kabsch"]
-
-FloatArray = NDArray[np.float64]
 
 
 def kabsch(
@@ -22,7 +22,7 @@ def kabsch(
     weights: ArrayLike | None = None,
     *,
     scale: bool = False,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[F8, F8, F8]:
     """Least-squares similarity (or rigid) transforms from a shape onto points, per frame.
 
     Minimises ``sum_k w_k |s R @ shape_k + t - points_k|^2`` in every frame

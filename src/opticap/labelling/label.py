@@ -70,7 +70,6 @@ import math
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.labelling.initial import InitialFit, initialise
 from opticap.labelling.naming import name_pieces
@@ -85,6 +84,7 @@ from opticap.labelling.subject import (
     learn_model,
     model_matrices,
 )
+from opticap.model.arrays import F8, IP
 from opticap.model.markerset import MarkerSet
 from opticap.model.trajectories import Status, Trajectories
 
@@ -98,9 +98,6 @@ __all__ = [
     "label",
     "learn_model",
 ]
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 
 
 def label(
@@ -207,8 +204,8 @@ def _assemble(
     traj: Trajectories,
     state: PieceState,
     markerset: MarkerSet,
-    mean: FloatArray,
-    std: FloatArray,
+    mean: F8,
+    std: F8,
     settings: LabelSettings,
     initial: InitialFit,
     model: SubjectModel,
@@ -230,7 +227,7 @@ def _assemble(
     residual_mm = np.full((n_frames, width), np.nan)
     cams = np.zeros((n_frames, width), dtype=np.int16)
 
-    def put(rows: IntArray, dst: int, src: int, only_missing: bool) -> None:
+    def put(rows: IP, dst: int, src: int, only_missing: bool) -> None:
         if only_missing:
             rows = rows[status[rows, dst] == Status.MISSING]
         pos[rows, dst] = traj.positions[rows, src]

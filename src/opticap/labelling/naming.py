@@ -13,21 +13,16 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.labelling.pieces import PieceState, distance_z
 from opticap.labelling.settings import LabelSettings
 from opticap.labelling.shapes import SegmentShape, reidentify_frame
+from opticap.model.arrays import F8, IP
 
 __all__ = ["name_pieces"]
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 
-
-def _evidence(
-    state: PieceState, idx: int, mean: FloatArray, std: FloatArray, settings: LabelSettings
-) -> FloatArray:
+def _evidence(state: PieceState, idx: int, mean: F8, std: F8, settings: LabelSettings) -> F8:
     """Per candidate name, its mean squared normalised error; inf where the name is not
     free or has too little evidence."""
     p = state.pieces[idx]
@@ -52,8 +47,8 @@ def _evidence(
 
 def name_pieces(
     state: PieceState,
-    mean: FloatArray,
-    std: FloatArray,
+    mean: F8,
+    std: F8,
     shapes: Sequence[SegmentShape],
     settings: LabelSettings,
     names: Sequence[str],
@@ -115,7 +110,7 @@ class _Naming:
         self.by_distance: dict[int, tuple[float, int]] = {}
         self.proposals: dict[int, dict[int, int]] = {}
 
-    def looks(self, idx: int) -> IntArray:
+    def looks(self, idx: int) -> IP:
         """The rows a piece is looked at in: ``n_looks`` spread over its first measured rows."""
         measured = self.state.piece_rows(self.state.pieces[idx])[: self.settings.relabel_frames]
         if not measured.size:
@@ -176,7 +171,7 @@ class _Naming:
             self.by_shape[idx] = -1
         return True
 
-    def name_by_distance(self, mean: FloatArray, std: FloatArray, names: Sequence[str]) -> bool:
+    def name_by_distance(self, mean: F8, std: F8, names: Sequence[str]) -> bool:
         """Name the piece with the largest margin by its neighbours; False when none can be.
 
         ``mean``, ``std`` (M, M): the model; ``names`` the marker names (for the reasons).
@@ -195,12 +190,7 @@ class _Naming:
 
 
 def _distance_judge(
-    state: PieceState,
-    idx: int,
-    mean: FloatArray,
-    std: FloatArray,
-    settings: LabelSettings,
-    names: Sequence[str],
+    state: PieceState, idx: int, mean: F8, std: F8, settings: LabelSettings, names: Sequence[str]
 ) -> tuple[float, int]:
     """(margin, best name) of a piece by its neighbours, margin -inf when it cannot be named now.
 

@@ -13,12 +13,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+
+from opticap.model.arrays import F8, IP
 
 __all__ = ["Piece", "PieceState", "distance_z"]
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 
 
 @dataclass
@@ -39,12 +37,12 @@ class Piece:
 
 @dataclass
 class PieceState:
-    x: FloatArray  # (F, K, 3) measured positions
+    x: F8  # (F, K, 3) measured positions
     pieces: list[Piece] = field(default_factory=list)
-    named: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 3)))  # (F, M, 3)
-    owner: NDArray[np.intp] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.intp))
+    named: F8 = field(default_factory=lambda: np.zeros((0, 0, 3)))  # (F, M, 3)
+    owner: IP = field(default_factory=lambda: np.zeros((0, 0), dtype=np.intp))
 
-    def piece_rows(self, p: Piece) -> IntArray:
+    def piece_rows(self, p: Piece) -> IP:
         rows = np.arange(p.start, p.stop)
         return rows[np.isfinite(self.x[rows, p.column, 0])]
 
@@ -65,13 +63,7 @@ class PieceState:
         p.name = -1
 
 
-def distance_z(
-    points: FloatArray,
-    named: FloatArray,
-    mean: FloatArray,
-    std: FloatArray,
-    z_cap: float,
-) -> FloatArray:
+def distance_z(points: F8, named: F8, mean: F8, std: F8, z_cap: float) -> F8:
     """Normalised distance errors: (n, M candidate names, M neighbours); NaN where no evidence.
 
     ``points`` (n, 3): one track over n frames; ``named`` (n, M, 3) the named

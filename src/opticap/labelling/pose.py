@@ -17,22 +17,17 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from opticap.labelling.settings import LabelSettings
+from opticap.model.arrays import F8, IP
 from opticap.model.geometry import rotation_about, rotation_between
 from opticap.model.markerset import MarkerSet
 
 __all__ = ["Fitter", "FramePose", "segment_pose", "similarity"]
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 
-
-def similarity(
-    source: FloatArray, target: FloatArray, scale_range: tuple[float, float]
-) -> tuple[FloatArray, FloatArray, float]:
+def similarity(source: F8, target: F8, scale_range: tuple[float, float]) -> tuple[F8, F8, float]:
     """Umeyama: R, t, s with target ~ s R source + t; proper rotation; scale clipped."""
     mu_s = source.mean(axis=0)
     mu_t = target.mean(axis=0)
@@ -51,9 +46,7 @@ def similarity(
     return rotation, translation, scale
 
 
-def _capped_assignment(
-    points: FloatArray, predicted: FloatArray, cap: float
-) -> tuple[IntArray, IntArray, float]:
+def _capped_assignment(points: F8, predicted: F8, cap: float) -> tuple[IP, IP, float]:
     """Assign points to predicted markers; pairs beyond ``cap`` are not pairs.
 
     Returns point rows, marker columns (pairs within the cap) and the cost:
@@ -68,13 +61,8 @@ def _capped_assignment(
 
 
 def segment_pose(
-    source: FloatArray,
-    target: FloatArray,
-    scale: float,
-    left: FloatArray | None,
-    reach_m: float = 0.3,
-    weight: int = 3,
-) -> tuple[FloatArray, FloatArray]:
+    source: F8, target: F8, scale: float, left: F8 | None, reach_m: float = 0.3, weight: int = 3
+) -> tuple[F8, F8]:
     """R, t with target ~ scale R source + t, the body's left-right axis kept.
 
     ``source`` is in the body frame (y to the subject's left); ``left`` is
@@ -102,10 +90,10 @@ def segment_pose(
 
 @dataclass(frozen=True, eq=False)
 class FramePose:
-    predicted: FloatArray  # (M, 3) reference markers posed in the world
+    predicted: F8  # (M, 3) reference markers posed in the world
     cost: float
     scale: float
-    rotation: FloatArray  # (3, 3) the whole body's
+    rotation: F8  # (3, 3) the whole body's
 
 
 class Fitter:
@@ -146,13 +134,8 @@ class Fitter:
         self.height = float(np.ptp(ref[:, 2])) or 1.0
 
     def _refine(
-        self,
-        points: FloatArray,
-        rotation: FloatArray,
-        translation: FloatArray,
-        scale: float,
-        iterations: int,
-    ) -> tuple[FloatArray, FloatArray, float, float, IntArray, IntArray]:
+        self, points: F8, rotation: F8, translation: F8, scale: float, iterations: int
+    ) -> tuple[F8, F8, float, float, IP, IP]:
         cap = self.settings.fit_cap_m
         ref = self.reference
         rows = cols = np.zeros(0, dtype=np.intp)
@@ -167,10 +150,10 @@ class Fitter:
         rows, cols, cost = _capped_assignment(points, predicted, cap)
         return rotation, translation, scale, cost, rows, cols
 
-    def fit(self, points: FloatArray) -> FramePose:
+    def fit(self, points: F8) -> FramePose:
         """The best articulated pose of the reference on ``points`` (n, 3)."""
         ref = self.reference
-        best: tuple[float, FloatArray, FloatArray, float] | None = None
+        best: tuple[float, F8, F8, float] | None = None
         centroid = points.mean(axis=0)
         for up in self.ups:
             to_up = rotation_between(np.array([0.0, 0.0, 1.0]), up)
@@ -219,15 +202,15 @@ class Fitter:
 
     def _settle_segment(
         self,
-        seg: IntArray,
-        points: FloatArray,
-        predicted: FloatArray,
-        marker_row: IntArray,
+        seg: IP,
+        points: F8,
+        predicted: F8,
+        marker_row: IP,
         scale: float,
-        left: FloatArray | None,
+        left: F8 | None,
         n_candidates: int = 3,
         tolerance_m: float = 0.03,
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> tuple[F8, F8]:
         """Pose one segment, its markers' points settled one at a time.
 
         ``marker_row`` (M,) is updated in place. Each marker in turn may take
@@ -241,7 +224,7 @@ class Fitter:
         ref = self.reference
         cap = self.settings.fit_cap_m
 
-        def cost(rows: IntArray) -> tuple[float, FloatArray, FloatArray]:
+        def cost(rows: IP) -> tuple[float, F8, F8]:
             seen = rows >= 0
             r, t = segment_pose(ref[seg[seen]], points[rows[seen]], scale, left)
             res = scale * ref[seg[seen]] @ r.T + t - points[rows[seen]]
@@ -274,16 +257,16 @@ class Fitter:
 
     def _complete_chains(
         self,
-        points: FloatArray,
-        predicted: FloatArray,
-        rows: IntArray,
-        cols: IntArray,
+        points: F8,
+        predicted: F8,
+        rows: IP,
+        cols: IP,
         scale: float,
-        body: FloatArray,
+        body: F8,
         tolerance_m: float = 0.03,
         n_candidates: int = 7,
         max_turn_deg: float = 110.0,
-    ) -> tuple[FloatArray, IntArray, IntArray]:
+    ) -> tuple[F8, IP, IP]:
         """Settle the markers of segments the fit left incomplete, along the chains.
 
         For each joint, parents first, a child segment with unassigned markers
@@ -342,7 +325,7 @@ class Fitter:
             near = np.unique(np.concatenate([given, near]))
             if not near.size:
                 continue
-            best: tuple[float, list[int], list[int], FloatArray, FloatArray] | None = None
+            best: tuple[float, list[int], list[int], F8, F8] | None = None
             for choice in itertools.product(range(-1, len(near)), repeat=len(missing)):
                 picked = [c for c in choice if c >= 0]
                 if not picked or len(set(picked)) < len(picked):

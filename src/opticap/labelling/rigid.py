@@ -32,12 +32,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from opticap.errors import OpticapError
 from opticap.fileio import csv_text, format_floats, write_text
 from opticap.labelling.kabsch import kabsch
+from opticap.model.arrays import B1, F8, I8, IP, U1
 from opticap.model.trajectories import Status, Trajectories
 
 __all__ = [
@@ -52,7 +52,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 
 #: How :func:`rigid_poses` weights a frame's markers: all alike, or by their
 #: triangulation residual (``Trajectories.residual_px``).
@@ -73,7 +72,7 @@ class RigidBodyError(OpticapError, ValueError):
 # --------------------------------------------------------------------------- bodies and poses
 
 
-def _frame_rows(traj: Trajectories, frames: Iterable[int] | None) -> NDArray[np.bool_]:
+def _frame_rows(traj: Trajectories, frames: Iterable[int] | None) -> B1:
     """(F,) bool of the rows of ``frames`` (take frame numbers); all rows for None."""
     rows = np.ones(traj.n_frames, dtype=bool)
     if frames is None:
@@ -101,7 +100,7 @@ class RigidBody:
 
     name: str
     markers: tuple[str, ...]
-    shape_m: FloatArray
+    shape_m: F8
 
     def __post_init__(self) -> None:
         markers = tuple(str(m) for m in self.markers)
@@ -174,9 +173,7 @@ class RigidBody:
         return cls(label, names, shape)
 
 
-def learn_shape(
-    points: FloatArray, measured: NDArray[np.bool_], *, start: int | None = None
-) -> FloatArray | str:
+def learn_shape(points: F8, measured: B1, *, start: int | None = None) -> F8 | str:
     """The shape (K, 3), centroid at 0, from points (F, K, 3) where measured; or why not.
 
     The shape starts from frame ``start`` (default: the first frame that
@@ -241,19 +238,19 @@ class RigidPoses:
     """
 
     body: RigidBody
-    frames: NDArray[np.int64]
-    R_world_from_body: FloatArray
-    t_world_from_body: FloatArray
-    rms_residual_m: FloatArray
-    n_markers: NDArray[np.int64]
-    dropped: NDArray[np.bool_]
+    frames: I8
+    R_world_from_body: F8
+    t_world_from_body: F8
+    rms_residual_m: F8
+    n_markers: I8
+    dropped: B1
 
     @property
-    def valid(self) -> NDArray[np.bool_]:
+    def valid(self) -> B1:
         """(F,) bool: frames with a pose."""
         return np.asarray(np.isfinite(self.t_world_from_body).all(axis=1))
 
-    def euler_deg(self, seq: str = "xyz") -> FloatArray:
+    def euler_deg(self, seq: str = "xyz") -> F8:
         """(F, 3) float64 Euler angles of ``R_world_from_body``, degrees (scipy's ``seq``); NaN
         where there is no pose. Lower case: extrinsic axes; upper case: intrinsic."""
         out = np.full((len(self.frames), 3), np.nan)
@@ -262,7 +259,7 @@ class RigidPoses:
             out[ok] = Rotation.from_matrix(self.R_world_from_body[ok]).as_euler(seq, degrees=True)
         return out
 
-    def quaternions_xyzw(self) -> FloatArray:
+    def quaternions_xyzw(self) -> F8:
         """(F, 4) unit quaternions ``(x, y, z, w)`` of ``R_world_from_body``, NaN if none."""
         out = np.full((len(self.frames), 4), np.nan)
         ok = self.valid
@@ -290,13 +287,7 @@ class RigidPoses:
         return write_text(path, csv_text(header, columns))
 
 
-def _residuals(
-    shape: FloatArray,
-    points: FloatArray,
-    used: NDArray[np.bool_],
-    rotation: FloatArray,
-    t: FloatArray,
-) -> FloatArray:
+def _residuals(shape: F8, points: F8, used: B1, rotation: F8, t: F8) -> F8:
     """(F,) RMS distance of the used points from the posed shape."""
     posed = np.einsum("fij,kj->fki", rotation, shape) + t[:, None]
     d2 = np.where(used, np.sum((posed - np.where(used[..., None], points, 0.0)) ** 2, axis=-1), 0.0)
@@ -305,20 +296,14 @@ def _residuals(
         return np.asarray(np.sqrt(d2.sum(axis=1) / n))
 
 
-def _check_status_list(use: Iterable[Status | int]) -> NDArray[np.uint8]:
+def _check_status_list(use: Iterable[Status | int]) -> U1:
     values = np.asarray([int(s) for s in use], dtype=np.int64)
     if values.size == 0 or np.any((values < 0) | (values >= len(Status))):
         raise RigidBodyError(f"use: expected Status values, got {list(use)}")
     return values.astype(np.uint8)
 
 
-def _drop_outliers(
-    shape: FloatArray,
-    points: FloatArray,
-    weights: FloatArray,
-    factor: float,
-    min_m: float,
-) -> NDArray[np.bool_]:
+def _drop_outliers(shape: F8, points: F8, weights: F8, factor: float, min_m: float) -> B1:
     """(F, K) bool: the markers to leave out as outliers, at most ``n - 3`` per frame.
 
     In every frame with 4 or more usable markers (``weights > 0``), each marker
@@ -466,7 +451,7 @@ def rigid_poses(
 # --------------------------------------------------------------------------- rigid-body fill
 
 
-def _run_lengths(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
+def _run_lengths(mask: B1) -> I8:
     """(F, M) int64: for each True sample, the length of its column's run of True; 0 elsewhere."""
     f = mask.shape[0]
     rows = np.arange(f)[:, None]
@@ -475,7 +460,7 @@ def _run_lengths(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
     return np.asarray(np.where(mask, after - before - 1, 0), dtype=np.int64)
 
 
-def _min_rotation(u: FloatArray, v: FloatArray) -> FloatArray:
+def _min_rotation(u: F8, v: F8) -> F8:
     """(N, 3, 3) the smallest rotations taking unit vectors u (N, 3) onto unit vectors v."""
     cross = np.cross(u, v)
     sin = np.linalg.norm(cross, axis=1)
@@ -484,12 +469,7 @@ def _min_rotation(u: FloatArray, v: FloatArray) -> FloatArray:
     return np.asarray(Rotation.from_rotvec(axis * angle[:, None]).as_matrix())
 
 
-def _reference_rotations(
-    frames: NDArray[np.intp],
-    prev: NDArray[np.intp],
-    nxt: NDArray[np.intp],
-    rotation_full: FloatArray,
-) -> FloatArray:
+def _reference_rotations(frames: IP, prev: IP, nxt: IP, rotation_full: F8) -> F8:
     """(N, 3, 3) rotations at ``frames``, slerped between the full poses at ``prev`` and ``nxt``.
 
     (A cubic rotation spline through more poses was tried: with noisy poses one
@@ -502,12 +482,8 @@ def _reference_rotations(
 
 
 def _two_marker_poses(
-    shape: FloatArray,
-    points: FloatArray,
-    measured: NDArray[np.bool_],
-    frames: NDArray[np.intp],
-    ref: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+    shape: F8, points: F8, measured: B1, frames: IP, ref: F8
+) -> tuple[F8, F8, F8]:
     """Poses in ``frames`` where exactly two markers are measured.
 
     The reference rotation ``ref`` (interpolated through the full poses around
@@ -532,18 +508,13 @@ def _two_marker_poses(
 
 @dataclass(frozen=True, eq=False)
 class _SegmentFill:
-    values: FloatArray  # (F, K, 3) NaN where not filled
-    write: NDArray[np.bool_]  # (F, K)
-    two_marker: NDArray[np.bool_]  # (F, K) filled from two markers
+    values: F8  # (F, K, 3) NaN where not filled
+    write: B1  # (F, K)
+    two_marker: B1  # (F, K) filled from two markers
 
 
 def _fill_segment(
-    points: FloatArray,
-    status: NDArray[np.uint8],
-    shape: FloatArray,
-    limit: int | None,
-    min_markers: int,
-    max_residual_m: float,
+    points: F8, status: U1, shape: F8, limit: int | None, min_markers: int, max_residual_m: float
 ) -> _SegmentFill:
     f, k = status.shape
     measured = (status == Status.MEASURED) & np.isfinite(points).all(axis=-1)
@@ -790,7 +761,7 @@ class _Filled:
         self.total = self.replaced = self.total_two = 0
 
     def write(
-        self, body: RigidBody, cols: NDArray[np.intp], result: _SegmentFill, record: dict[str, Any]
+        self, body: RigidBody, cols: IP, result: _SegmentFill, record: dict[str, Any]
     ) -> None:
         """Write one segment's fill into the columns ``cols`` (its markers); count it."""
         rows, sub = np.nonzero(result.write)

@@ -17,14 +17,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
+from opticap.model.arrays import F8
 from opticap.model.trajectories import Status, Trajectories
 
 __all__ = ["LabelSettings", "LabellingError", "measured", "quiet"]
-
-FloatArray = NDArray[np.float64]
 
 
 class LabellingError(OpticapError):
@@ -153,7 +151,7 @@ class LabelSettings:
                 raise ValueError(f"up: expected a non-zero 3-vector, got {self.up}")
 
 
-def measured(traj: Trajectories) -> FloatArray:
+def measured(traj: Trajectories) -> F8:
     """(F, K, 3) positions of MEASURED samples, NaN elsewhere."""
     return np.where((traj.status == Status.MEASURED)[..., None], traj.positions, np.nan)
 

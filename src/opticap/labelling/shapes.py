@@ -14,34 +14,29 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.labelling.kabsch import kabsch
 from opticap.labelling.pieces import PieceState
 from opticap.labelling.pose import similarity
 from opticap.labelling.rigid import learn_shape
+from opticap.model.arrays import F8, IP
 from opticap.model.markerset import MarkerSet
 
 __all__ = ["SegmentShape", "learn_shapes", "reidentify_frame"]
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 
 
 @dataclass(frozen=True, eq=False)
 class SegmentShape:
     """A segment's learned shape, with the parent's marker that anchors it."""
 
-    points: IntArray  # marker indices: the segment's markers, then the anchor if any
+    points: IP  # marker indices: the segment's markers, then the anchor if any
     n_own: int  # how many of ``points`` are the segment's own markers
     parent: int  # index of the parent's shape in the list, -1 for a root
-    shape: FloatArray  # (len(points), 3) metres, centred
+    shape: F8  # (len(points), 3) metres, centred
     learned: bool  # from the subject (oriented as in the reference frame), else the reference pose
 
 
-def learn_shapes(
-    named: FloatArray, markerset: MarkerSet, reference: FloatArray
-) -> list[SegmentShape]:
+def learn_shapes(named: F8, markerset: MarkerSet, reference: F8) -> list[SegmentShape]:
     """Each segment's shape (plus its anchor) from named positions ``(W, M, 3)``.
 
     Shapes start from one common frame (the one that sees most markers), so
@@ -135,7 +130,7 @@ def reidentify_frame(
         return {}
     where = where[seen_here]
     taken = np.zeros(len(pieces), dtype=bool)
-    poses: dict[int, FloatArray] = {}
+    poses: dict[int, F8] = {}
     proposals: dict[int, int] = {}
     current = named.copy()
     min_cos = math.cos(math.radians(max_turn_deg))

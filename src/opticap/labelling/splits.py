@@ -11,23 +11,16 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.labelling.pieces import Piece, PieceState, distance_z
 from opticap.labelling.settings import LabelSettings, quiet
+from opticap.model.arrays import F8, IP
 
 __all__ = ["split_breaks"]
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
-
 
 def split_breaks(
-    state: PieceState,
-    mean: FloatArray,
-    std: FloatArray,
-    settings: LabelSettings,
-    first_frame: int,
+    state: PieceState, mean: F8, std: F8, settings: LabelSettings, first_frame: int
 ) -> list[dict[str, Any]]:
     """Split labelled pieces where their distances break the model; returns the splits."""
     splits = []
@@ -110,12 +103,12 @@ def _cut(state: PieceState, idx: int, at: int) -> None:
 
 
 def _fit_error(
-    points: FloatArray,
+    points: F8,
     name: int,
-    rows: IntArray,
+    rows: IP,
     state: PieceState,
-    mean: FloatArray,
-    std: FloatArray,
+    mean: F8,
+    std: F8,
     skip: int,
     settings: LabelSettings,
 ) -> float:

@@ -17,16 +17,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.fileio import write_text
 from opticap.labelling.settings import LabellingError, LabelSettings, quiet
+from opticap.model.arrays import B1, F8, I8, IP
 from opticap.model.markerset import MarkerSet
 
 __all__ = ["SUBJECT_MODEL_VERSION", "SubjectModel", "adjacent", "learn_model", "model_matrices"]
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
 
 #: Version of the subject-model TOML layout.
 SUBJECT_MODEL_VERSION = 1
@@ -53,13 +51,13 @@ class SubjectModel:
 
     markerset: str
     markers: tuple[str, ...]
-    pairs: IntArray
-    mean_m: FloatArray
-    std_m: FloatArray
-    n_samples: NDArray[np.int64]
+    pairs: IP
+    mean_m: F8
+    std_m: F8
+    n_samples: I8
     source: str = ""
 
-    def matrices(self, settings: LabelSettings) -> tuple[FloatArray, FloatArray]:
+    def matrices(self, settings: LabelSettings) -> tuple[F8, F8]:
         """(M, M) mean and effective spread (NaN off the model), symmetric."""
         m = len(self.markers)
         mean = np.full((m, m), np.nan)
@@ -141,7 +139,7 @@ def _toml_str(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def adjacent(markerset: MarkerSet, *, joints: bool = True) -> NDArray[np.bool_]:
+def adjacent(markerset: MarkerSet, *, joints: bool = True) -> B1:
     """(M, M): markers in one segment or (``joints``) in two segments joined by a joint.
 
     A hand that rests by the thigh keeps its distance to it for a while; such
@@ -160,10 +158,7 @@ def adjacent(markerset: MarkerSet, *, joints: bool = True) -> NDArray[np.bool_]:
 
 
 def learn_model(
-    positions: FloatArray,
-    markerset: MarkerSet,
-    settings: LabelSettings | None = None,
-    source: str = "",
+    positions: F8, markerset: MarkerSet, settings: LabelSettings | None = None, source: str = ""
 ) -> SubjectModel:
     """Learn a subject model from labelled positions ``(F, M, 3)`` in the set's order.
 
@@ -200,11 +195,8 @@ def learn_model(
 
 
 def model_matrices(
-    model: SubjectModel,
-    reference: FloatArray,
-    settings: LabelSettings,
-    same_segment: NDArray[np.bool_],
-) -> tuple[FloatArray, FloatArray]:
+    model: SubjectModel, reference: F8, settings: LabelSettings, same_segment: B1
+) -> tuple[F8, F8]:
     """The model's (M, M) mean and spread, with near pairs of one segment that it
     lacks taken from the reference pose."""
     mean, std = model.matrices(settings)

@@ -52,6 +52,7 @@ from opticap.fileio import (
     save_npz,
     write_text,
 )
+from opticap.model.arrays import F4, F8, I2, I8, U1
 from opticap.model.blob_flags import KNOWN_BLOB_FLAGS, BlobFlag
 from opticap.model.blobs_csv import (
     CSV_BLOCK_LINES,
@@ -76,14 +77,7 @@ from opticap.progress import ProgressCallback
 if TYPE_CHECKING:
     from opticap.model.rig import Rig
 
-__all__ = [
-    "BLOBS_FORMAT_VERSION",
-    "CSV_COLUMNS",
-    "BlobFlag",
-    "Blobs",
-    "CsvScan",
-    "FrameIndex",
-]
+__all__ = ["BLOBS_FORMAT_VERSION", "CSV_COLUMNS", "BlobFlag", "Blobs", "CsvScan", "FrameIndex"]
 
 logger = logging.getLogger(__name__)
 
@@ -93,7 +87,7 @@ BLOBS_FORMAT_VERSION = 1
 
 
 class _CameraLike(Protocol):
-    def undistort_px(self, xy_px: NDArray[np.float64]) -> NDArray[np.float64]: ...
+    def undistort_px(self, xy_px: F8) -> F8: ...
 
 
 # ---------------------------------------------------------------------------- Blobs
@@ -156,15 +150,15 @@ class Blobs(FrameTable):
         "flags",
     )
 
-    frame: NDArray[np.int64]
-    camera: NDArray[np.int16]
-    x: NDArray[np.float64]
-    y: NDArray[np.float64]
-    xu: NDArray[np.float64]
-    yu: NDArray[np.float64]
-    area: NDArray[np.float32]
-    count: NDArray[np.uint8]
-    flags: NDArray[np.uint8]
+    frame: I8
+    camera: I2
+    x: F8
+    y: F8
+    xu: F8
+    yu: F8
+    area: F4
+    count: U1
+    flags: U1
     camera_names: tuple[str, ...]
     metadata: dict[str, Any]
 
@@ -367,12 +361,12 @@ class Blobs(FrameTable):
         return slice(lo, hi)
 
     @property
-    def xy_px(self) -> NDArray[np.float64]:
+    def xy_px(self) -> F8:
         """(N, 2) float64: distorted pixel centroids (a new array)."""
         return np.column_stack([self.x, self.y])
 
     @property
-    def xy_ideal_px(self) -> NDArray[np.float64]:
+    def xy_ideal_px(self) -> F8:
         """(N, 2) float64: ideal (undistorted) pixel centroids, NaN where not computed."""
         return np.column_stack([self.xu, self.yu])
 

@@ -26,6 +26,7 @@ from numpy.typing import DTypeLike, NDArray
 
 from opticap.errors import DataFileError
 from opticap.fileio import natural_key
+from opticap.model.arrays import I2
 from opticap.model.blob_flags import KNOWN_BLOB_FLAGS
 from opticap.model.table import check_names
 from opticap.progress import ProgressCallback
@@ -150,7 +151,7 @@ class CsvReader:
             return tuple(sorted(set(self._names().values()), key=natural_key))
         return check_names(camera_names, "camera_names")
 
-    def camera_lut(self, order: Sequence[str]) -> NDArray[np.int16]:
+    def camera_lut(self, order: Sequence[str]) -> I2:
         """Camera index in ``order`` of each raw code seen so far; a camera not in
         ``order`` is a :class:`DataFileError` naming its first line."""
         index = {name: i for i, name in enumerate(order)}
@@ -281,8 +282,7 @@ def _parse_csv_block(
         if np.any(np.isnan(xu) != np.isnan(yu)):
             i = int(np.flatnonzero(np.isnan(xu) != np.isnan(yu))[0])
             raise DataFileError(
-                f"line {line_of(i)}, column 'yu': xu and yu must both be given or both empty",
-                path,
+                f"line {line_of(i)}, column 'yu': xu and yu must both be given or both empty", path
             )
     return data
 

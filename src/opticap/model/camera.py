@@ -26,8 +26,9 @@ from typing import Any, Literal
 
 import numba
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from opticap.model.arrays import B1, F8
 from opticap.model.geometry import fisheye_theta_d, opencv_distort
 
 __all__ = ["Camera", "CameraModelError", "DistortionModel", "rodrigues"]
@@ -53,7 +54,7 @@ class CameraModelError(ValueError):
         super().__init__(f"field {field!r}: {message}")
 
 
-def _as_array(value: ArrayLike, field: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
+def _as_array(value: ArrayLike, field: str, shape: tuple[int, ...]) -> F8:
     try:
         array = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -66,7 +67,7 @@ def _as_array(value: ArrayLike, field: str, shape: tuple[int, ...]) -> NDArray[n
     return array
 
 
-def rodrigues(R: ArrayLike) -> NDArray[np.float64]:
+def rodrigues(R: ArrayLike) -> F8:
     """Rodrigues vector (axis times angle, radians) of a rotation matrix.
 
     Uses SciPy's quaternion route, which stays accurate near 180 degrees.
@@ -76,7 +77,7 @@ def rodrigues(R: ArrayLike) -> NDArray[np.float64]:
     return np.asarray(Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec())
 
 
-def _check_rotation(R: NDArray[np.float64], field: str) -> None:
+def _check_rotation(R: F8, field: str) -> None:
     orthogonality = float(np.max(np.abs(R @ R.T - np.eye(3))))
     if orthogonality > 1e-6:
         raise CameraModelError(
@@ -113,10 +114,10 @@ class Camera:
 
     name: str
     size: tuple[int, int]
-    K: NDArray[np.float64]
-    dist: NDArray[np.float64]
-    R_cam_from_world: NDArray[np.float64] = field(default_factory=lambda: np.eye(3))
-    t_cam_from_world: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    K: F8
+    dist: F8
+    R_cam_from_world: F8 = field(default_factory=lambda: np.eye(3))
+    t_cam_from_world: F8 = field(default_factory=lambda: np.zeros(3))
     model: DistortionModel = "opencv"
 
     def __post_init__(self) -> None:
@@ -165,19 +166,19 @@ class Camera:
         return self.size[1]
 
     @property
-    def center_world(self) -> NDArray[np.float64]:
+    def center_world(self) -> F8:
         """(3,) camera centre in the world frame, metres."""
         return np.asarray(-self.R_cam_from_world.T @ self.t_cam_from_world)
 
     @property
-    def P(self) -> NDArray[np.float64]:
+    def P(self) -> F8:
         """(3, 4) projection matrix ``K [R | t]`` from world points to ideal pixels."""
         return np.asarray(
             self.K @ np.hstack([self.R_cam_from_world, self.t_cam_from_world[:, None]])
         )
 
     @property
-    def T_cam_from_world(self) -> NDArray[np.float64]:
+    def T_cam_from_world(self) -> F8:
         """(4, 4) homogeneous world-to-camera transform."""
         T = np.eye(4)
         T[:3, :3] = self.R_cam_from_world
@@ -185,7 +186,7 @@ class Camera:
         return T
 
     @property
-    def rvec(self) -> NDArray[np.float64]:
+    def rvec(self) -> F8:
         """(3,) Rodrigues vector of ``R_cam_from_world``."""
         return rodrigues(self.R_cam_from_world)
 
@@ -195,13 +196,13 @@ class Camera:
 
         return replace(self, **changes)
 
-    def world_to_cam(self, points_world: ArrayLike) -> NDArray[np.float64]:
+    def world_to_cam(self, points_world: ArrayLike) -> F8:
         """World points to the camera frame: ``(N, 3)`` metres to ``(N, 3)`` metres."""
         X = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
         return np.asarray(X @ self.R_cam_from_world.T + self.t_cam_from_world)
 
     # ------------------------------------------------------------------ distortion
-    def distort(self, xy_norm: ArrayLike) -> NDArray[np.float64]:
+    def distort(self, xy_norm: ArrayLike) -> F8:
         """Normalised coordinates to distorted pixels.
 
         Parameters
@@ -218,9 +219,7 @@ class Camera:
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         return np.stack([fx * xd[0] + cx, fy * xd[1] + cy], axis=1)
 
-    def _distort_norm(
-        self, x: NDArray[np.float64], y: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def _distort_norm(self, x: F8, y: F8) -> tuple[F8, F8]:
         if self.model == "fisheye":
             k1, k2, k3, k4 = self.dist
             r = np.hypot(x, y)
@@ -230,7 +229,7 @@ class Camera:
         k1, k2, p1, p2, k3 = self.dist
         return opencv_distort(x, y, k1, k2, p1, p2, k3)
 
-    def distortion_jacobian(self, xy_norm: ArrayLike) -> NDArray[np.float64]:
+    def distortion_jacobian(self, xy_norm: ArrayLike) -> F8:
         """Derivative of distorted normalised coordinates by undistorted ones.
 
         Returns
@@ -268,7 +267,7 @@ class Camera:
         J[:, 1, 1] = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
         return J
 
-    def undistort(self, xy_px: ArrayLike) -> NDArray[np.float64]:
+    def undistort(self, xy_px: ArrayLike) -> F8:
         """Distorted pixels to normalised coordinates (inverse of :meth:`distort`).
 
         Newton's method on the distortion model, so that distorting the result
@@ -316,7 +315,7 @@ class Camera:
         xy[bad] = np.nan
         return xy
 
-    def _undistort_opencv(self, target: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _undistort_opencv(self, target: F8) -> F8:
         """:meth:`undistort` for the OpenCV model: Newton's method point by point, compiled.
 
         A point has converged when distorting its estimate reproduces its pixel to
@@ -331,27 +330,27 @@ class Camera:
         return out
 
     # ------------------------------------------------------------------ pixels and points
-    def ideal_px(self, xy_norm: ArrayLike) -> NDArray[np.float64]:
+    def ideal_px(self, xy_norm: ArrayLike) -> F8:
         """Normalised coordinates to ideal (undistorted) pixels, ``K @ (x, y, 1)``."""
         xy = np.asarray(xy_norm, dtype=np.float64).reshape(-1, 2)
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         return np.stack([fx * xy[:, 0] + cx, fy * xy[:, 1] + cy], axis=1)
 
-    def norm_from_ideal_px(self, xy_ideal_px: ArrayLike) -> NDArray[np.float64]:
+    def norm_from_ideal_px(self, xy_ideal_px: ArrayLike) -> F8:
         """Ideal pixels to normalised coordinates."""
         xy = np.asarray(xy_ideal_px, dtype=np.float64).reshape(-1, 2)
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         return np.stack([(xy[:, 0] - cx) / fx, (xy[:, 1] - cy) / fy], axis=1)
 
-    def undistort_px(self, xy_px: ArrayLike) -> NDArray[np.float64]:
+    def undistort_px(self, xy_px: ArrayLike) -> F8:
         """Distorted pixels to ideal pixels: ``(N, 2)`` to ``(N, 2)``, NaN where not invertible."""
         return self.ideal_px(self.undistort(xy_px))
 
-    def distort_ideal_px(self, xy_ideal_px: ArrayLike) -> NDArray[np.float64]:
+    def distort_ideal_px(self, xy_ideal_px: ArrayLike) -> F8:
         """Ideal pixels to distorted pixels."""
         return self.distort(self.norm_from_ideal_px(xy_ideal_px))
 
-    def project(self, points_world: ArrayLike) -> NDArray[np.float64]:
+    def project(self, points_world: ArrayLike) -> F8:
         """Project world points to distorted pixels.
 
         Agrees with ``cv2.projectPoints`` (``cv2.fisheye.projectPoints`` for the
@@ -371,7 +370,7 @@ class Camera:
             xy = X[:, :2] / np.where(z > 0, z, np.nan)[:, None]
         return self.distort(xy)
 
-    def project_ideal(self, points_world: ArrayLike) -> NDArray[np.float64]:
+    def project_ideal(self, points_world: ArrayLike) -> F8:
         """Project world points to ideal pixels (no distortion); NaN behind the camera."""
         X = self.world_to_cam(points_world)
         z = X[:, 2]
@@ -379,7 +378,7 @@ class Camera:
             xy = X[:, :2] / np.where(z > 0, z, np.nan)[:, None]
         return self.ideal_px(xy)
 
-    def rays(self, xy_px: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def rays(self, xy_px: ArrayLike) -> tuple[F8, F8]:
         """Back-project distorted pixels to rays in the world frame.
 
         Returns
@@ -391,7 +390,7 @@ class Camera:
         xy = self.undistort(xy_px)
         return self.rays_from_norm(xy)
 
-    def rays_from_norm(self, xy_norm: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def rays_from_norm(self, xy_norm: ArrayLike) -> tuple[F8, F8]:
         """Rays in the world frame through normalised image coordinates."""
         xy = np.asarray(xy_norm, dtype=np.float64).reshape(-1, 2)
         d_cam = np.column_stack([xy, np.ones(len(xy))])
@@ -400,7 +399,7 @@ class Camera:
         origins = np.broadcast_to(self.center_world, d_world.shape).copy()
         return origins, d_world
 
-    def in_image(self, xy_px: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
+    def in_image(self, xy_px: ArrayLike, margin: float = 0.0) -> B1:
         """Whether pixels lie inside the image (pixel centres from 0 to size - 1).
 
         ``margin`` widens (positive) or narrows (negative) the accepted band, pixels.
@@ -425,10 +424,7 @@ class Camera:
 
 @numba.njit(cache=True, nogil=True)
 def _newton_opencv(
-    target: NDArray[np.float64],
-    dist: tuple[float, float, float, float, float],
-    focal2: tuple[float, float],
-    out: NDArray[np.float64],
+    target: F8, dist: tuple[float, float, float, float, float], focal2: tuple[float, float], out: F8
 ) -> None:  # pragma: no cover - compiled
     """Undistort normalised ``target`` (N, 2) into ``out`` (N, 2): Newton per point, NaN if not.
 

@@ -23,7 +23,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from opticap.model.arrays import F8
 
 __all__ = [
     "fisheye_theta_d",
@@ -35,22 +37,20 @@ __all__ = [
     "skew",
 ]
 
-_F8 = NDArray[np.float64]
 
-
-def skew(v: ArrayLike) -> _F8:
+def skew(v: ArrayLike) -> F8:
     """The (3, 3) cross-product matrix ``[v]x`` with ``[v]x @ w == cross(v, w)``."""
     x, y, z = np.asarray(v, dtype=np.float64).reshape(3)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def rotation_about(axis: ArrayLike, angle: float) -> _F8:
+def rotation_about(axis: ArrayLike, angle: float) -> F8:
     """The rotation by ``angle`` about the unit vector ``axis`` (Rodrigues' formula)."""
     k = skew(axis)
     return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
 
 
-def rotation_from_rodrigues(rvec: ArrayLike) -> _F8:
+def rotation_from_rodrigues(rvec: ArrayLike) -> F8:
     """Rotation matrix of a Rodrigues (axis times angle, radians) vector, as ``cv2.Rodrigues``.
 
     Parameters
@@ -69,7 +69,7 @@ def rotation_from_rodrigues(rvec: ArrayLike) -> _F8:
     return rotation_about(r / angle, angle)
 
 
-def rotation_between(a: ArrayLike, b: ArrayLike) -> _F8:
+def rotation_between(a: ArrayLike, b: ArrayLike) -> F8:
     """The smallest rotation taking unit vector ``a`` to unit vector ``b``.
 
     Opposite vectors: a half turn about an axis at right angles to ``a`` (x
@@ -113,9 +113,7 @@ def fisheye_theta_d(theta: Any, k1: Any, k2: Any, k3: Any, k4: Any) -> Any:
     return theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
 
 
-def look_at(
-    eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) -> tuple[F8, F8]:
     """World-to-camera rotation and translation of a camera at ``eye`` looking at ``target``.
 
     The image's x axis is horizontal and its y axis points down (towards

@@ -44,9 +44,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.errors import MarkerSetError
+from opticap.model.arrays import F8, IP
 
 __all__ = [
     "BUILTIN_MARKERSETS",
@@ -61,7 +62,6 @@ __all__ = [
     "parse_markerset",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: Names of the marker sets shipped in ``opticap/data/markersets``.
 BUILTIN_MARKERSETS: tuple[str, ...] = ("seed10", "cmu41", "pig_lower", "pig_full", "davis")
@@ -92,7 +92,7 @@ _JOINT_KEYS = {"name", "parent", "child"}
 _TOP_KEYS = {"markerset", "reference", "segments", "joints"}
 
 
-def _readonly(array: ArrayLike, shape_tail: tuple[int, ...]) -> FloatArray:
+def _readonly(array: ArrayLike, shape_tail: tuple[int, ...]) -> F8:
     out = np.array(array, dtype=np.float64)
     if out.ndim != 1 + len(shape_tail) or out.shape[1:] != shape_tail:
         raise ValueError(f"expected shape (N, {', '.join(map(str, shape_tail))}), got {out.shape}")
@@ -122,7 +122,7 @@ class Segment:
     name: str
     markers: tuple[str, ...]
     rigid: bool
-    positions_m: FloatArray | None
+    positions_m: F8 | None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "markers", tuple(self.markers))
@@ -169,7 +169,7 @@ class MarkerSet:
     name: str
     description: str
     markers: tuple[str, ...]
-    reference_m: FloatArray
+    reference_m: F8
     segments: tuple[Segment, ...]
     pairs: tuple[tuple[str, str], ...]
     joints: tuple[Joint, ...]
@@ -227,7 +227,7 @@ class MarkerSet:
         self.index(name)
         return tuple(s for s in self.segments if name in s.markers)
 
-    def segment_pairs(self, rigid: bool | None = None) -> NDArray[np.intp]:
+    def segment_pairs(self, rigid: bool | None = None) -> IP:
         """Every pair of markers that share a segment.
 
         Parameters
@@ -254,7 +254,7 @@ class MarkerSet:
             return np.empty((0, 2), dtype=np.intp)
         return np.unique(np.concatenate(chunks), axis=0).astype(np.intp)
 
-    def reference_distances_m(self) -> FloatArray:
+    def reference_distances_m(self) -> F8:
         """(M, M) float64, metres: distances between the markers in the reference pose."""
         diff = self.reference_m[:, None, :] - self.reference_m[None, :, :]
         return np.asarray(np.linalg.norm(diff, axis=-1), dtype=np.float64)
@@ -311,7 +311,7 @@ def _num(value: float) -> str:
     return repr(float(value))
 
 
-def _vec(values: FloatArray) -> str:
+def _vec(values: F8) -> str:
     return "[" + ", ".join(_num(v) for v in values) + "]"
 
 

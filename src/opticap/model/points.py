@@ -28,13 +28,12 @@ The table is immutable (read-only arrays); operations return new tables.
 from __future__ import annotations
 
 import enum
-import logging
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.errors import DataFileError
 from opticap.fileio import (
@@ -46,6 +45,7 @@ from opticap.fileio import (
     save_npz,
     write_text,
 )
+from opticap.model.arrays import F8, I2, I8, U1
 from opticap.model.table import (
     FrameTable,
     as_float_column,
@@ -60,7 +60,6 @@ if TYPE_CHECKING:
 
 __all__ = ["POINTS_CSV_COLUMNS", "POINTS_FORMAT_VERSION", "PointFlag", "Points"]
 
-logger = logging.getLogger(__name__)
 
 #: Version of the NPZ layout that :meth:`Points.save` writes and :meth:`Points.load` reads.
 POINTS_FORMAT_VERSION = 1
@@ -134,13 +133,13 @@ class Points(FrameTable):
         "flags",
     )
 
-    frame: NDArray[np.int64]
-    points_world: NDArray[np.float64]
-    residual_px: NDArray[np.float64]
-    residual_mm: NDArray[np.float64]
-    n_cameras: NDArray[np.int16]
-    blob_rows: NDArray[np.int64]
-    flags: NDArray[np.uint8]
+    frame: I8
+    points_world: F8
+    residual_px: F8
+    residual_mm: F8
+    n_cameras: I2
+    blob_rows: I8
+    flags: U1
     camera_names: tuple[str, ...]
     metadata: dict[str, Any]
 
@@ -316,7 +315,7 @@ class Points(FrameTable):
                 f"no camera {name!r} in the points (cameras: {list(self.camera_names)})"
             ) from None
 
-    def blob_rows_of(self, name: str) -> NDArray[np.int64]:
+    def blob_rows_of(self, name: str) -> I8:
         """(N,) int64: the Blobs row each point took from camera ``name``, -1 where none."""
         return self.blob_rows[:, self.camera_index(name)]
 

@@ -21,8 +21,9 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from opticap.model.arrays import F8
 from opticap.model.camera import Camera
 from opticap.model.geometry import skew
 
@@ -31,7 +32,7 @@ __all__ = ["R_WORLD_FROM_FLOOR_BOARD", "Rig", "WorldFrame"]
 #: Orientation of a calibration board lying face up on the floor: board x along world
 #: +x, board y along world -y, board z (into the printed face) down into the floor.
 #: (OpenCV's board frame has y down the pattern; see docs/conventions.md.)
-R_WORLD_FROM_FLOOR_BOARD: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
+R_WORLD_FROM_FLOOR_BOARD: F8 = np.diag([1.0, -1.0, -1.0])
 R_WORLD_FROM_FLOOR_BOARD.setflags(write=False)
 
 WorldDefinition = Literal["floor", "upright-board", "wand", "vendor", "synthetic", "unknown"]
@@ -140,19 +141,19 @@ class Rig:
         )
 
     # ------------------------------------------------------------------ epipolar geometry
-    def relative_pose(self, a: str, b: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def relative_pose(self, a: str, b: str) -> tuple[F8, F8]:
         """Pose of camera ``b`` relative to camera ``a``: ``x_b = R @ x_a + t`` (camera frames)."""
         ca, cb = self[a], self[b]
         R = cb.R_cam_from_world @ ca.R_cam_from_world.T
         t = cb.t_cam_from_world - R @ ca.t_cam_from_world
         return R, t
 
-    def essential(self, a: str, b: str) -> NDArray[np.float64]:
+    def essential(self, a: str, b: str) -> F8:
         """Essential matrix ``E_b_from_a = [t]x R`` on normalised coordinates."""
         R, t = self.relative_pose(a, b)
         return skew(t) @ R
 
-    def fundamental(self, a: str, b: str) -> NDArray[np.float64]:
+    def fundamental(self, a: str, b: str) -> F8:
         """Fundamental matrix ``F_b_from_a`` on ideal pixels: ``x_b^T F x_a = 0``.
 
         ``F = K_b^-T [t]x R K_a^-1``, scaled to unit Frobenius norm.
@@ -161,7 +162,7 @@ class Rig:
         F = np.linalg.inv(cb.K).T @ self.essential(a, b) @ np.linalg.inv(ca.K)
         return np.asarray(F / np.linalg.norm(F))
 
-    def epipolar_lines(self, a: str, b: str, xy_ideal_px_a: ArrayLike) -> NDArray[np.float64]:
+    def epipolar_lines(self, a: str, b: str, xy_ideal_px_a: ArrayLike) -> F8:
         """Epipolar lines in camera ``b`` of ideal pixels of camera ``a``.
 
         Returns
@@ -176,7 +177,7 @@ class Rig:
         norm = np.hypot(lines[:, 0], lines[:, 1])
         return np.asarray(lines / norm[:, None])
 
-    def epipole(self, a: str, b: str) -> NDArray[np.float64]:
+    def epipole(self, a: str, b: str) -> F8:
         """(2,) where camera ``a``'s centre appears in camera ``b``, ideal pixels.
 
         Coordinates are huge (or infinite) when the centre lies nearly in camera
@@ -188,7 +189,7 @@ class Rig:
             xy = X[:2] / X[2]
         return self[b].ideal_px(xy)[0]
 
-    def project(self, points_world: ArrayLike) -> NDArray[np.float64]:
+    def project(self, points_world: ArrayLike) -> F8:
         """Project world points into every camera: ``(C, N, 2)`` distorted pixels, rig order."""
         return np.stack([cam.project(points_world) for cam in self.cameras])
 

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
 
 from opticap.fileio import json_default
+from opticap.model.arrays import I8
 
 __all__ = [
     "FrameIndex",
@@ -52,7 +53,7 @@ class FrameIndex:
         Rows ``starts[k]:stops[k]`` belong to ``frames[k]``.
     """
 
-    def __init__(self, frame: NDArray[np.int64]) -> None:
+    def __init__(self, frame: I8) -> None:
         frame = np.asarray(frame, dtype=np.int64)
         if frame.ndim != 1:
             raise ValueError(f"frame: expected a 1-D array, got shape {frame.shape}")
@@ -64,9 +65,9 @@ class FrameIndex:
         )
         stops = np.concatenate([change, [len(frame)]]).astype(np.int64) if len(frame) else starts
         self._frame = frame
-        self.frames: NDArray[np.int64] = frame[starts]
-        self.starts: NDArray[np.int64] = starts
-        self.stops: NDArray[np.int64] = stops
+        self.frames: I8 = frame[starts]
+        self.starts: I8 = starts
+        self.stops: I8 = stops
         for a in (self.frames, self.starts, self.stops):
             a.setflags(write=False)
 
@@ -191,7 +192,7 @@ def readonly(a: NDArray[Any]) -> NDArray[Any]:
     return a
 
 
-def frame_camera_sorted(frame: NDArray[np.int64], camera: NDArray[Any]) -> bool:
+def frame_camera_sorted(frame: I8, camera: NDArray[Any]) -> bool:
     if len(frame) < 2:
         return True
     df = np.diff(frame)
@@ -208,7 +209,7 @@ class FrameTable:
 
     _COLUMNS: ClassVar[tuple[str, ...]] = ()
     _ATTRIBUTES: ClassVar[tuple[str, ...]] = ("camera_names", "metadata")
-    frame: NDArray[np.int64]
+    frame: I8
 
     @classmethod
     def _trusted(cls, **values: Any) -> Self:
@@ -244,7 +245,7 @@ class FrameTable:
         return FrameIndex(self.frame)
 
     @property
-    def frames(self) -> NDArray[np.int64]:
+    def frames(self) -> I8:
         """(K,) int64: the frame numbers that have rows, ascending."""
         return self.frame_index.frames
 

@@ -30,7 +30,6 @@ Frame arguments (:meth:`Trajectories.slice_frames`,
 from __future__ import annotations
 
 import enum
-import logging
 import math
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -50,11 +49,11 @@ from opticap.fileio import (
     save_npz,
     write_text_chunks,
 )
+from opticap.model.arrays import B1, F8, I2, I8, U1
 from opticap.model.table import check_metadata, check_names
 
 __all__ = ["TRAJECTORIES_FORMAT_VERSION", "Status", "Trajectories", "track_id"]
 
-logger = logging.getLogger(__name__)
 
 #: Version of the NPZ layout that :meth:`Trajectories.save` writes and
 #: :meth:`Trajectories.load` reads.
@@ -130,7 +129,7 @@ def _frozen(arr: NDArray[Any]) -> bool:
     return not isinstance(a, bytearray | memoryview)
 
 
-def _first_true(mask: NDArray[np.bool_]) -> tuple[int, ...]:
+def _first_true(mask: B1) -> tuple[int, ...]:
     return tuple(int(i) for i in np.argwhere(mask)[0])
 
 
@@ -178,15 +177,15 @@ class Trajectories:
     [0.1, 0.11, 0.12, 0.13]
     """
 
-    positions: NDArray[np.float64]
+    positions: F8
     marker_ids: tuple[str, ...]
-    status: NDArray[np.uint8]
-    residual_px: NDArray[np.float64]
-    residual_mm: NDArray[np.float64]
-    n_cameras: NDArray[np.int16]
+    status: U1
+    residual_px: F8
+    residual_mm: F8
+    n_cameras: I2
     frame_rate: float
     first_frame: int
-    labelled: NDArray[np.bool_]
+    labelled: B1
     metadata: dict[str, Any]
 
     def __init__(
@@ -393,17 +392,17 @@ class Trajectories:
         return len(self.marker_ids)
 
     @property
-    def frames(self) -> NDArray[np.int64]:
+    def frames(self) -> I8:
         """(F,) int64: take frame number of each row."""
         return np.arange(self.first_frame, self.first_frame + self.n_frames, dtype=np.int64)
 
     @property
-    def times_s(self) -> NDArray[np.float64]:
+    def times_s(self) -> F8:
         """(F,) float64: time of each row in seconds, ``frame / frame_rate`` (frame 0 at t = 0)."""
         return self.frames / self.frame_rate
 
     @property
-    def present(self) -> NDArray[np.bool_]:
+    def present(self) -> B1:
         """(F, M) bool: where the status is not MISSING."""
         return np.asarray(self.status != Status.MISSING)
 
@@ -429,7 +428,7 @@ class Trajectories:
             shown = list(self.marker_ids[:10]) + (["..."] if self.n_markers > 10 else [])
             raise KeyError(f"no marker {marker!r} (markers: {shown})") from None
 
-    def marker(self, name: str) -> NDArray[np.float64]:
+    def marker(self, name: str) -> F8:
         """(F, 3) float64 positions of one marker, metres (a read-only view)."""
         return self.positions[:, self.index(name)]
 

@@ -48,6 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 from opticap.errors import OpticapError
 from opticap.io.frames import Frame, FrameSource, SyncedTake
 from opticap.io.video import VideoWriter
+from opticap.model.arrays import B1, F8, I8, U1
 from opticap.model.blobs import BlobFlag, Blobs
 from opticap.model.camera import Camera
 from opticap.model.rig import Rig
@@ -151,18 +152,12 @@ def _check_scale(scale: float) -> float:
     return float(scale)
 
 
-def _fixed(xy: NDArray[np.float64]) -> list[tuple[int, int]]:
+def _fixed(xy: F8) -> list[tuple[int, int]]:
     """(N, 2) points in output pixels as cv2's fixed-point coordinates (``shift=_SHIFT``)."""
     return [(int(a), int(b)) for a, b in np.rint(xy * _ONE).astype(np.int64).tolist()]
 
 
-def _text(
-    image: NDArray[np.uint8],
-    text: str,
-    origin: tuple[int, int],
-    colour: Colour,
-    font_scale: float,
-) -> None:
+def _text(image: U1, text: str, origin: tuple[int, int], colour: Colour, font_scale: float) -> None:
     """Text with a dark shadow, readable on bright and dark backgrounds."""
     # (a thicker dark copy as outline would not do: Hershey glyphs advance with the thickness)
     shadow = (origin[0] + 1, origin[1] + 1)
@@ -170,7 +165,7 @@ def _text(
     cv2.putText(image, text, origin, _FONT, font_scale, colour, 1, cv2.LINE_AA)
 
 
-def _as_bgr(image: NDArray[np.uint8], camera: Camera) -> NDArray[np.uint8]:
+def _as_bgr(image: U1, camera: Camera) -> U1:
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
         raise OpticapError(
             f"image must be a uint8 array, got {getattr(image, 'dtype', type(image).__name__)}"
@@ -194,7 +189,7 @@ def _as_bgr(image: NDArray[np.uint8], camera: Camera) -> NDArray[np.uint8]:
 class _Canvas:
     """The output image being drawn on, and the sizes of what is drawn, output px."""
 
-    out: NDArray[np.uint8]
+    out: U1
     sx: float  # output over source pixels, x
     sy: float  # output over source pixels, y
     mean_s: float
@@ -202,14 +197,14 @@ class _Canvas:
     arm: float  # half-length of a cross
     thick: int
 
-    def to_out(self, xy_px: NDArray[np.float64]) -> NDArray[np.float64]:
+    def to_out(self, xy_px: F8) -> F8:
         """(N, 2) source pixels in output pixels."""
         # pixel centres map to pixel centres: (0, 0) is the centre of the top-left pixel
         sx, sy = self.sx, self.sy
         return np.column_stack([(xy_px[:, 0] + 0.5) * sx - 0.5, (xy_px[:, 1] + 0.5) * sy - 0.5])
 
 
-def _canvas(image: NDArray[np.uint8], camera: Camera, scale: float) -> _Canvas:
+def _canvas(image: U1, camera: Camera, scale: float) -> _Canvas:
     """A copy of the camera's image at the output size (enlarged by repeating pixels)."""
     bgr = _as_bgr(image, camera)
     out_w, out_h = _output_size(camera.size, scale)
@@ -236,9 +231,9 @@ def _canvas(image: NDArray[np.uint8], camera: Camera, scale: float) -> _Canvas:
 class _CameraBlobs:
     """One camera's blobs of the frame (empty without a table or without the camera)."""
 
-    xy: NDArray[np.float64]  # (B, 2) distorted px
-    area: NDArray[np.float64]  # (B,) px^2
-    merged: NDArray[np.bool_]  # (B,)
+    xy: F8  # (B, 2) distorted px
+    area: F8  # (B,) px^2
+    merged: B1  # (B,)
     count: NDArray[Any]  # (B,) markers in each blob
     given: bool  # the table has the camera: a marker without a blob is unseen
 
@@ -263,9 +258,7 @@ def _camera_blobs(blobs_of_frame: Blobs | None, camera: Camera) -> _CameraBlobs:
     )
 
 
-def _draw_blobs(
-    canvas: _Canvas, blobs: _CameraBlobs
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _draw_blobs(canvas: _Canvas, blobs: _CameraBlobs) -> tuple[F8, F8]:
     """Rings at the blobs; returns their centres (output px) and radii (source px)."""
     out, merged = canvas.out, blobs.merged
     radius_src = np.where(np.isfinite(blobs.area), np.sqrt(np.nan_to_num(blobs.area) / np.pi), 0.0)
@@ -287,7 +280,7 @@ def _draw_blobs(
 
 def _marker_states(
     positions: ArrayLike, ids: Sequence[str] | None, status: ArrayLike | None
-) -> tuple[NDArray[np.float64], list[str], NDArray[np.uint8], NDArray[np.bool_]]:
+) -> tuple[F8, list[str], U1, B1]:
     """The checked positions (M, 3), ids, statuses (M,) and present (M,) of the markers."""
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
@@ -308,9 +301,7 @@ def _marker_states(
     return pos, marker_ids, st, finite & (st != Status.MISSING)
 
 
-def _project_markers(
-    camera: Camera, pos: NDArray[np.float64], present: NDArray[np.bool_]
-) -> NDArray[np.float64]:
+def _project_markers(camera: Camera, pos: F8, present: B1) -> F8:
     """(M, 2) distorted px of the present markers; NaN for the others."""
     xy = np.full((len(pos), 2), np.nan)
     if np.count_nonzero(present):
@@ -323,12 +314,7 @@ def _project_markers(
     return xy
 
 
-def _nearest_blobs(
-    xy_view: NDArray[np.float64],
-    blobs: _CameraBlobs,
-    radius_src: NDArray[np.float64],
-    match_px: float,
-) -> NDArray[np.int64]:
+def _nearest_blobs(xy_view: F8, blobs: _CameraBlobs, radius_src: F8, match_px: float) -> I8:
     """Per marker in view, its nearest blob within the gate; -1 none."""
     nearest = np.full(len(xy_view), -1, dtype=np.int64)
     if len(xy_view) and len(blobs.xy):
@@ -342,13 +328,7 @@ def _nearest_blobs(
     return nearest
 
 
-def _draw_crosses(
-    canvas: _Canvas,
-    marker_out: NDArray[np.float64],
-    st_view: NDArray[np.uint8],
-    nearest: NDArray[np.int64],
-    blob_out: NDArray[np.float64],
-) -> None:
+def _draw_crosses(canvas: _Canvas, marker_out: F8, st_view: U1, nearest: I8, blob_out: F8) -> None:
     """A cross per marker in view and a line to its blob, in its status's colour."""
     arm, out = canvas.arm, canvas.out
     seen = nearest >= 0
@@ -371,8 +351,8 @@ def _draw_markers(
     canvas: _Canvas,
     camera: Camera,
     blobs: _CameraBlobs,
-    blob_out: NDArray[np.float64],
-    radius_src: NDArray[np.float64],
+    blob_out: F8,
+    radius_src: F8,
     markers: tuple[ArrayLike, Sequence[str] | None, ArrayLike | None],
     settings: OverlaySettings,
 ) -> tuple[int, int, int]:
@@ -413,7 +393,7 @@ def _draw_header(canvas: _Canvas, parts: list[str]) -> None:
 
 
 def draw_overlay(
-    image: NDArray[np.uint8],
+    image: U1,
     camera: Camera,
     blobs_of_frame: Blobs | None,
     positions: ArrayLike | None,
@@ -423,7 +403,7 @@ def draw_overlay(
     header: str | None = None,
     scale: float = 1.0,
     settings: OverlaySettings | None = None,
-) -> NDArray[np.uint8]:
+) -> U1:
     """Draw one frame's blobs and reprojected markers on a camera image.
 
     Parameters

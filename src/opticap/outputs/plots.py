@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.fileio import write_bytes
+from opticap.model.arrays import F8, I8
 from opticap.model.trajectories import Status, Trajectories
 from opticap.outputs.quality import RESIDUAL_BIN_PX, Quality, Reprojection, ReprojectionSummary
 
@@ -221,9 +221,7 @@ def _residual_summary(quality: Quality, path: str | Path) -> Path:
     return _save(fig, path)
 
 
-def _coverage_grid(
-    rig: Rig, height_m: float, half_m: float, n: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+def _coverage_grid(rig: Rig, height_m: float, half_m: float, n: int) -> tuple[F8, F8, I8]:
     xs = np.linspace(-half_m, half_m, n)
     gx, gy = np.meshgrid(xs, xs)
     pts = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, height_m)])
@@ -261,7 +259,7 @@ def plot_coverage(rig: Rig, path: str | Path, traj: Trajectories | None = None) 
     centres = np.array([cam.center_world for cam in rig.cameras])
     half = float(np.max(np.abs(centres[:, :2]))) * 1.1 if len(centres) else 3.0
     half = max(half, 1.0)
-    footprint: NDArray[np.float64] | None = None
+    footprint: F8 | None = None
     if traj is not None:
         step = _frame_step(traj.n_frames)  # a long take: every step-th frame
         footprint = traj.positions[::step][traj.present[::step]]

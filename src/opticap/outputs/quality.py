@@ -33,7 +33,6 @@ Marker figures (per marker id)
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -86,8 +85,6 @@ __all__ = [
     "summarise",
     "summarise_reprojection",
 ]
-
-logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.trajectories import Status, Trajectories
 from opticap.outputs.reprojection import ReprojectionSummary
 
@@ -66,13 +66,13 @@ class MarkerQuality:
     cameras_median: float
 
 
-def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _runs(mask: B1) -> tuple[I8, I8]:
     """Start and stop (half-open) of the True runs of a 1-D mask."""
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
 
 
-def _nan_stat(values: NDArray[np.float64], what: str) -> float:
+def _nan_stat(values: F8, what: str) -> float:
     v = values[np.isfinite(values)]
     if not len(v):
         return float("nan")
@@ -118,9 +118,7 @@ def marker_figures(traj: Trajectories) -> tuple[MarkerQuality, ...]:
     return tuple(out)
 
 
-def camera_figures(
-    rep: ReprojectionSummary, present: NDArray[np.bool_]
-) -> tuple[CameraQuality, ...]:
+def camera_figures(rep: ReprojectionSummary, present: B1) -> tuple[CameraQuality, ...]:
     out = []
     n_present = present.sum(axis=0)  # (M,)
     per_marker = rep.n_seen  # matched samples are present ones in the image

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from opticap.model.arrays import B1
 from opticap.outputs.quality_figures import CameraQuality, MarkerQuality
 from opticap.outputs.reprojection import ReprojectionSummary
 
@@ -119,10 +119,7 @@ def _others_median(values: Sequence[float], i: int) -> float:
 
 
 def camera_warnings(
-    cams: tuple[CameraQuality, ...],
-    rep: ReprojectionSummary,
-    labelled: NDArray[np.bool_],
-    s: QualitySettings,
+    cams: tuple[CameraQuality, ...], rep: ReprojectionSummary, labelled: B1, s: QualitySettings
 ) -> list[QualityWarning]:
     out: list[QualityWarning] = []
     med = [c.residual_median_px if c.matched >= s.min_residuals else math.nan for c in cams]

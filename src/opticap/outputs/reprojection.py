@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import OpticapError
+from opticap.model.arrays import B1, F8, I8, IP
 from opticap.model.trajectories import Trajectories
 from opticap.progress import ProgressCallback
 
@@ -70,10 +71,10 @@ class Reprojection:
         The matching gate used.
     """
 
-    projected_px: NDArray[np.float64]
-    blob_row: NDArray[np.int64]
-    residual_px: NDArray[np.float64]
-    n_blobs: NDArray[np.int64]
+    projected_px: F8
+    blob_row: I8
+    residual_px: F8
+    n_blobs: I8
     camera_names: tuple[str, ...]
     marker_ids: tuple[str, ...]
     first_frame: int
@@ -81,12 +82,12 @@ class Reprojection:
     gate_px: float
 
     @property
-    def in_image(self) -> NDArray[np.bool_]:
+    def in_image(self) -> B1:
         """(F, M, C) bool: the sample projects inside the camera's image."""
         return np.asarray(np.isfinite(self.projected_px[..., 0]))
 
     @property
-    def matched(self) -> NDArray[np.bool_]:
+    def matched(self) -> B1:
         """(F, M, C) bool: a blob was paired with the sample (same as :func:`cameras_seen`)."""
         return np.asarray(self.blob_row >= 0)
 
@@ -105,9 +106,7 @@ def _check_cameras(rig: Rig, blobs: Blobs) -> None:
         raise QualityError("; ".join(parts) + " (cameras are matched by name)")
 
 
-def _assign_groups(
-    d: NDArray[np.float64], gate_px: float
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _assign_groups(d: F8, gate_px: float) -> tuple[I8, I8]:
     """Unique pairs (rows, cols) of a small distance matrix within the gate."""
     from scipy.optimize import linear_sum_assignment
 
@@ -122,7 +121,7 @@ def _assign_groups(
 _REPROJECT_FRAMES = 2000
 
 
-def _project(traj: Trajectories, rig: Rig) -> NDArray[np.float64]:
+def _project(traj: Trajectories, rig: Rig) -> F8:
     """(F, M, C, 2) distorted pixels of every present sample; NaN outside the image."""
     f_n, m_n, c_n = traj.n_frames, traj.n_markers, len(rig.names)
     projected = np.full((f_n, m_n, c_n, 2), np.nan)
@@ -141,12 +140,12 @@ def _project(traj: Trajectories, rig: Rig) -> NDArray[np.float64]:
 class _FrameBlobs:
     """The blobs of the trajectories' frames, by frame, cameras in rig order."""
 
-    rows: NDArray[np.intp]  # (B,) rows in the Blobs table
-    frame: NDArray[np.int64]  # (B,) row of the trajectories
-    camera: NDArray[np.int64]  # (B,) rig index
-    xy: NDArray[np.float64]  # (B, 2) distorted px
-    capacity: NDArray[np.int64]  # (B,) markers a blob may be the image of (a merged one: count)
-    n_blobs: NDArray[np.int64]  # (F, C)
+    rows: IP  # (B,) rows in the Blobs table
+    frame: I8  # (B,) row of the trajectories
+    camera: I8  # (B,) rig index
+    xy: F8  # (B, 2) distorted px
+    capacity: I8  # (B,) markers a blob may be the image of (a merged one: count)
+    n_blobs: I8  # (F, C)
 
 
 def _frame_blobs(traj: Trajectories, rig: Rig, blobs: Blobs) -> _FrameBlobs:
@@ -170,18 +169,12 @@ def _frame_blobs(traj: Trajectories, rig: Rig, blobs: Blobs) -> _FrameBlobs:
 
 
 def _solve_contested(
-    bad_keys: NDArray[np.int64],
-    q_key: NDArray[np.int64],
-    q_xy: NDArray[np.float64],
-    b_key: NDArray[np.int64],
-    c_xy: NDArray[np.float64],
-    c_cap: NDArray[np.int64],
-    gate_px: float,
-) -> tuple[list[NDArray[np.int64]], list[NDArray[np.int64]]]:
+    bad_keys: I8, q_key: I8, q_xy: F8, b_key: I8, c_xy: F8, c_cap: I8, gate_px: float
+) -> tuple[list[I8], list[I8]]:
     """Exact matches (queries, blobs) of the (frame, camera) groups where a blob is
     claimed by more markers than it can hold."""
-    match_q: list[NDArray[np.int64]] = []
-    match_b: list[NDArray[np.int64]] = []
+    match_q: list[I8] = []
+    match_b: list[I8] = []
     q_order = np.argsort(q_key, kind="stable")
     b_order = np.argsort(b_key, kind="stable")
     q_sorted, b_sorted = q_key[q_order], b_key[b_order]
@@ -190,8 +183,7 @@ def _solve_contested(
         bs = b_order[np.searchsorted(b_sorted, key) : np.searchsorted(b_sorted, key, "right")]
         bs = np.repeat(bs, c_cap[bs])
         d = np.hypot(
-            q_xy[qs, 0][:, None] - c_xy[bs, 0][None],
-            q_xy[qs, 1][:, None] - c_xy[bs, 1][None],
+            q_xy[qs, 0][:, None] - c_xy[bs, 0][None], q_xy[qs, 1][:, None] - c_xy[bs, 1][None]
         )
         r, cc = _assign_groups(d, gate_px)
         match_q.append(qs[r])
@@ -202,12 +194,12 @@ def _solve_contested(
 def _match_chunk(
     lo_f: int,
     hi_f: int,
-    projected: NDArray[np.float64],
+    projected: F8,
     fb: _FrameBlobs,
     spacing: float,
     gate_px: float,
-    blob_row: NDArray[np.int64],
-    residual: NDArray[np.float64],
+    blob_row: I8,
+    residual: F8,
 ) -> None:
     """Match the projections of frames ``lo_f .. hi_f - 1`` to their blobs, in place."""
     from scipy.spatial import cKDTree
@@ -225,8 +217,7 @@ def _match_chunk(
     q_xy = projected[qf, qm, qc]
     tree = cKDTree(np.column_stack([c_xy[:, 0] + b_key * spacing, c_xy[:, 1]]))
     dist, idx = tree.query(
-        np.column_stack([q_xy[:, 0] + q_key * spacing, q_xy[:, 1]]),
-        distance_upper_bound=gate_px,
+        np.column_stack([q_xy[:, 0] + q_key * spacing, q_xy[:, 1]]), distance_upper_bound=gate_px
     )
     del tree
     hit = np.isfinite(dist)
@@ -252,13 +243,7 @@ def _match_chunk(
     )
 
 
-def reproject(
-    traj: Trajectories,
-    rig: Rig,
-    blobs: Blobs,
-    *,
-    gate_px: float = 3.0,
-) -> Reprojection:
+def reproject(traj: Trajectories, rig: Rig, blobs: Blobs, *, gate_px: float = 3.0) -> Reprojection:
     """Project every present marker into every camera and match it to that camera's blobs.
 
     Parameters
@@ -322,7 +307,7 @@ def reproject(
     )
 
 
-def cameras_seen(reprojection: Reprojection | ReprojectionSummary) -> NDArray[np.bool_]:
+def cameras_seen(reprojection: Reprojection | ReprojectionSummary) -> B1:
     """(F, M, C) bool: camera ``c`` has a blob for marker ``m`` in frame ``f``.
 
     Columns are ``reprojection.camera_names``; e.g. the camera mask of a C3D
@@ -362,14 +347,14 @@ class ReprojectionSummary:
         As :class:`Reprojection`.
     """
 
-    matched: NDArray[np.bool_]
-    n_blobs: NDArray[np.int64]
-    n_explained: NDArray[np.int64]
-    n_in_image: NDArray[np.int64]
-    n_in_view: NDArray[np.int64]
-    n_seen: NDArray[np.int64]
-    residual_hist: NDArray[np.int64]
-    residual_sq_sum: NDArray[np.float64]
+    matched: B1
+    n_blobs: I8
+    n_explained: I8
+    n_in_image: I8
+    n_in_view: I8
+    n_seen: I8
+    residual_hist: I8
+    residual_sq_sum: F8
     camera_names: tuple[str, ...]
     marker_ids: tuple[str, ...]
     first_frame: int
@@ -393,9 +378,7 @@ class ReprojectionSummary:
         return (k + 0.5) * RESIDUAL_BIN_PX
 
 
-def _summary_parts(
-    rep: Reprojection, present: NDArray[np.bool_], n_bins: int
-) -> dict[str, NDArray[Any]]:
+def _summary_parts(rep: Reprojection, present: B1, n_bins: int) -> dict[str, NDArray[Any]]:
     """The sums of one (dense) reprojection that a :class:`ReprojectionSummary` adds up."""
     matched, in_image = rep.matched, rep.in_image
     c_n = len(rep.camera_names)
@@ -425,7 +408,7 @@ def _n_bins(gate_px: float) -> int:
     return int(math.ceil(gate_px / RESIDUAL_BIN_PX)) + 1
 
 
-def summarise(rep: Reprojection, present: NDArray[np.bool_]) -> ReprojectionSummary:
+def summarise(rep: Reprojection, present: B1) -> ReprojectionSummary:
     """The :class:`ReprojectionSummary` of a dense reprojection (``present``: the
     trajectories' present samples, (F, M))."""
     parts = _summary_parts(rep, present, _n_bins(rep.gate_px))

@@ -13,21 +13,14 @@ form (:func:`ellipse_centre_norm`), which the tests use as a check.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from opticap.model.arrays import F8
 from opticap.model.camera import Camera
 
-__all__ = [
-    "ellipse_centre_norm",
-    "outline_norm",
-    "polygon_area_centroid",
-    "sphere_image_centroid",
-]
+__all__ = ["ellipse_centre_norm", "outline_norm", "polygon_area_centroid", "sphere_image_centroid"]
 
 
-def outline_norm(
-    centres_cam: NDArray[np.float64], radius_m: float, n: int = 1024
-) -> NDArray[np.float64]:
+def outline_norm(centres_cam: F8, radius_m: float, n: int = 1024) -> F8:
     """Outline of spheres in normalised image coordinates.
 
     Parameters
@@ -65,9 +58,7 @@ def outline_norm(
     return xy
 
 
-def polygon_area_centroid(
-    polygons: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def polygon_area_centroid(polygons: F8) -> tuple[F8, F8]:
     """Signed area and area centroid of closed polygons (shoelace formula).
 
     Parameters
@@ -95,8 +86,8 @@ def polygon_area_centroid(
 
 
 def sphere_image_centroid(
-    camera: Camera, centres_world: NDArray[np.float64], diameter_m: float, n: int = 1024
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    camera: Camera, centres_world: F8, diameter_m: float, n: int = 1024
+) -> tuple[F8, F8]:
     """True centroid and area of spherical markers' images, distorted pixels.
 
     Parameters
@@ -121,7 +112,7 @@ def sphere_image_centroid(
     return centroid, np.abs(area)
 
 
-def ellipse_centre_norm(centres_cam: NDArray[np.float64], radius_m: float) -> NDArray[np.float64]:
+def ellipse_centre_norm(centres_cam: F8, radius_m: float) -> F8:
     """Centre of the outline ellipse of spheres in normalised coordinates (closed form).
 
     The outline is the conic ``x^T Q x = 0`` with ``Q = c c^T - (|c|^2 - r^2) I``

@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.errors import SceneError
+from opticap.model.arrays import B1, F8
 from opticap.model.camera import Camera
 from opticap.progress import ProgressCallback
 from opticap.synth.render import CameraRenderer, RenderSettings, camera_style
@@ -37,8 +37,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-#: ``progress(stage, done, total)``.
 
 
 @dataclass(frozen=True)
@@ -56,8 +54,8 @@ class TakeMotion:
     """
 
     names: tuple[str, ...]
-    at: Callable[[NDArray[np.float64]], NDArray[np.float64]]
-    capsules: Callable[[NDArray[np.float64]], tuple[Any, Any, Any]] | None
+    at: Callable[[F8], F8]
+    capsules: Callable[[F8], tuple[Any, Any, Any]] | None
     description: str
 
 
@@ -93,7 +91,7 @@ def build_motion(scene: Scene) -> TakeMotion:
         t0 = float(recorded.times_s[0])
         marker_radius = 0.5e-3 * scene.markers.diameter_mm
 
-        def capsules(points: NDArray[np.float64]) -> tuple[Any, Any, Any]:
+        def capsules(points: F8) -> tuple[Any, Any, Any]:
             body = mo.body_capsules(points, names, marker_radius_m=marker_radius)
             skin = np.array([name == "head" for name in body.names])
             return body.endpoints_world, body.radii_m, skin
@@ -128,7 +126,7 @@ def build_motion(scene: Scene) -> TakeMotion:
 
 def frame_sample_times(
     n_frames: int, fps: float, exposure_s: float, blur_samples: int, interlaced: bool
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[F8, F8]:
     """Time samples of every frame.
 
     Returns
@@ -164,10 +162,10 @@ def render_camera(job: dict[str, Any]) -> dict[str, Any]:
         if given is None
         else TakeMotion(given.names, given.at, getattr(given, "capsules", None), "given")
     )
-    hidden: NDArray[np.bool_] | None = job.get("hidden")
+    hidden: B1 | None = job.get("hidden")
     settings: RenderSettings = job["settings"]
-    truth_times: NDArray[np.float64] = job["truth_times"]
-    sample_times: NDArray[np.float64] = job["sample_times"]
+    truth_times: F8 = job["truth_times"]
+    sample_times: F8 = job["sample_times"]
     style = camera_style(camera, settings, seed=job["seed"])
     renderer = CameraRenderer(camera, settings, style, seed=job["seed"] + 1)
     n_frames, n_samples = sample_times.shape

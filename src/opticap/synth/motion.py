@@ -29,12 +29,13 @@ from importlib import resources
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
 from opticap.io.c3d import MarkerMotion
 from opticap.labelling.rigid import kabsch
+from opticap.model.arrays import B1, F8, IP
 
 __all__ = [
     "CMU_CAPSULE_RADII_M",
@@ -57,7 +58,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 
 #: Name of the packaged CMU excerpt in ``opticap/data``.
 CMU_EXCERPT_FILE = "cmu_01_01_excerpt.npz"
@@ -66,7 +66,7 @@ CMU_EXCERPT_FILE = "cmu_01_01_excerpt.npz"
 #: files (Vicon) are already z up with the floor at z = 0 (toe markers at
 #: 40-80 mm, head markers at 1.6-1.7 m), so this is the identity. (The CMU
 #: ASF/AMC and BVH exports are y up; the C3D files are not.)
-R_WORLD_FROM_CMU_C3D: FloatArray = np.eye(3)
+R_WORLD_FROM_CMU_C3D: F8 = np.eye(3)
 R_WORLD_FROM_CMU_C3D.setflags(write=False)
 
 #: Body segments of the CMU 41-marker set, each marker in one segment only.
@@ -233,11 +233,11 @@ def place_in_volume(
 class _Piece:
     """One cubic spline over a run of valid samples, for a group of markers."""
 
-    markers: NDArray[np.intp]
+    markers: IP
     t0_s: float
     t1_s: float
     spline: CubicSpline | None  # None: a single sample, held at t0 only
-    single: FloatArray  # (K, 3) the single sample when spline is None
+    single: F8  # (K, 3) the single sample when spline is None
 
 
 class MotionSampler:
@@ -295,7 +295,7 @@ class MotionSampler:
                 pieces.append(_Piece(markers, t_run[0], t_run[-1], spline, values[0]))
         return pieces
 
-    def at(self, times_s: ArrayLike) -> FloatArray:
+    def at(self, times_s: ArrayLike) -> F8:
         """Positions at ``times_s``.
 
         Parameters
@@ -408,17 +408,15 @@ class SegmentFit:
     markers: tuple[str, ...]
     rigid: bool
     reason: str
-    shape_local: FloatArray
-    R_world_from_segment: FloatArray
-    t_world_from_segment: FloatArray
+    shape_local: F8
+    R_world_from_segment: F8
+    t_world_from_segment: F8
     rms_change_m: float
     max_change_m: float
     n_unposed_frames: int
 
 
-def _fit_segment(
-    points: FloatArray, n_iterations: int
-) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]] | str:
+def _fit_segment(points: F8, n_iterations: int) -> tuple[F8, F8, F8, B1] | str:
     valid = np.asarray(np.isfinite(points).all(axis=-1), dtype=bool)  # (F, K)
     complete = np.nonzero(valid.all(axis=1))[0]
     if complete.size == 0:
@@ -566,16 +564,16 @@ class BodyCapsules:
     """
 
     names: tuple[str, ...]
-    endpoints_world: FloatArray
-    radii_m: FloatArray
+    endpoints_world: F8
+    radii_m: F8
 
 
-def _unit(v: FloatArray) -> FloatArray:
+def _unit(v: F8) -> F8:
     with np.errstate(invalid="ignore", divide="ignore"):
         return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def _medial_step(lateral: FloatArray, axis: FloatArray, depth_m: float) -> FloatArray:
+def _medial_step(lateral: F8, axis: F8, depth_m: float) -> F8:
     """Step of ``depth_m`` against ``lateral``, made perpendicular to the unit ``axis``.
 
     The step is shortened smoothly (to 0) when ``lateral`` comes within 30
@@ -586,7 +584,7 @@ def _medial_step(lateral: FloatArray, axis: FloatArray, depth_m: float) -> Float
     return -depth_m * perpendicular / np.maximum(norm, 0.5)
 
 
-def _segment_distance(points: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+def _segment_distance(points: F8, a: F8, b: F8) -> F8:
     """Distance from points (F, M, 3) to segments a, b (F, K, 3): (F, K, M)."""
     ab = b - a  # (F, K, 3)
     ap = points[:, None, :, :] - a[:, :, None, :]  # (F, K, M, 3)
@@ -598,7 +596,7 @@ def _segment_distance(points: FloatArray, a: FloatArray, b: FloatArray) -> Float
     return np.linalg.norm(points[:, None, :, :] - closest, axis=-1)
 
 
-def _cmu_axes(get: Callable[[str], FloatArray]) -> dict[str, tuple[FloatArray, FloatArray]]:
+def _cmu_axes(get: Callable[[str], F8]) -> dict[str, tuple[F8, F8]]:
     """Capsule axis endpoints (F, 3) from CMU markers."""
     pelvis = (get("LFWT") + get("RFWT") + get("LBWT") + get("RBWT")) / 4.0
     thorax = (get("C7") + get("T10") + get("CLAV") + get("STRN")) / 4.0
@@ -696,7 +694,7 @@ def body_capsules(
         raise ValueError(f"names: {len(names)} names for {points.shape[1]} markers")
     index = {n: i for i, n in enumerate(names)}
 
-    def get(name: str) -> FloatArray:
+    def get(name: str) -> F8:
         if name not in index:
             raise ValueError(f"names: marker {name!r} is needed for the body capsules")
         return points[:, index[name], :]

@@ -64,13 +64,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from opticap.errors import SceneError
 from opticap.io.c3d import MarkerMotion
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.blobs import BlobFlag, Blobs
 from opticap.model.camera import Camera
 from opticap.model.rig import Rig
@@ -86,17 +87,10 @@ from opticap.synth.motion import (
 from opticap.synth.render import capsule_hit_depth
 from opticap.synth.rigs import ring_rig
 
-__all__ = [
-    "MIN_VISIBLE_FRACTION",
-    "Observation",
-    "ObservationModel",
-    "observe",
-    "real_motion_take",
-]
+__all__ = ["MIN_VISIBLE_FRACTION", "Observation", "ObservationModel", "observe", "real_motion_take"]
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 
 #: A marker partly hidden by a nearer marker still shows when at least this share
 #: of its disc is uncovered (the rule of ``truth/blobs.npz`` of a rendered take).
@@ -203,15 +197,15 @@ class Observation:
     """
 
     blobs: Blobs
-    marker: NDArray[np.int64]
-    markers_of_blob: NDArray[np.int64]
-    visible: NDArray[np.bool_]
-    true_xy_px: FloatArray
+    marker: I8
+    markers_of_blob: I8
+    visible: B1
+    true_xy_px: F8
     truth: Trajectories
     model: ObservationModel
 
     @property
-    def n_views(self) -> NDArray[np.int64]:
+    def n_views(self) -> I8:
         """(F, M) int64: number of cameras in which each marker produced a blob."""
         return np.asarray(self.visible.sum(axis=1), dtype=np.int64)
 
@@ -220,22 +214,20 @@ class Observation:
 class _CameraBlobs:
     """One camera's blobs before assembly (unsorted)."""
 
-    frame: NDArray[np.int64]
-    x: FloatArray
-    y: FloatArray
-    area: FloatArray
-    count: NDArray[np.int64]
-    flags: NDArray[np.int64]
-    members: list[NDArray[np.int64]]  # ragged: column k of markers_of_blob, k = 0, 1, ...
-    visible: NDArray[np.bool_]  # (F, M)
-    true_xy: FloatArray  # (F, M, 2)
+    frame: I8
+    x: F8
+    y: F8
+    area: F8
+    count: I8
+    flags: I8
+    members: list[I8]  # ragged: column k of markers_of_blob, k = 0, 1, ...
+    visible: B1  # (F, M)
+    true_xy: F8  # (F, M, 2)
 
 
 def _motion_arrays(
-    motion: MarkerMotion | Trajectories | ArrayLike,
-    fps: float | None,
-    names: Sequence[str] | None,
-) -> tuple[FloatArray, tuple[str, ...], float]:
+    motion: MarkerMotion | Trajectories | ArrayLike, fps: float | None, names: Sequence[str] | None
+) -> tuple[F8, tuple[str, ...], float]:
     """Positions (F, M, 3), marker names and frame rate from any accepted motion."""
     if isinstance(motion, MarkerMotion):
         points = np.asarray(motion.points_world, dtype=np.float64)
@@ -263,11 +255,8 @@ def _motion_arrays(
 
 
 def _capsule_arrays(
-    points: FloatArray,
-    names: tuple[str, ...],
-    capsules: BodyCapsules | None,
-    model: ObservationModel,
-) -> tuple[FloatArray, FloatArray] | None:
+    points: F8, names: tuple[str, ...], capsules: BodyCapsules | None, model: ObservationModel
+) -> tuple[F8, F8] | None:
     """Capsule endpoints (F, K, 2, 3) and radii (F, K), or None for no body."""
     if not model.occlusion:
         return None
@@ -289,7 +278,7 @@ def _capsule_arrays(
     return ends, radii
 
 
-def _lens_area(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
+def _lens_area(d: F8, r1: F8, r2: F8) -> F8:
     """Area of the intersection of two discs of radii r1, r2 with centres d apart."""
     d = np.maximum(d, 1e-12)
     with np.errstate(invalid="ignore"):
@@ -302,9 +291,7 @@ def _lens_area(d: FloatArray, r1: FloatArray, r2: FloatArray) -> FloatArray:
     return np.asarray(out)
 
 
-def _sphere_images(
-    camera: Camera, centres_cam: FloatArray, radius_m: float
-) -> tuple[FloatArray, FloatArray]:
+def _sphere_images(camera: Camera, centres_cam: F8, radius_m: float) -> tuple[F8, F8]:
     """Image centroid (distorted px) and area (px^2) of spheres, closed form.
 
     The outline in normalised coordinates is the conic ``x^T Q x = 0``,
@@ -334,12 +321,7 @@ def _sphere_images(
     return camera.distort(centre), area_norm * camera.K[0, 0] * camera.K[1, 1] * jdet
 
 
-def _hidden_by_body(
-    centres_cam: FloatArray,
-    candidate: NDArray[np.bool_],
-    caps: tuple[FloatArray, FloatArray],
-    camera: Camera,
-) -> NDArray[np.bool_]:
+def _hidden_by_body(centres_cam: F8, candidate: B1, caps: tuple[F8, F8], camera: Camera) -> B1:
     """Whether each candidate marker's centre ray meets a capsule before the marker.
 
     Parameters
@@ -400,13 +382,13 @@ def _hidden_by_body(
 class _Seen:
     """The marker images one camera would see (steps 1 and 2), one row per (frame, marker)."""
 
-    f_idx: NDArray[np.int64]
-    m_idx: NDArray[np.int64]
-    xy: FloatArray  # (n, 2) distorted px
-    area: FloatArray  # (n,) px^2
-    radius: FloatArray  # (n,) px
-    dist: FloatArray  # (n,) metres from the camera centre
-    true_xy: FloatArray  # (F, M, 2), every marker in front, hidden or not
+    f_idx: I8
+    m_idx: I8
+    xy: F8  # (n, 2) distorted px
+    area: F8  # (n,) px^2
+    radius: F8  # (n,) px
+    dist: F8  # (n,) metres from the camera centre
+    true_xy: F8  # (F, M, 2), every marker in front, hidden or not
 
 
 @dataclass(frozen=True, eq=False)
@@ -414,25 +396,25 @@ class _Groups:
     """Seen markers merged into blobs (step 3), with the self-occlusion of overlapping discs."""
 
     n: int
-    shows: NDArray[np.bool_]  # per seen marker: enough of its disc uncovered
-    total: FloatArray  # per group: visible area, px^2
-    shown: NDArray[np.bool_]  # per group: something shows
-    gx: FloatArray
-    gy: FloatArray
-    count: NDArray[np.int64]
-    border: NDArray[np.bool_]
-    frame: NDArray[np.int64]
-    order: NDArray[np.int64]  # seen markers that show, by group, largest visible area first
-    lab_sorted: NDArray[np.int64]  # their groups
-    rank: NDArray[np.int64]  # their rank within the group
+    shows: B1  # per seen marker: enough of its disc uncovered
+    total: F8  # per group: visible area, px^2
+    shown: B1  # per group: something shows
+    gx: F8
+    gy: F8
+    count: I8
+    border: B1
+    frame: I8
+    order: I8  # seen markers that show, by group, largest visible area first
+    lab_sorted: I8  # their groups
+    rank: I8  # their rank within the group
 
 
 def _seen_markers(
     camera: Camera,
-    points: FloatArray,
-    caps: tuple[FloatArray, FloatArray] | None,
+    points: F8,
+    caps: tuple[F8, F8] | None,
     model: ObservationModel,
-    hidden: NDArray[np.bool_] | None,
+    hidden: B1 | None,
 ) -> _Seen:
     """Steps 1 and 2: project every known marker, then drop the hidden and the body-occluded."""
     n_frames, n_markers = points.shape[:2]
@@ -515,11 +497,11 @@ def _merge(seen: _Seen, model: ObservationModel, size: tuple[int, int]) -> _Grou
 
 def _observe_camera(
     camera: Camera,
-    points: FloatArray,
-    caps: tuple[FloatArray, FloatArray] | None,
+    points: F8,
+    caps: tuple[F8, F8] | None,
     model: ObservationModel,
     rng: np.random.Generator,
-    hidden: NDArray[np.bool_] | None = None,
+    hidden: B1 | None = None,
 ) -> _CameraBlobs:
     """One camera's blobs: the model's steps in order (module notes), random draws in order."""
     n_frames, n_markers = points.shape[:2]

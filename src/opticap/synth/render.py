@@ -35,8 +35,8 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
+from opticap.model.arrays import B1, F4, F8, I8, U1
 from opticap.model.camera import Camera
 from opticap.synth.centroid import outline_norm, sphere_image_centroid
 
@@ -129,7 +129,7 @@ class CameraStyle:
     gain: float = 1.0
     tint_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)
     vignetting: float = 0.15
-    patches: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 6)))
+    patches: F8 = field(default_factory=lambda: np.empty((0, 6)))
 
 
 def camera_style(camera: Camera, settings: RenderSettings, seed: int) -> CameraStyle:
@@ -182,15 +182,13 @@ class FrameTruth:
         not hidden by another marker or the body (0 to 1).
     """
 
-    xy_px: NDArray[np.float64]
-    area_px: NDArray[np.float64]
-    visible_fraction: NDArray[np.float64]
+    xy_px: F8
+    area_px: F8
+    visible_fraction: F8
 
 
 # ---------------------------------------------------------------------------- ray casting
-def sphere_hit_depth(
-    d: NDArray[np.float64], centres: NDArray[np.float64], radius: float | NDArray[np.float64]
-) -> NDArray[np.float64]:
+def sphere_hit_depth(d: F8, centres: F8, radius: float | F8) -> F8:
     """Depth (camera z) of the first hit of rays with spheres; inf on a miss.
 
     Parameters
@@ -207,13 +205,7 @@ def sphere_hit_depth(
     return _sphere_depth_xy(sx, sy, a, centres, cc)
 
 
-def _sphere_depth_xy(
-    sx: NDArray[np.float64],
-    sy: NDArray[np.float64],
-    a: NDArray[np.float64],
-    centres: NDArray[np.float64],
-    cc: NDArray[np.float64],
-) -> NDArray[np.float64]:
+def _sphere_depth_xy(sx: F8, sy: F8, a: F8, centres: F8, cc: F8) -> F8:
     """:func:`sphere_hit_depth` for rays ``(sx, sy, 1)``.
 
     ``a = |d|^2`` per ray and ``cc = |c|^2 - r^2`` per sphere are precomputed.
@@ -225,12 +217,7 @@ def _sphere_depth_xy(
     return np.where((disc >= 0) & (t > 0), t, np.inf)
 
 
-def capsule_hit_depth(
-    d: NDArray[np.float64],
-    pa: NDArray[np.float64],
-    pb: NDArray[np.float64],
-    radius: NDArray[np.float64],
-) -> NDArray[np.float64]:
+def capsule_hit_depth(d: F8, pa: F8, pb: F8, radius: F8) -> F8:
     """Depth (camera z) of the first hit of rays with capsules; inf on a miss.
 
     Rays start at the camera centre with direction ``d`` ``(N, 3)`` (z = 1);
@@ -272,13 +259,7 @@ def capsule_hit_depth(
     return np.asarray(t * rz)
 
 
-def _capsule_may_hide(
-    centres: NDArray[np.float64],
-    radius: float,
-    pa: NDArray[np.float64],
-    pb: NDArray[np.float64],
-    rc: NDArray[np.float64],
-) -> NDArray[np.bool_]:
+def _capsule_may_hide(centres: F8, radius: float, pa: F8, pb: F8, rc: F8) -> B1:
     """Whether capsules ``(pa, pb, rc)`` can hide any part of spheres at ``centres`` (camera frame).
 
     Conservative: False only when no ray through the sphere can meet the
@@ -314,7 +295,7 @@ def _capsule_may_hide(
     return np.asarray(near_enough & in_front)
 
 
-def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
+def _ranges(starts: I8, counts: I8) -> I8:
     """Concatenation of ``arange(s, s + c)`` for each pair, vectorised."""
     total = int(counts.sum())
     if total == 0:
@@ -324,7 +305,7 @@ def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.
 
 
 @functools.cache
-def _subpixel_offsets(per_side: int) -> NDArray[np.float64]:
+def _subpixel_offsets(per_side: int) -> F8:
     """(per_side^2, 2) sub-pixel centres relative to the pixel centre, pixels."""
     off = (np.arange(per_side) + 0.5) / per_side - 0.5
     ox, oy = np.meshgrid(off, off)
@@ -334,7 +315,7 @@ def _subpixel_offsets(per_side: int) -> NDArray[np.float64]:
 
 
 @functools.lru_cache(maxsize=8)
-def _pixel_grid(camera: Camera) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _pixel_grid(camera: Camera) -> tuple[F8, F8]:
     """Normalised coordinates of every pixel centre and the inverse pixel Jacobian.
 
     Returns ``(H, W, 2)`` normalised coordinates and ``(H, W, 2, 2)``
@@ -359,14 +340,7 @@ def _pixel_grid(camera: Camera) -> tuple[NDArray[np.float64], NDArray[np.float64
 
 
 #: Markers' indices, their image boxes' pixel bounds ``x0, y0, x1, y1`` and centres (camera).
-_Boxes = tuple[
-    NDArray[np.int64],
-    NDArray[np.int64],
-    NDArray[np.int64],
-    NDArray[np.int64],
-    NDArray[np.int64],
-    NDArray[np.float64],
-]
+_Boxes = tuple[I8, I8, I8, I8, I8, F8]
 
 
 # ---------------------------------------------------------------------------- renderer
@@ -406,7 +380,7 @@ class CameraRenderer:
         return 1 if self.settings.mode == "ir" else 3
 
     # ---------------------------------------------------------------- static layers
-    def _make_background(self) -> NDArray[np.float32]:
+    def _make_background(self) -> F4:
         cam = self.camera
         w, h = cam.size
         origins, dirs = cam.rays_from_norm(self._norm.reshape(-1, 2))
@@ -440,7 +414,7 @@ class CameraRenderer:
             img = img * (1 - a) + colour * a
         return np.ascontiguousarray(img, dtype=np.float32)
 
-    def _make_vignette(self) -> NDArray[np.float32]:
+    def _make_vignette(self) -> F4:
         w, h = self.camera.size
         gx, gy = np.meshgrid(np.linspace(-1, 1, w), np.linspace(-1, 1, h))
         r2 = (gx**2 + gy**2) / 2.0
@@ -449,13 +423,7 @@ class CameraRenderer:
         return (v[..., None] * gain * 255.0).astype(np.float32)
 
     # ---------------------------------------------------------------- body
-    def _draw_body(
-        self,
-        img: NDArray[np.float32],
-        capsules_world: NDArray[np.float64],
-        radii: NDArray[np.float64],
-        skin: NDArray[np.bool_],
-    ) -> None:
+    def _draw_body(self, img: F4, capsules_world: F8, radii: F8, skin: B1) -> None:
         """Paint capsules (dark cloth, or skin) onto the image, in place."""
         cam = self.camera
         h, w = img.shape[:2]
@@ -513,12 +481,8 @@ class CameraRenderer:
 
     # ---------------------------------------------------------------- markers
     def _marker_layer(
-        self,
-        markers_world: NDArray[np.float64],
-        capsules_world: NDArray[np.float64],
-        radii: NDArray[np.float64],
-        offsets: NDArray[np.float64] | None = None,
-    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        self, markers_world: F8, capsules_world: F8, radii: F8, offsets: F8 | None = None
+    ) -> tuple[I8, F8, F8, F8]:
         """Coverage and shaded intensity of all markers at one instant.
 
         Pixels of a marker's box are classified by their centre ray's angle to
@@ -606,7 +570,7 @@ class CameraRenderer:
         touched = cover > 0
         return flat[touched], cover[touched], bright[touched], drawn
 
-    def _marker_boxes(self, markers_world: NDArray[np.float64]) -> _Boxes | None:
+    def _marker_boxes(self, markers_world: F8) -> _Boxes | None:
         """Markers in front of the camera whose image box meets the image, with their boxes.
 
         Returns the markers' indices, the boxes' clipped pixel bounds ``x0, y0, x1, y1``
@@ -643,17 +607,15 @@ class CameraRenderer:
 
     def _edge_coverage(
         self,
-        sx: NDArray[np.float64],
-        sy: NDArray[np.float64],
-        pixel_owner: NDArray[np.int64],
+        sx: F8,
+        sy: F8,
+        pixel_owner: I8,
         ss2: int,
-        c: NDArray[np.float64],
-        cc: NDArray[np.float64],
-        marker_pairs: tuple[NDArray[np.int64], NDArray[np.int64]],
-        capsule_pairs: tuple[
-            NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]
-        ],
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        c: F8,
+        cc: F8,
+        marker_pairs: tuple[I8, I8],
+        capsule_pairs: tuple[I8, I8, F8, F8],
+    ) -> tuple[F8, F8]:
         """Coverage and brightness of edge pixels from their ``ss2`` sub-pixel rays each.
 
         ``(sx, sy, 1)`` are the rays, ``ss2`` consecutive ones per pixel of marker
@@ -697,14 +659,7 @@ class CameraRenderer:
         return cover, bright
 
     @staticmethod
-    def _shade(
-        sx: NDArray[np.float64],
-        sy: NDArray[np.float64],
-        a: NDArray[np.float64],
-        centres: NDArray[np.float64],
-        cc: NDArray[np.float64],
-        r: float,
-    ) -> NDArray[np.float64]:
+    def _shade(sx: F8, sy: F8, a: F8, centres: F8, cc: F8, r: float) -> F8:
         """Headlight Lambert shading ``0.7 + 0.3 n.v`` of rays ``(sx, sy, 1)`` hitting spheres."""
         b = sx * centres[:, 0] + sy * centres[:, 1] + centres[:, 2]
         t = (b - np.sqrt(np.maximum(b * b - a * cc, 0.0))) / a
@@ -715,15 +670,8 @@ class CameraRenderer:
         return np.asarray(0.7 + 0.3 * cos)
 
     def _capsule_pairs(
-        self,
-        x0: NDArray[np.int64],
-        y0: NDArray[np.int64],
-        x1: NDArray[np.int64],
-        y1: NDArray[np.int64],
-        centres: NDArray[np.float64],
-        capsules_world: NDArray[np.float64],
-        radii: NDArray[np.float64],
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        self, x0: I8, y0: I8, x1: I8, y1: I8, centres: F8, capsules_world: F8, radii: F8
+    ) -> tuple[I8, I8, F8, F8]:
         """(marker, capsule) pairs where the capsule may hide part of the marker.
 
         Returns marker indices, capsule indices, the capsules' end points in the
@@ -771,12 +719,12 @@ class CameraRenderer:
     # ---------------------------------------------------------------- frames
     def render(
         self,
-        markers_world: NDArray[np.float64],
-        capsules_world: NDArray[np.float64] | None = None,
-        capsule_radii: NDArray[np.float64] | None = None,
-        capsule_skin: NDArray[np.bool_] | None = None,
-        truth_world: NDArray[np.float64] | None = None,
-    ) -> tuple[NDArray[np.uint8], FrameTruth]:
+        markers_world: F8,
+        capsules_world: F8 | None = None,
+        capsule_radii: F8 | None = None,
+        capsule_skin: B1 | None = None,
+        truth_world: F8 | None = None,
+    ) -> tuple[U1, FrameTruth]:
         """Render one frame.
 
         Parameters

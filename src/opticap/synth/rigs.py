@@ -15,8 +15,9 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from opticap.model.arrays import F8
 from opticap.model.camera import Camera
 from opticap.model.geometry import look_at
 from opticap.model.rig import Rig, WorldFrame
@@ -26,7 +27,7 @@ __all__ = ["look_at", "preset_rig", "realistic_distortion", "ring_rig", "seed_ri
 RigPreset = Literal["seed-2cam", "ring-4", "ring-8", "ring-4-hd", "ring-8-hd"]
 
 
-def realistic_distortion(rng: np.random.Generator) -> NDArray[np.float64]:
+def realistic_distortion(rng: np.random.Generator) -> F8:
     """OpenCV (k1, k2, p1, p2, k3) of an ordinary wide-ish lens: mild barrel, small tangential."""
     return np.array(
         [
@@ -101,8 +102,7 @@ def ring_rig(
     return Rig(
         cameras,
         WorldFrame(
-            definition="synthetic",
-            origin="volume centre on the floor; x, y horizontal, z up",
+            definition="synthetic", origin="volume centre on the floor; x, y horizontal, z up"
         ),
         {"calibration": {"source": f"opticap.synth.rigs.ring_rig(n={n_cameras}, seed={seed})"}},
     )

@@ -61,10 +61,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.boards import ChessboardSpec
 from opticap.errors import OpticapError
+from opticap.model.arrays import F8
 from opticap.model.blobs import Blobs
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
 from opticap.progress import ProgressCallback
@@ -120,9 +121,9 @@ class StaticMarkers:
     """
 
     names: tuple[str, ...]
-    points_world: NDArray[np.float64]
+    points_world: F8
 
-    def at(self, times_s: ArrayLike) -> NDArray[np.float64]:
+    def at(self, times_s: ArrayLike) -> F8:
         """``(T, M, 3)`` float64 marker centres at the given times, metres."""
         t = np.asarray(times_s, dtype=np.float64).reshape(-1)
         return np.repeat(self.points_world[None], t.size, axis=0)
@@ -173,12 +174,12 @@ class SeedBoardTake:
     rig: Rig
     true_rig: Rig
     blobs: Blobs
-    markers_world: NDArray[np.float64]
+    markers_world: F8
     marker_names: tuple[str, ...]
-    markers_true_world: NDArray[np.float64]
-    R_world_from_true: NDArray[np.float64]
-    t_world_from_true: NDArray[np.float64]
-    truth_xy_px: NDArray[np.float64]
+    markers_true_world: F8
+    R_world_from_true: F8
+    t_world_from_true: F8
+    truth_xy_px: F8
     n_frames: int
     intrinsics_rms_px: Mapping[str, float]
     intrinsics_views: Mapping[str, int]
@@ -200,7 +201,7 @@ class SeedBoardTake:
         return Rig(cameras, self.rig.world, self.true_rig.metadata)
 
 
-def _marker_grid() -> tuple[tuple[str, ...], NDArray[np.float64], NDArray[np.float64]]:
+def _marker_grid() -> tuple[tuple[str, ...], F8, F8]:
     """Names, board-frame points and board-world points of the 12 markers, metres."""
     s = SEED_BOARD.square_m
     rows = MARKER_ROWS[::-1]  # from the bottom row up: world y grows upwards
@@ -211,7 +212,7 @@ def _marker_grid() -> tuple[tuple[str, ...], NDArray[np.float64], NDArray[np.flo
     return names, points_board, points_world
 
 
-def board_centre(rig: Rig, distance_m: float | None) -> NDArray[np.float64]:
+def board_centre(rig: Rig, distance_m: float | None) -> F8:
     """(3,) float64 where the upright board's squares are centred, in the rig's world, metres.
 
     On the line from the mean camera centre to :func:`~opticap.synth.boards.volume_centre`,
@@ -228,13 +229,8 @@ def board_centre(rig: Rig, distance_m: float | None) -> NDArray[np.float64]:
 
 
 def _render_markers(
-    folder: Path,
-    true_rig: Rig,
-    motion: StaticMarkers,
-    n_frames: int,
-    seed: int,
-    workers: int,
-) -> NDArray[np.float64]:
+    folder: Path, true_rig: Rig, motion: StaticMarkers, n_frames: int, seed: int, workers: int
+) -> F8:
     """Lossless colour videos ``folder/<cam>.mkv`` of the still markers; true centroids back."""
     from opticap.synth.jobs import frame_sample_times, render_camera, run_jobs
     from opticap.synth.render import RenderSettings
@@ -366,9 +362,7 @@ def seed_board_take(
 
     # 5. the seed's colour detector, undistorted with the calibrated rig
     blobs = detect_take(
-        folder / "videos",
-        dict.fromkeys(true_rig.names, ColourSettings()),
-        workers=workers,
+        folder / "videos", dict.fromkeys(true_rig.names, ColourSettings()), workers=workers
     ).with_undistortion(rig)
     blobs.save(folder / "blobs.npz")
     clock.done("detect")
@@ -419,7 +413,7 @@ class _StepClock:
 
 def _render_calibration(
     calibration: Path, true_rig: Rig, n_views: int, board_distance_m: float | None, seed: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[F8, F8]:
     """Write the board images through the true lenses; the upright board's world pose back."""
     import cv2
 
@@ -498,7 +492,7 @@ def _calibrate_upright(calibration: Path, intrinsics: Rig) -> ExtrinsicsResult:
     )
 
 
-def _check_points(value: Any, name: str, n: int | None) -> NDArray[np.float64]:
+def _check_points(value: Any, name: str, n: int | None) -> F8:
     try:
         points = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -510,9 +504,7 @@ def _check_points(value: Any, name: str, n: int | None) -> NDArray[np.float64]:
 
 
 def seed_table(
-    found_world: ArrayLike,
-    truth_world: ArrayLike,
-    names: tuple[str, ...] | None = None,
+    found_world: ArrayLike, truth_world: ArrayLike, names: tuple[str, ...] | None = None
 ) -> str:
     """The seed's accuracy table: per marker the true and measured position and the error.
 

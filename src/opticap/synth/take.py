@@ -22,7 +22,6 @@ are at ``k / fps - 1 / (4 fps)`` and ``k / fps + 1 / (4 fps)``.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import time
 from pathlib import Path
@@ -48,8 +47,6 @@ from opticap.synth.rigs import preset_rig
 from opticap.synth.scene import Scene, scene_toml
 
 __all__ = ["TakeMotion", "build_motion", "frame_sample_times", "write_take"]
-
-logger = logging.getLogger(__name__)
 
 
 def render_settings(scene: Scene) -> RenderSettings:

@@ -68,6 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.errors import SceneError
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.rig import Rig
 from opticap.progress import ProgressCallback
 from opticap.synth.motion import (
@@ -98,7 +99,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 
 #: Markers the single-marker occlusion scene may hide (wrists and knees).
 SINGLE_CANDIDATES: tuple[str, ...] = ("LWRA", "LWRB", "RWRA", "RWRB", "LKNE", "RKNE")
@@ -162,7 +162,7 @@ class TrackScene:
 
     rig: Rig
     observation: Observation
-    hidden: NDArray[np.bool_]
+    hidden: B1
     description: str
     events: tuple[HiddenEvent | CrossingEvent, ...]
 
@@ -231,7 +231,7 @@ def _check_model(model: ObservationModel) -> None:
         raise SceneError(f"model: expected an ObservationModel, got {type(model).__name__}")
 
 
-def _cmu_at(fps: float) -> tuple[FloatArray, tuple[str, ...]]:
+def _cmu_at(fps: float) -> tuple[F8, tuple[str, ...]]:
     """The packaged CMU excerpt, centred in the volume, sampled at ``fps`` from 0 s: (F, 41, 3)."""
     recorded = place_in_volume(cmu_excerpt())
     n_frames = math.floor(recorded.duration_s * fps + 1e-6) + 1
@@ -253,7 +253,7 @@ def _rig(n_cameras: int, seed: int) -> Rig:
 # ----------------------------------------------------------------------------- occlusion
 
 
-def _neighbour_pairs(points: FloatArray) -> list[tuple[int, int]]:
+def _neighbour_pairs(points: F8) -> list[tuple[int, int]]:
     """Pairs of markers that stay within :data:`NEIGHBOUR_MAX_M` over all frames."""
     gap = np.linalg.norm(points[:, :, None, :] - points[:, None, :, :], axis=-1)
     with np.errstate(invalid="ignore"):
@@ -371,13 +371,13 @@ def seed_occlusion_scene(
 
 
 def _window_scores(
-    points: FloatArray,
-    views: NDArray[np.int64],
+    points: F8,
+    views: I8,
     names: tuple[str, ...],
     together: bool,
     margin_frames: int,
     n_hidden_frames: int,
-) -> tuple[NDArray[np.int64], FloatArray, list[tuple[int, ...]]]:
+) -> tuple[I8, F8, list[tuple[int, ...]]]:
     """Every window start, and per candidate group and start how far it moves while hidden.
 
     Returns the starts ``(S,)``, the scores ``(G, S)`` (the group's smallest chord from
@@ -417,9 +417,7 @@ def _frozen(array: NDArray[Any]) -> NDArray[Any]:
 # ----------------------------------------------------------------------------- crossing
 
 
-def _crossing_paths(
-    rng: np.random.Generator, times_s: FloatArray, min_distance_m: float
-) -> tuple[FloatArray, FloatArray]:
+def _crossing_paths(rng: np.random.Generator, times_s: F8, min_distance_m: float) -> tuple[F8, F8]:
     """Offsets from the crossing point of the two markers, (F, 2, 3), and the common bob (F,)."""
     speeds = rng.uniform(1.0, 1.5, 2)
     heading = rng.uniform(0.0, 2 * np.pi)
@@ -560,7 +558,7 @@ class _BodyCapsules:
     names: tuple[str, ...]
     marker_radius_m: float
 
-    def __call__(self, points: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    def __call__(self, points: F8) -> tuple[F8, F8, B1]:
         body = body_capsules(points, self.names, marker_radius_m=self.marker_radius_m)
         skin = np.array([name == "head" for name in body.names])
         return body.endpoints_world, body.radii_m, skin
@@ -571,11 +569,11 @@ class _FrameMotion:
     """The scene's truth as a renderer motion: frame ``k`` at time ``k / fps`` (no blur)."""
 
     names: tuple[str, ...]
-    positions: FloatArray  # (F, M, 3)
+    positions: F8  # (F, M, 3)
     fps: float
     capsules: _BodyCapsules | None
 
-    def at(self, times_s: FloatArray) -> FloatArray:
+    def at(self, times_s: F8) -> F8:
         frame = np.rint(np.asarray(times_s, dtype=np.float64) * self.fps).astype(np.int64)
         return np.asarray(self.positions[np.clip(frame, 0, len(self.positions) - 1)])
 
@@ -703,7 +701,7 @@ def _write_scene_files(
     out: Path,
     scene: TrackScene,
     by_name: dict[str, dict[str, Any]],
-    truth_times: FloatArray,
+    truth_times: F8,
     mode: str,
     diameter: float,
     t_begin: float,

@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from opticap.model.arrays import F8
 from opticap.model.rig import Rig
 from opticap.synth.render import RenderSettings
 from opticap.synth.scene import Scene
@@ -50,7 +51,7 @@ class WandMotion:
     def names(self) -> tuple[str, ...]:
         return tuple(f"wand{i + 1}" for i in range(len(self.offsets_m)))
 
-    def _terms(self) -> tuple[NDArray[np.float64], ...]:
+    def _terms(self) -> tuple[F8, ...]:
         rng = np.random.default_rng(self.seed)
         freq = rng.uniform(0.05, 0.35, (5, 3))  # Hz, per axis: slow sweeps
         phase = rng.uniform(0, 2 * np.pi, (5, 3))
@@ -60,7 +61,7 @@ class WandMotion:
         ang_phase = rng.uniform(0, 2 * np.pi, (3, 2))
         return freq, phase, amp, ang_freq, ang_phase
 
-    def at(self, times_s: ArrayLike) -> NDArray[np.float64]:
+    def at(self, times_s: ArrayLike) -> F8:
         """Marker centres ``(T, 3 markers, 3)`` in metres at the given times."""
         t = np.asarray(times_s, dtype=np.float64).reshape(-1)
         freq, phase, amp, ang_freq, ang_phase = self._terms()
@@ -84,11 +85,7 @@ class WandMotion:
 
 
 def write_wand_take(
-    folder: str | Path,
-    rig: Rig,
-    scene: Scene,
-    settings: RenderSettings,
-    workers: int = 1,
+    folder: str | Path, rig: Rig, scene: Scene, settings: RenderSettings, workers: int = 1
 ) -> dict[str, Any]:
     """Render the wand take: ``folder/videos/<camera>.mkv`` and ``folder/truth.npz``.
 

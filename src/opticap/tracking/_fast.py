@@ -9,12 +9,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+
+from opticap.model.arrays import F8, IP
 
 _MAX = float(np.finfo(np.float64).max)
 
 
-def flat_nonzero(a: Any) -> NDArray[np.intp]:
+def flat_nonzero(a: Any) -> IP:
     """``np.flatnonzero(a)``: indices of the non-zero entries of ``a`` flattened."""
     arr = a if isinstance(a, np.ndarray) else np.asarray(a)
     return arr.ravel().nonzero()[0]
@@ -22,7 +23,7 @@ def flat_nonzero(a: Any) -> NDArray[np.intp]:
 
 def nan_to_num(
     a: Any, nan: float = 0.0, posinf: float | None = None, neginf: float | None = None
-) -> NDArray[np.float64]:
+) -> F8:
     """``np.nan_to_num(a, nan=..., posinf=..., neginf=...)`` of a float64 array: a copy
     with NaN, +inf and -inf replaced (infinities by the largest finite float by default)."""
     out = np.array(a, dtype=np.float64)

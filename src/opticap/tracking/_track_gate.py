@@ -9,21 +9,16 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
 from opticap.correspondence._assignment import assign_allowed
 from opticap.correspondence._windows import by_x, window
+from opticap.model.arrays import B1, F8, I2, I8
 from opticap.tracking._track_records import RayGate, Settings, TrackState
-
-_F8 = NDArray[np.float64]
 
 
 @numba.njit(cache=True, nogil=True)
 def release_one_of_two(
-    points: NDArray[np.float64],
-    point_track: NDArray[np.int64],
-    run: NDArray[np.int64],
-    within_m: float,
+    points: F8, point_track: I8, run: I8, within_m: float
 ) -> None:  # pragma: no cover - compiled
     """``_one_track_a_marker``'s pass: claimed pairs in order (first point, then second).
 
@@ -84,15 +79,15 @@ def _solve_sym3(
 
 @numba.njit(cache=True, nogil=True)
 def gate_pairs(
-    z: NDArray[np.float64],
-    pred: NDArray[np.float64],
-    var_pred: NDArray[np.float64],
-    cov: NDArray[np.float64],
-    extra: NDArray[np.float64],
-    limit_m: NDArray[np.float64],
+    z: F8,
+    pred: F8,
+    var_pred: F8,
+    cov: F8,
+    extra: F8,
+    limit_m: F8,
     gate2: float,
 ) -> tuple[
-    NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]
+    I8, I8, F8, F8
 ]:  # fmt: skip  # pragma: no cover - compiled
     """:func:`assign_points`' gate: the (point, track) pairs of points ``z`` and
     predictions ``pred`` that pass both the track's distance limit ``limit_m``
@@ -154,12 +149,8 @@ MAX_FLOAT = float(np.finfo(np.float64).max)
 
 @numba.njit(cache=True, nogil=True)
 def ray_information(
-    points: NDArray[np.float64],
-    centres: NDArray[np.float64],
-    focal: NDArray[np.float64],
-    used: NDArray[np.bool_],
-    centroid_px: float,
-) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    points: F8, centres: F8, focal: F8, used: B1, centroid_px: float
+) -> F8:  # pragma: no cover - compiled
     """:func:`measurement_axes`' (K, 3, 3) information of each point: per
     used camera ``(focal / (centroid_px * distance))**2`` times the projector
     across the camera's ray (``I - u u^T``), plus the identity (a 1 m prior)."""
@@ -189,15 +180,8 @@ def ray_information(
 
 @numba.njit(cache=True, nogil=True)
 def single_blob_picks(
-    cam: NDArray[np.int64],
-    xu: NDArray[np.float64],
-    yu: NDArray[np.float64],
-    xy: NDArray[np.float64],
-    depth: NDArray[np.float64],
-    sigma_m: NDArray[np.float64],
-    focal: NDArray[np.float64],
-    gate: RayGate,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
+    cam: I8, xu: F8, yu: F8, xy: F8, depth: F8, sigma_m: F8, focal: F8, gate: RayGate
+) -> tuple[I8, I8, I8]:  # pragma: no cover
     """:func:`frame_update`'s choice of one free blob per unmeasured confirmed track.
 
     Camera by camera, each track (projected at ``xy`` (C, T, 2), ``depth`` (C, T))
@@ -266,7 +250,7 @@ def single_blob_picks(
 
 
 @numba.njit(cache=True, nogil=True)
-def numpy_sum(a: _F8) -> float:  # pragma: no cover - compiled
+def numpy_sum(a: F8) -> float:  # pragma: no cover - compiled
     """``a.sum()`` of a short vector (up to 128 values) in NumPy's order: in turn below
     eight values, else eight running sums joined pairwise, then the rest."""
     n = len(a)
@@ -290,9 +274,9 @@ def numpy_sum(a: _F8) -> float:  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def measurement_variance(
-    points: _F8, ray_angle_deg: _F8, n_cameras: NDArray[np.int16], residual_mm: _F8,
-    centres: _F8, s: Settings,
-) -> _F8:  # fmt: skip  # pragma: no cover - compiled
+    points: F8, ray_angle_deg: F8, n_cameras: I2, residual_mm: F8,
+    centres: F8, s: Settings,
+) -> F8:  # fmt: skip  # pragma: no cover - compiled
     """Each point's variance (m^2): the lateral noise at its mean camera distance
     over the sine of its rays' angle (at least 0.05), shared among its cameras,
     plus ``measurement_m`` and its residual. A point from two nearly parallel
@@ -320,9 +304,9 @@ def measurement_variance(
 
 @numba.njit(cache=True, nogil=True)
 def measurement_covariance(
-    points: _F8, used: NDArray[np.bool_], residual_mm: _F8, centres: _F8, focal: _F8,
+    points: F8, used: B1, residual_mm: F8, centres: F8, focal: F8,
     s: Settings,
-) -> tuple[_F8, _F8]:  # fmt: skip  # pragma: no cover - compiled
+) -> tuple[F8, F8]:  # fmt: skip  # pragma: no cover - compiled
     """Each point's covariance from its rays (K, 3, 3), m^2, and the variance it has
     besides in every direction (K,): ``measurement_m`` and its own residual.
 
@@ -353,7 +337,7 @@ def measurement_covariance(
 
 @numba.njit(cache=True, nogil=True)
 def kalman_update(
-    X: _F8, P: _F8, i: int, z0: float, z1: float, z2: float, r: float
+    X: F8, P: F8, i: int, z0: float, z1: float, z2: float, r: float
 ) -> None:  # pragma: no cover - compiled
     """Kalman update of track ``i`` with a position ``z`` of variance ``r`` (m^2)."""
     k = X.shape[1]
@@ -373,9 +357,9 @@ def kalman_update(
 
 @numba.njit(cache=True, nogil=True)
 def assign_points(
-    tracks: NDArray[np.int64], z: _F8, cov: _F8, extra: _F8, state: TrackState, frame: int,
+    tracks: I8, z: F8, cov: F8, extra: F8, state: TrackState, frame: int,
     s: Settings,
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip
+) -> tuple[I8, I8, I8]:  # fmt: skip
     """Points ``z`` to the rows ``tracks`` of ``state`` (-1 for none), by the
     minimum-cost assignment of Mahalanobis distances inside the gates.
 
@@ -441,8 +425,8 @@ def assign_points(
 
 @numba.njit(cache=True, nogil=True)
 def second_images(
-    points: _F8, point_track: NDArray[np.int64], within_m: float
-) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    points: F8, point_track: I8, within_m: float
+) -> B1:  # pragma: no cover - compiled
     """Unclaimed points within ``within_m`` of a claimed one (the same marker again)."""
     n = len(points)
     out = np.zeros(n, np.bool_)

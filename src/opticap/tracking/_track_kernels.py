@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from opticap.correspondence._records import RigArrays
 from opticap.correspondence.triangulate import project_kernel as _project
 from opticap.correspondence.triangulate import rays_kernel
+from opticap.model.arrays import B1, F8, I2, I8
 from opticap.tracking._track_gate import (
     assign_points,
     gate_pairs,
@@ -71,13 +72,11 @@ __all__ = [
     "single_blob_picks",
 ]
 
-_F8 = NDArray[np.float64]
-
 
 @numba.njit(cache=True, nogil=True)
 def _sample_rows(
-    out: _F8, frame: int, track_ids: NDArray[np.int64], xyz: _F8, status: int,
-    residual_px: _F8, n_cameras: NDArray[Any], residual_mm: _F8,
+    out: F8, frame: int, track_ids: I8, xyz: F8, status: int,
+    residual_px: F8, n_cameras: NDArray[Any], residual_mm: F8,
 ) -> int:  # fmt: skip  # pragma: no cover - compiled
     """Sample rows (:data:`N_SAMPLE_COLUMNS`) at the start of ``out``; how many."""
     for k in range(len(track_ids)):
@@ -133,8 +132,8 @@ def claim_points(
 
 @numba.njit(cache=True, nogil=True)
 def point_updates(
-    state: TrackState, m: FramePoints, claims: Claims, r_all: _F8, s: Settings
-) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    state: TrackState, m: FramePoints, claims: Claims, r_all: F8, s: Settings
+) -> B1:  # pragma: no cover - compiled
     """The Kalman update of every track from its point (variance ``r_all``); a point
     from nearly parallel rays is known only to its covariance along the innovation
     (``anisotropic``). Returns which tracks were measured."""
@@ -168,8 +167,8 @@ def point_updates(
 @numba.njit(cache=True, nogil=True)
 def ray_updates(
     state: TrackState, m: FramePoints, blobs: BlobColumns, rig: RigArrays, s: Settings,
-    measured: NDArray[np.bool_],
-) -> tuple[NDArray[np.int64], _F8]:  # fmt: skip  # pragma: no cover - compiled
+    measured: B1,
+) -> tuple[I8, F8]:  # fmt: skip  # pragma: no cover - compiled
     """Single-camera updates along rays for the confirmed tracks still unmeasured: each
     takes its free blob (:func:`single_blob_picks`) and is moved to the nearest point
     of that blob's ray. They refine the state but do not reset the loss clock.
@@ -218,9 +217,9 @@ def ray_updates(
 
 @numba.njit(cache=True, nogil=True)
 def frame_samples(
-    state: TrackState, m: FramePoints, claims: Claims, single: tuple[NDArray[np.int64], _F8],
-    coasting: NDArray[np.int64], new_ids: NDArray[np.int64], s: Settings, frame: int,
-) -> _F8:  # fmt: skip  # pragma: no cover - compiled
+    state: TrackState, m: FramePoints, claims: Claims, single: tuple[I8, F8],
+    coasting: I8, new_ids: I8, s: Settings, frame: int,
+) -> F8:  # fmt: skip  # pragma: no cover - compiled
     """The frame's samples (:data:`N_SAMPLE_COLUMNS`): the measured tracks, those
     updated along a ray (``single``: rows and rays), the ``coasting`` ones at their
     prediction, then the new tracks ``new_ids`` at the points nobody claimed."""
@@ -260,7 +259,7 @@ def frame_samples(
 
 @numba.njit(cache=True, nogil=True)
 def next_state(
-    state: TrackState, alive: NDArray[np.int64], points_new: _F8, new_ids: NDArray[np.int64],
+    state: TrackState, alive: I8, points_new: F8, new_ids: I8,
     s: Settings, frame: int,
 ) -> TrackState:  # fmt: skip  # pragma: no cover - compiled
     """The tracks ``alive`` and one new tentative track at each of ``points_new``: at
@@ -347,8 +346,8 @@ def frame_update(
 
 @numba.njit(cache=True, nogil=True)
 def predict(
-    X: _F8, P: _F8, F: _F8, Q: _F8, confirmed: NDArray[np.bool_]
-) -> tuple[_F8, _F8, _F8, _F8]:  # pragma: no cover - compiled
+    X: F8, P: F8, F: F8, Q: F8, confirmed: B1
+) -> tuple[F8, F8, F8, F8]:  # pragma: no cover - compiled
     """The tracks' states and covariances one frame on (``F X``, ``F P F^T + Q``),
     and the confirmed ones' predicted positions (M, 3) and one-sigma radii (M,)."""
     T, k = X.shape[0], X.shape[1]
@@ -384,7 +383,7 @@ def predict(
 
 
 @numba.njit(cache=True, nogil=True)
-def _polyfit_at_zero(t: _F8, x: _F8, deg: int) -> _F8:  # pragma: no cover - compiled
+def _polyfit_at_zero(t: F8, x: F8, deg: int) -> F8:  # pragma: no cover - compiled
     """The least-squares polynomial of degree ``deg`` through ``x`` (n, 3) at times
     ``t`` (n,), at time 0: as ``numpy.polynomial.polynomial.polyfit`` computes it
     (columns of the Vandermonde matrix scaled to unit length, LAPACK's ``gelsd``)."""
@@ -409,7 +408,7 @@ def _polyfit_at_zero(t: _F8, x: _F8, deg: int) -> _F8:  # pragma: no cover - com
 
 @numba.njit(cache=True, nogil=True)
 def pin_to_rays(
-    pos: _F8, ncam: NDArray[np.int16], at: NDArray[np.int64], rays: _F8, reach: int
+    pos: F8, ncam: I2, at: I8, rays: F8, reach: int
 ) -> None:  # pragma: no cover - compiled
     """Single-camera samples moved along their ray to where the track's neighbours put them.
 

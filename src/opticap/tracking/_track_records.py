@@ -7,10 +7,9 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-import numpy as np
 from numpy.typing import NDArray
 
-_F8 = NDArray[np.float64]
+from opticap.model.arrays import B1, F8, I2, I8
 
 
 class RayGate(NamedTuple):
@@ -67,13 +66,13 @@ class TrackState(NamedTuple):
         Seen by three or more cameras at least once.
     """
 
-    ids: NDArray[np.int64]
-    X: _F8
-    P: _F8
-    last: NDArray[np.int64]
-    run: NDArray[np.int64]
-    confirmed: NDArray[np.bool_]
-    wide: NDArray[np.bool_]
+    ids: I8
+    X: F8
+    P: F8
+    last: I8
+    run: I8
+    confirmed: B1
+    wide: B1
 
 
 class FramePoints(NamedTuple):
@@ -91,13 +90,13 @@ class FramePoints(NamedTuple):
         Rows of the blob table that no point used.
     """
 
-    points: _F8
-    residual_px: _F8
-    residual_mm: _F8
-    n_cameras: NDArray[np.int16]
-    ray_angle_deg: _F8
-    used: NDArray[np.bool_]
-    unused_rows: NDArray[np.int64]
+    points: F8
+    residual_px: F8
+    residual_mm: F8
+    n_cameras: I2
+    ray_angle_deg: F8
+    used: B1
+    unused_rows: I8
 
 
 class BlobColumns(NamedTuple):
@@ -113,10 +112,10 @@ class BlobColumns(NamedTuple):
         Each code's camera in rig order.
     """
 
-    xu: _F8
-    yu: _F8
+    xu: F8
+    yu: F8
     camera: NDArray[Any]
-    rig_index: NDArray[np.int64]
+    rig_index: I8
 
 
 class FrameUpdate(NamedTuple):
@@ -138,11 +137,11 @@ class FrameUpdate(NamedTuple):
     """
 
     tracks: TrackState
-    samples: _F8
+    samples: F8
     next_id: int
-    newly_confirmed: NDArray[np.int64]
-    undecidable_new: NDArray[np.int64]
-    undecidable_candidates: NDArray[np.int64]
+    newly_confirmed: I8
+    undecidable_new: I8
+    undecidable_candidates: I8
 
 
 #: Sample columns: frame, track id, x, y, z, status, residual px, cameras, residual mm,
@@ -167,9 +166,9 @@ class Claims(NamedTuple):
         and ``extra`` (K,) the variance it has besides in every direction.
     """
 
-    point_track: NDArray[np.int64]
-    second: NDArray[np.bool_]
-    undecidable: NDArray[np.int64]
-    candidates: NDArray[np.int64]
-    cov: _F8
-    extra: _F8
+    point_track: I8
+    second: B1
+    undecidable: I8
+    candidates: I8
+    cov: F8
+    extra: F8

@@ -41,15 +41,10 @@ from scipy.interpolate import CubicSpline
 from scipy.signal import butter, sosfiltfilt
 
 from opticap.errors import OpticapError
+from opticap.model.arrays import B1, F8, IP
 from opticap.model.trajectories import Status, Trajectories
 
-__all__ = [
-    "GapFillError",
-    "GapFillSettings",
-    "LowpassSettings",
-    "fill_gaps",
-    "lowpass",
-]
+__all__ = ["GapFillError", "GapFillSettings", "LowpassSettings", "fill_gaps", "lowpass"]
 
 logger = logging.getLogger(__name__)
 
@@ -161,12 +156,10 @@ class _Gap:
     marker: int
     start: int  # first row of the gap
     length: int
-    anchors: NDArray[np.intp]  # rows of the context anchors, increasing
+    anchors: IP  # rows of the context anchors, increasing
 
 
-def _find_gaps(
-    anchor: NDArray[np.bool_], limit: int | None, context: int
-) -> tuple[list[_Gap], int, int]:
+def _find_gaps(anchor: B1, limit: int | None, context: int) -> tuple[list[_Gap], int, int]:
     """Gaps short enough to fill, and the count of interior gaps (and their rows) left.
 
     ``anchor`` is (F, M) bool. Vectorised over the anchors of each marker.
@@ -203,9 +196,7 @@ def _group(gaps: list[_Gap]) -> dict[tuple[int, ...], list[_Gap]]:
     return groups
 
 
-def _layout(
-    key: tuple[int, ...], members: list[_Gap], positions: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
+def _layout(key: tuple[int, ...], members: list[_Gap], positions: F8) -> tuple[F8, F8, IP, IP]:
     """Anchor offsets (n,), anchor values (n, G, 3), target rows (L, G) and columns (G,)."""
     length, offsets = key[0], np.asarray(key[1:], dtype=np.float64)
     cols = np.array([g.marker for g in members], dtype=np.intp)
@@ -220,13 +211,13 @@ class _GapValues:
     """The filled samples, gathered as ``values[rows, cols] = xyz`` (never a whole-take array)."""
 
     def __init__(self) -> None:
-        self._parts: list[tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]] = []
+        self._parts: list[tuple[IP, IP, F8]] = []
 
-    def __setitem__(self, key: tuple[Any, Any], value: NDArray[np.float64]) -> None:
+    def __setitem__(self, key: tuple[Any, Any], value: F8) -> None:
         rows, cols = np.broadcast_arrays(*key)
         self._parts.append((rows.ravel(), cols.ravel(), np.asarray(value).reshape(-1, 3)))
 
-    def samples(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+    def samples(self) -> tuple[IP, IP, F8]:
         """Rows, columns and (n, 3) positions; of a sample written twice, the last."""
         if not self._parts:
             return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 3))
@@ -239,7 +230,7 @@ class _GapValues:
         return rows[keep], cols[keep], xyz[keep]
 
 
-def _fill_cubic(gaps: list[_Gap], positions: NDArray[np.float64], out: _GapValues) -> None:
+def _fill_cubic(gaps: list[_Gap], positions: F8, out: _GapValues) -> None:
     """Interpolating cubic splines, one per layout of gaps (vectorised over its gaps)."""
     for key, members in _group(gaps).items():
         offsets, y, target_rows, cols = _layout(key, members, positions)
@@ -247,7 +238,7 @@ def _fill_cubic(gaps: list[_Gap], positions: NDArray[np.float64], out: _GapValue
         out[target_rows, cols[None, :]] = spline(np.arange(key[0], dtype=np.float64))
 
 
-def _roughness(x: NDArray[np.float64]) -> NDArray[np.float64]:
+def _roughness(x: F8) -> F8:
     """``K`` with ``f @ K @ f`` the integral of the squared second derivative.
 
     Of the natural cubic spline through values ``f`` at the increasing knots
@@ -271,9 +262,7 @@ _GCV_GRID = 10.0 ** np.linspace(-6.0, 10.0, 161)
 _GCV_REFINE = 10.0 ** np.linspace(-0.1, 0.1, 21)
 
 
-def _gcv_score(
-    lam: NDArray[np.float64], k: NDArray[np.float64], z: NDArray[np.float64]
-) -> NDArray[np.float64]:
+def _gcv_score(lam: F8, k: F8, z: F8) -> F8:
     """GCV score (up to the factor n) for ``lam`` (..., P), eigenvalues k (n,), z (n, P)."""
     shrink = lam[..., None] * k / (1.0 + lam[..., None] * k)  # (..., P, n)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -281,9 +270,7 @@ def _gcv_score(
     return np.asarray(np.where(np.isfinite(score), score, np.inf))
 
 
-def _gcv_smooth(
-    x: NDArray[np.float64], y: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _gcv_smooth(x: F8, y: F8) -> tuple[F8, F8]:
     """The GCV cubic smoothing spline of each column of ``y`` (n, P) at the knots ``x``.
 
     The smoothing spline minimises ``sum (y - f)^2 + lam * integral f''^2``
@@ -314,7 +301,7 @@ def _gcv_smooth(
     return np.asarray(u @ (keep * z)), lam
 
 
-def _fill_woltring(gaps: list[_Gap], positions: NDArray[np.float64], out: _GapValues) -> list[_Gap]:
+def _fill_woltring(gaps: list[_Gap], positions: F8, out: _GapValues) -> list[_Gap]:
     """GCV smoothing splines, per gap and coordinate, vectorised per layout.
 
     Returns the gaps with too few anchors, which are left to :func:`_fill_cubic`.
@@ -496,13 +483,13 @@ class LowpassSettings:
             raise GapFillError(f"order: expected an integer from 1 to 20, got {self.order!r}")
 
 
-def _runs(present: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+def _runs(present: B1) -> tuple[IP, IP]:
     """Starts and stops (half-open rows) of the True runs of a 1-D mask."""
     edges = np.diff(np.concatenate([[0], present.astype(np.int8), [0]]))
     return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
 
 
-def _padlen(sos: NDArray[np.float64]) -> int:
+def _padlen(sos: F8) -> int:
     """``scipy.signal.sosfiltfilt``'s default pad length for ``sos``."""
     zeros = min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
     return 3 * (2 * len(sos) + 1 - zeros)

@@ -39,7 +39,6 @@ pairs, so that a frame's time grows about linearly with the markers.
 from __future__ import annotations
 
 import itertools
-import logging
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
@@ -49,6 +48,7 @@ from numpy.typing import NDArray
 
 from opticap._memory import release_freed_memory
 from opticap.correspondence.match import FrameMatch, Matcher, MatchSettings, Predictions
+from opticap.model.arrays import B1, F8, I2, I8, U1
 from opticap.model.blobs import Blobs
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Status, Trajectories, track_id
@@ -67,7 +67,6 @@ from opticap.tracking._track_kernels import Settings as KernelSettings
 
 __all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
 
-logger = logging.getLogger(__name__)
 
 #: The loop's largest compiled functions, whose cache says whether it is warm
 #: (:mod:`opticap._warmup`).
@@ -240,21 +239,14 @@ class Ambiguity:
         }
 
 
-def _one_track_a_marker(
-    points: NDArray[np.float64],
-    point_track: NDArray[np.int64],
-    run: NDArray[np.int64],
-    within_m: float,
-) -> None:
+def _one_track_a_marker(points: F8, point_track: I8, run: I8, within_m: float) -> None:
     """Two tracks that took points within ``within_m`` of each other hold one marker:
     the track with the shorter current run of measured frames lets its point go
     (``point_track`` changed in place; the point is then a second image)."""
     release_one_of_two(np.ascontiguousarray(points), point_track, run, float(within_m))
 
 
-def motion_matrices(
-    model: MotionModel, dt: float, noise: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def motion_matrices(model: MotionModel, dt: float, noise: float) -> tuple[F8, F8]:
     """Transition ``F`` and process covariance ``Q`` (per axis) for a frame interval ``dt``.
 
     Continuous white noise on the highest derivative with spectral density ``noise**2``.
@@ -280,13 +272,13 @@ class _Tracks:
     """The active tracks, as arrays (one row per track)."""
 
     k: int
-    ids: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
-    X: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2, 3)))
-    P: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2, 2)))
-    last: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
-    run: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
-    confirmed: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
-    wide: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))  # 3+ cameras once
+    ids: I8 = field(default_factory=lambda: np.zeros(0, np.int64))
+    X: F8 = field(default_factory=lambda: np.zeros((0, 2, 3)))
+    P: F8 = field(default_factory=lambda: np.zeros((0, 2, 2)))
+    last: I8 = field(default_factory=lambda: np.zeros(0, np.int64))
+    run: I8 = field(default_factory=lambda: np.zeros(0, np.int64))
+    confirmed: B1 = field(default_factory=lambda: np.zeros(0, bool))
+    wide: B1 = field(default_factory=lambda: np.zeros(0, bool))  # 3+ cameras once
 
     def __post_init__(self) -> None:
         self.X = np.zeros((0, self.k, 3))
@@ -295,14 +287,12 @@ class _Tracks:
     def __len__(self) -> int:
         return len(self.ids)
 
-    def keep(self, mask: NDArray[np.bool_]) -> None:
+    def keep(self, mask: B1) -> None:
         self.ids, self.X, self.P = self.ids[mask], self.X[mask], self.P[mask]
         self.last, self.run, self.confirmed = self.last[mask], self.run[mask], self.confirmed[mask]
         self.wide = self.wide[mask]
 
-    def add(
-        self, ids: NDArray[np.int64], X: NDArray[np.float64], P: NDArray[np.float64], frame: int
-    ) -> None:
+    def add(self, ids: I8, X: F8, P: F8, frame: int) -> None:
         n = len(ids)
         self.ids = np.concatenate([self.ids, ids])
         self.X = np.concatenate([self.X, X])
@@ -331,11 +321,11 @@ class _Samples:
     """
 
     def __init__(self) -> None:
-        self._open: list[NDArray[np.float64]] = []
+        self._open: list[F8] = []
         self._open_frames = 0
         self.packs: list[dict[str, NDArray[Any]]] = []
 
-    def append(self, rows: NDArray[np.float64]) -> None:
+    def append(self, rows: F8) -> None:
         self._open.append(rows)
         self._open_frames += 1
         if self._open_frames >= _PACK_FRAMES:
@@ -394,7 +384,7 @@ class Tracker:
         self.max_coast = max(1, int(round(s.coast_s * frame_rate)))
         self.confirm_frames = max(3, int(round(s.confirm_s * frame_rate)))
         self.confirm_two_frames = max(self.confirm_frames, int(round(s.confirm_two_s * frame_rate)))
-        self._confirmed_log: list[NDArray[np.int64]] = []
+        self._confirmed_log: list[I8] = []
         self.tracks = _Tracks(self.k)
         self.next_id = 1
         # Samples, appended per frame: (frame, track id, x, y, z, status, residual_px,
@@ -456,7 +446,7 @@ class Tracker:
         self._confirmed_log.append(ids)
 
     # ------------------------------------------------------------------ the frame
-    def step(self, blobs: Blobs, rows: NDArray[np.int64], frame: int) -> FrameMatch:
+    def step(self, blobs: Blobs, rows: I8, frame: int) -> FrameMatch:
         """Process one frame's blobs (``rows`` of ``blobs``); returns the frame's match."""
         t = self.tracks
         t.X, t.P, pred, sigma = predict(t.X, t.P, self.F, self.Q, t.confirmed)
@@ -525,8 +515,8 @@ class Tracker:
         res = np.empty((F, M))
         res_mm = np.empty((F, M))
         ncam = np.empty((F, M), dtype=np.int16)
-        ray_at: list[NDArray[np.int64]] = []
-        ray_of: list[NDArray[np.float64]] = []
+        ray_at: list[I8] = []
+        ray_of: list[F8] = []
         done = 0
 
         def blank(stop: int) -> None:
@@ -607,7 +597,7 @@ class Tracker:
 _DROP_BLOCK_VALUES = 1 << 22
 
 
-def _drop_columns(a: NDArray[Any], keep: NDArray[np.bool_]) -> None:
+def _drop_columns(a: NDArray[Any], keep: B1) -> None:
     """``a = a[:, keep]`` in place, for a (F, M, ...) array that owns its memory.
 
     The kept columns move forward in ``a``'s own buffer a block of frames at a
@@ -630,9 +620,7 @@ def _drop_columns(a: NDArray[Any], keep: NDArray[np.bool_]) -> None:
     a.resize((n_frames, n_keep, *tail), refcheck=False)
 
 
-def _ends(
-    pos: NDArray[np.float64], good: NDArray[np.bool_], k: int, at_end: bool, n: int = 5
-) -> tuple[int, NDArray[np.float64], NDArray[np.float64]] | None:
+def _ends(pos: F8, good: B1, k: int, at_end: bool, n: int = 5) -> tuple[int, F8, F8] | None:
     """A track's last (or first) good frame, its position there and velocity (m a
     frame) from a line through its ``n`` good samples nearest that end (within
     ``3 n`` frames); None for a track with fewer than three."""
@@ -649,11 +637,7 @@ def _ends(
 
 
 def _stitch(
-    pos: NDArray[np.float64],
-    st: NDArray[np.uint8],
-    ncam: NDArray[np.int16],
-    frame_rate: float,
-    settings: TrackSettings,
+    pos: F8, st: U1, ncam: I2, frame_rate: float, settings: TrackSettings
 ) -> list[tuple[int, int]]:
     """Pairs (a, b) of columns where track b continues track a after a gap.
 

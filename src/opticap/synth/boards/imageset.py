@@ -25,6 +25,7 @@ from opticap.calibrate.boards import BoardSpec, CharucoSpec, ChessboardSpec, spe
 from opticap.errors import DataFileError, SceneError
 from opticap.fileio import load_npz, save_npz, toml_text, write_bytes
 from opticap.io.rigfile import save_rig
+from opticap.model.arrays import F8, U1
 from opticap.model.camera import Camera
 from opticap.model.rig import Rig
 from opticap.progress import ProgressCallback
@@ -47,7 +48,7 @@ def _plain(values: Mapping[str, Any]) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
 
 
-def _encode_png(image: NDArray[np.uint8], path: Path) -> bytes:
+def _encode_png(image: U1, path: Path) -> bytes:
     ok, buf = cv2.imencode(".png", image)
     if not ok:
         raise DataFileError("OpenCV could not encode the image as PNG", path)
@@ -216,8 +217,8 @@ def write_calibration_images(
 
 
 #: One view to render: set name, view number, file (relative), R and t of the board in the camera.
-_View = tuple[str, int, str, NDArray[np.float64], NDArray[np.float64]]
-_Pose = tuple[NDArray[np.float64], NDArray[np.float64]]
+_View = tuple[str, int, str, F8, F8]
+_Pose = tuple[F8, F8]
 #: The world boards' folders, per set name.
 _WORLD_FOLDERS = {"world": "world", "upright": "world_upright"}
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.boards import BoardSpec, sheet_extent
 from opticap.errors import SceneError
+from opticap.model.arrays import F8
 from opticap.model.camera import Camera
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig
 from opticap.synth.boards.view import (
@@ -29,16 +30,14 @@ from opticap.synth.boards.view import (
 __all__ = ["floor_board_pose", "random_board_poses", "upright_board_pose", "volume_centre"]
 
 
-def _rotation_about(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
+def _rotation_about(axis: F8, angle: float) -> F8:
     from opticap.model.geometry import rotation_from_rodrigues
 
     n = np.linalg.norm(axis)
     return rotation_from_rodrigues(axis / n * angle) if n > 0 else np.eye(3)
 
 
-def _squares_area_fraction(
-    camera: Camera, spec: BoardSpec, R: NDArray[np.float64], t: NDArray[np.float64]
-) -> float:
+def _squares_area_fraction(camera: Camera, spec: BoardSpec, R: F8, t: F8) -> float:
     """Fraction of the image area inside the squares' (projected) outline; inf when cut off."""
     px = project_cam(camera, board_outline(spec, 16, sheet=False) @ R.T + t)
     if not np.all(np.isfinite(px)):
@@ -59,7 +58,7 @@ def random_board_poses(
     max_roll_deg: float = 30.0,
     margin_px: float = 8.0,
     max_view_angle_deg: float = 65.0,
-) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+) -> list[tuple[F8, F8]]:
     """Board poses for an intrinsic calibration: varied, whole in the image, covering it.
 
     Each view draws a tilt, a roll and a size, and then places the sheet's
@@ -128,7 +127,7 @@ def random_board_poses(
     u0, v0, u1, v1 = sheet_extent(spec)
     base_roll = math.pi / 2 if (u1 - u0 > v1 - v0) != (W > H) and W != H else 0.0
     placer = _BoardPlacer(camera, spec, margin, math.radians(max_view_angle_deg))
-    poses: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+    poses: list[tuple[F8, F8]] = []
     for k in range(int(n)):
         anchor = anchors[k] if k < len(anchors) else rng.uniform(-1.0, 1.0, 2)
         pose = None
@@ -173,18 +172,14 @@ class _BoardPlacer:
         self.low = np.array([-0.5, -0.5]) + margin_px + 0.25
         self.high = np.array([W - 0.5, H - 0.5]) - margin_px - 0.25
 
-    def pose_at(
-        self, R: NDArray[np.float64], px: NDArray[np.float64], distance: float
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def pose_at(self, R: F8, px: F8, distance: float) -> tuple[F8, F8]:
         """The board's centre on the ray of pixel ``px``, ``distance`` metres away."""
         xy = self.camera.undistort(px)[0]
         ray = np.array([xy[0], xy[1], 1.0])
         ray /= np.linalg.norm(ray)
         return R, ray * distance - R @ self.centre_board
 
-    def place(
-        self, R: NDArray[np.float64], anchor: NDArray[np.float64], frac: float
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    def place(self, R: F8, anchor: F8, frac: float) -> tuple[F8, F8] | None:
         """A pose of orientation ``R`` at the anchor, sized to ``frac`` (or smaller to fit)."""
         # The size is set facing the camera in the image centre (area ~ 1 / distance^2).
         facing = _rotation_about(np.array([0.0, 0.0, 1.0]), math.atan2(R[1, 0], R[0, 0]))
@@ -203,9 +198,7 @@ class _BoardPlacer:
             distance *= 1.08
         return None
 
-    def _slide(
-        self, R: NDArray[np.float64], anchor: NDArray[np.float64], distance: float
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    def _slide(self, R: F8, anchor: F8, distance: float) -> tuple[F8, F8] | None:
         """Move the board at a fixed distance until its box sits where the anchor says."""
         px = self.centre_px.copy()
         for _ in range(20):
@@ -232,7 +225,7 @@ class _BoardPlacer:
         return R_, t
 
 
-def volume_centre(rig: Rig) -> NDArray[np.float64]:
+def volume_centre(rig: Rig) -> F8:
     """(3,) float64 world point nearest (least squares) to every camera's optical axis, metres.
 
     For a single camera, or axes that are all parallel, the point on the first
@@ -257,8 +250,8 @@ def volume_centre(rig: Rig) -> NDArray[np.float64]:
 def _check_rig_sees(
     rig: Rig,
     spec: BoardSpec,
-    R_world_from_board: NDArray[np.float64],
-    t_world_from_board: NDArray[np.float64],
+    R_world_from_board: F8,
+    t_world_from_board: F8,
     margin_px: float,
     what: str,
 ) -> None:
@@ -278,7 +271,7 @@ def _check_rig_sees(
 
 def _centre_or_volume(
     rig: Rig, centre_world: ArrayLike | None, shapes: tuple[tuple[int], ...], want: str
-) -> NDArray[np.float64]:
+) -> F8:
     """``centre_world`` checked against ``shapes``, or :func:`volume_centre` when None."""
     if centre_world is None:
         return volume_centre(rig)
@@ -289,11 +282,8 @@ def _centre_or_volume(
 
 
 def floor_board_pose(
-    rig: Rig,
-    spec: BoardSpec,
-    centre_world: ArrayLike | None = None,
-    margin_px: float = 2.0,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    rig: Rig, spec: BoardSpec, centre_world: ArrayLike | None = None, margin_px: float = 2.0
+) -> tuple[F8, F8]:
     """The board lying face up on the floor (z = 0) at the centre of the volume.
 
     Orientation :data:`R_WORLD_FROM_FLOOR_BOARD`: board x along world +x,
@@ -327,11 +317,8 @@ def floor_board_pose(
 
 
 def upright_board_pose(
-    rig: Rig,
-    spec: BoardSpec,
-    centre_world: ArrayLike | None = None,
-    margin_px: float = 2.0,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    rig: Rig, spec: BoardSpec, centre_world: ArrayLike | None = None, margin_px: float = 2.0
+) -> tuple[F8, F8]:
     """The board standing vertically, face towards the cameras (the seed's world board).
 
     The seed defines its world from such a board: x and y along the board

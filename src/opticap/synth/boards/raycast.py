@@ -23,10 +23,11 @@ from typing import Any
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.boards import BoardSpec, sheet_extent
 from opticap.errors import SceneError
+from opticap.model.arrays import B1, F4, F8, U1
 from opticap.model.camera import Camera
 from opticap.synth.boards.texture import TEXELS_PER_SQUARE, TEXTURE_WHITE, Texture, texture_for
 from opticap.synth.boards.view import (
@@ -53,7 +54,7 @@ _TEXEL_PER_FOOTPRINT = 1.0
 class _RayGrid:
     """Normalised coordinates of every sub-pixel of one camera."""
 
-    xy_norm: NDArray[np.float32]  # (H * S, W * S, 2), sub-pixel (row, col), x_norm and y_norm
+    xy_norm: F4  # (H * S, W * S, 2), sub-pixel (row, col), x_norm and y_norm
     supersample: int
     r_max: float  # largest normalised radius of a pixel of the image (its corners)
 
@@ -148,12 +149,8 @@ class BoardRenderSettings:
 
 
 def _render_box(
-    grid: _RayGrid,
-    M: NDArray[np.float64],
-    texture: Texture,
-    box: tuple[int, int, int, int],
-    front: NDArray[np.bool_] | None = None,
-) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    grid: _RayGrid, M: F8, texture: Texture, box: tuple[int, int, int, int], front: B1 | None = None
+) -> tuple[F4, F4]:
     """Cast the sub-pixel rays of a pixel box onto the board.
 
     ``M`` maps homogeneous normalised coordinates to texel coordinates. Returns
@@ -188,7 +185,7 @@ def _render_box(
     return board, alpha
 
 
-def _pixel_box(outline_px: NDArray[np.float64], size: tuple[int, int]) -> tuple[int, int, int, int]:
+def _pixel_box(outline_px: F8, size: tuple[int, int]) -> tuple[int, int, int, int]:
     """Pixels that the (distorted) outline of the sheet encloses, as ``(x0, y0, x1, y1)``."""
     W, H = size
     x0 = max(int(np.floor(outline_px[:, 0].min())) - 1, 0)
@@ -198,13 +195,7 @@ def _pixel_box(outline_px: NDArray[np.float64], size: tuple[int, int]) -> tuple[
     return x0, y0, max(x0, x1), max(y0, y1)
 
 
-def _texel_size(
-    camera: Camera,
-    spec: BoardSpec,
-    G: NDArray[np.float64],
-    points_cam: NDArray[np.float64],
-    supersample: int,
-) -> float:
+def _texel_size(camera: Camera, spec: BoardSpec, G: F8, points_cam: F8, supersample: int) -> float:
     """Largest footprint on the board of one sub-pixel step over the visible sheet, metres."""
     xy = project_cam(camera, points_cam)
     ok = np.all(np.isfinite(xy), axis=1) & camera.in_image(xy, 2.0)
@@ -232,7 +223,7 @@ def render_board(
     noise_sigma: float = 2.0,
     seed: int = 0,
     settings: BoardRenderSettings | None = None,
-) -> tuple[NDArray[np.uint8], BoardTruth]:
+) -> tuple[U1, BoardTruth]:
     """Render one view of a board through the camera's lens model.
 
     Parameters
@@ -324,12 +315,12 @@ def render_board(
 
 
 def _shade(
-    board: NDArray[np.float32],
-    alpha: NDArray[np.float32],
+    board: F4,
+    alpha: F4,
     size: tuple[int, int],
     settings: BoardRenderSettings,
     rng: np.random.Generator,
-) -> NDArray[np.float32]:
+) -> F4:
     """Grey levels (0..255, float32) of board reflectance over the background, lit."""
     W, H = size
     a_bg, a_light = (float(a) for a in rng.uniform(0.0, 2 * np.pi, size=2))

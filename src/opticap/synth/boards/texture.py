@@ -14,9 +14,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.boards import BoardSpec, ChessboardSpec, on_sheet
+from opticap.model.arrays import F8, U2
 
 __all__ = ["TEXELS_PER_SQUARE", "TEXTURE_WHITE", "Texture", "board_texture", "texture_for"]
 
@@ -27,9 +28,7 @@ TEXELS_PER_SQUARE = 256
 TEXTURE_WHITE = 65535
 
 
-def _chessboard_value(
-    u: NDArray[np.float64], v: NDArray[np.float64], square_m: float, n_u: int, n_v: int
-) -> NDArray[np.float64]:
+def _chessboard_value(u: F8, v: F8, square_m: float, n_u: int, n_v: int) -> F8:
     """Point samples of a chessboard whose squares start at (0, 0): 0 black, 1 white."""
     iu = np.floor(u / square_m)
     iv = np.floor(v / square_m)
@@ -38,7 +37,7 @@ def _chessboard_value(
     return np.where(black, 0.0, 1.0)
 
 
-def board_texture(spec: BoardSpec, uv_board: ArrayLike) -> NDArray[np.float64]:
+def board_texture(spec: BoardSpec, uv_board: ArrayLike) -> F8:
     """Reflectance of the printed board at board points: 0 black, 1 white.
 
     A chessboard is point-sampled; a ChArUco board is looked up (nearest texel)
@@ -77,7 +76,7 @@ def board_texture(spec: BoardSpec, uv_board: ArrayLike) -> NDArray[np.float64]:
 class Texture:
     """A board texture: ``image[row, col]`` covers board ``(u0 + col * du, v0 + row * dv)`` on."""
 
-    image: NDArray[np.uint16]
+    image: U2
     u0: float
     v0: float
     du: float

@@ -12,10 +12,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from opticap.calibrate.boards import BoardSpec, sheet_extent
 from opticap.errors import SceneError
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.camera import Camera
 
 __all__ = [
@@ -35,14 +36,14 @@ __all__ = [
 _OUTLINE_SAMPLES_PER_EDGE = 64
 
 
-def squares_centre(spec: BoardSpec) -> NDArray[np.float64]:
+def squares_centre(spec: BoardSpec) -> F8:
     u0, v0, u1, v1 = spec.squares_extent()
     return np.array([(u0 + u1) / 2, (v0 + v1) / 2, 0.0])
 
 
 def board_outline(
     spec: BoardSpec, per_edge: int = _OUTLINE_SAMPLES_PER_EDGE, sheet: bool = True
-) -> NDArray[np.float64]:
+) -> F8:
     """(4 * per_edge, 3) points around the sheet's edge (or the squares'), board frame, metres."""
     u0, v0, u1, v1 = sheet_extent(spec) if sheet else spec.squares_extent()
     s = np.arange(per_edge) / per_edge
@@ -64,9 +65,7 @@ def image_r_max(camera: Camera) -> float:
     return float(np.max(r)) if np.all(np.isfinite(r)) else math.inf
 
 
-def check_pose(
-    R: ArrayLike, t: ArrayLike, what: str = "R_cam_from_board"
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def check_pose(R: ArrayLike, t: ArrayLike, what: str = "R_cam_from_board") -> tuple[F8, F8]:
     R_arr = np.asarray(R, dtype=np.float64)
     t_arr = np.asarray(t, dtype=np.float64).reshape(-1)
     if R_arr.shape != (3, 3) or t_arr.shape != (3,):
@@ -82,7 +81,7 @@ def check_pose(
 
 def board_pose_in_camera(
     camera: Camera, R_world_from_board: ArrayLike, t_world_from_board: ArrayLike
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[F8, F8]:
     """A board's world pose as seen by a camera.
 
     Returns
@@ -96,7 +95,7 @@ def board_pose_in_camera(
     return R_cb, t_cb
 
 
-def project_cam(camera: Camera, points_cam: NDArray[np.float64]) -> NDArray[np.float64]:
+def project_cam(camera: Camera, points_cam: F8) -> F8:
     """:meth:`Camera.project` of camera-frame points: distorted pixels, NaN behind the camera."""
     z = points_cam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -104,17 +103,13 @@ def project_cam(camera: Camera, points_cam: NDArray[np.float64]) -> NDArray[np.f
     return camera.distort(xy_norm)
 
 
-def faces_camera(
-    R_cam_from_board: NDArray[np.float64], t_cam_from_board: NDArray[np.float64]
-) -> bool:
+def faces_camera(R_cam_from_board: F8, t_cam_from_board: F8) -> bool:
     # The printed face is on the board's -z side: the camera centre (the origin of
     # the camera frame) must be there, i.e. n . (0 - t) < 0 with n the board z axis.
     return float(R_cam_from_board[:, 2] @ t_cam_from_board) > 0
 
 
-def _visible_px(
-    camera: Camera, points_cam: NDArray[np.float64], r_max: float, margin_px: float
-) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def _visible_px(camera: Camera, points_cam: F8, r_max: float, margin_px: float) -> tuple[F8, B1]:
     """Projections and whether they are in the image (in front, no fold of the lens model)."""
     xy_px = project_cam(camera, points_cam)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -149,12 +144,12 @@ class BoardTruth:
 
     camera_name: str
     board: str
-    ids: NDArray[np.int64]
-    points_board: NDArray[np.float64]
-    xy_px: NDArray[np.float64]
-    visible: NDArray[np.bool_]
-    R_cam_from_board: NDArray[np.float64]
-    t_cam_from_board: NDArray[np.float64]
+    ids: I8
+    points_board: F8
+    xy_px: F8
+    visible: B1
+    R_cam_from_board: F8
+    t_cam_from_board: F8
 
     @property
     def n_visible(self) -> int:
@@ -178,8 +173,8 @@ def board_truth(
 def whole_board_problem(
     camera: Camera,
     spec: BoardSpec,
-    R_cam_from_board: NDArray[np.float64],
-    t_cam_from_board: NDArray[np.float64],
+    R_cam_from_board: F8,
+    t_cam_from_board: F8,
     margin_px: float,
     r_max: float,
 ) -> str | None:
