@@ -279,9 +279,8 @@ def geometry_stage(
 
 @numba.njit(cache=True, nogil=True)
 def assemble(
-    fr: FrameBlobs, groups: I8, pred: I8, tri: TriArrays,
-    explained: I8, s: Settings,
-) -> FrameResult:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, groups: I8, pred: I8, tri: TriArrays, explained: I8, s: Settings
+) -> FrameResult:  # pragma: no cover - compiled
     """The frame's points: valid ones of two cameras or more, their blobs' rows, flags
     (``from_merged``, ``predicted_aid``), predictions, and the rows given that no
     point explains (``explained``: every point's blobs, those left out of its
@@ -354,9 +353,8 @@ def result_stage(
 
 @numba.njit(cache=True, nogil=True)
 def explain_merged(
-    fr: FrameBlobs, remaining: I8, taken: I8, rig: RigArrays,
-    s: Settings,
-) -> None:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, remaining: I8, taken: I8, rig: RigArrays, s: Settings
+) -> None:  # pragma: no cover - compiled
     """Count a merged blob as used by the points taken so far that lie on it.
 
     A merged blob's centre lies between its markers, so their points often
@@ -388,9 +386,8 @@ def explain_merged(
 
 @numba.njit(cache=True, nogil=True)
 def held_blobs(
-    fr: FrameBlobs, remaining: I8, positions: F8, sigma_m: F8,
-    met: I8, rig: RigArrays, s: Settings,
-) -> I8:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, remaining: I8, positions: F8, sigma_m: F8, met: I8, rig: RigArrays, s: Settings
+) -> I8:  # pragma: no cover - compiled
     """Per blob, the prediction it is held for (``MatchSettings.hold``), or -1.
 
     Each finite prediction that got no point (not in ``met``) holds, in every
@@ -525,9 +522,8 @@ def leftover_pairs(
 
 @numba.njit(cache=True, nogil=True)
 def merged_pairs(
-    fr: FrameBlobs, remaining: I8, held: I8, gate: float,
-    rig: RigArrays, s: Settings,
-) -> I8:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, remaining: I8, held: I8, gate: float, rig: RigArrays, s: Settings
+) -> I8:  # pragma: no cover - compiled
     """Leftover blobs against used, larger-than-usual blobs on their epipolar line.
 
     The leftover blob must not look merged itself: two merged images of the

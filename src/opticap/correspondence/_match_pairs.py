@@ -152,9 +152,8 @@ def _ordered(
 
 @numba.njit(cache=True, nogil=True)
 def resolve_component(
-    ea: I8, eb: I8, res: F8, camera: I8,
-    rays: F8, centres: F8, rule: int, n_nodes: int,
-) -> tuple[I8, I8]:  # fmt: skip  # pragma: no cover - compiled
+    ea: I8, eb: I8, res: F8, camera: I8, rays: F8, centres: F8, rule: int, n_nodes: int
+) -> tuple[I8, I8]:  # pragma: no cover - compiled
     """The pairs of one ambiguous component (blobs sharing candidates), in order.
 
     ``RULE_SKIP``: only pairs whose blobs have no other candidate.
@@ -239,9 +238,8 @@ def resolve_component(
 
 @numba.njit(cache=True, nogil=True)
 def resolve_pairs(
-    ea: I8, eb: I8, res: F8, camera: I8,
-    rays: F8, centres: F8, rule: int, n_nodes: int,
-) -> tuple[I8, I8]:  # fmt: skip  # pragma: no cover - compiled
+    ea: I8, eb: I8, res: F8, camera: I8, rays: F8, centres: F8, rule: int, n_nodes: int
+) -> tuple[I8, I8]:  # pragma: no cover - compiled
     """Candidate pairs ``ea``, ``eb`` resolved: per connected component of blobs (in
     the order of their lowest blob), a lone pair is taken, an ambiguous one is
     :func:`resolve_component`'s."""

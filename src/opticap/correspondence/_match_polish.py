@@ -195,9 +195,8 @@ def polish(
 
 @numba.njit(cache=True, nogil=True)
 def size_outliers(
-    fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings,
-    size_ref: SizeRef,
-) -> tuple[I8, TriArrays]:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings, size_ref: SizeRef
+) -> tuple[I8, TriArrays]:  # pragma: no cover - compiled
     """Leave out of each point's solve the blobs whose size disagrees (``size_tol``).
 
     The marker's diameter seen by camera c is ``depth * sqrt(area) / focal``
@@ -302,9 +301,8 @@ def needs_deblend(groups: I8, merged_like: B1, capacity: I8) -> bool:  # pragma:
 
 @numba.njit(cache=True, nogil=True)
 def deblend_points(
-    fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings,
-    camera_px: float,
-) -> TriArrays:  # fmt: skip  # pragma: no cover - compiled
+    fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings, camera_px: float
+) -> TriArrays:  # pragma: no cover - compiled
     """``Matcher._deblend``: each point's own image out of a blob it shares with
     one other point.
 
@@ -392,9 +390,8 @@ def deblend_points(
 
 @numba.njit(cache=True, nogil=True)
 def merge_duplicates(
-    blob_xy: F8, groups: I8, pred: I8, tri: TriArrays,
-    gate: float, rig: RigArrays, s: Settings,
-) -> tuple[I8, I8, TriArrays]:  # fmt: skip  # pragma: no cover
+    blob_xy: F8, groups: I8, pred: I8, tri: TriArrays, gate: float, rig: RigArrays, s: Settings
+) -> tuple[I8, I8, TriArrays]:  # pragma: no cover
     """Join points closer than ``duplicate_m`` seen by different cameras: one marker.
 
     A marker whose blobs split between a group and a leftover pair would

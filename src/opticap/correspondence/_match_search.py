@@ -246,9 +246,8 @@ def large_for_camera(
 
 @numba.njit(cache=True, nogil=True)
 def assign(
-    groups: I8, pred: I8, tri: TriArrays,
-    remaining: I8, fit: F8, s: Settings,
-) -> tuple[I8, I8]:  # fmt: skip  # pragma: no cover - compiled
+    groups: I8, pred: I8, tri: TriArrays, remaining: I8, fit: F8, s: Settings
+) -> tuple[I8, I8]:  # pragma: no cover - compiled
     """Greedy global assignment of groups of three or more cameras (and predicted ones).
 
     Predicted groups come first, the best-fitting prediction first; then by

@@ -410,9 +410,8 @@ def _gauss_newton_step(
 
 @numba.njit(cache=True, nogil=True)
 def _residuals(
-    xy: F8, P: F8, K: F8, g: int, used: B1, X: F8, h: F8,
-    per_camera_px: F8,
-) -> tuple[bool, float, float]:  # fmt: skip  # pragma: no cover - compiled
+    xy: F8, P: F8, K: F8, g: int, used: B1, X: F8, h: F8, per_camera_px: F8
+) -> tuple[bool, float, float]:  # pragma: no cover - compiled
     """Group ``g``'s reprojection errors (each camera's into ``per_camera_px[g]``):
     whether ``X`` is in front of every used camera, the sum of squared errors (px^2)
     and of squared distances of the rays from ``X`` (m^2)."""

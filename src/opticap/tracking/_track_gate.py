@@ -274,9 +274,8 @@ def numpy_sum(a: F8) -> float:  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def measurement_variance(
-    points: F8, ray_angle_deg: F8, n_cameras: I2, residual_mm: F8,
-    centres: F8, s: Settings,
-) -> F8:  # fmt: skip  # pragma: no cover - compiled
+    points: F8, ray_angle_deg: F8, n_cameras: I2, residual_mm: F8, centres: F8, s: Settings
+) -> F8:  # pragma: no cover - compiled
     """Each point's variance (m^2): the lateral noise at its mean camera distance
     over the sine of its rays' angle (at least 0.05), shared among its cameras,
     plus ``measurement_m`` and its residual. A point from two nearly parallel
@@ -304,9 +303,8 @@ def measurement_variance(
 
 @numba.njit(cache=True, nogil=True)
 def measurement_covariance(
-    points: F8, used: B1, residual_mm: F8, centres: F8, focal: F8,
-    s: Settings,
-) -> tuple[F8, F8]:  # fmt: skip  # pragma: no cover - compiled
+    points: F8, used: B1, residual_mm: F8, centres: F8, focal: F8, s: Settings
+) -> tuple[F8, F8]:  # pragma: no cover - compiled
     """Each point's covariance from its rays (K, 3, 3), m^2, and the variance it has
     besides in every direction (K,): ``measurement_m`` and its own residual.
 
@@ -357,9 +355,8 @@ def kalman_update(
 
 @numba.njit(cache=True, nogil=True)
 def assign_points(
-    tracks: I8, z: F8, cov: F8, extra: F8, state: TrackState, frame: int,
-    s: Settings,
-) -> tuple[I8, I8, I8]:  # fmt: skip
+    tracks: I8, z: F8, cov: F8, extra: F8, state: TrackState, frame: int, s: Settings
+) -> tuple[I8, I8, I8]:
     """Points ``z`` to the rows ``tracks`` of ``state`` (-1 for none), by the
     minimum-cost assignment of Mahalanobis distances inside the gates.
 

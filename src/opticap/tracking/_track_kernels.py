@@ -166,9 +166,8 @@ def point_updates(
 
 @numba.njit(cache=True, nogil=True)
 def ray_updates(
-    state: TrackState, m: FramePoints, blobs: BlobColumns, rig: RigArrays, s: Settings,
-    measured: B1,
-) -> tuple[I8, F8]:  # fmt: skip  # pragma: no cover - compiled
+    state: TrackState, m: FramePoints, blobs: BlobColumns, rig: RigArrays, s: Settings, measured: B1
+) -> tuple[I8, F8]:  # pragma: no cover - compiled
     """Single-camera updates along rays for the confirmed tracks still unmeasured: each
     takes its free blob (:func:`single_blob_picks`) and is moved to the nearest point
     of that blob's ray. They refine the state but do not reset the loss clock.
@@ -259,9 +258,8 @@ def frame_samples(
 
 @numba.njit(cache=True, nogil=True)
 def next_state(
-    state: TrackState, alive: I8, points_new: F8, new_ids: I8,
-    s: Settings, frame: int,
-) -> TrackState:  # fmt: skip  # pragma: no cover - compiled
+    state: TrackState, alive: I8, points_new: F8, new_ids: I8, s: Settings, frame: int
+) -> TrackState:  # pragma: no cover - compiled
     """The tracks ``alive`` and one new tentative track at each of ``points_new``: at
     rest, with the measurement's variance in position and the initial speed's (and
     acceleration's) in the rest of the state."""
