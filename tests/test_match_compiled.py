@@ -391,7 +391,7 @@ def _put(tri, idx, sub):  # type: ignore[no-untyped-def]
     from opticap.correspondence.triangulate import Triangulation
 
     values = {}
-    for k in tri.__dataclass_fields__:
+    for k in tri._fields:
         a = getattr(tri, k).copy()
         a[idx] = getattr(sub, k)
         values[k] = a
@@ -428,7 +428,7 @@ def candidate_frames(n_cameras: int, n_frames: int, seed: int):  # type: ignore[
 def same_triangulation(a, b) -> bool:  # type: ignore[no-untyped-def]
     return all(
         np.array_equal(getattr(a, k), getattr(b, k), equal_nan=getattr(a, k).dtype.kind == "f")
-        for k in a.__dataclass_fields__
+        for k in a._fields
     )
 
 
@@ -495,9 +495,7 @@ def deblend_reference(matcher, fr, groups, tri, camera_px):  # type: ignore[no-u
     res_new = np.nan_to_num(current.residual_px[touched], nan=np.inf)
     keep = current.valid[touched] & ((res_new <= res_old) | (res_new <= camera_px))
     kept = touched[keep]
-    return _put(
-        tri, kept, Triangulation(**{k: getattr(current, k)[kept] for k in tri.__dataclass_fields__})
-    )
+    return _put(tri, kept, Triangulation(**{k: getattr(current, k)[kept] for k in tri._fields}))
 
 
 def test_deblend_corrects_the_points_the_numpy_loop_corrected() -> None:

@@ -11,7 +11,7 @@ import numpy as np
 from opticap.correspondence._match_records import Candidates, Settings
 from opticap.correspondence._match_solve import MAX_FLOAT, finite_or, used_counts
 from opticap.correspondence._records import RigArrays, TriArrays
-from opticap.correspondence._windows import by_x, window
+from opticap.correspondence._windows import by_x, close_pairs, window
 from opticap.model.arrays import B1, F8, I8
 
 
@@ -196,35 +196,16 @@ def duplicate_pairs(
 ) -> tuple[I8, I8, F8]:  # pragma: no cover
     """``Matcher._merge_duplicates``' candidates: pairs ``i < j`` (in that order) of
     points closer than ``within_m`` whose groups share no camera, and their
-    distances. The points are sorted by x, so that a point looks only at those
-    within ``within_m`` in x."""
+    distances (:func:`~opticap.correspondence._windows.close_pairs`)."""
     n, n_cam = groups.shape
-    order, xs = by_x(points[:, 0], np.arange(n))
-    i_l, j_l, d_l = [0], [0], [0.0]  # typed; the first entries dropped below
-    for i in range(n):
-        lo, hi = window(xs, points[i, 0], within_m)
-        for j in order[lo:hi]:
-            if j <= i:
-                continue
-            dx = points[i, 0] - points[j, 0]
-            dy = points[i, 1] - points[j, 1]
-            dz = points[i, 2] - points[j, 2]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            if not d < within_m:
-                continue
-            shared = False
-            for c in range(n_cam):
-                if groups[i, c] >= 0 and groups[j, c] >= 0:
-                    shared = True
-                    break
-            if not shared:
-                i_l.append(i)
-                j_l.append(int(j))
-                d_l.append(d)
-    i_s, j_s = np.array(i_l[1:], np.int64), np.array(j_l[1:], np.int64)
-    dist = np.array(d_l[1:])
-    by_pair = np.argsort(i_s * n + j_s, kind="mergesort")
-    return i_s[by_pair], j_s[by_pair], dist[by_pair]
+    i_s, j_s, dist = close_pairs(points, np.arange(n), within_m)
+    keep = np.ones(len(i_s), np.bool_)
+    for q in range(len(i_s)):
+        for c in range(n_cam):
+            if groups[i_s[q], c] >= 0 and groups[j_s[q], c] >= 0:
+                keep[q] = False
+                break
+    return i_s[keep], j_s[keep], dist[keep]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -44,17 +44,7 @@ def solve_rows(
     )  # fmt: skip
     solve_kernel(xy, rig.P, rig.K, rig.R, s.iterations, s.min_angle_deg, s.near_flag, sol)
     for k in range(n):
-        g = rows[k]
-        for j in range(3):
-            out.points_world[g, j] = sol.points_world[k, j]
-        for c in range(C):
-            out.per_camera_px[g, c] = sol.per_camera_px[k, c]
-        out.residual_px[g] = sol.residual_px[k]
-        out.residual_mm[g] = sol.residual_mm[k]
-        out.n_cameras[g] = sol.n_cameras[k]
-        out.ray_angle_deg[g] = sol.ray_angle_deg[k]
-        out.flags[g] = sol.flags[k]
-        out.valid[g] = sol.valid[k]
+        copy_tri_row(out, rows[k], sol, k)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

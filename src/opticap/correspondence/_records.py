@@ -50,27 +50,9 @@ class RigArrays(NamedTuple):
 
 
 class TriArrays(NamedTuple):
-    """A triangulation as the compiled stages carry it: one row per group, the fields
-    of :class:`opticap.correspondence.triangulate.Triangulation` (there read-only, here written in
-    place by the solver).
-
-    Fields
-    ------
-    points_world : (G, 3) float64
-        World positions, metres; NaN where not ``valid``.
-    residual_px : (G,) float64
-        RMS reprojection error over the used cameras, ideal px.
-    per_camera_px : (G, C) float64
-        Each used camera's reprojection error, ideal px; NaN where unused.
-    residual_mm : (G,) float64
-        RMS distance of the used rays from the point, mm.
-    n_cameras : (G,) int16
-        Cameras with a finite observation.
-    ray_angle_deg : (G,) float64
-        Largest angle between the lines of two used rays, degrees.
-    flags : (G,) uint8
-        :class:`opticap.model.points.PointFlag` bits.
-    valid : (G,) bool
+    """A triangulation, one row per group: the compiled stages write it in place, and
+    :class:`opticap.correspondence.triangulate.Triangulation` (which documents the
+    fields) is the same record as the library returns it.
     """
 
     points_world: F8

@@ -75,6 +75,7 @@ from opticap.model.blobs import BlobFlag, Blobs
 from opticap.model.points import PointFlag, Points
 from opticap.model.rig import Rig
 from opticap.progress import ProgressCallback
+from opticap.settings import require_positive
 
 __all__ = ["FrameMatch", "MatchSettings", "Matcher", "Predictions", "match", "match_take"]
 
@@ -193,17 +194,8 @@ class MatchSettings:
     hold: bool = True
 
     def __post_init__(self) -> None:
-        for name in (
-            "epipolar_px",
-            "reproject_px",
-            "reject_px",
-            "predict_px",
-            "predict_max_px",
-            "hide_px",
-        ):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name}: expected a positive number of pixels, got {value!r}")
+        pixels = ("epipolar_px", "reproject_px", "reject_px", "predict_px", "predict_max_px")
+        require_positive(self, (*pixels, "hide_px"), "a positive number of pixels")
         if self.min_cameras < 2:
             raise ValueError(f"min_cameras: expected 2 or more, got {self.min_cameras!r}")
         if not 0 <= self.min_angle_deg < 90:
@@ -469,7 +461,7 @@ def _arrays(tri: Triangulation) -> TriArrays:
 
 def _triangulation(arrays: TriArrays) -> Triangulation:
     """A :class:`Triangulation` of the compiled steps' arrays (:func:`_arrays`)."""
-    return Triangulation(**arrays._asdict())
+    return Triangulation(*arrays)
 
 
 # --------------------------------------------------------------------------- public API

@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from opticap.correspondence._records import TriArrays
 from opticap.errors import OpticapError
-from opticap.model.arrays import B1, F8, I2, I8, U1
+from opticap.model.arrays import B1, F8, I8
 from opticap.model.points import PointFlag
 
 if TYPE_CHECKING:
@@ -216,9 +216,9 @@ def rays_kernel(M: F8, cam: I8, xy: F8) -> F8:  # pragma: no cover - compiled
     return out
 
 
-@dataclass(frozen=True, eq=False)
-class Triangulation:
-    """Triangulated groups, one row per group.
+class Triangulation(TriArrays):
+    """Triangulated groups, one row per group: the record the compiled stages fill
+    (:class:`~opticap.correspondence._records.TriArrays`), with a length and ``used``.
 
     Attributes
     ----------
@@ -244,15 +244,6 @@ class Triangulation:
         At least two finite observations, finite solution, in front of every
         used camera.
     """
-
-    points_world: F8
-    residual_px: F8
-    per_camera_px: F8
-    residual_mm: F8
-    n_cameras: I2
-    ray_angle_deg: F8
-    flags: U1
-    valid: B1
 
     def __len__(self) -> int:
         return len(self.points_world)
@@ -291,15 +282,12 @@ def _check_xy(xy_ideal_px: ArrayLike, n_cameras: int) -> F8:
 
 # ---------------------------------------------------------------------- the solver (compiled)
 @numba.njit(cache=True, nogil=True, inline="always")
-def _sym3(
+def adjugate_solve(
     H: tuple[float, float, float, float, float, float], g: tuple[float, float, float]
-) -> tuple[bool, float, float, float]:  # pragma: no cover - compiled
-    """Solve ``H x = g`` for symmetric ``H = [[a, b, c], [b, d, e], [c, e, f]]``, given
-    as ``(a, b, c, d, e, f)`` (adjugate).
-
-    Not ok where ``H`` is singular or not positive definite:
-    ``det <= _SINGULAR * (trace / 3) ** 3``.
-    """
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """``det(H)`` and ``adj(H) g`` for a symmetric 3x3 ``H = [[a, b, c], [b, d, e], [c, e, f]]``
+    given as ``(a, b, c, d, e, f)``: the solution of ``H x = g`` is ``adj(H) g / det(H)``,
+    divided by the caller once it knows ``det`` is safe to divide by."""
     a, b, c, d, e, f = H
     g0, g1, g2 = g
     A11 = d * f - e * e
@@ -308,17 +296,29 @@ def _sym3(
     A22 = a * f - c * c
     A23 = b * c - a * e
     A33 = a * d - b * b
-    det = a * A11 + b * A12 + c * A13
-    scale = (a + d + f) / 3.0
+    return (
+        a * A11 + b * A12 + c * A13,
+        A11 * g0 + A12 * g1 + A13 * g2,
+        A12 * g0 + A22 * g1 + A23 * g2,
+        A13 * g0 + A23 * g1 + A33 * g2,
+    )
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sym3(
+    H: tuple[float, float, float, float, float, float], g: tuple[float, float, float]
+) -> tuple[bool, float, float, float]:  # pragma: no cover - compiled
+    """Solve ``H x = g`` for symmetric ``H`` (as :func:`adjugate_solve` takes it).
+
+    Not ok where ``H`` is singular or not positive definite:
+    ``det <= _SINGULAR * (trace / 3) ** 3``.
+    """
+    det, y0, y1, y2 = adjugate_solve(H, g)
+    scale = (H[0] + H[3] + H[5]) / 3.0
     if not det > _SINGULAR * scale * scale * scale:
         return False, np.nan, np.nan, np.nan
     inv = 1.0 / det
-    return (
-        True,
-        (A11 * g0 + A12 * g1 + A13 * g2) * inv,
-        (A12 * g0 + A22 * g1 + A23 * g2) * inv,
-        (A13 * g0 + A23 * g1 + A33 * g2) * inv,
-    )
+    return True, y0 * inv, y1 * inv, y2 * inv
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

@@ -54,6 +54,7 @@ from typing import Any
 
 from opticap.errors import SceneError
 from opticap.fileio import toml_text
+from opticap.synth.render import RenderSettings
 
 __all__ = [
     "SCENE_FORMAT_VERSION",
@@ -93,17 +94,24 @@ class MarkerScene:
     diameter_mm: float = 40.0
 
 
+#: The renderer's defaults are the scene's.
+_RENDER = RenderSettings()
+
+
 @dataclass(frozen=True)
 class RenderScene:
-    mode: str = "colour"
-    supersample: int = 4
-    exposure_ms: float = 0.0
-    blur_samples: int = 5
-    interlaced: bool = False
-    noise_sigma: float = 2.0
-    occluders: bool = True
-    distractors: int = 3
-    skin: bool = True
+    """The ``[render]`` table: :class:`~opticap.synth.render.RenderSettings` with the
+    exposure in milliseconds (the marker size is ``[markers]``)."""
+
+    mode: str = _RENDER.mode
+    supersample: int = _RENDER.supersample
+    exposure_ms: float = _RENDER.exposure_s * 1e3
+    blur_samples: int = _RENDER.blur_samples
+    interlaced: bool = _RENDER.interlaced
+    noise_sigma: float = _RENDER.noise_sigma
+    occluders: bool = _RENDER.occluders
+    distractors: int = _RENDER.distractors
+    skin: bool = _RENDER.skin
 
 
 @dataclass(frozen=True)

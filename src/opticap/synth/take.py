@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -51,18 +52,10 @@ __all__ = ["TakeMotion", "build_motion", "frame_sample_times", "write_take"]
 
 def render_settings(scene: Scene) -> RenderSettings:
     """The renderer's settings from a scene description."""
-    r = scene.render
+    values = asdict(scene.render)
+    exposure_ms = values.pop("exposure_ms")
     return RenderSettings(
-        mode=r.mode,  # type: ignore[arg-type]
-        marker_diameter_m=scene.markers.diameter_mm * 1e-3,
-        supersample=r.supersample,
-        exposure_s=r.exposure_ms * 1e-3,
-        blur_samples=r.blur_samples,
-        interlaced=r.interlaced,
-        noise_sigma=r.noise_sigma,
-        occluders=r.occluders,
-        distractors=r.distractors,
-        skin=r.skin,
+        **values, exposure_s=exposure_ms * 1e-3, marker_diameter_m=scene.markers.diameter_mm * 1e-3
     )
 
 

@@ -11,7 +11,8 @@ import numba
 import numpy as np
 
 from opticap.correspondence._assignment import assign_allowed
-from opticap.correspondence._windows import by_x, window
+from opticap.correspondence._windows import by_x, close_pairs, window
+from opticap.correspondence.triangulate import adjugate_solve
 from opticap.model.arrays import B1, F8, I2, I8
 from opticap.tracking._track_records import RayGate, Settings, TrackState
 
@@ -22,32 +23,11 @@ def release_one_of_two(
 ) -> None:  # pragma: no cover - compiled
     """``_one_track_a_marker``'s pass: claimed pairs in order (first point, then second).
 
-    Which pairs are close is settled before any point lets go; the claimed points
-    are sorted by x, so that a point looks only at those within ``within_m`` in x.
+    Which pairs are close is settled before any point lets go
+    (:func:`~opticap.correspondence._windows.close_pairs`).
     """
-    n = len(points)
-    claimed = np.flatnonzero(point_track >= 0)
-    order, xs = by_x(points[:, 0], claimed)
-    size = 2 * len(claimed) + 1
-    a_s, b_s = np.empty(size, np.int64), np.empty(size, np.int64)
-    m = 0
-    for i in claimed:
-        lo, hi = window(xs, points[i, 0], within_m)
-        for j in order[lo:hi]:
-            if j <= i:
-                continue
-            dx = points[i, 0] - points[j, 0]
-            dy = points[i, 1] - points[j, 1]
-            dz = points[i, 2] - points[j, 2]
-            if np.sqrt(dx * dx + dy * dy + dz * dz) < within_m:
-                if m == size:
-                    size *= 2
-                    a_s = np.concatenate((a_s, np.empty(size - m, np.int64)))
-                    b_s = np.concatenate((b_s, np.empty(size - m, np.int64)))
-                a_s[m], b_s[m] = i, j
-                m += 1
-    a_s, b_s = a_s[:m], b_s[:m]
-    for q in np.argsort(a_s * n + b_s, kind="mergesort"):  # by first point, then second
+    a_s, b_s, _ = close_pairs(points, np.flatnonzero(point_track >= 0), within_m)
+    for q in range(len(a_s)):  # by first point, then second
         i, j = a_s[q], b_s[q]
         if point_track[i] < 0 or point_track[j] < 0:
             continue
@@ -61,20 +41,9 @@ def _solve_sym3(
 ) -> tuple[float, float, float]:  # pragma: no cover - compiled
     """``A x = b`` for a symmetric positive definite 3x3 ``A`` (by its adjugate);
     ``a`` is ``A``'s upper triangle (a00, a01, a02, a11, a12, a22)."""
-    a00, a01, a02, a11, a12, a22 = a
-    b0, b1, b2 = b
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    return (
-        (c00 * b0 + c01 * b1 + c02 * b2) * inv,
-        (c01 * b0 + c11 * b1 + c12 * b2) * inv,
-        (c02 * b0 + c12 * b1 + c22 * b2) * inv,
-    )
+    det, y0, y1, y2 = adjugate_solve(a, b)
+    inv = 1.0 / det
+    return y0 * inv, y1 * inv, y2 * inv
 
 
 @numba.njit(cache=True, nogil=True)

@@ -53,6 +53,7 @@ from opticap.model.blobs import Blobs
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Status, Trajectories, track_id
 from opticap.progress import ProgressCallback
+from opticap.settings import require_positive
 from opticap.tracking._fast import flat_nonzero
 from opticap.tracking._track_kernels import (
     BlobColumns,
@@ -192,22 +193,9 @@ class TrackSettings:
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
             raise ValueError(f"model: expected 'velocity' or 'acceleration', got {self.model!r}")
-        for name in (
-            "noise_m_s2",
-            "noise_m_s3",
-            "measurement_m",
-            "centroid_px",
-            "initial_speed_m_s",
-            "gate_sigma",
-            "max_gate_m",
-            "reid_gate_m",
-            "coast_s",
-            "ray_gate_px",
-            "stitch_m",
-        ):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        noises = ("noise_m_s2", "noise_m_s3", "measurement_m", "centroid_px", "initial_speed_m_s")
+        gates = ("gate_sigma", "max_gate_m", "reid_gate_m", "coast_s", "ray_gate_px", "stitch_m")
+        require_positive(self, (*noises, *gates))
         for name, unit in (
             ("confirm_s", "seconds"),
             ("confirm_two_s", "seconds"),
