@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike
 
 from opticap.calibrate.bundle import CameraBlock, Observations, RigidBodyPoints, adjust
 from opticap.calibrate.errors import CalibrationError
-from opticap.calibrate.wand import triangulate_norm
+from opticap.calibrate.wand import triangulate_px
 from opticap.model.arrays import F8, I8
 from opticap.model.blobs import Blobs
 from opticap.model.rig import R_WORLD_FROM_FLOOR_BOARD, Rig, WorldFrame
@@ -166,6 +166,12 @@ def _invert(R: F8, t: F8) -> tuple[F8, F8]:
     return R.T, -R.T @ t
 
 
+def _fit_rms_m(points_a: F8, points_b: F8, R_b_from_a: F8, t_b_from_a: F8) -> float:
+    """RMS distance between ``points_b`` and ``points_a`` moved by the fit, metres."""
+    residual = points_b - (points_a @ R_b_from_a.T + t_b_from_a)
+    return float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+
+
 # ---------------------------------------------------------------------- floor board
 def _board_corners_px(
     rig: Rig, detections: Mapping[str, tuple[ArrayLike, ArrayLike]], obj: F8
@@ -227,6 +233,7 @@ def floor_from_board(
     Returns
     -------
     FloorResult
+        The rig in the world the board sets; ``n_points`` counts the corners of the fit.
 
     Raises
     ------
@@ -243,10 +250,7 @@ def floor_from_board(
         raise CalibrationError(
             f"floor board: seen by {cams_seeing or 'no camera'}; at least two cameras must see it"
         )
-    norm = np.stack([cam.undistort(xy[i]) for i, cam in enumerate(rig.cameras)])
-    R_c = np.stack([cam.R_cam_from_world for cam in rig.cameras])
-    t_c = np.stack([cam.t_cam_from_world for cam in rig.cameras])
-    X = triangulate_norm(norm, R_c, t_c)
+    X = triangulate_px(rig.cameras, xy)
     ok = np.all(np.isfinite(X), axis=1)
     if ok.sum() < 4:
         raise CalibrationError(
@@ -263,8 +267,7 @@ def floor_from_board(
     )
     refined = model.points(fit.model_params)
     R_wb, t_wb, _ = fit_rigid(obj, refined)
-    residual = X[ok] - (obj[ok] @ R_wb.T + t_wb)
-    fit_rms_mm = float(np.sqrt(np.mean(np.sum(residual**2, axis=1)))) * 1e3
+    fit_rms_mm = _fit_rms_m(obj[ok], X[ok], R_wb, t_wb) * 1e3
     R_world_b = np.asarray(R_world_from_board, dtype=np.float64).reshape(3, 3)
     t_world_b = np.asarray(t_world_from_board, dtype=np.float64).reshape(3)
     R_b_w, t_b_w = _invert(R_wb, t_wb)  # board from wand
@@ -329,7 +332,7 @@ def _match_layout(points: F8, layout: F8) -> tuple[I8, float]:
     for perm in itertools.permutations(range(len(layout))):
         P = points[list(perm)]
         R, t, _ = fit_rigid(layout, P)
-        rms = float(np.sqrt(np.mean(np.sum((layout @ R.T + t - P) ** 2, axis=1))))
+        rms = _fit_rms_m(layout, P, R, t)
         if rms < best[0]:
             best = (rms, perm)
     return np.asarray(best[1], dtype=np.int64), best[0]
@@ -365,6 +368,7 @@ def floor_from_markers(
     Returns
     -------
     FloorResult
+        The rig in the world the layout sets; ``n_points`` is the number of markers.
 
     Raises
     ------
@@ -404,12 +408,7 @@ def floor_from_markers(
             perm, cost = _match_to_reference(rig, ref, other, ideal[ref], ideal[other])
             if cost <= max_epipolar_px:
                 xy[other] = raw[other][perm]
-        norm = np.stack([cam.undistort(xy[i]) for i, cam in enumerate(rig.cameras)])
-        X = triangulate_norm(
-            norm,
-            np.stack([c.R_cam_from_world for c in rig.cameras]),
-            np.stack([c.t_cam_from_world for c in rig.cameras]),
-        )
+        X = triangulate_px(rig.cameras, xy)
         if not np.all(np.isfinite(X)):
             continue
         perm, _ = _match_layout(X, layout)
@@ -420,8 +419,7 @@ def floor_from_markers(
         )
     points = np.mean(np.stack(per_frame), axis=0)
     R_wf, t_wf, scale = fit_rigid(layout, points)  # wand from floor
-    residual = points - (layout @ R_wf.T + t_wf)
-    fit_rms_mm = float(np.sqrt(np.mean(np.sum(residual**2, axis=1)))) * 1e3
+    fit_rms_mm = _fit_rms_m(layout, points, R_wf, t_wf) * 1e3
     R, t = _invert(R_wf, t_wf)
     figures = {
         "floor": {

@@ -53,6 +53,7 @@ __all__ = [
     "calibrate_wand",
     "identify_wand",
     "triangulate_norm",
+    "triangulate_px",
     "wand_observations",
 ]
 
@@ -250,6 +251,26 @@ def triangulate_norm(xy_norm: F8, R_cam_from_world: F8, t_cam_from_world: F8) ->
         X = vt[:, -1, :]
         out[ok] = X[:, :3] / X[:, 3:4]
     return out
+
+
+def triangulate_px(cameras: Sequence[Camera], xy_px: F8) -> F8:
+    """Linear (DLT) triangulation from distorted pixels of several posed cameras.
+
+    Parameters
+    ----------
+    cameras : sequence of C Camera
+    xy_px : (C, ..., 2) float
+        Distorted pixels, NaN where a camera does not see a point; the middle
+        axes are flattened into N points.
+
+    Returns
+    -------
+    (N, 3) float64 world points, metres; NaN where fewer than two cameras see one.
+    """
+    norm = np.stack([cam.undistort(xy_px[i].reshape(-1, 2)) for i, cam in enumerate(cameras)])
+    R = np.stack([cam.R_cam_from_world for cam in cameras])
+    t = np.stack([cam.t_cam_from_world for cam in cameras])
+    return triangulate_norm(norm, R, t)
 
 
 def _compose(R_b_from_a: F8, t_b_from_a: F8, R_a: F8, t_a: F8) -> tuple[F8, F8]:
@@ -478,11 +499,7 @@ def wand_length_errors_mm(cameras: Sequence[Camera], xy_px: F8, length_m: float)
     -------
     (F,) float64 mm, NaN where fewer than two cameras see the frame.
     """
-    F = xy_px.shape[1]
-    norm = np.stack([cam.undistort(xy_px[i].reshape(-1, 2)) for i, cam in enumerate(cameras)])
-    R = np.stack([cam.R_cam_from_world for cam in cameras])
-    t = np.stack([cam.t_cam_from_world for cam in cameras])
-    X = triangulate_norm(norm, R, t).reshape(F, 3, 3)
+    X = triangulate_px(cameras, xy_px).reshape(xy_px.shape[1], 3, 3)
     return np.asarray((np.linalg.norm(X[:, 2] - X[:, 0], axis=1) - length_m) * 1e3)
 
 
@@ -696,11 +713,7 @@ def _wand_calibration(
 
 def _initial_wand(cams: Sequence[Camera], xy: F8, settings: WandSettings) -> tuple[F8, F8, B1]:
     """Centres (F, 3), directions (F, 3) and which frames are usable (two cameras, finite)."""
-    F = xy.shape[1]
-    norm = np.stack([cam.undistort(xy[i].reshape(-1, 2)) for i, cam in enumerate(cams)])
-    R = np.stack([cam.R_cam_from_world for cam in cams])
-    t = np.stack([cam.t_cam_from_world for cam in cams])
-    X = triangulate_norm(norm, R, t).reshape(F, 3, 3)
+    X = triangulate_px(cams, xy).reshape(xy.shape[1], 3, 3)
     direction = X[:, 2] - X[:, 0]
     length = np.linalg.norm(direction, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -5,6 +5,7 @@ bars, ``--json`` printing, and loading the tables commands take.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -106,6 +107,40 @@ JsonFlag = Annotated[
     bool,
     typer.Option("--json", help="Print one JSON object (the same figures) instead of the text."),
 ]
+
+
+#: ``--quiet``/``-q`` of the commands that draw progress bars.
+QuietFlag = Annotated[bool, typer.Option("--quiet", "-q")]
+
+
+#: A take folder, the argument of the commands that read a take's videos.
+TakeFolderArgument = Annotated[
+    Path, typer.Argument(help="Take folder: one video or image folder per camera.")
+]
+
+
+#: ``--rig`` of the commands that need a calibrated rig.
+RigOption = Annotated[Path, typer.Option(help="Rig file (calibration.toml).")]
+
+
+#: ``--rig`` of the commands that undistort blob centres when given one.
+UndistortRigOption = Annotated[
+    Path | None, typer.Option(help="Rig file: also undistort the centres.")
+]
+
+
+def progress_task(progress: Progress, description: str) -> Callable[[str, int, int], None]:
+    """A new task on ``progress`` and the library progress callback that advances it.
+
+    The callback takes ``(stage, done, total)``, the library's progress arguments;
+    the stage is not shown (the task's description says what runs).
+    """
+    task = progress.add_task(description, total=None)
+
+    def report(stage: str, done: int, total: int) -> None:
+        progress.update(task, completed=done, total=total)
+
+    return report
 
 
 def print_json(record: dict[str, Any]) -> None:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import functools
+import inspect
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -11,51 +14,113 @@ from rich.table import Table
 
 from opticap.cli._app import (
     JsonFlag,
+    QuietFlag,
     calibrate_app,
     console,
     load_blobs,
     out,
     print_json,
     progress_bar,
+    progress_task,
 )
 from opticap.errors import OpticapError
 
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
-BoardKind = Annotated[str, typer.Option("--board", help="chessboard or charuco.")]
+#: The options of :class:`_BoardOptions`, in the order of ``--help``.
+_BOARD_OPTIONS: dict[str, Any] = {
+    "board": Annotated[str, typer.Option("--board", help="chessboard or charuco.")],
+    "size": Annotated[str, typer.Option(help="Inner corners (chessboard) or squares (ChArUco).")],
+    "square_mm": Annotated[float, typer.Option(help="Square side, mm.")],
+    "marker_mm": Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")],
+    "dictionary": Annotated[str, typer.Option(help="ChArUco dictionary.")],
+    "inverted": Annotated[bool, typer.Option(help="ChArUco board printed inverted.")],
+}
+
+RigOut = Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")]
+IntrinsicsRig = Annotated[Path, typer.Option(help="Rig file with every camera's intrinsics.")]
+FilePattern = Annotated[str, typer.Option(help="Which files of each folder (glob).")]
+FrameStep = Annotated[int, typer.Option(help="Use every n-th image or video frame.")]
 
 
-def _board_spec(
-    board: str,
-    size: str,
-    square_mm: float,
-    marker_mm: float | None,
-    dictionary: str,
-    inverted: bool,
-) -> Any:
-    """A board description from command-line options (sizes like ``9x6``)."""
-    from opticap.calibrate.boards import CharucoSpec, ChessboardSpec
+@dataclass(frozen=True)
+class _BoardOptions:
+    """A command's board options (``--board``, ``--size``, ``--square-mm``, ...).
 
-    try:
-        cols, rows = (int(v) for v in size.lower().split("x"))
-    except ValueError:
-        raise OpticapError(f"--size: expected COLSxROWS such as 9x6, got {size!r}") from None
-    try:
-        if board == "chessboard":
-            return ChessboardSpec(inner_corners=(cols, rows), square_m=square_mm * 1e-3)
-        if board == "charuco":
-            marker = marker_mm if marker_mm is not None else 0.75 * square_mm
-            return CharucoSpec(
-                squares=(cols, rows),
-                square_m=square_mm * 1e-3,
-                marker_m=marker * 1e-3,
-                dictionary=dictionary,
-                inverted=inverted,
+    A command's default value of this type gives the options' defaults.
+    """
+
+    board: str
+    size: str
+    square_mm: float
+    marker_mm: float | None = None
+    dictionary: str = "DICT_4X4_50"
+    inverted: bool = False
+
+    def spec(self) -> Any:
+        """The board description the options give (sizes like ``9x6``)."""
+        from opticap.calibrate.boards import CharucoSpec, ChessboardSpec
+
+        size, square_mm = self.size, self.square_mm
+        try:
+            cols, rows = (int(v) for v in size.lower().split("x"))
+        except ValueError:
+            raise OpticapError(f"--size: expected COLSxROWS such as 9x6, got {size!r}") from None
+        try:
+            if self.board == "chessboard":
+                return ChessboardSpec(inner_corners=(cols, rows), square_m=square_mm * 1e-3)
+            if self.board == "charuco":
+                marker = self.marker_mm if self.marker_mm is not None else 0.75 * square_mm
+                return CharucoSpec(
+                    squares=(cols, rows),
+                    square_m=square_mm * 1e-3,
+                    marker_m=marker * 1e-3,
+                    dictionary=self.dictionary,
+                    inverted=self.inverted,
+                )
+        except (ValueError, TypeError) as exc:
+            raise OpticapError(f"board: {exc}") from None
+        raise OpticapError(f"--board: expected chessboard or charuco, got {self.board!r}")
+
+
+#: The default boards: the small one of the intrinsics, the large one seen by every camera.
+_INTRINSICS_BOARD = _BoardOptions("chessboard", "9x6", 40.0)
+_WORLD_BOARD = _BoardOptions("charuco", "4x5", 200.0)
+
+
+def _with_board_options(command: Callable[..., None]) -> Callable[..., None]:
+    """Show a command's ``board_options: _BoardOptions`` parameter as the board options.
+
+    The command line gets ``--board``, ``--size``, ``--square-mm``, ``--marker-mm``,
+    ``--dictionary`` and ``--inverted`` in the parameter's place, with the
+    parameter's default as their defaults; the command is called with their
+    values gathered in one :class:`_BoardOptions`.
+    """
+    signature = inspect.signature(command, eval_str=True)
+    parameters: list[inspect.Parameter] = []
+    for parameter in signature.parameters.values():
+        if parameter.name != "board_options":
+            parameters.append(parameter)
+            continue
+        parameters.extend(
+            inspect.Parameter(
+                name,
+                inspect.Parameter.POSITIONAL_OR_KEYWORD,
+                default=getattr(parameter.default, name),
+                annotation=option,
             )
-    except (ValueError, TypeError) as exc:
-        raise OpticapError(f"board: {exc}") from None
-    raise OpticapError(f"--board: expected chessboard or charuco, got {board!r}")
+            for name, option in _BOARD_OPTIONS.items()
+        )
+
+    @functools.wraps(command)
+    def run(**values: Any) -> None:
+        chosen = _BoardOptions(**{name: values.pop(name) for name in _BOARD_OPTIONS})
+        command(board_options=chosen, **values)
+
+    run.__signature__ = signature.replace(parameters=parameters)  # type: ignore[attr-defined]
+    run.__annotations__ = {p.name: p.annotation for p in parameters}
+    return run
 
 
 def _camera_sources(sources: list[str], pattern: str) -> dict[str, Any]:
@@ -96,25 +161,19 @@ def _camera_sources(sources: list[str], pattern: str) -> dict[str, Any]:
 
 
 @calibrate_app.command("intrinsics")
+@_with_board_options
 def calibrate_intrinsics_command(
     sources: Annotated[
         list[str],
         typer.Argument(help="NAME=FOLDER_OR_VIDEO per camera, or a folder of camera folders."),
     ],
-    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
-    board: BoardKind = "chessboard",
-    size: Annotated[
-        str, typer.Option(help="Inner corners (chessboard) or squares (ChArUco).")
-    ] = "9x6",
-    square_mm: Annotated[float, typer.Option(help="Square side, mm.")] = 40.0,
-    marker_mm: Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")] = None,
-    dictionary: Annotated[str, typer.Option(help="ChArUco dictionary.")] = "DICT_4X4_50",
-    inverted: Annotated[bool, typer.Option(help="ChArUco board printed inverted.")] = False,
-    pattern: Annotated[str, typer.Option(help="Which files of each folder (glob).")] = "*",
+    out_path: RigOut,
+    board_options: _BoardOptions = _INTRINSICS_BOARD,
+    pattern: FilePattern = "*",
     model: Annotated[str, typer.Option(help="opencv5, k1k2 or fisheye.")] = "opencv5",
-    step: Annotated[int, typer.Option(help="Use every n-th image or video frame.")] = 1,
+    step: FrameStep = 1,
     as_json: JsonFlag = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    quiet: QuietFlag = False,
 ) -> None:
     """Intrinsics of every camera from board images (Zhang's method), with a coverage PNG each."""
     from opticap.calibrate.detect import detect_folder
@@ -125,16 +184,12 @@ def calibrate_intrinsics_command(
 
     if model not in ("opencv5", "k1k2", "fisheye"):
         raise OpticapError(f"--model: expected opencv5, k1k2 or fisheye, got {model!r}")
-    spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
+    spec = board_options.spec()
     cameras = _camera_sources(sources, pattern)
     results = {}
     with progress_bar(quiet or as_json) as progress:
         for name, where in cameras.items():
-            task = progress.add_task(f"{name}: finding the board", total=None)
-
-            def report(stage: str, done: int, total: int, task: Any = task) -> None:
-                progress.update(task, completed=done, total=total)
-
+            report = progress_task(progress, f"{name}: finding the board")
             found = detect_folder(where, spec, camera=name, step=step, progress=report)
             results[name] = calibrate_intrinsics(found, model=model, camera=name)  # type: ignore[arg-type]
     report_dir = out_path.with_name(out_path.stem + "-coverage")
@@ -221,6 +276,7 @@ def _print_rig_summary(title: str, cameras: Mapping[str, Mapping[str, Any]]) -> 
 
 
 @calibrate_app.command("extrinsics")
+@_with_board_options
 def calibrate_extrinsics_command(
     sources: Annotated[
         list[str],
@@ -229,17 +285,10 @@ def calibrate_extrinsics_command(
             "with the same name (or video frames with the same number) are the same instant."
         ),
     ],
-    intrinsics: Annotated[Path, typer.Option(help="Rig file with every camera's intrinsics.")],
-    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
-    board: BoardKind = "charuco",
-    size: Annotated[
-        str, typer.Option(help="Inner corners (chessboard) or squares (ChArUco).")
-    ] = "4x5",
-    square_mm: Annotated[float, typer.Option(help="Square side, mm.")] = 200.0,
-    marker_mm: Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")] = None,
-    dictionary: Annotated[str, typer.Option(help="ChArUco dictionary.")] = "DICT_4X4_50",
-    inverted: Annotated[bool, typer.Option(help="ChArUco board printed inverted.")] = False,
-    pattern: Annotated[str, typer.Option(help="Which files of each folder (glob).")] = "*",
+    intrinsics: IntrinsicsRig,
+    out_path: RigOut,
+    board_options: _BoardOptions = _WORLD_BOARD,
+    pattern: FilePattern = "*",
     upright: Annotated[
         bool,
         typer.Option(help="The world board stands upright (the seed's): z towards the cameras."),
@@ -248,9 +297,9 @@ def calibrate_extrinsics_command(
         str | None,
         typer.Option(help="The image name (or frame number) whose board defines the world."),
     ] = None,
-    step: Annotated[int, typer.Option(help="Use every n-th image or video frame.")] = 1,
+    step: FrameStep = 1,
     as_json: JsonFlag = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    quiet: QuietFlag = False,
 ) -> None:
     """Camera poses and the world from boards seen by the cameras (the board method)."""
     from opticap.calibrate.detect import detect_folder
@@ -258,17 +307,13 @@ def calibrate_extrinsics_command(
     from opticap.io.rigfile import load_rig, save_rig
 
     rig = load_rig(intrinsics)
-    spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
+    spec = board_options.spec()
     observations = []
     with progress_bar(quiet or as_json) as progress:
         for name, where in _camera_sources(sources, pattern).items():
             if name not in rig:
                 raise OpticapError(f"camera {name!r} is not in the intrinsics", intrinsics)
-            task = progress.add_task(f"{name}: finding the board", total=None)
-
-            def report(stage: str, done: int, total: int, task: Any = task) -> None:
-                progress.update(task, completed=done, total=total)
-
+            report = progress_task(progress, f"{name}: finding the board")
             single = isinstance(where, Path) and where.suffix.lower() in _IMAGE_SUFFIXES
             found = detect_folder(
                 [where] if single else where, spec, camera=name, step=step, progress=report
@@ -307,11 +352,11 @@ def calibrate_extrinsics_command(
 
 @calibrate_app.command("wand")
 def calibrate_wand_command(
-    intrinsics: Annotated[Path, typer.Option(help="Rig file with every camera's intrinsics.")],
+    intrinsics: IntrinsicsRig,
     blobs: Annotated[
         Path, typer.Option(help="Blobs of the wand take (.npz, or CSV frame,camera,x,y).")
     ],
-    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
+    out_path: RigOut,
     offsets_mm: Annotated[
         str, typer.Option(help="Marker positions along the wand, mm, from one end.")
     ] = "0,180,500",
@@ -367,9 +412,10 @@ def calibrate_wand_command(
 
 
 @calibrate_app.command("floor")
+@_with_board_options
 def calibrate_floor_command(
     rig_path: Annotated[Path, typer.Option("--rig", help="Calibrated rig (e.g. from the wand).")],
-    out_path: Annotated[Path, typer.Option("--out", "-o", help="Rig file to write.")],
+    out_path: RigOut,
     images: Annotated[
         list[str] | None,
         typer.Argument(help="Board images: NAME=IMAGE per camera, or a folder of <camera>.png."),
@@ -380,14 +426,7 @@ def calibrate_floor_command(
     layout: Annotated[
         str | None, typer.Option(help="Floor marker layout, m: 'x,y,z;x,y,z;...' (with --markers).")
     ] = None,
-    board: BoardKind = "charuco",
-    size: Annotated[
-        str, typer.Option(help="Inner corners (chessboard) or squares (ChArUco).")
-    ] = "4x5",
-    square_mm: Annotated[float, typer.Option(help="Square side, mm.")] = 200.0,
-    marker_mm: Annotated[float | None, typer.Option(help="ChArUco marker side, mm.")] = None,
-    dictionary: Annotated[str, typer.Option(help="ChArUco dictionary.")] = "DICT_4X4_50",
-    inverted: Annotated[bool, typer.Option(help="ChArUco board printed inverted.")] = False,
+    board_options: _BoardOptions = _WORLD_BOARD,
     as_json: JsonFlag = False,
 ) -> None:
     """Set the world (z up, floor z = 0) from a board on the floor or floor markers."""
@@ -410,7 +449,7 @@ def calibrate_floor_command(
     else:
         if not images:
             raise OpticapError("give board images (NAME=IMAGE or a folder) or --markers")
-        spec = _board_spec(board, size, square_mm, marker_mm, dictionary, inverted)
+        spec = board_options.spec()
         files: dict[str, Path] = {}
         for item in images:
             if "=" in item:

@@ -7,8 +7,23 @@ from typing import Annotated, Any, Literal
 
 import typer
 
-from opticap.cli._app import JsonFlag, detect_app, out, print_json, progress_bar
+from opticap.cli._app import (
+    JsonFlag,
+    QuietFlag,
+    TakeFolderArgument,
+    UndistortRigOption,
+    detect_app,
+    optional_rig,
+    out,
+    print_json,
+    progress_bar,
+    progress_task,
+)
 from opticap.errors import OpticapError
+
+DetectorSettingsOption = Annotated[Path | None, typer.Option(help="Detector settings (TOML).")]
+FrameOption = Annotated[int, typer.Option(help="Which frame.")]
+ShortKindOption = Annotated[str, typer.Option(help="colour or ir.")]
 
 
 def _detector_settings(kind: str, settings: Path | None) -> dict[str, Any]:
@@ -56,15 +71,13 @@ def _per_camera(settings: dict[str, Any], names: tuple[str, ...]) -> dict[str, A
 
 @detect_app.command("run")
 def detect_run(
-    videos: Annotated[
-        Path, typer.Argument(help="Take folder: one video or image folder per camera.")
-    ],
+    videos: TakeFolderArgument,
     out_path: Annotated[Path, typer.Option("--out", "-o", help="Blobs file to write (.npz).")],
     kind: Annotated[
         str, typer.Option(help="colour (orange markers) or ir (bright markers).")
     ] = "colour",
-    settings: Annotated[Path | None, typer.Option(help="Detector settings (TOML).")] = None,
-    rig: Annotated[Path | None, typer.Option(help="Rig file: also undistort the centres.")] = None,
+    settings: DetectorSettingsOption = None,
+    rig: UndistortRigOption = None,
     masks: Annotated[
         Path | None, typer.Option(help="Folder of <camera>.png static masks (white = masked).")
     ] = None,
@@ -76,17 +89,16 @@ def detect_run(
     ] = False,
     workers: Annotated[int, typer.Option(help="Processes.")] = 2,
     as_json: JsonFlag = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    quiet: QuietFlag = False,
 ) -> None:
     """Detect the markers in every frame of a take into a Blobs table."""
     from opticap.detect.mask import mask_from_blobs, save_mask_png
     from opticap.detect.run import detect_take
     from opticap.io.frames import SyncedTake
-    from opticap.io.rigfile import load_rig
 
     take = SyncedTake.from_folder(videos)
     per_camera = _per_camera(_detector_settings(kind, settings), take.camera_names)
-    the_rig = load_rig(rig) if rig is not None else None
+    the_rig = optional_rig(rig)
     if the_rig is not None:
         missing = [name for name in take.camera_names if name not in the_rig]
         if missing:
@@ -102,13 +114,12 @@ def detect_run(
     mask_folder: Path | None = None
     with progress_bar(quiet or as_json) as progress:
         if auto_mask:
-            task = progress.add_task("finding static blobs", total=None)
-
-            def first(stage: str, done: int, total: int) -> None:
-                progress.update(task, completed=done, total=total)
-
             sample = detect_take(
-                take, per_camera, workers=workers, progress=first, on_bad_frame=policy
+                take,
+                per_camera,
+                workers=workers,
+                progress=progress_task(progress, "finding static blobs"),
+                on_bad_frame=policy,
             )
             mask_folder = masks or out_path.with_name(out_path.stem + "-masks")
             mask_folder.mkdir(parents=True, exist_ok=True)
@@ -117,18 +128,13 @@ def detect_run(
                 mask = mask_from_blobs(sample, name, source.size)
                 save_mask_png(mask, mask_folder / f"{name}.png")
                 mask_files[name] = mask_folder / f"{name}.png"
-        task = progress.add_task("detecting", total=None)
-
-        def report(stage: str, done: int, total: int) -> None:
-            progress.update(task, completed=done, total=total)
-
         blobs = detect_take(
             take,
             per_camera,
             masks=mask_files,
             rig=the_rig,
             workers=workers,
-            progress=report,
+            progress=progress_task(progress, "detecting"),
             on_bad_frame=policy,
         )
     blobs.save(out_path)
@@ -154,13 +160,11 @@ def detect_run(
 
 @detect_app.command("preview")
 def detect_preview(
-    videos: Annotated[
-        Path, typer.Argument(help="Take folder: one video or image folder per camera.")
-    ],
+    videos: TakeFolderArgument,
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Folder for one PNG per camera.")],
-    frame: Annotated[int, typer.Option(help="Which frame.")] = 0,
-    kind: Annotated[str, typer.Option(help="colour or ir.")] = "colour",
-    settings: Annotated[Path | None, typer.Option(help="Detector settings (TOML).")] = None,
+    frame: FrameOption = 0,
+    kind: ShortKindOption = "colour",
+    settings: DetectorSettingsOption = None,
     masks: Annotated[Path | None, typer.Option(help="Folder of <camera>.png static masks.")] = None,
     as_json: JsonFlag = False,
 ) -> None:
@@ -203,8 +207,8 @@ def detect_preview(
 def detect_suggest(
     video: Annotated[Path, typer.Argument(help="One camera's video, image folder or image.")],
     markers: Annotated[int, typer.Option(help="How many markers are visible in that frame.")],
-    frame: Annotated[int, typer.Option(help="Which frame.")] = 0,
-    kind: Annotated[str, typer.Option(help="colour or ir.")] = "colour",
+    frame: FrameOption = 0,
+    kind: ShortKindOption = "colour",
     as_json: JsonFlag = False,
 ) -> None:
     """Propose detector thresholds from a frame in which you know how many markers show."""

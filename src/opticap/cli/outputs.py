@@ -9,6 +9,9 @@ import typer
 
 from opticap.cli._app import (
     JsonFlag,
+    QuietFlag,
+    RigOption,
+    TakeFolderArgument,
     TrajectoriesArgument,
     app,
     optional_blobs,
@@ -16,6 +19,7 @@ from opticap.cli._app import (
     out,
     print_json,
     progress_bar,
+    progress_task,
 )
 
 
@@ -160,10 +164,8 @@ def report_command(
 
 @app.command("overlay")
 def overlay_command(
-    videos: Annotated[
-        Path, typer.Argument(help="Take folder: one video or image folder per camera.")
-    ],
-    rig: Annotated[Path, typer.Option(help="Rig file (calibration.toml).")],
+    videos: TakeFolderArgument,
+    rig: RigOption,
     output: Annotated[Path, typer.Option("--out", help="Folder for overlay-<camera>.mp4.")],
     traj_path: Annotated[
         Path | None, typer.Option("--traj", help="Trajectories to reproject (.npz, C3D, TRC).")
@@ -174,7 +176,7 @@ def overlay_command(
     ] = None,
     scale: Annotated[float, typer.Option(help="Output size / camera image size.")] = 1.0,
     as_json: JsonFlag = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    quiet: QuietFlag = False,
 ) -> None:
     """Write one video per camera with its blobs and the reprojected markers drawn on it."""
     from opticap.io.frames import SyncedTake
@@ -186,14 +188,9 @@ def overlay_command(
     traj = load_trajectories(traj_path) if traj_path is not None else None
     take = SyncedTake.from_folder(videos)
     with progress_bar(quiet or as_json) as progress:
-        task = progress.add_task("drawing overlays", total=None)
-
-        def report(stage: str, done: int, total: int) -> None:
-            progress.update(task, completed=done, total=total)
-
         paths = write_overlays(
             output, take, the_rig, blobs=the_blobs, traj=traj, cameras=camera, scale=scale,
-            progress=report,
+            progress=progress_task(progress, "drawing overlays"),
         )  # fmt: skip
     if as_json:
         print_json({"files": paths})

@@ -7,15 +7,20 @@ from typing import Annotated, Any
 
 import typer
 
-from opticap.cli._app import JsonFlag, app, blobs_for_rig, out, print_json
+from opticap.cli._app import JsonFlag, RigOption, app, blobs_for_rig, out, print_json
 from opticap.errors import OpticapError
 from opticap.io.axes import UP_DIRECTIONS
+
+BlobsArgument = Annotated[Path, typer.Argument(help="Blobs of a take (.npz, or CSV).")]
+TrajectoriesCsvFlag = Annotated[
+    bool, typer.Option(help="Also write the trajectories as CSV beside it.")
+]
 
 
 @app.command("match")
 def match_command(
-    blobs_path: Annotated[Path, typer.Argument(help="Blobs of a take (.npz, or CSV).")],
-    rig: Annotated[Path, typer.Option(help="Rig file (calibration.toml).")],
+    blobs_path: BlobsArgument,
+    rig: RigOption,
     output: Annotated[Path, typer.Option("--out", help="Points file to write (.npz).")],
     csv: Annotated[bool, typer.Option(help="Also write the points as CSV beside it.")] = False,
     as_json: JsonFlag = False,
@@ -48,16 +53,14 @@ def match_command(
 
 @app.command("track")
 def track_command(
-    blobs_path: Annotated[Path, typer.Argument(help="Blobs of a take (.npz, or CSV).")],
-    rig: Annotated[Path, typer.Option(help="Rig file (calibration.toml).")],
+    blobs_path: BlobsArgument,
+    rig: RigOption,
     rate: Annotated[float, typer.Option(help="Frame rate of the take, Hz.")],
     output: Annotated[Path, typer.Option("--out", help="Trajectories file to write (.npz).")],
     fill_gaps_s: Annotated[
         float, typer.Option(help="Fill gaps up to this long by cubic spline, s (0: none).")
     ] = 0.0,
-    csv: Annotated[
-        bool, typer.Option(help="Also write the trajectories as CSV beside it.")
-    ] = False,
+    csv: TrajectoriesCsvFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Track every marker of a take: blobs in, unlabelled trajectories out."""
@@ -117,9 +120,7 @@ def label_command(
     rigid_fill: Annotated[
         bool, typer.Option(help="Fill gaps from the markers of the same rigid segment.")
     ] = False,
-    csv: Annotated[
-        bool, typer.Option(help="Also write the trajectories as CSV beside it.")
-    ] = False,
+    csv: TrajectoriesCsvFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Name the tracks of a take from a marker set (automatic, no labelled data needed)."""

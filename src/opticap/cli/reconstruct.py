@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from opticap.cli._app import JsonFlag, app, out, print_json, progress_bar
+from opticap.cli._app import JsonFlag, app, out, print_json, progress_bar, progress_task
 from opticap.errors import OpticapError
 
 
@@ -80,11 +80,7 @@ def reconstruct_command(
     checked = []
     with progress_bar(quiet or as_json) as bar:  # every take before any work
         for t in takes:
-            task = bar.add_task(f"{Path(t).name}: check (bytes)", total=None)
-
-            def scanned(stage: str, done: int, total: int, task: Any = task) -> None:
-                bar.update(task, completed=done, total=total)
-
+            scanned = progress_task(bar, f"{Path(t).name}: check (bytes)")
             checked.append(check_take(t, the_rig, the_settings, scanned))
     names = [c.name for c in checked]
     if len(set(names)) != len(names):

@@ -9,7 +9,18 @@ import typer
 from rich.table import Table
 
 from opticap._version import __version__
-from opticap.cli._app import JsonFlag, app, blobs_app, out, print_json, progress_bar, rig_app
+from opticap.cli._app import (
+    JsonFlag,
+    QuietFlag,
+    UndistortRigOption,
+    app,
+    blobs_app,
+    optional_rig,
+    out,
+    print_json,
+    progress_bar,
+    rig_app,
+)
 
 
 @app.command()
@@ -31,7 +42,7 @@ def synth(
     ),
     workers: Annotated[int, typer.Option(help="Processes (0: one per core).")] = 0,
     as_json: JsonFlag = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    quiet: QuietFlag = False,
 ) -> None:
     """Render a synthetic take with ground truth from a scene description."""
     from opticap.synth.scene import Scene, load_scene
@@ -77,7 +88,7 @@ def demo(
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Folder for everything.")] = Path(
         "opticap-demo"
     ),
-    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    quiet: QuietFlag = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Render the built-in example take (real CMU motion, 4 cameras) and report what it made."""
@@ -168,14 +179,13 @@ def rig_import_caliscope(
 def blobs_import(
     csv_path: Annotated[Path, typer.Argument(help="CSV with frame,camera,x,y[,area].")],
     output: Annotated[Path, typer.Argument(help="Blobs file to write (.npz).")],
-    rig: Annotated[Path | None, typer.Option(help="Rig file: also undistort the centres.")] = None,
+    rig: UndistortRigOption = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Import 2D centroids from another system into a Blobs table."""
-    from opticap.io.rigfile import load_rig
     from opticap.model.blobs import Blobs
 
-    the_rig = load_rig(rig) if rig is not None else None
+    the_rig = optional_rig(rig)
     blobs = Blobs.from_csv(csv_path, camera_names=the_rig.names if the_rig else None)
     if the_rig is not None:
         blobs = blobs.with_undistortion(the_rig)

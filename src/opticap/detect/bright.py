@@ -17,7 +17,7 @@ builds the detector a camera's settings ask for, and
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import cv2
@@ -26,11 +26,10 @@ import numpy as np
 from opticap.detect.base import FrameBlobs
 from opticap.detect.colour import ColourDetector, ColourSettings
 from opticap.detect.filters import (
-    AreaHistory,
     FilterSettings,
-    collect_candidates,
-    filter_candidates,
-    largest_area_px,
+    ThresholdDetector,
+    check_centre_settings,
+    settings_table,
     settings_values,
 )
 from opticap.io.frames import Frame
@@ -83,22 +82,11 @@ class BrightSettings:
             raise ValueError(f"threshold must be 0..254 or None, got {self.threshold}")
         if not 0 < self.auto_fraction < 1:
             raise ValueError(f"auto_fraction must be in (0, 1), got {self.auto_fraction}")
-        if self.pad_px < 0:
-            raise ValueError(f"pad_px must be >= 0, got {self.pad_px}")
-        if self.reach_px < -1:
-            raise ValueError(f"reach_px must be >= 0, or -1 for the whole ROI, got {self.reach_px}")
-        if not 0 < self.saturate <= 1:
-            raise ValueError(f"saturate must be in (0, 1], got {self.saturate}")
+        check_centre_settings(self.pad_px, self.reach_px, self.saturate)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for a TOML table, with ``kind = "bright"``; no threshold means auto."""
-        out: dict[str, Any] = {"kind": self.kind}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, FilterSettings):
-                out[f.name] = value.to_dict()
-            elif value is not None:
-                out[f.name] = value
+        out = {key: value for key, value in settings_table(self).items() if value is not None}
         if self.threshold is None:
             out["threshold"] = "auto"
         return out
@@ -112,7 +100,7 @@ class BrightSettings:
         return cls(**values)
 
 
-class BrightDetector:
+class BrightDetector(ThresholdDetector):
     """Finds bright blobs (IR markers) on the grey plane.
 
     Parameters
@@ -124,13 +112,10 @@ class BrightDetector:
     One detector per camera (it keeps the camera's running area median).
     """
 
-    def __init__(self, settings: BrightSettings | None = None) -> None:
-        self.settings = BrightSettings() if settings is None else settings
-        self.history = AreaHistory(self.settings.filters.history)
+    settings: BrightSettings
 
-    def reset(self) -> None:
-        """Forget the area history (a new take)."""
-        self.history.reset()
+    def __init__(self, settings: BrightSettings | None = None) -> None:
+        super().__init__(BrightSettings() if settings is None else settings)
 
     def level(self, grey: U1) -> int:
         """The grey level a pixel must exceed in this frame."""
@@ -166,20 +151,17 @@ class BrightDetector:
         _, binary = cv2.threshold(grey, self.level(grey), 255, cv2.THRESH_BINARY)
         if s.interlaced:
             binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
-
-        f = s.filters
-        cands = collect_candidates(
-            np.asarray(binary, dtype=np.uint8),
+        height, width = grey.shape
+        return self.blobs_of(
+            binary,
             (grey,),
+            (width, height),
+            mask,
             weight="intensity",
             pad=s.pad_px,
             reach=s.reach_px,
             saturate=s.saturate,
-            min_plane_area=max(1, int(f.min_area_px)),
-            max_plane_area=int(largest_area_px(f, self.history)) + 1,
         )
-        height, width = grey.shape
-        return filter_candidates(cands, (width, height), f, self.history, mask)
 
 
 #: One camera's detector settings: colour (the seed's YUV rule) or bright (IR).

@@ -20,7 +20,7 @@ coverage of each pixel, so edge pixels count by how much of them is marker.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import cv2
@@ -28,11 +28,10 @@ import numpy as np
 
 from opticap.detect.base import FrameBlobs
 from opticap.detect.filters import (
-    AreaHistory,
     FilterSettings,
-    collect_candidates,
-    filter_candidates,
-    largest_area_px,
+    ThresholdDetector,
+    check_centre_settings,
+    settings_table,
     settings_values,
 )
 from opticap.io.frames import Frame
@@ -132,12 +131,7 @@ class ColourSettings:
     def __post_init__(self) -> None:
         for name in ("u_range", "v_range", "y_range"):
             object.__setattr__(self, name, _pair(getattr(self, name), name))
-        if self.pad_px < 0:
-            raise ValueError(f"pad_px must be >= 0, got {self.pad_px}")
-        if self.reach_px < -1:
-            raise ValueError(f"reach_px must be >= 0, or -1 for the whole ROI, got {self.reach_px}")
-        if not 0 < self.saturate <= 1:
-            raise ValueError(f"saturate must be in (0, 1], got {self.saturate}")
+        check_centre_settings(self.pad_px, self.reach_px, self.saturate)
         if self.chroma_siting not in ("center", "left"):
             raise ValueError(
                 f"chroma_siting must be 'center' or 'left', got {self.chroma_siting!r}"
@@ -145,16 +139,7 @@ class ColourSettings:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for a TOML table, with ``kind = "colour"``."""
-        out: dict[str, Any] = {"kind": self.kind}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, FilterSettings):
-                out[f.name] = value.to_dict()
-            elif isinstance(value, tuple):
-                out[f.name] = list(value)
-            else:
-                out[f.name] = value
-        return out
+        return settings_table(self)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> ColourSettings:
@@ -169,7 +154,7 @@ def _is_full_range(frame: Frame) -> bool:
     return fmt in ("bgr24", "gray") or fmt.startswith("yuvj")
 
 
-class ColourDetector:
+class ColourDetector(ThresholdDetector):
     """Finds orange markers by the seed's YUV rule on Y, Cb, Cr planes.
 
     Parameters
@@ -182,16 +167,13 @@ class ColourDetector:
     detector per camera and :meth:`reset` between takes.
     """
 
+    settings: ColourSettings
+
     def __init__(self, settings: ColourSettings | None = None) -> None:
-        self.settings = ColourSettings() if settings is None else settings
-        self.history = AreaHistory(self.settings.filters.history)
+        super().__init__(ColourSettings() if settings is None else settings)
         self._bounds: dict[bool, tuple[tuple[int, int], ...]] = {}
         default = np.array([uv_to_plane(-0.293, "u") - 128, uv_to_plane(0.293, "v") - 128])
         self._direction = default / np.hypot(*default)
-
-    def reset(self) -> None:
-        """Forget the area history (a new take)."""
-        self.history.reset()
 
     def plane_bounds(self, full_range: bool = False) -> tuple[tuple[int, int], ...]:
         """Inclusive ``(Y, Cb, Cr)`` plane bounds used by ``cv2.inRange``."""
@@ -259,10 +241,11 @@ class ColourDetector:
         else:
             ox = 0.5 if s.chroma_siting == "center" else 0.0
         oy = 0.5 if sy == 2 else 0.0
-        f = s.filters
-        cands = collect_candidates(
-            np.asarray(binary, dtype=np.uint8),
+        return self.blobs_of(
+            binary,
             (u, v),
+            (width, height),
+            mask,
             weight="chroma",
             direction=(float(self._direction[0]), float(self._direction[1])),
             scale=(sx, sy),
@@ -271,7 +254,4 @@ class ColourDetector:
             saturate=s.saturate,
             # An interlaced comb's outer rows lie one row beyond the closed binary.
             reach=s.reach_px + 1 if s.interlaced and s.reach_px >= 0 else s.reach_px,
-            min_plane_area=max(1, int(f.min_area_px // (sx * sy))),
-            max_plane_area=int(largest_area_px(f, self.history) / (sx * sy)) + 1,
         )
-        return filter_candidates(cands, (width, height), f, self.history, mask)

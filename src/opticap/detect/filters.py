@@ -54,9 +54,12 @@ __all__ = [
     "AreaHistory",
     "Candidates",
     "FilterSettings",
+    "ThresholdDetector",
+    "check_centre_settings",
     "collect_candidates",
     "filter_candidates",
     "largest_area_px",
+    "settings_table",
     "settings_values",
     "weighted_centre",
 ]
@@ -154,6 +157,40 @@ def settings_values(cls: Any, values: Mapping[str, Any], what: str) -> dict[str,
     if "filters" in values:
         values["filters"] = FilterSettings.from_dict(values["filters"])
     return values
+
+
+def settings_table(settings: Any) -> dict[str, Any]:
+    """A detector settings object's plain values for a TOML table, ``kind`` first.
+
+    ``filters`` becomes its own table (:meth:`FilterSettings.to_dict`) and tuples
+    become lists; the other values are kept as they are (None too).
+    """
+    out: dict[str, Any] = {"kind": settings.kind}
+    for f in fields(settings):
+        value = getattr(settings, f.name)
+        if isinstance(value, FilterSettings):
+            out[f.name] = value.to_dict()
+        elif isinstance(value, tuple):
+            out[f.name] = list(value)
+        else:
+            out[f.name] = value
+    return out
+
+
+def check_centre_settings(pad_px: int, reach_px: int, saturate: float) -> None:
+    """Check the centre settings both detectors share (see their settings classes).
+
+    Raises
+    ------
+    ValueError
+        ``pad_px < 0``, ``reach_px < -1`` or ``saturate`` outside (0, 1].
+    """
+    if pad_px < 0:
+        raise ValueError(f"pad_px must be >= 0, got {pad_px}")
+    if reach_px < -1:
+        raise ValueError(f"reach_px must be >= 0, or -1 for the whole ROI, got {reach_px}")
+    if not 0 < saturate <= 1:
+        raise ValueError(f"saturate must be in (0, 1], got {saturate}")
 
 
 @dataclass(frozen=True)
@@ -598,3 +635,59 @@ def collect_candidates(
         weight=t[:, 3].copy(),
         mu=t[:, 4:7] * np.array([sx * sx, sx * sy, sy * sy]),
     )
+
+
+class ThresholdDetector:
+    """What both detectors share: one camera's settings, its area history, and the
+    step from a thresholded binary image to blobs.
+
+    Parameters
+    ----------
+    settings : ColourSettings or BrightSettings
+        Any settings with a ``filters`` :class:`FilterSettings`.
+    """
+
+    def __init__(self, settings: Any) -> None:
+        self.settings = settings
+        self.history = AreaHistory(settings.filters.history)
+
+    def reset(self) -> None:
+        """Forget the area history (a new take)."""
+        self.history.reset()
+
+    def blobs_of(
+        self,
+        binary: NDArray[Any],
+        planes: tuple[U1, ...],
+        image_size: tuple[int, int],
+        mask: B1 | None,
+        *,
+        scale: tuple[int, int] = (1, 1),
+        **measure: Any,
+    ) -> FrameBlobs:
+        """Blobs of a thresholded detection plane (:func:`collect_candidates`, then
+        :func:`filter_candidates` with the history).
+
+        Parameters
+        ----------
+        binary : (h, w) array
+            Thresholded detection plane (nonzero inside), made uint8.
+        planes, scale, **measure
+            As :func:`collect_candidates`; the area limits come from the filters
+            and the history, in plane pixels of ``scale``.
+        image_size : (width, height)
+            Full-resolution image size, px.
+        mask : (H, W) bool or None
+            True where detections are ignored.
+        """
+        f = self.settings.filters
+        cell_px = scale[0] * scale[1]
+        cands = collect_candidates(
+            np.asarray(binary, dtype=np.uint8),
+            planes,
+            scale=scale,
+            min_plane_area=max(1, int(f.min_area_px // cell_px)),
+            max_plane_area=int(largest_area_px(f, self.history) / cell_px) + 1,
+            **measure,
+        )
+        return filter_candidates(cands, image_size, f, self.history, mask)
