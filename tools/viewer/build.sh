@@ -1,5 +1,5 @@
 #!/bin/sh
-# Rebuild src/opticap/data/viewer/three-bundle.min.js (three.js + OrbitControls,
+# Rebuild src/opticap/data/viewer/vendor/three-bundle.min.js (three.js + OrbitControls,
 # a minified IIFE) and copy three's LICENSE next to it.
 #
 #   cd tools/viewer && sh build.sh
@@ -8,7 +8,7 @@
 # installs exactly those. Needs node >= 18 and the npm registry (or a cache).
 set -eu
 here=$(cd "$(dirname "$0")" && pwd)
-out="$here/../../src/opticap/data/viewer"
+out="$here/../../src/opticap/data/viewer/vendor"
 cd "$here"
 if [ ! -x node_modules/.bin/esbuild ] || [ ! -d node_modules/three ]; then
     npm ci --no-audit --no-fund

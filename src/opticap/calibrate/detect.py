@@ -48,6 +48,7 @@ import numpy as np
 from opticap.calibrate.boards import BoardSpec, CharucoSpec, ChessboardSpec
 from opticap.calibrate.errors import CalibrationError
 from opticap.errors import FrameSourceError
+from opticap.io.image_folder import read_image
 from opticap.model.arrays import F8, I8, U1
 from opticap.progress import ProgressCallback
 
@@ -342,17 +343,6 @@ def list_images(folder: str | Path) -> list[Path]:
     return sorted(files, key=key)
 
 
-def _read_image(path: Path) -> U1:
-    try:
-        encoded = np.fromfile(path, dtype=np.uint8)
-    except OSError as error:
-        raise FrameSourceError(f"cannot read the image: {error}", path) from error
-    decoded = cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE) if encoded.size else None
-    if decoded is None:
-        raise FrameSourceError("cannot decode the image", path)
-    return np.asarray(decoded, dtype=np.uint8)
-
-
 def _image_stream(
     source: str | Path | Sequence[str | Path], step: int
 ) -> tuple[Callable[[], Iterator[tuple[str, U1]]], int, str]:
@@ -388,7 +378,7 @@ def _image_stream(
 
     def images() -> Iterator[tuple[str, U1]]:
         for p in files:
-            yield str(p), _read_image(p)
+            yield str(p), read_image(p, grey=True)
 
     return images, len(files), where
 

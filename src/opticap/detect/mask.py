@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 
 from opticap.errors import DataFileError
 from opticap.fileio import write_bytes
+from opticap.io.image_folder import decode_image
 from opticap.model.arrays import B1, U1
 from opticap.model.blobs import Blobs
 
@@ -249,10 +250,9 @@ def load_mask_png(path: str | Path, size: tuple[int, int] | None = None) -> B1:
     if not path.is_file():
         raise DataFileError("no such mask image", path)
     try:
-        encoded = np.fromfile(path, dtype=np.uint8)
+        image = decode_image(path)
     except OSError as error:
         raise DataFileError(f"cannot read the mask image: {error}", path) from error
-    image = cv2.imdecode(encoded, cv2.IMREAD_UNCHANGED) if encoded.size else None
     if image is None:
         raise DataFileError("not an image OpenCV can read (expected a PNG mask)", path)
     if image.dtype == np.uint16:

@@ -5,9 +5,11 @@ from __future__ import annotations
 from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from opticap.errors import FrameSourceError
 from opticap.fileio import natural_key
@@ -15,19 +17,36 @@ from opticap.io.frame import Frame, cvt
 from opticap.io.source import NothingToClose, TimingEvent, as_rate, check_index, check_range
 from opticap.model.arrays import U1
 
-__all__ = ["IMAGE_SUFFIXES", "ImageFolderSource", "read_image"]
+__all__ = ["IMAGE_SUFFIXES", "ImageFolderSource", "decode_image", "read_image"]
 
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 """Image file suffixes an image folder is read from (case does not matter)."""
 
 
-def read_image(path: Path) -> U1:
-    """An image file as (H, W) grey or (H, W, 3) BGR uint8; alpha is dropped."""
+def decode_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> NDArray[Any] | None:
+    """An image file as OpenCV decodes it with ``imdecode`` ``flags``; None if OpenCV
+    cannot decode it (or it is empty).
+
+    The bytes are read by NumPy, so any path that the system can open works.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be read.
+    """
+    encoded = np.fromfile(path, dtype=np.uint8)
+    return cv2.imdecode(encoded, flags) if encoded.size else None
+
+
+def read_image(path: Path, *, grey: bool = False) -> U1:
+    """An image file as (H, W) grey or (H, W, 3) BGR uint8; alpha is dropped.
+
+    With ``grey``, always (H, W): OpenCV's decoder turns the image grey (and 8-bit).
+    """
     try:
-        encoded = np.fromfile(path, dtype=np.uint8)
+        decoded = decode_image(path, cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_UNCHANGED)
     except OSError as error:
         raise FrameSourceError(f"cannot read the image: {error}", path) from error
-    decoded = cv2.imdecode(encoded, cv2.IMREAD_UNCHANGED) if encoded.size else None
     if decoded is None:
         raise FrameSourceError("cannot decode the image", path)
     if decoded.dtype != np.uint8:

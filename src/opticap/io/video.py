@@ -443,7 +443,8 @@ def write_video(
     Returns
     -------
     Path
-        The video written.
+        ``path``, once the last frame is in it (until then the frames go to a
+        temporary file beside it).
 
     Raises
     ------

@@ -36,24 +36,15 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from opticap.errors import DataFileError, OpticapError
-from opticap.fileio import (
-    csv_text,
-    format_floats,
-    load_npz,
-    natural_key,
-    npz_column,
-    npz_names,
-    save_npz,
-    write_text,
-)
-from opticap.model.arrays import F4, F8, I2, I8, U1
-from opticap.model.blob_flags import KNOWN_BLOB_FLAGS, BlobFlag
+from opticap.fileio import csv_text, format_floats, natural_key, write_text
+from opticap.model.arrays import F4, F8, I2, I8, IP, U1
+from opticap.model.blob_flags import BlobFlag
 from opticap.model.blobs_csv import (
     CSV_BLOCK_LINES,
     CSV_COLUMNS,
@@ -67,9 +58,13 @@ from opticap.model.table import (
     FrameTable,
     as_float_column,
     as_int_column,
+    build_from_file,
+    check_flags,
     check_metadata,
     check_names,
+    check_non_negative,
     frame_camera_sorted,
+    frame_column,
     readonly,
 )
 from opticap.progress import ProgressCallback
@@ -138,17 +133,10 @@ class Blobs(FrameTable):
     [(0, 2), (1, 1)]
     """
 
-    _COLUMNS: ClassVar[tuple[str, ...]] = (
-        "frame",
-        "camera",
-        "x",
-        "y",
-        "xu",
-        "yu",
-        "area",
-        "count",
-        "flags",
-    )
+    _COLUMNS = ("frame", "camera", "x", "y", "xu", "yu", "area", "count", "flags")
+    _KIND = "blobs"
+    _FORMAT_VERSION = BLOBS_FORMAT_VERSION
+    _CAMERA_COLUMN = "camera"
 
     frame: I8
     camera: I2
@@ -159,8 +147,6 @@ class Blobs(FrameTable):
     area: F4
     count: U1
     flags: U1
-    camera_names: tuple[str, ...]
-    metadata: dict[str, Any]
 
     def __init__(
         self,
@@ -180,11 +166,8 @@ class Blobs(FrameTable):
         names = check_names(camera_names, "camera_names")
         if len(names) > np.iinfo(np.int16).max:
             raise ValueError(f"camera_names: at most {np.iinfo(np.int16).max} cameras")
-        frame_a = as_int_column("frame", frame, np.int64, None)
+        frame_a = frame_column(frame)
         n = len(frame_a)
-        if n and frame_a.min() < 0:
-            bad = int(np.flatnonzero(frame_a < 0)[0])
-            raise ValueError(f"column 'frame': row {bad} is negative ({frame_a[bad]})")
         camera_a = as_int_column("camera", camera, np.int16, n)
         if n and (camera_a.min() < 0 or camera_a.max() >= len(names)):
             bad = int(np.flatnonzero((camera_a < 0) | (camera_a >= len(names)))[0])
@@ -213,20 +196,21 @@ class Blobs(FrameTable):
         if np.any(np.isnan(values["xu"]) != np.isnan(values["yu"])):
             bad = int(np.flatnonzero(np.isnan(values["xu"]) != np.isnan(values["yu"]))[0])
             raise ValueError(f"column 'yu': row {bad} is NaN where 'xu' is not (or the reverse)")
-        if np.any(values["area"] < 0):
-            bad = int(np.flatnonzero(values["area"] < 0)[0])
-            raise ValueError(f"column 'area': row {bad} is negative")
-        unknown = int(np.bitwise_or.reduce(values["flags"])) & ~KNOWN_BLOB_FLAGS if n else 0
-        if unknown:
-            raise ValueError(
-                f"column 'flags': unknown bits 0x{int(unknown):02x} (BlobFlag has 1, 2, 4, 8)"
-            )
-        if not frame_camera_sorted(frame_a, camera_a):
-            order = np.lexsort((camera_a, frame_a))  # stable: keeps detection order
-            for key in self._COLUMNS:
-                values[key] = readonly(values[key][order])
-        for key, value in values.items():
+        check_non_negative("area", values["area"])
+        check_flags(values["flags"], BlobFlag)
+        for key, value in self._in_order(values).items():
             object.__setattr__(self, key, value)
+
+    @classmethod
+    def _sort_order(cls, values: Mapping[str, NDArray[Any]]) -> IP | None:
+        """Rows in (frame, camera) order, stably: rows of one camera in one frame keep
+        the detection order."""
+        frame, camera = values["frame"], values["camera"]
+        return None if frame_camera_sorted(frame, camera) else np.lexsort((camera, frame))
+
+    def _remap_cameras(self, index: Sequence[int], n_cameras: int) -> I2:
+        remap = np.array(index, dtype=np.int16)
+        return remap[self.camera] if len(self) else self.camera
 
     # ------------------------------------------------------------------ construction
 
@@ -291,61 +275,9 @@ class Blobs(FrameTable):
         The result is sorted by (frame, camera); rows of one camera and frame
         keep their order across the tables. Metadata is the first table's.
         """
-        tables = list(tables)
-        for t in tables:
-            if not isinstance(t, Blobs):
-                raise TypeError(f"concat takes Blobs tables, got {type(t).__name__}")
-        if camera_names is None:
-            if not tables:
-                raise ValueError("concat: no tables and no camera_names")
-            seen: dict[str, None] = {}
-            for t in tables:
-                seen.update(dict.fromkeys(t.camera_names))
-            names = tuple(seen)
-        else:
-            names = check_names(camera_names, "camera_names")
-        lut = {name: i for i, name in enumerate(names)}
-        if not tables:
-            return cls.empty(names)
-        cams = []
-        for t in tables:
-            missing = [n for n in t.camera_names if n not in lut]
-            if missing:
-                raise ValueError(f"camera_names: lacks {missing[0]!r} of a table being joined")
-            remap = np.array([lut[n] for n in t.camera_names], dtype=np.int16)
-            cams.append(remap[t.camera] if len(t) else t.camera)
-        values: dict[str, Any] = {
-            key: np.concatenate([getattr(t, key) for t in tables])
-            for key in cls._COLUMNS
-            if key != "camera"
-        }
-        values["camera"] = np.concatenate(cams).astype(np.int16)
-        if not frame_camera_sorted(values["frame"], values["camera"]):
-            order = np.lexsort((values["camera"], values["frame"]))
-            values = {key: v[order] for key, v in values.items()}
-        for v in values.values():
-            v.setflags(write=False)
-        return cls._trusted(**values, camera_names=names, metadata=dict(tables[0].metadata))
-
-    def replace(self, **changes: Any) -> Blobs:
-        """A copy with some columns or attributes replaced (validated again)."""
-        values = self._values()
-        unknown = set(changes) - set(values)
-        if unknown:
-            raise TypeError(f"replace: unknown field(s) {sorted(unknown)}")
-        values.update(changes)
-        return Blobs(**values)
+        return cls._concat(tables, camera_names)
 
     # ------------------------------------------------------------------ access
-
-    def camera_index(self, name: str) -> int:
-        """Index of a camera name in ``camera_names``."""
-        try:
-            return self.camera_names.index(name)
-        except ValueError:
-            raise ValueError(
-                f"no camera {name!r} in the blobs (cameras: {list(self.camera_names)})"
-            ) from None
 
     def for_camera(self, name: str) -> Blobs:
         """The rows of one camera; ``camera_names`` is kept whole, so indices stay valid."""
@@ -438,38 +370,6 @@ class Blobs(FrameTable):
         values["yu"] = readonly(yu)
         return self._trusted(**values)
 
-    # ------------------------------------------------------------------ NPZ
-
-    def save(self, path: str | Path, *, compress: bool = True) -> Path:
-        """Write the table to an NPZ file (atomically); returns the path.
-
-        Layout (format version :data:`BLOBS_FORMAT_VERSION`): ``opticap_format =
-        "blobs"``, ``format_version``, ``metadata`` (JSON string),
-        ``camera_names`` (C,) str, and one array per column.
-        """
-        arrays = {key: getattr(self, key) for key in self._COLUMNS}
-        arrays["camera_names"] = np.asarray(self.camera_names, dtype=str)
-        return save_npz(
-            path, "blobs", BLOBS_FORMAT_VERSION, arrays, self.metadata, compress=compress
-        )
-
-    @classmethod
-    def load(cls, path: str | Path) -> Blobs:
-        """Read a table written by :meth:`save`.
-
-        Raises
-        ------
-        DataFileError
-            Naming the file and, where one is at fault, the column.
-        """
-        arrays, _version, metadata = load_npz(path, "blobs", BLOBS_FORMAT_VERSION)
-        names = npz_names(arrays, "camera_names", path)
-        cols = {key: npz_column(arrays, key, path) for key in cls._COLUMNS}
-        try:
-            return cls(**cols, camera_names=names, metadata=metadata)
-        except (ValueError, TypeError) as exc:
-            raise DataFileError(str(exc), path) from None
-
     # ------------------------------------------------------------------ CSV
 
     @classmethod
@@ -514,10 +414,7 @@ class Blobs(FrameTable):
         lut = reader.camera_lut(order)
         camera = lut[codes] if len(codes) else np.zeros(0, np.int16)
         meta = {"source": path.name}
-        try:
-            return cls(camera=camera, camera_names=order, metadata=meta, **data)
-        except (ValueError, TypeError) as exc:  # pragma: no cover - checked above
-            raise DataFileError(str(exc), path) from None
+        return build_from_file(cls, path, camera=camera, camera_names=order, metadata=meta, **data)
 
     @classmethod
     def iter_csv(cls, path: str | Path, camera_names: Sequence[str]) -> Iterator[Blobs]:

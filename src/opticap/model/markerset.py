@@ -37,7 +37,7 @@ import functools
 import json
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -573,18 +573,27 @@ class _Parser:
             out.append((a, b))
         return tuple(out)
 
-    def segments(self, value: Any, known: set[str], scale: float) -> tuple[Segment, ...]:
+    def named_tables(
+        self, value: Any, kind: str, allowed: set[str]
+    ) -> Iterator[tuple[str, str, dict[str, Any]]]:
+        """The tables of an array of tables ``[[<kind>s]]``, each with a unique ``name``
+        and no key but ``allowed``: yields ``(name, where, table)``, ``where`` the start
+        of the messages about the table."""
         if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            raise self.fail("'segments' must be an array of tables [[segments]]")
-        out: list[Segment] = []
+            raise self.fail(f"'{kind}s' must be an array of tables [[{kind}s]]")
         seen: set[str] = set()
         for k, table in enumerate(value):
-            name = self.string(table, "name", f"segment #{k + 1}: ")
-            where = f"segment {name!r}: "
+            name = self.string(table, "name", f"{kind} #{k + 1}: ")
+            where = f"{kind} {name!r}: "
             if name in seen:
-                raise self.fail(f"{where}duplicate segment name")
+                raise self.fail(f"{where}duplicate {kind} name")
             seen.add(name)
-            self.unknown_keys(table, _SEGMENT_KEYS, where)
+            self.unknown_keys(table, allowed, where)
+            yield name, where, table
+
+    def segments(self, value: Any, known: set[str], scale: float) -> tuple[Segment, ...]:
+        out: list[Segment] = []
+        for name, where, table in self.named_tables(value, "segment", _SEGMENT_KEYS):
             if "markers" not in table:
                 raise self.fail(f"{where}missing required key 'markers'")
             members = self.names(table["markers"], f"{where}'markers'")
@@ -622,17 +631,8 @@ class _Parser:
         return tuple(out)
 
     def joints(self, value: Any, segment_names: set[str]) -> tuple[Joint, ...]:
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            raise self.fail("'joints' must be an array of tables [[joints]]")
         out: list[Joint] = []
-        seen: set[str] = set()
-        for k, table in enumerate(value):
-            name = self.string(table, "name", f"joint #{k + 1}: ")
-            where = f"joint {name!r}: "
-            if name in seen:
-                raise self.fail(f"{where}duplicate joint name")
-            seen.add(name)
-            self.unknown_keys(table, _JOINT_KEYS, where)
+        for name, where, table in self.named_tables(value, "joint", _JOINT_KEYS):
             parent = self.string(table, "parent", where)
             child = self.string(table, "child", where)
             for seg in (parent, child):

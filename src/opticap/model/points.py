@@ -30,28 +30,22 @@ from __future__ import annotations
 import enum
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from opticap.errors import DataFileError
-from opticap.fileio import (
-    csv_text,
-    format_floats,
-    load_npz,
-    npz_column,
-    npz_names,
-    save_npz,
-    write_text,
-)
+from opticap.fileio import csv_text, format_floats, write_text
 from opticap.model.arrays import F8, I2, I8, U1
 from opticap.model.table import (
     FrameTable,
     as_float_column,
     as_int_column,
+    check_flags,
     check_metadata,
     check_names,
+    check_non_negative,
+    frame_column,
     readonly,
 )
 
@@ -84,9 +78,6 @@ class PointFlag(enum.IntFlag):
     NEAR_BASELINE = 1
     FROM_MERGED = 2
     PREDICTED_AID = 4
-
-
-_KNOWN_POINT_FLAGS = int(PointFlag.NEAR_BASELINE | PointFlag.FROM_MERGED | PointFlag.PREDICTED_AID)
 
 
 class Points(FrameTable):
@@ -123,7 +114,7 @@ class Points(FrameTable):
     [[0.0, 0.0, 1.0]]
     """
 
-    _COLUMNS: ClassVar[tuple[str, ...]] = (
+    _COLUMNS = (
         "frame",
         "points_world",
         "residual_px",
@@ -132,6 +123,9 @@ class Points(FrameTable):
         "blob_rows",
         "flags",
     )
+    _KIND = "points"
+    _FORMAT_VERSION = POINTS_FORMAT_VERSION
+    _CAMERA_COLUMN = "blob_rows"
 
     frame: I8
     points_world: F8
@@ -140,8 +134,6 @@ class Points(FrameTable):
     n_cameras: I2
     blob_rows: I8
     flags: U1
-    camera_names: tuple[str, ...]
-    metadata: dict[str, Any]
 
     def __init__(
         self,
@@ -157,11 +149,8 @@ class Points(FrameTable):
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
         names = check_names(camera_names, "camera_names")
-        frame_a = as_int_column("frame", frame, np.int64, None)
+        frame_a = frame_column(frame)
         n = len(frame_a)
-        if n and frame_a.min() < 0:
-            bad = int(np.flatnonzero(frame_a < 0)[0])
-            raise ValueError(f"column 'frame': row {bad} is negative ({frame_a[bad]})")
         pts = np.asarray(points_world)
         if pts.size == 0 and n == 0:
             pts = np.zeros((0, 3))
@@ -173,10 +162,8 @@ class Points(FrameTable):
         res_mm = as_float_column(
             "residual_mm", nan if residual_mm is None else residual_mm, np.float64, n
         )
-        for col_name, col in (("residual_px", res_px), ("residual_mm", res_mm)):
-            if np.any(col < 0):
-                bad = int(np.flatnonzero(col < 0)[0])
-                raise ValueError(f"column {col_name!r}: row {bad} is negative")
+        check_non_negative("residual_px", res_px)
+        check_non_negative("residual_mm", res_mm)
         if blob_rows is None:
             rows = readonly(np.full((n, len(names)), -1, dtype=np.int64))
         else:
@@ -197,9 +184,7 @@ class Points(FrameTable):
             ncam = readonly(recorded.astype(np.int16))
         else:
             ncam = as_int_column("n_cameras", n_cameras, np.int16, n)
-            if np.any(ncam < 0):
-                bad = int(np.flatnonzero(ncam < 0)[0])
-                raise ValueError(f"column 'n_cameras': row {bad} is negative")
+            check_non_negative("n_cameras", ncam)
             wrong = (recorded > 0) & (ncam != recorded)
             if np.any(wrong):
                 bad = int(np.flatnonzero(wrong)[0])
@@ -210,11 +195,7 @@ class Points(FrameTable):
         flags_a = as_int_column(
             "flags", np.zeros(n, np.uint8) if flags is None else flags, np.uint8, n
         )
-        unknown = int(np.bitwise_or.reduce(flags_a)) & ~_KNOWN_POINT_FLAGS if n else 0
-        if unknown:
-            raise ValueError(
-                f"column 'flags': unknown bits 0x{unknown:02x} (PointFlag has 1, 2, 4)"
-            )
+        check_flags(flags_a, PointFlag)
         values: dict[str, Any] = {
             "frame": frame_a,
             "points_world": points,
@@ -224,9 +205,7 @@ class Points(FrameTable):
             "blob_rows": rows,
             "flags": flags_a,
         }
-        if n > 1 and np.any(frame_a[1:] < frame_a[:-1]):
-            order = np.argsort(frame_a, kind="stable")
-            values = {key: readonly(v[order]) for key, v in values.items()}
+        values = self._in_order(values)
         values["camera_names"] = names
         values["metadata"] = check_metadata(metadata)
         for key, value in values.items():
@@ -255,65 +234,21 @@ class Points(FrameTable):
         lacks get -1. Default camera order: names in order of first appearance.
         Metadata is the first table's. The result is sorted by frame (stable).
         """
-        tables = list(tables)
-        for t in tables:
-            if not isinstance(t, Points):
-                raise TypeError(f"concat takes Points tables, got {type(t).__name__}")
-        if camera_names is None:
-            if not tables:
-                raise ValueError("concat: no tables and no camera_names")
-            seen: dict[str, None] = {}
-            for t in tables:
-                seen.update(dict.fromkeys(t.camera_names))
-            names = tuple(seen)
-        else:
-            names = check_names(camera_names, "camera_names")
-        if not tables:
-            return cls.empty(names)
-        lut = {name: i for i, name in enumerate(names)}
-        blob_rows = []
-        for t in tables:
-            missing = [nm for nm in t.camera_names if nm not in lut]
-            if missing:
-                raise ValueError(f"camera_names: lacks {missing[0]!r} of a table being joined")
-            br = np.full((len(t), len(names)), -1, dtype=np.int64)
-            br[:, [lut[nm] for nm in t.camera_names]] = t.blob_rows
-            blob_rows.append(br)
-        values: dict[str, Any] = {
-            key: np.concatenate([getattr(t, key) for t in tables])
-            for key in cls._COLUMNS
-            if key != "blob_rows"
-        }
-        values["blob_rows"] = np.concatenate(blob_rows)
-        frame = values["frame"]
-        if len(frame) > 1 and np.any(frame[1:] < frame[:-1]):
-            order = np.argsort(frame, kind="stable")
-            values = {key: v[order] for key, v in values.items()}
-        for v in values.values():
-            v.setflags(write=False)
-        return cls._trusted(**values, camera_names=names, metadata=dict(tables[0].metadata))
+        return cls._concat(tables, camera_names)
+
+    def _remap_cameras(self, index: Sequence[int], n_cameras: int) -> I8:
+        rows = np.full((len(self), n_cameras), -1, dtype=np.int64)
+        rows[:, index] = self.blob_rows
+        return rows
 
     def replace(self, **changes: Any) -> Points:
-        """A copy with some columns or attributes replaced (validated again)."""
-        values = self._values()
-        unknown = set(changes) - set(values)
-        if unknown:
-            raise TypeError(f"replace: unknown field(s) {sorted(unknown)}")
-        values.update(changes)
+        """A copy with some columns or attributes replaced (validated again); new
+        ``blob_rows`` without new ``n_cameras`` recount ``n_cameras``."""
         if "blob_rows" in changes and "n_cameras" not in changes:
-            values["n_cameras"] = None
-        return Points(**values)
+            changes["n_cameras"] = None
+        return super().replace(**changes)
 
     # ------------------------------------------------------------------ access
-
-    def camera_index(self, name: str) -> int:
-        """Index of a camera name in ``camera_names`` (the ``blob_rows`` column)."""
-        try:
-            return self.camera_names.index(name)
-        except ValueError:
-            raise ValueError(
-                f"no camera {name!r} in the points (cameras: {list(self.camera_names)})"
-            ) from None
 
     def blob_rows_of(self, name: str) -> I8:
         """(N,) int64: the Blobs row each point took from camera ``name``, -1 where none."""
@@ -351,36 +286,6 @@ class Points(FrameTable):
                 )
 
     # ------------------------------------------------------------------ files
-
-    def save(self, path: str | Path, *, compress: bool = True) -> Path:
-        """Write the table to an NPZ file (atomically); returns the path.
-
-        Layout (format version :data:`POINTS_FORMAT_VERSION`): ``opticap_format =
-        "points"``, ``format_version``, ``metadata`` (JSON string),
-        ``camera_names`` (C,) str, and one array per column.
-        """
-        arrays = {key: getattr(self, key) for key in self._COLUMNS}
-        arrays["camera_names"] = np.asarray(self.camera_names, dtype=str)
-        return save_npz(
-            path, "points", POINTS_FORMAT_VERSION, arrays, self.metadata, compress=compress
-        )
-
-    @classmethod
-    def load(cls, path: str | Path) -> Points:
-        """Read a table written by :meth:`save`.
-
-        Raises
-        ------
-        DataFileError
-            Naming the file and, where one is at fault, the column.
-        """
-        arrays, _version, metadata = load_npz(path, "points", POINTS_FORMAT_VERSION)
-        names = npz_names(arrays, "camera_names", path)
-        cols = {key: npz_column(arrays, key, path) for key in cls._COLUMNS}
-        try:
-            return cls(**cols, camera_names=names, metadata=metadata)
-        except (ValueError, TypeError) as exc:
-            raise DataFileError(str(exc), path) from None
 
     def to_csv(self, path: str | Path, columns: Sequence[str] = _CSV_DEFAULT) -> Path:
         """Write ``frame,x,y,z,residual_px,n_cameras`` (x, y, z in metres) as CSV, atomically.

@@ -4,34 +4,48 @@ constructors share.
 
 A table lists its row-aligned arrays in ``_COLUMNS`` (first axis = rows) and its
 other attributes in ``_ATTRIBUTES``; :class:`FrameTable` gives it row ranges per
-frame, selection, slicing by frame and immutability. Columns are read-only
-arrays; building a table validates them once (:func:`as_int_column`,
-:func:`as_float_column`, :func:`check_names`, :func:`check_metadata`).
+frame, selection, slicing by frame, joining, replacing, NPZ files and
+immutability. Columns are read-only arrays; building a table validates them once
+(:func:`frame_column`, :func:`as_int_column`, :func:`as_float_column`,
+:func:`check_non_negative`, :func:`check_flags`, :func:`check_names`,
+:func:`check_metadata`).
 """
 
 from __future__ import annotations
 
+import enum
+import functools
 import json
-from collections.abc import Iterable, Iterator, Mapping
+import operator
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
-from typing import Any, ClassVar, Self
+from pathlib import Path
+from typing import Any, ClassVar, Self, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
 
-from opticap.fileio import json_default
-from opticap.model.arrays import I8
+from opticap.errors import DataFileError
+from opticap.fileio import json_default, load_npz, npz_column, npz_names, save_npz
+from opticap.model.arrays import I8, IP
 
 __all__ = [
     "FrameIndex",
     "FrameTable",
     "as_float_column",
     "as_int_column",
+    "build_from_file",
+    "check_flags",
     "check_metadata",
     "check_names",
+    "check_non_negative",
     "frame_camera_sorted",
+    "frame_column",
     "readonly",
+    "replaced",
 ]
+
+_T = TypeVar("_T")
 
 
 class FrameIndex:
@@ -187,6 +201,51 @@ def as_float_column(
     return out
 
 
+def frame_column(value: ArrayLike) -> I8:
+    """Validate and copy a ``frame`` column: (N,) whole numbers >= 0, as int64."""
+    frame = as_int_column("frame", value, np.int64, None)
+    if len(frame) and frame.min() < 0:
+        bad = int(np.flatnonzero(frame < 0)[0])
+        raise ValueError(f"column 'frame': row {bad} is negative ({frame[bad]})")
+    return frame
+
+
+def check_non_negative(name: str, column: NDArray[Any]) -> None:
+    """Raise a ValueError naming the first row of ``column`` below zero (NaN passes)."""
+    if np.any(column < 0):
+        bad = int(np.flatnonzero(column < 0)[0])
+        raise ValueError(f"column {name!r}: row {bad} is negative")
+
+
+def check_flags(flags: NDArray[Any], known: type[enum.IntFlag]) -> None:
+    """Raise a ValueError if a row of the ``flags`` column sets a bit that ``known`` lacks."""
+    mask = int(functools.reduce(operator.or_, known))
+    unknown = int(np.bitwise_or.reduce(flags)) & ~mask if len(flags) else 0
+    if unknown:
+        bits = ", ".join(str(int(flag)) for flag in known)
+        raise ValueError(
+            f"column 'flags': unknown bits 0x{unknown:02x} ({known.__name__} has {bits})"
+        )
+
+
+def replaced(values: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` updated by ``changes``, for a ``replace()``; a change of a field that is
+    not in ``values`` is a TypeError."""
+    unknown = set(changes) - set(values)
+    if unknown:
+        raise TypeError(f"replace: unknown field(s) {sorted(unknown)}")
+    return {**values, **changes}
+
+
+def build_from_file(build: Callable[..., _T], path: str | Path, /, **values: Any) -> _T:
+    """``build(**values)`` for values read from ``path``: a ValueError or TypeError
+    becomes a :class:`~opticap.errors.DataFileError` naming the file."""
+    try:
+        return build(**values)
+    except (ValueError, TypeError) as exc:
+        raise DataFileError(str(exc), path) from None
+
+
 def readonly(a: NDArray[Any]) -> NDArray[Any]:
     a.setflags(write=False)
     return a
@@ -204,12 +263,122 @@ class FrameTable:
     """Shared behaviour of columnar tables sorted by a ``frame`` column.
 
     Subclasses list their row-aligned arrays in ``_COLUMNS`` (first axis = rows)
-    and their other attributes in ``_ATTRIBUTES``.
+    and their other attributes in ``_ATTRIBUTES``, name what their rows are in
+    ``_KIND`` (the ``opticap_format`` of their NPZ files, and the noun of messages)
+    with the NPZ layout's ``_FORMAT_VERSION``, name in ``_CAMERA_COLUMN`` the column
+    that refers to ``camera_names`` by position, and give :meth:`empty`,
+    :meth:`_remap_cameras` and (if they keep more than frame order) :meth:`_sort_order`.
     """
 
     _COLUMNS: ClassVar[tuple[str, ...]] = ()
     _ATTRIBUTES: ClassVar[tuple[str, ...]] = ("camera_names", "metadata")
+    _KIND: ClassVar[str] = ""
+    _FORMAT_VERSION: ClassVar[int] = 0
+    _CAMERA_COLUMN: ClassVar[str] = ""
     frame: I8
+    camera_names: tuple[str, ...]
+    metadata: dict[str, Any]
+
+    @classmethod
+    def empty(cls, camera_names: Sequence[str], metadata: Mapping[str, Any] | None = None) -> Self:
+        """A table with no rows (every column of length 0, dtypes kept)."""
+        raise NotImplementedError  # pragma: no cover - every table has its own
+
+    def _remap_cameras(self, index: Sequence[int], n_cameras: int) -> NDArray[Any]:
+        """The ``_CAMERA_COLUMN`` for a camera order of ``n_cameras`` names in which
+        camera ``c`` of this table is camera ``index[c]``."""
+        raise NotImplementedError  # pragma: no cover - every table has its own
+
+    @classmethod
+    def _sort_order(cls, values: Mapping[str, NDArray[Any]]) -> IP | None:
+        """The stable row order that sorts ``values`` by frame; None if they are sorted."""
+        frame = values["frame"]
+        if len(frame) > 1 and np.any(frame[1:] < frame[:-1]):
+            return np.argsort(frame, kind="stable")
+        return None
+
+    @classmethod
+    def _in_order(cls, values: dict[str, Any]) -> dict[str, Any]:
+        """``values`` with the columns in the table's row order (:meth:`_sort_order`), read-only."""
+        order = cls._sort_order(values)
+        for key in cls._COLUMNS:
+            values[key] = readonly(values[key] if order is None else values[key][order])
+        return values
+
+    @classmethod
+    def _concat(cls, tables: Iterable[Self], camera_names: Sequence[str] | None) -> Self:
+        """Join tables, matching cameras by name: what the tables' ``concat`` does."""
+        tables = list(tables)
+        for t in tables:
+            if not isinstance(t, cls):
+                raise TypeError(f"concat takes {cls.__name__} tables, got {type(t).__name__}")
+        if camera_names is None:
+            if not tables:
+                raise ValueError("concat: no tables and no camera_names")
+            seen: dict[str, None] = {}
+            for t in tables:
+                seen.update(dict.fromkeys(t.camera_names))
+            names = tuple(seen)
+        else:
+            names = check_names(camera_names, "camera_names")
+        if not tables:
+            return cls.empty(names)
+        lut = {name: i for i, name in enumerate(names)}
+        remapped = []
+        for t in tables:
+            missing = [n for n in t.camera_names if n not in lut]
+            if missing:
+                raise ValueError(f"camera_names: lacks {missing[0]!r} of a table being joined")
+            remapped.append(t._remap_cameras([lut[n] for n in t.camera_names], len(names)))
+        values: dict[str, Any] = {
+            key: np.concatenate([getattr(t, key) for t in tables])
+            for key in cls._COLUMNS
+            if key != cls._CAMERA_COLUMN
+        }
+        values[cls._CAMERA_COLUMN] = np.concatenate(remapped)
+        values = cls._in_order(values)
+        return cls._trusted(**values, camera_names=names, metadata=dict(tables[0].metadata))
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with some columns or attributes replaced (validated again)."""
+        return type(self)(**replaced(self._values(), changes))
+
+    def camera_index(self, name: str) -> int:
+        """Index of a camera name in ``camera_names``."""
+        try:
+            return self.camera_names.index(name)
+        except ValueError:
+            raise ValueError(
+                f"no camera {name!r} in the {self._KIND} (cameras: {list(self.camera_names)})"
+            ) from None
+
+    def save(self, path: str | Path, *, compress: bool = True) -> Path:
+        """Write the table to an NPZ file (atomically); returns the path.
+
+        Layout: ``opticap_format`` (the kind: ``"blobs"``, ``"points"``),
+        ``format_version`` (:data:`~opticap.model.blobs.BLOBS_FORMAT_VERSION`,
+        :data:`~opticap.model.points.POINTS_FORMAT_VERSION`), ``metadata`` (JSON
+        string), ``camera_names`` (C,) str, and one array per column.
+        """
+        arrays = {key: getattr(self, key) for key in self._COLUMNS}
+        arrays["camera_names"] = np.asarray(self.camera_names, dtype=str)
+        return save_npz(
+            path, self._KIND, self._FORMAT_VERSION, arrays, self.metadata, compress=compress
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> Self:
+        """Read a table written by :meth:`save`.
+
+        Raises
+        ------
+        DataFileError
+            Naming the file and, where one is at fault, the column.
+        """
+        arrays, _version, metadata = load_npz(path, cls._KIND, cls._FORMAT_VERSION)
+        names = npz_names(arrays, "camera_names", path)
+        cols = {key: npz_column(arrays, key, path) for key in cls._COLUMNS}
+        return build_from_file(cls, path, **cols, camera_names=names, metadata=metadata)
 
     @classmethod
     def _trusted(cls, **values: Any) -> Self:

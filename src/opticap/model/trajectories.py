@@ -50,7 +50,7 @@ from opticap.fileio import (
     write_text_chunks,
 )
 from opticap.model.arrays import B1, F8, I2, I8, U1
-from opticap.model.table import check_metadata, check_names
+from opticap.model.table import build_from_file, check_metadata, check_names, replaced
 
 __all__ = ["TRAJECTORIES_FORMAT_VERSION", "Status", "Trajectories", "track_id"]
 
@@ -347,12 +347,7 @@ class Trajectories:
 
     def replace(self, **changes: Any) -> Trajectories:
         """A copy with some arrays or attributes replaced (validated again)."""
-        values = self._values()
-        unknown = set(changes) - set(values)
-        if unknown:
-            raise TypeError(f"replace: unknown field(s) {sorted(unknown)}")
-        values.update(changes)
-        return Trajectories(**values)
+        return Trajectories(**replaced(self._values(), changes))
 
     def _values(self) -> dict[str, Any]:
         return {
@@ -567,10 +562,7 @@ class Trajectories:
                     f"column {key!r}: expected a single number, got {v.dtype} {v.shape}", path
                 )
             values[key] = v[()].item()
-        try:
-            return cls(**values, marker_ids=ids, metadata=metadata)
-        except (ValueError, TypeError) as exc:
-            raise DataFileError(str(exc), path) from None
+        return build_from_file(cls, path, **values, marker_ids=ids, metadata=metadata)
 
     def to_csv(self, path: str | Path, *, include_missing: bool = False, units: str = "m") -> Path:
         """Write the tidy long CSV, one line per sample, atomically.

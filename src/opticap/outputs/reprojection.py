@@ -44,8 +44,20 @@ class QualityError(OpticapError):
 # ---------------------------------------------------------------------------- reprojection
 
 
+@dataclass(frozen=True, kw_only=True)
+class _ReprojectionAxes:
+    """The axes of a reprojection's arrays, and its gate: the attributes that
+    :class:`Reprojection` and :class:`ReprojectionSummary` share (keyword-only)."""
+
+    camera_names: tuple[str, ...]
+    marker_ids: tuple[str, ...]
+    first_frame: int
+    frame_rate: float
+    gate_px: float
+
+
 @dataclass(frozen=True, eq=False)
-class Reprojection:
+class Reprojection(_ReprojectionAxes):
     """Every present marker sample projected into every camera and paired with a blob.
 
     Attributes
@@ -75,11 +87,6 @@ class Reprojection:
     blob_row: I8
     residual_px: F8
     n_blobs: I8
-    camera_names: tuple[str, ...]
-    marker_ids: tuple[str, ...]
-    first_frame: int
-    frame_rate: float
-    gate_px: float
 
     @property
     def in_image(self) -> B1:
@@ -321,7 +328,7 @@ RESIDUAL_BIN_PX = 1e-4
 
 
 @dataclass(frozen=True)
-class ReprojectionSummary:
+class ReprojectionSummary(_ReprojectionAxes):
     """What :func:`assess` needs of a :class:`Reprojection`, without its dense floats.
 
     A long take's reprojection is never held (an hour of 40 markers and 8
@@ -355,11 +362,6 @@ class ReprojectionSummary:
     n_seen: I8
     residual_hist: I8
     residual_sq_sum: F8
-    camera_names: tuple[str, ...]
-    marker_ids: tuple[str, ...]
-    first_frame: int
-    frame_rate: float
-    gate_px: float
 
     @property
     def n_frames(self) -> int:

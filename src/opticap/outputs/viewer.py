@@ -2,7 +2,7 @@
 
 :func:`write_viewer` writes a single ``.html`` file that needs no server and no
 network: three.js and its OrbitControls (a minified bundle shipped in
-``opticap/data/viewer``, built by ``tools/viewer/build.sh``), the viewer's own
+``opticap/data/viewer/vendor``, built by ``tools/viewer/build.sh``), the viewer's own
 script and the take's data are all inlined. The page shows the markers as
 spheres coloured by :class:`~opticap.model.trajectories.Status` (with a legend and
 labels: marker names, or track ids before labelling), trails of the last half
@@ -327,7 +327,7 @@ def viewer_html(data: Mapping[str, Any]) -> str:
     payload = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
     parts = {
         "TITLE": html.escape(str(data.get("title", "opticap take"))),
-        "THREE": _script_safe(_asset("three-bundle.min.js"), "three-bundle.min.js"),
+        "THREE": _script_safe(_asset("vendor/three-bundle.min.js"), "three-bundle.min.js"),
         "DATA": payload,
         "APP": _script_safe(_asset("viewer.js"), "viewer.js"),
     }
