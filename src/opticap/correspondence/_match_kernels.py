@@ -27,6 +27,13 @@ assigning groups), :mod:`._match_polish` (the polish, off-size blobs,
 deblending, duplicates) and :mod:`._match_pairs` (the two-camera rules). This
 module re-exports what the matcher and the tests use of them.
 
+The stages are inlined into :func:`match_frame_stages` at numba's IR level
+(``inline="always"``): numba links every compiled callee's code into its caller
+and optimises it again, so a stage kept as a call would have its code
+optimised once more on the first run after an install (about a fifth longer,
+docs/benchmarks.md); inlined, the frame's code is optimised once, to the same
+arithmetic. Called from Python (the tests do), a stage compiles on its own.
+
 Each makes the choices of the NumPy code it replaced, in the same arithmetic
 order, so that a frame's points come out bit for bit the same;
 ``tests/test_match_compiled.py`` checks each against the original, kept there.
@@ -134,7 +141,7 @@ __all__ = [
 ]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def predicted_stage(
     fr: FrameBlobs, remaining: I8, positions: F8, sigma_m: F8, rig: RigArrays, s: Settings
 ) -> Taken:  # pragma: no cover - compiled
@@ -205,7 +212,7 @@ def predicted_stage(
     return Taken(kept, kept_pred, gates, size_ref)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def geometry_stage(
     fr: FrameBlobs, remaining: I8, rig: RigArrays, s: Settings, gates: Gates, size_ref: SizeRef
 ) -> Grown:  # pragma: no cover - compiled
@@ -317,7 +324,7 @@ def assemble(
     return FrameResult(blob_rows, pred[ok], out, unused[:n])
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def result_stage(
     fr: FrameBlobs, groups: I8, pred: I8, rig: RigArrays,
     s: Settings, camera_px: float, size_ref: SizeRef,
@@ -351,7 +358,7 @@ def result_stage(
     return assemble(fr, final, pred, tri, polished, s)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def explain_merged(
     fr: FrameBlobs, remaining: I8, taken: I8, rig: RigArrays, s: Settings
 ) -> None:  # pragma: no cover - compiled
@@ -384,7 +391,7 @@ def explain_merged(
         remaining[b] -= on
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def held_blobs(
     fr: FrameBlobs, remaining: I8, positions: F8, sigma_m: F8, met: I8, rig: RigArrays, s: Settings
 ) -> I8:  # pragma: no cover - compiled
@@ -427,7 +434,7 @@ def held_blobs(
     return held
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def leftover_pairs(
     fr: FrameBlobs, remaining: I8, groups: I8,
     seed_pairs: I8, held: I8, gate: float, rig: RigArrays,
@@ -520,7 +527,7 @@ def leftover_pairs(
     return pair_groups(out_a[:n_out], out_b[:n_out], camera, n_cam)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def merged_pairs(
     fr: FrameBlobs, remaining: I8, held: I8, gate: float, rig: RigArrays, s: Settings
 ) -> I8:  # pragma: no cover - compiled
@@ -585,7 +592,7 @@ def merged_pairs(
     return groups[ok]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def frame_blobs(
     rows: I8, table: BlobTable, rig: RigArrays, s: Settings
 ) -> FrameBlobs:  # pragma: no cover - compiled

@@ -338,7 +338,7 @@ def _direction(
     )
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _dlt(xy: F8, P: F8, g: int, used: B1, X: F8) -> None:  # pragma: no cover
     """Group ``g``'s linear (DLT) point into ``X``: rows ``u P_3 - P_1`` and
     ``v P_3 - P_2`` of every used camera, solved by their normal equations; NaN if
@@ -369,7 +369,7 @@ def _dlt(xy: F8, P: F8, g: int, used: B1, X: F8) -> None:  # pragma: no cover
         X[0] = X[1] = X[2] = np.nan
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _gauss_newton_step(
     xy: F8, P: F8, g: int, used: B1, X: F8, h: F8
 ) -> None:  # pragma: no cover - compiled
@@ -445,7 +445,7 @@ def _residuals(
     return in_front, err2_sum, dist2_sum
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _widest_angle_deg(
     xy: F8, K: F8, R: F8, g: int, used: B1, d: F8
 ) -> float:  # pragma: no cover - compiled

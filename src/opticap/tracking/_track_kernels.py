@@ -9,7 +9,10 @@ checks the passes against their originals, kept there.
 The frame's update is here, in its stages (:func:`frame_update`); the records it
 takes and returns are in :mod:`._track_records`, and the gate it claims points
 with (variances, Mahalanobis pairs, the assignment, second images, single-camera
-picks, the Kalman update) in :mod:`._track_gate`.
+picks, the Kalman update) in :mod:`._track_gate`. The stages are inlined into
+:func:`frame_update` at numba's IR level (``inline="always"``), so that the
+first run after an install optimises their code once, not once in each stage
+and again in the frame (see :mod:`opticap.correspondence._match_kernels`).
 """
 
 from __future__ import annotations
@@ -91,7 +94,7 @@ def _sample_rows(
     return len(track_ids)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def claim_points(
     state: TrackState, m: FramePoints, rig: RigArrays, s: Settings, frame: int
 ) -> Claims:  # pragma: no cover - compiled
@@ -130,7 +133,7 @@ def claim_points(
     return Claims(point_track, second, amb_point, amb_ids, cov, extra)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def point_updates(
     state: TrackState, m: FramePoints, claims: Claims, r_all: F8, s: Settings
 ) -> B1:  # pragma: no cover - compiled
@@ -164,7 +167,7 @@ def point_updates(
     return measured
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def ray_updates(
     state: TrackState, m: FramePoints, blobs: BlobColumns, rig: RigArrays, s: Settings, measured: B1
 ) -> tuple[I8, F8]:  # pragma: no cover - compiled
@@ -214,7 +217,7 @@ def ray_updates(
     return single_t, single_ray
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def frame_samples(
     state: TrackState, m: FramePoints, claims: Claims, single: tuple[I8, F8],
     coasting: I8, new_ids: I8, s: Settings, frame: int,
@@ -256,7 +259,7 @@ def frame_samples(
     return rows
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def next_state(
     state: TrackState, alive: I8, points_new: F8, new_ids: I8, s: Settings, frame: int
 ) -> TrackState:  # pragma: no cover - compiled
