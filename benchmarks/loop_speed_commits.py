@@ -1,7 +1,8 @@
-"""The per-frame loop's speed and cold compile time at two commits, measured alternately.
+"""The per-frame loop's speed and cold compile time at two commits or more, measured alternately.
 
     .venv/bin/python benchmarks/loop_speed_commits.py a1c1502 HEAD           # BTS, 3 rounds
     .venv/bin/python benchmarks/loop_speed_commits.py a1c1502 HEAD --cold    # + first run
+    .venv/bin/python benchmarks/loop_speed_commits.py a1c1502 HEAD --cold-only --llvm
 
 For a change that must not slow the loop (a restructuring): each commit is
 checked out in a worktree of its own under ``--work`` (numba's cache is kept
@@ -10,8 +11,11 @@ in turns, commit after commit, each round a fresh process pinned to one core:
 nine times a process after one warm-up, median and best frames a second.
 ``--cold`` also times the first run after a fresh install: a 60-frame 4-camera
 take tracked with an empty ``NUMBA_CACHE_DIR``, so that every compiled
-function of the loop is compiled. The machine is shared: compare only figures
-of the same run, and read the best as well as the median.
+function of the loop is compiled: wall and process CPU seconds (``--cold-only``
+skips BTS; ``--llvm`` adds the seconds numba spent in LLVM, from its
+``numba:llvm_lock`` events). Two commits or more are compared in turn. The
+machine is shared: compare only figures of the same run, and read the best as
+well as the median.
 """
 
 from __future__ import annotations
@@ -62,9 +66,25 @@ except ImportError:
     from opticap.track import track_take
 from opticap.synth.observe import real_motion_take
 rig, obs = real_motion_take(4, 60, seed=1)
-t0 = time.perf_counter()
+llvm = []
+if len(sys.argv) > 2:  # --llvm: the time under numba's LLVM lock, outermost holds only
+    from numba.core import event
+
+    class _Lock(event.Listener):
+        depth = 0
+        def on_start(self, ev):
+            self.depth += 1
+            if self.depth == 1:
+                self.t0 = time.perf_counter()
+        def on_end(self, ev):
+            self.depth -= 1
+            if self.depth == 0:
+                llvm.append(time.perf_counter() - self.t0)
+
+    event.register("numba:llvm_lock", _Lock())
+t0, c0 = time.perf_counter(), time.process_time()
 track_take(obs.blobs, rig, 100.0)
-print(f"{time.perf_counter() - t0:.1f}")
+print(f"{time.perf_counter() - t0:.1f} {time.process_time() - c0:.1f} {sum(llvm):.1f}")
 """
 
 
@@ -95,30 +115,41 @@ def _has_taskset() -> bool:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("old")
-    parser.add_argument("new")
+    parser.add_argument("commits", nargs="+", help="two commits or more, compared in turn")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--cold", action="store_true")
+    parser.add_argument("--cold-only", action="store_true", help="the first run only, no BTS")
+    parser.add_argument("--cold-rounds", type=int, help="default: rounds - 1, at least 1")
+    parser.add_argument("--llvm", action="store_true", help="also the seconds spent in LLVM")
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "opticap-speed")
     args = parser.parse_args()
-    if not BTS.is_dir():
-        sys.exit(f"the BTS take is not at {BTS}")
+    if len(args.commits) < 2:
+        parser.error("give two commits or more")
     args.work.mkdir(parents=True, exist_ok=True)
-    trees = {c: _worktree(c, args.work) for c in (args.old, args.new)}
-    for tree in trees.values():  # warm each tree's own cache
-        _run(_TIME_BTS, str(tree), str(BTS), "1")
-    for k in range(args.rounds):
-        for commit, tree in trees.items():
-            median, best = _run(_TIME_BTS, str(tree), str(BTS), str(args.repeats)).split()
-            print(f"round {k + 1} {commit:>10}: BTS {median} frames/s median, {best} best")
-    if args.cold:
-        for k in range(max(1, args.rounds - 1)):
+    trees = {c: _worktree(c, args.work) for c in args.commits}
+    if not args.cold_only:
+        if not BTS.is_dir():
+            sys.exit(f"the BTS take is not at {BTS}")
+        for tree in trees.values():  # warm each tree's own cache
+            _run(_TIME_BTS, str(tree), str(BTS), "1")
+        for k in range(args.rounds):
+            for commit, tree in trees.items():
+                median, best = _run(_TIME_BTS, str(tree), str(BTS), str(args.repeats)).split()
+                print(f"round {k + 1} {commit:>10}: BTS {median} frames/s median, {best} best")
+    if args.cold or args.cold_only:
+        rounds = args.cold_rounds or max(1, args.rounds - 1)
+        for k in range(rounds):
             for commit, tree in trees.items():
                 with tempfile.TemporaryDirectory() as cache:
                     env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-                    seconds = _run(_TIME_COLD, str(tree), env=env)
-                print(f"round {k + 1} {commit:>10}: first run {seconds} s (cold compile)")
+                    extra = ["llvm"] if args.llvm else []
+                    wall, cpu, llvm = _run(_TIME_COLD, str(tree), *extra, env=env).split()
+                in_llvm = f", {llvm} s in LLVM" if args.llvm else ""
+                print(
+                    f"round {k + 1} {commit:>10}: first run {wall} s, {cpu} s CPU{in_llvm}"
+                    " (cold compile)"
+                )
 
 
 if __name__ == "__main__":
