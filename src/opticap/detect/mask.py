@@ -152,6 +152,7 @@ def mask_from_blobs(
     camera: str,
     image_size: tuple[int, int],
     frames: Sequence[int] | None = None,
+    *,
     min_fraction: float = 0.8,
     radius_px: float = 8.0,
     tolerance_px: float = 1.5,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -98,15 +97,8 @@ def evaluate_points(
     return PointScore(
         settings=settings,
         n_frames=n_rows,
-        n_found=n_found,
         n_outside=n_outside,
-        n_expected=n_expected,
-        n_matched=n_matched,
-        n_missed=n_expected - n_matched,
-        n_extra=int(pf_extra.sum()),
-        n_false=n_false,
-        completeness=n_matched / n_expected if n_expected else math.nan,
-        false_rate=n_false / n_found if n_found else math.nan,
+        **PointScore.fields_from(n_found, n_expected, n_matched, int(pf_extra.sum()), n_false),
         error_world=ErrorStats.from_errors(dist),
         error_aligned=ErrorStats.from_errors(errors_after(alignment, found_xyz, true_xyz)),
         alignment=alignment,

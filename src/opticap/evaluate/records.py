@@ -16,24 +16,6 @@ from numpy.typing import ArrayLike
 
 from opticap.model.arrays import F8, I8
 
-__all__ = [
-    "ErrorStats",
-    "EvalSettings",
-    "FrameCounts",
-    "GroupingScore",
-    "JsonRecord",
-    "LabelScore",
-    "PointScore",
-    "RigidAlignment",
-    "StatusScore",
-    "SwapEvent",
-    "TrackIdentity",
-    "TrackScore",
-    "dataclass_dict",
-    "jsonable",
-    "pct",
-]
-
 
 @dataclass(frozen=True)
 class EvalSettings:
@@ -224,7 +206,42 @@ class SwapEvent(JsonRecord):
 
 
 @dataclass(frozen=True, eq=False)
-class PointScore:
+class MatchCounts:
+    """The counts both scores share: found against expected, matched, missed, extra, false.
+
+    ``n_matched + n_missed == n_expected`` and ``n_matched + n_extra + n_false
+    == n_found``; ``completeness`` is ``n_matched / n_expected`` and
+    ``false_rate`` is ``n_false / n_found`` (NaN when the count is 0).
+    """
+
+    n_found: int
+    n_expected: int
+    n_matched: int
+    n_missed: int
+    n_extra: int
+    n_false: int
+    completeness: float
+    false_rate: float
+
+    @staticmethod
+    def fields_from(
+        n_found: int, n_expected: int, n_matched: int, n_extra: int, n_false: int
+    ) -> dict[str, Any]:
+        """The counts' fields, with the misses and both shares worked out, as keywords."""
+        return {
+            "n_found": n_found,
+            "n_expected": n_expected,
+            "n_matched": n_matched,
+            "n_missed": n_expected - n_matched,
+            "n_extra": n_extra,
+            "n_false": n_false,
+            "completeness": n_matched / n_expected if n_expected else math.nan,
+            "false_rate": n_false / n_found if n_found else math.nan,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class PointScore(MatchCounts):
     """Found 3D points against ground-truth trajectories.
 
     Attributes
@@ -244,15 +261,7 @@ class PointScore:
 
     settings: EvalSettings
     n_frames: int
-    n_found: int
     n_outside: int
-    n_expected: int
-    n_matched: int
-    n_missed: int
-    n_extra: int
-    n_false: int
-    completeness: float
-    false_rate: float
     error_world: ErrorStats
     error_aligned: ErrorStats
     alignment: RigidAlignment
@@ -287,7 +296,7 @@ class PointScore:
 
 
 @dataclass(frozen=True, eq=False)
-class TrackScore:
+class TrackScore(MatchCounts):
     """Found trajectories against ground-truth trajectories.
 
     Counts as in :class:`PointScore`, over samples (track-frames) in the frames
@@ -301,14 +310,6 @@ class TrackScore:
     settings: EvalSettings
     first_frame: int
     n_frames: int
-    n_found: int
-    n_expected: int
-    n_matched: int
-    n_missed: int
-    n_extra: int
-    n_false: int
-    completeness: float
-    false_rate: float
     by_status: Mapping[str, StatusScore]
     n_swaps: int
     swaps_per_track: Mapping[str, int]

@@ -192,14 +192,9 @@ def evaluate_trajectories(
         settings=settings,
         first_frame=lo,
         n_frames=int(truth_of_found.shape[0]),
-        n_found=n_found,
-        n_expected=n_expected,
-        n_matched=n_matched,
-        n_missed=n_expected - n_matched,
-        n_extra=int(np.count_nonzero(m.extra)),
-        n_false=n_false,
-        completeness=n_matched / n_expected if n_expected else math.nan,
-        false_rate=n_false / n_found if n_found else math.nan,
+        **TrackScore.fields_from(
+            n_found, n_expected, n_matched, int(np.count_nonzero(m.extra)), n_false
+        ),
         by_status=_by_status(f_status, m, aligned_grid, n_expected),
         n_swaps=sum(swaps_per_track.values()),
         swaps_per_track=swaps_per_track,
