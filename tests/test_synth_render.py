@@ -15,6 +15,7 @@ from opticap.synth.centroid import (
     sphere_image_centroid,
 )
 from opticap.synth.render import (
+    ORANGE_BGR,
     CameraRenderer,
     CameraStyle,
     RenderSettings,
@@ -294,3 +295,146 @@ def test_colour_distractors_and_per_camera_lighting():
     _, _, stats, _ = cv2.connectedComponentsWithStats(orange.astype(np.uint8))
     areas = sorted(stats[1:, cv2.CC_STAT_AREA])
     assert len(areas) >= 2 and areas[-1] > 200
+
+
+# ---------------------------------------------------------------- lighting and rooms
+@functools.cache
+def side_camera() -> Camera:
+    """A small distortion-free camera at (0, -2, 1) m looking along world +y (image x = world x)."""
+    R, t = look_at([0.0, -2.0, 1.0], [0.0, 0.0, 1.0])
+    K = np.array([[300.0, 0.0, 59.5], [0.0, 300.0, 44.5], [0.0, 0.0, 1.0]])
+    return Camera("side", (120, 90), K, np.zeros(5), R, t)
+
+
+def ball_centres(light: tuple[float, float, float] | None) -> tuple[np.ndarray, np.ndarray]:
+    """Coverage- and brightness-weighted centres (px) of one ball 0.6 m in front of
+    :func:`side_camera`, from its noise-free colour image.
+
+    Per pixel, ``image - room = -a room + q orange`` (``a`` the ball's coverage, ``q``
+    coverage times shading) is solved for ``a`` and ``q`` by least squares over the
+    three channels.
+    """
+    cam = side_camera()
+    settings = RenderSettings(noise_sigma=0.0, distractors=0, occluders=False, light_dir=light)
+    renderer = CameraRenderer(cam, settings, CameraStyle(vignetting=0.0))
+    image, _ = renderer.render(np.array([[[0.0, -1.4, 1.0]]]))
+    room, _ = renderer.render(np.full((1, 1, 3), np.nan))
+    ys, xs = np.nonzero(np.any(image != room, axis=2))
+    pixel = image[ys, xs].astype(float) / 255.0
+    bg = room[ys, xs].astype(float) / 255.0
+    A = np.stack([-bg, np.broadcast_to(ORANGE_BGR, bg.shape)], axis=2)  # (N, 3, 2)
+    AT = A.transpose(0, 2, 1)
+    a, q = np.linalg.solve(AT @ A, (AT @ (pixel - bg)[..., None]))[..., 0].T
+    xy = np.column_stack([xs, ys])
+    return (a[:, None] * xy).sum(0) / a.sum(), (q[:, None] * xy).sum(0) / q.sum()
+
+
+def test_a_light_from_one_side_moves_the_brightness_centre_not_the_outline():
+    geo_head, bright_head = ball_centres(None)
+    geo_side, bright_side = ball_centres((1.0, 0.0, 0.0))
+    # The headlight is symmetric: the brightness centre is the ball's centre.
+    assert np.allclose(bright_head, geo_head, atol=0.01)
+    # A light from +x (image right): brighter on the right, by over a px on a 19 px ball.
+    shift = bright_side - bright_head
+    assert shift[0] > 1.0 and abs(shift[1]) < 0.02
+    assert np.allclose(geo_side, geo_head, atol=0.02)
+    # From +x and above (image up).
+    _, bright_up = ball_centres((1.0, 0.0, 1.0))
+    assert bright_up[0] - bright_head[0] > 0.5 and bright_up[1] - bright_head[1] < -0.5
+
+
+def test_without_a_light_the_headlight_render_is_unchanged():
+    cam = camera()
+    P = spread_markers(cam, 5)
+    images = []
+    for settings in (
+        RenderSettings(noise_sigma=2.0),
+        RenderSettings(noise_sigma=2.0, light_dir=None, ambient=0.9, background="studio"),
+    ):
+        r = CameraRenderer(cam, settings, camera_style(cam, settings, 3), seed=1)
+        images.append(r.render(P[None])[0])
+    assert np.array_equal(images[0], images[1])
+    # The direction's length does not matter; IR markers ignore the light.
+    for mode in ("colour", "ir"):
+        a, b, c = (
+            CameraRenderer(
+                cam, RenderSettings(mode=mode, light_dir=light), CameraStyle(), seed=1
+            ).render(P[None])[0]
+            for light in ((1.0, -2.0, 0.5), (2.0, -4.0, 1.0), None)
+        )
+        assert np.array_equal(a, b)
+        assert np.array_equal(a, c) == (mode == "ir")
+
+
+def room_image(cam: Camera, background: str, seed: int = 3, **changes: object) -> np.ndarray:
+    settings = RenderSettings(background=background, **changes)  # type: ignore[arg-type]
+    renderer = CameraRenderer(cam, settings, camera_style(cam, settings, seed), seed=1)
+    return renderer.render(np.full((1, 1, 3), np.nan))[0]
+
+
+def test_dark_room_is_darker_than_the_studio():
+    cam = camera()
+    studio, dark = room_image(cam, "studio"), room_image(cam, "dark")
+    assert dark.mean() < 0.45 * studio.mean()
+    assert np.array_equal(room_image(cam, "dark", mode="ir"), room_image(cam, "studio", mode="ir"))
+
+
+def test_cluttered_room_is_seeded_static_and_not_orange():
+    import cv2
+
+    from opticap.detect.colour import ColourDetector
+
+    cam = preset_rig("seed-2cam")["left"]
+    studio = room_image(cam, "studio", distractors=0, noise_sigma=0.0)
+    cluttered = room_image(cam, "cluttered", distractors=0, noise_sigma=0.0)
+    assert np.mean(np.any(cluttered != studio, axis=2)) > 0.05
+    assert np.array_equal(cluttered, room_image(cam, "cluttered", distractors=0, noise_sigma=0.0))
+    assert not np.array_equal(
+        cluttered, room_image(cam, "cluttered", seed=4, distractors=0, noise_sigma=0.0)
+    )
+    detector = ColourDetector()
+    for seed in (3, 4, 5):
+        frame = room_image(cam, "cluttered", seed=seed, distractors=0)
+        y, u, v = cv2.split(cv2.cvtColor(frame, cv2.COLOR_BGR2YUV))
+        assert len(detector.detect_planes(y, u, v, full_range=True).x) == 0
+
+
+def test_clutter_colours_are_muted():
+    from opticap.synth.room import CLUTTER_COLUMNS, CLUTTER_MAX_CHROMA, random_clutter
+
+    rng = np.random.default_rng(0)
+    bgr = np.vstack([random_clutter(rng, (720, 480))[:, 6:] for _ in range(50)])
+    assert len(CLUTTER_COLUMNS) == 9
+    b, g, r = bgr.T
+    y = 0.299 * r + 0.587 * g + 0.114 * b
+    u, v = 0.492 * (b - y), 0.877 * (r - y)
+    assert np.all(np.hypot(u, v) <= CLUTTER_MAX_CHROMA + 1e-9)
+    # The orange test needs U < -0.15 and V > 0.15 at once: every colour stays over 0.1 away.
+    assert np.all(np.hypot(np.maximum(u + 0.15, 0), np.maximum(0.15 - v, 0)) > 0.1)
+
+
+@pytest.mark.parametrize(
+    ("changes", "needle"),
+    [
+        ({"light_dir": (0.0, 0.0, 0.0)}, "light_dir"),
+        ({"light_dir": (np.nan, 0.0, 1.0)}, "light_dir"),
+        ({"light_dir": (np.inf, 0.0, 1.0)}, "light_dir"),
+        ({"light_dir": (1.0, 0.0)}, "light_dir"),
+        ({"light_dir": "up"}, "light_dir"),
+        ({"light_dir": "123"}, "light_dir"),
+        ({"ambient": -0.1}, "ambient"),
+        ({"ambient": 1.5}, "ambient"),
+        ({"ambient": float("nan")}, "ambient"),
+        ({"background": "forest"}, "background"),
+    ],
+)
+def test_bad_light_and_room_settings_name_the_field(changes, needle):
+    with pytest.raises(ValueError, match=needle):
+        RenderSettings(**changes)
+
+
+def test_light_direction_is_kept_as_three_floats():
+    s = RenderSettings(light_dir=[0, 3, 4])  # type: ignore[arg-type]
+    assert s.light_dir == (0.0, 3.0, 4.0)
+    assert np.allclose(s.light_unit, [0.0, 0.6, 0.8])
+    assert RenderSettings().light_unit is None

@@ -13,8 +13,8 @@ from opticap.io.frames import SyncedTake
 from opticap.io.rigfile import load_rig
 from opticap.model.blobs import Blobs
 from opticap.model.trajectories import Trajectories
-from opticap.synth.scene import load_scene, scene_from_dict
-from opticap.synth.take import frame_sample_times, write_take
+from opticap.synth.scene import RenderScene, Scene, load_scene, scene_from_dict, scene_toml
+from opticap.synth.take import frame_sample_times, render_settings, write_take
 
 
 def write_scene(path: Path, text: str) -> Path:
@@ -195,6 +195,12 @@ def test_sample_times_centre_on_the_truth() -> None:
         ("[video]\nkinds = ['raw']\n", "video.kinds"),
         ("seed = 'x'\n", "seed"),
         ("[render\n", "not valid TOML"),
+        ("[render]\nlight_dir = [0, 0, 0]\n", "render.light_dir"),
+        ("[render]\nlight_dir = [1.0, 2.0]\n", "render.light_dir"),
+        ("[render]\nlight_dir = [nan, 0.0, 1.0]\n", "render.light_dir"),
+        ("[render]\nlight_dir = 'up'\n", "light_dir"),
+        ("[render]\nambient = 1.5\n", "render.ambient"),
+        ("[render]\nbackground = 'forest'\n", "render.background"),
     ],
 )
 def test_bad_scenes_name_the_problem(tmp_path: Path, text: str, needle: str) -> None:
@@ -203,3 +209,24 @@ def test_bad_scenes_name_the_problem(tmp_path: Path, text: str, needle: str) -> 
         write_take(load_scene(path), tmp_path / "out", workers=1)
     assert needle in str(info.value)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("light", [None, (1.0, -0.5, 2.0)])
+def test_light_and_room_round_trip_through_the_scene_file(
+    tmp_path: Path, light: tuple[float, float, float] | None
+) -> None:
+    scene = Scene(render=RenderScene(light_dir=light, ambient=0.2, background="cluttered"))
+    text = scene_toml(scene)
+    assert ("light_dir" in text) == (light is not None)
+    again = load_scene(write_scene(tmp_path / "scene.toml", text))
+    assert again.render == scene.render
+    settings = render_settings(again)
+    assert (settings.light_dir, settings.ambient, settings.background) == (light, 0.2, "cluttered")
+
+
+def test_scene_files_without_light_and_room_keys_keep_the_headlight_studio(tmp_path: Path) -> None:
+    path = write_scene(tmp_path / "scene.toml", "[render]\nmode = 'colour'\nnoise_sigma = 1.0\n")
+    settings = render_settings(load_scene(path))
+    assert (settings.light_dir, settings.ambient, settings.background) == (None, 0.35, "studio")
+    integers = write_scene(tmp_path / "int.toml", "[render]\nlight_dir = [1, 0, 0]\n")
+    assert load_scene(integers).render.light_dir == (1.0, 0.0, 0.0)

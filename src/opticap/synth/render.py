@@ -13,9 +13,11 @@ same depth test.
 Two looks:
 
 ``colour``
-    the seed's orange balls, Lambert-shaded (headlight), on a grey room with a
-    floor; the body is dark clothing with skin-coloured head and hands
-    (distractors of similar colour); static orange-ish room objects.
+    the seed's orange balls, Lambert-shaded (a headlight, or a light from one
+    side: :attr:`RenderSettings.light_dir`), on a grey room with a floor (or a
+    dark or cluttered room: :attr:`RenderSettings.background`,
+    :mod:`opticap.synth.room`); the body is dark clothing with skin-coloured head
+    and hands (distractors of similar colour); static orange-ish room objects.
 ``ir``
     retroreflective markers under infrared light: uniformly bright discs on a
     dark background, a few static reflections; the body is invisible but
@@ -39,6 +41,7 @@ import numpy as np
 from opticap.model.arrays import B1, F4, F8, I8, U1
 from opticap.model.camera import Camera
 from opticap.synth.centroid import outline_norm, sphere_image_centroid
+from opticap.synth.room import BACKGROUNDS, CLUTTER_COLUMNS, random_clutter, room_background
 
 __all__ = [
     "CameraRenderer",
@@ -85,6 +88,21 @@ class RenderSettings:
         Colour mode: static orange-ish room objects per camera. IR mode: static reflections.
     skin : bool
         Colour mode: draw head and hands in skin colour.
+    light_dir : (x, y, z) float or None
+        Colour mode: the direction towards the light, world frame (z up; any
+        length but zero, normalised here): marker shading is then
+        ``ambient + (1 - ambient) max(0, n . light)`` with ``n`` the ball's outward
+        normal (world frame), so a ball's brightness centre moves towards the
+        light. None: a headlight at the camera, ``0.7 + 0.3 n . v`` (``v`` towards
+        the camera), symmetric about the ball's centre. IR mode ignores it:
+        retroreflective markers send the camera's own ring light back to it.
+    ambient : float
+        The unlit side's share of the full brightness with ``light_dir``, 0..1.
+    background : {"studio", "dark", "cluttered"}
+        The room behind the markers (:mod:`opticap.synth.room`): grey studio
+        walls and floor, a dark room, or the studio with seeded muted-colour
+        shelves and posters on the wall (from :func:`camera_style`'s seed; never
+        the markers' orange). IR mode draws the studio's for all three.
     """
 
     mode: RenderMode = "colour"
@@ -97,6 +115,9 @@ class RenderSettings:
     occluders: bool = True
     distractors: int = 3
     skin: bool = True
+    light_dir: tuple[float, float, float] | None = None
+    ambient: float = 0.35
+    background: str = "studio"
 
     def __post_init__(self) -> None:
         if self.mode not in ("colour", "ir"):
@@ -107,6 +128,38 @@ class RenderSettings:
             raise ValueError("marker_diameter_m must be positive")
         if self.exposure_s < 0 or self.blur_samples < 1 or self.noise_sigma < 0:
             raise ValueError("exposure_s, noise_sigma must be >= 0 and blur_samples >= 1")
+        if self.light_dir is not None:
+            object.__setattr__(self, "light_dir", _light_direction(self.light_dir))
+        if not 0.0 <= self.ambient <= 1.0:
+            raise ValueError(f"ambient must be between 0 and 1, got {self.ambient!r}")
+        if self.background not in BACKGROUNDS:
+            raise ValueError(f"background must be one of {BACKGROUNDS}, got {self.background!r}")
+
+    @property
+    def light_unit(self) -> F8 | None:
+        """(3,) unit vector towards the light, world frame; None for the headlight."""
+        if self.light_dir is None:
+            return None
+        light = np.array(self.light_dir, dtype=np.float64)
+        light /= np.max(np.abs(light))  # no underflow in the norm of a tiny vector
+        return np.asarray(light / np.linalg.norm(light))
+
+
+def _light_direction(value: object) -> tuple[float, float, float]:
+    """``light_dir`` as three floats; ValueError unless three finite numbers, not all zero."""
+    try:
+        if isinstance(value, str):
+            raise TypeError
+        x, y, z = (float(v) for v in value)  # type: ignore[attr-defined]
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"light_dir must be three numbers (x, y, z) or None, got {value!r}"
+        ) from None
+    if not all(np.isfinite((x, y, z))):
+        raise ValueError(f"light_dir must be finite, got {value!r}")
+    if x == y == z == 0.0:
+        raise ValueError("light_dir must not be zero (it is a direction towards the light)")
+    return x, y, z
 
 
 @dataclass(frozen=True)
@@ -124,16 +177,26 @@ class CameraStyle:
     patches : (P, 6) float
         Static ellipses ``(cx, cy, ax, ay, angle_deg, intensity)`` px: room objects
         (colour) or reflections (IR).
+    clutter : (Q, 9) float
+        Shapes on the wall for the ``"cluttered"`` background (colour mode), rows of
+        :data:`opticap.synth.room.CLUTTER_COLUMNS`; :func:`camera_style` fills it,
+        the default has none (a cluttered room then shows bare studio walls).
     """
 
     gain: float = 1.0
     tint_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)
     vignetting: float = 0.15
     patches: F8 = field(default_factory=lambda: np.empty((0, 6)))
+    clutter: F8 = field(default_factory=lambda: np.empty((0, len(CLUTTER_COLUMNS))))
 
 
 def camera_style(camera: Camera, settings: RenderSettings, seed: int) -> CameraStyle:
-    """A random but seeded per-camera style."""
+    """A random but seeded per-camera style.
+
+    The wall clutter of a ``"cluttered"`` background comes from a stream of its own,
+    ``default_rng((seed, 1))``: the same for any number of distractors, and the
+    other values the same as for the other backgrounds.
+    """
     rng = np.random.default_rng(seed)
     w, h = camera.size
     n = settings.distractors
@@ -158,11 +221,15 @@ def camera_style(camera: Camera, settings: RenderSettings, seed: int) -> CameraS
         patches = np.column_stack(
             [cx, cy, ax, ax * rng.uniform(0.4, 1.0, n), rng.uniform(0, 180, n), np.ones(n)]
         )
+    clutter = np.empty((0, len(CLUTTER_COLUMNS)))
+    if settings.mode == "colour" and settings.background == "cluttered":
+        clutter = random_clutter(np.random.default_rng((seed, 1)), camera.size)
     return CameraStyle(
         gain=float(rng.uniform(0.85, 1.15)),
         tint_bgr=tuple(float(v) for v in rng.uniform(0.95, 1.05, 3)),  # type: ignore[arg-type]
         vignetting=float(rng.uniform(0.05, 0.25)),
         patches=patches,
+        clutter=clutter,
     )
 
 
@@ -367,6 +434,9 @@ class CameraRenderer:
         self._norm, self._jinv = _pixel_grid(camera)
         w, h = camera.size
         self._offsets = _subpixel_offsets(settings.supersample)
+        light = settings.light_unit
+        #: The unit vector towards the light, camera frame; None for the headlight.
+        self._light_cam = None if light is None else camera.R_cam_from_world @ light
         self._background = self._make_background()
         self._vignette = self._make_vignette()
         bank = 4
@@ -381,25 +451,9 @@ class CameraRenderer:
 
     # ---------------------------------------------------------------- static layers
     def _make_background(self) -> F4:
-        cam = self.camera
-        w, h = cam.size
-        origins, dirs = cam.rays_from_norm(self._norm.reshape(-1, 2))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_floor = -origins[:, 2] / dirs[:, 2]
-        hits = np.isfinite(t_floor) & (t_floor > 0) & (t_floor < 12.0)
-        floor_xy = origins[:, :2] + t_floor[:, None] * dirs[:, :2]
-        if self.settings.mode == "ir":
-            value = np.where(hits, 0.07, 0.04).astype(np.float32)
-            img = value.reshape(h, w, 1)
-        else:
-            wall = 0.62 + 0.08 * np.clip(dirs[:, 2], -1, 1)
-            # Faint floor tiles, 0.5 m: texture without colour.
-            tiles = 0.015 * np.sign(
-                np.sin(np.pi * floor_xy[:, 0] / 0.5) * np.sin(np.pi * floor_xy[:, 1] / 0.5)
-            )
-            floor = 0.45 + np.where(hits, tiles, 0.0)
-            grey = np.where(hits, floor, wall).astype(np.float32)
-            img = np.repeat(grey.reshape(h, w, 1), 3, axis=2)
+        w, h = self.camera.size
+        s = self.settings
+        img = room_background(self.camera, self._norm, s.mode, s.background, self.style.clutter)
         # Static distractors: orange-ish room objects (colour) or reflections (IR).
         for cx, cy, ax, ay, ang, value in self.style.patches:
             mask = np.zeros((h, w), np.uint8)
@@ -658,16 +712,26 @@ class CameraRenderer:
         bright = np.bincount(sub_pixel, weights=value, minlength=n_pixels) / ss2
         return cover, bright
 
-    @staticmethod
-    def _shade(sx: F8, sy: F8, a: F8, centres: F8, cc: F8, r: float) -> F8:
-        """Headlight Lambert shading ``0.7 + 0.3 n.v`` of rays ``(sx, sy, 1)`` hitting spheres."""
+    def _shade(self, sx: F8, sy: F8, a: F8, centres: F8, cc: F8, r: float) -> F8:
+        """Lambert shading of rays ``(sx, sy, 1)`` hitting spheres (camera frame).
+
+        The headlight's ``0.7 + 0.3 n.v`` (``v`` towards the camera), or with a
+        light direction ``ambient + (1 - ambient) max(0, n.l)``; ``n`` is the
+        sphere's outward normal at the hit, ``l`` the light direction in the
+        camera frame (``n_world . l_world = n_cam . (R_cam_from_world l_world)``).
+        """
         b = sx * centres[:, 0] + sy * centres[:, 1] + centres[:, 2]
         t = (b - np.sqrt(np.maximum(b * b - a * cc, 0.0))) / a
         nx = (t * sx - centres[:, 0]) / r
         ny = (t * sy - centres[:, 1]) / r
         nz = (t - centres[:, 2]) / r
-        cos = np.clip(-(nx * sx + ny * sy + nz) / np.sqrt(a), 0.0, 1.0)
-        return np.asarray(0.7 + 0.3 * cos)
+        if self._light_cam is None:
+            cos = np.clip(-(nx * sx + ny * sy + nz) / np.sqrt(a), 0.0, 1.0)
+            return np.asarray(0.7 + 0.3 * cos)
+        lx, ly, lz = self._light_cam
+        lit = np.maximum(nx * lx + ny * ly + nz * lz, 0.0)
+        ambient = self.settings.ambient
+        return np.asarray(ambient + (1.0 - ambient) * lit)
 
     def _capsule_pairs(
         self, x0: I8, y0: I8, x1: I8, y1: I8, centres: F8, capsules_world: F8, radii: F8

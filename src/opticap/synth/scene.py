@@ -31,6 +31,9 @@ Example (every key optional; these are the defaults)::
     occluders = true
     distractors = 3
     skin = true
+    # light_dir = [1.0, 0.0, 0.5]  # colour: towards a light, world (z up); absent: headlight
+    ambient = 0.35           # with light_dir: the unlit side's brightness, 0..1
+    background = "studio"    # studio, dark (colour: a dark room), cluttered (colour: wall clutter)
 
     [video]
     kinds = ["lossless"]     # lossless (.mkv), lossy (H.264 4:2:0, .mp4)
@@ -46,6 +49,7 @@ Example (every key optional; these are the defaults)::
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -55,6 +59,7 @@ from typing import Any
 from opticap.errors import SceneError
 from opticap.fileio import toml_text
 from opticap.synth.render import RenderSettings
+from opticap.synth.room import BACKGROUNDS
 
 __all__ = [
     "SCENE_FORMAT_VERSION",
@@ -101,7 +106,11 @@ _RENDER = RenderSettings()
 @dataclass(frozen=True)
 class RenderScene:
     """The ``[render]`` table: :class:`~opticap.synth.render.RenderSettings` with the
-    exposure in milliseconds (the marker size is ``[markers]``)."""
+    exposure in milliseconds (the marker size is ``[markers]``).
+
+    ``light_dir`` is a list of three numbers in the file, absent for the headlight
+    (None: TOML has no null, so :func:`scene_toml` leaves it out).
+    """
 
     mode: str = _RENDER.mode
     supersample: int = _RENDER.supersample
@@ -112,6 +121,9 @@ class RenderScene:
     occluders: bool = _RENDER.occluders
     distractors: int = _RENDER.distractors
     skin: bool = _RENDER.skin
+    light_dir: tuple[float, float, float] | None = _RENDER.light_dir
+    ambient: float = _RENDER.ambient
+    background: str = _RENDER.background
 
 
 @dataclass(frozen=True)
@@ -147,6 +159,10 @@ class Scene:
         out = asdict(self)
         out.pop("base_dir")
         out["video"]["kinds"] = list(self.video.kinds)
+        if self.render.light_dir is None:
+            out["render"].pop("light_dir")
+        else:
+            out["render"]["light_dir"] = list(self.render.light_dir)
         return out
 
     def validate(self, where: str | Path = "scene") -> Scene:
@@ -169,6 +185,20 @@ class Scene:
             raise bad("render.supersample", "must be 1..16")
         if self.render.exposure_ms < 0 or self.render.exposure_ms * 1e-3 > 1 / self.rig.fps:
             raise bad("render.exposure_ms", "must be between 0 and one frame time")
+        light = self.render.light_dir
+        if light is not None and (len(light) != 3 or not all(map(math.isfinite, light))):
+            raise bad(
+                "render.light_dir", f"must be three finite numbers [x, y, z], got {list(light)!r}"
+            )
+        if light is not None and not any(light):
+            raise bad("render.light_dir", "must not be zero (a direction towards the light)")
+        if not 0 <= self.render.ambient <= 1:
+            raise bad("render.ambient", f"must be between 0 and 1, got {self.render.ambient}")
+        if self.render.background not in BACKGROUNDS:
+            raise bad(
+                "render.background",
+                f"must be one of {list(BACKGROUNDS)}, got {self.render.background!r}",
+            )
         kinds = set(self.video.kinds)
         if not kinds or not kinds <= {"lossless", "lossy"}:
             raise bad(
@@ -206,6 +236,14 @@ def _table(cls: type, values: Any, name: str, path: Path) -> Any:
     default = cls()
     kwargs = {}
     for key, value in values.items():
+        if getattr(default, key) is None:  # an optional list of numbers (render.light_dir)
+            numbers = isinstance(value, list) and all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in value
+            )
+            if not numbers:
+                raise SceneError(f"[{name}] {key}: expected a list of numbers, got {value!r}", path)
+            kwargs[key] = tuple(float(v) for v in value)
+            continue
         want = type(getattr(default, key))
         if want is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
