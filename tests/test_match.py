@@ -362,6 +362,51 @@ def test_two_merged_images_of_one_pair_make_no_ghost_between_them() -> None:
     assert found >= 40 * 6  # the other six markers, every time
 
 
+def test_merge_ghosts_that_empty_views_contradict_go() -> None:
+    """Two 40 mm markers 50 mm apart, turning, seen by eight cameras: where two
+    cameras see them merged, those two merged blobs meet half-way between the
+    markers, a point the cameras that see the pair apart contradict (nothing
+    there). ``contradict_views`` drops such points and keeps every real one."""
+    from opticap.synth.observe import ObservationModel, observe
+    from opticap.synth.rigs import ring_rig
+
+    rig = ring_rig(8, (720, 480), seed=3)
+    t = np.arange(40) / 50.0
+    centre = np.stack([0.3 * np.sin(np.pi * t), 0.2 * t, 1.0 + 0.0 * t], axis=1)
+    turn = 2 * np.pi * 0.4 * t
+    half = 0.025 * np.stack([np.cos(turn), np.sin(turn), 0.0 * t], axis=1)
+    truth = np.stack([centre + half, centre - half], axis=1)
+    model = ObservationModel(
+        marker_diameter_m=0.04, noise_px=0.1, drop_rate=0.0, false_per_camera_frame=0.0,
+        static_reflections=0, seed=1,
+    )  # fmt: skip
+    obs = observe(truth, rig, model, fps=50.0)
+    assert np.count_nonzero(obs.blobs.count >= 2) > 100  # merged often
+
+    def ghosts_and_found(views: int) -> tuple[int, int, int]:
+        p = match_take(obs.blobs, rig, MatchSettings(contradict_views=views))
+        miss = np.linalg.norm(p.points_world[:, None, :] - truth[p.frame], axis=-1).min(axis=1)
+        two = p.n_cameras == 2
+        return (
+            int(np.count_nonzero(miss > 0.015)),
+            int(np.count_nonzero(miss <= 0.015)),
+            int(np.count_nonzero((miss > 0.015) & two)),
+        )
+
+    ghosts_off, found_off, two_off = ghosts_and_found(0)
+    ghosts_on, found_on, two_on = ghosts_and_found(2)
+    assert two_off >= 20 and two_on <= two_off // 4  # 29 -> 5 two-camera ghosts
+    assert ghosts_on < ghosts_off
+    assert found_on == found_off == 80  # every real marker, every frame
+
+
+def test_contradict_views_is_a_whole_number() -> None:
+    with pytest.raises(ValueError, match="contradict_views"):
+        MatchSettings(contradict_views=-1)
+    with pytest.raises(ValueError, match="contradict_views"):
+        MatchSettings(contradict_views=1.5)  # type: ignore[arg-type]
+
+
 def test_blobs_held_for_two_tracks_make_no_ghost() -> None:
     """Two tracked markers, each seen by one camera only, whose two blobs lie on
     one epipolar line (the pelvis markers of a rendered walk, at one height, ring

@@ -10,7 +10,9 @@ each point's frame and blob rows, each track's statuses, camera counts and
 positions (float32). ``tests/test_loop_reference.py`` runs the same and compares.
 The file was written by the NumPy loop (commit 97e2196) before the loop was
 compiled, so that the compiled loop is held to the choices it made; rewrite it
-only for a change meant to alter the loop's results, and say so.
+only for a change meant to alter the loop's results, and say so. Choices added
+since, that the NumPy loop did not make, are off here (:data:`SINCE_OFF`) and
+tested by their own tests.
 """
 
 from __future__ import annotations
@@ -28,17 +30,23 @@ TAKES = ((2, 11), (4, 12), (8, 13))
 N_FRAMES = 60
 
 
+#: Matcher settings the NumPy loop did not have, off: merge ghosts that empty views
+#: contradict (#25).
+SINCE_OFF = {"contradict_views": 0}
+
+
 def loop_results() -> dict[str, np.ndarray]:
     """The arrays the file holds, from the code on ``sys.path``."""
-    from opticap.correspondence.match import match_take
+    from opticap.correspondence.match import MatchSettings, match_take
     from opticap.synth.observe import real_motion_take
     from opticap.tracking.track import track_take
 
     out: dict[str, np.ndarray] = {}
+    settings = MatchSettings(**SINCE_OFF)
     for n_cam, seed in TAKES:
         rig, obs = real_motion_take(n_cam, N_FRAMES, seed=seed)
-        points = match_take(obs.blobs, rig)
-        tracks = track_take(obs.blobs, rig, 100.0)
+        points = match_take(obs.blobs, rig, settings)
+        tracks = track_take(obs.blobs, rig, 100.0, match_settings=settings)
         key = f"c{n_cam}"
         out[f"{key}_match_frame"] = points.frame.astype(np.int32)
         out[f"{key}_match_rows"] = points.blob_rows.astype(np.int32)

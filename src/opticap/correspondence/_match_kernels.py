@@ -55,6 +55,7 @@ from opticap.correspondence._match_pairs import (
     resolve_pairs,
 )
 from opticap.correspondence._match_polish import (
+    contradicted,
     deblend_points,
     merge_duplicates,
     polish,
@@ -355,6 +356,8 @@ def result_stage(
     final, tri = size_outliers(fr, polished, tri, rig, s, size_ref)
     if s.deblend:
         tri = deblend_points(fr, final, tri, rig, s, camera_px)
+    # Merge ghosts go; their blobs stay explained (``polished``), not free for rays.
+    tri.valid[contradicted(fr, final, tri, rig, s)] = False
     return assemble(fr, final, pred, tri, polished, s)
 
 

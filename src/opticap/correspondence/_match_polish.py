@@ -433,3 +433,86 @@ def merge_duplicates(
     idx = np.flatnonzero(alive)
     groups, pred = groups[idx], pred[idx]
     return groups, pred, solve(blob_xy, groups, rig, s)
+
+
+#: A contradicting view must have the point this far inside its image (share of its
+#: width): ideal pixels near the border may lie outside the distorted image.
+_INSIDE_SHARE = 0.05
+
+#: ... and two blobs within this many radii of the merged image around its projection,
+#: on either side of it (the markers seen apart, the point half-way between them): a
+#: marker the body hides shows nothing there, or neighbours that do not straddle it.
+_APART_RADII = 3.0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _straddled(xy: F8, near: I8, x: float, y: float, within_px: float) -> bool:
+    """Whether two of the blobs ``near`` have their mid-point within ``within_px`` of (x, y)."""
+    for i in range(len(near)):
+        for j in range(i + 1, len(near)):
+            mx = 0.5 * (xy[near[i], 0] + xy[near[j], 0]) - x
+            my = 0.5 * (xy[near[i], 1] + xy[near[j], 1]) - y
+            if mx * mx + my * my <= within_px * within_px:
+                return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def contradicted(fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings) -> B1:
+    """Points of two cameras with a merged blob that ``s.contradict_views`` views
+    contradict (``MatchSettings.contradict_views``): no blob where the point
+    projects, and two around it on either side of it."""
+    G, C = groups.shape
+    out = np.zeros(G, np.bool_)
+    if s.contradict_views <= 0 or C <= 2:
+        return out
+    for g in range(G):
+        if not tri.valid[g] or tri.n_cameras[g] != 2:
+            continue
+        merged = False
+        around = s.reproject_px  # the merged image's radius: its markers' images lie within
+        for c in range(C):
+            b = groups[g, c]
+            if b >= 0 and fr.merged_like[b]:
+                merged = True
+                r = math.sqrt(fr.area[b] / math.pi)
+                if r > around:
+                    around = r
+        if not merged:
+            continue
+        around *= _APART_RADII
+        X = tri.points_world[g]
+        empty = 0
+        for c in range(C):
+            if groups[g, c] >= 0:
+                continue
+            P = rig.P[c]
+            z = P[2, 0] * X[0] + P[2, 1] * X[1] + P[2, 2] * X[2] + P[2, 3]
+            if not z > 0:
+                continue
+            x = (P[0, 0] * X[0] + P[0, 1] * X[1] + P[0, 2] * X[2] + P[0, 3]) / z
+            y = (P[1, 0] * X[0] + P[1, 1] * X[1] + P[1, 2] * X[2] + P[1, 3]) / z
+            w, h = rig.sizes[c, 0], rig.sizes[c, 1]
+            m = _INSIDE_SHARE * w
+            if not (m <= x <= w - m and m <= y <= h - m):
+                continue
+            seen = False
+            near = np.empty(fr.starts[c + 1] - fr.starts[c], np.int64)
+            n_near = 0
+            for b in range(fr.starts[c], fr.starts[c + 1]):
+                reach = s.reproject_px
+                r = math.sqrt(fr.area[b] / math.pi)
+                if r > reach:  # NaN (unknown area) keeps reproject_px
+                    reach = r
+                dx, dy = fr.xy[b, 0] - x, fr.xy[b, 1] - y
+                d2 = dx * dx + dy * dy
+                if d2 <= reach * reach:
+                    seen = True
+                    break
+                if d2 <= around * around:
+                    near[n_near] = b
+                    n_near += 1
+            if not seen and _straddled(fr.xy, near[:n_near], x, y, s.reproject_px):
+                empty += 1
+        out[g] = empty >= s.contradict_views
+    return out

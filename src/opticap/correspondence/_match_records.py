@@ -37,6 +37,7 @@ class Settings(NamedTuple):
     from_merged: int  # PointFlag.FROM_MERGED
     predicted_aid: int  # PointFlag.PREDICTED_AID
     hold: bool  # blobs held for predictions not met
+    contradict_views: int  # a merged two-camera point this many empty views contradict goes; 0: off
 
 
 class Gates(NamedTuple):

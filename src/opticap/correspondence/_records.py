@@ -37,6 +37,8 @@ class RigArrays(NamedTuple):
         The camera pairs ``(a, b)``, ``a < b``, in order.
     pair_F : (Q, 3, 3) float64
         Each pair's fundamental matrix, ideal px of ``a`` to lines of ``b``.
+    sizes : (C, 2) float64
+        Image width and height, px.
     """
 
     P: F8
@@ -47,6 +49,7 @@ class RigArrays(NamedTuple):
     ray_matrices: F8
     pair_index: I8
     pair_F: F8
+    sizes: F8
 
 
 class TriArrays(NamedTuple):

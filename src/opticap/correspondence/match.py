@@ -173,6 +173,19 @@ class MatchSettings:
         height, ring cameras) otherwise pair into a consistent ghost far from
         both, which takes the blobs that should update each track along its
         ray, and lives long enough to become a track.
+    contradict_views : int
+        A point of two cameras that uses a merged blob goes when this many of
+        the other cameras, which have it in front and well inside the image,
+        show no blob where it projects (within ``reproject_px`` or the blob's
+        radius) but two around it, on either side (within three radii of the
+        merged blob, their mid-point within ``reproject_px`` of it). Two
+        markers merged into one blob in two cameras make a
+        consistent point between them, which cameras that see them apart
+        contradict; tracked, it takes the markers' identities in turn (a foot's
+        markers 51 mm apart under 40 mm balls, 8 cameras: 9 swaps in a 6 s
+        take, none with the rule). A marker the body hides leaves its image
+        empty too, without two neighbours either side of it; only merged points
+        are judged. 0: off.
     """
 
     epipolar_px: float = 1.5
@@ -192,6 +205,7 @@ class MatchSettings:
     size_tol: float = 0.10
     deblend: bool = True
     hold: bool = True
+    contradict_views: int = 2
 
     def __post_init__(self) -> None:
         pixels = ("epipolar_px", "reproject_px", "reject_px", "predict_px", "predict_max_px")
@@ -212,6 +226,13 @@ class MatchSettings:
             raise ValueError(f"iterations: expected >= 0, got {self.iterations!r}")
         if not (np.isfinite(self.size_tol) and self.size_tol >= 0):
             raise ValueError(f"size_tol: expected a fraction >= 0 (0: off), got {self.size_tol!r}")
+        if isinstance(self.contradict_views, bool) or not (
+            isinstance(self.contradict_views, int | np.integer) and self.contradict_views >= 0
+        ):
+            raise ValueError(
+                f"contradict_views: expected a whole number >= 0 (0: off), "
+                f"got {self.contradict_views!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -360,12 +381,14 @@ class Matcher:
             from_merged=_FROM_MERGED,
             predicted_aid=_PREDICTED_AID,
             hold=bool(st.hold),
+            contradict_views=int(st.contradict_views),
         )
         self._lut = np.zeros(0, dtype=np.int64)
         geo = self.geometry
         self.arrays = RigArrays(
             P=geo.P, K=geo.K, R=geo.R, centres=geo.centres, focal=self._focal,
             ray_matrices=geo.ray_matrices, pair_index=self._pair_index, pair_F=self._pair_F,
+            sizes=np.array([cam.size for cam in rig.cameras], dtype=np.float64).reshape(-1, 2),
         )  # fmt: skip
 
     # ------------------------------------------------------------------ frame set-up
