@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from functools import cache
 from pathlib import Path
 
@@ -221,13 +222,14 @@ def test_skin_beside_a_ball_does_not_pull_its_centre() -> None:
     beside the head). Skin has some of the ball's colour without passing the
     thresholds; weighed over the whole ROI it pulled the centre 0.19 px towards
     it (0.74 px on a rendered head marker); only the ball's pixels and the ring
-    touching them weigh now."""
+    touching them weigh now. Weighed by coverage (``centre="coverage"``), skin, which is
+    no mixture of the ball and the wall, does not pull it even over the whole ROI."""
     from opticap.synth.render import ORANGE_BGR, SKIN_BGR
 
     grey, skin, orange = np.full(3, 0.45), np.array(SKIN_BGR), np.array(ORANGE_BGR)
     ss = 8
     rms = {}
-    for reach in (-1, 1):
+    for reach, centre in itertools.product((-1, 1), ("chroma", "coverage")):
         err = []
         for k in range(12):
             cx, cy = 30.0 + 0.37 * k, 30.0 + 0.21 * k
@@ -237,12 +239,14 @@ def test_skin_beside_a_ball_does_not_pull_its_centre() -> None:
             img = np.where(ball, orange, np.where(beside, skin, grey))
             img = img.reshape(60, ss, 60, ss, 3).mean(axis=(1, 3))
             bgr = np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
-            fb = ColourDetector(ColourSettings(reach_px=reach)).detect_planes(*yuv444(bgr))
+            settings = ColourSettings(reach_px=reach, centre=centre)  # type: ignore[arg-type]
+            fb = ColourDetector(settings).detect_planes(*yuv444(bgr))
             assert len(fb) == 1
             err.append(np.hypot(fb.x[0] - cx, fb.y[0] - cy))
-        rms[reach] = float(np.sqrt(np.mean(np.square(err))))
-    assert rms[1] < 0.02  # measured 0.005 px
-    assert rms[-1] > 0.1  # the whole ROI: measured 0.19 px
+        rms[reach, centre] = float(np.sqrt(np.mean(np.square(err))))
+    assert rms[1, "chroma"] < 0.02  # measured 0.005 px
+    assert rms[-1, "chroma"] > 0.1  # the whole ROI: measured 0.19 px
+    assert rms[1, "coverage"] < 0.02 and rms[-1, "coverage"] < 0.02
 
 
 def test_frame_path_lossless_and_lossy_420(tmp_path: Path) -> None:
@@ -343,3 +347,43 @@ def test_marker_cut_in_two_is_joined() -> None:
     d = np.hypot(fb.x[joined[0]] - truth.xy_px[0, 0], fb.y[joined[0]] - truth.xy_px[0, 1])
     assert d < 0.1  # measured 0.018 px: the cut is symmetric
     assert to_blob.max() < 0.1
+
+
+def _side_lit_bias(centre: str, light: tuple[float, float, float] | None) -> NDArray[np.float64]:
+    """Mean centre error (px, x and y) over the seed scene's ten balls (8 px across)."""
+    r = renderer(distractors=0, light_dir=light)
+    det = ColourDetector(ColourSettings(centre=centre))  # type: ignore[arg-type]
+    errors = []
+    for k in range(3):
+        base = MARKERS_WORLD + np.array([0.013, 0.0, 0.007]) * k
+        img, truth = r.render(base[None])
+        fb = det.detect_planes(*yuv444(img))
+        d = np.hypot(
+            fb.x[:, None] - truth.xy_px[None, :, 0], fb.y[:, None] - truth.xy_px[None, :, 1]
+        )
+        nearest, found = d.argmin(axis=0), d.min(axis=0) < 3.0
+        assert found.sum() >= 8  # the chroma weight's halves of a ball may count as two
+        xy = np.column_stack([fb.x[nearest], fb.y[nearest]])
+        errors.append((xy - truth.xy_px)[found])
+    return np.concatenate(errors).mean(axis=0)
+
+
+def test_a_ball_lit_from_above_has_its_centre_where_its_outline_has_it() -> None:
+    """Light from above: the ball's lower half is dark, its chroma under the seed's
+    thresholds. By chroma weight the centre moved up by about a third of the
+    radius; by coverage (the binary grown into the shaded side, each pixel
+    weighed by the share the ball covers) it stays."""
+    chroma = _side_lit_bias("chroma", (0.0, 0.0, 1.0))
+    coverage = _side_lit_bias("coverage", (0.0, 0.0, 1.0))
+    assert chroma[1] < -0.8  # up in the image
+    assert np.abs(coverage).max() < 0.05
+    # From the camera's side and the right: 1.47 px to the right by chroma.
+    assert _side_lit_bias("chroma", (1.0, -1.0, 0.3))[0] > 1.0
+    assert np.abs(_side_lit_bias("coverage", (1.0, -1.0, 0.3))).max() < 0.05
+    assert np.abs(_side_lit_bias("coverage", None)).max() < 0.05
+
+
+def test_centre_weight_is_a_known_kind() -> None:
+    with pytest.raises(ValueError, match="centre"):
+        ColourSettings(centre="brightness")  # type: ignore[arg-type]
+    assert ColourSettings.from_dict(ColourSettings(centre="chroma").to_dict()).centre == "chroma"

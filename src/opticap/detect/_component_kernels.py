@@ -146,7 +146,7 @@ def _components(binary: U1, chunks: I8, chunk: int) -> tuple[I4, I4, I4, I4]:
 class MeasureRules(NamedTuple):
     """How :func:`measure_components` weighs and measures (see :func:`collect_candidates`)."""
 
-    n_planes: int  # 1: intensity, 2: chroma (Cb, Cr)
+    n_planes: int  # 1: intensity, 2: chroma (Cb, Cr), 3: coverage (Cb, Cr and the luma)
     pad: int  # plane px the ROI grows beyond the component's box
     saturate: float
     du_default: float  # the chroma direction where a component has none of its own
@@ -154,11 +154,21 @@ class MeasureRules(NamedTuple):
     min_area: int  # plane px
     max_area: int
     reach: int  # -1: the whole ROI weighs
+    luma: LumaRules  # coverage: where the full-resolution luma lies under a plane pixel
+
+
+class LumaRules(NamedTuple):
+    """The full-resolution luma plane under the detection plane's pixels (coverage)."""
+
+    sx: int  # full-resolution pixels per plane pixel
+    sy: int
+    left: bool  # 4:2:x chroma co-sited with the even luma column (else centred)
+    black: float  # the luma plane's black level (16 limited range, 0 full)
 
 
 @numba.njit(cache=True, nogil=True)
 def measure_components(
-    binary: U1, chunks: I8, chunk: int, plane_a: U1, plane_b: U1, rules: MeasureRules
+    binary: U1, chunks: I8, chunk: int, plane_a: U1, plane_b: U1, luma: U1, rules: MeasureRules
 ) -> F8:  # pragma: no cover - compiled
     """Every component's ``cx, cy`` (plane px), area, m00, mu20, mu11, mu02 and box
     ``left, top, width, height``; components outside the area limits are left out.
@@ -166,9 +176,11 @@ def measure_components(
     The weight over the component's box grown by ``pad``: one plane minus the
     median of the ROI's outer ring; or, with two planes (Cb, Cr), their vector
     minus the ring's medians projected on the component's mean direction
-    (float32, as the weights are stored). Other components' pixels weigh nothing.
+    (float32, as the weights are stored); or, with three (Cb, Cr and the
+    full-resolution ``luma``), the share of each pixel the marker covers
+    (:func:`_coverage`). Other components' pixels weigh nothing.
     """
-    n_planes, pad, saturate, du_default, dv_default, min_area, max_area, reach = rules
+    n_planes, pad, saturate, du_default, dv_default, min_area, max_area, reach, lr = rules
     row, start, end, first = _components(binary, chunks, chunk)
     plane_h, plane_w = binary.shape
     n_comp = len(first) - 1
@@ -192,12 +204,15 @@ def measure_components(
         mine = _own_pixels(runs, comp, roi)
         # Ring medians (the upper median of the ROI's outermost ring), by histogram.
         bg = np.zeros(2)
-        for p in range(n_planes):
+        for p in range(min(n_planes, 2)):
             plane = plane_a if p == 0 else plane_b
             bg[p] = _ring_median(plane, roi, hist)
         wgt = _roi_weights(
-            plane_a, plane_b, n_planes, roi, bg, runs, comp, (du_default, dv_default)
+            plane_a, plane_b, min(n_planes, 2), roi, bg, runs, comp, (du_default, dv_default)
         )
+        if n_planes == 3:
+            y_roi = _luma_under(luma, roi, lr)
+            _coverage(wgt, plane_a, plane_b, y_roi, roi, bg, runs, comp, lr.black)
         _weigh_out_others(wgt, binary, mine, roi, runs, comp, reach)
         cx, cy, m00, m20, m11, m02 = moments(wgt, saturate)
         o = out[kept]
@@ -313,6 +328,105 @@ def _roi_weights(
                 du * plane_a[y0 + r, x0 + c] + dv * plane_b[y0 + r, x0 + c] + gamma
             )
     return wgt
+
+
+@numba.njit(cache=True, nogil=True)
+def _luma_under(luma: U1, roi: Any, lr: LumaRules) -> F8:  # pragma: no cover - compiled
+    """(h, w) the full-resolution luma averaged over each ROI plane pixel's footprint:
+    its ``sx`` by ``sy`` block (centred chroma), or rows ``sy`` by columns
+    ``x - 1, x, x + 1`` weighted 1, 2, 1 (chroma co-sited with the even column)."""
+    y0, x0, h, w = roi
+    H, W = luma.shape
+    out = np.empty((h, w))
+    for r in range(h):
+        for c in range(w):
+            acc = 0.0
+            total = 0.0
+            for dy in range(lr.sy):
+                yy = min((y0 + r) * lr.sy + dy, H - 1)
+                if lr.left and lr.sx == 2:
+                    for dx, k in ((-1, 1.0), (0, 2.0), (1, 1.0)):
+                        xx = min(max((x0 + c) * 2 + dx, 0), W - 1)
+                        acc += k * luma[yy, xx]
+                        total += k
+                else:
+                    for dx in range(lr.sx):
+                        xx = min((x0 + c) * lr.sx + dx, W - 1)
+                        acc += luma[yy, xx]
+                        total += 1.0
+            out[r, c] = acc / total
+    return out
+
+
+#: Coverage: the lit core whose colour is the marker's, share of the peak weight.
+_CORE_SHARE = 0.7
+#: ... and the least background brightness, and sine squared of the angle between
+#: the background's and the marker's colour, that tell the two apart; below either
+#: the chroma weight stays.
+_MIN_BACKGROUND = 8.0
+_MIN_SIN2 = 0.04
+
+
+@numba.njit(cache=True, nogil=True)
+def _coverage(
+    wgt: F4, plane_a: U1, plane_b: U1, y_roi: F8, roi: Any, bg: F8, runs: Any, comp: Any,
+    black: float,
+) -> None:  # fmt: skip  # pragma: no cover - compiled
+    """The chroma weights ``wgt`` (in place) as the share of each pixel the marker covers.
+
+    A pixel is ``(1 - a) B + q M`` in (luma above black, Cb, Cr about neutral):
+    ``B`` the background (the ring's medians), ``M`` the marker's colour (the
+    mean of its lit core, the component's pixels of at least ``_CORE_SHARE`` of
+    the peak weight), ``a`` the marker's coverage and ``q`` coverage times
+    shading; ``a`` by least squares over the three values, clipped to 0..1.
+    Shading scales ``q`` alone, so a ball lit from one side weighs as much on
+    its dark side as on its bright one. Where the background is too dark or of
+    the marker's colour, the chroma weights stay.
+    """
+    y0, x0, h, w = roi
+    row, start, end = runs
+    lo, hi, _ = comp
+    peak = 0.0
+    for r in range(lo, hi):
+        for c in range(start[r], end[r]):
+            peak = max(peak, float(wgt[row[r] - y0, c - x0]))
+    if not peak > 0:
+        return
+    m = np.zeros(3)
+    n = 0
+    for r in range(lo, hi):
+        for c in range(start[r], end[r]):
+            if wgt[row[r] - y0, c - x0] >= _CORE_SHARE * peak:
+                m[0] += y_roi[row[r] - y0, c - x0] - black
+                m[1] += plane_a[row[r], c] - 128.0
+                m[2] += plane_b[row[r], c] - 128.0
+                n += 1
+    m /= n
+    # The background's luma: the upper median of the ring, as for the chroma planes.
+    ring = np.empty(2 * (h + w))
+    k = 0
+    for r in range(h):
+        for c in range(w):
+            if r == 0 or r == h - 1 or c == 0 or c == w - 1:
+                ring[k] = y_roi[r, c]
+                k += 1
+    bg_y = np.sort(ring[:k])[k // 2]
+    b = np.array([bg_y - black, bg[0] - 128.0, bg[1] - 128.0])
+    bb = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+    mm = m[0] * m[0] + m[1] * m[1] + m[2] * m[2]
+    bm = b[0] * m[0] + b[1] * m[1] + b[2] * m[2]
+    det = bb * mm - bm * bm
+    if bb < _MIN_BACKGROUND * _MIN_BACKGROUND or not det > _MIN_SIN2 * bb * mm:
+        return
+    for r in range(h):
+        for c in range(w):
+            d0 = y_roi[r, c] - bg_y
+            d1 = plane_a[y0 + r, x0 + c] - bg[0]
+            d2 = plane_b[y0 + r, x0 + c] - bg[1]
+            bd = b[0] * d0 + b[1] * d1 + b[2] * d2
+            md = m[0] * d0 + m[1] * d1 + m[2] * d2
+            a = (bm * md - mm * bd) / det
+            wgt[r, c] = np.float32(min(max(a, 0.0), 1.0))
 
 
 @numba.njit(cache=True, nogil=True)

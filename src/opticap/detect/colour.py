@@ -15,6 +15,12 @@ siting (:attr:`ColourSettings.chroma_siting`). The centre's weight is the
 chroma vector, background-subtracted (median of the ROI's outer ring),
 projected on the blob's own mean chroma direction: linear in the marker's
 coverage of each pixel, so edge pixels count by how much of them is marker.
+It is linear in the light on the ball too: lit from one side, the centre moves
+towards the light. ``centre="coverage"`` grows the binary into the ball's
+shaded side (pixels of its colour direction whose chroma over luma is the
+ball's) and weighs each pixel by the share of it the ball covers, from its
+luma and chroma against the background's and the ball's lit core
+(:func:`opticap.detect._component_kernels` ``_coverage``).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import numpy as np
 from opticap.detect.base import FrameBlobs
 from opticap.detect.filters import (
     FilterSettings,
+    Luma,
     ThresholdDetector,
     check_centre_settings,
     settings_table,
@@ -41,6 +48,7 @@ __all__ = ["ColourDetector", "ColourSettings", "plane_range_of", "uv_to_plane"]
 
 
 ChromaSiting = Literal["center", "left"]
+CentreWeight = Literal["coverage", "chroma"]
 
 #: ``(luma offset, luma span, Cb per unit U, Cr per unit V)`` of BT.601 limited and full range.
 _LIMITED = (16.0, 219.0, 112.0 / 0.436, 112.0 / 0.615)
@@ -113,6 +121,19 @@ class ColourSettings:
         Where 4:2:0 chroma samples sit: ``"center"`` between the four luma
         samples (what FFmpeg's swscale produces when opticap writes lossy video),
         ``"left"`` co-sited with the even luma column (MPEG-2 / H.264 cameras).
+    centre : {"coverage", "chroma"}
+        What weighs a pixel in the centre: the share of it the ball covers,
+        from its luma and chroma against the background's and the ball's lit
+        core (``"coverage"``), or its chroma above the background's
+        (``"chroma"``, the seed's kind of weight). Chroma grows with the light
+        on the ball: lit from one side, the ball's centre moved towards the
+        light, by a third of its radius on small images; coverage does not
+        depend on shading (the binary is grown into the ball's shaded side,
+        :meth:`ColourDetector._grown`). Against a black background, or one of
+        the marker's colour, coverage falls back to chroma. Not yet the
+        default: the grown binary makes blurred markers' areas larger and
+        longer (a fast interlaced marker then looks like two merged), and the
+        demo's figures with it are not yet measured.
     filters : FilterSettings
     """
 
@@ -126,6 +147,7 @@ class ColourSettings:
     saturate: float = 1.0
     interlaced: bool = False
     chroma_siting: ChromaSiting = "center"
+    centre: CentreWeight = "chroma"
     filters: FilterSettings = field(default_factory=FilterSettings)
 
     def __post_init__(self) -> None:
@@ -136,6 +158,8 @@ class ColourSettings:
             raise ValueError(
                 f"chroma_siting must be 'center' or 'left', got {self.chroma_siting!r}"
             )
+        if self.centre not in ("coverage", "chroma"):
+            raise ValueError(f"centre must be 'coverage' or 'chroma', got {self.centre!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for a TOML table, with ``kind = "colour"``."""
@@ -146,6 +170,15 @@ class ColourSettings:
         """Settings from :meth:`to_dict`'s layout; unknown keys are an error."""
         values = settings_values(cls, values, "colour")
         return cls(**values)
+
+
+#: ``centre="coverage"`` grows the thresholded binary into pixels of the thresholds'
+#: colour direction within this angle (chroma plane, degrees) ...
+GROW_ANGLE_DEG = 25.0
+#: ... whose chroma is at least this share of their luma above black ...
+GROW_RATIO = 0.3
+#: ... and at least this many plane levels (sensor noise in dark pixels).
+GROW_MIN_CHROMA = 6.0
 
 
 def _is_full_range(frame: Frame) -> bool:
@@ -185,6 +218,38 @@ class ColourDetector(ThresholdDetector):
                 plane_range_of(s.v_range, "v", full_range),
             )
         return self._bounds[full_range]
+
+    def _grown(self, binary: U1, y: U1, u: U1, v: U1, full_range: bool) -> U1:
+        """The binary grown into the shaded side of its balls (``centre="coverage"``).
+
+        A ball lit from one side keeps its colour on its dark side, at lower
+        brightness: chroma over luma stays the ball's while chroma falls under
+        the thresholds. Pixels of the thresholds' colour direction (within
+        :data:`GROW_ANGLE_DEG`) whose chroma is at least :data:`GROW_RATIO` of
+        their luma above black (grey walls: 0.02; the seed's orange: 0.65; skin
+        much less) join the components they touch; those that touch none stay
+        out.
+        """
+        h, w = binary.shape
+        sy, sx = y.shape[0] // h, y.shape[1] // w
+        luma = y[: h * sy, : w * sx].reshape(h, sy, w, sx).mean(axis=(1, 3), dtype=np.float32)
+        luma -= 0.0 if full_range else 16.0
+        cb = u.astype(np.float32) - 128.0
+        cr = v.astype(np.float32) - 128.0
+        chroma = np.hypot(cb, cr)
+        along = cb * np.float32(self._direction[0]) + cr * np.float32(self._direction[1])
+        grow = (along >= np.float32(math.cos(math.radians(GROW_ANGLE_DEG))) * chroma) & (
+            chroma >= np.maximum(np.float32(GROW_RATIO) * luma, np.float32(GROW_MIN_CHROMA))
+        )
+        if not grow.any():
+            return binary
+        joined = np.where(grow, np.uint8(255), binary)
+        n, found = cv2.connectedComponents(joined, connectivity=8)
+        labels = np.asarray(found, dtype=np.int64)
+        seeded = np.zeros(int(n), bool)
+        seeded[labels[binary > 0]] = True
+        seeded[0] = False
+        return np.where(seeded[labels], np.uint8(255), np.uint8(0))
 
     def detect(self, frame: Frame, mask: B1 | None = None) -> FrameBlobs:
         """Blobs of one decoded frame (its own YUV planes; no BGR conversion)."""
@@ -234,6 +299,8 @@ class ColourDetector(ThresholdDetector):
         if s.y_range != (0.0, 1.0):
             y_small = y if (sx, sy) == (1, 1) else np.ascontiguousarray(y[::sy, ::sx])
             cv2.bitwise_and(binary, cv2.inRange(y_small, ylo, yhi), dst=binary)
+        if s.centre == "coverage":
+            binary = self._grown(np.asarray(binary, dtype=np.uint8), y, u, v, full_range)
         if s.interlaced:
             binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
         if sx == 1:
@@ -241,12 +308,17 @@ class ColourDetector(ThresholdDetector):
         else:
             ox = 0.5 if s.chroma_siting == "center" else 0.0
         oy = 0.5 if sy == 2 else 0.0
+        luma = None
+        if s.centre == "coverage":
+            black = 0.0 if full_range else 16.0
+            luma = Luma(y, s.chroma_siting == "left" and sx == 2, black)
         return self.blobs_of(
             binary,
             (u, v),
             (width, height),
             mask,
-            weight="chroma",
+            weight=s.centre,
+            luma=luma,
             direction=(float(self._direction[0]), float(self._direction[1])),
             scale=(sx, sy),
             offset=(ox, oy),

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.detect._component_kernels import (
+    LumaRules,
     MeasureRules,
     measure_components,
     moments,
@@ -54,6 +55,7 @@ __all__ = [
     "AreaHistory",
     "Candidates",
     "FilterSettings",
+    "Luma",
     "ThresholdDetector",
     "check_centre_settings",
     "collect_candidates",
@@ -547,9 +549,28 @@ def _classify(
 
 
 #: How a candidate's ROI is weighted: the plane above the ring's median
-#: (``"intensity"``, one plane), or the chroma vector above the ring's median
-#: projected on the blob's own mean chroma direction (``"chroma"``, planes Cb, Cr).
-WeightKind = Literal["intensity", "chroma"]
+#: (``"intensity"``, one plane), the chroma vector above the ring's median
+#: projected on the blob's own mean chroma direction (``"chroma"``, planes Cb, Cr),
+#: or the share of each pixel the marker covers, whatever its shading
+#: (``"coverage"``, planes Cb, Cr and the luma).
+WeightKind = Literal["intensity", "chroma", "coverage"]
+
+
+class Luma(NamedTuple):
+    """The full-resolution luma plane for ``weight="coverage"``.
+
+    Fields
+    ------
+    plane : (H, W) uint8
+    left : bool
+        Subsampled chroma co-sited with the even luma column (else centred).
+    black : float
+        The plane's black level: 16 in limited range, 0 in full range.
+    """
+
+    plane: U1
+    left: bool
+    black: float
 
 
 def collect_candidates(
@@ -565,6 +586,7 @@ def collect_candidates(
     min_plane_area: int = 1,
     max_plane_area: int | None = None,
     reach: int = -1,
+    luma: Luma | None = None,
 ) -> Candidates:
     """Find ``binary``'s components and compute each component's weighted centre on a small ROI.
 
@@ -574,12 +596,17 @@ def collect_candidates(
         Thresholded detection plane (nonzero inside), possibly subsampled.
     planes : tuple of (h, w) uint8
         The signal, at the binary's resolution: one plane for ``"intensity"``,
-        Cb and Cr for ``"chroma"``.
-    weight : {"intensity", "chroma"}
+        Cb and Cr for ``"chroma"`` and ``"coverage"``.
+    weight : {"intensity", "chroma", "coverage"}
         The background-subtracted weight (see :func:`weighted_centre`): the
         plane minus the median of the ROI's outer ring, or the chroma vector
         minus the ring's median projected on the blob's mean chroma direction
-        (``direction`` when that mean is the background's).
+        (``direction`` when that mean is the background's); or each pixel's
+        coverage by the marker, from its luma and chroma against the ring's and
+        the marker's lit core (shading scales a pixel's colour, not its
+        coverage: a ball lit from one side has its centre where its outline
+        has it). Coverage keeps the chroma weight where the background is
+        black or of the marker's colour.
     scale : (sx, sy)
         Full-resolution pixels per plane pixel (2, 2 for 4:2:0 chroma).
     offset : (ox, oy)
@@ -595,6 +622,8 @@ def collect_candidates(
         (8-connected distance) weigh; -1: the whole ROI. Something of the
         marker's colour beside it, but not in the binary (skin beside an orange
         ball), otherwise pulls the centre towards it.
+    luma : Luma, optional
+        The full-resolution luma plane, for ``"coverage"`` (required there).
 
     Notes
     -----
@@ -603,11 +632,16 @@ def collect_candidates(
     the ring median, the weight with other components' pixels set to zero,
     clipping, moments. Components are in raster order of their first pixel.
     """
-    n_planes = 2 if weight == "chroma" else 1
-    if len(planes) != n_planes or any(p.shape != binary.shape for p in planes):
+    n_given = 1 if weight == "intensity" else 2
+    if len(planes) != n_given or any(p.shape != binary.shape for p in planes):
         raise ValueError(
-            f"collect_candidates: {weight!r} needs {n_planes} plane(s) shaped like the binary"
+            f"collect_candidates: {weight!r} needs {n_given} plane(s) shaped like the binary"
         )
+    if weight == "coverage" and luma is None:
+        raise ValueError("collect_candidates: 'coverage' needs the luma plane")
+    n_planes = 3 if weight == "coverage" else n_given
+    luma_plane = np.zeros((1, 1), np.uint8) if luma is None else np.ascontiguousarray(luma.plane)
+    sx, sy = scale
     largest = np.iinfo(np.int32).max if max_plane_area is None else int(max_plane_area)
     binary = np.ascontiguousarray(binary)
     chunks, chunk = nonzero_chunks(binary)
@@ -620,12 +654,15 @@ def collect_candidates(
         min_area=int(min_plane_area),
         max_area=min(largest, np.iinfo(np.int32).max),
         reach=int(reach),
-    )
+        luma=LumaRules(
+            int(sx), int(sy), bool(luma.left) if luma else False,
+            float(luma.black) if luma else 0.0,
+        ),
+    )  # fmt: skip
     t = measure_components(
         binary, chunks, chunk, np.ascontiguousarray(planes[0]), np.ascontiguousarray(planes[-1]),
-        rules,
+        luma_plane, rules,
     )  # fmt: skip
-    sx, sy = scale
     ox, oy = offset
     return Candidates(
         x=t[:, 0] * sx + ox,
