@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/generalise.py                 # the whole bed
     .venv/bin/python benchmarks/generalise.py --list          # the plan only
     .venv/bin/python benchmarks/generalise.py --only dance    # takes whose name has it
+    .venv/bin/python benchmarks/generalise.py --colour-centre coverage  # the detector's option
     .venv/bin/python benchmarks/generalise.py --no-pixels     # observation-model takes only
     .venv/bin/python benchmarks/generalise.py --out /tmp/bed  # rendered takes kept (reused)
 
@@ -519,8 +520,11 @@ def _render_settings(spec: TakeSpec) -> dict[str, Any]:
     return render
 
 
-def rendered_take(spec: TakeSpec, motion: Motion, out: Path) -> TakeInput:
-    """The take rendered as pixels (kept in ``out``) and detected."""
+def rendered_take(
+    spec: TakeSpec, motion: Motion, out: Path, colour_centre: str = "chroma"
+) -> TakeInput:
+    """The take rendered as pixels (kept in ``out``) and detected (``colour_centre``:
+    :attr:`~opticap.detect.colour.ColourSettings.centre`)."""
     from opticap.detect.bright import BrightSettings
     from opticap.detect.colour import ColourSettings
     from opticap.detect.run import detect_take
@@ -552,7 +556,11 @@ def rendered_take(spec: TakeSpec, motion: Motion, out: Path) -> TakeInput:
         write_take(scene_from_dict(scene), folder / "take", workers=2)
     take = folder / "take"
     rig = load_rig(take / "rig.toml")
-    detector = ColourSettings() if spec.markers == "colour" else BrightSettings()
+    detector = (
+        ColourSettings(centre=colour_centre)  # type: ignore[arg-type]
+        if spec.markers == "colour"
+        else BrightSettings()
+    )
     blobs = detect_take(take / "videos", dict.fromkeys(rig.names, detector), rig=rig, workers=2)
     truth = Trajectories.load(take / "truth" / "trajectories.npz")
     image = np.load(take / "truth" / "image_truth.npz")
@@ -668,16 +676,27 @@ def acceptance(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def run(specs: list[TakeSpec], motions: dict[str, Motion], out: Path) -> Iterator[dict[str, Any]]:
+def run(
+    specs: list[TakeSpec], motions: dict[str, Motion], out: Path, colour_centre: str = "chroma"
+) -> Iterator[dict[str, Any]]:
     for spec in specs:
         motion = motions[spec.motion]
-        take = rendered_take(spec, motion, out) if spec.pixels else observed_take(spec, motion)
+        if spec.pixels:
+            take = rendered_take(spec, motion, out, colour_centre)
+        else:
+            take = observed_take(spec, motion)
         yield score_take(spec, take)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--only", default=None, help="takes whose name contains this")
+    parser.add_argument(
+        "--only", nargs="+", default=None, help="takes whose name contains one of these"
+    )
+    parser.add_argument(
+        "--colour-centre", choices=("chroma", "coverage"), default="chroma",
+        help="the colour detector's centre weight for the rendered takes",
+    )  # fmt: skip
     parser.add_argument("--no-pixels", action="store_true", help="skip the rendered takes")
     parser.add_argument("--list", action="store_true", help="print the plan and stop")
     parser.add_argument("--seed", type=int, default=0, help="the plan's seed")
@@ -690,7 +709,7 @@ def main() -> int:
     motions = {m.key: m for m in catalogue()}
     specs = plan(list(motions.values()), args.seed)
     if args.only:
-        specs = [s for s in specs if args.only in s.name]
+        specs = [s for s in specs if any(part in s.name for part in args.only)]
     if args.no_pixels:
         specs = [s for s in specs if not s.pixels]
     if args.list:
@@ -705,7 +724,7 @@ def main() -> int:
             print(json.dumps(dataclasses.asdict(s)))
         return 0
     rows = []
-    for row in run(specs, motions, args.out):
+    for row in run(specs, motions, args.out, args.colour_centre):
         rows.append(row)
         print(json.dumps(row), flush=True)
     worst = sorted(rows, key=lambda r: (-r["unflagged"], r["found"]))[:5]
