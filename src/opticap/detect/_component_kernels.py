@@ -365,6 +365,8 @@ _CORE_SHARE = 0.7
 #: the chroma weight stays.
 _MIN_BACKGROUND = 8.0
 _MIN_SIN2 = 0.04
+#: ... and the least shading (coverage times shading over coverage) a ball's pixel has.
+_MIN_SHADING = 0.2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -426,6 +428,10 @@ def _coverage(
             bd = b[0] * d0 + b[1] * d1 + b[2] * d2
             md = m[0] * d0 + m[1] * d1 + m[2] * d2
             a = (bm * md - mm * bd) / det
+            q = (bb * md - bm * bd) / det
+            # Shading q / a of at least _MIN_SHADING: a dark pixel of no chroma
+            # (cloth beside the ball) is no ball however much darker than the wall.
+            a = min(a, q / _MIN_SHADING)
             wgt[r, c] = np.float32(min(max(a, 0.0), 1.0))
 
 
