@@ -131,9 +131,10 @@ class ColourSettings:
         depend on shading (the binary is grown into the ball's shaded side,
         :meth:`ColourDetector._grown`). Against a black background, or one of
         the marker's colour, coverage falls back to chroma. Not yet the
-        default: the grown binary makes blurred markers' areas larger and
-        longer (a fast interlaced marker then looks like two merged), and the
-        demo's figures with it are not yet measured.
+        default: on the demo's take (a dark body and skin beside the balls,
+        blur) its centres are 0.118 px RMS against chroma's 0.089, and the
+        grown binary makes blurred markers longer (a fast interlaced marker
+        may look like two merged).
     filters : FilterSettings
     """
 
@@ -176,7 +177,7 @@ class ColourSettings:
 #: colour direction within this angle (chroma plane, degrees) ...
 GROW_ANGLE_DEG = 25.0
 #: ... whose chroma is at least this share of their luma above black ...
-GROW_RATIO = 0.3
+GROW_RATIO = 0.45
 #: ... and at least this many plane levels (sensor noise in dark pixels).
 GROW_MIN_CHROMA = 6.0
 
@@ -227,8 +228,8 @@ class ColourDetector(ThresholdDetector):
         the thresholds. Pixels of the thresholds' colour direction (within
         :data:`GROW_ANGLE_DEG`) whose chroma is at least :data:`GROW_RATIO` of
         their luma above black (grey walls: 0.02; the seed's orange: 0.65; skin
-        much less) join the components they touch; those that touch none stay
-        out.
+        much less; 0.3 took in the blur's tails, a mix of ball and wall) join
+        the components they touch; those that touch none stay out.
         """
         h, w = binary.shape
         sy, sx = y.shape[0] // h, y.shape[1] // w
