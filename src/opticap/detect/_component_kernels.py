@@ -212,7 +212,7 @@ def measure_components(
         )
         if n_planes == 3:
             y_roi = _luma_under(luma, roi, lr)
-            _coverage(wgt, plane_a, plane_b, y_roi, roi, bg, runs, comp, lr.black)
+            _coverage(wgt, plane_a, plane_b, y_roi, roi, bg, runs, comp)
         _weigh_out_others(wgt, binary, mine, roi, runs, comp, reach)
         cx, cy, m00, m20, m11, m02 = moments(wgt, saturate)
         o = out[kept]
@@ -332,8 +332,8 @@ def _roi_weights(
 
 @numba.njit(cache=True, nogil=True)
 def _luma_under(luma: U1, roi: Any, lr: LumaRules) -> F8:  # pragma: no cover - compiled
-    """(h, w) the full-resolution luma averaged over each ROI plane pixel's footprint:
-    its ``sx`` by ``sy`` block (centred chroma), or rows ``sy`` by columns
+    """(h, w) the full-resolution luma above black, averaged over each ROI plane pixel's
+    footprint: its ``sx`` by ``sy`` block (centred chroma), or rows ``sy`` by columns
     ``x - 1, x, x + 1`` weighted 1, 2, 1 (chroma co-sited with the even column)."""
     y0, x0, h, w = roi
     H, W = luma.shape
@@ -354,7 +354,7 @@ def _luma_under(luma: U1, roi: Any, lr: LumaRules) -> F8:  # pragma: no cover - 
                         xx = min((x0 + c) * lr.sx + dx, W - 1)
                         acc += luma[yy, xx]
                         total += 1.0
-            out[r, c] = acc / total
+            out[r, c] = acc / total - lr.black
     return out
 
 
@@ -371,10 +371,10 @@ _MIN_SHADING = 0.2
 
 @numba.njit(cache=True, nogil=True)
 def _coverage(
-    wgt: F4, plane_a: U1, plane_b: U1, y_roi: F8, roi: Any, bg: F8, runs: Any, comp: Any,
-    black: float,
-) -> None:  # fmt: skip  # pragma: no cover - compiled
-    """The chroma weights ``wgt`` (in place) as the share of each pixel the marker covers.
+    wgt: F4, plane_a: U1, plane_b: U1, y_roi: F8, roi: Any, bg: F8, runs: Any, comp: Any
+) -> None:  # pragma: no cover - compiled
+    """The chroma weights ``wgt`` (in place) as the share of each pixel the marker covers
+    (``y_roi``: the luma above black under each ROI pixel).
 
     A pixel is ``(1 - a) B + q M`` in (luma above black, Cb, Cr about neutral):
     ``B`` the background (the ring's medians), ``M`` the marker's colour (the
@@ -399,7 +399,7 @@ def _coverage(
     for r in range(lo, hi):
         for c in range(start[r], end[r]):
             if wgt[row[r] - y0, c - x0] >= _CORE_SHARE * peak:
-                m[0] += y_roi[row[r] - y0, c - x0] - black
+                m[0] += y_roi[row[r] - y0, c - x0]
                 m[1] += plane_a[row[r], c] - 128.0
                 m[2] += plane_b[row[r], c] - 128.0
                 n += 1
@@ -413,7 +413,7 @@ def _coverage(
                 ring[k] = y_roi[r, c]
                 k += 1
     bg_y = np.sort(ring[:k])[k // 2]
-    b = np.array([bg_y - black, bg[0] - 128.0, bg[1] - 128.0])
+    b = np.array([bg_y, bg[0] - 128.0, bg[1] - 128.0])
     bb = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
     mm = m[0] * m[0] + m[1] * m[1] + m[2] * m[2]
     bm = b[0] * m[0] + b[1] * m[1] + b[2] * m[2]
