@@ -14,7 +14,9 @@ sample are removed, so that the rest of the take stays real; in the walk the
 observation model leaves its blobs out (:func:`~opticap.synth.observe.observe`'s
 ``hidden``). Trials need the marker known for 10 frames either side of the gap.
 The take is tracked from 150 frames before the gap to 60 after it (default
-settings), and the marker's return is judged on the first 10 frames after the
+settings); a trial counts only where a track held every hidden marker in the
+5 frames before the gap (on BTS a few vendor markers are off ours by more than
+15 mm), and the marker's return is judged on the first 10 frames after the
 gap in which its truth is known, by the track within 15 mm of it in most of
 them:
 
@@ -141,7 +143,9 @@ def trial(take: Take, markers: list[int], start: int, gap: int) -> dict[str, Any
         after = after[known[after]][:JUDGE]
         own = holder(tracks, take.truth, m, before)
         back = holder(tracks, take.truth, m, after) if len(after) else None
-        if back is None:
+        if own is None:
+            kind = "untracked"  # no track held it before the gap: nothing to come back to
+        elif back is None:
             kind = "not found"
         elif back == own:
             kind = "own"
@@ -187,7 +191,10 @@ def run_take(take: Take, trials: int, seed: int) -> list[dict[str, Any]]:
                 span = np.r_[start - 10 : start, start + gap : start + gap + 10]
                 if not known[np.ix_(span, markers)].all():
                     continue
-                for r in trial(take, markers, start, gap)["returns"]:
+                returns = trial(take, markers, start, gap)["returns"]
+                if any(r["kind"] == "untracked" for r in returns):
+                    continue  # a marker no track held before the gap (the vendor's own is off)
+                for r in returns:
                     counts[r["kind"]] += 1
                     if r["kind"] in ("new", "other"):
                         wrong += 1
