@@ -57,6 +57,7 @@ from opticap.correspondence._match_pairs import (
 from opticap.correspondence._match_polish import (
     contradicted,
     deblend_points,
+    image_reach,
     merge_duplicates,
     polish,
     polish_edges,
@@ -381,10 +382,7 @@ def explain_merged(
     tri = solve(blob_xy, taken, rig, s)
     xy, _ = project_kernel(rig.P, tri.points_world)  # NaN where invalid or behind
     for b in candidates:
-        reach = s.reproject_px
-        r = np.sqrt(area[b] / np.pi)
-        if r > reach:  # fmax: NaN (unknown area) keeps reproject_px
-            reach = r
+        reach = image_reach(area[b], s.reproject_px)
         c = camera[b]
         on = 0
         for g in range(taken.shape[0]):

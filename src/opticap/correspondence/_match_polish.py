@@ -446,6 +446,14 @@ _APART_RADII = 3.0
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def image_reach(area: float, floor_px: float) -> float:  # pragma: no cover - compiled
+    """How far from a blob's centre a marker on it may project: the radius of its area,
+    at least ``floor_px`` (which an unknown, NaN, area keeps)."""
+    r = math.sqrt(area / math.pi)
+    return r if r > floor_px else floor_px
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _straddled(xy: F8, near: I8, x: float, y: float, within_px: float) -> bool:
     """Whether two of the blobs ``near`` have their mid-point within ``within_px`` of (x, y)."""
     for i in range(len(near)):
@@ -458,6 +466,23 @@ def _straddled(xy: F8, near: I8, x: float, y: float, within_px: float) -> bool:
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _contradicts(fr: FrameBlobs, c: int, x: float, y: float, around: float, s: Settings) -> bool:
+    """Whether camera ``c`` shows no blob at (x, y) but two around it, on either side."""
+    near = np.empty(fr.starts[c + 1] - fr.starts[c], np.int64)
+    n_near = 0
+    for b in range(fr.starts[c], fr.starts[c + 1]):
+        reach = image_reach(fr.area[b], s.reproject_px)
+        dx, dy = fr.xy[b, 0] - x, fr.xy[b, 1] - y
+        d2 = dx * dx + dy * dy
+        if d2 <= reach * reach:
+            return False
+        if d2 <= around * around:
+            near[n_near] = b
+            n_near += 1
+    return _straddled(fr.xy, near[:n_near], x, y, s.reproject_px)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def contradicted(fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: Settings) -> B1:
     """Points of two cameras with a merged blob that ``s.contradict_views`` views
     contradict (``MatchSettings.contradict_views``): no blob where the point
@@ -466,53 +491,36 @@ def contradicted(fr: FrameBlobs, groups: I8, tri: TriArrays, rig: RigArrays, s: 
     out = np.zeros(G, np.bool_)
     if s.contradict_views <= 0 or C <= 2:
         return out
+    # The candidates, and the radius of their merged images (their markers lie within).
+    judged = np.empty(G, np.int64)
+    around = np.empty(G)
+    n = 0
     for g in range(G):
         if not tri.valid[g] or tri.n_cameras[g] != 2:
             continue
-        merged = False
-        around = s.reproject_px  # the merged image's radius: its markers' images lie within
+        radius = -1.0
         for c in range(C):
             b = groups[g, c]
             if b >= 0 and fr.merged_like[b]:
-                merged = True
-                r = math.sqrt(fr.area[b] / math.pi)
-                if r > around:
-                    around = r
-        if not merged:
-            continue
-        around *= _APART_RADII
-        X = tri.points_world[g]
+                radius = max(radius, image_reach(fr.area[b], s.reproject_px))
+        if radius > 0:
+            judged[n] = g
+            around[n] = _APART_RADII * radius
+            n += 1
+    if n == 0:
+        return out
+    xy, _ = project_kernel(rig.P, tri.points_world[judged[:n]])  # NaN behind a camera
+    for k in range(n):
+        g = judged[k]
         empty = 0
         for c in range(C):
             if groups[g, c] >= 0:
                 continue
-            P = rig.P[c]
-            z = P[2, 0] * X[0] + P[2, 1] * X[1] + P[2, 2] * X[2] + P[2, 3]
-            if not z > 0:
+            x, y = xy[c, k, 0], xy[c, k, 1]
+            m = _INSIDE_SHARE * rig.sizes[c, 0]
+            if not (m <= x <= rig.sizes[c, 0] - m and m <= y <= rig.sizes[c, 1] - m):
                 continue
-            x = (P[0, 0] * X[0] + P[0, 1] * X[1] + P[0, 2] * X[2] + P[0, 3]) / z
-            y = (P[1, 0] * X[0] + P[1, 1] * X[1] + P[1, 2] * X[2] + P[1, 3]) / z
-            w, h = rig.sizes[c, 0], rig.sizes[c, 1]
-            m = _INSIDE_SHARE * w
-            if not (m <= x <= w - m and m <= y <= h - m):
-                continue
-            seen = False
-            near = np.empty(fr.starts[c + 1] - fr.starts[c], np.int64)
-            n_near = 0
-            for b in range(fr.starts[c], fr.starts[c + 1]):
-                reach = s.reproject_px
-                r = math.sqrt(fr.area[b] / math.pi)
-                if r > reach:  # NaN (unknown area) keeps reproject_px
-                    reach = r
-                dx, dy = fr.xy[b, 0] - x, fr.xy[b, 1] - y
-                d2 = dx * dx + dy * dy
-                if d2 <= reach * reach:
-                    seen = True
-                    break
-                if d2 <= around * around:
-                    near[n_near] = b
-                    n_near += 1
-            if not seen and _straddled(fr.xy, near[:n_near], x, y, s.reproject_px):
+            if _contradicts(fr, c, x, y, around[k], s):
                 empty += 1
         out[g] = empty >= s.contradict_views
     return out
