@@ -220,7 +220,7 @@ class ColourDetector(ThresholdDetector):
             )
         return self._bounds[full_range]
 
-    def _grown(self, binary: U1, y: U1, u: U1, v: U1, full_range: bool) -> U1:
+    def _grown(self, binary: U1, y: U1, u: U1, v: U1, black: float) -> U1:
         """The binary grown into the shaded side of its balls (``centre="coverage"``).
 
         A ball lit from one side keeps its colour on its dark side, at lower
@@ -234,7 +234,7 @@ class ColourDetector(ThresholdDetector):
         h, w = binary.shape
         sy, sx = y.shape[0] // h, y.shape[1] // w
         luma = y[: h * sy, : w * sx].reshape(h, sy, w, sx).mean(axis=(1, 3), dtype=np.float32)
-        luma -= 0.0 if full_range else 16.0
+        luma -= np.float32(black)
         cb = u.astype(np.float32) - 128.0
         cr = v.astype(np.float32) - 128.0
         chroma = np.hypot(cb, cr)
@@ -300,8 +300,9 @@ class ColourDetector(ThresholdDetector):
         if s.y_range != (0.0, 1.0):
             y_small = y if (sx, sy) == (1, 1) else np.ascontiguousarray(y[::sy, ::sx])
             cv2.bitwise_and(binary, cv2.inRange(y_small, ylo, yhi), dst=binary)
+        black = (_FULL if full_range else _LIMITED)[0]  # the luma plane's black level
         if s.centre == "coverage":
-            binary = self._grown(np.asarray(binary, dtype=np.uint8), y, u, v, full_range)
+            binary = self._grown(np.asarray(binary, dtype=np.uint8), y, u, v, black)
         if s.interlaced:
             binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, np.ones((3, 1), np.uint8))
         if sx == 1:
@@ -309,10 +310,11 @@ class ColourDetector(ThresholdDetector):
         else:
             ox = 0.5 if s.chroma_siting == "center" else 0.0
         oy = 0.5 if sy == 2 else 0.0
-        luma = None
-        if s.centre == "coverage":
-            black = 0.0 if full_range else 16.0
-            luma = Luma(y, s.chroma_siting == "left" and sx == 2, black)
+        luma = (
+            Luma(y, s.chroma_siting == "left" and sx == 2, black)
+            if s.centre == "coverage"
+            else None
+        )
         return self.blobs_of(
             binary,
             (u, v),
