@@ -47,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from opticap.io.rigfile import load_rig  # noqa: E402
+from opticap.model.arrays import F8  # noqa: E402
 from opticap.model.blobs import Blobs  # noqa: E402
 from opticap.model.rig import Rig  # noqa: E402
 from opticap.model.trajectories import Trajectories  # noqa: E402
@@ -57,9 +58,6 @@ GAPS = (5, 25, 50, 100, 250)
 BEFORE, AFTER, JUDGE, HOLD, WITHIN_M = 150, 60, 10, 5, 0.015
 
 
-F = np.ndarray
-
-
 @dataclass(frozen=True, eq=False)
 class Take:
     """A take to hide markers in: its rig, rate, truth and how to make its blobs."""
@@ -67,7 +65,7 @@ class Take:
     name: str
     rig: Rig
     fps: float
-    truth: F  # (F, M, 3), NaN where unknown
+    truth: F8  # (F, M, 3), NaN where unknown
     names: tuple[str, ...]
     blobs_hiding: Any  # (hidden (F, M) bool, lo, hi) -> Blobs of frames lo..hi-1
 
