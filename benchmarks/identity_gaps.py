@@ -51,10 +51,11 @@ from opticap.model.arrays import F8  # noqa: E402
 from opticap.model.blobs import Blobs  # noqa: E402
 from opticap.model.rig import Rig  # noqa: E402
 from opticap.model.trajectories import Trajectories  # noqa: E402
-from opticap.tracking.track import track_take  # noqa: E402
+from opticap.tracking.track import TrackSettings, track_take  # noqa: E402
 
 BTS = ROOT.parent / "shared" / "data" / "bts-gait9-7cam-ir"
 GAPS = (5, 25, 50, 100, 250)
+SETTINGS = TrackSettings()  # --rejoin-s changes it
 BEFORE, AFTER, JUDGE, HOLD, WITHIN_M = 150, 60, 10, 5, 0.015
 
 
@@ -131,7 +132,7 @@ def trial(take: Take, markers: list[int], start: int, gap: int) -> dict[str, Any
     hidden = np.zeros(take.truth.shape[:2], bool)
     hidden[start : start + gap, markers] = True
     lo, hi = max(0, start - BEFORE), min(n_frames, start + gap + AFTER)
-    tracks = track_take(take.blobs_hiding(hidden, lo, hi), take.rig, take.fps)
+    tracks = track_take(take.blobs_hiding(hidden, lo, hi), take.rig, take.fps, SETTINGS)
     ambiguities = tracks.metadata.get("ambiguities", [])
     out = []
     for m in markers:
@@ -217,7 +218,13 @@ def main() -> int:
     parser.add_argument("--trials", type=int, default=20, help="trials per take, gap and mode")
     parser.add_argument("--only", choices=("bts", "cmu"), default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--rejoin-s", type=float, default=None, help="TrackSettings.rejoin_s (0: the tracker alone)"
+    )
     args = parser.parse_args()
+    if args.rejoin_s is not None:
+        global SETTINGS
+        SETTINGS = TrackSettings(rejoin_s=args.rejoin_s)
     rows = []
     if args.only in (None, "bts"):
         if (BTS / "detections.csv.gz").is_file():

@@ -403,7 +403,9 @@ def test_settings_are_checked() -> None:
 )
 def test_seed_occlusion_test_reidentifies(n_hidden: int, together: bool) -> None:
     """The seed's test (25 fps, the body moving): a marker hidden from every camera
-    comes back on its own track (the seed failed at 32 frames)."""
+    comes back on its own track (the seed failed at 32 frames). The tracker
+    alone starts a new track for it (a fragment, not a swap); the take's
+    geometry (``rejoin_s``) puts it back on its own."""
     from opticap.synth.trackscenes import seed_occlusion_scene
 
     scene = seed_occlusion_scene(n_hidden, together=together)
@@ -412,7 +414,8 @@ def test_seed_occlusion_test_reidentifies(n_hidden: int, together: bool) -> None
     score = evaluate_trajectories(tracks, obs.truth, expected=obs.n_views >= 2)
     for event in scene.hidden_events:
         name = obs.truth.marker_ids[event.marker]
-        assert score.fragments_per_marker.get(name, 0) == 1, (name, score.fragments_per_marker)
+        assert score.fragments_per_marker.get(name, 0) == 0, (name, score.fragments_per_marker)
+    assert len(tracks.metadata["rejoined"]) == len(scene.hidden_events)
     hidden = {obs.truth.marker_ids[e.marker] for e in scene.hidden_events}
     assert not [e for e in score.swap_events if {e.from_truth, e.to_truth} & hidden]
     if n_hidden != 32 or together:  # 32 frames alone: 5 swaps elsewhere in the take, left open

@@ -65,6 +65,7 @@ from opticap.tracking._track_kernels import (
     release_one_of_two,
 )
 from opticap.tracking._track_kernels import Settings as KernelSettings
+from opticap.tracking.rejoin import RejoinPlan, apply_plan, plan_rejoins
 
 __all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
 
@@ -166,6 +167,14 @@ class TrackSettings:
         and no other track's end or start comes within ``reid_ratio`` times
         as close. Online the tracker sees only the side before the gap; here
         both. ``stitch_s`` 0: off.
+    rejoin_s : float
+        After the take (and the stitching): every return after a gap is
+        re-decided by the take's own geometry, the distances to the markers
+        still seen (:mod:`opticap.tracking.rejoin`): it continues a track
+        that ended up to this many seconds before it, stays on the
+        tracker's, or, where its partners contradict the tracker's choice
+        and nothing else fits clearly, starts a track of its own (recorded
+        as undecidable). 0: off.
     """
 
     model: MotionModel = "velocity"
@@ -189,6 +198,7 @@ class TrackSettings:
     anisotropic: bool = True
     stitch_s: float = 0.3
     stitch_m: float = 0.02
+    rejoin_s: float = 60.0
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -202,6 +212,7 @@ class TrackSettings:
             ("warm_start_s", "seconds"),
             ("stitch_s", "seconds"),
             ("ray_pin_s", "seconds"),
+            ("rejoin_s", "seconds"),
             ("second_image_m", "metres"),
         ):
             value = getattr(self, name)
@@ -560,6 +571,20 @@ class Tracker:
                 _drop_columns(column, keep)
             ids_sorted = ids_sorted[keep]
         names = [track_id(int(i)) for i in ids_sorted]
+        ambiguities = [a.as_dict() for a in self.ambiguities]
+        rejoined: list[dict[str, Any]] = []
+        if self.settings.rejoin_s > 0 and M:
+            good = (st == Status.MEASURED) & (ncam >= 2)
+            confirm = (good & (ncam >= 3), self.confirm_frames, self.confirm_two_frames)
+            plan = plan_rejoins(
+                pos, good, st != Status.MISSING, self.frame_rate, self.settings.rejoin_s, confirm
+            )
+            if plan.changed or plan.undecidable:
+                names, rejoined, ambiguities = _rejoin_records(
+                    plan, names, ambiguities, first_frame, self.next_id
+                )
+            if plan.changed:
+                pos, st, res, res_mm, ncam = apply_plan(plan, [pos, st, res, res_mm, ncam])
         for column in (pos, st, res, res_mm, ncam):
             column.setflags(write=False)  # handed over, not copied
         return Trajectories(
@@ -575,10 +600,62 @@ class Tracker:
                 "stage": "track",
                 "settings": asdict(self.settings),
                 "match_settings": asdict(self.matcher.settings),
-                "ambiguities": [a.as_dict() for a in self.ambiguities],
+                "ambiguities": ambiguities,
                 "stitched": stitched,
+                "rejoined": rejoined,
             },
         )
+
+
+def _rejoin_records(
+    plan: RejoinPlan,
+    names: list[str],
+    ambiguities: list[dict[str, Any]],
+    first_frame: int,
+    next_id: int,
+) -> tuple[list[str], list[dict[str, Any]], list[dict[str, Any]]]:
+    """The names of the plan's chains (a tracker column's own; new ids for the
+    chains begun at a contradicted return), its joins and its contradicted
+    returns dropped (the samples a track lost), and the ambiguities: the
+    tracker's with the names they now have (those the plan resolved, a new
+    track it joined to another, dropped) and the plan's undecidable returns."""
+    chain_names = names + [track_id(next_id + i) for i in range(plan.n_chains - len(names))]
+    used = set(np.unique(plan.chain[plan.chain >= 0]).tolist())
+    first_piece: dict[int, int] = {}
+    for p in range(len(plan.pieces) - 1, -1, -1):
+        first_piece[int(plan.pieces.column[p])] = p
+    # Where a tracker column's first samples went.
+    now = {
+        names[c]: chain_names[int(plan.chain[p])]
+        for c, p in first_piece.items()
+        if plan.chain[p] >= 0
+    }
+    joined_columns = {names[c] for _, _, c in plan.joined}
+    kept = []
+    for a in ambiguities:
+        if a["new_track"] in joined_columns:
+            continue  # the geometry decided it
+        cands = [now.get(c, c) for c in a["candidates"]]
+        kept.append(
+            {**a, "new_track": now.get(a["new_track"], a["new_track"]), "candidates": cands}
+        )
+    for t, x, chains in plan.undecidable:
+        kept.append(
+            {
+                "frame": t + first_frame,
+                "new_track": chain_names[x],
+                "candidates": [chain_names[c] for c in chains],
+                "by": "geometry",
+            }
+        )
+    rejoined = [
+        {"frame": t + first_frame, "track": chain_names[x], "joined": names[c]}
+        for t, x, c in plan.joined
+    ] + [
+        {"frame": t + first_frame, "track": chain_names[x], "dropped_samples": n}
+        for t, x, n in plan.dropped
+    ]
+    return [chain_names[x] for x in sorted(used)], rejoined, kept
 
 
 #: :func:`_drop_columns` moves about this many values at a time.

@@ -1,0 +1,446 @@
+"""Identities after gaps, decided by the take's own geometry (after tracking).
+
+The tracker decides identities frame by frame, from motion. After a long gap
+motion says little: a marker that comes back starts a new track (a fragment)
+or, where a coasting prediction happens to lie near it, the track of a
+neighbour. A subject's markers keep their distances to the markers on the
+same segment whatever the motion, and the take itself says which pairs those
+are: this pass, over the finished take, re-decides every return by them.
+
+**Pieces.** Every track is cut where its samples of two cameras or more stop
+for a frame or more; each piece is one run of them (the samples of one camera
+and the coasted ones between two runs go with the earlier). The tracker's
+identity chains the pieces of a track; here, in the order the pieces start,
+each piece either continues the chain the tracker put it on, joins the chain
+of a marker that is away then, or begins a chain of its own.
+
+**Evidence.** A *partner* of a return is a chain measured in the last
+``window`` measured frames of the chain it may continue (its *head*) and in
+the first ``window`` of the piece (its *tail*), whose distance to the head is
+steady there (spread under ``RIGID_M`` plus ``RIGID_SHARE`` of the distance,
+the distance under ``PARTNER_MAX_M``). Its vote is ``z``, the distance from the
+tail against the distance from the head in units of their spreads and of the
+change skin and the joint's angle may make (``NOISE_M`` plus ``RIGID_SHARE`` of
+the distance); a link's cost is the mean of ``min(z, Z_CAP)^2`` over at least
+``MIN_PARTNERS`` partners (three distances fix a point, up to its mirror image).
+
+**Decisions.** A return the tracker gave a track stays there unless its
+partners contradict it (cost over ``BAD_COST``). A piece without a track (a new
+track) or with a contradicted one goes to the chain that fits it (cost under
+``GOOD_COST``) when every other choice, for it and for that chain, costs
+``SEPARATION`` times as much and ``BAD_COST / 2`` more: the pieces starting in
+one frame are assigned jointly (an assignment, not greedy). Otherwise a
+contradicted return begins a chain of its own, and a piece that some chain
+fits without being separated from the others is recorded as undecidable,
+with its candidates (``metadata["ambiguities"]``, as the tracker's own). A
+return with no partners to judge it keeps the tracker's decision.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from opticap.model.arrays import B1, F8, I8
+
+__all__ = ["Pieces", "RejoinPlan", "apply_plan", "plan_rejoins"]
+
+#: A pair is rigid in a window when its distance's spread is under this ...
+RIGID_M = 0.002
+#: ... plus this share of the distance (also the change allowed across a gap).
+RIGID_SHARE = 0.02
+#: Partners farther than this from the head are not asked (other segments).
+PARTNER_MAX_M = 0.5
+#: A distance's error beyond the spreads measured, metres.
+NOISE_M = 0.0015
+#: Partners a link needs to be judged at all.
+MIN_PARTNERS = 3
+#: A partner's vote is capped (one wrong partner does not decide).
+Z_CAP = 6.0
+#: A link of at most this mean ``z^2`` fits (rms ``z`` 2) ...
+GOOD_COST = 4.0
+#: ... of at least this one contradicts (rms ``z`` 4).
+BAD_COST = 16.0
+#: A fit is separated when every rival costs this many times as much ...
+SEPARATION = 4.0
+#: The window of measured frames either side of a return: this long, ...
+WINDOW_S = 1.0
+#: ... and from this many frames to this many. Long: a pair across a joint
+#: looks steady for a tenth of a second and changes by centimetres in one.
+WINDOW_FRAMES = (10, 200)
+#: A return lies within 0.2 m plus this speed times the gap of its head's end.
+MAX_SPEED_M_S = 8.0
+
+
+@dataclass
+class Pieces:
+    """The runs of two-camera samples of every track (see the module).
+
+    ``column``, ``first``, ``last`` (first and last frame with a sample of two
+    cameras or more), ``lo``/``hi`` (the rows it owns, ``hi`` exclusive) and
+    ``prev`` (the piece before it on its track, -1 for a track's first), one
+    value per piece in order of track and frame; ``at`` (F, M): the piece
+    owning each measured sample, -1 elsewhere.
+    """
+
+    column: I8
+    first: I8
+    last: I8
+    lo: I8
+    hi: I8
+    prev: I8
+    at: NDArray[np.int32]
+
+    @classmethod
+    def of(cls, good: B1, present: B1) -> Pieces:
+        n_frames, n_cols = good.shape
+        at = np.full((n_frames, n_cols), -1, np.int32)
+        cols: list[int] = []
+        firsts: list[int] = []
+        lasts: list[int] = []
+        los: list[int] = []
+        his: list[int] = []
+        prevs: list[int] = []
+        for c in range(n_cols):
+            rows = np.flatnonzero(good[:, c])
+            if not len(rows):
+                continue
+            cut = np.flatnonzero(np.diff(rows) > 1) + 1
+            starts = np.r_[rows[0], rows[cut]]
+            ends = np.r_[rows[cut - 1], rows[-1]]
+            owned = np.flatnonzero(present[:, c])
+            lo = np.r_[min(int(owned[0]), int(starts[0])), starts[1:]]
+            hi = np.r_[starts[1:], int(owned[-1]) + 1]
+            for i in range(len(starts)):
+                at[lo[i] : hi[i], c] = len(cols)
+                prevs.append(len(cols) - 1 if i else -1)
+                cols.append(c)
+                firsts.append(int(starts[i]))
+                lasts.append(int(ends[i]))
+                los.append(int(lo[i]))
+                his.append(int(hi[i]))
+        at[~good] = -1
+        a = [np.asarray(v, np.int64) for v in (cols, firsts, lasts, los, his, prevs)]
+        return cls(a[0], a[1], a[2], a[3], a[4], a[5], at)
+
+    def __len__(self) -> int:
+        return len(self.column)
+
+
+@dataclass
+class RejoinPlan:
+    """Which chain every piece ends on, and what was decided where.
+
+    ``chain`` (one value per piece): the output track; chains ``0 .. M-1`` are
+    the tracker's columns (a column none of whose pieces stay is empty), later
+    ones begin at a contradicted return; -1: dropped. ``joined``: (frame,
+    chain, column) where a piece that began ``column`` joined ``chain``;
+    ``undecidable``: (frame, chain, candidate chains); ``dropped``: (frame,
+    chain it left, samples) of a contradicted return too short to be a track
+    of its own (the tracker's rule for a new track: ``confirm``).
+    """
+
+    pieces: Pieces
+    chain: I8
+    n_chains: int
+    joined: list[tuple[int, int, int]] = field(default_factory=list)
+    undecidable: list[tuple[int, int, list[int]]] = field(default_factory=list)
+    dropped: list[tuple[int, int, int]] = field(default_factory=list)
+
+    @property
+    def changed(self) -> bool:
+        return bool(np.any(self.chain != self.pieces.column))
+
+
+def _tail_rows(pieces: Pieces, good: B1, p: int, w: int) -> I8:
+    """The first ``w`` frames of piece ``p`` with two-camera samples."""
+    c, lo, hi = int(pieces.column[p]), int(pieces.first[p]), int(pieces.last[p]) + 1
+    rows = lo + np.flatnonzero(good[lo:hi, c])
+    return rows[:w]
+
+
+def _head_rows(pieces: Pieces, good: B1, chain: list[int], w: int) -> tuple[I8, I8]:
+    """The last ``w`` frames (and columns) with two-camera samples of a chain's pieces."""
+    rows: list[I8] = []
+    cols: list[I8] = []
+    n = 0
+    for p in reversed(chain):
+        c, lo, hi = int(pieces.column[p]), int(pieces.first[p]), int(pieces.last[p]) + 1
+        r = lo + np.flatnonzero(good[lo:hi, c])
+        r = r[-(w - n) :]
+        rows.append(r)
+        cols.append(np.full(len(r), c, np.int64))
+        n += len(r)
+        if n >= w:
+            break
+    return np.concatenate(rows[::-1]), np.concatenate(cols[::-1])
+
+
+def _distances(
+    pos: F8, lab: NDArray[Any], rows: I8, cols: I8, skip: tuple[int, ...]
+) -> tuple[I8, F8, F8]:
+    """Per chain seen in ``rows`` (``lab``: the chain of each sample there, -1
+    for none; ``skip`` left out): the median of its distance from the samples
+    at ``rows, cols`` and the spread (1.4826 median absolute deviations: a
+    real take's odd sample, a marker knocked or a blob merged for a frame,
+    does not make a rigid pair look loose), where it has three samples."""
+    d = np.linalg.norm(pos[rows] - pos[rows, cols][:, None, :], axis=-1)
+    ok = lab >= 0
+    for s in skip:
+        ok &= lab != s
+    keys, inverse = np.unique(lab[ok], return_inverse=True)
+    n = np.bincount(inverse, minlength=len(keys))
+    d = d[ok]
+    median = _group_medians(d, inverse, n)
+    spread = 1.4826 * _group_medians(np.abs(d - median[inverse]), inverse, n)
+    three = n >= 3
+    return keys[three], median[three], spread[three]
+
+
+def _group_medians(values: F8, group: I8, counts: I8) -> F8:
+    """The median of ``values`` in each group (``group``: 0 .. len(counts) - 1)."""
+    order = np.lexsort((values, group))
+    v = values[order]
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    lo = start + (counts - 1) // 2
+    hi = start + counts // 2
+    if not len(v):
+        return np.zeros(len(counts))
+    return 0.5 * (v[np.minimum(lo, len(v) - 1)] + v[np.minimum(hi, len(v) - 1)])
+
+
+def link_cost(head: tuple[I8, F8, F8], tail: tuple[I8, F8, F8]) -> float:
+    """The cost of a tail continuing a head, from their partners' distances
+    (:func:`_distances` of each); NaN with fewer than ``MIN_PARTNERS``."""
+    hk, hm, hs = head
+    tk, tm, ts = tail
+    _, hi, ti = np.intersect1d(hk, tk, assume_unique=True, return_indices=True)
+    m0, s0, m1, s1 = hm[hi], hs[hi], tm[ti], ts[ti]
+    # Steady on both sides (a pair across a joint that moves in one window is not).
+    rigid = (m0 <= PARTNER_MAX_M) & (s0 <= RIGID_M + RIGID_SHARE * m0)
+    rigid &= s1 <= RIGID_M + RIGID_SHARE * m1
+    if int(rigid.sum()) < MIN_PARTNERS:
+        return math.nan
+    m0, s0, m1, s1 = m0[rigid], s0[rigid], m1[rigid], s1[rigid]
+    scale = np.sqrt(s0**2 + s1**2 + (NOISE_M + RIGID_SHARE * m0) ** 2)
+    z2 = np.sort(np.minimum(np.abs(m1 - m0) / scale, Z_CAP) ** 2)
+    # The best three quarters: a pair across a joint that held still before
+    # the gap moves after it, and one such does not decide.
+    return float(np.mean(z2[: max(MIN_PARTNERS, (3 * len(z2) + 3) // 4)]))
+
+
+class _Planner:
+    """The pass's state: chains of pieces, decided in the order the pieces start."""
+
+    def __init__(self, pos: F8, good: B1, pieces: Pieces, w: int, reach: int, fps: float) -> None:
+        self.pos, self.good, self.pieces, self.w, self.reach = pos, good, pieces, w, reach
+        self.fps = fps
+        n = len(pieces)
+        self.plan = RejoinPlan(pieces, pieces.column.copy(), int(good.shape[1]))
+        self.chain_end = np.full(self.plan.n_chains, -1, np.int64)
+        self.chain_last = np.full(self.plan.n_chains, -1, np.int64)
+        self.chain_pieces: list[list[int]] = [[] for _ in range(self.plan.n_chains)]
+        self.later = [np.flatnonzero(pieces.column == c) for c in range(good.shape[1])]
+        self.decided = np.zeros(n, bool)
+        self.head_cache: dict[int, tuple[int, tuple[I8, F8, F8] | None]] = {}
+
+    def labels(self, rows: I8) -> NDArray[Any]:
+        """The chain of every two-camera sample in ``rows`` (w, M); -1 for none."""
+        at = self.pieces.at[rows]
+        return np.where(at >= 0, self.plan.chain[np.maximum(at, 0)], -1)
+
+    def head_stats(self, x: int) -> tuple[I8, F8, F8] | None:
+        """Chain ``x``'s partners before its end (kept until it gets a piece: the
+        pieces before a frame being decided are decided)."""
+        last = int(self.chain_last[x])
+        hit = self.head_cache.get(x)
+        if hit is not None and hit[0] == last:
+            return hit[1]
+        rows, cols = _head_rows(self.pieces, self.good, self.chain_pieces[x], self.w)
+        stats = (
+            _distances(self.pos, self.labels(rows), rows, cols, (x,)) if len(rows) >= 3 else None
+        )
+        self.head_cache[x] = (last, stats)
+        return stats
+
+    def tail_stats(self, p: int, skip: tuple[int, ...]) -> tuple[I8, F8, F8] | None:
+        rows = _tail_rows(self.pieces, self.good, p, self.w)
+        if len(rows) < 3:
+            return None
+        cols = np.full(len(rows), int(self.pieces.column[p]), np.int64)
+        return _distances(self.pos, self.labels(rows), rows, cols, skip)
+
+    def candidates(self, p: int, t: int) -> I8:
+        """Chains that ended before ``t`` within reach, whose end the piece may follow."""
+        ended = np.flatnonzero((self.chain_end >= 0) & (self.chain_end < t))
+        ended = ended[t - self.chain_end[ended] <= self.reach]
+        if not len(ended):
+            return ended
+        ends = self.pieces.last[self.chain_last[ended]]
+        cols = self.pieces.column[self.chain_last[ended]]
+        start = self.pos[t, int(self.pieces.column[p])]
+        gap_s = (t - ends) / self.fps
+        miss = np.linalg.norm(self.pos[ends, cols] - start, axis=1)
+        return np.asarray(ended[miss <= 0.2 + MAX_SPEED_M_S * gap_s], np.int64)
+
+    def costs(self, p: int, cands: I8) -> F8:
+        out = np.full(len(cands), np.nan)
+        for i, x in enumerate(cands.tolist()):
+            head = self.head_stats(x)
+            tail = self.tail_stats(p, (x, int(self.plan.chain[p])))
+            if head is not None and tail is not None:
+                out[i] = link_cost(head, tail)
+        return out
+
+    def put(self, p: int, x: int) -> None:
+        """Piece ``p`` on chain ``x``; the later pieces of its track follow it for now."""
+        pcs, plan = self.pieces, self.plan
+        old = int(plan.chain[p])
+        for q in self.later[int(pcs.column[p])].tolist():
+            if q >= p and not self.decided[q] and int(plan.chain[q]) == old:
+                plan.chain[q] = x
+        self.decided[p] = True
+        self.chain_end[x] = max(int(self.chain_end[x]), int(pcs.last[p]))
+        self.chain_last[x] = p
+        self.chain_pieces[x].append(p)
+
+    def new_chain(self) -> int:
+        self.plan.n_chains += 1
+        self.chain_end = np.append(self.chain_end, -1)
+        self.chain_last = np.append(self.chain_last, -1)
+        self.chain_pieces.append([])
+        return self.plan.n_chains - 1
+
+    def frame(self, t: int, starting: I8) -> None:
+        """Decide the pieces that start at frame ``t``, jointly, in rounds: a
+        decision makes its piece a partner of the others (two neighbours
+        that come back together each judge the other)."""
+        pending = [p for p in starting.tolist() if not self.keep_own(p, t)]
+        while pending:
+            cands = {p: self.candidates(p, t) for p in pending}
+            costs = {p: self.costs(p, cands[p]) for p in pending}
+            free = [p for p in pending if not self.keep_own(p, t)]
+            # Final once a round decides nothing more (each other round decides one).
+            self.assign(t, free, cands, costs, final=len(free) == len(pending))
+            pending = [p for p in free if not self.decided[p]]
+
+    def own(self, p: int) -> int:
+        """The chain the tracker put piece ``p`` on (-1: a track's first piece)."""
+        prev = int(self.pieces.prev[p])
+        return int(self.plan.chain[prev]) if prev >= 0 else -1
+
+    def keep_own(self, p: int, t: int) -> bool:
+        """Piece ``p`` stays on the tracker's chain unless its partners contradict it."""
+        own = self.own(p)
+        if own < 0 or not 0 <= self.chain_end[own] < t:
+            return False
+        c = self.costs(p, np.array([own]))[0]
+        if c > BAD_COST:
+            return False
+        self.put(p, own)  # fits, or nothing to judge it by
+        return True
+
+    def assign(
+        self, t: int, free: list[int], cands: dict[int, I8], costs: dict[int, F8], final: bool
+    ) -> int:
+        """The free pieces' assignment to the chains that ended; the separated
+        fits are joined; with ``final``, the rest begin or keep their own
+        chains. Returns the number joined."""
+        pcs, plan = self.pieces, self.plan
+        heads = sorted({int(x) for p in free for x in cands[p].tolist()})
+        heads = [x for x in heads if self.chain_end[x] < t]  # not taken this frame
+        C = np.full((len(free), len(heads)), np.inf)
+        col = {x: j for j, x in enumerate(heads)}
+        for i, p in enumerate(free):
+            for x, c in zip(cands[p].tolist(), costs[p].tolist(), strict=True):
+                if x in col and math.isfinite(c):
+                    C[i, col[x]] = c
+        chosen: dict[int, int] = {}
+        if len(heads) and np.isfinite(C).any():
+            big = np.where(np.isfinite(C), C, 1e6)
+            for i, j in zip(*linear_sum_assignment(big), strict=True):
+                c = C[i, j]
+                rivals = np.r_[np.delete(C[i], j), np.delete(C[:, j], i)]
+                rival = float(rivals.min()) if len(rivals) else math.inf
+                if c <= GOOD_COST and rival >= max(SEPARATION * c, c + BAD_COST / 2):
+                    chosen[int(i)] = heads[int(j)]
+        for i, p in enumerate(free):
+            if i in chosen:
+                self.put(p, chosen[i])
+                plan.joined.append((t, chosen[i], int(pcs.column[p])))
+        if chosen or not final:
+            return len(chosen)
+        for i, p in enumerate(free):
+            own = self.own(p)
+            plausible = [heads[j] for j in np.argsort(C[i]) if C[i, j] < BAD_COST][:3]
+            if own >= 0:  # contradicted: a chain of its own
+                x = self.new_chain()
+                self.put(p, x)
+                plan.undecidable.append((t, x, [own, *[h for h in plausible if h != own]]))
+            else:
+                self.put(p, int(plan.chain[p]))
+                if plausible:
+                    plan.undecidable.append((t, int(plan.chain[p]), plausible))
+        return 0
+
+
+def plan_rejoins(
+    pos: F8, good: B1, present: B1, frame_rate: float, reach_s: float, confirm: tuple[B1, int, int]
+) -> RejoinPlan:
+    """The chains of the take's pieces (see the module).
+
+    ``pos`` (F, M, 3) the tracks' samples; ``good`` where they are measured by
+    two cameras or more; ``present`` where they have any sample; ``reach_s``:
+    how long a chain may be away and still be continued; ``confirm``: where
+    three cameras or more measured the samples, and the two-camera samples a
+    chain needs in all (``confirm_frames``, ``confirm_two_frames`` where
+    never three): a contradicted return is a track of its own only when it
+    has them, as a new track must, and is dropped otherwise.
+    """
+    pieces = Pieces.of(good, present)
+    w = int(np.clip(round(WINDOW_S * frame_rate), *WINDOW_FRAMES))
+    reach = max(1, int(round(reach_s * frame_rate)))
+    planner = _Planner(pos, good, pieces, w, reach, float(frame_rate))
+    order = np.argsort(pieces.first, kind="stable")
+    firsts = pieces.first[order]
+    bounds = np.flatnonzero(np.diff(firsts)) + 1
+    for group in np.split(order, bounds):
+        if len(group):
+            planner.frame(int(pieces.first[group[0]]), group)
+    plan = planner.plan
+    wide, n_confirm, n_confirm_two = confirm
+    for x in range(good.shape[1], plan.n_chains):
+        mine = np.flatnonzero(plan.chain == x)
+        spans = [(slice(pieces.first[q], pieces.last[q] + 1), pieces.column[q]) for q in mine]
+        n = sum(int(good[rows, c].sum()) for rows, c in spans)
+        three = any(wide[rows, c].any() for rows, c in spans)
+        if n < (n_confirm if three else n_confirm_two):
+            plan.chain[mine] = -1
+            frame, source = next((t, c[0]) for t, y, c in plan.undecidable if y == x)
+            plan.dropped.append((frame, source, n))
+            plan.undecidable = [u for u in plan.undecidable if u[1] != x]
+    return plan
+
+
+def apply_plan(plan: RejoinPlan, columns: list[NDArray[Any]]) -> list[NDArray[Any]]:
+    """The (F, M, ...) arrays re-arranged to one column per non-empty chain, in
+    chain order, the dropped pieces left out (NaN or 0 where nothing is)."""
+    pcs = plan.pieces
+    used = np.unique(plan.chain[plan.chain >= 0])
+    out_col = np.full(plan.n_chains, -1, np.int64)
+    out_col[used] = np.arange(len(used))
+    out = []
+    for a in columns:
+        b = np.zeros((a.shape[0], len(used), *a.shape[2:]), a.dtype)
+        if np.issubdtype(a.dtype, np.floating):
+            b[:] = np.nan
+        for p in np.flatnonzero(plan.chain >= 0).tolist():
+            lo, hi = int(pcs.lo[p]), int(pcs.hi[p])
+            b[lo:hi, out_col[plan.chain[p]]] = a[lo:hi, pcs.column[p]]
+        out.append(b)
+    return out
