@@ -194,12 +194,19 @@ def _distances(
     for s in skip:
         ok &= lab != s
     keys, inverse = np.unique(lab[ok], return_inverse=True)
-    n = np.bincount(inverse, minlength=len(keys))
+    n_all = np.bincount(inverse, minlength=len(keys))
+    # Only the near ones can be partners: the rest is left out of the medians
+    # (a pair with a tenth of its samples beyond the reach is no partner).
     d = d[ok]
+    near = d <= 1.5 * PARTNER_MAX_M
+    n = np.bincount(inverse[near], minlength=len(keys))
+    keep = (n >= 3) & (n >= 0.9 * n_all)
+    use = near & keep[inverse]
+    remap = np.cumsum(keep) - 1
+    d, inverse, n = d[use], remap[inverse[use]], n[keep]
     median = _group_medians(d, inverse, n)
     spread = 1.4826 * _group_medians(np.abs(d - median[inverse]), inverse, n)
-    three = n >= 3
-    return keys[three], median[three], spread[three]
+    return keys[keep], median, spread
 
 
 def _group_medians(values: F8, group: I8, counts: I8) -> F8:
@@ -248,6 +255,7 @@ class _Planner:
         self.later = [np.flatnonzero(pieces.column == c) for c in range(good.shape[1])]
         self.decided = np.zeros(n, bool)
         self.head_cache: dict[int, tuple[int, tuple[I8, F8, F8] | None]] = {}
+        self.tail_cache: tuple[tuple[int, int], tuple[I8, F8, F8] | None] = ((-1, -1), None)
 
     def labels(self, rows: I8) -> NDArray[Any]:
         """The chain of every two-camera sample in ``rows`` (w, M); -1 for none."""
@@ -289,11 +297,21 @@ class _Planner:
         return np.asarray(ended[miss <= 0.2 + MAX_SPEED_M_S * gap_s], np.int64)
 
     def costs(self, p: int, cands: I8) -> F8:
+        """The cost of piece ``p`` continuing each chain of ``cands`` (NaN: no evidence).
+
+        The piece's partners are found once for all (a candidate ended before
+        the piece: it is no partner of the head it is, and the head's own
+        partners leave it out)."""
         out = np.full(len(cands), np.nan)
+        key = (p, int(self.decided.sum()))
+        if self.tail_cache[0] != key:
+            self.tail_cache = (key, self.tail_stats(p, (int(self.plan.chain[p]),)))
+        tail = self.tail_cache[1]
+        if tail is None:
+            return out
         for i, x in enumerate(cands.tolist()):
             head = self.head_stats(x)
-            tail = self.tail_stats(p, (x, int(self.plan.chain[p])))
-            if head is not None and tail is not None:
+            if head is not None:
                 out[i] = link_cost(head, tail)
         return out
 
