@@ -189,6 +189,12 @@ def test_the_trackers_joins_are_events() -> None:
     traj = traj.replace(metadata={"stitched": [{"track": "T0001", "joined": "T0007"}]})
     ev = assess(traj).events
     assert ev["n_stitched"] == 1 and ev["stitched"] == [{"track": "T0001", "joined": "T0007"}]
+    rejoined = [
+        {"frame": 40, "track": "T0001", "joined": "T0009"},
+        {"frame": 52, "track": "T0001", "dropped_samples": 4},
+    ]
+    ev = assess(traj.replace(metadata={"rejoined": rejoined})).events
+    assert ev["n_rejoined"] == 1 and ev["rejoined"] == rejoined
 
 
 def test_a_camera_with_large_residuals_is_named() -> None:

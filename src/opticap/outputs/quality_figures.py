@@ -164,15 +164,21 @@ def event_records(traj: Trajectories) -> dict[str, Any]:
         for a in meta.get("ambiguities") or []
     ]
     stitched = [{k: j.get(k) for k in ("track", "joined")} for j in meta.get("stitched") or []]
+    rejoined = [
+        {k: j[k] for k in ("frame", "track", "joined", "dropped_samples") if k in j}
+        for j in meta.get("rejoined") or []
+    ]
     return {
         "n_splits": len(splits),
         "n_unlabelled": len(unlabelled),
         "n_ambiguities": len(ambiguities),
         "n_stitched": len(stitched),
+        "n_rejoined": sum("joined" in j for j in rejoined),
         "splits": splits,
         "unlabelled": unlabelled,
         "ambiguities": ambiguities,
         "stitched": stitched,
+        "rejoined": rejoined,
     }
 
 

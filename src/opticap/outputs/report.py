@@ -165,6 +165,16 @@ def _tables(q: Quality) -> list[tuple[str, list[str], list[list[str]]]]:
         ["stitched", "", f"{j.get('joined')} continues {j.get('track')}"]
         for j in ev.get("stitched") or []
     ]
+    rows += [
+        ["rejoined", _fmt(j.get("frame")), f"{j['joined']} continues {j.get('track')} (distances)"]
+        if "joined" in j
+        else [
+            "dropped",
+            _fmt(j.get("frame")),
+            f"{j.get('dropped_samples')} samples that contradict {j.get('track')}",
+        ]
+        for j in ev.get("rejoined") or []
+    ]
     tables.append(("Identity events", ["event", "frame", "what"], rows))
     cal = q.calibration
     if cal:

@@ -15,25 +15,32 @@ each piece either continues the chain the tracker put it on, joins the chain
 of a marker that is away then, or begins a chain of its own.
 
 **Evidence.** A *partner* of a return is a chain measured in the last
-``window`` measured frames of the chain it may continue (its *head*) and in
-the first ``window`` of the piece (its *tail*), whose distance to the head is
-steady there (spread under ``RIGID_M`` plus ``RIGID_SHARE`` of the distance,
-the distance under ``PARTNER_MAX_M``). Its vote is ``z``, the distance from the
-tail against the distance from the head in units of their spreads and of the
-change skin and the joint's angle may make (``NOISE_M`` plus ``RIGID_SHARE`` of
-the distance); a link's cost is the mean of ``min(z, Z_CAP)^2`` over at least
-``MIN_PARTNERS`` partners (three distances fix a point, up to its mirror image).
+``WINDOW_S`` of measured frames of the chain it may continue (its *head*, up
+to ``WINDOW_FRAMES``) and in the first ones of the piece (its *tail*), whose
+distance to each is steady there (median absolute deviation, as a standard
+deviation, under ``RIGID_M`` plus ``RIGID_SHARE`` of the distance; the distance
+under ``PARTNER_MAX_M``): a second, not a tenth of one, so that a pair across a
+joint that held still for a moment is not taken for one segment. Its vote is
+``z``, the median distance from the tail against that from the head, in units
+of their spreads and of the change skin may make (``NOISE_M`` plus
+``RIGID_SHARE`` of the distance); a link's cost is the mean of ``min(z,
+Z_CAP)^2`` over the best three quarters of at least ``MIN_PARTNERS`` partners
+(three distances fix a point, up to its mirror image; a partner that moved
+does not decide alone).
 
 **Decisions.** A return the tracker gave a track stays there unless its
-partners contradict it (cost over ``BAD_COST``). A piece without a track (a new
-track) or with a contradicted one goes to the chain that fits it (cost under
-``GOOD_COST``) when every other choice, for it and for that chain, costs
-``SEPARATION`` times as much and ``BAD_COST / 2`` more: the pieces starting in
-one frame are assigned jointly (an assignment, not greedy). Otherwise a
-contradicted return begins a chain of its own, and a piece that some chain
-fits without being separated from the others is recorded as undecidable,
-with its candidates (``metadata["ambiguities"]``, as the tracker's own). A
-return with no partners to judge it keeps the tracker's decision.
+partners contradict it (cost over ``BAD_COST``), or fit it loosely (over
+``GOOD_COST``) and another chain clearly better (separated, as below). A
+piece without a track (a new track), or taken off its own, goes to the chain
+that fits it (cost under ``GOOD_COST``) when every other choice, for it and
+for that chain, costs ``SEPARATION`` times as much and ``BAD_COST / 2`` more:
+the pieces starting in one frame are assigned jointly (an assignment, not
+greedy), in rounds (a piece placed is a partner of the rest: two neighbours
+that come back together judge each other). Otherwise a return taken off its
+track begins a chain of its own, and a piece that some chain fits without
+being separated from the others is recorded as undecidable, with its
+candidates (``metadata["ambiguities"]``, as the tracker's own). A return with
+no partners to judge it keeps the tracker's decision.
 """
 
 from __future__ import annotations
@@ -353,13 +360,19 @@ class _Planner:
         return int(self.plan.chain[prev]) if prev >= 0 else -1
 
     def keep_own(self, p: int, t: int) -> bool:
-        """Piece ``p`` stays on the tracker's chain unless its partners contradict it."""
+        """Piece ``p`` stays on the tracker's chain unless its partners contradict
+        it, or it fits that chain loosely and another clearly better."""
         own = self.own(p)
         if own < 0 or not 0 <= self.chain_end[own] < t:
             return False
         c = self.costs(p, np.array([own]))[0]
         if c > BAD_COST:
             return False
+        if c > GOOD_COST:
+            others = self.costs(p, self.candidates(p, t))
+            best = float(np.nanmin(others, initial=np.inf))
+            if best <= GOOD_COST and c >= max(SEPARATION * best, best + BAD_COST / 2):
+                return False
         self.put(p, own)  # fits, or nothing to judge it by
         return True
 
