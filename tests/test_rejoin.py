@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from opticap.tracking.rejoin import apply_plan, plan_rejoins
+from opticap.tracking.rejoin import apply_plan, find_breaks, plan_rejoins
 from opticap.tracking.track import TrackSettings, track_take
 
 
 def _walking_cluster(n_frames: int = 400, fps: float = 100.0) -> np.ndarray:
-    """(F, 6, 3): a rigid cluster of six markers 60-300 mm apart, carried along
+    """(F, 6, 3): a rigid cluster of six markers 60-250 mm apart, carried along
     a curve and turning, so that motion alone says little after a gap."""
     rng = np.random.default_rng(3)
     shape = np.array(
         [
             [0, 0, 0],
             [0.12, 0, 0],
-            [0, 0.15, 0.05],
+            [0.08, 0.05, 0.0],
             [0.2, 0.1, 0],
             [0.1, 0.2, 0.1],
             [0.05, 0.05, 0.2],
@@ -108,3 +108,20 @@ def test_a_walker_hidden_for_a_second_comes_back_on_its_own_track() -> None:
         before, after = holder(tracks, range(390, 400)), holder(tracks, range(505, 515))
         assert len(before) == 1 and len(after) == 1
         assert (before == after) is same, (rejoin_s, before, after)
+
+
+def test_a_swap_without_a_gap_is_found_and_undone() -> None:
+    truth = _walking_cluster()
+    # The tracker's columns 1 and 2 trade markers at frame 200, both measured throughout.
+    pieces = [(c, c, 0, 400) for c in (0, 3, 4, 5)]
+    pieces += [(1, 1, 0, 200), (1, 2, 200, 400), (2, 2, 0, 200), (2, 1, 200, 400)]
+    pos = _columns(truth, pieces)
+    good = np.isfinite(pos[..., 0])
+    breaks = find_breaks(pos, good, 100.0)
+    # The two, at the frame they traded (their neighbours see two partners move: a
+    # place to decide again, where they keep their tracks).
+    assert breaks[1].tolist() == [200] and breaks[2].tolist() == [200]
+    plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
+    (out,) = apply_plan(plan, [pos])
+    assert out.shape[1] == 6
+    np.testing.assert_allclose(out, truth)

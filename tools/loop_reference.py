@@ -33,20 +33,24 @@ N_FRAMES = 60
 #: Matcher settings the NumPy loop did not have, off: merge ghosts that empty views
 #: contradict (#25).
 SINCE_OFF = {"contradict_views": 0}
+#: ... and the tracker's (the geometric re-identification after the take).
+TRACK_SINCE_OFF = {"rejoin_s": 0.0}
 
 
 def loop_results() -> dict[str, np.ndarray]:
     """The arrays the file holds, from the code on ``sys.path``."""
     from opticap.correspondence.match import MatchSettings, match_take
     from opticap.synth.observe import real_motion_take
-    from opticap.tracking.track import track_take
+    from opticap.tracking.track import TrackSettings, track_take
 
     out: dict[str, np.ndarray] = {}
     settings = MatchSettings(**SINCE_OFF)
     for n_cam, seed in TAKES:
         rig, obs = real_motion_take(n_cam, N_FRAMES, seed=seed)
         points = match_take(obs.blobs, rig, settings)
-        tracks = track_take(obs.blobs, rig, 100.0, match_settings=settings)
+        tracks = track_take(
+            obs.blobs, rig, 100.0, TrackSettings(**TRACK_SINCE_OFF), match_settings=settings
+        )
         key = f"c{n_cam}"
         out[f"{key}_match_frame"] = points.frame.astype(np.int32)
         out[f"{key}_match_rows"] = points.blob_rows.astype(np.int32)

@@ -46,6 +46,7 @@ no partners to judge it keeps the tracker's decision.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -104,7 +105,9 @@ class Pieces:
     at: NDArray[np.int32]
 
     @classmethod
-    def of(cls, good: B1, present: B1) -> Pieces:
+    def of(cls, good: B1, present: B1, cuts: dict[int, I8] | None = None) -> Pieces:
+        """The pieces of the tracks: runs of ``good`` samples, each also cut at
+        the frames ``cuts[column]`` (where its partners' distances break)."""
         n_frames, n_cols = good.shape
         at = np.full((n_frames, n_cols), -1, np.int32)
         cols: list[int] = []
@@ -118,6 +121,10 @@ class Pieces:
             if not len(rows):
                 continue
             cut = np.flatnonzero(np.diff(rows) > 1) + 1
+            if cuts is not None and c in cuts:
+                extra = np.searchsorted(rows, cuts[c])
+                extra = extra[(extra > 0) & (extra < len(rows))]
+                cut = np.union1d(cut, extra)  # the cut frames are good ones
             starts = np.r_[rows[0], rows[cut]]
             ends = np.r_[rows[cut - 1], rows[-1]]
             owned = np.flatnonzero(present[:, c])
@@ -420,6 +427,107 @@ class _Planner:
         return 0
 
 
+#: A break is looked for over this long either side of a frame, ...
+BREAK_S = 0.1
+#: ... from this many frames to this many.
+BREAK_FRAMES = (3, 12)
+#: Partners a column's break is judged by, the nearest ones.
+BREAK_PARTNERS = 12
+#: Breaks of two tracks this near (metres) and this close in frames are one.
+SNAP_M = 0.15
+SNAP_FRAMES = 2
+
+
+def find_breaks(pos: F8, good: B1, frame_rate: float) -> dict[int, I8]:
+    """Frames where a track's distances to its steady neighbours all change at
+    once while it is measured throughout: where the tracker moved it onto
+    another marker without a gap (a swap). Per column, the frames (each the
+    first after the break) where the cost of the ``w`` frames after it
+    continuing the ``w`` before, by :func:`link_cost`'s rule over the nearest
+    ``BREAK_PARTNERS``, exceeds ``GOOD_COST``; one frame a run (its peak).
+
+    A break found is a place to decide again, not a decision: the piece it
+    starts keeps its track unless the long windows of the decision contradict it.
+    """
+    w = int(np.clip(round(BREAK_S * frame_rate), *BREAK_FRAMES))
+    n_cols = good.shape[1]
+    out: dict[int, I8] = {}
+    found: list[tuple[float, int, int]] = []  # (peak, frame, column)
+    for c in range(n_cols):
+        rows = np.flatnonzero(good[:, c])
+        if len(rows) < 2 * w + 1:
+            continue
+        # The run's rows only: a break inside a run of consecutive good frames.
+        d = np.linalg.norm(pos[rows] - pos[rows, c][:, None, :], axis=-1)
+        d[~good[rows]] = np.nan
+        d[:, c] = np.nan
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # columns never seen with it
+            typical = np.nanmedian(d[:: max(1, len(rows) // 200)], axis=0)
+        near = np.flatnonzero(np.nan_to_num(typical, nan=np.inf) <= PARTNER_MAX_M)
+        if len(near) < MIN_PARTNERS:
+            continue
+        near = near[np.argsort(typical[near])][:BREAK_PARTNERS]
+        frames, peaks = _break_frames(d[:, near], rows, w)
+        found += [(float(v), int(f), c) for f, v in zip(frames, peaks, strict=True)]
+    # Two tracks that traded markers break together: the weaker of two breaks
+    # within SNAP_FRAMES of each other, on tracks this near, moves to the other's frame.
+    taken: list[tuple[int, int]] = []
+    for _, f, c in sorted(found, reverse=True):
+        for g, other in taken:
+            near_then = np.linalg.norm(pos[g, c] - pos[g, other]) <= SNAP_M if good[g, c] else False
+            if other != c and 0 < abs(g - f) <= SNAP_FRAMES and near_then:
+                f = g
+                break
+        taken.append((f, c))
+    for f, c in taken:
+        out.setdefault(c, np.zeros(0, np.int64))
+        out[c] = np.union1d(out[c], [f]).astype(np.int64)
+    return out
+
+
+def _break_frames(d: F8, rows: I8, w: int) -> tuple[I8, F8]:
+    """The frames of ``rows`` (consecutive runs) where the partners' distances
+    ``d`` (len(rows), Q) in the ``w`` rows after differ from the ``w`` before,
+    and the peak of each."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    n = len(rows)
+    win = sliding_window_view(d, w, axis=0)  # (n - w + 1, Q, w): rows i .. i + w - 1
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(win, axis=-1)
+        mad = 1.4826 * np.nanmedian(np.abs(win - med[..., None]), axis=-1)
+    i = np.arange(w, n - w + 1)  # a break before row i: before = i - w .. i - 1, after = i ..
+    m0, s0, m1, s1 = med[i - w], mad[i - w], med[i], mad[i]
+    # The windows must be runs of consecutive frames.
+    run = (rows[i + w - 1] - rows[i - w]) == 2 * w - 1
+    steady = (m0 <= PARTNER_MAX_M) & (s0 <= RIGID_M + RIGID_SHARE * m0)
+    steady &= s1 <= RIGID_M + RIGID_SHARE * m1
+    steady &= np.isfinite(m0) & np.isfinite(m1)
+    scale = np.sqrt(s0**2 + s1**2 + (NOISE_M + RIGID_SHARE * np.nan_to_num(m0)) ** 2)
+    z = np.where(steady, np.abs(m1 - m0) / scale, np.nan)
+    n_steady = steady.sum(axis=1)
+    take = np.minimum(np.maximum(MIN_PARTNERS, (3 * n_steady + 3) // 4), z.shape[1])
+
+    def trimmed_mean(v: F8) -> F8:  # of the best three quarters, as link_cost
+        cum = np.cumsum(np.nan_to_num(np.sort(v, axis=1)), axis=1)  # NaN sort last
+        return np.asarray(cum[np.arange(len(v)), take - 1] / take)
+
+    ok = (n_steady >= MIN_PARTNERS) & run
+    score = np.where(ok, trimmed_mean(np.minimum(z, Z_CAP) ** 2), 0.0)
+    hit = score > GOOD_COST  # a place to decide again: the decision is stricter
+    if not hit.any():
+        return np.zeros(0, np.int64), np.zeros(0)
+    # One frame a run of hits: its peak, by the votes uncapped (capped ones tie
+    # either side of the frame where both windows are pure).
+    peak = trimmed_mean(z**2)
+    idx = np.flatnonzero(hit)
+    groups = np.split(idx, np.flatnonzero(np.diff(idx) > w) + 1)
+    best = [g[np.argmax(peak[g])] for g in groups]
+    return np.asarray(rows[i[best]], np.int64), np.asarray(peak[best])
+
+
 def plan_rejoins(
     pos: F8, good: B1, present: B1, frame_rate: float, reach_s: float, confirm: tuple[B1, int, int]
 ) -> RejoinPlan:
@@ -433,7 +541,7 @@ def plan_rejoins(
     never three): a contradicted return is a track of its own only when it
     has them, as a new track must, and is dropped otherwise.
     """
-    pieces = Pieces.of(good, present)
+    pieces = Pieces.of(good, present, find_breaks(pos, good, frame_rate))
     w = int(np.clip(round(WINDOW_S * frame_rate), *WINDOW_FRAMES))
     reach = max(1, int(round(reach_s * frame_rate)))
     planner = _Planner(pos, good, pieces, w, reach, float(frame_rate))

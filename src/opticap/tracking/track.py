@@ -482,6 +482,13 @@ class Tracker:
         return m
 
     # ------------------------------------------------------------------ the result
+    def _rejoin_plan(self, pos: F8, st: U1, ncam: I2) -> RejoinPlan:
+        """The identities of the take's returns by its geometry (:mod:`.rejoin`)."""
+        good = (st == Status.MEASURED) & (ncam >= 2)
+        confirm = (good & (ncam >= 3), self.confirm_frames, self.confirm_two_frames)
+        present = st != Status.MISSING
+        return plan_rejoins(pos, good, present, self.frame_rate, self.settings.rejoin_s, confirm)
+
     def result(self, first_frame: int, n_frames: int) -> Trajectories:
         """The trajectories of every confirmed track, frames ``first_frame .. + n_frames``.
 
@@ -574,11 +581,7 @@ class Tracker:
         ambiguities = [a.as_dict() for a in self.ambiguities]
         rejoined: list[dict[str, Any]] = []
         if self.settings.rejoin_s > 0 and M:
-            good = (st == Status.MEASURED) & (ncam >= 2)
-            confirm = (good & (ncam >= 3), self.confirm_frames, self.confirm_two_frames)
-            plan = plan_rejoins(
-                pos, good, st != Status.MISSING, self.frame_rate, self.settings.rejoin_s, confirm
-            )
+            plan = self._rejoin_plan(pos, st, ncam)
             if plan.changed or plan.undecidable:
                 names, rejoined, ambiguities = _rejoin_records(
                     plan, names, ambiguities, first_frame, self.next_id
