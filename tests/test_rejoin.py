@@ -117,7 +117,7 @@ def test_a_swap_without_a_gap_is_found_and_undone() -> None:
     pieces += [(1, 1, 0, 200), (1, 2, 200, 400), (2, 2, 0, 200), (2, 1, 200, 400)]
     pos = _columns(truth, pieces)
     good = np.isfinite(pos[..., 0])
-    breaks = find_breaks(pos, good, 100.0)
+    breaks, _ = find_breaks(pos, good, 100.0)
     # The two, at the frame they traded (their neighbours see two partners move: a
     # place to decide again, where they keep their tracks).
     assert breaks[1].tolist() == [200] and breaks[2].tolist() == [200]

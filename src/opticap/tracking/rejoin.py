@@ -29,7 +29,7 @@ Z_CAP)^2`` over the best three quarters of at least ``MIN_PARTNERS`` partners
 does not decide alone).
 
 **Decisions.** A return the tracker gave a track stays there unless its
-partners contradict it (cost over ``BAD_COST``), or fit it loosely (over
+partners contradict it (cost over ``KEEP_COST``), or fit it loosely (over
 ``GOOD_COST``) and another chain clearly better (separated, as below). A
 piece without a track (a new track), or taken off its own, goes to the chain
 that fits it (cost under ``GOOD_COST``) when every other choice, for it and
@@ -74,6 +74,11 @@ Z_CAP = 6.0
 GOOD_COST = 4.0
 #: ... of at least this one contradicts (rms ``z`` 4).
 BAD_COST = 16.0
+#: A return stays on the tracker's track at a cost up to this. 8 (rms ``z``
+#: 2.8) on the test bed's 28 observation takes: unflagged swaps 296 -> 287,
+#: fragments 754 -> 797; but a neighbour of two markers that trade places
+#: then leaves its track too, and the pair's own evidence goes with it.
+KEEP_COST = BAD_COST
 #: A fit is separated when every rival costs this many times as much ...
 SEPARATION = 4.0
 #: The window of measured frames either side of a return: this long, ...
@@ -165,10 +170,12 @@ class RejoinPlan:
     joined: list[tuple[int, int, int]] = field(default_factory=list)
     undecidable: list[tuple[int, int, list[int]]] = field(default_factory=list)
     dropped: list[tuple[int, int, int]] = field(default_factory=list)
+    left_out: B1 | None = None  # (F, M) samples at a break that fit neither side
 
     @property
     def changed(self) -> bool:
-        return bool(np.any(self.chain != self.pieces.column))
+        left_out = self.left_out is not None and bool(self.left_out.any())
+        return left_out or bool(np.any(self.chain != self.pieces.column))
 
 
 def _tail_rows(pieces: Pieces, good: B1, p: int, w: int) -> I8:
@@ -373,7 +380,7 @@ class _Planner:
         if own < 0 or not 0 <= self.chain_end[own] < t:
             return False
         c = self.costs(p, np.array([own]))[0]
-        if c > BAD_COST:
+        if c > KEEP_COST:
             return False
         if c > GOOD_COST:
             others = self.costs(p, self.candidates(p, t))
@@ -438,7 +445,7 @@ SNAP_M = 0.15
 SNAP_FRAMES = 2
 
 
-def find_breaks(pos: F8, good: B1, frame_rate: float) -> dict[int, I8]:
+def find_breaks(pos: F8, good: B1, frame_rate: float) -> tuple[dict[int, I8], B1]:
     """Frames where a track's distances to its steady neighbours all change at
     once while it is measured throughout: where the tracker moved it onto
     another marker without a gap (a swap). Per column, the frames (each the
@@ -448,11 +455,14 @@ def find_breaks(pos: F8, good: B1, frame_rate: float) -> dict[int, I8]:
 
     A break found is a place to decide again, not a decision: the piece it
     starts keeps its track unless the long windows of the decision contradict it.
+    Also returned: the samples at a break that fit neither side (``_sharpen``),
+    to be left out.
     """
     w = int(np.clip(round(BREAK_S * frame_rate), *BREAK_FRAMES))
     n_cols = good.shape[1]
     out: dict[int, I8] = {}
     found: list[tuple[float, int, int]] = []  # (peak, frame, column)
+    drop = np.zeros(good.shape, bool)
     for c in range(n_cols):
         rows = np.flatnonzero(good[:, c])
         if len(rows) < 2 * w + 1:
@@ -468,8 +478,9 @@ def find_breaks(pos: F8, good: B1, frame_rate: float) -> dict[int, I8]:
         if len(near) < MIN_PARTNERS:
             continue
         near = near[np.argsort(typical[near])][:BREAK_PARTNERS]
-        frames, peaks = _break_frames(d[:, near], rows, w)
+        frames, peaks, ghosts = _break_frames(d[:, near], rows, w)
         found += [(float(v), int(f), c) for f, v in zip(frames, peaks, strict=True)]
+        drop[ghosts, c] = True
     # Two tracks that traded markers break together: the weaker of two breaks
     # within SNAP_FRAMES of each other, on tracks this near, moves to the other's frame.
     taken: list[tuple[int, int]] = []
@@ -483,13 +494,13 @@ def find_breaks(pos: F8, good: B1, frame_rate: float) -> dict[int, I8]:
     for f, c in taken:
         out.setdefault(c, np.zeros(0, np.int64))
         out[c] = np.union1d(out[c], [f]).astype(np.int64)
-    return out
+    return out, drop
 
 
-def _break_frames(d: F8, rows: I8, w: int) -> tuple[I8, F8]:
+def _break_frames(d: F8, rows: I8, w: int) -> tuple[I8, F8, I8]:
     """The frames of ``rows`` (consecutive runs) where the partners' distances
     ``d`` (len(rows), Q) in the ``w`` rows after differ from the ``w`` before,
-    and the peak of each."""
+    the peak of each, and the frames of samples at a break that fit neither side."""
     from numpy.lib.stride_tricks import sliding_window_view
 
     n = len(rows)
@@ -518,14 +529,52 @@ def _break_frames(d: F8, rows: I8, w: int) -> tuple[I8, F8]:
     score = np.where(ok, trimmed_mean(np.minimum(z, Z_CAP) ** 2), 0.0)
     hit = score > GOOD_COST  # a place to decide again: the decision is stricter
     if not hit.any():
-        return np.zeros(0, np.int64), np.zeros(0)
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
     # One frame a run of hits: its peak, by the votes uncapped (capped ones tie
     # either side of the frame where both windows are pure).
     peak = trimmed_mean(z**2)
     idx = np.flatnonzero(hit)
     groups = np.split(idx, np.flatnonzero(np.diff(idx) > w) + 1)
-    best = [g[np.argmax(peak[g])] for g in groups]
-    return np.asarray(rows[i[best]], np.int64), np.asarray(peak[best])
+    best = [int(i[g[np.argmax(peak[g])]]) for g in groups]
+    cuts, ghosts = zip(*(_sharpen(d, rows, b, w) for b in best), strict=True)
+    return (
+        np.asarray(rows[list(cuts)], np.int64),
+        np.asarray(peak[np.asarray(best) - w]),
+        np.concatenate([rows[g] for g in ghosts]).astype(np.int64),
+    )
+
+
+def _sharpen(d: F8, rows: I8, b: int, w: int) -> tuple[int, I8]:
+    """A break found before row ``b``, placed exactly: each row near it is
+    judged by the partners' distances away from it on either side (``w`` rows
+    beyond the ``w`` either side, where the run has them); the break goes
+    before the first row of the after side that follows the last of the before
+    side, and the rows between, that fit neither (a merged blob's midpoint, a
+    ghost for a frame or two), are returned to be left out."""
+    n = len(rows)
+    lo0, lo1 = (b - 2 * w, b - w) if b - 2 * w >= 0 else (max(0, b - w), b)
+    hi0, hi1 = (b + w, b + 2 * w) if b + 2 * w <= n else (b, min(n, b + w))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        m0, m1 = np.nanmedian(d[lo0:lo1], axis=0), np.nanmedian(d[hi0:hi1], axis=0)
+        s0 = 1.4826 * np.nanmedian(np.abs(d[lo0:lo1] - m0), axis=0)
+        s1 = 1.4826 * np.nanmedian(np.abs(d[hi0:hi1] - m1), axis=0)
+        steady = (s0 <= RIGID_M + RIGID_SHARE * m0) & (s1 <= RIGID_M + RIGID_SHARE * m1)
+        steady &= np.abs(m1 - m0) > 3 * (NOISE_M + RIGID_SHARE * m0)  # partners that tell
+        if int(steady.sum()) < MIN_PARTNERS:
+            return b, np.zeros(0, np.int64)
+        near = np.arange(max(0, b - w), min(n, b + w))
+        tol = NOISE_M + RIGID_SHARE * m0[steady]
+        e0 = np.nanmedian(np.abs(d[near][:, steady] - m0[steady]) / (tol + s0[steady]), axis=1)
+        e1 = np.nanmedian(np.abs(d[near][:, steady] - m1[steady]) / (tol + s1[steady]), axis=1)
+    side = np.where((e0 < 3) & (e0 < e1), 0, np.where((e1 < 3) & (e1 < e0), 1, -1))
+    before = np.flatnonzero(side == 0)
+    last0 = int(before[-1]) if len(before) else -1
+    after = np.flatnonzero((side == 1) & (np.arange(len(near)) > last0))
+    if not len(after):
+        return b, np.zeros(0, np.int64)
+    first1 = int(after[0])
+    return int(near[first1]), np.asarray(near[last0 + 1 : first1], np.int64)
 
 
 def plan_rejoins(
@@ -541,7 +590,9 @@ def plan_rejoins(
     never three): a contradicted return is a track of its own only when it
     has them, as a new track must, and is dropped otherwise.
     """
-    pieces = Pieces.of(good, present, find_breaks(pos, good, frame_rate))
+    cuts, drop = find_breaks(pos, good, frame_rate)
+    good, present = good & ~drop, present & ~drop
+    pieces = Pieces.of(good, present, cuts)
     w = int(np.clip(round(WINDOW_S * frame_rate), *WINDOW_FRAMES))
     reach = max(1, int(round(reach_s * frame_rate)))
     planner = _Planner(pos, good, pieces, w, reach, float(frame_rate))
@@ -552,6 +603,15 @@ def plan_rejoins(
         if len(group):
             planner.frame(int(pieces.first[group[0]]), group)
     plan = planner.plan
+    # The samples that fit neither side of a break go only where the identity
+    # changed there: at a break that kept its track they are its marker's.
+    moved = (pieces.prev >= 0) & (plan.chain != plan.chain[np.maximum(pieces.prev, 0)])
+    left_out = np.zeros_like(drop)
+    for q in np.flatnonzero(moved & (pieces.prev >= 0)).tolist():
+        c, start = int(pieces.column[q]), int(pieces.first[q])
+        near = slice(max(0, start - 2 * SNAP_FRAMES - BREAK_FRAMES[1]), start + BREAK_FRAMES[1])
+        left_out[near, c] = drop[near, c]
+    plan.left_out = left_out
     wide, n_confirm, n_confirm_two = confirm
     for x in range(good.shape[1], plan.n_chains):
         mine = np.flatnonzero(plan.chain == x)
@@ -578,8 +638,13 @@ def apply_plan(plan: RejoinPlan, columns: list[NDArray[Any]]) -> list[NDArray[An
         b = np.zeros((a.shape[0], len(used), *a.shape[2:]), a.dtype)
         if np.issubdtype(a.dtype, np.floating):
             b[:] = np.nan
+        fill = np.nan if np.issubdtype(a.dtype, np.floating) else 0
         for p in np.flatnonzero(plan.chain >= 0).tolist():
-            lo, hi = int(pcs.lo[p]), int(pcs.hi[p])
-            b[lo:hi, out_col[plan.chain[p]]] = a[lo:hi, pcs.column[p]]
+            lo, hi, c = int(pcs.lo[p]), int(pcs.hi[p]), int(pcs.column[p])
+            segment = a[lo:hi, c]
+            if plan.left_out is not None and plan.left_out[lo:hi, c].any():
+                segment = segment.copy()
+                segment[plan.left_out[lo:hi, c]] = fill
+            b[lo:hi, out_col[plan.chain[p]]] = segment
         out.append(b)
     return out
