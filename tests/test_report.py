@@ -243,10 +243,12 @@ def test_output_commands_on_the_rendered_take(rendered: tuple[Rig, Blobs], tmp_p
     }  # fmt: skip
     assert done["record"] == "out/walk.json" and done["markers"] == tracks.n_markers
     record = json.loads((tmp_path / "out" / "walk.json").read_text())
-    assert record["quality"]["warnings"] == [] and record["c3d_camera_mask_cameras"] == list(
-        rig.names
-    )
-    assert done["warnings"] == []
+    # The take's first frames (25 fps, feet in swing) hold the tracker's swaps
+    # that the geometry finds and flags: the only warning.
+    warned = record["quality"]["warnings"]
+    assert all("undecidable re-identification" in w for w in warned), warned
+    assert record["c3d_camera_mask_cameras"] == list(rig.names)
+    assert done["warnings"] == warned
     run = opticap("report", "tracks.npz", "--out", "report", *common, "--json")
     assert printed(run)["html"] == "report/report.html"
     assert (tmp_path / "report" / "report.html").stat().st_size > 10_000
