@@ -231,9 +231,10 @@ def _distances(
 
 
 def _group_medians(values: F8, group: I8, counts: I8) -> F8:
-    """The median of ``values`` in each group (``group``: 0 .. len(counts) - 1)."""
-    order = np.lexsort((values, group))
-    v = values[order]
+    """The median of ``values`` (``0 <= values < 1``: metres within a partner's
+    reach) in each group (``group``: 0 .. len(counts) - 1): one sort of
+    ``2 group + value``."""
+    v = np.sort(2.0 * group + values) - 2.0 * np.repeat(np.arange(len(counts)), counts)
     start = np.r_[0, np.cumsum(counts)[:-1]]
     lo = start + (counts - 1) // 2
     hi = start + counts // 2
@@ -501,16 +502,20 @@ def _break_frames(d: F8, rows: I8, w: int) -> tuple[I8, F8, I8]:
     """The frames of ``rows`` (consecutive runs) where the partners' distances
     ``d`` (len(rows), Q) in the ``w`` rows after differ from the ``w`` before,
     the peak of each, and the frames of samples at a break that fit neither side."""
-    from numpy.lib.stride_tricks import sliding_window_view
-
     n = len(rows)
-    win = sliding_window_view(d, w, axis=0)  # (n - w + 1, Q, w): rows i .. i + w - 1
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        med = np.nanmedian(win, axis=-1)
-        mad = 1.4826 * np.nanmedian(np.abs(win - med[..., None]), axis=-1)
+    # Means and spreads of every window of w rows (running sums: the medians of
+    # _sharpen, robust and slower, only where a break is found).
+    ok = np.isfinite(d)
+    v = np.where(ok, d, 0.0)
+    zero = np.zeros((1, d.shape[1]))
+    c0, c1, c2 = (np.concatenate([zero, np.cumsum(x, axis=0)]) for x in (ok, v, v * v))
+    with np.errstate(all="ignore"):
+        k = c0[w:] - c0[:-w]  # (n - w + 1, Q): window rows i .. i + w - 1
+        mean = (c1[w:] - c1[:-w]) / k
+        sd = np.sqrt(np.maximum((c2[w:] - c2[:-w]) / k - mean**2, 0.0) * k / np.maximum(k - 1, 1))
+        mean[k < w - 1] = np.nan  # windows missing more than a sample
     i = np.arange(w, n - w + 1)  # a break before row i: before = i - w .. i - 1, after = i ..
-    m0, s0, m1, s1 = med[i - w], mad[i - w], med[i], mad[i]
+    m0, s0, m1, s1 = mean[i - w], sd[i - w], mean[i], sd[i]
     # The windows must be runs of consecutive frames.
     run = (rows[i + w - 1] - rows[i - w]) == 2 * w - 1
     steady = (m0 <= PARTNER_MAX_M) & (s0 <= RIGID_M + RIGID_SHARE * m0)
