@@ -53,6 +53,8 @@ marker set (the synth's body model needs its markers); other sets' markers hide
 only each other, so their geometric limit is higher than a real body's.
 
 **Scores** (with the true rig: calibration is measured elsewhere), per take,
+of the tracks an export holds (the strays, ghosts and static ones,
+:func:`~opticap.tracking.strays.find_strays`, left out; ``strays`` counts them),
 against the truth markers seen by two or more cameras (the *geometric limit*,
 from the truth and the occluders; ``limit`` is its share of the valid truth):
 ``found`` (share of the limit within 15 mm), ``swaps`` (an output track that
@@ -99,6 +101,7 @@ from opticap.model.trajectories import Status, Trajectories  # noqa: E402
 from opticap.synth.motion import CMU_BODY_MARKERS, MotionSampler, place_in_volume  # noqa: E402
 from opticap.synth.observe import ObservationModel, observe  # noqa: E402
 from opticap.synth.rigs import ring_rig  # noqa: E402
+from opticap.tracking.strays import find_strays  # noqa: E402
 from opticap.tracking.track import track_take  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
@@ -593,6 +596,11 @@ def score_take(spec: TakeSpec, take: TakeInput) -> dict[str, Any]:
     t0 = time.perf_counter()
     tracks = track_take(take.blobs, take.rig, take.fps)
     seconds_track = time.perf_counter() - t0
+    # What the exports hold: the strays (ghosts, static) are left out.
+    strays = find_strays(tracks, spec.n_cameras)
+    gone = {s.track for s in strays}
+    if gone and len(gone) < tracks.n_markers:
+        tracks = tracks.select_markers([m for m in tracks.marker_ids if m not in gone])
     truth = take.truth
     score = evaluate_trajectories(tracks, truth, expected=take.seen)
     ambiguities = tracks.metadata.get("ambiguities", [])
@@ -618,6 +626,7 @@ def score_take(spec: TakeSpec, take: TakeInput) -> dict[str, Any]:
         "frames": truth.n_frames,
         "truth_markers": truth.n_markers,
         "tracks": tracks.n_markers,
+        "strays": len(gone),
         "limit": round(float(take.seen.sum() / max(valid.sum(), 1)), 4),
         "found": round(float(score.completeness), 4),
         "swaps": int(score.n_swaps),

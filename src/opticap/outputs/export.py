@@ -38,6 +38,7 @@ from opticap.io.trc import write_trc
 from opticap.model.rig import Rig
 from opticap.model.trajectories import Trajectories
 from opticap.progress import ProgressCallback
+from opticap.tracking.strays import Stray, find_strays
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -73,6 +74,10 @@ class ExportSettings:
     trc_units : {"mm", "m"}
     csv_units : {"m", "mm"}
         Units of both CSV files, which keep the world's axes.
+    strays : {"leave_out", "include"}
+        Unlabelled tracks that are no marker of the subject, ghosts and static
+        strays (:func:`opticap.tracking.strays.find_strays`), are left out of
+        the files, or written with the rest. The JSON record lists them either way.
     """
 
     formats: tuple[str, ...] = EXPORT_FORMATS
@@ -80,6 +85,7 @@ class ExportSettings:
     trc_up: str = "y"
     trc_units: str = "mm"
     csv_units: str = "m"
+    strays: str = "leave_out"
 
     def __post_init__(self) -> None:
         formats = tuple(self.formats)
@@ -92,6 +98,8 @@ class ExportSettings:
         for name in ("c3d_up", "trc_up"):
             if getattr(self, name) not in UP_AXES:
                 raise OpticapError(f"{name}: {getattr(self, name)!r} is not one of x, y, z")
+        if self.strays not in ("leave_out", "include"):
+            raise OpticapError(f"strays: {self.strays!r} is not 'leave_out' or 'include'")
         if self.trc_units not in ("mm", "m") or self.csv_units not in ("mm", "m"):
             raise OpticapError(f"units must be 'mm' or 'm' (trc {self.trc_units!r}, csv "
                                f"{self.csv_units!r})")  # fmt: skip
@@ -145,7 +153,8 @@ def export_trajectories(
     Parameters
     ----------
     traj : Trajectories
-        Labelled or not; every column is written.
+        Labelled or not; every column is written but the strays
+        (``settings.strays``).
     folder : path
         Created if absent.
     name : str
@@ -184,6 +193,8 @@ def export_trajectories(
     except OSError as exc:
         raise OpticapError(f"{folder}: cannot create the folder ({exc.strerror})") from None
     world_up = np.asarray(rig.world.up if rig is not None else (0.0, 0.0, 1.0), dtype=float)
+    strays = find_strays(traj, len(rig.names) if rig is not None else 3)
+    written, camera_masks = _without_strays(traj, strays, settings, camera_masks)
     files: dict[str, Path] = {}
     for k, fmt in enumerate(settings.formats):
         if progress is not None:
@@ -191,16 +202,16 @@ def export_trajectories(
         path = folder / f"{name}{_SUFFIX[fmt]}"
         if fmt == "c3d":
             files[fmt] = write_c3d(
-                path, traj, up=settings.c3d_up, world_up=world_up, camera_masks=camera_masks
+                path, written, up=settings.c3d_up, world_up=world_up, camera_masks=camera_masks
             )
         elif fmt == "trc":
             files[fmt] = write_trc(
-                path, traj, up=settings.trc_up, world_up=world_up, units=settings.trc_units
+                path, written, up=settings.trc_up, world_up=world_up, units=settings.trc_units
             )
         elif fmt == "csv":
-            files[fmt] = traj.to_csv(path, units=settings.csv_units)
+            files[fmt] = written.to_csv(path, units=settings.csv_units)
         else:
-            files[fmt] = traj.to_wide_csv(path, units=settings.csv_units)
+            files[fmt] = written.to_wide_csv(path, units=settings.csv_units)
     axes = {
         "world_up": world_up.tolist(),
         "c3d_up": settings.c3d_up,
@@ -228,6 +239,8 @@ def export_trajectories(
         "duration_s": traj.n_frames / traj.frame_rate,
         "samples": traj.count_by_status(),
         "markers": _marker_record(traj),
+        "strays": [s.as_dict() for s in strays],
+        "strays_written": settings.strays == "include",
         "c3d_camera_mask_cameras": list(rig.names[:7]) if rig is not None else [],
         "rig": _rig_record(rig) if rig is not None else None,
         "export_settings": asdict(settings),
@@ -240,6 +253,19 @@ def export_trajectories(
     if progress is not None:
         progress("export", len(settings.formats) + 1, len(settings.formats) + 1)
     return Exported(files=files, record=record_path)
+
+
+def _without_strays(
+    traj: Trajectories, strays: list[Stray], settings: ExportSettings, masks: ArrayLike | None
+) -> tuple[Trajectories, ArrayLike | None]:
+    """The columns to write, and their camera masks: the strays left out unless
+    ``settings.strays`` includes them (or nothing else is left)."""
+    if not strays or settings.strays == "include" or len(strays) >= traj.n_markers:
+        return traj, masks
+    gone = {s.track for s in strays}
+    keep = np.array([m not in gone for m in traj.marker_ids])
+    written = traj.select_markers([m for m, k in zip(traj.marker_ids, keep, strict=True) if k])
+    return written, (np.asarray(masks)[:, keep] if masks is not None else None)
 
 
 def export_formats(text: Sequence[str] | str) -> tuple[str, ...]:
