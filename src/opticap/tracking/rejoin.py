@@ -8,8 +8,12 @@ same segment whatever the motion, and the take itself says which pairs those
 are: this pass, over the finished take, re-decides every return by them.
 
 **Pieces.** Every track is cut where its samples of two cameras or more stop
-for a frame or more; each piece is one run of them (the samples of one camera
-and the coasted ones between two runs go with the earlier). The tracker's
+for a frame or more, and where, measured throughout, its distances to its
+steady neighbours all change at once (a *break*, :func:`find_breaks`: the
+tracker moved it onto another marker without a gap); each piece is one run
+of them (the samples of one camera and the coasted ones between two runs go
+with the earlier; the samples at a break that fit neither side, a merged
+blob's midpoint, are left out where the identity changes there). The tracker's
 identity chains the pieces of a track; here, in the order the pieces start,
 each piece either continues the chain the tracker put it on, joins the chain
 of a marker that is away then, or begins a chain of its own.
