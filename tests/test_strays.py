@@ -6,7 +6,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from opticap.errors import OpticapError
 from opticap.model.trajectories import Trajectories
 from opticap.outputs.export import ExportSettings, export_trajectories
 from opticap.tracking.strays import find_strays
@@ -71,3 +73,8 @@ def test_exports_leave_the_strays_out_and_the_record_lists_them(tmp_path: Path) 
     kept = ExportSettings(formats=("csv-wide",), strays="include")
     done = export_trajectories(traj, tmp_path / "b", settings=kept)
     assert "T0006" in done.files["csv-wide"].read_text().splitlines()[0]
+
+
+def test_the_strays_setting_is_checked() -> None:
+    with pytest.raises(OpticapError, match="strays"):
+        ExportSettings(strays="drop")

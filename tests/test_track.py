@@ -396,6 +396,8 @@ def test_settings_are_checked() -> None:
         TrackSettings(stitch_m=0.0)
     with pytest.raises(ValueError, match="second_image_m"):
         TrackSettings(second_image_m=float("nan"))
+    with pytest.raises(ValueError, match="rejoin_s"):
+        TrackSettings(rejoin_s=-1.0)
 
 
 @pytest.mark.parametrize(
