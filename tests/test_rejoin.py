@@ -48,7 +48,9 @@ def test_a_new_track_after_a_long_gap_joins_the_marker_it_is() -> None:
     pos = _columns(truth, pieces)
     good = np.isfinite(pos[..., 0])
     plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
-    (out,) = apply_plan(plan, [pos])
+    table = [pos]
+    apply_plan(plan, table)
+    (out,) = table
     assert out.shape[1] == 6
     np.testing.assert_allclose(out[250:, 1], truth[250:, 1])
     assert [(t, x) for t, x, _ in plan.joined] == [(250, 1)]
@@ -64,7 +66,9 @@ def test_a_return_on_another_markers_track_is_taken_off_it() -> None:
     pos = _columns(truth, pieces)
     good = np.isfinite(pos[..., 0])
     plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
-    (out,) = apply_plan(plan, [pos])
+    table = [pos]
+    apply_plan(plan, table)
+    (out,) = table
     assert out.shape[1] == 6
     for m in range(6):  # every column holds one marker, before and after the gaps
         rows = np.isfinite(out[:, m, 0])
@@ -122,6 +126,8 @@ def test_a_swap_without_a_gap_is_found_and_undone() -> None:
     # place to decide again, where they keep their tracks).
     assert breaks[1].tolist() == [200] and breaks[2].tolist() == [200]
     plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
-    (out,) = apply_plan(plan, [pos])
+    table = [pos]
+    apply_plan(plan, table)
+    (out,) = table
     assert out.shape[1] == 6
     np.testing.assert_allclose(out, truth)

@@ -635,25 +635,27 @@ def plan_rejoins(
     return plan
 
 
-def apply_plan(plan: RejoinPlan, columns: list[NDArray[Any]]) -> list[NDArray[Any]]:
-    """The (F, M, ...) arrays re-arranged to one column per non-empty chain, in
-    chain order, the dropped pieces left out (NaN or 0 where nothing is)."""
+def apply_plan(plan: RejoinPlan, columns: list[NDArray[Any]]) -> None:
+    """The (F, M, ...) arrays of ``columns`` re-arranged to one column per
+    non-empty chain, in chain order, the dropped pieces and the samples left
+    out missing (NaN or 0). In place of the list's items, one at a time: with
+    no other reference to them, a long take's table is held once and one of
+    its arrays twice."""
     pcs = plan.pieces
     used = np.unique(plan.chain[plan.chain >= 0])
     out_col = np.full(plan.n_chains, -1, np.int64)
     out_col[used] = np.arange(len(used))
-    out = []
-    for a in columns:
-        b = np.zeros((a.shape[0], len(used), *a.shape[2:]), a.dtype)
-        if np.issubdtype(a.dtype, np.floating):
-            b[:] = np.nan
+    kept = np.flatnonzero(plan.chain >= 0).tolist()
+    for i in range(len(columns)):
+        a = columns[i]
         fill = np.nan if np.issubdtype(a.dtype, np.floating) else 0
-        for p in np.flatnonzero(plan.chain >= 0).tolist():
+        b = np.full((a.shape[0], len(used), *a.shape[2:]), fill, a.dtype)
+        for p in kept:
             lo, hi, c = int(pcs.lo[p]), int(pcs.hi[p]), int(pcs.column[p])
             segment = a[lo:hi, c]
             if plan.left_out is not None and plan.left_out[lo:hi, c].any():
                 segment = segment.copy()
                 segment[plan.left_out[lo:hi, c]] = fill
             b[lo:hi, out_col[plan.chain[p]]] = segment
-        out.append(b)
-    return out
+        del a
+        columns[i] = b  # the old array goes here, unless held elsewhere

@@ -576,6 +576,7 @@ class Tracker:
             # Joined columns dropped in place: a long take's table is not copied.
             for column in (pos, st, ncam, res, res_mm):
                 _drop_columns(column, keep)
+            del column  # no reference left beside the table's own
             ids_sorted = ids_sorted[keep]
         names = [track_id(int(i)) for i in ids_sorted]
         ambiguities = [a.as_dict() for a in self.ambiguities]
@@ -587,7 +588,11 @@ class Tracker:
                     plan, names, ambiguities, first_frame, self.next_id
                 )
             if plan.changed:
-                pos, st, res, res_mm, ncam = apply_plan(plan, [pos, st, res, res_mm, ncam])
+                table: list[NDArray[Any]] = [pos, st, res, res_mm, ncam]
+                del pos, st, res, res_mm, ncam  # apply_plan replaces them one at a time
+                apply_plan(plan, table)
+                pos, st, res, res_mm, ncam = table
+                del table
         for column in (pos, st, res, res_mm, ncam):
             column.setflags(write=False)  # handed over, not copied
         return Trajectories(
