@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from opticap.tracking.rejoin import apply_plan, find_breaks, plan_rejoins
 from opticap.tracking.track import TrackSettings, track_take
@@ -131,3 +132,18 @@ def test_a_swap_without_a_gap_is_found_and_undone() -> None:
     (out,) = table
     assert out.shape[1] == 6
     np.testing.assert_allclose(out, truth)
+
+
+def test_breaks_are_found_the_same_a_block_at_a_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    from opticap.tracking import rejoin
+
+    truth = _walking_cluster()
+    pieces = [(c, c, 0, 400) for c in (0, 3, 4, 5)]
+    pieces += [(1, 1, 0, 200), (1, 2, 200, 400), (2, 2, 0, 200), (2, 1, 200, 400)]
+    pos = _columns(truth, pieces)
+    good = np.isfinite(pos[..., 0])
+    whole, drop = find_breaks(pos, good, 100.0)
+    monkeypatch.setattr(rejoin, "BREAK_BLOCK", 37)
+    blocks, drop_blocks = find_breaks(pos, good, 100.0)
+    assert {c: v.tolist() for c, v in blocks.items()} == {c: v.tolist() for c, v in whole.items()}
+    np.testing.assert_array_equal(drop_blocks, drop)

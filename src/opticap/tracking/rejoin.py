@@ -445,6 +445,8 @@ BREAK_S = 0.1
 BREAK_FRAMES = (3, 12)
 #: Partners a column's break is judged by, the nearest ones.
 BREAK_PARTNERS = 12
+#: A column's frames are searched for breaks this many at a time.
+BREAK_BLOCK = 20_000
 #: Breaks of two tracks this near (metres) and this close in frames are one.
 SNAP_M = 0.15
 SNAP_FRAMES = 2
@@ -472,20 +474,25 @@ def find_breaks(pos: F8, good: B1, frame_rate: float) -> tuple[dict[int, I8], B1
         rows = np.flatnonzero(good[:, c])
         if len(rows) < 2 * w + 1:
             continue
-        # The run's rows only: a break inside a run of consecutive good frames.
-        d = np.linalg.norm(pos[rows] - pos[rows, c][:, None, :], axis=-1)
-        d[~good[rows]] = np.nan
-        d[:, c] = np.nan
+        # Its usual neighbours, from a few hundred of its frames.
+        some = rows[:: max(1, len(rows) // 200)]
+        d = _distances_to(pos, good, some, c, np.arange(n_cols))
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # columns never seen with it
-            typical = np.nanmedian(d[:: max(1, len(rows) // 200)], axis=0)
+            typical = np.nanmedian(d, axis=0)
         near = np.flatnonzero(np.nan_to_num(typical, nan=np.inf) <= PARTNER_MAX_M)
         if len(near) < MIN_PARTNERS:
             continue
         near = near[np.argsort(typical[near])][:BREAK_PARTNERS]
-        frames, peaks, ghosts = _break_frames(d[:, near], rows, w)
-        found += [(float(v), int(f), c) for f, v in zip(frames, peaks, strict=True)]
-        drop[ghosts, c] = True
+        # Its rows a block at a time (a long take's distances are never all held),
+        # each block with the 2 w rows either side a break there is judged by.
+        for lo in range(0, len(rows), BREAK_BLOCK):
+            at = np.arange(max(0, lo - 2 * w), min(len(rows), lo + BREAK_BLOCK + 2 * w))
+            d = _distances_to(pos, good, rows[at], c, near)
+            frames, peaks, ghosts = _break_frames(d, rows[at], w)
+            mine = (frames >= rows[lo]) & (frames <= rows[min(lo + BREAK_BLOCK, len(rows)) - 1])
+            found += [(float(v), int(f), c) for f, v in zip(frames[mine], peaks[mine], strict=True)]
+            drop[ghosts, c] = True
     # Two tracks that traded markers break together: the weaker of two breaks
     # within SNAP_FRAMES of each other, on tracks this near, moves to the other's frame.
     taken: list[tuple[int, int]] = []
@@ -500,6 +507,15 @@ def find_breaks(pos: F8, good: B1, frame_rate: float) -> tuple[dict[int, I8], B1
         out.setdefault(c, np.zeros(0, np.int64))
         out[c] = np.union1d(out[c], [f]).astype(np.int64)
     return out, drop
+
+
+def _distances_to(pos: F8, good: B1, rows: I8, c: int, cols: I8) -> F8:
+    """(len(rows), len(cols)): column ``c``'s distance to ``cols`` at ``rows``;
+    NaN where either has no two-camera sample, or for ``c`` itself."""
+    d = np.linalg.norm(pos[rows][:, cols] - pos[rows, c][:, None, :], axis=-1)
+    d[~good[rows][:, cols]] = np.nan
+    d[:, cols == c] = np.nan
+    return np.asarray(d)
 
 
 def _break_frames(d: F8, rows: I8, w: int) -> tuple[I8, F8, I8]:
