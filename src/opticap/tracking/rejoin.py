@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -207,14 +208,16 @@ def _head_rows(pieces: Pieces, good: B1, chain: list[int], w: int) -> tuple[I8, 
 
 
 def _distances(
-    pos: F8, lab: NDArray[Any], rows: I8, cols: I8, skip: tuple[int, ...]
+    pos: F8, labels: Callable[[I8, I8], NDArray[Any]], rows: I8, cols: I8, skip: tuple[int, ...]
 ) -> tuple[I8, F8, F8]:
-    """Per chain seen in ``rows`` (``lab``: the chain of each sample there, -1
-    for none; ``skip`` left out): the median of its distance from the samples
+    """Per chain seen in ``rows`` (``labels(rows, columns)``: the chain of each
+    sample there, -1 for none; ``skip`` left out): the median of its distance from the samples
     at ``rows, cols`` and the spread (1.4826 median absolute deviations: a
     real take's odd sample, a marker knocked or a blob merged for a frame,
     does not make a rigid pair look loose), where it has three samples."""
-    d = np.linalg.norm(pos[rows] - pos[rows, cols][:, None, :], axis=-1)
+    others = _near_columns(pos, rows, cols)
+    d = np.linalg.norm(pos[rows][:, others] - pos[rows, cols][:, None, :], axis=-1)
+    lab = labels(rows, others)
     ok = lab >= 0
     for s in skip:
         ok &= lab != s
@@ -232,6 +235,15 @@ def _distances(
     median = _group_medians(d, inverse, n)
     spread = 1.4826 * _group_medians(np.abs(d - median[inverse]), inverse, n)
     return keys[keep], median, spread
+
+
+def _near_columns(pos: F8, rows: I8, cols: I8) -> I8:
+    """The columns within a partner's reach (1.5 ``PARTNER_MAX_M``) of the
+    samples at ``rows, cols`` at its first, middle or last row: the others
+    cannot be partners, and a dense take's far markers are not measured."""
+    probe = np.unique([0, len(rows) // 2, len(rows) - 1])
+    d = np.linalg.norm(pos[rows[probe]] - pos[rows[probe], cols[probe]][:, None, :], axis=-1)
+    return np.flatnonzero((np.nan_to_num(d, nan=np.inf) <= 1.5 * PARTNER_MAX_M).any(axis=0))
 
 
 def _group_medians(values: F8, group: I8, counts: I8) -> F8:
@@ -283,9 +295,9 @@ class _Planner:
         self.head_cache: dict[int, tuple[int, tuple[I8, F8, F8] | None]] = {}
         self.tail_cache: tuple[tuple[int, int], tuple[I8, F8, F8] | None] = ((-1, -1), None)
 
-    def labels(self, rows: I8) -> NDArray[Any]:
-        """The chain of every two-camera sample in ``rows`` (w, M); -1 for none."""
-        at = self.pieces.at[rows]
+    def labels(self, rows: I8, cols: I8) -> NDArray[Any]:
+        """The chain of every two-camera sample in ``rows`` of ``cols``; -1 for none."""
+        at = self.pieces.at[rows][:, cols]
         return np.where(at >= 0, self.plan.chain[np.maximum(at, 0)], -1)
 
     def head_stats(self, x: int) -> tuple[I8, F8, F8] | None:
@@ -296,9 +308,7 @@ class _Planner:
         if hit is not None and hit[0] == last:
             return hit[1]
         rows, cols = _head_rows(self.pieces, self.good, self.chain_pieces[x], self.w)
-        stats = (
-            _distances(self.pos, self.labels(rows), rows, cols, (x,)) if len(rows) >= 3 else None
-        )
+        stats = _distances(self.pos, self.labels, rows, cols, (x,)) if len(rows) >= 3 else None
         self.head_cache[x] = (last, stats)
         return stats
 
@@ -307,7 +317,7 @@ class _Planner:
         if len(rows) < 3:
             return None
         cols = np.full(len(rows), int(self.pieces.column[p]), np.int64)
-        return _distances(self.pos, self.labels(rows), rows, cols, skip)
+        return _distances(self.pos, self.labels, rows, cols, skip)
 
     def candidates(self, p: int, t: int) -> I8:
         """Chains that ended before ``t`` within reach, whose end the piece may follow."""
@@ -329,6 +339,8 @@ class _Planner:
         the piece: it is no partner of the head it is, and the head's own
         partners leave it out)."""
         out = np.full(len(cands), np.nan)
+        if not len(cands):
+            return out
         key = (p, int(self.decided.sum()))
         if self.tail_cache[0] != key:
             self.tail_cache = (key, self.tail_stats(p, (int(self.plan.chain[p]),)))
@@ -477,9 +489,8 @@ def find_breaks(pos: F8, good: B1, frame_rate: float) -> tuple[dict[int, I8], B1
         # Its usual neighbours, from a few hundred of its frames.
         some = rows[:: max(1, len(rows) // 200)]
         d = _distances_to(pos, good, some, c, np.arange(n_cols))
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # columns never seen with it
-            typical = np.nanmedian(d, axis=0)
+        # Unseen counts as far: a column seen with it less than half the time is none.
+        typical = np.median(np.nan_to_num(d, nan=np.inf), axis=0)
         near = np.flatnonzero(np.nan_to_num(typical, nan=np.inf) <= PARTNER_MAX_M)
         if len(near) < MIN_PARTNERS:
             continue
