@@ -13,7 +13,9 @@ reflection per camera and frame; markers hide only each other). The blobs are
 made first; then :func:`opticap.tracking.track.track_take` runs on them, one process, one
 thread, and is timed whole (its set-up included).
 
-Reported per case: frames a second, ms per frame, us per marker-frame, and the
+Reported per case: frames a second, ms per frame, us per marker-frame (and, in
+the same run, the ms per frame of the tracker alone and of the pass after it
+that re-decides returns by the take's geometry, ``rejoin_s``), and the
 share of true marker-frames seen by two or more cameras that a track holds within
 15 mm (:func:`opticap.evaluate.evaluate_trajectories`), with its identity swaps.
 Also the start apart: the take's first ``START_FRAMES`` frames tracked alone
@@ -47,7 +49,7 @@ from opticap.evaluate import evaluate_trajectories  # noqa: E402
 from opticap.synth.motion import random_smooth  # noqa: E402
 from opticap.synth.observe import ObservationModel, observe  # noqa: E402
 from opticap.synth.rigs import ring_rig  # noqa: E402
-from opticap.tracking.track import track_take  # noqa: E402
+from opticap.tracking.track import TrackSettings, track_take  # noqa: E402
 
 RATE = 100.0
 #: Frames tracked alone to time the start (see :func:`run_case`).
@@ -83,6 +85,11 @@ def run_case(n_cameras: int, n_markers: int, n_frames: int, seed: int) -> dict[s
     t0 = time.perf_counter()
     track_take(obs.blobs.for_frames(0, START_FRAMES), rig, RATE)
     start_seconds = time.perf_counter() - t0
+    # The tracker alone, without the pass over the finished take that re-decides
+    # its returns by the take's geometry (TrackSettings.rejoin_s).
+    t0 = time.perf_counter()
+    track_take(obs.blobs, rig, RATE, TrackSettings(rejoin_s=0.0))
+    alone_seconds = time.perf_counter() - t0
     steady_ms = 1000 * (seconds - start_seconds) / (n_frames - START_FRAMES)
     truth = obs.truth
     expected = np.asarray(obs.n_views) >= 2
@@ -98,6 +105,8 @@ def run_case(n_cameras: int, n_markers: int, n_frames: int, seed: int) -> dict[s
         "start_ms": round(1000 * start_seconds, 1),
         "steady_ms_per_frame": round(steady_ms, 3),
         "steady_us_per_marker_frame": round(1000 * steady_ms / n_markers, 1),
+        "tracker_alone_ms_per_frame": round(1000 * alone_seconds / n_frames, 2),
+        "rejoin_ms_per_frame": round(1000 * (seconds - alone_seconds) / n_frames, 2),
         "us_per_marker_frame": round(1000 * ms / n_markers, 1),
         "baseline_ms_per_frame": round(base, 3),
         "ratio_to_baseline": round(ms / base, 1),
