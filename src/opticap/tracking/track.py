@@ -482,12 +482,31 @@ class Tracker:
         return m
 
     # ------------------------------------------------------------------ the result
-    def _rejoin_plan(self, pos: F8, st: U1, ncam: I2) -> RejoinPlan:
-        """The identities of the take's returns by its geometry (:mod:`.rejoin`)."""
+    def _rejoin(
+        self, table: list[NDArray[Any]], ids: I8, first_frame: int
+    ) -> tuple[list[str], list[dict[str, Any]], list[dict[str, Any]]]:
+        """The take's returns re-decided by its geometry (:mod:`.rejoin`): the
+        table's (pos, status, residual_px, residual_mm, n_cameras) arrays
+        re-arranged in place, and the tracks' names, the joins and the
+        ambiguities."""
+        names = [track_id(int(i)) for i in ids]
+        ambiguities = [a.as_dict() for a in self.ambiguities]
+        if not (self.settings.rejoin_s > 0 and len(ids)):
+            return names, [], ambiguities
+        pos, st, ncam = table[0], table[1], table[4]
         good = (st == Status.MEASURED) & (ncam >= 2)
         confirm = (good & (ncam >= 3), self.confirm_frames, self.confirm_two_frames)
         present = st != Status.MISSING
-        return plan_rejoins(pos, good, present, self.frame_rate, self.settings.rejoin_s, confirm)
+        plan = plan_rejoins(pos, good, present, self.frame_rate, self.settings.rejoin_s, confirm)
+        del pos, st, ncam, good, confirm, present
+        rejoined: list[dict[str, Any]] = []
+        if plan.changed or plan.undecidable:
+            names, rejoined, ambiguities = _rejoin_records(
+                plan, names, ambiguities, first_frame, self.next_id
+            )
+        if plan.changed:
+            apply_plan(plan, table)
+        return names, rejoined, ambiguities
 
     def result(self, first_frame: int, n_frames: int) -> Trajectories:
         """The trajectories of every confirmed track, frames ``first_frame .. + n_frames``.
@@ -578,21 +597,11 @@ class Tracker:
                 _drop_columns(column, keep)
             del column  # no reference left beside the table's own
             ids_sorted = ids_sorted[keep]
-        names = [track_id(int(i)) for i in ids_sorted]
-        ambiguities = [a.as_dict() for a in self.ambiguities]
-        rejoined: list[dict[str, Any]] = []
-        if self.settings.rejoin_s > 0 and M:
-            plan = self._rejoin_plan(pos, st, ncam)
-            if plan.changed or plan.undecidable:
-                names, rejoined, ambiguities = _rejoin_records(
-                    plan, names, ambiguities, first_frame, self.next_id
-                )
-            if plan.changed:
-                table: list[NDArray[Any]] = [pos, st, res, res_mm, ncam]
-                del pos, st, res, res_mm, ncam  # apply_plan replaces them one at a time
-                apply_plan(plan, table)
-                pos, st, res, res_mm, ncam = table
-                del table
+        table: list[NDArray[Any]] = [pos, st, res, res_mm, ncam]
+        del pos, st, res, res_mm, ncam  # _rejoin replaces them one at a time
+        names, rejoined, ambiguities = self._rejoin(table, ids_sorted, first_frame)
+        pos, st, res, res_mm, ncam = table
+        del table
         for column in (pos, st, res, res_mm, ncam):
             column.setflags(write=False)  # handed over, not copied
         return Trajectories(
