@@ -402,7 +402,9 @@ class _Planner:
         if c > GOOD_COST:
             others = self.costs(p, self.candidates(p, t))
             best = float(np.nanmin(others, initial=np.inf))
-            if best <= GOOD_COST and c >= max(SEPARATION * best, best + BAD_COST / 2):
+            # Off its track when another fits (a join still needs the full margin:
+            # otherwise it is a track of its own, undecidable, not a silent keep).
+            if best <= GOOD_COST and c >= max(SEPARATION * best, best + GOOD_COST):
                 return False
         self.put(p, own)  # fits, or nothing to judge it by
         return True
