@@ -34,7 +34,8 @@ does not decide alone).
 
 **Decisions.** A return the tracker gave a track stays there unless its
 partners contradict it (cost over ``KEEP_COST``), or fit it loosely (over
-``GOOD_COST``) and another chain clearly better (separated, as below). A
+``GOOD_COST``) while another chain fits (under it, ``SEPARATION`` times and
+``GOOD_COST`` less). A
 piece without a track (a new track), or taken off its own, goes to the chain
 that fits it (cost under ``GOOD_COST``) when every other choice, for it and
 for that chain, costs ``SEPARATION`` times as much and ``BAD_COST / 2`` more:
