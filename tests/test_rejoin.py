@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from opticap.tracking.rejoin import apply_plan, find_breaks, plan_rejoins
+from opticap.tracking.rejoin import RejoinPlan, apply_plan, find_breaks, plan_rejoins
 from opticap.tracking.track import TrackSettings, track_take
 
 
@@ -41,17 +41,29 @@ def _columns(truth: np.ndarray, pieces: list[tuple[int, int, int, int]]) -> np.n
     return pos
 
 
+def _rejoined(pos: np.ndarray) -> tuple[RejoinPlan, np.ndarray]:
+    """The plan for a tracker's table (every sample two-camera), and the table after it."""
+    good = np.isfinite(pos[..., 0])
+    plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
+    table = [pos]
+    apply_plan(plan, table)
+    return plan, table[0]
+
+
+def _traded(truth: np.ndarray) -> np.ndarray:
+    """The tracker's table where columns 1 and 2 trade markers at frame 200, both
+    measured throughout."""
+    pieces = [(c, c, 0, 400) for c in (0, 3, 4, 5)]
+    pieces += [(1, 1, 0, 200), (1, 2, 200, 400), (2, 2, 0, 200), (2, 1, 200, 400)]
+    return _columns(truth, pieces)
+
+
 def test_a_new_track_after_a_long_gap_joins_the_marker_it_is() -> None:
     truth = _walking_cluster()
     # Marker 1 away for 150 frames (1.5 s: the cluster moved 1.8 m); it came
     # back as the tracker's column 6. Column 1 is its track before the gap.
     pieces = [(c, c, 0, 400) for c in range(6) if c != 1] + [(1, 1, 0, 100), (6, 1, 250, 400)]
-    pos = _columns(truth, pieces)
-    good = np.isfinite(pos[..., 0])
-    plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
-    table = [pos]
-    apply_plan(plan, table)
-    (out,) = table
+    plan, out = _rejoined(_columns(truth, pieces))
     assert out.shape[1] == 6
     np.testing.assert_allclose(out[250:, 1], truth[250:, 1])
     assert [(t, x) for t, x, _ in plan.joined] == [(250, 1)]
@@ -64,12 +76,7 @@ def test_a_return_on_another_markers_track_is_taken_off_it() -> None:
     # (after its own gap) on marker 1's column, and marker 1 came back as column 6.
     pieces = [(c, c, 0, 400) for c in (0, 3, 4, 5)]
     pieces += [(1, 1, 0, 100), (1, 2, 250, 400), (2, 2, 0, 240), (6, 1, 250, 400)]
-    pos = _columns(truth, pieces)
-    good = np.isfinite(pos[..., 0])
-    plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
-    table = [pos]
-    apply_plan(plan, table)
-    (out,) = table
+    _, out = _rejoined(_columns(truth, pieces))
     assert out.shape[1] == 6
     for m in range(6):  # every column holds one marker, before and after the gaps
         rows = np.isfinite(out[:, m, 0])
@@ -80,9 +87,7 @@ def test_a_return_on_another_markers_track_is_taken_off_it() -> None:
 def test_returns_without_distances_to_judge_them_keep_the_trackers_choice() -> None:
     truth = _walking_cluster()
     # Only two markers: no pair of partners; nothing is decided.
-    pos = _columns(truth, [(0, 0, 0, 400), (1, 1, 0, 100), (2, 1, 250, 400)])
-    good = np.isfinite(pos[..., 0])
-    plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
+    plan, _ = _rejoined(_columns(truth, [(0, 0, 0, 400), (1, 1, 0, 100), (2, 1, 250, 400)]))
     assert not plan.changed and not plan.joined and not plan.undecidable
 
 
@@ -117,19 +122,12 @@ def test_a_walker_hidden_for_a_second_comes_back_on_its_own_track() -> None:
 
 def test_a_swap_without_a_gap_is_found_and_undone() -> None:
     truth = _walking_cluster()
-    # The tracker's columns 1 and 2 trade markers at frame 200, both measured throughout.
-    pieces = [(c, c, 0, 400) for c in (0, 3, 4, 5)]
-    pieces += [(1, 1, 0, 200), (1, 2, 200, 400), (2, 2, 0, 200), (2, 1, 200, 400)]
-    pos = _columns(truth, pieces)
-    good = np.isfinite(pos[..., 0])
-    breaks, _ = find_breaks(pos, good, 100.0)
+    pos = _traded(truth)
+    breaks, _ = find_breaks(pos, np.isfinite(pos[..., 0]), 100.0)
     # The two, at the frame they traded (their neighbours see two partners move: a
     # place to decide again, where they keep their tracks).
     assert breaks[1].tolist() == [200] and breaks[2].tolist() == [200]
-    plan = plan_rejoins(pos, good, good, 100.0, 60.0, (good, 4, 5))
-    table = [pos]
-    apply_plan(plan, table)
-    (out,) = table
+    _, out = _rejoined(pos)
     assert out.shape[1] == 6
     np.testing.assert_allclose(out, truth)
 
@@ -137,10 +135,7 @@ def test_a_swap_without_a_gap_is_found_and_undone() -> None:
 def test_breaks_are_found_the_same_a_block_at_a_time(monkeypatch: pytest.MonkeyPatch) -> None:
     from opticap.tracking import rejoin
 
-    truth = _walking_cluster()
-    pieces = [(c, c, 0, 400) for c in (0, 3, 4, 5)]
-    pieces += [(1, 1, 0, 200), (1, 2, 200, 400), (2, 2, 0, 200), (2, 1, 200, 400)]
-    pos = _columns(truth, pieces)
+    pos = _traded(_walking_cluster())
     good = np.isfinite(pos[..., 0])
     whole, drop = find_breaks(pos, good, 100.0)
     monkeypatch.setattr(rejoin, "BREAK_BLOCK", 37)

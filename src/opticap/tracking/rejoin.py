@@ -293,6 +293,7 @@ class _Planner:
         self.chain_pieces: list[list[int]] = [[] for _ in range(self.plan.n_chains)]
         self.later = [np.flatnonzero(pieces.column == c) for c in range(good.shape[1])]
         self.decided = np.zeros(n, bool)
+        self.n_decided = 0  # the tail cache's clock: a decision may change partners
         self.head_cache: dict[int, tuple[int, tuple[I8, F8, F8] | None]] = {}
         self.tail_cache: tuple[tuple[int, int], tuple[I8, F8, F8] | None] = ((-1, -1), None)
 
@@ -342,7 +343,7 @@ class _Planner:
         out = np.full(len(cands), np.nan)
         if not len(cands):
             return out
-        key = (p, int(self.decided.sum()))
+        key = (p, self.n_decided)
         if self.tail_cache[0] != key:
             self.tail_cache = (key, self.tail_stats(p, (int(self.plan.chain[p]),)))
         tail = self.tail_cache[1]
@@ -362,6 +363,7 @@ class _Planner:
             if q >= p and not self.decided[q] and int(plan.chain[q]) == old:
                 plan.chain[q] = x
         self.decided[p] = True
+        self.n_decided += 1
         self.chain_end[x] = max(int(self.chain_end[x]), int(pcs.last[p]))
         self.chain_last[x] = p
         self.chain_pieces[x].append(p)
@@ -378,13 +380,14 @@ class _Planner:
         decision makes its piece a partner of the others (two neighbours
         that come back together each judge the other)."""
         pending = [p for p in starting.tolist() if not self.keep_own(p, t)]
-        while pending:
-            cands = {p: self.candidates(p, t) for p in pending}
-            costs = {p: self.costs(p, cands[p]) for p in pending}
-            free = [p for p in pending if not self.keep_own(p, t)]
+        free = pending
+        while free:
+            cands = {p: self.candidates(p, t) for p in free}
+            costs = {p: self.costs(p, cands[p]) for p in free}
             # Final once a round decides nothing more (each other round decides one).
             self.assign(t, free, cands, costs, final=len(free) == len(pending))
             pending = [p for p in free if not self.decided[p]]
+            free = [p for p in pending if not self.keep_own(p, t)]
 
     def own(self, p: int) -> int:
         """The chain the tracker put piece ``p`` on (-1: a track's first piece)."""
@@ -646,7 +649,7 @@ def plan_rejoins(
     # changed there: at a break that kept its track they are its marker's.
     moved = (pieces.prev >= 0) & (plan.chain != plan.chain[np.maximum(pieces.prev, 0)])
     left_out = np.zeros_like(drop)
-    for q in np.flatnonzero(moved & (pieces.prev >= 0)).tolist():
+    for q in np.flatnonzero(moved).tolist():
         c, start = int(pieces.column[q]), int(pieces.first[q])
         near = slice(max(0, start - 2 * SNAP_FRAMES - BREAK_FRAMES[1]), start + BREAK_FRAMES[1])
         left_out[near, c] = drop[near, c]

@@ -638,9 +638,7 @@ def _rejoin_records(
     track it joined to another, dropped) and the plan's undecidable returns."""
     chain_names = names + [track_id(next_id + i) for i in range(plan.n_chains - len(names))]
     used = set(np.unique(plan.chain[plan.chain >= 0]).tolist())
-    first_piece: dict[int, int] = {}
-    for p in range(len(plan.pieces) - 1, -1, -1):
-        first_piece[int(plan.pieces.column[p])] = p
+    first_piece = {int(plan.pieces.column[p]): int(p) for p in np.flatnonzero(plan.pieces.prev < 0)}
     # Where a tracker column's first samples went.
     now = {
         names[c]: chain_names[int(plan.chain[p])]
