@@ -322,10 +322,155 @@ def kalman_update(
             P[i, a, b] = P[i, a, b] - gain[a] * gain[b] * S
 
 
+#: A track's neighbours (``TrackState.history``): the other tracks nearer than
+#: NEIGHBOUR_MAX_M whose distance to it, over the frames of the history in which
+#: both were measured (NEIGHBOUR_FRAMES at least), stayed within NEIGHBOUR_SPREAD_M
+#: plus NEIGHBOUR_SPREAD_SHARE of it; the NEIGHBOURS nearest.
+NEIGHBOUR_MAX_M = 0.5
+NEIGHBOUR_FRAMES = 6
+NEIGHBOUR_SPREAD_M = 0.003
+NEIGHBOUR_SPREAD_SHARE = 0.02
+NEIGHBOURS = 6
+#: A distance's standard deviation: its spread plus this (two points' noise).
+NEIGHBOUR_NOISE_M = 0.002
+#: One neighbour's term is its z squared, at most NEIGHBOUR_CAP; a pair's misfit is
+#: the mean of the best three quarters of the terms, and a pair whose misfit is over
+#: NEIGHBOUR_REJECT with three neighbours or more placed leaves the gate.
+NEIGHBOUR_CAP = 16.0
+NEIGHBOUR_REJECT = 9.0
+NEIGHBOUR_GOOD = 4.0
+#: Rounds of the assignment, each with the neighbours where the previous one put them.
+NEIGHBOUR_ROUNDS = 3
+
+
+@numba.njit(cache=True, nogil=True)
+def neighbours(row: int, state: TrackState) -> tuple[I8, F8, F8]:  # pragma: no cover - compiled
+    """Track ``row``'s steady neighbours: their rows, mean distances and the standard
+    deviations of those distances (nearest first)."""
+    X, history = state.X, state.history
+    T = len(state.ids)
+    near = NEIGHBOUR_MAX_M + 0.2  # the predictions, before the history is read
+    rows = np.empty(T, np.int64)
+    mean = np.empty(T)
+    sigma = np.empty(T)
+    n = 0
+    for k in range(T):
+        d0 = X[row, 0, 0] - X[k, 0, 0]
+        d1 = X[row, 0, 1] - X[k, 0, 1]
+        d2 = X[row, 0, 2] - X[k, 0, 2]
+        if k == row or not d0 * d0 + d1 * d1 + d2 * d2 <= near * near:
+            continue
+        count, s1, s2 = 0, 0.0, 0.0
+        for h in range(history.shape[1]):
+            a, b = history[row, h], history[k, h]
+            if np.isfinite(a[0]) and np.isfinite(b[0]):
+                d = np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+                count += 1
+                s1 += d
+                s2 += d * d
+        if count < NEIGHBOUR_FRAMES:
+            continue
+        mu = s1 / count
+        spread = np.sqrt(max(s2 / count - mu * mu, 0.0))
+        if mu > NEIGHBOUR_MAX_M or spread > NEIGHBOUR_SPREAD_M + NEIGHBOUR_SPREAD_SHARE * mu:
+            continue
+        rows[n], mean[n], sigma[n] = k, mu, spread + NEIGHBOUR_NOISE_M
+        n += 1
+    order = np.argsort(mean[:n])[:NEIGHBOURS]
+    return rows[order], mean[order], sigma[order]
+
+
+@numba.njit(cache=True, nogil=True)
+def neighbour_misfit(
+    point: F8, rows: I8, mean: F8, sigma: F8, pos: F8
+) -> tuple[float, int]:  # pragma: no cover - compiled
+    """How far ``point`` would take a track's distances to its neighbours (``rows``,
+    their ``mean`` distances and ``sigma``) at their positions ``pos`` (NaN where
+    unknown) from what they were: the mean of the best three quarters of the capped
+    squared z, and how many neighbours it counts (0 below two)."""
+    terms = np.empty(len(rows))
+    n = 0
+    for q in range(len(rows)):
+        p = pos[rows[q]]
+        if not np.isfinite(p[0]):
+            continue
+        d = np.sqrt((point[0] - p[0]) ** 2 + (point[1] - p[1]) ** 2 + (point[2] - p[2]) ** 2)
+        terms[n] = min(((d - mean[q]) / sigma[q]) ** 2, NEIGHBOUR_CAP)
+        n += 1
+    if n < 2:
+        return 0.0, 0
+    best = np.sort(terms[:n])[: max(2, (3 * n + 3) // 4)]
+    return best.mean(), n
+
+
+@numba.njit(cache=True, nogil=True)
+def neighbour_gate(
+    tracks: I8, z: F8, e_i: I8, e_j: I8, e_maha: F8, state: TrackState, anchors: F8
+) -> tuple[I8, I8, B1]:  # pragma: no cover - compiled
+    """:func:`assign_points`' minimum-cost assignment where the gate leaves a choice
+    (a point with two tracks or more, or a track with two points or more): such a
+    pair leaves when the point would break its track's distances to its steady
+    neighbours (:func:`neighbour_misfit` over NEIGHBOUR_REJECT), the neighbours
+    where the previous round's assignment put them (or at ``anchors``: the points
+    already claimed, by state row; NaN elsewhere). Returns the chosen pairs (points,
+    rows of ``tracks``) and which of the gate's pairs stayed."""
+    n, T = len(z), len(tracks)
+    per_point = np.bincount(e_i, minlength=n)
+    per_track = np.bincount(e_j, minlength=T)
+    contested = np.zeros(len(e_i), np.bool_)
+    for e in range(len(e_i)):
+        contested[e] = per_point[e_i[e]] > 1 or per_track[e_j[e]] > 1
+    nb_rows = np.full((T, NEIGHBOURS), -1, np.int64)
+    nb_mean = np.zeros((T, NEIGHBOURS))
+    nb_sigma = np.ones((T, NEIGHBOURS))
+    n_nb = np.full(T, -1, np.int64)  # -1: not looked up
+    for e in range(len(e_i)):
+        j = e_j[e]
+        if contested[e] and n_nb[j] < 0:
+            r, mu, sg = neighbours(tracks[j], state)
+            n_nb[j] = len(r)
+            nb_rows[j, : len(r)], nb_mean[j, : len(r)], nb_sigma[j, : len(r)] = r, mu, sg
+    keep = np.ones(len(e_i), np.bool_)
+    misfit = np.full(len(e_i), np.nan)  # NaN: fewer than three neighbours placed
+    rows, cols = assign_allowed(n, T, e_i, e_j, e_maha, 1e6)
+    for _ in range(NEIGHBOUR_ROUNDS):
+        pos = anchors.copy()
+        for q in range(len(rows)):
+            pos[tracks[cols[q]]] = z[rows[q]]
+        for e in range(len(e_i)):
+            j, k = e_j[e], n_nb[e_j[e]]
+            misfit[e] = np.nan
+            if contested[e] and k >= 3:
+                m_e, counted = neighbour_misfit(
+                    z[e_i[e]], nb_rows[j, :k], nb_mean[j, :k], nb_sigma[j, :k], pos
+                )
+                if counted >= 3:
+                    misfit[e] = m_e
+        # A pair leaves when its neighbours contradict it and fit a rival well: the
+        # same track with another point, or the same point with another track.
+        changed = False
+        for e in range(len(e_i)):
+            stays = True
+            if misfit[e] > NEIGHBOUR_REJECT:
+                for f in range(len(e_i)):
+                    rival = f != e and (e_j[f] == e_j[e] or e_i[f] == e_i[e])
+                    if rival and misfit[f] <= NEIGHBOUR_GOOD:
+                        stays = False
+                        break
+            changed |= stays != keep[e]
+            keep[e] = stays
+        if not changed:
+            break
+        sel = np.flatnonzero(keep)
+        rows, cols = assign_allowed(n, T, e_i[sel], e_j[sel], e_maha[sel], 1e6)
+    return rows, cols, keep
+
+
 @numba.njit(cache=True, nogil=True)
 def assign_points(
-    tracks: I8, z: F8, cov: F8, extra: F8, state: TrackState, frame: int, s: Settings
-) -> tuple[I8, I8, I8]:
+    tracks: I8, z: F8, cov: F8, extra: F8, state: TrackState, frame: int, s: Settings,
+    anchors: F8,
+) -> tuple[I8, I8, I8]:  # fmt: skip
     """Points ``z`` to the rows ``tracks`` of ``state`` (-1 for none), by the
     minimum-cost assignment of Mahalanobis distances inside the gates.
 
@@ -356,8 +501,14 @@ def assign_points(
             out[e_i[q]] = tracks[e_j[q]]
         return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
     # The minimum-cost assignment with 1e6 outside the gates, solved for each
-    # connected piece of the allowed pairs apart (the same pairs, by point).
-    rows, cols = assign_allowed(n, T, e_i, e_j, e_maha, 1e6)
+    # connected piece of the allowed pairs apart (the same pairs, by point); with
+    # the neighbours' check where the gate leaves a choice.
+    if s.neighbours:
+        rows, cols, keep = neighbour_gate(tracks, z, e_i, e_j, e_maha, state, anchors)
+        e_i, e_j, e_maha, e_d2 = e_i[keep], e_j[keep], e_maha[keep], e_d2[keep]
+        per_point = np.bincount(e_i, minlength=n)
+    else:
+        rows, cols = assign_allowed(n, T, e_i, e_j, e_maha, 1e6)
     first = np.zeros(n + 1, np.int64)  # point i's pairs: first[i]:first[i + 1]
     first[1:] = np.cumsum(per_point)
     n_coasting = 0

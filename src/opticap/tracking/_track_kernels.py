@@ -40,6 +40,7 @@ from opticap.tracking._track_gate import (
     single_blob_picks,
 )
 from opticap.tracking._track_records import (
+    HISTORY_FRAMES,
     N_SAMPLE_COLUMNS,
     BlobColumns,
     Claims,
@@ -51,6 +52,7 @@ from opticap.tracking._track_records import (
 )
 
 __all__ = [
+    "HISTORY_FRAMES",
     "N_SAMPLE_COLUMNS",
     "BlobColumns",
     "Claims",
@@ -118,8 +120,12 @@ def claim_points(
             group = np.flatnonzero((frame - state.last <= 1) == first)
             free = np.flatnonzero((point_track < 0) & ~second)
             if len(group) and len(free):
+                anchors = np.full((T, 3), np.nan)  # the points claimed so far
+                for q in range(n_pts):
+                    if point_track[q] >= 0:
+                        anchors[point_track[q]] = points[q]
                 pt, a_pt, a_ids = assign_points(
-                    group, points[free], cov[free], extra[free], state, frame, s
+                    group, points[free], cov[free], extra[free], state, frame, s, anchors
                 )
                 point_track[free] = pt
                 if len(a_pt):
@@ -266,13 +272,15 @@ def next_state(
     """The tracks ``alive`` and one new tentative track at each of ``points_new``: at
     rest, with the measurement's variance in position and the initial speed's (and
     acceleration's) in the rest of the state."""
-    ids, X, P, last, run, confirmed, wide = state
+    ids, X, P, last, run, confirmed, wide, history = state
     k = X.shape[1]
     n_new = len(new_ids)
     X0 = np.zeros((n_new, k, 3))
     P0 = np.zeros((n_new, k, k))
+    H0 = np.full((n_new, history.shape[1], 3), np.nan)
     for q in range(n_new):
         X0[q, 0] = points_new[q]
+        H0[q, frame % history.shape[1]] = points_new[q]
         P0[q, 0, 0] = s.measurement_var
         P0[q, 1, 1] = s.speed_var
         if k == 3:
@@ -285,6 +293,7 @@ def next_state(
         np.concatenate((run[alive], np.ones(n_new, np.int64))),
         np.concatenate((confirmed[alive], np.zeros(n_new, np.bool_))),
         np.concatenate((wide[alive], np.zeros(n_new, np.bool_))),
+        np.concatenate((history[alive], H0)),
     )
 
 
@@ -326,8 +335,11 @@ def frame_update(
             run[i] += 1
         else:
             run[i] = 0
+    slot = frame % state.history.shape[1]
+    state.history[:, slot] = np.nan
     for q in range(len(idx)):
         wide[tr[q]] |= m.n_cameras[idx[q]] >= 3
+        state.history[tr[q], slot] = m.points[idx[q]]
     newly = ~confirmed & (run >= s.confirm_frames) & (wide | (run >= s.confirm_two_frames))
     confirmed |= newly
     coasting = np.flatnonzero(~measured & ~single & confirmed)

@@ -44,6 +44,7 @@ class Settings(NamedTuple):
     accel_var: float  # (initial_speed_m_s * frame_rate / 4) squared
     measured_status: int  # the samples' Status codes
     predicted_status: int
+    neighbours: bool  # the gate's choices checked by the distances to the neighbours
 
 
 class TrackState(NamedTuple):
@@ -64,6 +65,10 @@ class TrackState(NamedTuple):
     confirmed : (T,) bool
     wide : (T,) bool
         Seen by three or more cameras at least once.
+    history : (T, H, 3) float64
+        Each track's measured positions in the last H frames, frame ``f`` in
+        slot ``f % H`` (NaN where it had no point): the distances to its
+        neighbours that the assignment keeps.
     """
 
     ids: I8
@@ -73,6 +78,7 @@ class TrackState(NamedTuple):
     run: I8
     confirmed: B1
     wide: B1
+    history: F8
 
 
 class FramePoints(NamedTuple):
@@ -143,6 +149,10 @@ class FrameUpdate(NamedTuple):
     undecidable_new: I8
     undecidable_candidates: I8
 
+
+#: Frames of each track's positions that the state keeps (``TrackState.history``):
+#: the distances to its neighbours over them say which are steady.
+HISTORY_FRAMES = 8
 
 #: Sample columns: frame, track id, x, y, z, status, residual px, cameras, residual mm,
 #: and for a single-camera update its ray's origin and direction.

@@ -56,6 +56,7 @@ from opticap.progress import ProgressCallback
 from opticap.settings import require_positive
 from opticap.tracking._fast import flat_nonzero
 from opticap.tracking._track_kernels import (
+    HISTORY_FRAMES,
     BlobColumns,
     FramePoints,
     TrackState,
@@ -175,6 +176,13 @@ class TrackSettings:
         tracker's, or, where its partners contradict the tracker's choice
         and nothing else fits clearly, starts a track of its own (recorded
         as undecidable). 0: off.
+    neighbours : bool
+        Where the gate leaves a choice (a point that fits two tracks, or a
+        track two points), a pair is left out when the point would break the
+        track's distances to its steady neighbours (the tracks whose distance
+        to it stayed nearly constant over the last eight frames): most of them
+        off by three standard deviations or more. The track coasts rather than
+        take another marker's point. Off: by motion alone.
     """
 
     model: MotionModel = "velocity"
@@ -199,6 +207,7 @@ class TrackSettings:
     stitch_s: float = 0.3
     stitch_m: float = 0.02
     rejoin_s: float = 60.0
+    neighbours: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -278,6 +287,8 @@ class _Tracks:
     run: I8 = field(default_factory=lambda: np.zeros(0, np.int64))
     confirmed: B1 = field(default_factory=lambda: np.zeros(0, bool))
     wide: B1 = field(default_factory=lambda: np.zeros(0, bool))  # 3+ cameras once
+    # The last HISTORY_FRAMES frames' measured positions (TrackState.history).
+    history: F8 = field(default_factory=lambda: np.zeros((0, HISTORY_FRAMES, 3)))
 
     def __post_init__(self) -> None:
         self.X = np.zeros((0, self.k, 3))
@@ -289,7 +300,7 @@ class _Tracks:
     def keep(self, mask: B1) -> None:
         self.ids, self.X, self.P = self.ids[mask], self.X[mask], self.P[mask]
         self.last, self.run, self.confirmed = self.last[mask], self.run[mask], self.confirmed[mask]
-        self.wide = self.wide[mask]
+        self.wide, self.history = self.wide[mask], self.history[mask]
 
     def add(self, ids: I8, X: F8, P: F8, frame: int) -> None:
         n = len(ids)
@@ -300,6 +311,7 @@ class _Tracks:
         self.run = np.concatenate([self.run, np.ones(n, np.int64)])
         self.confirmed = np.concatenate([self.confirmed, np.zeros(n, bool)])
         self.wide = np.concatenate([self.wide, np.zeros(n, bool)])
+        self.history = np.concatenate([self.history, np.full((n, HISTORY_FRAMES, 3), np.nan)])
 
 
 #: Frames of samples the tracker gathers before packing them (:class:`_Samples`).
@@ -412,6 +424,7 @@ class Tracker:
             accel_var=float((s.initial_speed_m_s * self.frame_rate / 4) ** 2),
             measured_status=int(Status.MEASURED),
             predicted_status=int(Status.PREDICTED),
+            neighbours=bool(s.neighbours),
         )
 
     # ------------------------------------------------------------------ Kalman steps
@@ -457,7 +470,7 @@ class Tracker:
         )
         # Gated global assignment of the points to the tracks (Mahalanobis distance from
         # each prediction); the matcher's predictions picked the blobs, this picks identities.
-        state = TrackState(t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide)
+        state = TrackState(t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide, t.history)
         points = FramePoints(
             m.points_world, m.residual_px, m.residual_mm, m.n_cameras, m.ray_angle_deg,
             m.blob_rows >= 0, m.unused_rows,
@@ -468,7 +481,7 @@ class Tracker:
         out = frame_update(
             state, points, columns, self.matcher.arrays, self._kernel_settings, frame, self.next_id
         )
-        t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide = out.tracks
+        t.ids, t.X, t.P, t.last, t.run, t.confirmed, t.wide, t.history = out.tracks
         self.next_id = out.next_id
         if len(out.newly_confirmed):
             self._confirmed_log.append(out.newly_confirmed)
