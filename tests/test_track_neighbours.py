@@ -7,7 +7,7 @@ import numpy as np
 
 from opticap.evaluate import evaluate_trajectories
 from opticap.tracking._track_gate import assign_points, neighbours
-from opticap.tracking._track_records import HISTORY_FRAMES, TrackState
+from opticap.tracking._track_records import HISTORY_FRAMES, OtherTracks, TrackState
 from opticap.tracking.track import Tracker, TrackSettings, track_take
 
 
@@ -46,7 +46,9 @@ def test_a_point_that_breaks_the_neighbours_distances_is_left() -> None:
     anchors[2:] = at[2:]
     group = np.array([0])
     for on, expected in ((False, [-1, 0]), (True, [0, -1])):
-        out, _, _ = assign_points(group, z, cov, np.zeros(2), state, 10, _settings(on), anchors)
+        out, _, _ = assign_points(
+            group, z, cov, np.zeros(2), state, 10, _settings(on), OtherTracks(anchors, group[:0])
+        )
         assert out.tolist() == expected, on
 
 
@@ -76,3 +78,23 @@ def test_seed_scenes_lose_no_marker_to_a_neighbour_s_motion() -> None:
             assert score.n_swaps == 0
             fragments[on] = score.n_fragments
         assert fragments[True] == 0 < fragments[False], (n_hidden, fragments)
+
+
+def test_a_point_a_coasting_neighbour_fits_is_left_to_it() -> None:
+    """Track 0 was measured in the last frame, its own marker is unseen now, and
+    the one point in its gate is track 1's (coasting a frame, it claims after the
+    tracks measured): by motion track 0 takes it (a one-frame swap); its
+    neighbours contradict it and fit track 1, so the point is left for track 1."""
+    at = np.array([[0, 0, 1.0], [0.04, 0, 1.0], [0, 0.1, 1.0], [0, 0, 1.1], [-0.1, 0, 1.0]])
+    state = _state(at, at)
+    state.last[1] = 8  # coasting since frame 8
+    z = at[1:2].copy()
+    cov = np.eye(3)[None] * 1e-6
+    anchors = np.full((5, 3), np.nan)
+    anchors[2:] = at[2:]
+    group = np.array([0])
+    for later, expected in ((group[:0], [0]), (np.array([1]), [-1])):
+        out, _, _ = assign_points(
+            group, z, cov, np.zeros(1), state, 10, _settings(True), OtherTracks(anchors, later)
+        )
+        assert out.tolist() == expected, later

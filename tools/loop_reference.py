@@ -33,8 +33,9 @@ N_FRAMES = 60
 #: Matcher settings the NumPy loop did not have, off: merge ghosts that empty views
 #: contradict (#25).
 SINCE_OFF = {"contradict_views": 0}
-#: ... and the tracker's (the geometric re-identification after the take).
-TRACK_SINCE_OFF = {"rejoin_s": 0.0}
+#: ... and the tracker's (the geometric re-identification after the take, the
+#: neighbours' check in the gate).
+TRACK_SINCE_OFF = {"rejoin_s": 0.0, "neighbours": False}
 
 
 def loop_results() -> dict[str, np.ndarray]:

@@ -14,7 +14,7 @@ from opticap.correspondence._assignment import assign_allowed
 from opticap.correspondence._windows import by_x, close_pairs, window
 from opticap.correspondence.triangulate import adjugate_solve
 from opticap.model.arrays import B1, F8, I2, I8
-from opticap.tracking._track_records import RayGate, Settings, TrackState
+from opticap.tracking._track_records import GatePairs, OtherTracks, RayGate, Settings, TrackState
 
 
 @numba.njit(cache=True, nogil=True)
@@ -404,50 +404,84 @@ def neighbour_misfit(
 
 
 @numba.njit(cache=True, nogil=True)
-def neighbour_gate(
-    tracks: I8, z: F8, e_i: I8, e_j: I8, e_maha: F8, state: TrackState, anchors: F8
-) -> tuple[I8, I8, B1]:  # pragma: no cover - compiled
-    """:func:`assign_points`' minimum-cost assignment where the gate leaves a choice
-    (a point with two tracks or more, or a track with two points or more): such a
-    pair leaves when the point would break its track's distances to its steady
-    neighbours (:func:`neighbour_misfit` over NEIGHBOUR_REJECT), the neighbours
-    where the previous round's assignment put them (or at ``anchors``: the points
-    already claimed, by state row; NaN elsewhere). Returns the chosen pairs (points,
-    rows of ``tracks``) and which of the gate's pairs stayed."""
-    n, T = len(z), len(tracks)
-    per_point = np.bincount(e_i, minlength=n)
-    per_track = np.bincount(e_j, minlength=T)
-    contested = np.zeros(len(e_i), np.bool_)
+def _misfits(
+    z: F8, e_i: I8, e_j: I8, use: B1, rows_of: I8, nb: tuple[I8, F8, F8, I8], pos: F8
+) -> F8:  # pragma: no cover - compiled
+    """Each pair's :func:`neighbour_misfit` (pairs ``use`` only; NaN where fewer than
+    three neighbours are placed): point ``e_i``, track ``e_j`` (its neighbours in
+    ``nb``: rows, means, sigmas, counts, by ``e_j``)."""
+    nb_rows, nb_mean, nb_sigma, n_nb = nb
+    out = np.full(len(e_i), np.nan)
     for e in range(len(e_i)):
-        contested[e] = per_point[e_i[e]] > 1 or per_track[e_j[e]] > 1
+        j = e_j[e]
+        k = n_nb[j]
+        if use[e] and k >= 3:
+            m_e, counted = neighbour_misfit(
+                z[e_i[e]], nb_rows[j, :k], nb_mean[j, :k], nb_sigma[j, :k], pos
+            )
+            if counted >= 3:
+                out[e] = m_e
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _neighbour_table(
+    rows_of: I8, e_j: I8, use: B1, state: TrackState
+) -> tuple[I8, F8, F8, I8]:  # pragma: no cover - compiled
+    """The neighbours (:func:`neighbours`) of the tracks ``rows_of[e_j]`` of the pairs
+    ``use``, by index of ``rows_of``: rows, means, sigmas and counts (-1: not looked up)."""
+    T = len(rows_of)
     nb_rows = np.full((T, NEIGHBOURS), -1, np.int64)
     nb_mean = np.zeros((T, NEIGHBOURS))
     nb_sigma = np.ones((T, NEIGHBOURS))
-    n_nb = np.full(T, -1, np.int64)  # -1: not looked up
-    for e in range(len(e_i)):
+    n_nb = np.full(T, -1, np.int64)
+    for e in range(len(e_j)):
         j = e_j[e]
-        if contested[e] and n_nb[j] < 0:
-            r, mu, sg = neighbours(tracks[j], state)
+        if use[e] and n_nb[j] < 0:
+            r, mu, sg = neighbours(rows_of[j], state)
             n_nb[j] = len(r)
             nb_rows[j, : len(r)], nb_mean[j, : len(r)], nb_sigma[j, : len(r)] = r, mu, sg
+    return nb_rows, nb_mean, nb_sigma, n_nb
+
+
+@numba.njit(cache=True, nogil=True)
+def neighbour_gate(
+    tracks: I8, z: F8, pairs: GatePairs, state: TrackState, others: OtherTracks,
+    later_pairs: GatePairs,
+) -> tuple[I8, I8, B1]:  # fmt: skip  # pragma: no cover - compiled
+    """:func:`assign_points`' minimum-cost assignment where the gate leaves a choice
+    (a point with two tracks or more, a track with two points or more, or a point
+    that a track claiming later also gates: ``others.later``, with ``later_pairs``
+    the pairs of its gate): such a pair leaves when the point would break its
+    track's distances to its steady neighbours (:func:`neighbour_misfit` over
+    NEIGHBOUR_REJECT) while they fit a rival (the same track with another point,
+    or the same point with another track, a later one included) within
+    NEIGHBOUR_GOOD. The neighbours are where the previous round's assignment put
+    them (or at ``others.anchors``). Returns the chosen pairs (points, rows of
+    ``tracks``) and which of the gate's pairs stayed."""
+    e_i, e_j, e_maha = pairs
+    later, anchors = others.later, others.anchors
+    l_i, l_j = later_pairs.point, later_pairs.track
+    n, T = len(z), len(tracks)
+    per_point = np.bincount(e_i, minlength=n)
+    per_track = np.bincount(e_j, minlength=T)
+    for i in l_i:
+        per_point[i] += 1
+    contested = np.zeros(len(e_i), np.bool_)
+    for e in range(len(e_i)):
+        contested[e] = per_point[e_i[e]] > 1 or per_track[e_j[e]] > 1
+    nb = _neighbour_table(tracks, e_j, contested, state)
+    l_use = np.ones(len(l_i), np.bool_)
+    l_nb = _neighbour_table(later, l_j, l_use, state)
     keep = np.ones(len(e_i), np.bool_)
-    misfit = np.full(len(e_i), np.nan)  # NaN: fewer than three neighbours placed
     rows, cols = assign_allowed(n, T, e_i, e_j, e_maha, 1e6)
     for _ in range(NEIGHBOUR_ROUNDS):
         pos = anchors.copy()
         for q in range(len(rows)):
             pos[tracks[cols[q]]] = z[rows[q]]
-        for e in range(len(e_i)):
-            j, k = e_j[e], n_nb[e_j[e]]
-            misfit[e] = np.nan
-            if contested[e] and k >= 3:
-                m_e, counted = neighbour_misfit(
-                    z[e_i[e]], nb_rows[j, :k], nb_mean[j, :k], nb_sigma[j, :k], pos
-                )
-                if counted >= 3:
-                    misfit[e] = m_e
-        # A pair leaves when its neighbours contradict it and fit a rival well: the
-        # same track with another point, or the same point with another track.
+        misfit = _misfits(z, e_i, e_j, contested, tracks, nb, pos)
+        l_misfit = _misfits(z, l_i, l_j, l_use, later, l_nb, pos)
+        # A pair leaves when its neighbours contradict it and fit a rival well.
         changed = False
         for e in range(len(e_i)):
             stays = True
@@ -455,6 +489,10 @@ def neighbour_gate(
                 for f in range(len(e_i)):
                     rival = f != e and (e_j[f] == e_j[e] or e_i[f] == e_i[e])
                     if rival and misfit[f] <= NEIGHBOUR_GOOD:
+                        stays = False
+                        break
+                for f in range(len(l_i)):
+                    if l_i[f] == e_i[e] and l_misfit[f] <= NEIGHBOUR_GOOD:
                         stays = False
                         break
             changed |= stays != keep[e]
@@ -469,10 +507,11 @@ def neighbour_gate(
 @numba.njit(cache=True, nogil=True)
 def assign_points(
     tracks: I8, z: F8, cov: F8, extra: F8, state: TrackState, frame: int, s: Settings,
-    anchors: F8,
+    others: OtherTracks,
 ) -> tuple[I8, I8, I8]:  # fmt: skip
     """Points ``z`` to the rows ``tracks`` of ``state`` (-1 for none), by the
-    minimum-cost assignment of Mahalanobis distances inside the gates.
+    minimum-cost assignment of Mahalanobis distances inside the gates; with
+    ``s.neighbours``, checked by the tracks' neighbours (:func:`neighbour_gate`).
 
     A point whose track was unmeasured for a while, with another such candidate
     track nearly as near (``reid_ratio``), is undecidable: it takes no track.
@@ -493,8 +532,21 @@ def assign_points(
     out = np.full(n, -1, np.int64)
     if len(e_i) == 0:
         return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
+    l_i, l_j = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    later = others.later
+    if s.neighbours and len(later):
+        l_pred = np.empty((len(later), 3))
+        for j in range(len(later)):
+            l_pred[j] = X[later[j], 0]
+        l_var = np.array([P[r, 0, 0] for r in later])
+        l_limit = np.full(len(later), s.reid_gate_m)
+        l_i, l_j, _, _ = gate_pairs(z, l_pred, l_var, cov, extra, l_limit, s.gate2)
     per_point = np.bincount(e_i, minlength=n)
-    if per_point.max() <= 1 and np.bincount(e_j, minlength=T).max() <= 1:
+    later_gated = np.zeros(n, np.bool_)
+    for i in l_i:
+        later_gated[i] = True
+    alone = not later_gated[e_i].any()
+    if alone and per_point.max() <= 1 and np.bincount(e_j, minlength=T).max() <= 1:
         # Each point fits one track at most and each track one point: the pairs are
         # the assignment, and no point has another candidate (nothing undecidable).
         for q in range(len(e_i)):
@@ -504,7 +556,9 @@ def assign_points(
     # connected piece of the allowed pairs apart (the same pairs, by point); with
     # the neighbours' check where the gate leaves a choice.
     if s.neighbours:
-        rows, cols, keep = neighbour_gate(tracks, z, e_i, e_j, e_maha, state, anchors)
+        rows, cols, keep = neighbour_gate(
+            tracks, z, GatePairs(e_i, e_j, e_maha), state, others, GatePairs(l_i, l_j, np.zeros(len(l_i)))
+        )
         e_i, e_j, e_maha, e_d2 = e_i[keep], e_j[keep], e_maha[keep], e_d2[keep]
         per_point = np.bincount(e_i, minlength=n)
     else:

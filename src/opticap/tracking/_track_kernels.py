@@ -46,6 +46,7 @@ from opticap.tracking._track_records import (
     Claims,
     FramePoints,
     FrameUpdate,
+    OtherTracks,
     RayGate,
     Settings,
     TrackState,
@@ -124,9 +125,11 @@ def claim_points(
                 for q in range(n_pts):
                     if point_track[q] >= 0:
                         anchors[point_track[q]] = points[q]
+                later = np.flatnonzero(frame - state.last > 1) if first else group[:0]
                 pt, a_pt, a_ids = assign_points(
-                    group, points[free], cov[free], extra[free], state, frame, s, anchors
-                )
+                    group, points[free], cov[free], extra[free], state, frame, s,
+                    OtherTracks(anchors, later),
+                )  # fmt: skip
                 point_track[free] = pt
                 if len(a_pt):
                     amb_point = np.concatenate((amb_point, free[a_pt]))

@@ -81,6 +81,38 @@ class TrackState(NamedTuple):
     history: F8
 
 
+class GatePairs(NamedTuple):
+    """The (point, track) pairs a gate lets through, by point.
+
+    Fields
+    ------
+    point, track : (E,) int64
+        The point's index and the track's (in the group the gate was given).
+    maha : (E,) float64
+        Mahalanobis distance squared of the point from the track's prediction.
+    """
+
+    point: I8
+    track: I8
+    maha: F8
+
+
+class OtherTracks(NamedTuple):
+    """What the assignment of one group of tracks knows of the others.
+
+    Fields
+    ------
+    anchors : (T, 3) float64
+        By state row, the points the tracks claiming before this group took
+        (NaN for the rest): neighbours placed.
+    later : (L,) int64
+        State rows of the tracks that claim after this group: rivals for its points.
+    """
+
+    anchors: F8
+    later: I8
+
+
 class FramePoints(NamedTuple):
     """A frame's match as the update takes it (fields of
     :class:`opticap.correspondence.match.FrameMatch`).

@@ -177,12 +177,14 @@ class TrackSettings:
         and nothing else fits clearly, starts a track of its own (recorded
         as undecidable). 0: off.
     neighbours : bool
-        Where the gate leaves a choice (a point that fits two tracks, or a
-        track two points), a pair is left out when the point would break the
-        track's distances to its steady neighbours (the tracks whose distance
-        to it stayed nearly constant over the last eight frames): most of them
-        off by three standard deviations or more. The track coasts rather than
-        take another marker's point. Off: by motion alone.
+        Where the gate leaves a choice (a point that fits two tracks, a track
+        two points, or a point that a coasting track could take back), a pair
+        is left out when the point would break the track's distances to its
+        steady neighbours (the tracks whose distance to it stayed nearly
+        constant over the last eight frames: most of them off by three
+        standard deviations or more) while they fit a rival (the same track
+        with another point, the point with another track). The track coasts
+        rather than take another marker's point. Off: by motion alone.
     """
 
     model: MotionModel = "velocity"
