@@ -556,8 +556,9 @@ def assign_points(
     # connected piece of the allowed pairs apart (the same pairs, by point); with
     # the neighbours' check where the gate leaves a choice.
     if s.neighbours:
+        later_pairs = GatePairs(l_i, l_j, np.zeros(len(l_i)))
         rows, cols, keep = neighbour_gate(
-            tracks, z, GatePairs(e_i, e_j, e_maha), state, others, GatePairs(l_i, l_j, np.zeros(len(l_i)))
+            tracks, z, GatePairs(e_i, e_j, e_maha), state, others, later_pairs
         )
         e_i, e_j, e_maha, e_d2 = e_i[keep], e_j[keep], e_maha[keep], e_d2[keep]
         per_point = np.bincount(e_i, minlength=n)

@@ -67,6 +67,7 @@ from opticap.tracking._track_kernels import (
 )
 from opticap.tracking._track_kernels import Settings as KernelSettings
 from opticap.tracking.rejoin import RejoinPlan, apply_plan, plan_rejoins
+from opticap.tracking.tails import cut_short_ends
 
 __all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
 
@@ -185,6 +186,13 @@ class TrackSettings:
         standard deviations or more) while they fit a rival (the same track
         with another point, the point with another track). The track coasts
         rather than take another marker's point. Off: by motion alone.
+    cut_short_ends : bool
+        A track's last run of two-camera frames shorter than three frames (the
+        fewest a new track starts from), at the end of a track that ran longer
+        before it, is cut with the samples that led to it
+        (:mod:`opticap.tracking.tails`): a lost track's last catch, often a
+        merged blob's midpoint or another marker's point. The count is the
+        record's ``short_ends_cut``.
     """
 
     model: MotionModel = "velocity"
@@ -210,6 +218,7 @@ class TrackSettings:
     stitch_m: float = 0.02
     rejoin_s: float = 60.0
     neighbours: bool = True
+    cut_short_ends: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -615,6 +624,7 @@ class Tracker:
         table: list[NDArray[Any]] = [pos, st, res, res_mm, ncam]
         del pos, st, res, res_mm, ncam  # _rejoin replaces them one at a time
         names, rejoined, ambiguities = self._rejoin(table, ids_sorted, first_frame)
+        cut_ends = cut_short_ends(table) if self.settings.cut_short_ends else 0
         pos, st, res, res_mm, ncam = table
         del table
         for column in (pos, st, res, res_mm, ncam):
@@ -635,6 +645,7 @@ class Tracker:
                 "ambiguities": ambiguities,
                 "stitched": stitched,
                 "rejoined": rejoined,
+                "short_ends_cut": cut_ends,
             },
         )
 
