@@ -35,7 +35,8 @@ def results() -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("n_cameras", [2, 4, 8])
 def test_the_loop_gives_what_the_numpy_loop_gave(results, n_cameras: int) -> None:  # type: ignore[no-untyped-def]
-    want = np.load(REFERENCE)
+    with np.load(REFERENCE) as stored:
+        want = dict(stored)
     key = f"c{n_cameras}"
     for name in ("match_frame", "match_rows", "track_status", "track_ncam"):
         assert np.array_equal(results[f"{key}_{name}"], want[f"{key}_{name}"]), name
