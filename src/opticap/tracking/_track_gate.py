@@ -1,8 +1,8 @@
 """The tracker's compiled gate (:mod:`._track_kernels`): each point's variance and
 covariance from its rays, the gated Mahalanobis pairs of points and predictions,
-the minimum-cost assignment with the undecidable re-identifications, the
-one-track-a-marker pass and second images, single-camera blob picks, the
-Kalman update.
+the minimum-cost assignment with the undecidable re-identifications and the
+neighbours' check of its choices (:func:`neighbour_gate`), the one-track-a-marker
+pass and second images, single-camera blob picks, the Kalman update.
 """
 
 from __future__ import annotations
@@ -338,6 +338,7 @@ NEIGHBOUR_NOISE_M = 0.002
 #: NEIGHBOUR_REJECT with three neighbours or more placed leaves the gate.
 NEIGHBOUR_CAP = 16.0
 NEIGHBOUR_REJECT = 9.0
+#: ... when a rival pair's misfit is under this (the neighbours fit it).
 NEIGHBOUR_GOOD = 4.0
 #: Rounds of the assignment, each with the neighbours where the previous one put them.
 NEIGHBOUR_ROUNDS = 3
