@@ -344,6 +344,12 @@ NEIGHBOUR_GOOD = 4.0
 NEIGHBOUR_ROUNDS = 3
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _distance(a: F8, b: F8) -> float:  # pragma: no cover - compiled
+    """Euclidean distance of two 3-vectors."""
+    return np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+
+
 @numba.njit(cache=True, nogil=True)
 def neighbours(row: int, state: TrackState) -> tuple[I8, F8, F8]:  # pragma: no cover - compiled
     """Track ``row``'s steady neighbours: their rows, mean distances and the standard
@@ -365,7 +371,7 @@ def neighbours(row: int, state: TrackState) -> tuple[I8, F8, F8]:  # pragma: no 
         for h in range(history.shape[1]):
             a, b = history[row, h], history[k, h]
             if np.isfinite(a[0]) and np.isfinite(b[0]):
-                d = np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+                d = _distance(a, b)
                 count += 1
                 s1 += d
                 s2 += d * d
@@ -395,7 +401,7 @@ def neighbour_misfit(
         p = pos[rows[q]]
         if not np.isfinite(p[0]):
             continue
-        d = np.sqrt((point[0] - p[0]) ** 2 + (point[1] - p[1]) ** 2 + (point[2] - p[2]) ** 2)
+        d = _distance(point, p)
         terms[n] = min(((d - mean[q]) / sigma[q]) ** 2, NEIGHBOUR_CAP)
         n += 1
     if n < 2:
@@ -406,7 +412,7 @@ def neighbour_misfit(
 
 @numba.njit(cache=True, nogil=True)
 def _misfits(
-    z: F8, e_i: I8, e_j: I8, use: B1, rows_of: I8, nb: tuple[I8, F8, F8, I8], pos: F8
+    z: F8, e_i: I8, e_j: I8, use: B1, nb: tuple[I8, F8, F8, I8], pos: F8
 ) -> F8:  # pragma: no cover - compiled
     """Each pair's :func:`neighbour_misfit` (pairs ``use`` only; NaN where fewer than
     three neighbours are placed): point ``e_i``, track ``e_j`` (its neighbours in
@@ -480,8 +486,8 @@ def neighbour_gate(
         pos = anchors.copy()
         for q in range(len(rows)):
             pos[tracks[cols[q]]] = z[rows[q]]
-        misfit = _misfits(z, e_i, e_j, contested, tracks, nb, pos)
-        l_misfit = _misfits(z, l_i, l_j, l_use, later, l_nb, pos)
+        misfit = _misfits(z, e_i, e_j, contested, nb, pos)
+        l_misfit = _misfits(z, l_i, l_j, l_use, l_nb, pos)
         # A pair leaves when its neighbours contradict it and fit a rival well.
         changed = False
         for e in range(len(e_i)):
@@ -537,9 +543,10 @@ def assign_points(
     later = others.later
     if s.neighbours and len(later):
         l_pred = np.empty((len(later), 3))
+        l_var = np.empty(len(later))
         for j in range(len(later)):
             l_pred[j] = X[later[j], 0]
-        l_var = np.array([P[r, 0, 0] for r in later])
+            l_var[j] = P[later[j], 0, 0]
         l_limit = np.full(len(later), s.reid_gate_m)
         l_i, l_j, _, _ = gate_pairs(z, l_pred, l_var, cov, extra, l_limit, s.gate2)
     per_point = np.bincount(e_i, minlength=n)

@@ -122,8 +122,8 @@ def claim_points(
             free = np.flatnonzero((point_track < 0) & ~second)
             if len(group) and len(free):
                 anchors = np.full((T, 3), np.nan)  # the points claimed so far
-                for q in range(n_pts):
-                    if point_track[q] >= 0:
+                if s.neighbours:
+                    for q in np.flatnonzero(point_track >= 0):
                         anchors[point_track[q]] = points[q]
                 later = np.flatnonzero(frame - state.last > 1) if first else group[:0]
                 pt, a_pt, a_ids = assign_points(

@@ -483,7 +483,7 @@ class LowpassSettings:
             raise GapFillError(f"order: expected an integer from 1 to 20, got {self.order!r}")
 
 
-def _runs(present: B1) -> tuple[IP, IP]:
+def true_runs(present: B1) -> tuple[IP, IP]:
     """Starts and stops (half-open rows) of the True runs of a 1-D mask."""
     edges = np.diff(np.concatenate([[0], present.astype(np.int8), [0]]))
     return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
@@ -546,7 +546,7 @@ def lowpass(traj: Trajectories, settings: LowpassSettings | None = None) -> Traj
     # a length (the usual case: every marker over every frame, one call).
     starts_list, cols_list = [], []
     for j in range(traj.n_markers):
-        starts, stops = _runs(present[:, j])
+        starts, stops = true_runs(present[:, j])
         starts_list.append(np.stack([starts, stops - starts], axis=1))
         cols_list.append(np.full(starts.size, j, dtype=np.intp))
     runs = np.concatenate(starts_list) if starts_list else np.zeros((0, 2), np.intp)

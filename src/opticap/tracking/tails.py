@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from opticap.model.trajectories import Status
+from opticap.tracking.gapfill import true_runs
 
 #: A last run of two-camera frames shorter than this is cut.
 SHORT_END_FRAMES = 3
@@ -38,16 +39,11 @@ def cut_short_ends(table: list[NDArray[Any]], min_frames: int = SHORT_END_FRAMES
     good = (st == Status.MEASURED) & (ncam >= 2)
     removed = 0
     for c in range(good.shape[1]):
-        rows = np.flatnonzero(good[:, c])
-        if not len(rows):
-            continue
-        starts = np.flatnonzero(np.diff(rows, prepend=rows[0] - 2) > 1)
-        ends = np.append(starts[1:], len(rows)) - 1  # index into rows of each run's end
-        lengths = ends - starts + 1
-        long_runs = np.flatnonzero(lengths >= min_frames)
+        starts, stops = true_runs(good[:, c])
+        long_runs = np.flatnonzero(stops - starts >= min_frames)
         if not len(long_runs) or long_runs[-1] == len(starts) - 1:
-            continue
-        cut = int(rows[ends[long_runs[-1]]]) + 1
+            continue  # no long run, or the last run is long
+        cut = int(stops[long_runs[-1]])
         present = st[cut:, c] != Status.MISSING
         removed += int(present.sum())
         pos[cut:, c], st[cut:, c], ncam[cut:, c] = np.nan, Status.MISSING, 0
