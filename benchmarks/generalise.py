@@ -6,6 +6,7 @@
     .venv/bin/python benchmarks/generalise.py --colour-centre coverage  # the detector's option
     .venv/bin/python benchmarks/generalise.py --no-pixels     # observation-model takes only
     .venv/bin/python benchmarks/generalise.py --out /tmp/bed  # rendered takes kept (reused)
+    .venv/bin/python benchmarks/generalise.py --set track.neighbours=false  # a tracker setting
 
 **Motions.** Every C3D and TRC file under ``../shared/data`` with at least 15
 physical markers (:func:`catalogue`): opticap's own reader first, py-c3d where it
@@ -80,6 +81,7 @@ import math
 import re
 import sys
 import time
+import tomllib
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -98,11 +100,12 @@ from opticap.io.rigfile import load_rig, save_rig  # noqa: E402
 from opticap.io.trc import read_trc  # noqa: E402
 from opticap.model.rig import Rig  # noqa: E402
 from opticap.model.trajectories import Status, Trajectories  # noqa: E402
+from opticap.reconstruct import load_settings  # noqa: E402
 from opticap.synth.motion import CMU_BODY_MARKERS, MotionSampler, place_in_volume  # noqa: E402
 from opticap.synth.observe import ObservationModel, observe  # noqa: E402
 from opticap.synth.rigs import ring_rig  # noqa: E402
 from opticap.tracking.strays import find_strays  # noqa: E402
-from opticap.tracking.track import track_take  # noqa: E402
+from opticap.tracking.track import TrackSettings, track_take  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 
@@ -591,10 +594,12 @@ def fastest_step_mm(truth: Trajectories) -> float:
     return 1e3 * float(np.nanmax(per_marker)) if np.isfinite(per_marker).any() else math.nan
 
 
-def score_take(spec: TakeSpec, take: TakeInput) -> dict[str, Any]:
-    """Track the take and score it against its truth."""
+def score_take(
+    spec: TakeSpec, take: TakeInput, settings: TrackSettings | None = None
+) -> dict[str, Any]:
+    """Track the take (``settings``: the tracker's defaults) and score it against its truth."""
     t0 = time.perf_counter()
-    tracks = track_take(take.blobs, take.rig, take.fps)
+    tracks = track_take(take.blobs, take.rig, take.fps, settings)
     seconds_track = time.perf_counter() - t0
     # What the exports hold: the strays (ghosts, static) are left out.
     strays = find_strays(tracks, spec.n_cameras)
@@ -686,15 +691,32 @@ def acceptance(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run(
-    specs: list[TakeSpec], motions: dict[str, Motion], out: Path, colour_centre: str = "chroma"
-) -> Iterator[dict[str, Any]]:
+    specs: list[TakeSpec], motions: dict[str, Motion], out: Path, colour_centre: str = "chroma",
+    settings: TrackSettings | None = None,
+) -> Iterator[dict[str, Any]]:  # fmt: skip
     for spec in specs:
         motion = motions[spec.motion]
         if spec.pixels:
             take = rendered_take(spec, motion, out, colour_centre)
         else:
             take = observed_take(spec, motion)
-        yield score_take(spec, take)
+        yield score_take(spec, take, settings)
+
+
+def _track_settings(assignments: list[str]) -> TrackSettings | None:
+    """The tracker's settings with ``track.KEY=VALUE`` overrides (TOML values)."""
+    if not assignments:
+        return None
+    overrides: dict[str, Any] = {}
+    for item in assignments:
+        key, sep, value = item.partition("=")
+        if not sep or not key.startswith("track."):
+            raise ValueError(f"{item!r}: expected track.KEY=VALUE")
+        try:
+            overrides[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise ValueError(f"{item!r}: {value.strip()!r} is not a TOML value") from None
+    return load_settings(None, overrides).track
 
 
 def main() -> int:
@@ -710,7 +732,16 @@ def main() -> int:
     parser.add_argument("--list", action="store_true", help="print the plan and stop")
     parser.add_argument("--seed", type=int, default=0, help="the plan's seed")
     parser.add_argument("--out", type=Path, default=Path("/tmp/opticap-generalise"))
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="track.KEY=VALUE",
+        help="a tracker setting as in a settings file (track.neighbours=false), repeatable",
+    )  # fmt: skip
     args = parser.parse_args()
+    try:
+        settings = _track_settings(args.set)
+    except (OpticapError, ValueError) as exc:
+        print(f"generalise: --set: {exc}", file=sys.stderr)
+        return 2
     warnings.filterwarnings("ignore", category=RuntimeWarning)  # NaN statistics of gappy motions
     if not DATA.is_dir():
         print(f"generalise: no shared data in {DATA}; nothing to do", file=sys.stderr)
@@ -733,7 +764,7 @@ def main() -> int:
             print(json.dumps(dataclasses.asdict(s)))
         return 0
     rows = []
-    for row in run(specs, motions, args.out, args.colour_centre):
+    for row in run(specs, motions, args.out, args.colour_centre, settings):
         rows.append(row)
         print(json.dumps(row), flush=True)
     worst = sorted(rows, key=lambda r: (-r["unflagged"], r["found"]))[:5]
