@@ -420,8 +420,9 @@ def test_seed_occlusion_test_reidentifies(n_hidden: int, together: bool) -> None
     assert len(tracks.metadata["rejoined"]) == len(scene.hidden_events)
     hidden = {obs.truth.marker_ids[e.marker] for e in scene.hidden_events}
     assert not [e for e in score.swap_events if {e.from_truth, e.to_truth} & hidden]
-    if n_hidden != 32 or together:  # 32 frames alone: 5 swaps elsewhere in the take, left open
-        assert score.n_swaps == 0
+    # 32 frames alone: one swap elsewhere, left open (the heel strike at frame 6:
+    # the heel's point 114 mm from its prediction, the ankle's 53 mm).
+    assert score.n_swaps <= (1 if n_hidden == 32 and not together else 0)
 
 
 def test_two_markers_crossing_do_not_swap() -> None:

@@ -73,7 +73,9 @@ def test_seed_scenes_lose_no_marker_to_a_neighbour_s_motion() -> None:
         obs = scene.observation
         fragments = {}
         for on in (False, True):
-            tracks = track_take(obs.blobs, scene.rig, scene.fps, TrackSettings(neighbours=on))
+            # The edges' check after tracking off: it mends the 9-frame scene's too.
+            settings = TrackSettings(neighbours=on, cut_wrong_edges=False)
+            tracks = track_take(obs.blobs, scene.rig, scene.fps, settings)
             score = evaluate_trajectories(tracks, obs.truth, expected=obs.n_views >= 2)
             assert score.n_swaps == 0
             fragments[on] = score.n_fragments

@@ -67,7 +67,7 @@ from opticap.tracking._track_kernels import (
 )
 from opticap.tracking._track_kernels import Settings as KernelSettings
 from opticap.tracking.rejoin import RejoinPlan, apply_plan, plan_rejoins
-from opticap.tracking.tails import cut_short_ends
+from opticap.tracking.tails import cut_short_ends, cut_wrong_edges
 
 __all__ = ["Ambiguity", "TrackSettings", "Tracker", "track_take"]
 
@@ -193,6 +193,13 @@ class TrackSettings:
         (:mod:`opticap.tracking.tails`): a lost track's last catch, often a
         merged blob's midpoint or another marker's point. The count is the
         record's ``short_ends_cut``.
+    cut_wrong_edges : bool
+        The first and last frames of a run of two-camera samples whose
+        distances to the run's steady partners next to them do not fit are cut
+        (:func:`opticap.tracking.tails.cut_wrong_edges`): a track that started
+        at rest on a fast limb took a neighbour's point before its own, or a
+        track about to lose its marker took a neighbour's. The count is the
+        record's ``wrong_edges_cut``.
     """
 
     model: MotionModel = "velocity"
@@ -219,6 +226,7 @@ class TrackSettings:
     rejoin_s: float = 60.0
     neighbours: bool = True
     cut_short_ends: bool = True
+    cut_wrong_edges: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in ("velocity", "acceleration"):
@@ -623,6 +631,7 @@ class Tracker:
             ids_sorted = ids_sorted[keep]
         table: list[NDArray[Any]] = [pos, st, res, res_mm, ncam]
         del pos, st, res, res_mm, ncam  # _rejoin replaces them one at a time
+        edges_cut = cut_wrong_edges(table, self.frame_rate) if self.settings.cut_wrong_edges else 0
         names, rejoined, ambiguities = self._rejoin(table, ids_sorted, first_frame)
         cut_ends = cut_short_ends(table) if self.settings.cut_short_ends else 0
         pos, st, res, res_mm, ncam = table
@@ -646,6 +655,7 @@ class Tracker:
                 "stitched": stitched,
                 "rejoined": rejoined,
                 "short_ends_cut": cut_ends,
+                "wrong_edges_cut": edges_cut,
             },
         )
 
