@@ -1,5 +1,6 @@
 """The gate's choices checked by the distances to a track's steady neighbours
-(``TrackSettings.neighbours``, :func:`opticap.tracking._track_gate.neighbour_gate`)."""
+(``TrackSettings.neighbours``, :func:`opticap.tracking._track_gate.neighbour_gate`),
+and by the coasting tracks' predictions (``TrackSettings.coasting_rivals``)."""
 
 from __future__ import annotations
 
@@ -24,11 +25,13 @@ def _state(history_at: np.ndarray, predicted: np.ndarray) -> TrackState:
     return TrackState(np.arange(1, n + 1), X, P, np.full(n, 9), np.full(n, 9), ones, ones, history)
 
 
-def _settings(neighbours_on: bool):  # type: ignore[no-untyped-def]
+def _settings(neighbours_on: bool, coasting_rivals: bool = False):  # type: ignore[no-untyped-def]
     from opticap.synth.rigs import ring_rig
 
     tracker = Tracker(ring_rig(4, (720, 480), focal_px=700.0, seed=0), 100.0)
-    return tracker._kernel_settings._replace(neighbours=neighbours_on)
+    return tracker._kernel_settings._replace(
+        neighbours=neighbours_on, coasting_rivals=coasting_rivals
+    )
 
 
 def test_a_point_that_breaks_the_neighbours_distances_is_left() -> None:
@@ -100,3 +103,24 @@ def test_a_point_a_coasting_neighbour_fits_is_left_to_it() -> None:
             group, z, cov, np.zeros(1), state, 10, _settings(True), OtherTracks(anchors, later)
         )
         assert out.tolist() == expected, later
+
+
+def test_a_point_far_out_in_a_gate_is_left_to_the_coasting_track_it_fits() -> None:
+    """Track 0 (measured in the last frame, 10 mm sure) has lost its point; the one
+    point in its gate, 30 mm (3 sigma) off, lies on the prediction of track 1,
+    hidden for two frames: by motion alone track 0 takes it, with the coasting
+    track asked it is left for track 1. No neighbours decide here."""
+    at = np.array([[0, 0, 1.0], [0.03, 0, 1.0]])
+    state = _state(at, at)
+    state.P[0, 0, 0] = 0.01**2
+    state.last[1] = 8
+    z = at[1:2].copy()
+    cov = np.eye(3)[None] * 1e-8
+    anchors = np.full((2, 3), np.nan)
+    group = np.array([0])
+    for rivals, expected in ((False, [0]), (True, [-1])):
+        out, _, _ = assign_points(
+            group, z, cov, np.zeros(1), state, 10, _settings(False, rivals),
+            OtherTracks(anchors, np.array([1])),
+        )  # fmt: skip
+        assert out.tolist() == expected, rivals

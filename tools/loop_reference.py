@@ -34,8 +34,15 @@ N_FRAMES = 60
 #: contradict (#25).
 SINCE_OFF = {"contradict_views": 0}
 #: ... and the tracker's (the geometric re-identification after the take, the
-#: neighbours' check in the gate, the short ends cut).
-TRACK_SINCE_OFF = {"rejoin_s": 0.0, "neighbours": False, "cut_short_ends": False}
+#: neighbours' check and the coasting rivals in the gate, the short ends and
+#: the wrong edges cut).
+TRACK_SINCE_OFF = {
+    "rejoin_s": 0.0,
+    "neighbours": False,
+    "coasting_rivals": False,
+    "cut_short_ends": False,
+    "cut_wrong_edges": False,
+}
 
 
 def loop_results() -> dict[str, np.ndarray]:

@@ -342,6 +342,32 @@ NEIGHBOUR_REJECT = 9.0
 NEIGHBOUR_GOOD = 4.0
 #: Rounds of the assignment, each with the neighbours where the previous one put them.
 NEIGHBOUR_ROUNDS = 3
+#: A pair far out in its track's gate (Mahalanobis over COASTING_FAR, two
+#: standard deviations) whose point a coasting track's prediction explains
+#: COASTING_BETTER times better is left out: the point is left to the coasting
+#: track, and the track measured in the last frame coasts or takes another.
+COASTING_FAR = 4.0
+COASTING_BETTER = 9.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _leave_to_coasting(
+    n: int, pairs: tuple[I8, I8, F8, F8], l_i: I8, l_maha: F8
+) -> tuple[I8, I8, F8, F8]:  # pragma: no cover - compiled
+    """The gate's ``pairs`` (points, tracks, Mahalanobis, squared distances) of
+    the tracks measured in the last frame, less those whose point a coasting
+    track explains far better (``l_i``, ``l_maha``: its gate's points and
+    Mahalanobis distances; :data:`COASTING_FAR`, :data:`COASTING_BETTER`)."""
+    e_i, e_j, e_maha, e_d2 = pairs
+    best = np.full(n, np.inf)
+    for q in range(len(l_i)):
+        best[l_i[q]] = min(best[l_i[q]], l_maha[q])
+    keep = np.ones(len(e_i), np.bool_)
+    for q in range(len(e_i)):
+        keep[q] = not (e_maha[q] > COASTING_FAR and best[e_i[q]] * COASTING_BETTER < e_maha[q])
+    if keep.all():
+        return e_i, e_j, e_maha, e_d2
+    return e_i[keep], e_j[keep], e_maha[keep], e_d2[keep]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -541,14 +567,20 @@ def assign_points(
         return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
     l_i, l_j = np.zeros(0, np.int64), np.zeros(0, np.int64)
     later = others.later
-    if s.neighbours and len(later):
+    if (s.neighbours or s.coasting_rivals) and len(later):
         l_pred = np.empty((len(later), 3))
         l_var = np.empty(len(later))
         for j in range(len(later)):
             l_pred[j] = X[later[j], 0]
             l_var[j] = P[later[j], 0, 0]
         l_limit = np.full(len(later), s.reid_gate_m)
-        l_i, l_j, _, _ = gate_pairs(z, l_pred, l_var, cov, extra, l_limit, s.gate2)
+        l_i, l_j, l_maha, _ = gate_pairs(z, l_pred, l_var, cov, extra, l_limit, s.gate2)
+        if s.coasting_rivals:
+            e_i, e_j, e_maha, e_d2 = _leave_to_coasting(n, (e_i, e_j, e_maha, e_d2), l_i, l_maha)
+            if len(e_i) == 0:
+                return out, np.zeros(0, np.int64), np.zeros((0, T), np.int64)
+        if not s.neighbours:
+            l_i, l_j = l_i[:0], l_j[:0]
     per_point = np.bincount(e_i, minlength=n)
     later_gated = np.zeros(n, np.bool_)
     for i in l_i:

@@ -45,6 +45,7 @@ class Settings(NamedTuple):
     measured_status: int  # the samples' Status codes
     predicted_status: int
     neighbours: bool  # the gate's choices checked by the distances to the neighbours
+    coasting_rivals: bool  # a point a coasting track explains far better is left to it
 
 
 class TrackState(NamedTuple):

@@ -186,6 +186,15 @@ class TrackSettings:
         standard deviations or more) while they fit a rival (the same track
         with another point, the point with another track). The track coasts
         rather than take another marker's point. Off: by motion alone.
+    coasting_rivals : bool
+        A point far out in the gate of a track measured in the last frame (two
+        standard deviations or more) that a coasting track's prediction
+        explains nine times better (in Mahalanobis distance) is left to the
+        coasting track: where a marker's own point is missing, its track takes
+        the point of a neighbour that was hidden for a frame or two, by motion
+        alone, unless the neighbour's own track is asked too. Off: the tracks
+        measured in the last frame choose first, whatever the coasting ones
+        predict.
     cut_short_ends : bool
         A track's last run of two-camera frames shorter than three frames (the
         fewest a new track starts from), at the end of a track that ran longer
@@ -225,6 +234,7 @@ class TrackSettings:
     stitch_m: float = 0.02
     rejoin_s: float = 60.0
     neighbours: bool = True
+    coasting_rivals: bool = True
     cut_short_ends: bool = True
     cut_wrong_edges: bool = True
 
@@ -444,6 +454,7 @@ class Tracker:
             measured_status=int(Status.MEASURED),
             predicted_status=int(Status.PREDICTED),
             neighbours=bool(s.neighbours),
+            coasting_rivals=bool(s.coasting_rivals),
         )
 
     # ------------------------------------------------------------------ Kalman steps
