@@ -197,6 +197,20 @@ def test_the_trackers_joins_are_events() -> None:
     assert ev["n_rejoined"] == 1 and ev["rejoined"] == rejoined
 
 
+def test_the_samples_cut_from_tracks_ends_are_in_the_report() -> None:
+    from opticap.outputs.report import _tables
+
+    traj = Trajectories.from_positions(np.zeros((5, 1, 3)), ["T0001"], 10.0)
+    q = assess(traj.replace(metadata={"short_ends_cut": 4, "wrong_edges_cut": 2}))
+    assert (q.events["short_ends_cut"], q.events["wrong_edges_cut"]) == (4, 2)
+    rows = dict((t, r) for t, _, r in _tables(q))["Identity events"]
+    assert [r[2] for r in rows if r[0] == "cut"] == [
+        "4 samples at tracks' ends (a lost track's short last return)",
+        "2 samples at runs' edges (another marker's points)",
+    ]
+    assert assess(traj).events["wrong_edges_cut"] == 0
+
+
 def test_a_camera_with_large_residuals_is_named() -> None:
     rig, traj = _scene()
     blobs, _ = _blobs(rig, traj, shift={"cam3": 1.5})

@@ -179,6 +179,10 @@ def event_records(traj: Trajectories) -> dict[str, Any]:
         "ambiguities": ambiguities,
         "stitched": stitched,
         "rejoined": rejoined,
+        # Samples cut from tracks' ends (opticap.tracking.tails): a lost track's
+        # short last return, and runs' edge frames that were another marker's.
+        "short_ends_cut": int(meta.get("short_ends_cut") or 0),
+        "wrong_edges_cut": int(meta.get("wrong_edges_cut") or 0),
     }
 
 

@@ -175,6 +175,11 @@ def _tables(q: Quality) -> list[tuple[str, list[str], list[list[str]]]]:
         ]
         for j in ev.get("rejoined") or []
     ]
+    cut = [
+        (ev.get("short_ends_cut") or 0, "at tracks' ends (a lost track's short last return)"),
+        (ev.get("wrong_edges_cut") or 0, "at runs' edges (another marker's points)"),
+    ]
+    rows += [["cut", "–", f"{n} samples {where}"] for n, where in cut if n]
     tables.append(("Identity events", ["event", "frame", "what"], rows))
     cal = q.calibration
     if cal:
