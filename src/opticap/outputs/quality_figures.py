@@ -11,9 +11,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from opticap.model.arrays import B1, F8, I8
+from opticap.model.arrays import B1, F8
 from opticap.model.trajectories import Status, Trajectories
 from opticap.outputs.reprojection import ReprojectionSummary
+from opticap.tracking.gapfill import true_runs
 
 if TYPE_CHECKING:
     from opticap.model.rig import Rig
@@ -66,12 +67,6 @@ class MarkerQuality:
     cameras_median: float
 
 
-def _runs(mask: B1) -> tuple[I8, I8]:
-    """Start and stop (half-open) of the True runs of a 1-D mask."""
-    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-
-
 def _nan_stat(values: F8, what: str) -> float:
     v = values[np.isfinite(values)]
     if not len(v):
@@ -89,10 +84,10 @@ def marker_figures(traj: Trajectories) -> tuple[MarkerQuality, ...]:
     for j, mid in enumerate(traj.marker_ids):
         st = traj.status[:, j]
         counts = np.bincount(st, minlength=len(Status))
-        starts, stops = _runs(st == Status.MISSING)
+        starts, stops = true_runs(st == Status.MISSING)
         lengths = stops - starts
         filled_mask = (st == Status.FILLED_SPLINE) | (st == Status.FILLED_RIGID)
-        fill_starts, _ = _runs(filled_mask)
+        fill_starts, _ = true_runs(filled_mask)
         longest = int(lengths.max()) if len(lengths) else 0
         present = f_n - int(counts[Status.MISSING])
         cams = traj.n_cameras[:, j][st == Status.MEASURED]
