@@ -62,6 +62,20 @@ def test_a_short_two_camera_point_without_neighbours_is_a_ghost() -> None:
     assert find_strays(named, 4) == []
 
 
+def test_a_short_track_that_keeps_no_distance_is_a_ghost_in_any_rig() -> None:
+    """A track of 0.15 s that hops from marker to marker (a fast limb's leapfrog:
+    four cameras saw each point) has no steady neighbour; one as short beside its
+    segment has. Two cameras or four, the hopping one is a ghost."""
+    pos = np.concatenate([_subject(), np.full((300, 2, 3), np.nan)], axis=1)
+    hops = np.arange(100, 115)
+    pos[hops, 5] = pos[hops, np.array([0, 2, 3])[hops % 3]] + [0.002, 0, 0]  # 0, 2, 3 in turn
+    pos[hops, 6] = pos[hops, 1] + [0, 0.05, 0]
+    for n_cameras in (2, 4):
+        strays = find_strays(_tracks(pos), n_cameras)
+        assert [(s.track, s.kind) for s in strays] == [("T0006", "ghost")], n_cameras
+        assert "no steady neighbour" in strays[0].why
+
+
 def test_exports_leave_the_strays_out_and_the_record_lists_them(tmp_path: Path) -> None:
     lamp = np.full((300, 1, 3), [2.5, 1.5, 2.0])
     traj = _tracks(np.concatenate([_subject(), lamp], axis=1))

@@ -17,6 +17,14 @@ here, by what they are unlike:
   over ``MIN_TOGETHER`` frames or more measured together, within
   ``PARTNER_MAX_M`` of it. A real marker seen
   by two cameras for a moment keeps its distance to its segment's others.
+- **ghost**, too, in any rig: measured for less than ``SHORT_S`` (however many
+  cameras saw it) and with no partner. A track that hops from marker to
+  marker of a fast limb (a new track at rest takes the marker behind its own,
+  then the next) keeps no distance; a real marker's short track beside its
+  segment keeps one. The wide test bed's 28 observation takes
+  (``benchmarks/generalise.py --no-pixels``): swaps 213 -> 202, unflagged
+  185 -> 178 (ballet with 4 cameras at 25 fps 7 -> 2), found at most 0.3
+  points lower.
 
 Only unlabelled tracks are judged: a track a marker set named is the subject's.
 The exports leave strays out by default (``ExportSettings.strays``); the
@@ -48,6 +56,8 @@ GHOST_MAX_S = 1.0
 GHOST_PAIR_SHARE = 0.8
 #: ... and no partner over this many frames measured together.
 MIN_TOGETHER = 5
+#: A track measured for less than this, seconds, in any rig, with no partner.
+SHORT_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -122,6 +132,10 @@ def find_strays(traj: Trajectories, n_cameras: int) -> list[Stray]:
                 )
                 out.append(Stray(name, "static", n, why))
                 continue
+        if n < SHORT_S * traj.frame_rate and not _has_partner(traj, measured, j):
+            why = f"{n} samples ({n / traj.frame_rate:.2f} s), no steady neighbour"
+            out.append(Stray(name, "ghost", n, why))
+            continue
         if n >= GHOST_MAX_S * traj.frame_rate:
             continue
         pair = traj.n_cameras[measured[:, j], j] <= 2
