@@ -161,7 +161,7 @@ def test_exports_of_the_rendered_take_read_back_everywhere(
     from opticap.io.axes import rotation_to_up
     from opticap.io.c3d import c3d_camera_masks, read_c3d
     from opticap.io.trc import read_trc
-    from opticap.outputs.export import export_trajectories
+    from opticap.outputs.export import ExportSettings, export_trajectories
     from opticap.outputs.quality import cameras_seen
     from opticap.tracking.track import track_take
 
@@ -170,7 +170,11 @@ def test_exports_of_the_rendered_take_read_back_everywhere(
     tracks = track_take(blobs, rig, FPS)
     seen = cameras_seen(reproject(tracks, rig, blobs))
     masks = c3d_camera_masks(seen)
-    done = export_trajectories(tracks, tmp_path, name="walk", rig=rig, camera_masks=masks)
+    # Every track, the strays too (the exports leave those out by default).
+    done = export_trajectories(
+        tracks, tmp_path, name="walk", rig=rig, camera_masks=masks,
+        settings=ExportSettings(strays="include"),
+    )  # fmt: skip
     present = tracks.present
     measured = (tracks.status == Status.MEASURED) & (tracks.n_cameras >= 2)
     # Nearly every one of the 41 x 25 marker-frames (997 measured; 1013 before the colour

@@ -18,12 +18,13 @@ here, by what they are unlike:
   ``PARTNER_MAX_M`` of it. A real marker seen
   by two cameras for a moment keeps its distance to its segment's others.
 - **ghost**, too, in any rig: measured for less than ``SHORT_S`` (however many
-  cameras saw it) and with no partner. A track that hops from marker to
+  cameras saw it) and with no partner (together over all its frames, up to
+  ``MIN_TOGETHER``). A track that hops from marker to
   marker of a fast limb (a new track at rest takes the marker behind its own,
   then the next) keeps no distance; a real marker's short track beside its
   segment keeps one. The wide test bed's 28 observation takes
-  (``benchmarks/generalise.py --no-pixels``): swaps 213 -> 202, unflagged
-  185 -> 178 (ballet with 4 cameras at 25 fps 7 -> 2), found at most 0.3
+  (``benchmarks/generalise.py --no-pixels``): swaps 213 -> 208, unflagged
+  185 -> 180 (ballet with 4 cameras at 25 fps 7 -> 2), found at most 0.2
   points lower.
 
 Only unlabelled tracks are judged: a track a marker set named is the subject's.
@@ -82,13 +83,15 @@ def _spread(d: F8) -> F8:
         return np.asarray(1.4826 * np.nanmedian(np.abs(d - median), axis=0))
 
 
-def _has_partner(traj: Trajectories, measured: B1, j: int) -> bool:
+def _has_partner(
+    traj: Trajectories, measured: B1, j: int, together_frames: int = MIN_TOGETHER
+) -> bool:
     rows = np.flatnonzero(measured[:, j])
     p = traj.positions[rows, j]
     d = np.linalg.norm(traj.positions[rows] - p[:, None, :], axis=-1)
     d[~measured[rows]] = np.nan
     d[:, j] = np.nan
-    together = np.isfinite(d).sum(axis=0) >= MIN_TOGETHER
+    together = np.isfinite(d).sum(axis=0) >= together_frames
     if not together.any():
         return False
     d = d[:, together]
@@ -132,7 +135,8 @@ def find_strays(traj: Trajectories, n_cameras: int) -> list[Stray]:
                 )
                 out.append(Stray(name, "static", n, why))
                 continue
-        if n < SHORT_S * traj.frame_rate and not _has_partner(traj, measured, j):
+        short = n < SHORT_S * traj.frame_rate  # a partner over all its frames, up to 5
+        if short and not _has_partner(traj, measured, j, min(n, MIN_TOGETHER)):
             why = f"{n} samples ({n / traj.frame_rate:.2f} s), no steady neighbour"
             out.append(Stray(name, "ghost", n, why))
             continue
