@@ -96,6 +96,17 @@ WINDOW_FRAMES = (10, 200)
 MAX_SPEED_M_S = 8.0
 
 
+def rigid(mean: Any, spread: Any) -> Any:
+    """Where a pair's distance (``mean``, its ``spread``: arrays or floats) is
+    steady: the spread under ``RIGID_M`` plus ``RIGID_SHARE`` of the distance."""
+    return spread <= RIGID_M + RIGID_SHARE * mean
+
+
+def partners(mean: Any, spread: Any) -> Any:
+    """:func:`rigid` pairs near enough to be asked (``PARTNER_MAX_M``)."""
+    return (mean <= PARTNER_MAX_M) & rigid(mean, spread)
+
+
 @dataclass
 class Pieces:
     """The runs of two-camera samples of every track (see the module).
@@ -268,11 +279,10 @@ def link_cost(head: tuple[I8, F8, F8], tail: tuple[I8, F8, F8]) -> float:
     _, hi, ti = np.intersect1d(hk, tk, assume_unique=True, return_indices=True)
     m0, s0, m1, s1 = hm[hi], hs[hi], tm[ti], ts[ti]
     # Steady on both sides (a pair across a joint that moves in one window is not).
-    rigid = (m0 <= PARTNER_MAX_M) & (s0 <= RIGID_M + RIGID_SHARE * m0)
-    rigid &= s1 <= RIGID_M + RIGID_SHARE * m1
-    if int(rigid.sum()) < MIN_PARTNERS:
+    steady = partners(m0, s0) & rigid(m1, s1)
+    if int(steady.sum()) < MIN_PARTNERS:
         return math.nan
-    m0, s0, m1, s1 = m0[rigid], s0[rigid], m1[rigid], s1[rigid]
+    m0, s0, m1, s1 = m0[steady], s0[steady], m1[steady], s1[steady]
     scale = np.sqrt(s0**2 + s1**2 + (NOISE_M + RIGID_SHARE * m0) ** 2)
     z2 = np.sort(np.minimum(np.abs(m1 - m0) / scale, Z_CAP) ** 2)
     # The best three quarters: a pair across a joint that held still before
@@ -555,8 +565,7 @@ def _break_frames(d: F8, rows: I8, w: int) -> tuple[I8, F8, I8]:
     m0, s0, m1, s1 = mean[i - w], sd[i - w], mean[i], sd[i]
     # The windows must be runs of consecutive frames.
     run = (rows[i + w - 1] - rows[i - w]) == 2 * w - 1
-    steady = (m0 <= PARTNER_MAX_M) & (s0 <= RIGID_M + RIGID_SHARE * m0)
-    steady &= s1 <= RIGID_M + RIGID_SHARE * m1
+    steady = partners(m0, s0) & rigid(m1, s1)
     steady &= np.isfinite(m0) & np.isfinite(m1)
     scale = np.sqrt(s0**2 + s1**2 + (NOISE_M + RIGID_SHARE * np.nan_to_num(m0)) ** 2)
     z = np.where(steady, np.abs(m1 - m0) / scale, np.nan)
@@ -601,7 +610,7 @@ def _sharpen(d: F8, rows: I8, b: int, w: int) -> tuple[int, I8]:
         m0, m1 = np.nanmedian(d[lo0:lo1], axis=0), np.nanmedian(d[hi0:hi1], axis=0)
         s0 = 1.4826 * np.nanmedian(np.abs(d[lo0:lo1] - m0), axis=0)
         s1 = 1.4826 * np.nanmedian(np.abs(d[hi0:hi1] - m1), axis=0)
-        steady = (s0 <= RIGID_M + RIGID_SHARE * m0) & (s1 <= RIGID_M + RIGID_SHARE * m1)
+        steady = rigid(m0, s0) & rigid(m1, s1)
         steady &= np.abs(m1 - m0) > 3 * (NOISE_M + RIGID_SHARE * m0)  # partners that tell
         if int(steady.sum()) < MIN_PARTNERS:
             return b, np.zeros(0, np.int64)

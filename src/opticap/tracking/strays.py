@@ -41,7 +41,7 @@ import numpy as np
 
 from opticap.model.arrays import B1, F8
 from opticap.model.trajectories import Status, Trajectories
-from opticap.tracking.rejoin import PARTNER_MAX_M, RIGID_M, RIGID_SHARE
+from opticap.tracking.rejoin import partners
 
 __all__ = ["Stray", "find_strays"]
 
@@ -98,7 +98,7 @@ def _has_partner(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         median = np.nanmedian(d, axis=0)
-    steady = (median <= PARTNER_MAX_M) & (_spread(d) <= RIGID_M + RIGID_SHARE * median)
+    steady = partners(median, _spread(d))
     return bool(steady.any())
 
 

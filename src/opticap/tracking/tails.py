@@ -42,9 +42,8 @@ from opticap.tracking.rejoin import (
     BREAK_S,
     MIN_PARTNERS,
     NOISE_M,
-    PARTNER_MAX_M,
-    RIGID_M,
     RIGID_SHARE,
+    partners,
 )
 
 #: A last run of two-camera frames shorter than this is cut.
@@ -102,7 +101,7 @@ def _edge_misfits(pos: F8, good: B1, cols: I8, edge: I8, inside: I8) -> tuple[F8
     with np.errstate(invalid="ignore"):
         mean = d_in.mean(axis=1)
         spread = d_in.std(axis=1, ddof=1)
-        steady = seen & (mean <= PARTNER_MAX_M) & (spread <= RIGID_M + RIGID_SHARE * mean)
+        steady = seen & partners(mean, spread)
     k = min(BREAK_PARTNERS, steady.shape[1])
     near = np.argsort(np.where(steady, mean, np.inf), axis=1, kind="stable")[:, :k]  # (R, k)
     take = np.take_along_axis(steady, near, axis=1)
